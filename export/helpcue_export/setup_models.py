@@ -1,0 +1,16 @@
+"""Run every export step the set-up command needs, skipping those already up to date."""
+
+from __future__ import annotations
+
+import logging
+
+from helpcue_export import build_bundle
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    build_bundle.ensure_default_bundle()
+
+
+if __name__ == "__main__":
+    main()
