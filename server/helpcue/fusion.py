@@ -1,0 +1,108 @@
+"""Fusion: a window of component outputs → random forest (ONNX) → P(needs help).
+
+The window holds the last ``window_len`` fused samples of (mutual, confirmatory,
+language), oldest first, flattened time-major: ``[m0, c0, l0, m1, c1, l1, ...]``. The
+forest is either *binary* (classes 0 = no help, 1 = needs help) or trained on the
+paper's five *levels* (Flow, 0, 1, 2, 3); with levels, P(needs help) = P(2) + P(3).
+
+Attribution: for each modality, the same window with that modality's columns set to its
+neutral value (0 for the gaze models, the language neutral for language) is scored in
+the same onnxruntime call; the attribution is the drop in P(needs help).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from helpcue.errors import BundleError
+from helpcue.onnx_runtime import create_session
+
+__all__ = ["LEVEL_NAMES", "MODALITIES", "FusionModel", "FusionOutput"]
+
+MODALITIES: tuple[str, ...] = ("mutual_gaze", "confirmatory_gaze", "language")
+LEVEL_NAMES: tuple[str, ...] = ("flow", "0", "1", "2", "3")
+_HELP_LEVELS = ("2", "3")
+
+
+@dataclass(frozen=True, slots=True)
+class FusionOutput:
+    p_need: np.ndarray  # (n,)
+    attribution: np.ndarray  # (n, 3): drop in p_need per modality
+    levels: np.ndarray | None  # (n, 5) or None
+
+
+class FusionModel:
+    """The fusion forest of a bundle, run with onnxruntime on batches of windows."""
+
+    def __init__(self, session: Any, *, target: str, classes: Sequence[Any], window_len: int, neutral: Sequence[float]):
+        self._session = session
+        self.target = target
+        self.window_len = window_len
+        self.n_features = 3 * window_len
+        self._input = session.get_inputs()[0].name
+        outs = [o.name for o in session.get_outputs()]
+        self._prob_output = "probabilities" if "probabilities" in outs else outs[-1]
+        shape = session.get_inputs()[0].shape
+        if len(shape) != 2 or (isinstance(shape[1], int) and shape[1] != self.n_features):
+            raise BundleError(
+                f"fusion model input shape {shape} does not match window_len={window_len} "
+                f"(expected [N, {self.n_features}])",
+                field="components.fusion",
+            )
+        cls = [str(c) for c in classes]
+        if target == "binary":
+            if cls != ["0", "1"]:
+                raise BundleError(
+                    f"binary fusion model needs classes [0, 1], got {cls}", field="components.fusion.classes"
+                )
+            self._help_cols = [1]
+        elif target == "levels":
+            if cls != list(range(5)) and cls != [str(i) for i in range(5)]:
+                raise BundleError(
+                    f"levels fusion model needs classes 0..4 (flow, 0, 1, 2, 3), got {cls}",
+                    field="components.fusion.classes",
+                )
+            self._help_cols = [LEVEL_NAMES.index(lv) for lv in _HELP_LEVELS]
+        else:
+            raise BundleError(f"expected target 'binary' or 'levels', got {target!r}", field="components.fusion.target")
+        self._neutral = np.asarray(neutral, dtype=np.float32)
+
+    @classmethod
+    def load(
+        cls, bundle_dir: Path, entry: Mapping[str, Any], *, window_len: int, language_neutral: float
+    ) -> FusionModel:
+        try:
+            file = entry["file"]
+            target = entry["target"]
+            classes = entry["classes"]
+        except KeyError as exc:
+            raise BundleError(f"missing key {exc.args[0]!r}", field="components.fusion") from None
+        session = create_session(bundle_dir / str(file))
+        return cls(
+            session, target=str(target), classes=classes, window_len=window_len, neutral=(0.0, 0.0, language_neutral)
+        )
+
+    def predict(self, windows: np.ndarray) -> FusionOutput:
+        """Score ``windows`` (n, 3 * window_len) with attributions, in one ONNX call."""
+        x = np.ascontiguousarray(windows, dtype=np.float32)
+        n = x.shape[0]
+        if x.ndim != 2 or x.shape[1] != self.n_features:
+            raise ValueError(f"expected windows of shape (n, {self.n_features}), got {x.shape}")
+        if n == 0:
+            return FusionOutput(np.zeros(0), np.zeros((0, 3)), None if self.target == "binary" else np.zeros((0, 5)))
+        batch = np.empty((4, n, self.n_features), dtype=np.float32)
+        batch[:] = x
+        for m in range(3):
+            batch[m + 1, :, m::3] = self._neutral[m]
+        probs = self._session.run([self._prob_output], {self._input: batch.reshape(4 * n, self.n_features)})[0]
+        probs = np.asarray(probs, dtype=np.float64).reshape(4, n, -1)
+        p_help = probs[:, :, self._help_cols].sum(axis=2)
+        p = p_help[0]
+        attribution = (p[None, :] - p_help[1:]).T
+        levels = probs[0] if self.target == "levels" else None
+        return FusionOutput(p, attribution, levels)

@@ -1,0 +1,164 @@
+"""Gaze Analyzer: quantitative gaze angles → the paper's nine qualitative directions.
+
+Geometry (OpenFace convention, radians): ``gaze_angle_x`` > 0 toward the image's right,
+which is the user's left; ``gaze_angle_y`` > 0 down. Directions are named from the
+user's point of view, so a look to the user's right (image left, x < 0) is ``Right``.
+
+Center is an ellipse around the robot's position plus the session's calibration offset.
+Outside it, the direction is the 45° sector of the offset from the centre: ``Right``
+covers [-22.5°, 22.5°) measured from the user's right, counter-clockwise with up
+positive, then ``UpRight``, ``Up``, ... ``DownRight``. When the face is lost for longer
+than ``dropout_hold_s`` the direction is ``NO_FACE``.
+
+The analyzer is a small deterministic state machine; :meth:`GazeAnalyzer.state` and
+:meth:`GazeAnalyzer.from_state` carry it through a session snapshot.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from helpcue.params import DIRECTIONS, GazeAnalyzerParams
+
+__all__ = ["NO_FACE", "SECTORS", "GazeAnalyzer", "classify_direction"]
+
+#: Direction reported while no face has been seen for longer than the dropout hold.
+NO_FACE = "None"
+#: The eight outer sectors, counter-clockwise from the user's right.
+SECTORS: tuple[str, ...] = ("Right", "UpRight", "Up", "UpLeft", "Left", "DownLeft", "Down", "DownRight")
+_SECTOR_INDEX = {name: i for i, name in enumerate(SECTORS)}
+_SECTOR_DEG = 45.0
+
+
+def _sector_angle_deg(dx: float, dy: float) -> float:
+    """Angle of an offset in degrees in [0, 360): 0 = user's right, 90 = up."""
+    return math.degrees(math.atan2(-dy, -dx)) % 360.0
+
+
+def classify_direction(
+    dx: float,
+    dy: float,
+    params: GazeAnalyzerParams,
+    current: str | None = None,
+) -> str:
+    """Direction of a gaze offset ``(dx, dy)`` from the calibrated centre.
+
+    With ``current`` given, hysteresis favours staying in it.
+    """
+    r2 = (dx / params.center_radius_x_rad) ** 2 + (dy / params.center_radius_y_rad) ** 2
+    h = params.center_hysteresis
+    limit = (1.0 + h) if current == "Center" else (1.0 - h)
+    if r2 <= limit * limit:
+        return "Center"
+    angle = _sector_angle_deg(dx, dy)
+    if current is not None and current in _SECTOR_INDEX:
+        centre = _SECTOR_INDEX[current] * _SECTOR_DEG
+        off = (angle - centre + 180.0) % 360.0 - 180.0
+        if abs(off) <= _SECTOR_DEG / 2 + params.sector_hysteresis_deg:
+            return current
+    return SECTORS[int(((angle + _SECTOR_DEG / 2) % 360.0) // _SECTOR_DEG)]
+
+
+class GazeAnalyzer:
+    """Turns a time-ordered stream of gaze samples into (direction, since) pairs.
+
+    ``since`` is the originating time at which the current direction was first seen
+    (the start of its segment), so that durations are not shortened by the dwell time.
+    """
+
+    __slots__ = (
+        "_cand",
+        "_cand_since",
+        "_cur",
+        "_cur_since",
+        "_last_face_t",
+        "offset_x",
+        "offset_y",
+        "params",
+    )
+
+    def __init__(
+        self,
+        params: GazeAnalyzerParams,
+        *,
+        center_offset_x_rad: float = 0.0,
+        center_offset_y_rad: float = 0.0,
+    ) -> None:
+        self.params = params
+        self.offset_x = center_offset_x_rad
+        self.offset_y = center_offset_y_rad
+        self._cur = NO_FACE
+        self._cur_since = 0.0
+        self._cand: str | None = None
+        self._cand_since = 0.0
+        self._last_face_t: float | None = None
+
+    @property
+    def direction(self) -> str:
+        return self._cur
+
+    @property
+    def since_s(self) -> float:
+        return self._cur_since
+
+    def update(self, t: float, x: float, y: float, confidence: float, face: bool) -> None:
+        """Consume one sample (originating time ``t``, non-decreasing)."""
+        p = self.params
+        if not face or confidence < p.min_confidence:
+            last = self._last_face_t
+            if self._cur != NO_FACE and (last is None or t - last > p.dropout_hold_s):
+                # The face has been gone for longer than the hold: the look ended when
+                # it was last seen.
+                self._switch(NO_FACE, last if last is not None else t)
+            self._cand = None
+            return
+        self._last_face_t = t
+        dx = x - (p.robot_x_rad + self.offset_x)
+        dy = y - (p.robot_y_rad + self.offset_y)
+        cur = self._cur
+        d = classify_direction(dx, dy, p, cur)
+        if d == cur:
+            self._cand = None
+        elif cur == NO_FACE:
+            self._switch(d, t)
+        else:
+            if self._cand != d:
+                self._cand = d
+                self._cand_since = t
+            if t - self._cand_since >= p.min_dwell_s:
+                self._switch(d, self._cand_since)
+        if p.center_adapt_rate > 0.0 and self._cur == "Center":
+            a = p.center_adapt_rate
+            m = p.max_center_offset_rad
+            self.offset_x = min(m, max(-m, self.offset_x + a * (x - p.robot_x_rad - self.offset_x)))
+            self.offset_y = min(m, max(-m, self.offset_y + a * (y - p.robot_y_rad - self.offset_y)))
+
+    def _switch(self, direction: str, since: float) -> None:
+        self._cur = direction
+        self._cur_since = since
+        self._cand = None
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "cur": self._cur,
+            "cur_since": self._cur_since,
+            "cand": self._cand,
+            "cand_since": self._cand_since,
+            "last_face_t": self._last_face_t,
+            "offset_x": self.offset_x,
+            "offset_y": self.offset_y,
+        }
+
+    @classmethod
+    def from_state(cls, params: GazeAnalyzerParams, state: dict[str, Any]) -> GazeAnalyzer:
+        a = cls(params, center_offset_x_rad=float(state["offset_x"]), center_offset_y_rad=float(state["offset_y"]))
+        cur = state["cur"]
+        if cur != NO_FACE and cur not in DIRECTIONS:
+            raise ValueError(f"unknown direction {cur!r} in snapshot")
+        a._cur = cur
+        a._cur_since = float(state["cur_since"])
+        a._cand = state["cand"]
+        a._cand_since = float(state["cand_since"])
+        a._last_face_t = None if state["last_face_t"] is None else float(state["last_face_t"])
+        return a

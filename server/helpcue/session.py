@@ -1,0 +1,306 @@
+"""A session's whole state, and the component stage of the engine (everything but fusion).
+
+:class:`SessionState` consumes inputs with originating times and, on
+:meth:`SessionState.collect`, produces one :class:`Tick` per fusion period: the
+component outputs at that time and the sliding window ending there. It is pure: no
+clocks, no I/O, no model calls (the language P arrives already scored). Its
+:meth:`snapshot` is JSON bytes; :meth:`restore` continues with identical outputs.
+
+Time rules (the originating-time rule):
+
+* ticks fall at ``k / rate_hz`` on the session clock, from the first input on;
+* a tick at ``T`` uses exactly the gaze samples with ``t_s <= T`` and the utterances
+  that ended at or before ``T`` — whenever they arrived;
+* gaze samples must come in non-decreasing time order (:class:`OrderError` otherwise);
+* an utterance that ends before the last emitted tick is *late*: it is kept for later
+  ticks and counted in :attr:`SessionState.late_utterances`; online, the server's
+  lateness budget makes this rare (see the server docs).
+
+Before the window is full it is padded with neutral values (0 for the gaze models, the
+language neutral for language), so estimates start at the first tick.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from helpcue.errors import InputError, OrderError
+from helpcue.gaze_analyzer import GazeAnalyzer
+from helpcue.gaze_models import GazeClassifier
+from helpcue.inputs import GazeSample, RobotSpeech, Utterance, check_time
+from helpcue.interpolation import language_value
+from helpcue.params import EngineParams
+
+__all__ = ["SNAPSHOT_FORMAT", "SessionState", "Tick"]
+
+SNAPSHOT_FORMAT = 1
+#: Most utterances a session keeps pending (ended after the last tick); more is an input error.
+MAX_PENDING_UTTERANCES = 1000
+#: Most robot-speech intervals a session keeps; older ones are dropped first.
+MAX_ROBOT_SPEECH = 1000
+
+
+@dataclass(frozen=True, slots=True)
+class Tick:
+    """Component outputs at one fusion time, and the window that ends there."""
+
+    t_s: float
+    mutual_gaze: float
+    confirmatory_gaze: float
+    language: float
+    gaze_direction: str
+    last_utterance: str
+    window: np.ndarray  # (3 * window_len,), float32, oldest first
+
+
+class SessionState:
+    """Everything stateful about one session (see module docstring)."""
+
+    def __init__(
+        self,
+        params: EngineParams,
+        *,
+        center_offset_x_rad: float = 0.0,
+        center_offset_y_rad: float = 0.0,
+    ) -> None:
+        self.params = params
+        ga = params.gaze_analyzer
+        self.analyzer = GazeAnalyzer(
+            ga, center_offset_x_rad=center_offset_x_rad, center_offset_y_rad=center_offset_y_rad
+        )
+        self.classifier = GazeClassifier(params.gaze_models, ga.task_directions)
+        self._rate = params.fusion.rate_hz
+        self._k_next: int | None = None
+        self._last_gaze_t: float | None = None
+        self._last_tick_t: float | None = None
+        self._pending: deque[tuple[float, float, float, float, bool]] = deque()
+        # Utterances as (end_s, p, text), sorted by end_s; index 0 is the latest that has
+        # ended at or before the last tick (if any), the rest are still to come.
+        self._lang: list[tuple[float, float, str]] = []
+        self._lang_cur: tuple[float, float, str] | None = None
+        self._robot: list[tuple[float, float]] = []
+        neutral = (0.0, 0.0, params.language.neutral)
+        self._window: deque[tuple[float, float, float]] = deque(
+            [neutral] * params.fusion.window_len, maxlen=params.fusion.window_len
+        )
+        self.late_utterances = 0
+        self.gaze_samples = 0
+
+    # ----------------------------------------------------------------- inputs
+    def _start_at(self, t: float) -> None:
+        if self._k_next is None:
+            self._k_next = math.ceil(t * self._rate - 1e-9)
+
+    def push_gaze(self, sample: GazeSample) -> None:
+        t = sample.t_s
+        if self._last_gaze_t is not None and t < self._last_gaze_t:
+            raise OrderError(
+                f"gaze samples must be in time order: {t} < previous {self._last_gaze_t}", field="gaze.t_s"
+            )
+        self._start_at(t)
+        self._last_gaze_t = t
+        self.gaze_samples += 1
+        self._pending.append((t, sample.gaze_angle_x, sample.gaze_angle_y, sample.confidence, sample.face))
+
+    def push_gaze_arrays(
+        self,
+        t_s: np.ndarray,
+        gaze_angle_x: np.ndarray,
+        gaze_angle_y: np.ndarray,
+        confidence: np.ndarray,
+        face: np.ndarray,
+    ) -> None:
+        """Many samples at once (columns of equal length), validated as a block."""
+        n = len(t_s)
+        cols = {
+            "gaze.t_s": t_s,
+            "gaze.gaze_angle_x": gaze_angle_x,
+            "gaze.gaze_angle_y": gaze_angle_y,
+            "gaze.confidence": confidence,
+            "gaze.face": face,
+        }
+        for name, col in cols.items():
+            if len(col) != n:
+                raise InputError(f"expected {n} values, got {len(col)}", field=name)
+        if n == 0:
+            return
+        t = np.asarray(t_s, dtype=np.float64)
+        x = np.asarray(gaze_angle_x, dtype=np.float64)
+        y = np.asarray(gaze_angle_y, dtype=np.float64)
+        c = np.asarray(confidence, dtype=np.float64)
+        f = np.asarray(face, dtype=bool)
+        for name, col in (("gaze.t_s", t), ("gaze.confidence", c)):
+            if not np.all(np.isfinite(col)):
+                raise InputError(
+                    f"expected finite values, got NaN/inf at index {int(np.argmin(np.isfinite(col)))}", field=name
+                )
+        for name, col in (("gaze.gaze_angle_x", x), ("gaze.gaze_angle_y", y)):
+            bad = f & ~(np.isfinite(col) & (np.abs(col) <= math.pi))
+            if bad.any():
+                raise InputError(f"expected finite radians in [-pi, pi] at index {int(np.argmax(bad))}", field=name)
+        check_time(float(t.min()), "gaze.t_s")
+        check_time(float(t.max()), "gaze.t_s")
+        if np.any(np.diff(t) < 0) or (self._last_gaze_t is not None and t[0] < self._last_gaze_t):
+            raise OrderError("gaze samples must be in time order", field="gaze.t_s")
+        if np.any((c < 0) | (c > 1)):
+            raise InputError("expected confidence in [0, 1]", field="gaze.confidence")
+        self._start_at(float(t[0]))
+        self._last_gaze_t = float(t[-1])
+        self.gaze_samples += n
+        self._pending.extend(zip(t.tolist(), x.tolist(), y.tolist(), c.tolist(), f.tolist(), strict=True))
+
+    def push_language(self, utterance: Utterance, p_help: float) -> None:
+        """An utterance already scored by the text classifier."""
+        if not (math.isfinite(p_help) and 0.0 <= p_help <= 1.0):
+            raise InputError(f"expected P(help) in [0, 1], got {p_help}", field="utterance.p_help")
+        end = utterance.end_s
+        self._start_at(utterance.start_s)
+        if self._last_tick_t is not None and end < self._last_tick_t:
+            self.late_utterances += 1
+            cur = self._lang_cur
+            if cur is not None and end < cur[0]:
+                return  # superseded by a later utterance that has already been used
+            self._lang_cur = (end, p_help, utterance.text)
+            return
+        if len(self._lang) >= MAX_PENDING_UTTERANCES:
+            raise InputError(
+                f"more than {MAX_PENDING_UTTERANCES} utterances ahead of the gaze stream", field="utterance.end_s"
+            )
+        bisect.insort(self._lang, (end, p_help, utterance.text))
+
+    def push_robot_speech(self, speech: RobotSpeech) -> None:
+        self._robot.append((speech.start_s, speech.end_s))
+        if len(self._robot) > MAX_ROBOT_SPEECH:
+            del self._robot[0]
+
+    # ----------------------------------------------------------------- ticks
+    @property
+    def last_input_s(self) -> float | None:
+        """Latest originating time among the inputs so far (for ending a session)."""
+        times = [
+            t
+            for t in (
+                self._last_gaze_t,
+                self._lang[-1][0] if self._lang else None,
+                self._lang_cur[0] if self._lang_cur else None,
+            )
+            if t is not None
+        ]
+        return max(times) if times else None
+
+    @property
+    def last_tick_s(self) -> float | None:
+        return self._last_tick_t
+
+    def next_tick_s(self) -> float | None:
+        return None if self._k_next is None else self._k_next / self._rate
+
+    def collect(self, until_s: float) -> list[Tick]:
+        """All ticks with time ≤ ``until_s`` not emitted yet, in order."""
+        if self._k_next is None:
+            return []
+        ticks: list[Tick] = []
+        rate = self._rate
+        gm = self.params.gaze_models
+        lang_p = self.params.language
+        analyzer, classifier, pending = self.analyzer, self.classifier, self._pending
+        update, observe = analyzer.update, classifier.observe
+        while True:
+            k = self._k_next
+            t_tick = k / rate
+            if t_tick > until_s + 1e-9:
+                break
+            while pending and pending[0][0] <= t_tick:
+                t, x, y, c, f = pending.popleft()
+                update(t, x, y, c, f)
+                observe(analyzer.direction, analyzer.since_s)
+            speaking = self._robot_speaking(t_tick, gm.robot_speech_tail_s) if self._robot else False
+            m, cg = classifier.values(t_tick, speaking)
+            lang = self._lang
+            while lang and lang[0][0] <= t_tick:
+                self._lang_cur = lang.pop(0)
+            cur = self._lang_cur
+            lv = language_value(cur[1], t_tick - cur[0], lang_p) if cur is not None else lang_p.neutral
+            self._window.append((m, cg, lv))
+            ticks.append(
+                Tick(
+                    t_tick,
+                    m,
+                    cg,
+                    lv,
+                    analyzer.direction,
+                    cur[2] if cur is not None else "",
+                    np.asarray(self._window, dtype=np.float32).reshape(-1),
+                )
+            )
+            self._k_next = k + 1
+            self._last_tick_t = t_tick
+        return ticks
+
+    def _robot_speaking(self, t: float, tail_s: float) -> bool:
+        return any(s <= t <= e + tail_s for s, e in self._robot)
+
+    # ----------------------------------------------------------------- snapshot
+    def snapshot(self, **extra: Any) -> bytes:
+        """The whole state as JSON bytes (``extra`` is stored alongside, e.g. the bundle id)."""
+        state = {
+            "format": SNAPSHOT_FORMAT,
+            "extra": extra,
+            "analyzer": self.analyzer.state(),
+            "classifier": self.classifier.state(),
+            "k_next": self._k_next,
+            "last_gaze_t": self._last_gaze_t,
+            "last_tick_t": self._last_tick_t,
+            "pending": [list(s) for s in self._pending],
+            "lang": [list(e) for e in self._lang],
+            "lang_cur": list(self._lang_cur) if self._lang_cur is not None else None,
+            "robot": [list(r) for r in self._robot],
+            "window": [list(w) for w in self._window],
+            "late_utterances": self.late_utterances,
+            "gaze_samples": self.gaze_samples,
+        }
+        return json.dumps(state, separators=(",", ":"), allow_nan=False).encode()
+
+    @staticmethod
+    def read_snapshot(data: bytes) -> dict[str, Any]:
+        try:
+            state = json.loads(data)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise InputError(f"not a session snapshot: {exc}", field="snapshot") from None
+        if not isinstance(state, dict) or state.get("format") != SNAPSHOT_FORMAT:
+            raise InputError(f"expected snapshot format {SNAPSHOT_FORMAT}", field="snapshot.format")
+        return state
+
+    @classmethod
+    def restore(cls, params: EngineParams, data: bytes) -> SessionState:
+        state = cls.read_snapshot(data)
+        s = cls(params)
+        try:
+            s.analyzer = GazeAnalyzer.from_state(params.gaze_analyzer, state["analyzer"])
+            s.classifier = GazeClassifier.from_state(
+                params.gaze_models, params.gaze_analyzer.task_directions, state["classifier"]
+            )
+            s._k_next = state["k_next"]
+            s._last_gaze_t = state["last_gaze_t"]
+            s._last_tick_t = state["last_tick_t"]
+            s._pending = deque((float(a), float(b), float(c), float(d), bool(e)) for a, b, c, d, e in state["pending"])
+            s._lang = [(float(e), float(p), str(t)) for e, p, t in state["lang"]]
+            cur = state["lang_cur"]
+            s._lang_cur = None if cur is None else (float(cur[0]), float(cur[1]), str(cur[2]))
+            s._robot = [(float(a), float(b)) for a, b in state["robot"]]
+            window = [(float(a), float(b), float(c)) for a, b, c in state["window"]]
+            if len(window) != params.fusion.window_len:
+                raise ValueError(f"window of {len(window)} samples, bundle needs {params.fusion.window_len}")
+            s._window = deque(window, maxlen=params.fusion.window_len)
+            s.late_utterances = int(state["late_utterances"])
+            s.gaze_samples = int(state["gaze_samples"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"corrupt session snapshot: {exc!r}", field="snapshot") from None
+        return s
