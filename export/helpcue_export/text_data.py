@@ -1,0 +1,279 @@
+"""The labelled utterance set for the text model: ``data/text/utterances.csv``.
+
+Three sources, each text normalised with :func:`helpcue.text.normalize_text` (what an
+ASR front end would give) and labelled 1 = the speaker is seeking help, 0 = not:
+
+``msdc`` (Minecraft Structured Dialogue Corpus, CC0-1.0). Builder EDUs only.
+    1: the EDU is the ``y`` of a ``Clarification_question``, ``Confirmation_question`` or
+    ``Q-Elab`` relation (kind ``clarification``).
+    0: the EDU is the ``y`` of ``Acknowledgement`` (kind ``acknowledgement``), of
+    ``Comment`` (remarks such as "this is funky", kind ``statement``) or of
+    ``Question-answer_pair`` (the builder answering the architect: "yes", "nope"), and
+    of none of the three help relations, and the raw text has no "?" (an unannotated
+    question is not a safe negative). Without the Comment/answer EDUs the negative
+    class would be almost only "ok", and a model would learn "anything longer than ok
+    is help". Other relations (Continuation, Alternation, Elaboration, Correction, ...)
+    mix questions and statements and are left out. Block-placement logs (``1ok1u
+    1oj1u``) and the "Mission has started" system line are dropped.
+    Split: TRAIN and VAL -> ``train``; TEST_133 (which contains TEST_101 and DEV_32)
+    -> ``heldout``. Group: the builder (``B29`` in game ``C51-B29-A26``); the corpus
+    splits by game, so builders recur across the two splits.
+``iglu`` (IGLU single-turn clarifying questions, MIT). The builder's
+    ``ClarifyingQuestion`` -> 1 (kind ``clarification``). The architect's instructions
+    are not used at all: they are another role's words (long imperatives), and as
+    negatives they would teach the model who speaks, not whether the speaker needs help.
+    Group: the target structure (``34-c135``); one fifth of the structures, chosen by a
+    hash of their id, is ``heldout`` (the file has no test split).
+``lego`` (written for this project, ``data/text/lego_utterances.csv``, Apache-2.0):
+    a person building a Lego-like model next to a robot helper, both classes, with
+    explicit requests, questions, uncertainty, thinking aloud, flow narration, short
+    acknowledgements and negations in both classes. Group: the writing batch; batches
+    listed in :data:`LEGO_HELDOUT_BATCHES` are ``heldout``.
+
+Deduplication: one row per normalised text. A text found in several sources belongs
+to the first of lego, msdc, iglu (so leave-one-source-out tests never see a training
+text); within that source its label is the majority of its occurrences (a tie drops
+it), its split is ``train`` if any occurrence is in train (so held-out texts are new
+ones), and its group is the first such occurrence's.
+
+``python -m helpcue_export.text_data`` rebuilds the CSV from ``/work/shared/data/text``
+(or ``--source DIR``); the build is deterministic (sorted rows).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import csv
+import hashlib
+import json
+import logging
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from helpcue.text import normalize_text
+
+__all__ = [
+    "DATA_DIR",
+    "KINDS",
+    "LEGO_HELDOUT_BATCHES",
+    "LabelledUtterance",
+    "build_utterances",
+    "count_table",
+    "load_utterances",
+    "utterances_sha256",
+    "write_utterances",
+]
+
+logger = logging.getLogger(__name__)
+
+#: The repo's ``data/text`` folder (this file is export/helpcue_export/text_data.py).
+DATA_DIR = Path(__file__).resolve().parents[2] / "data" / "text"
+DEFAULT_SOURCE_DIR = Path("/work/shared/data/text")
+KINDS = ("help_request", "clarification", "uncertainty", "acknowledgement", "statement")
+SOURCES = ("lego", "msdc", "iglu")
+#: Writing batches of the Lego set kept out of training.
+LEGO_HELDOUT_BATCHES = ("b09", "b10", "b11")
+COLUMNS = ("text", "label", "source", "group", "split", "kind")
+
+_HELP_RELATIONS = frozenset({"Clarification_question", "Confirmation_question", "Q-Elab"})
+_NEG_RELATIONS = {"Acknowledgement": "acknowledgement", "Comment": "statement",
+                  "Question-answer_pair": "statement"}
+_BLOCK_LOG = re.compile(r"^\s*(?:[01][a-z]{2}\d+[a-z]\s*)+$")
+_SYSTEM_LINES = frozenset({"mission has started"})
+_ACK_WORDS = frozenset({
+    "ok", "okay", "k", "kk", "yes", "yeah", "ya", "yep", "yup", "ye", "yea", "sure", "right",
+    "alright", "got it", "gotcha", "no", "nope", "nah", "thanks", "thank you", "cool", "great",
+    "nice", "good", "mm hmm", "mhm", "hmm", "uh huh", "ok thanks", "okay thanks", "perfect",
+})  # fmt: skip
+
+
+@dataclass(frozen=True, kw_only=True)
+class LabelledUtterance:
+    """One row of ``utterances.csv``."""
+
+    text: str
+    label: int
+    source: str
+    group: str
+    split: Literal["train", "heldout"]
+    kind: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Occurrence:
+    text: str
+    label: int
+    source: str
+    group: str
+    split: Literal["train", "heldout"]
+    kind: str
+
+
+def _msdc_occurrences(source_dir: Path) -> list[_Occurrence]:
+    files = {"train": ["msdc_TRAIN_307_bert.json", "msdc_VAL_100_bert.json"],
+             "heldout": ["msdc_TEST_133_bert.json"]}
+    out: list[_Occurrence] = []
+    seen_games: set[str] = set()
+    for split, names in files.items():
+        for name in names:
+            games = json.loads((source_dir / "msdc" / name).read_text(encoding="utf-8"))
+            for game in games:
+                if game["id"] in seen_games:
+                    continue
+                seen_games.add(game["id"])
+                builder = game["id"].split("-")[1]
+                relations: dict[int, set[str]] = collections.defaultdict(set)
+                for rel in game["relations"]:
+                    relations[int(rel["y"])].add(str(rel["type"]))
+                for i, edu in enumerate(game["edus"]):
+                    raw = str(edu["text"])
+                    if edu["speaker"] != "Builder" or _BLOCK_LOG.match(raw):
+                        continue
+                    text = normalize_text(raw)
+                    if not text or text in _SYSTEM_LINES:
+                        continue
+                    types = relations.get(i, set())
+                    if types & _HELP_RELATIONS:
+                        label, kind = 1, "clarification"
+                    else:
+                        neg = sorted(t for t in types if t in _NEG_RELATIONS)
+                        if not neg or "?" in raw:
+                            continue
+                        label = 0
+                        kind = "acknowledgement" if text in _ACK_WORDS else _NEG_RELATIONS[neg[0]]
+                    out.append(_Occurrence(text=text, label=label, source="msdc", group=f"msdc:{builder}",
+                                           split=split, kind=kind))  # type: ignore[arg-type]
+    return out
+
+
+def _iglu_split(group: str) -> Literal["train", "heldout"]:
+    return "heldout" if int(hashlib.sha256(group.encode()).hexdigest(), 16) % 5 == 0 else "train"
+
+
+def _iglu_occurrences(source_dir: Path) -> list[_Occurrence]:
+    out: list[_Occurrence] = []
+    with (source_dir / "iglu_clarifying_questions_train.csv").open(encoding="utf-8", newline="") as fh:
+        for row in csv.DictReader(fh):
+            question = (row.get("ClarifyingQuestion") or "").strip()
+            text = normalize_text(question)
+            if not text:
+                continue
+            structure = row["InitializedWorldPath"].split("/")[2]
+            group = f"iglu:{structure}"
+            out.append(_Occurrence(text=text, label=1, source="iglu", group=group,
+                                   split=_iglu_split(group), kind="clarification"))
+    return out
+
+
+def _lego_occurrences(lego_csv: Path) -> list[_Occurrence]:
+    out: list[_Occurrence] = []
+    with lego_csv.open(encoding="utf-8", newline="") as fh:
+        for n, row in enumerate(csv.DictReader(fh), start=2):
+            text = normalize_text(row["text"])
+            label = int(row["label"])
+            kind = row["kind"].strip()
+            if not text or label not in (0, 1) or kind not in KINDS:
+                raise ValueError(f"{lego_csv}:{n}: bad row {row!r}")
+            batch = row["batch"].strip()
+            split: Literal["train", "heldout"] = "heldout" if batch in LEGO_HELDOUT_BATCHES else "train"
+            out.append(_Occurrence(text=text, label=label, source="lego", group=f"lego:{batch}",
+                                   split=split, kind=kind))
+    return out
+
+
+def _dedupe(occurrences: Iterable[_Occurrence]) -> list[LabelledUtterance]:
+    by_text: dict[str, list[_Occurrence]] = collections.defaultdict(list)
+    for occ in occurrences:
+        by_text[occ.text].append(occ)
+    rows: list[LabelledUtterance] = []
+    dropped = 0
+    for text, occs in by_text.items():
+        source = min((o.source for o in occs), key=SOURCES.index)
+        mine = [o for o in occs if o.source == source]
+        votes = collections.Counter(o.label for o in mine)
+        if votes[0] == votes[1]:
+            dropped += 1
+            continue
+        label = 1 if votes[1] > votes[0] else 0
+        in_train = [o for o in mine if o.split == "train" and o.label == label]
+        pick = in_train[0] if in_train else next(o for o in mine if o.label == label)
+        rows.append(LabelledUtterance(text=text, label=label, source=source, group=pick.group,
+                                      split=pick.split, kind=pick.kind))
+    logger.info("dedupe: %d texts with tied labels dropped", dropped)
+    return sorted(rows, key=lambda r: (SOURCES.index(r.source), r.split, r.group, r.text))
+
+
+def build_utterances(source_dir: Path = DEFAULT_SOURCE_DIR,
+                     lego_csv: Path | None = None) -> list[LabelledUtterance]:
+    """Build the deduplicated, labelled utterance set from the shared corpora."""
+    lego = _lego_occurrences(lego_csv or DATA_DIR / "lego_utterances.csv")
+    return _dedupe([*lego, *_msdc_occurrences(source_dir), *_iglu_occurrences(source_dir)])
+
+
+def write_utterances(rows: Sequence[LabelledUtterance], path: Path) -> None:
+    """Write ``rows`` as ``utterances.csv`` (columns :data:`COLUMNS`, LF line ends)."""
+    with path.open("w", encoding="utf-8", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(COLUMNS)
+        for r in rows:
+            w.writerow([r.text, r.label, r.source, r.group, r.split, r.kind])
+
+
+def load_utterances(path: Path | None = None) -> list[LabelledUtterance]:
+    """Read ``utterances.csv`` (default: the repo's ``data/text/utterances.csv``)."""
+    p = path or DATA_DIR / "utterances.csv"
+    rows: list[LabelledUtterance] = []
+    with p.open(encoding="utf-8", newline="") as fh:
+        reader = csv.DictReader(fh)
+        if tuple(reader.fieldnames or ()) != COLUMNS:
+            raise ValueError(f"{p}: expected columns {COLUMNS}, got {reader.fieldnames}")
+        for n, row in enumerate(reader, start=2):
+            split = row["split"]
+            if split not in ("train", "heldout") or row["label"] not in ("0", "1") or row["kind"] not in KINDS:
+                raise ValueError(f"{p}:{n}: bad row {row!r}")
+            rows.append(LabelledUtterance(text=row["text"], label=int(row["label"]), source=row["source"],
+                                          group=row["group"], split=split,  # type: ignore[arg-type]
+                                          kind=row["kind"]))
+    return rows
+
+
+def utterances_sha256(rows: Iterable[LabelledUtterance]) -> str:
+    """sha256 of the rows' (text, label, source, group, split, kind) in the given order."""
+    h = hashlib.sha256()
+    for r in rows:
+        h.update("\t".join([r.text, str(r.label), r.source, r.group, r.split, r.kind]).encode())
+        h.update(b"\n")
+    return h.hexdigest()
+
+
+def count_table(rows: Iterable[LabelledUtterance]) -> dict[str, dict[str, dict[str, int]]]:
+    """Counts as ``{source: {split: {"0": n0, "1": n1}}}``, plus ``"all"``."""
+    table: dict[str, dict[str, dict[str, int]]] = {}
+    for r in rows:
+        for src in (r.source, "all"):
+            cell = table.setdefault(src, {}).setdefault(r.split, {"0": 0, "1": 0})
+            cell[str(r.label)] += 1
+    return table
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="Rebuild data/text/utterances.csv from the shared corpora.")
+    ap.add_argument("--source", type=Path, default=DEFAULT_SOURCE_DIR, help="folder with msdc/ and the IGLU csv")
+    ap.add_argument("--out", type=Path, default=DATA_DIR / "utterances.csv")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    rows = build_utterances(args.source)
+    write_utterances(rows, args.out)
+    logger.info("wrote %d rows to %s (sha256 %s)", len(rows), args.out, utterances_sha256(rows))
+    for src, splits in count_table(rows).items():
+        for split, c in sorted(splits.items()):
+            logger.info("%-5s %-8s label0=%5d label1=%5d", src, split, c["0"], c["1"])
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
