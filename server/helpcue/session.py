@@ -42,7 +42,7 @@ __all__ = ["SNAPSHOT_FORMAT", "SessionState", "Tick"]
 
 SNAPSHOT_FORMAT = 1
 #: Most utterances a session keeps pending (ended after the last tick); more is an input error.
-MAX_PENDING_UTTERANCES = 1000
+MAX_PENDING_UTTERANCES = 100_000
 #: Most robot-speech intervals a session keeps; older ones are dropped first.
 MAX_ROBOT_SPEECH = 1000
 

@@ -1,0 +1,180 @@
+"""Stage 2 of training: component outputs (DS1) → sliding windows → random forest.
+
+The paper's procedure, with our names:
+
+1. *DS1*: run the architecture (the engine's component stage, with the stage-1 text
+   model in onnxruntime) over each labelled recording; every fusion tick gives
+   ``t_s, mutual_gaze, confirmatory_gaze, language, gaze_direction`` plus the label level
+   at ``t_s``. :func:`write_ds1` saves one CSV per recording (documented in
+   ``docs/training.md``).
+2. Windowing: :func:`windows_from_ds1` concatenates the last ``window_len`` ticks, oldest
+   first, padded with neutral values at the start — exactly what the engine feeds the
+   forest online (a test checks they are equal).
+3. The forest: binary (levels 2–3 = needs help) or on the five levels; folds are split
+   by recording (participant), never by row.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from helpcue.params import EngineParams
+from helpcue.recording import LEVELS, NEED_LEVELS, Recording, level_indices_at
+from helpcue.session import SessionState
+from helpcue.text import TextClassifier
+
+__all__ = [
+    "DS1",
+    "ForestSpec",
+    "compute_ds1",
+    "fit_forest",
+    "read_ds1",
+    "windows_from_ds1",
+    "write_ds1",
+]
+
+DS1_COLUMNS = ("t_s", "mutual_gaze", "confirmatory_gaze", "language", "gaze_direction", "level")
+_HELP_CODES = np.array([LEVELS.index(lv) for lv in sorted(NEED_LEVELS)])
+
+
+@dataclass(frozen=True)
+class DS1:
+    """Component outputs of one recording at the fusion rate, with labels."""
+
+    name: str
+    t_s: np.ndarray
+    components: np.ndarray  # (n, 3): mutual, confirmatory, language
+    direction: tuple[str, ...]
+    level: np.ndarray  # (n,) int8 index into LEVELS, -1 = unlabelled
+
+    @property
+    def needs_help(self) -> np.ndarray:
+        return np.isin(self.level, _HELP_CODES)
+
+    @property
+    def labelled(self) -> np.ndarray:
+        return self.level >= 0
+
+
+def compute_ds1(rec: Recording, params: EngineParams, text: TextClassifier) -> DS1:
+    """Run the component stage over a whole recording (the paper's DS1)."""
+    state = SessionState(params)
+    if rec.utterances:
+        ps = text.predict([u.text for u in rec.utterances]).tolist()
+        for u, p in zip(rec.utterances, ps, strict=True):
+            state.push_language(u, p)
+    for g in rec.gaze:
+        state.push_gaze(g)
+    ticks = state.collect(rec.duration_s)
+    t = np.array([k.t_s for k in ticks])
+    comps = np.array([(k.mutual_gaze, k.confirmatory_gaze, k.language) for k in ticks], dtype=np.float64)
+    return DS1(
+        name=rec.name,
+        t_s=t,
+        components=comps.reshape(-1, 3),
+        direction=tuple(k.gaze_direction for k in ticks),
+        level=level_indices_at(rec.labels, t),
+    )
+
+
+def windows_from_ds1(ds1: DS1, window_len: int, language_neutral: float) -> np.ndarray:
+    """(n, 3 * window_len) float32 windows, oldest first, neutral-padded at the start."""
+    n = len(ds1.t_s)
+    pad = np.tile(np.array([0.0, 0.0, language_neutral]), (window_len - 1, 1))
+    full = np.vstack([pad, ds1.components]).astype(np.float32)
+    idx = np.arange(n)[:, None] + np.arange(window_len)[None, :]
+    return full[idx].reshape(n, 3 * window_len)
+
+
+def write_ds1(ds1: DS1, path: Path) -> None:
+    """One CSV per recording: ``t_s,mutual_gaze,confirmatory_gaze,language,gaze_direction,level``
+    (``level`` empty where unlabelled); floats written with full precision (repr)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(DS1_COLUMNS)
+        for i in range(len(ds1.t_s)):
+            m, c, lang = ds1.components[i].tolist()
+            lv = int(ds1.level[i])
+            w.writerow(
+                [repr(float(ds1.t_s[i])), repr(m), repr(c), repr(lang), ds1.direction[i], LEVELS[lv] if lv >= 0 else ""]
+            )
+
+
+def read_ds1(path: Path) -> DS1:
+    with path.open(newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    t = np.array([float(r["t_s"]) for r in rows])
+    comps = np.array([[float(r["mutual_gaze"]), float(r["confirmatory_gaze"]), float(r["language"])] for r in rows])
+    level = np.array([LEVELS.index(r["level"]) if r["level"] else -1 for r in rows], dtype=np.int8)
+    return DS1(path.stem, t, comps.reshape(-1, 3), tuple(r["gaze_direction"] for r in rows), level)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ForestSpec:
+    """Random-forest hyper-parameters (scikit-learn names)."""
+
+    n_estimators: int = 100
+    min_samples_leaf: int = 20
+    max_depth: int | None = 16
+    max_features: str = "sqrt"
+    n_jobs: int = 2
+
+
+def fit_forest(x: np.ndarray, y: np.ndarray, spec: ForestSpec, seed: int) -> Any:
+    """A fitted ``RandomForestClassifier`` (binary 0/1 or level indices 0..4)."""
+    from sklearn.ensemble import RandomForestClassifier
+
+    rf = RandomForestClassifier(
+        n_estimators=spec.n_estimators,
+        min_samples_leaf=spec.min_samples_leaf,
+        max_depth=spec.max_depth,
+        max_features=spec.max_features,
+        n_jobs=spec.n_jobs,
+        random_state=seed,
+    )
+    rf.fit(x, y)
+    return rf
+
+
+def stack(ds1s: Sequence[DS1], window_len: int, language_neutral: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Windows, level indices and group (recording index) of the labelled ticks of ``ds1s``."""
+    xs, levels, groups = [], [], []
+    for gi, d in enumerate(ds1s):
+        w = windows_from_ds1(d, window_len, language_neutral)
+        keep = d.labelled
+        xs.append(w[keep])
+        levels.append(d.level[keep])
+        groups.append(np.full(int(keep.sum()), gi))
+    return np.vstack(xs), np.concatenate(levels).astype(np.int64), np.concatenate(groups)
+
+
+def help_target(levels: np.ndarray) -> np.ndarray:
+    return np.isin(levels, _HELP_CODES).astype(np.int64)
+
+
+def p_help_from_proba(proba: np.ndarray, classes: Sequence[int], target: str) -> np.ndarray:
+    """P(needs help) from ``predict_proba`` of a binary or a levels forest."""
+    cls = list(classes)
+    if target == "binary":
+        return proba[:, cls.index(1)] if 1 in cls else np.zeros(len(proba))
+    cols = [cls.index(c) for c in _HELP_CODES.tolist() if c in cls]
+    return proba[:, cols].sum(axis=1)
+
+
+def export_forest(rf: Any, n_features: int, path: Path) -> None:
+    """Write the forest as ONNX (``probabilities`` output, no ZipMap)."""
+    from skl2onnx import to_onnx
+
+    onx = to_onnx(
+        rf,
+        np.zeros((1, n_features), dtype=np.float32),
+        options={id(rf): {"zipmap": False}},
+        target_opset={"": 17, "ai.onnx.ml": 3},
+    )
+    path.write_bytes(onx.SerializeToString())
