@@ -14,6 +14,7 @@ from helpcue.errors import HelpcueError
 COMMANDS: tuple[str, ...] = (
     "evaluate",
     "classify_text",
+    "transcribe",
 )
 
 
