@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import logging
 
-from helpcue_export import build_bundle
+from helpcue_export import build_bundle, mediapipe_models
 
 
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    mediapipe_models.ensure_perception_models()
     build_bundle.ensure_default_bundle()
 
 

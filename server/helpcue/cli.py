@@ -15,6 +15,7 @@ COMMANDS: tuple[str, ...] = (
     "evaluate",
     "classify_text",
     "transcribe",
+    "gaze",
 )
 
 

@@ -1,0 +1,103 @@
+"""Options of the vision stage: camera intrinsics, model folder, thresholds, threads.
+
+Everything is a frozen keyword-only dataclass built once by the caller and passed down.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from helpcue.errors import ParameterError
+
+__all__ = ["CameraIntrinsics", "VisionConfig", "default_models_dir"]
+
+_REPO_ROOT = Path(__file__).resolve().parents[3]
+
+
+def default_models_dir() -> Path:
+    """``models/perception/`` at the repository root, where the export step writes."""
+    return _REPO_ROOT / "models" / "perception"
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics in pixels of the frames as they are passed in.
+
+    ``None`` fields take the documented default for a frame of width ``W`` and height
+    ``H``: focal length ``fx = fy = W`` (a ~53° horizontal field of view, typical of a
+    webcam or a robot's head camera) and the principal point at the image centre
+    ``(W / 2, H / 2)``. Lens distortion is taken as zero.
+    """
+
+    fx_px: float | None = None
+    fy_px: float | None = None
+    cx_px: float | None = None
+    cy_px: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("fx_px", "fy_px", "cx_px", "cy_px"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0):
+                raise ParameterError(f"expected a positive number of pixels, got {v!r}", field=f"camera.{name}")
+
+    def matrix(self, width_px: int, height_px: int) -> np.ndarray:
+        """The 3×3 camera matrix for a frame of the given size."""
+        fx = float(self.fx_px) if self.fx_px is not None else float(width_px)
+        fy = float(self.fy_px) if self.fy_px is not None else fx
+        cx = float(self.cx_px) if self.cx_px is not None else width_px / 2.0
+        cy = float(self.cy_px) if self.cy_px is not None else height_px / 2.0
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VisionConfig:
+    """Options of :class:`helpcue.vision.pipeline.FaceGazePipeline`.
+
+    - ``models_dir``: folder with the exported ONNX models and ``canonical_face.npz``.
+    - ``intra_op_threads`` / ``inter_op_threads``: onnxruntime threads per session.
+    - ``min_detection_score``: face detector score threshold (0..1).
+    - ``min_presence_score``: mesh face-presence score below which tracking is lost and
+      the next frame re-detects (0..1).
+    - ``face_selection``: ``"largest"`` face, or the face ``"nearest"`` to
+      ``target_xy_norm`` (normalised image coordinates, 0..1) when several are present.
+    - ``eyeball_radius_mm``: radius of the eyeball sphere; ``eyeball_depth_mm``: how far
+      behind the midpoint of the eye corners its centre sits, in the head frame.
+    """
+
+    models_dir: Path = field(default_factory=default_models_dir)
+    camera: CameraIntrinsics = field(default_factory=CameraIntrinsics)
+    intra_op_threads: int = 1
+    inter_op_threads: int = 1
+    min_detection_score: float = 0.5
+    min_presence_score: float = 0.5
+    face_selection: Literal["largest", "nearest"] = "largest"
+    target_xy_norm: tuple[float, float] = (0.5, 0.5)
+    eyeball_radius_mm: float = 12.0
+    eyeball_depth_mm: float = 9.0
+
+    def __post_init__(self) -> None:
+        for name in ("intra_op_threads", "inter_op_threads"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ParameterError(f"expected an integer >= 1, got {v!r}", field=f"vision.{name}")
+        for name in ("min_detection_score", "min_presence_score"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+                raise ParameterError(f"expected a score in [0, 1], got {v!r}", field=f"vision.{name}")
+        if self.face_selection not in ("largest", "nearest"):
+            raise ParameterError(
+                f"expected 'largest' or 'nearest', got {self.face_selection!r}", field="vision.face_selection"
+            )
+        if len(self.target_xy_norm) != 2 or not all(0.0 <= float(v) <= 1.0 for v in self.target_xy_norm):
+            raise ParameterError(
+                f"expected two numbers in [0, 1], got {self.target_xy_norm!r}", field="vision.target_xy_norm"
+            )
+        for name in ("eyeball_radius_mm", "eyeball_depth_mm"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not 0.0 < v < 50.0:
+                raise ParameterError(f"expected millimetres in (0, 50), got {v!r}", field=f"vision.{name}")

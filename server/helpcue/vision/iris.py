@@ -1,0 +1,71 @@
+"""Iris landmarks for both eyes in one batched model call.
+
+``iris_landmark.onnx`` takes 64×64 RGB eye crops scaled to [0, 1] (batch of any size)
+and returns 71 eye-contour/brow points and 5 iris points (centre first) per crop, in
+crop pixels. The model is trained on one eye side; the other eye's crop is mirrored
+and its points mirrored back (as MediaPipe does). Eye crops are squares 2.3× the
+corner-to-corner distance, rotated so the corners are level.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from helpcue.vision.roi import Roi, roi_from_points
+from helpcue.vision.runtime import perception_session
+
+__all__ = ["EYE_CORNERS", "EyeResult", "IrisModel", "eye_rois"]
+
+INPUT_PX = 64
+ROI_SCALE = 2.3
+#: Mesh indices of the eye corners, (image-left corner, image-right corner), for the eye
+#: on the image's left (the subject's right eye) and the eye on the image's right.
+EYE_CORNERS: tuple[tuple[int, int], tuple[int, int]] = ((33, 133), (362, 263))
+#: Whether each eye's crop is mirrored before inference.
+_FLIP = (False, True)
+
+
+@dataclass(frozen=True, slots=True)
+class EyeResult:
+    """Iris centre ``(2,)`` and iris radius in image pixels; eye contour ``(71, 2)``."""
+
+    iris_centre: np.ndarray
+    iris_radius_px: float
+    contour: np.ndarray
+
+
+def eye_rois(mesh_points: np.ndarray) -> list[Roi]:
+    """The two eye crops (image-left eye first) from the mesh's eye corners."""
+    return [roi_from_points(mesh_points[[a, b], :2], 0, 1, ROI_SCALE) for a, b in EYE_CORNERS]
+
+
+class IrisModel:
+    """Runs the iris model on both eyes of one face in one call."""
+
+    def __init__(self, model_path: Path, *, intra_op_threads: int = 1, inter_op_threads: int = 1) -> None:
+        self._session: Any = perception_session(model_path, intra_op_threads=intra_op_threads,
+                                                inter_op_threads=inter_op_threads)
+        self._input = self._session.get_inputs()[0].name
+
+    def run_crops(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Raw outputs for crops ``(N, 64, 64, 3)`` BGR: contours ``(N, 71, 3)``, iris ``(N, 5, 3)``."""
+        x = crops_bgr[:, :, :, ::-1].astype(np.float32) / 255.0
+        contours, iris = self._session.run(None, {self._input: x})
+        n = crops_bgr.shape[0]
+        return contours.reshape(n, 71, 3).astype(np.float64), iris.reshape(n, 5, 3).astype(np.float64)
+
+    def run(self, frame_bgr: np.ndarray, mesh_points: np.ndarray) -> list[EyeResult]:
+        rois = eye_rois(mesh_points)
+        crops = np.stack([roi.crop(frame_bgr, INPUT_PX, flip=f) for roi, f in zip(rois, _FLIP, strict=True)])
+        contours, iris = self.run_crops(crops)
+        out = []
+        for k, (roi, flip) in enumerate(zip(rois, _FLIP, strict=True)):
+            iris_img = roi.crop_to_image(iris[k, :, :2], INPUT_PX, flip=flip)
+            contour_img = roi.crop_to_image(contours[k, :, :2], INPUT_PX, flip=flip)
+            radius = float(np.mean(np.linalg.norm(iris_img[1:] - iris_img[0], axis=1)))
+            out.append(EyeResult(iris_img[0], radius, contour_img))
+        return out

@@ -1,0 +1,138 @@
+"""Frames in, gaze out: detector/tracker → mesh → iris → head pose → gaze angles.
+
+:class:`FaceGazePipeline` holds the onnxruntime sessions and the per-stream tracking
+state; use one pipeline per camera stream (it is not thread-safe).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from helpcue.errors import InputError
+from helpcue.inputs import GazeSample, check_time
+from helpcue.vision.config import VisionConfig
+from helpcue.vision.detector import FaceDetector
+from helpcue.vision.gaze import EyeModel, eye_openness, gaze_angles
+from helpcue.vision.head_pose import HeadPoseSolver, load_canonical_face
+from helpcue.vision.iris import IrisModel
+from helpcue.vision.mesh import FaceMesh
+from helpcue.vision.runtime import load_manifest
+from helpcue.vision.tracker import FaceTracker
+
+__all__ = ["FaceGazePipeline", "FrameGaze"]
+
+
+@dataclass(frozen=True, slots=True)
+class FrameGaze:
+    """What the vision stage saw in one frame.
+
+    Angles are radians (OpenFace convention, see :mod:`helpcue.vision.gaze`);
+    ``pose_rx/ry/rz`` are pitch, yaw, roll; ``pose_t_mm`` the head's position in the
+    camera frame. ``confidence`` is the mesh's face-presence score (0 without a face).
+    ``eye_openness`` is the mean lid gap over eye width of both eyes. Without a face
+    every geometric field is 0 / empty.
+    """
+
+    t_s: float
+    face: bool
+    confidence: float
+    gaze_angle_x: float = 0.0
+    gaze_angle_y: float = 0.0
+    gaze_vector: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    pose_rx: float = 0.0
+    pose_ry: float = 0.0
+    pose_rz: float = 0.0
+    pose_t_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    eye_openness: float = 0.0
+    landmarks_px: np.ndarray | None = None
+    iris_px: np.ndarray | None = None
+    detected: bool = False
+
+    def to_sample(self) -> GazeSample:
+        """The engine's input type for this frame."""
+        return GazeSample(
+            t_s=self.t_s,
+            gaze_angle_x=self.gaze_angle_x,
+            gaze_angle_y=self.gaze_angle_y,
+            pose_rx=self.pose_rx,
+            pose_ry=self.pose_ry,
+            pose_rz=self.pose_rz,
+            confidence=min(1.0, max(0.0, self.confidence)),
+            face=self.face,
+        )
+
+
+def _check_frame(frame: object) -> np.ndarray:
+    if not isinstance(frame, np.ndarray):
+        raise InputError(f"expected a numpy array, got {type(frame).__name__}", field="frame")
+    if frame.dtype != np.uint8:
+        raise InputError(f"expected dtype uint8, got {frame.dtype}", field="frame")
+    if frame.ndim == 2:
+        frame = np.repeat(frame[:, :, None], 3, axis=2)
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        raise InputError(f"expected shape (H, W, 3) BGR or (H, W) gray, got {frame.shape}", field="frame")
+    if frame.shape[0] == 0 or frame.shape[1] == 0:
+        raise InputError(f"expected a non-empty frame, got {frame.shape[1]}x{frame.shape[0]}", field="frame")
+    return frame
+
+
+class FaceGazePipeline:
+    """One camera stream's face → gaze pipeline (sessions + tracking state)."""
+
+    def __init__(self, config: VisionConfig | None = None) -> None:
+        self.config = config = config or VisionConfig()
+        d = config.models_dir
+        self.manifest = load_manifest(d)
+        threads = {"intra_op_threads": config.intra_op_threads, "inter_op_threads": config.inter_op_threads}
+        detector = FaceDetector(d / "face_detection_short_range.onnx", min_score=config.min_detection_score,
+                                **threads)
+        self.tracker = FaceTracker(detector, FaceMesh(d / "face_landmark.onnx", **threads), config)
+        self.iris = IrisModel(d / "iris_landmark.onnx", **threads)
+        canonical = load_canonical_face(d / "canonical_face.npz")
+        self.head_pose = HeadPoseSolver(canonical)
+        self.eyes = EyeModel(canonical, radius_mm=config.eyeball_radius_mm, depth_mm=config.eyeball_depth_mm)
+
+    def reset(self) -> None:
+        """Start over as on a new stream (the next frame runs the detector)."""
+        self.tracker.reset()
+        self.head_pose.reset()
+
+    def process(self, frame_bgr: np.ndarray, t_s: float) -> FrameGaze:
+        """Gaze for one BGR (or gray) uint8 frame captured at ``t_s`` seconds."""
+        t = check_time(t_s, "frame.t_s")
+        frame = _check_frame(frame_bgr)
+        tr = self.tracker.update(frame)
+        mesh = tr.mesh
+        if mesh is None or mesh.presence < self.config.min_presence_score:
+            self.head_pose.reset()
+            conf = 0.0 if mesh is None else mesh.presence
+            return FrameGaze(t_s=t, face=False, confidence=conf, detected=tr.detected)
+        h, w = frame.shape[:2]
+        k = self.config.camera.matrix(w, h)
+        eyes = self.iris.run(frame, mesh.points)
+        iris_px = np.stack([e.iris_centre for e in eyes])
+        pose = self.head_pose.solve(mesh.points, k)
+        g, ax, ay = gaze_angles(self.eyes.gaze_vectors(pose, iris_px, k))
+        o_a, o_b = eye_openness(mesh.points)
+        if not all(math.isfinite(v) for v in (ax, ay, pose.pitch_rad, pose.yaw_rad, pose.roll_rad)):
+            self.reset()
+            return FrameGaze(t_s=t, face=False, confidence=0.0, detected=tr.detected)
+        return FrameGaze(
+            t_s=t,
+            face=True,
+            confidence=mesh.presence,
+            gaze_angle_x=ax,
+            gaze_angle_y=ay,
+            gaze_vector=(float(g[0]), float(g[1]), float(g[2])),
+            pose_rx=pose.pitch_rad,
+            pose_ry=pose.yaw_rad,
+            pose_rz=pose.roll_rad,
+            pose_t_mm=(float(pose.translation_mm[0]), float(pose.translation_mm[1]), float(pose.translation_mm[2])),
+            eye_openness=(o_a + o_b) / 2.0,
+            landmarks_px=mesh.points,
+            iris_px=iris_px,
+            detected=tr.detected,
+        )

@@ -1,0 +1,71 @@
+"""Rotated square regions of interest and the crops they define.
+
+A :class:`Roi` is a rectangle of ``width × height`` pixels centred at ``(cx, cy)`` whose
+x axis points along ``angle_rad`` in image coordinates (y down; a positive angle turns
+the x axis toward image down, i.e. clockwise on screen). Crops are taken with one
+``cv2.warpAffine``; points found in a crop map back with :meth:`Roi.crop_to_image`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["Roi", "roi_from_points"]
+
+
+@dataclass(frozen=True, slots=True)
+class Roi:
+    cx: float
+    cy: float
+    width: float
+    height: float
+    angle_rad: float
+
+    def crop_matrix(self, size_px: int) -> np.ndarray:
+        """2×3 affine matrix mapping crop pixels (size_px square) to image pixels."""
+        c, s = math.cos(self.angle_rad), math.sin(self.angle_rad)
+        sx, sy = self.width / size_px, self.height / size_px
+        a = np.array([[c * sx, -s * sy], [s * sx, c * sy]])
+        t = np.array([self.cx, self.cy]) - a @ np.array([size_px / 2.0, size_px / 2.0])
+        return np.hstack([a, t[:, None]])
+
+    def crop(self, image: np.ndarray, size_px: int, *, flip: bool = False) -> np.ndarray:
+        """The ROI resampled to ``size_px × size_px`` (bilinear, black outside the image)."""
+        m = self.crop_matrix(size_px)
+        if flip:
+            m = m @ np.array([[-1.0, 0.0, size_px], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+        return cv2.warpAffine(image, m, (size_px, size_px), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
+
+    def crop_to_image(self, pts: np.ndarray, size_px: int, *, flip: bool = False) -> np.ndarray:
+        """Map crop points ``(N, >=2)`` to image pixels; a z column is scaled like x."""
+        out = np.array(pts, dtype=np.float64, copy=True)
+        xy = out[:, :2].copy()
+        if flip:
+            xy[:, 0] = size_px - xy[:, 0]
+        m = self.crop_matrix(size_px)
+        out[:, :2] = xy @ m[:, :2].T + m[:, 2]
+        if out.shape[1] > 2:
+            out[:, 2] *= self.width / size_px
+        return out
+
+
+def roi_from_points(pts_xy: np.ndarray, start: int, end: int, scale: float) -> Roi:
+    """Square ROI around ``pts_xy`` rotated so that point ``start`` → ``end`` is horizontal.
+
+    The box is the points' bounding box in the rotated frame, made square on its long
+    side and enlarged by ``scale``.
+    """
+    d = pts_xy[end] - pts_xy[start]
+    angle = math.atan2(float(d[1]), float(d[0]))
+    c, s = math.cos(angle), math.sin(angle)
+    rot = np.array([[c, s], [-s, c]])  # image -> rotated frame
+    local = pts_xy @ rot.T
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    centre = rot.T @ ((lo + hi) / 2.0)
+    size = float(max(hi - lo)) * scale
+    return Roi(float(centre[0]), float(centre[1]), size, size, angle)
