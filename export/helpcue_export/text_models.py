@@ -194,7 +194,7 @@ def train_and_export_text_model(spec: TextModelSpec, out_dir: Path,
         from helpcue_export.text_minilm import train_and_export_minilm
 
         files, options = train_and_export_minilm(texts, labels, out_dir, seed=spec.seed)
-        options = {**asdict(spec), **options}
+        options = {"kind": spec.kind, "seed": spec.seed, **options}
     entry: dict[str, Any] = {"kind": spec.kind, "files": files, "options": options, "neutral_p": 0.0,
                              "train_data_sha256": utterances_sha256(rows)}
     clf = TextClassifier.load(out_dir, {**entry, "neutral_p": 0.5})
