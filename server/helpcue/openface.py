@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -161,16 +162,25 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
     n = len(numbered)
     lines = np.fromiter((i for i, _ in numbered), dtype=np.int64, count=n)
     max_col = max(wanted.values())
-    rows = [ln.split(",", max_col + 1) for _, ln in numbered]
-    for (lineno, _), parts in zip(numbered, rows, strict=True):
-        if len(parts) <= max_col:
-            missing = next(c for c, i in sorted(wanted.items(), key=lambda kv: kv[1]) if i >= len(parts))
-            raise InputError(
-                f"row has {len(parts)} values, header has {len(header)}", field=f"{name}:{lineno}:{missing}"
-            )
+    used = sorted(set(wanted.values()))
+    position = {j: k for k, j in enumerate(used)}
+    table = _fast_table([ln for _, ln in numbered], used)
+    rows: list[list[str]] = []
+    if table is None:
+        rows = [ln.split(",", max_col + 1) for _, ln in numbered]
+        for (lineno, _), parts in zip(numbered, rows, strict=True):
+            if len(parts) <= max_col:
+                missing = next(c for c, i in sorted(wanted.items(), key=lambda kv: kv[1]) if i >= len(parts))
+                raise InputError(
+                    f"row has {len(parts)} values, header has {len(header)}", field=f"{name}:{lineno}:{missing}"
+                )
 
     def column(col: str, must: npt.NDArray[np.bool_] | None = None) -> FloatArray:
+        """All n values of a column; unparsable cells raise where ``must`` (or always), else read 0."""
         j = wanted[col]
+        if table is not None:
+            values: FloatArray = table[:, position[j]]
+            return values
         strings = [p[j] for p in rows]
         try:
             return np.fromiter(map(float, strings), dtype=np.float64, count=n)
@@ -184,7 +194,6 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
                         raise InputError(
                             f"expected a number, got {s.strip()!r}", field=f"{name}:{lines[k]}:{col}"
                         ) from None
-                    out[k] = 0.0
             return out
 
     success_raw = column("success")
@@ -192,7 +201,7 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
     if bad.any():
         k = int(np.argmax(bad))
         raise InputError(f"expected 0 or 1, got {success_raw[k]!r}", field=f"{name}:{lines[k]}:success")
-    success = success_raw == 1.0
+    success_all = success_raw == 1.0
 
     if "face_id" in wanted:
         faces = column("face_id")
@@ -203,15 +212,14 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
         face_ids = faces.astype(np.int64)
     else:
         face_ids = np.zeros(n, dtype=np.int64)
-    chosen = _choose_face(face_ids, success, face_id, name)
+    chosen = _choose_face(face_ids, success_all, face_id, name)
     keep = face_ids == chosen
-
-    rows = [r for r, k in zip(rows, keep.tolist(), strict=True) if k]
+    must = success_all & keep  # garbage is tolerated in failed rows and in other faces' rows
     lines = lines[keep]
-    success = success[keep]
-    n = len(rows)
+    success = success_all[keep]
+    m = int(keep.sum())
 
-    t_s = column("timestamp")
+    t_s = column("timestamp", keep)[keep]
     _check_range(t_s, 0.0, MAX_TIME_S, "timestamp", name, lines, None)
     back = np.flatnonzero(np.diff(t_s) < 0.0)
     if back.size:
@@ -220,23 +228,23 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
             f"timestamp goes backwards ({t_s[k - 1]!r} then {t_s[k]!r}) within face {chosen}",
             field=f"{name}:{lines[k]}:timestamp",
         )
-    confidence = column("confidence")
+    confidence = column("confidence", must)[keep]
     _check_range(confidence, 0.0, 1.0, "confidence", name, lines, success)
     confidence = np.where(success, confidence, np.clip(np.nan_to_num(confidence, nan=0.0), 0.0, 1.0))
 
     if has_angles:
-        ax = column("gaze_angle_x", success)
-        ay = column("gaze_angle_y", success)
+        ax = column("gaze_angle_x", must)[keep]
+        ay = column("gaze_angle_y", must)[keep]
     else:
-        g = [column(c, success) for c in _GAZE_VECTOR_COLUMNS]
+        g = [column(c, must)[keep] for c in _GAZE_VECTOR_COLUMNS]
         gx, gy, gz = (g[0] + g[3]) / 2.0, (g[1] + g[4]) / 2.0, (g[2] + g[5]) / 2.0
         with np.errstate(invalid="ignore"):
             ax = np.arctan2(gx, -gz)
             ay = np.arctan2(gy, -gz)
-    pose = [column(c, success) if c in wanted else np.zeros(n) for c in _POSE_COLUMNS]
+    pose = [column(c, must)[keep] if c in wanted else np.zeros(m) for c in _POSE_COLUMNS]
     for col, arr in (("gaze_angle_x", ax), ("gaze_angle_y", ay), *zip(_POSE_COLUMNS, pose, strict=True)):
         _check_range(arr, -math.pi, math.pi, col, name, lines, success)
-    zero = np.zeros(n)
+    zero = np.zeros(m)
     ax, ay = np.where(success, ax, zero), np.where(success, ay, zero)
     pose = [np.where(success, p, zero) for p in pose]
     return OpenFaceFrames(
@@ -252,6 +260,27 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
         pose_ry=pose[1],
         pose_rz=pose[2],
     )
+
+
+def _fast_table(lines: list[str], columns: list[int]) -> FloatArray | None:
+    """The used ``columns`` of all rows, parsed by numpy's C reader in one call.
+
+    Returns None (the caller then parses column by column, with precise errors) when a
+    row is short or a used cell does not parse (e.g. garbage in a failed frame).
+    """
+    if not lines:
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            table: FloatArray = np.loadtxt(
+                lines, delimiter=",", usecols=columns, dtype=np.float64, comments=None, ndmin=2
+            )
+    except (ValueError, IndexError, UserWarning):
+        return None
+    if table.shape != (len(lines), len(columns)):
+        return None
+    return table
 
 
 def _choose_face(face_ids: npt.NDArray[np.int64], success: npt.NDArray[np.bool_], wanted: int | None, name: str) -> int:
