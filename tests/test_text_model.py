@@ -170,3 +170,11 @@ def test_minilm_onnx_equals_torch_and_encoder_equals_reference(
     np.testing.assert_allclose(emb[:64], ref, atol=1e-5)
 
     shutil.rmtree(tmp_path)
+
+
+def test_nb_export_is_byte_identical_when_repeated(nb_bundle: tuple[Path, dict[str, Any]],
+                                                   tmp_path: Path) -> None:
+    out, entry = nb_bundle
+    again = train_and_export_text_model(TextModelSpec(), tmp_path)
+    assert again == entry
+    assert (tmp_path / "text.onnx").read_bytes() == (out / "text.onnx").read_bytes()

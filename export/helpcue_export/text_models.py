@@ -155,6 +155,7 @@ def export_nb_onnx(pipe: Pipeline, path: Path) -> None:
         options[id(cv)] = {"locale": "C"}
     onx = convert_sklearn(pipe, initial_types=[("text", StringTensorType([None, 1]))], options=options,
                           target_opset={"": ONNX_OPSET, "ai.onnx.ml": 3})
+    onx.graph.name = "helpcue_text_naive_bayes"  # skl2onnx puts a random uuid here
     path.write_bytes(onx.SerializeToString())
 
 
