@@ -259,12 +259,12 @@ def _ffmpeg_decode(path: Path) -> FloatArray:
             field="ffmpeg",
         )
     cmd = [exe, "-nostdin", "-hide_banner", "-loglevel", "error", "-i", str(path),
-           "-map", "0:a:0", "-vn", "-ac", "1", "-ar", str(TARGET_RATE_HZ), "-f", "s16le", "-"]
+           "-map", "0:a:0?", "-vn", "-ac", "1", "-ar", str(TARGET_RATE_HZ), "-f", "s16le", "-"]
     proc = subprocess.run(cmd, capture_output=True, check=False)
     if proc.returncode != 0:
         lines = proc.stderr.decode("utf-8", "replace").strip().splitlines()
         reason = lines[-1] if lines else f"ffmpeg exit status {proc.returncode}"
-        if "matches no streams" in reason:
+        if "does not contain any stream" in reason:
             reason = "the file has no audio stream"
         raise InputError(f"cannot decode {path.name}: {reason}", field="path")
     data = proc.stdout[: len(proc.stdout) - len(proc.stdout) % 2]
@@ -287,6 +287,6 @@ def decode_file(path: str | Path) -> FloatArray:
     if x is None:
         x = _ffmpeg_decode(p)
     if x.size == 0:
-        raise InputError(f"{p.name} contains no audio samples", field="path")
+        raise InputError(f"{p.name} has no audio (no audio stream, or zero samples)", field="path")
     logger.debug("decoded %s: %.2f s at %d Hz", p, x.size / TARGET_RATE_HZ, TARGET_RATE_HZ)
     return x
