@@ -111,13 +111,22 @@ def _insert_request(
     return [*spans[:i], *new, (b - length, b, _LEVEL_3), *spans[i + 1 :]]
 
 
+def _stratified_normal(n: int, rng: np.random.Generator) -> list[float]:
+    """n standard-normal scores, one from each of n equal-probability strata, shuffled.
+
+    Stratifying makes a small cohort reproduce the distribution's mean and spread far
+    more closely than n independent draws would (as a recruited study's totals are fixed).
+    """
+    normal = statistics.NormalDist()
+    u = (rng.permutation(n) + rng.uniform(0.0, 1.0, n)) / n
+    return [normal.inv_cdf(min(max(x, 1e-9), 1.0 - 1e-9)) for x in u.tolist()]
+
+
 def _durations(n: int, p: SimulatorParams, rng: np.random.Generator) -> tuple[list[int], list[float]]:
     """Stratified lognormal durations (whole seconds) and their standard-normal scores."""
     sigma2 = math.log1p((p.duration_sd_s / p.duration_mean_s) ** 2)
     mu, sigma = math.log(p.duration_mean_s) - sigma2 / 2.0, math.sqrt(sigma2)
-    normal = statistics.NormalDist()
-    u = (rng.permutation(n) + rng.uniform(0.0, 1.0, n)) / n
-    z = [normal.inv_cdf(min(max(x, 1e-9), 1.0 - 1e-9)) for x in u.tolist()]
+    z = _stratified_normal(n, rng)
     return [max(round(p.duration_min_s), round(math.exp(mu + sigma * zi))) for zi in z], z
 
 
@@ -148,6 +157,7 @@ def simulate_participants(
     cohort_seq, *participant_seqs = root.spawn(n + 1)
     cohort = np.random.default_rng(cohort_seq)
     durations, dur_z = _durations(n, p, cohort)
+    own_z = _stratified_normal(n, cohort)  # the part of struggle not explained by duration
     silent = set(cohort.permutation(n)[: round(n * p.never_speaker_share)].tolist())
     bank: UtteranceBank | None = None
     if len(silent) < n:
@@ -159,7 +169,7 @@ def simulate_participants(
         rng = np.random.default_rng(seq)
         speaks = i not in silent
         effects: dict[str, Any] = {
-            "struggle": p.struggle_sd * (corr * dur_z[i] + math.sqrt(1.0 - corr * corr) * rng.standard_normal()),
+            "struggle": p.struggle_sd * (corr * dur_z[i] + math.sqrt(1.0 - corr * corr) * own_z[i]),
             "speaks": speaks,
             "talkativeness": math.exp(p.talkativeness_log_sd * rng.standard_normal()) if speaks else 0.0,
             "speaking_rate_words_per_s": max(
