@@ -1,0 +1,175 @@
+"""Synchronous client::
+
+    from helpcue_client import Client, messages as m
+
+    with Client("127.0.0.1:50051") as client:
+        inputs = [m.gaze_sample(i / 30, 0.0, 0.3) for i in range(90)]
+        for out in client.session(m.session_config(session_id="robot-1"), inputs):
+            if out.HasField("estimate"):
+                print(out.estimate.time_s, out.estimate.p_need)
+
+:meth:`Client.session` sends the config, the inputs and ``End``, and yields what the
+server sends. :meth:`Client.session_with_resume` does the same but, when the stream
+breaks (UNAVAILABLE, or the connection drops), reconnects with the session's resume
+token and resends the inputs after ``SessionStarted.resumed_after_time_s``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+
+import grpc
+
+from helpcue_client.messages import end, input_time
+from helpcue_client.proto import helpcue_pb2 as pb
+from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
+
+__all__ = ["Client", "ConnectOptions", "channel_args"]
+
+logger = logging.getLogger(__name__)
+
+#: Status codes after which a resume is tried.
+RETRYABLE = (grpc.StatusCode.UNAVAILABLE,)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ConnectOptions:
+    """How to reach the server: TLS files (PEM), bearer token, message size."""
+
+    token: str | None = None
+    tls: bool = False
+    ca_file: Path | None = None
+    client_cert_file: Path | None = None
+    client_key_file: Path | None = None
+    server_name: str | None = None
+    max_message_bytes: int = 4 * 1024 * 1024
+
+    def credentials(self) -> grpc.ChannelCredentials | None:
+        if not (self.tls or self.ca_file or self.client_cert_file):
+            return None
+        return grpc.ssl_channel_credentials(
+            root_certificates=self.ca_file.read_bytes() if self.ca_file else None,
+            private_key=self.client_key_file.read_bytes() if self.client_key_file else None,
+            certificate_chain=self.client_cert_file.read_bytes() if self.client_cert_file else None,
+        )
+
+    def metadata(self) -> tuple[tuple[str, str], ...]:
+        return (("authorization", f"Bearer {self.token}"),) if self.token else ()
+
+
+def channel_args(options: ConnectOptions) -> list[tuple[str, int | str]]:
+    args: list[tuple[str, int | str]] = [
+        ("grpc.max_receive_message_length", options.max_message_bytes),
+        ("grpc.max_send_message_length", options.max_message_bytes),
+    ]
+    if options.server_name:
+        args.append(("grpc.ssl_target_name_override", options.server_name))
+    return args
+
+
+class Client:
+    """A channel to one helpcue server (see module docstring)."""
+
+    def __init__(self, target: str, options: ConnectOptions | None = None) -> None:
+        self.target = target
+        self.options = options or ConnectOptions()
+        creds = self.options.credentials()
+        args = channel_args(self.options)
+        self.channel = (grpc.secure_channel(target, creds, options=args) if creds is not None
+                        else grpc.insecure_channel(target, options=args))
+        self.stub = pb_grpc.NeedServiceStub(self.channel)  # type: ignore[no-untyped-call]
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object | TracebackType | None) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.channel.close()
+
+    def wait_ready(self, timeout_s: float = 10.0) -> None:
+        grpc.channel_ready_future(self.channel).result(timeout=timeout_s)
+
+    def session(
+        self, config: pb.ClientMessage, inputs: Iterable[pb.ClientMessage], *, send_end: bool = True
+    ) -> Iterator[pb.ServerMessage]:
+        """Run one session: ``config``, then ``inputs`` (then ``End``); yields server messages.
+
+        A call error raises :class:`grpc.RpcError` (``.code()``, ``.details()``).
+        """
+
+        def requests() -> Iterator[pb.ClientMessage]:
+            yield config
+            yield from inputs
+            if send_end:
+                yield end()
+
+        call = self.stub.Session(requests(), metadata=self.options.metadata())
+        try:
+            yield from call
+        finally:
+            call.cancel()
+
+    def session_with_resume(
+        self, config: pb.ClientMessage, inputs: Iterable[pb.ClientMessage], *, max_attempts: int = 5,
+        backoff_s: float = 0.5,
+    ) -> Iterator[pb.ServerMessage]:
+        """Like :meth:`session`, reconnecting with the resume token when the stream breaks."""
+        sent: list[pb.ClientMessage] = []
+        source = iter(inputs)
+
+        def recording() -> Iterator[pb.ClientMessage]:
+            for msg in source:
+                sent.append(msg)
+                yield msg
+
+        current = config
+        attempt = 0
+        after: float | None = None
+        while True:
+            replay = [m for m in sent if after is None or (input_time(m) or 0.0) > after] if attempt else []
+            started: pb.SessionStarted | None = None
+            try:
+                def stream(replay: list[pb.ClientMessage] = replay) -> Iterator[pb.ClientMessage]:
+                    yield from replay
+                    yield from recording()
+
+                for out in self.session(current, stream()):
+                    if out.HasField("started"):
+                        started = out.started
+                        after = out.started.resumed_after_time_s if out.started.resumed else None
+                        current = pb.ClientMessage()
+                        current.CopyFrom(config)
+                        current.config.session_id = started.session_id
+                        current.config.resume_token = started.resume_token
+                    yield out
+                return
+            except grpc.RpcError as exc:
+                code = exc.code() if isinstance(exc, grpc.Call) else None
+                attempt += 1
+                if code not in RETRYABLE or started is None or attempt >= max_attempts:
+                    raise
+                logger.warning("stream broke (%s); resuming session %s (attempt %d)", code, started.session_id,
+                               attempt)
+                time.sleep(backoff_s * attempt)
+
+    def score_utterance(self, text: str, *, bundle_name: str = "", bundle_version: int = 0) -> float:
+        """P(help) of ``text`` under the server's (or the named) bundle."""
+        resp = self.stub.ScoreUtterance(
+            pb.ScoreUtteranceRequest(text=text, bundle_name=bundle_name, bundle_version=bundle_version),
+            metadata=self.options.metadata(),
+        )
+        return float(resp.p_help)
+
+    def get_session_state(self, session_id: str, resume_token: str) -> pb.GetSessionStateResponse:
+        resp: pb.GetSessionStateResponse = self.stub.GetSessionState(
+            pb.GetSessionStateRequest(session_id=session_id, resume_token=resume_token),
+            metadata=self.options.metadata(),
+        )
+        return resp

@@ -1,0 +1,138 @@
+"""Builders for the ``helpcue.v1`` client messages, and helpers on their times.
+
+Every input carries its originating time (seconds on the session's own clock); these
+builders take it first. :func:`input_time` reads it back (the end for utterances and
+robot speech, the capture time otherwise), and :func:`paced` sends a stream of inputs
+in real time, each when its time has come.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Iterator, Sequence
+
+from helpcue_client.proto import helpcue_pb2 as pb
+
+__all__ = [
+    "audio_chunk",
+    "end",
+    "gaze_sample",
+    "input_time",
+    "paced",
+    "robot_speech",
+    "session_config",
+    "utterance",
+    "video_frame",
+]
+
+_OUTPUTS = {"estimate": pb.OUTPUT_KIND_NEED_ESTIMATE, "transcript": pb.OUTPUT_KIND_TRANSCRIPT,
+            "frame_gaze": pb.OUTPUT_KIND_FRAME_GAZE}
+
+
+def session_config(
+    *,
+    session_id: str = "",
+    bundle_name: str = "",
+    bundle_version: int = 0,
+    outputs: Sequence[str] = (),
+    estimate_decimation: int = 0,
+    lateness_budget_s: float | None = None,
+    backpressure: bool = False,
+    center_offset_x_rad: float = 0.0,
+    center_offset_y_rad: float = 0.0,
+    camera_px: tuple[float, float, float, float] | None = None,
+    resume_token: str = "",
+    resume_snapshot: bytes = b"",
+) -> pb.ClientMessage:
+    """The first message of a session (``outputs`` from "estimate", "transcript", "frame_gaze")."""
+    cfg = pb.SessionConfig(
+        session_id=session_id,
+        bundle_name=bundle_name,
+        bundle_version=bundle_version,
+        outputs=[_OUTPUTS[o] for o in outputs],
+        estimate_decimation=estimate_decimation,
+        queue_policy=pb.QUEUE_POLICY_BACKPRESSURE if backpressure else pb.QUEUE_POLICY_LIVE,
+        calibration=pb.Calibration(center_offset_x_rad=center_offset_x_rad, center_offset_y_rad=center_offset_y_rad),
+        resume_token=resume_token,
+        resume_snapshot=resume_snapshot,
+    )
+    if lateness_budget_s is not None:
+        cfg.lateness_budget_s = lateness_budget_s
+    if camera_px is not None:
+        cfg.camera.CopyFrom(pb.CameraIntrinsics(fx_px=camera_px[0], fy_px=camera_px[1], cx_px=camera_px[2],
+                                                cy_px=camera_px[3]))
+    return pb.ClientMessage(config=cfg)
+
+
+def gaze_sample(
+    t_s: float,
+    gaze_angle_x_rad: float,
+    gaze_angle_y_rad: float,
+    *,
+    pose_rx_rad: float = 0.0,
+    pose_ry_rad: float = 0.0,
+    pose_rz_rad: float = 0.0,
+    confidence: float | None = None,
+    success: bool | None = None,
+) -> pb.ClientMessage:
+    g = pb.GazeSample(capture_time_s=t_s, gaze_angle_x_rad=gaze_angle_x_rad, gaze_angle_y_rad=gaze_angle_y_rad,
+                      pose_rx_rad=pose_rx_rad, pose_ry_rad=pose_ry_rad, pose_rz_rad=pose_rz_rad)
+    if confidence is not None:
+        g.confidence = confidence
+    if success is not None:
+        g.success = success
+    return pb.ClientMessage(gaze_sample=g)
+
+
+def utterance(start_s: float, end_s: float, text: str) -> pb.ClientMessage:
+    return pb.ClientMessage(utterance=pb.Utterance(start_s=start_s, end_s=end_s, text=text))
+
+
+def robot_speech(start_s: float, end_s: float) -> pb.ClientMessage:
+    return pb.ClientMessage(robot_speech=pb.RobotSpeech(start_s=start_s, end_s=end_s))
+
+
+def video_frame(t_s: float, data: bytes, *, encoding: str = "jpeg", width_px: int = 0,
+                height_px: int = 0) -> pb.ClientMessage:
+    """``encoding``: "jpeg", "png", "bgr" (raw BGR8) or "gray" (raw GRAY8)."""
+    enc = {"jpeg": pb.IMAGE_ENCODING_JPEG, "png": pb.IMAGE_ENCODING_PNG, "bgr": pb.IMAGE_ENCODING_RAW_BGR8,
+           "gray": pb.IMAGE_ENCODING_RAW_GRAY8}[encoding]
+    return pb.ClientMessage(video_frame=pb.VideoFrame(capture_time_s=t_s, encoding=enc, data=data,
+                                                      width_px=width_px, height_px=height_px))
+
+
+def audio_chunk(t_s: float, pcm16: bytes, *, sample_rate_hz: int = 16000, channels: int = 1) -> pb.ClientMessage:
+    return pb.ClientMessage(audio_chunk=pb.AudioChunk(capture_time_s=t_s, pcm16=pcm16,
+                                                      sample_rate_hz=sample_rate_hz, channels=channels))
+
+
+def end() -> pb.ClientMessage:
+    return pb.ClientMessage(end=pb.End())
+
+
+def input_time(msg: pb.ClientMessage) -> float | None:
+    """When ``msg`` is due: capture time, or the end of an utterance / robot speech."""
+    kind = msg.WhichOneof("kind")
+    if kind in ("gaze_sample", "video_frame", "audio_chunk"):
+        t: float = getattr(msg, kind).capture_time_s
+        return t
+    if kind in ("utterance", "robot_speech"):
+        e: float = getattr(msg, kind).end_s
+        return e
+    return None
+
+
+def paced(messages: Iterable[pb.ClientMessage], *, speed: float = 1.0, delay_s: float = 0.0
+) -> Iterator[pb.ClientMessage]:
+    """Yield each message when its :func:`input_time` (+ ``delay_s``) has come, ``speed`` × real time."""
+    start_wall: float | None = None
+    start_t = 0.0
+    for msg in messages:
+        t = input_time(msg)
+        if t is not None:
+            if start_wall is None:
+                start_wall, start_t = time.monotonic(), t
+            wait = start_wall + (t - start_t + delay_s) / speed - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+        yield msg

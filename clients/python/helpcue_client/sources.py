@@ -1,0 +1,167 @@
+"""Inputs from files and devices, as client messages in originating-time order.
+
+* :func:`openface_gaze` — an OpenFace CSV (2.x with ``gaze_angle_*``, or 1.x with only the
+  eyes' gaze vectors, from which the angles are computed as OpenFace 2.0 does). Values
+  are separated by ``", "``; names are stripped; ``success`` = 0 rows become samples with
+  ``success=False``. With several faces, the one with most successful rows is used.
+* :func:`utterances_tsv` — ``start_s<TAB>end_s<TAB>text`` lines (a robot's own ASR log).
+* :func:`wav_audio` — a 16-bit PCM WAV file as audio chunks.
+* :func:`video_frames` / :func:`video_audio` — a video file as JPEG frames (OpenCV, extra
+  ``video``) and its sound track (the ``ffmpeg`` program).
+* :func:`merge` — several time-ordered message streams as one, ordered by input time.
+"""
+
+from __future__ import annotations
+
+import csv
+import heapq
+import math
+import shutil
+import subprocess
+import wave
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+from helpcue_client.messages import audio_chunk, gaze_sample, input_time, utterance, video_frame
+from helpcue_client.proto import helpcue_pb2 as pb
+
+__all__ = ["merge", "openface_gaze", "utterances_tsv", "video_audio", "video_frames", "wav_audio"]
+
+
+def _float(row: dict[str, str], name: str, where: str) -> float:
+    try:
+        v = float(row[name])
+    except (KeyError, ValueError):
+        raise ValueError(f"{where}: column {name!r}: expected a number, got {row.get(name)!r}") from None
+    return v
+
+
+def openface_gaze(path: Path, *, face_id: int | None = None) -> list[pb.ClientMessage]:
+    """Gaze samples of one face of an OpenFace CSV (see module docstring)."""
+    with path.open(newline="", encoding="utf-8") as f:
+        reader = csv.reader(f, skipinitialspace=True)
+        header = [h.strip() for h in next(reader)]
+        rows = [dict(zip(header, (v.strip() for v in r), strict=False)) for r in reader if r]
+    if "timestamp" not in header:
+        raise ValueError(f"{path}: no 'timestamp' column: not an OpenFace CSV")
+    if "face_id" in header:
+        ids = {int(float(r["face_id"])) for r in rows}
+        if face_id is None and ids:
+            ok = {i: sum(1 for r in rows if int(float(r["face_id"])) == i and r.get("success", "1") == "1")
+                  for i in ids}
+            face_id = max(sorted(ids), key=lambda i: ok[i])
+        rows = [r for r in rows if face_id is None or int(float(r["face_id"])) == face_id]
+    out = []
+    has_angles = "gaze_angle_x" in header
+    for lineno, r in enumerate(rows, 2):
+        where = f"{path}:{lineno}"
+        t = _float(r, "timestamp", where)
+        success = r.get("success", "1") in ("1", "1.0")
+        conf = min(1.0, max(0.0, _float(r, "confidence", where))) if "confidence" in r else 1.0
+        x = y = 0.0
+        if success:
+            if has_angles:
+                x, y = _float(r, "gaze_angle_x", where), _float(r, "gaze_angle_y", where)
+            else:
+                g = [(_float(r, f"gaze_0_{c}", where) + _float(r, f"gaze_1_{c}", where)) / 2 for c in "xyz"]
+                x, y = math.atan2(g[0], -g[2]), math.atan2(g[1], -g[2])
+        pose = [_float(r, f"pose_R{c}", where) if success and f"pose_R{c}" in r else 0.0 for c in "xyz"]
+        out.append(gaze_sample(t, x, y, pose_rx_rad=pose[0], pose_ry_rad=pose[1], pose_rz_rad=pose[2],
+                               confidence=conf, success=success))
+    return out
+
+
+def utterances_tsv(path: Path) -> list[pb.ClientMessage]:
+    """``start_s<TAB>end_s<TAB>text`` lines; ``#`` lines are comments."""
+    out = []
+    for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        parts = line.split("\t", 2)
+        if len(parts) != 3:
+            raise ValueError(f"{path}:{lineno}: expected start_s<TAB>end_s<TAB>text")
+        out.append(utterance(float(parts[0]), float(parts[1]), parts[2].strip()))
+    return sorted(out, key=lambda m: m.utterance.end_s)
+
+
+def wav_audio(path: Path, *, chunk_s: float = 0.1, start_s: float = 0.0) -> Iterator[pb.ClientMessage]:
+    """A 16-bit PCM WAV file as chunks of ``chunk_s`` seconds."""
+    with wave.open(str(path), "rb") as w:
+        if w.getsampwidth() != 2:
+            raise ValueError(f"{path}: expected 16-bit PCM, got {8 * w.getsampwidth()}-bit")
+        rate, channels = w.getframerate(), w.getnchannels()
+        frames = max(1, int(rate * chunk_s))
+        n = 0
+        while True:
+            data = w.readframes(frames)
+            if not data:
+                return
+            yield audio_chunk(start_s + n / rate, data, sample_rate_hz=rate, channels=channels)
+            n += len(data) // (2 * channels)
+
+
+def video_audio(path: Path, *, chunk_s: float = 0.1, rate_hz: int = 16000) -> Iterator[pb.ClientMessage]:
+    """The sound track of a video as 16 kHz mono chunks (through ``ffmpeg``)."""
+    if shutil.which("ffmpeg") is None:
+        raise RuntimeError("taking audio out of a video needs the ffmpeg program")
+    proc = subprocess.run(
+        ["ffmpeg", "-nostdin", "-v", "error", "-i", str(path), "-vn", "-ac", "1", "-ar", str(rate_hz),
+         "-f", "s16le", "-"], capture_output=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"ffmpeg failed on {path}: {proc.stderr.decode(errors='replace')[-500:]}")
+    data = proc.stdout
+    step = 2 * int(rate_hz * chunk_s)
+    for i in range(0, len(data), step):
+        yield audio_chunk(i / 2 / rate_hz, data[i:i + step], sample_rate_hz=rate_hz, channels=1)
+
+
+def _cv2() -> Any:
+    try:
+        import cv2
+    except ImportError:
+        raise RuntimeError("video needs OpenCV: pip install 'helpcue-client[video]'") from None
+    return cv2
+
+
+def video_frames(path: Path | int, *, fps: float | None = None, jpeg_quality: int = 85,
+                 max_frames: int | None = None) -> Iterator[pb.ClientMessage]:
+    """Frames of a video file (or camera index) as JPEG ``VideoFrame`` messages.
+
+    Times come from the file's frame rate (frame i at i / fps); ``fps`` subsamples to at
+    most that rate. For a camera the time is the wall clock since the first frame.
+    """
+    cv2 = _cv2()
+    cap = cv2.VideoCapture(path if isinstance(path, int) else str(path))
+    if not cap.isOpened():
+        raise RuntimeError(f"cannot open video {path}")
+    import time
+
+    native = cap.get(cv2.CAP_PROP_FPS) or 30.0
+    step_s = 1.0 / fps if fps else 0.0
+    next_t = 0.0
+    i = sent = 0
+    t0 = time.monotonic()
+    try:
+        while max_frames is None or sent < max_frames:
+            ok, frame = cap.read()
+            if not ok:
+                return
+            t = (time.monotonic() - t0) if isinstance(path, int) else i / native
+            i += 1
+            if t + 1e-9 < next_t:
+                continue
+            next_t = t + step_s
+            ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+            if ok:
+                sent += 1
+                yield video_frame(t, buf.tobytes(), encoding="jpeg")
+    finally:
+        cap.release()
+
+
+def merge(*streams: Iterable[pb.ClientMessage]) -> Iterator[pb.ClientMessage]:
+    """Time-ordered streams merged by :func:`input_time` (stable: ties keep stream order)."""
+    keyed = (((input_time(m) or 0.0, k, m) for m in s) for k, s in enumerate(streams))
+    for _t, _k, m in heapq.merge(*keyed, key=lambda x: (x[0], x[1])):
+        yield m

@@ -1,0 +1,58 @@
+"""``helpcue serve``: run the gRPC server (see docs/server.md).
+
+Options come from flags, ``--config FILE`` (TOML) and ``HELPCUE_*`` environment
+variables; flags win over the environment, which wins over the file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import dataclasses
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+from helpcue.server.config import ServerConfig
+from helpcue.server.logs import configure_logging
+
+__all__ = ["add_parser", "run"]
+
+_HELP = {
+    "host": "address to bind (default 127.0.0.1; any other needs TLS + tokens, or --insecure)",
+    "port": "gRPC port (0: a free one)",
+    "metrics_port": "Prometheus port (0: a free one; 'off': none)",
+    "bundles": "comma-separated bundles to load, 'name' or 'name:version'; the first is the default",
+    "tokens_file": "bearer tokens: lines 'TOKEN SCOPES [NAME]', scopes robot,admin",
+    "insecure": "allow a non-loopback bind without TLS and tokens",
+}
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("serve", help="run the gRPC server", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", type=Path, help="TOML file with server options ([server] table)")
+    p.add_argument("--port-file", type=Path, help="write the bound gRPC and metrics ports here once serving")
+    for f in dataclasses.fields(ServerConfig):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            p.add_argument(flag, dest=f.name, action="store_const", const="true", default=None,
+                           help=_HELP.get(f.name, f"see docs/server.md (default {f.default!r})"))
+        else:
+            default = f.default if f.default is not dataclasses.MISSING else "(per machine)"
+            p.add_argument(flag, dest=f.name, default=None, metavar=f.name.upper(),
+                           help=_HELP.get(f.name, f"see docs/server.md (default {default!r})"))
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(ServerConfig)
+                 if getattr(args, f.name, None) is not None}
+    config = ServerConfig.from_sources(file=args.config, env=os.environ, overrides=overrides)
+    level = logging.getLogger().getEffectiveLevel()
+    configure_logging(min(level, logging.INFO), config.log_format)
+    from helpcue.server.app import serve
+
+    asyncio.run(serve(config, port_file=args.port_file))
+    return 0

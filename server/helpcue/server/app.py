@@ -1,0 +1,195 @@
+"""Build, start, drain and stop the server.
+
+``server, port = await create_server(config)`` loads and warms up the bundles (a
+:class:`~helpcue.errors.BundleError` fails the start), builds the ``grpc.aio`` server with
+the servicer, the health service (NOT_SERVING until :meth:`HelpcueServer.start` has
+warmed up the models) and reflection, and binds ``config.address`` (port 0: a free port,
+returned). ``await serve(config)`` runs it until SIGTERM/SIGINT, then drains.
+
+Drain (:meth:`HelpcueServer.drain`): health goes NOT_SERVING, new calls get UNAVAILABLE,
+every open session is ended cleanly with its last estimates within ``drain_grace_s``,
+then the gRPC server stops.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import grpc
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
+
+from helpcue.engine import NeedEngine
+from helpcue.inputs import GazeSample, Utterance
+from helpcue.proto import helpcue_pb2, helpcue_pb2_grpc
+from helpcue.server.backends import PerceptionOptions
+from helpcue.server.config import ServerConfig
+from helpcue.server.metrics import Metrics
+from helpcue.server.security import AuthInterceptor, load_tokens, server_credentials
+from helpcue.server.servicer import NeedServicer
+from helpcue.server.sessions import SessionRegistry
+
+__all__ = ["SERVICE_NAME", "HelpcueServer", "create_server", "load_engines", "serve"]
+
+logger = logging.getLogger(__name__)
+
+SERVICE_NAME = helpcue_pb2.DESCRIPTOR.services_by_name["NeedService"].full_name
+
+
+def load_engines(config: ServerConfig) -> dict[tuple[str, int], NeedEngine]:
+    """Every bundle of ``config.bundles``, loaded (BundleError if one cannot be)."""
+    engines: dict[tuple[str, int], NeedEngine] = {}
+    for spec in config.bundles:
+        name, version = ServerConfig.bundle_spec(spec)
+        engine = NeedEngine.load(name=name, version=version, models_dir=config.models_dir)
+        engines[(engine.name, engine.version)] = engine
+    return engines
+
+
+def warm_up(engine: NeedEngine) -> None:
+    """Run every model once so that the first real session pays no first-call cost."""
+    s = engine.new_session()
+    for i in range(30):
+        s.push_gaze(GazeSample(t_s=i / 30.0, gaze_angle_x=0.0, gaze_angle_y=0.3 if i < 15 else 0.0))
+    s.push_utterance(Utterance(0.1, 0.5, "where does this piece go"))
+    s.finish()
+    engine.score_texts(["warm up"])
+
+
+class HelpcueServer:
+    """The running pieces of one server (see module docstring)."""
+
+    def __init__(self, config: ServerConfig, engines: dict[tuple[str, int], NeedEngine]) -> None:
+        self.config = config
+        self.engines = engines
+        self.metrics = Metrics()
+        for name, version in engines:
+            self.metrics.bundle_info.labels(name, str(version)).set(1)
+        self.engine_pool = ThreadPoolExecutor(1, thread_name_prefix="helpcue-engine")
+        self.perception_pool = ThreadPoolExecutor(config.perception_threads, thread_name_prefix="helpcue-vision")
+        self.asr_pool = ThreadPoolExecutor(config.asr_threads, thread_name_prefix="helpcue-asr")
+        self.registry = SessionRegistry(
+            config, engines, metrics=self.metrics, engine_pool=self.engine_pool,
+            perception_pool=self.perception_pool, asr_pool=self.asr_pool, perception=PerceptionOptions(),
+        )
+        default = ServerConfig.bundle_spec(config.bundles[0])[0]
+        self.servicer = NeedServicer(config, self.registry, self.metrics, engines, default)
+        interceptors = []
+        if config.tokens_file is not None:
+            tokens = load_tokens(config.tokens_file)
+            interceptors.append(
+                AuthInterceptor(tokens, on_denied=lambda _m, code: self.metrics.errors.labels(code.name).inc())
+            )
+        opts = [
+            ("grpc.max_receive_message_length", config.max_message_bytes),
+            ("grpc.max_send_message_length", config.max_message_bytes),
+            ("grpc.keepalive_time_ms", 20_000),
+            ("grpc.keepalive_timeout_ms", 10_000),
+            ("grpc.http2.min_ping_interval_without_data_ms", 5_000),
+            ("grpc.keepalive_permit_without_calls", 1),
+            ("grpc.so_reuseport", 0),
+        ]
+        self.grpc = grpc.aio.server(interceptors=interceptors, options=opts,
+                                    maximum_concurrent_rpcs=config.max_sessions + 64)
+        helpcue_pb2_grpc.add_NeedServiceServicer_to_server(self.servicer, self.grpc)  # type: ignore[no-untyped-call]
+        self.health = health.aio.HealthServicer()
+        health_pb2_grpc.add_HealthServicer_to_server(self.health, self.grpc)
+        reflection.enable_server_reflection(
+            (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name, reflection.SERVICE_NAME),
+            self.grpc,
+        )
+        creds = server_credentials(config)
+        if creds is None:
+            self.port = self.grpc.add_insecure_port(config.address)
+        else:
+            self.port = self.grpc.add_secure_port(config.address, creds)
+        if self.port == 0:
+            raise OSError(f"cannot bind {config.address}")
+        self.metrics_port: int | None = None
+        self._stopped = asyncio.Event()
+
+    async def _set_health(self, status: Any) -> None:
+        for service in ("", SERVICE_NAME):
+            await self.health.set(service, status)
+
+    async def start(self) -> None:
+        """Start serving: NOT_SERVING while the bundles warm up, then SERVING."""
+        await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
+        await self.grpc.start()
+        loop = asyncio.get_running_loop()
+        t0 = time.monotonic()
+        for engine in self.engines.values():
+            await loop.run_in_executor(self.engine_pool, warm_up, engine)
+        self.registry.start()
+        if self.config.metrics_port is not None:
+            self.metrics_port = self.metrics.serve_http(self.config.metrics_host, self.config.metrics_port)
+        await self._set_health(health_pb2.HealthCheckResponse.SERVING)
+        logger.info("serving", extra={"address": f"{self.config.host}:{self.port}", "metrics_port": self.metrics_port,
+                                      "bundles": [f"{n}:{v}" for n, v in self.engines],
+                                      "warm_up_s": round(time.monotonic() - t0, 3),
+                                      "tls": self.config.tls_cert_file is not None,
+                                      "tokens": self.config.tokens_file is not None})
+
+    async def drain(self) -> None:
+        """NOT_SERVING, end open sessions cleanly, stop (see module docstring)."""
+        if self._stopped.is_set():
+            return
+        logger.info("draining", extra={"active_sessions": len(self.registry.active)})
+        await self.health.enter_graceful_shutdown()
+        await self.registry.drain(self.config.drain_grace_s)
+        await self.stop(grace_s=1.0)
+
+    async def stop(self, grace_s: float | None = 0.0) -> None:
+        if self._stopped.is_set():
+            return
+        self._stopped.set()
+        await self.grpc.stop(grace_s)
+        await self.registry.stop()
+        self.metrics.close()
+        for pool in (self.engine_pool, self.perception_pool, self.asr_pool):
+            pool.shutdown(wait=False, cancel_futures=True)
+        logger.info("stopped")
+
+    async def wait_for_termination(self) -> None:
+        await self._stopped.wait()
+
+
+async def create_server(config: ServerConfig) -> tuple[HelpcueServer, int]:
+    """Load the bundles and build the server (not started); returns it and its port."""
+    loop = asyncio.get_running_loop()
+    engines = await loop.run_in_executor(None, load_engines, config)
+    server = HelpcueServer(config, engines)
+    return server, server.port
+
+
+async def serve(config: ServerConfig, *, port_file: Path | None = None,
+                on_ready: Callable[[HelpcueServer], None] | None = None) -> None:
+    """Run until SIGTERM or SIGINT, then drain and exit."""
+    server, port = await create_server(config)
+    await server.start()
+    if port_file is not None:
+        tmp = port_file.with_suffix(port_file.suffix + ".tmp")
+        tmp.write_text(f"{port}\n{server.metrics_port or 0}\n", encoding="utf-8")
+        tmp.replace(port_file)
+    if on_ready is not None:
+        on_ready(server)
+    loop = asyncio.get_running_loop()
+    drain_task: list[asyncio.Task[None]] = []
+
+    def on_signal(signum: int) -> None:
+        logger.info("signal %s received", signal.Signals(signum).name)
+        if not drain_task:
+            drain_task.append(loop.create_task(server.drain()))
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, on_signal, sig)
+    await server.wait_for_termination()
+    if drain_task:
+        await drain_task[0]

@@ -1,0 +1,183 @@
+"""Perception for one live session: video frames → gaze samples, audio → utterances.
+
+Both are stateful per stream (face tracking; the VAD and recogniser stream), so each
+session gets its own :class:`FrameStage` and :class:`AudioStage`, built lazily on the
+first frame / chunk. Their methods are blocking and CPU-heavy: the session runs them in
+the server's bounded perception and ASR pools, one at a time per session, in input order.
+
+Decoding and model errors are :class:`~helpcue.errors.InputError` naming the proto field
+(``video_frame.data``, ``audio_chunk.sample_rate_hz``, ...); a missing model or package
+is a :class:`~helpcue.errors.BackendError` (UNIMPLEMENTED in-band).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+from helpcue.errors import BackendError, HelpcueError, InputError
+from helpcue.inputs import GazeSample, Utterance
+from helpcue.server.events import FrameGazeEvent
+
+__all__ = ["AudioStage", "FrameInput", "FrameStage", "PerceptionOptions"]
+
+logger = logging.getLogger(__name__)
+
+_ENCODINGS = {1: "jpeg", 2: "png", 3: "bgr", 4: "gray"}
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class PerceptionOptions:
+    """Server-wide perception settings (folders and ASR backend)."""
+
+    vision_models_dir: Path | None = None
+    asr_backend: str = "faster_whisper"
+    asr_model_dir: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class FrameInput:
+    capture_time_s: float
+    encoding: int
+    data: bytes
+    width_px: int
+    height_px: int
+
+
+def _rename(exc: HelpcueError, prefix: str, names: dict[str, str]) -> InputError:
+    field = names.get(exc.field, exc.field)
+    return InputError(exc.detail, field=field if field.startswith(prefix) else f"{prefix}.{field}")
+
+
+class FrameStage:
+    """Decode one frame and run the face → gaze pipeline on it."""
+
+    _FIELDS: ClassVar[dict[str, str]] = {
+        "frame.data": "video_frame.data",
+        "frame.width": "video_frame.width_px",
+        "frame.height": "video_frame.height_px",
+        "frame.pixel_format": "video_frame.encoding",
+        "frame.t_s": "video_frame.capture_time_s",
+        "frame": "video_frame.data",
+    }
+
+    def __init__(self, options: PerceptionOptions, camera: tuple[float | None, ...]) -> None:
+        self._options = options
+        self._camera = camera
+        self._pipeline: Any = None
+
+    def _load(self) -> Any:
+        try:
+            from helpcue.vision.config import CameraIntrinsics, VisionConfig
+            from helpcue.vision.pipeline import FaceGazePipeline
+        except ImportError as exc:  # pragma: no cover - vision is part of the package
+            raise BackendError(f"the vision stage is not installed: {exc}", field="video_frame") from None
+        fx, fy, cx, cy = self._camera
+        kwargs: dict[str, Any] = {"camera": CameraIntrinsics(fx_px=fx, fy_px=fy, cx_px=cx, cy_px=cy)}
+        if self._options.vision_models_dir is not None:
+            kwargs["models_dir"] = self._options.vision_models_dir
+        try:
+            return FaceGazePipeline(VisionConfig(**kwargs))
+        except HelpcueError as exc:
+            raise BackendError(f"the vision models cannot be loaded: {exc}", field="video_frame") from None
+
+    def process(self, frame: FrameInput) -> tuple[GazeSample, FrameGazeEvent]:
+        from helpcue.vision.decode import decode_image_bytes, decode_raw_frame
+
+        if self._pipeline is None:
+            self._pipeline = self._load()
+        kind = _ENCODINGS.get(frame.encoding)
+        try:
+            if kind is None:
+                raise InputError(
+                    f"expected JPEG, PNG, RAW_BGR8 or RAW_GRAY8, got encoding {frame.encoding}",
+                    field="video_frame.encoding",
+                )
+            if kind in ("jpeg", "png"):
+                image = decode_image_bytes(frame.data, field="video_frame.data")
+                h, w = image.shape[:2]
+                for name, want, got in (("width_px", frame.width_px, w), ("height_px", frame.height_px, h)):
+                    if want not in (0, got):
+                        raise InputError(f"frame decodes to {got}, message says {want}", field=f"video_frame.{name}")
+            else:
+                if kind == "bgr":
+                    image = decode_raw_frame(frame.data, frame.width_px, frame.height_px, "bgr")
+                else:
+                    image = decode_raw_frame(frame.data, frame.width_px, frame.height_px, "gray")
+            fg = self._pipeline.process(image, frame.capture_time_s)
+        except InputError as exc:
+            raise _rename(exc, "video_frame", self._FIELDS) from None
+        sample = fg.to_sample()
+        event = FrameGazeEvent(
+            fg.t_s, fg.face, fg.gaze_angle_x, fg.gaze_angle_y, fg.pose_rx, fg.pose_ry, fg.pose_rz, fg.confidence
+        )
+        return sample, event
+
+
+class AudioStage:
+    """A session's speech recogniser stream: PCM16 chunks in, utterances out."""
+
+    _recognizers: ClassVar[dict[tuple[str, str | None], Any]] = {}
+    _lock = threading.Lock()
+
+    def __init__(self, options: PerceptionOptions) -> None:
+        self._options = options
+        self._transcriber: Any = None
+        self._format: tuple[int, int] | None = None
+        self.audio_end_s: float | None = None
+
+    def _recognizer(self) -> Any:
+        key = (self._options.asr_backend, self._options.asr_model_dir)
+        with self._lock:
+            if key not in self._recognizers:
+                try:
+                    from helpcue.audio.asr import AsrOptions, create_recognizer
+
+                    self._recognizers[key] = create_recognizer(
+                        AsrOptions(backend=key[0], model_dir=key[1])
+                    )
+                except ImportError as exc:
+                    raise BackendError(f"speech recognition is not installed: {exc}", field="audio_chunk") from None
+                except HelpcueError as exc:
+                    raise BackendError(f"the speech recogniser cannot be loaded: {exc}", field="audio_chunk") from None
+            return self._recognizers[key]
+
+    def feed(self, capture_time_s: float, sample_rate_hz: int, channels: int, pcm16: bytes) -> list[Utterance]:
+        from helpcue.audio.pcm import check_format
+        from helpcue.audio.transcriber import StreamingTranscriber
+
+        names = {
+            "sample_rate_hz": "audio_chunk.sample_rate_hz",
+            "channels": "audio_chunk.channels",
+            "pcm": "audio_chunk.pcm16",
+            "audio.start_s": "audio_chunk.capture_time_s",
+        }
+        try:
+            check_format(sample_rate_hz, channels)
+            if self._format is None:
+                self._transcriber = StreamingTranscriber(
+                    self._recognizer(), sample_rate_hz=sample_rate_hz, channels=channels
+                )
+                self._format = (sample_rate_hz, channels)
+            elif self._format != (sample_rate_hz, channels):
+                raise InputError(
+                    f"the session's audio is {self._format[0]} Hz x {self._format[1]}; chunks cannot change it",
+                    field="audio_chunk.sample_rate_hz",
+                )
+            if len(pcm16) % (2 * channels):
+                raise InputError(f"expected whole {channels}-channel 16-bit frames, got {len(pcm16)} bytes",
+                                 field="audio_chunk.pcm16")
+            out: list[Utterance] = self._transcriber.feed(pcm16, capture_time_s)
+        except InputError as exc:
+            raise _rename(exc, "audio_chunk", names) from None
+        self.audio_end_s = capture_time_s + len(pcm16) / (2 * channels * sample_rate_hz)
+        return out
+
+    def finish(self) -> list[Utterance]:
+        if self._transcriber is None:
+            return []
+        out: list[Utterance] = self._transcriber.finish()
+        return out

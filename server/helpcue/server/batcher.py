@@ -1,0 +1,226 @@
+"""The engine side of live sessions: the originating-time rule, and batched fusion.
+
+Each live session's inputs become *ops* in arrival order. The :class:`Batcher` takes the
+pending ops of every session that has some, and in ONE call on the engine thread applies
+them session by session (:meth:`SessionCore.apply`), then fuses the ticks of all
+sessions of a bundle in one fusion call (:meth:`NeedEngine.estimates`, the second half
+of :meth:`NeedEngine.advance_many`). Under load a batch simply takes longer and the next
+one holds more sessions: there is no timer, so an idle server adds no delay.
+
+The originating-time rule. After each op a session is advanced to its *watermark*::
+
+    watermark = min(newest gaze time, newest audio time once audio was sent) - lateness_budget_s
+
+(no gaze and no audio yet: no watermark). Ticks are collected right after the op that
+moves the watermark, so what a tick sees depends only on the order and content of the
+inputs, never on when they arrived or how the batches fell: the same inputs, sent in real
+time or as fast as possible, give the same estimates. An utterance that arrives before
+the gaze stream is ``lateness_budget_s`` past its end is on time. ``End`` (and a drain)
+advances to the newest input of any stream, ignoring the budget (``Session.finish``).
+
+The engine thread is a single worker, so a session's engine state is only ever touched
+by one thread; snapshots run on the same worker.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+from helpcue.engine import NeedEngine, Session
+from helpcue.errors import HelpcueError
+from helpcue.inputs import GazeSample, RobotSpeech, Utterance
+from helpcue.server.events import EstimateEvent, Event, FatalEvent, RejectedEvent, TranscriptEvent, WarningEvent
+from helpcue.server.metrics import Metrics
+from helpcue.server.status import code_number, status_for
+from helpcue.session import Tick
+
+__all__ = ["Batcher", "Op", "SessionCore", "run_batch"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class Op:
+    """One input for the engine: ``gaze``, ``utterance``, ``asr_utterance``,
+    ``robot_speech``, ``audio_mark`` (audio processed up to a time) or ``finish``."""
+
+    kind: str
+    payload: Any
+    arrival_s: float
+    index: int
+    input_kind: str = ""
+
+
+class SessionCore:
+    """The engine-thread part of one live session."""
+
+    def __init__(
+        self,
+        session: Session,
+        *,
+        lateness_budget_s: float,
+        decimation: int,
+        want_estimates: bool,
+        want_transcripts: bool,
+    ) -> None:
+        self.session = session
+        self.engine: NeedEngine = session.engine
+        self.lateness_budget_s = lateness_budget_s
+        self.decimation = max(1, decimation)
+        self.want_estimates = want_estimates
+        self.want_transcripts = want_transcripts
+        self.rate_hz = session.engine.params.fusion.rate_hz
+        self.gaze_t: float | None = None
+        self.audio_t: float | None = None
+        self.target_s: float | None = session.state.last_tick_s
+        self.last_estimate_s = session.state.last_tick_s or 0.0
+        self.estimates_sent = 0
+        self.finished = False
+
+    def watermark(self) -> float | None:
+        streams = [t for t in (self.gaze_t, self.audio_t) if t is not None]
+        return min(streams) - self.lateness_budget_s if streams else None
+
+    def apply(self, ops: Sequence[Op]) -> tuple[list[Event], list[tuple[Tick, float]]]:
+        """Apply ``ops`` in order, collecting ticks as the watermark moves (see module doc)."""
+        events: list[Event] = []
+        ticks: list[tuple[Tick, float]] = []
+        session, state = self.session, self.session.state
+        for op in ops:
+            kind = op.kind
+            try:
+                if kind == "gaze":
+                    sample: GazeSample = op.payload
+                    session.push_gaze(sample)
+                    self.gaze_t = sample.t_s
+                elif kind in ("utterance", "asr_utterance"):
+                    utt: Utterance = op.payload
+                    late_before = state.late_utterances
+                    p = session.push_utterance(utt)
+                    if self.want_transcripts:
+                        events.append(TranscriptEvent(utt, p, kind == "asr_utterance"))
+                    if state.late_utterances > late_before:
+                        events.append(
+                            WarningEvent(
+                                "late_utterance",
+                                f"utterance ending at {utt.end_s:.3f} s arrived after the estimate at "
+                                f"{state.last_tick_s:.3f} s; it counts from the next estimate on",
+                                utt.end_s,
+                                state.late_utterances,
+                            )
+                        )
+                elif kind == "robot_speech":
+                    speech: RobotSpeech = op.payload
+                    session.push_robot_speech(speech)
+                elif kind == "audio_mark":
+                    self.audio_t = float(op.payload)
+                elif kind == "finish":
+                    last = state.last_input_s
+                    if last is not None:
+                        ticks.extend((t, op.arrival_s) for t in state.collect(last))
+                    self.finished = True
+                    continue
+                else:  # pragma: no cover - ops are made by our own code
+                    raise AssertionError(f"unknown op {kind!r}")
+            except HelpcueError as exc:
+                code = code_number(status_for(exc))
+                events.append(RejectedEvent(code, exc.field, exc.detail, op.input_kind or kind, op.index))
+                continue
+            w = self.watermark()
+            if w is not None and (self.target_s is None or w > self.target_s):
+                ticks.extend((t, op.arrival_s) for t in state.collect(w))
+                self.target_s = w
+        return events, ticks
+
+    def keep(self, tick: Tick) -> bool:
+        """Whether this tick's estimate is sent (every ``decimation``-th tick of the clock)."""
+        return self.want_estimates and round(tick.t_s * self.rate_hz) % self.decimation == 0
+
+
+def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]]) -> list[list[Event]]:
+    """Apply each session's ops, then one fusion call per bundle for all kept ticks."""
+    out: list[list[Event]] = []
+    kept: list[list[tuple[Tick, float]]] = []
+    for core, ops in work:
+        try:
+            events, ticks = core.apply(ops)
+        except Exception as exc:  # one session's bug must not take the others down
+            logger.exception("session engine step failed")
+            out.append([FatalEvent(exc)])
+            kept.append([])
+            continue
+        out.append(events)
+        kept.append([(t, a) for t, a in ticks if core.keep(t)])
+    by_engine: dict[int, list[int]] = {}
+    for i, (core, _ops) in enumerate(work):
+        if kept[i]:
+            by_engine.setdefault(id(core.engine), []).append(i)
+    for members in by_engine.values():
+        engine = work[members[0]][0].engine
+        estimates = engine.estimates([[t for t, _a in kept[i]] for i in members])
+        for i, ests in zip(members, estimates, strict=True):
+            core = work[i][0]
+            for est, (_t, arrival) in zip(ests, kept[i], strict=True):
+                out[i].append(EstimateEvent(est, arrival))
+            core.estimates_sent += len(ests)
+            core.last_estimate_s = ests[-1].t_s
+    return out
+
+
+class Batcher:
+    """Schedules :func:`run_batch` on the single engine thread (see module docstring)."""
+
+    def __init__(self, pool: ThreadPoolExecutor, metrics: Metrics) -> None:
+        self._pool = pool
+        self._metrics = metrics
+        self._due: dict[int, Any] = {}
+        self._wake = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+
+    def start(self) -> None:
+        self._task = asyncio.get_running_loop().create_task(self._run(), name="helpcue-batcher")
+
+    async def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+
+    def notify(self, live: Any) -> None:
+        """``live`` (a :class:`~helpcue.server.sessions.LiveSession`) has ops pending."""
+        self._due[id(live)] = live
+        self._wake.set()
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            due = list(self._due.values())
+            self._due.clear()
+            lives, work = [], []
+            for live in due:
+                ops = live.take_ops()
+                if ops and not live.closed:
+                    lives.append(live)
+                    work.append((live.core, ops))
+            if not work:
+                continue
+            t0 = time.monotonic()
+            try:
+                results = await loop.run_in_executor(self._pool, run_batch, work)
+            except Exception as exc:  # pragma: no cover - run_batch catches per session
+                logger.exception("engine batch failed")
+                results = [[FatalEvent(exc)] for _ in work]
+            self._metrics.stage_seconds.labels("engine_batch").observe(time.monotonic() - t0)
+            self._metrics.batch_sessions.observe(len(work))
+            for live, events in zip(lives, results, strict=True):
+                live.deliver(events)

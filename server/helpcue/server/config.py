@@ -1,0 +1,230 @@
+"""The server's configuration: one frozen, keyword-only dataclass, built once in ``main()``.
+
+Sources, later ones win: the defaults below < a TOML file (``--config``, keys of the
+``[server]`` table or top level) < environment variables ``HELPCUE_<FIELD>`` (e.g.
+``HELPCUE_MAX_SESSIONS=64``) < command-line flags. Every limit is a field here with its
+unit in the name; ``docs/server.md`` lists them. A bad value is a
+:class:`~helpcue.errors.ParameterError` naming the field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from helpcue.errors import ParameterError
+
+__all__ = ["ENV_PREFIX", "ServerConfig"]
+
+ENV_PREFIX = "HELPCUE_"
+_LOOPBACK = ("127.0.0.1", "::1", "localhost", "[::1]")
+
+
+def _default_threads() -> int:
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ServerConfig:
+    """Everything ``helpcue serve`` can be told (see module docstring for the sources)."""
+
+    # -- network
+    host: str = "127.0.0.1"
+    port: int = 50051
+    metrics_host: str = "127.0.0.1"
+    #: Prometheus HTTP port; 0 picks a free one; None disables the metrics endpoint.
+    metrics_port: int | None = 9464
+    max_message_bytes: int = 4 * 1024 * 1024
+    # -- models
+    models_dir: Path | None = None
+    #: Bundles to load at start, each "name" (highest version) or "name:version"; the first is the default.
+    bundles: tuple[str, ...] = ("default",)
+    # -- limits
+    max_sessions: int = 256
+    max_resumable_sessions: int = 1024
+    max_frame_queue: int = 2
+    max_audio_queue_s: float = 10.0
+    max_queued_inputs: int = 512
+    max_output_queue: int = 4096
+    idle_timeout_s: float = 30.0
+    first_message_timeout_s: float = 10.0
+    lateness_budget_s: float = 0.5
+    max_lateness_budget_s: float = 10.0
+    max_estimate_decimation: int = 100
+    # -- threads
+    perception_threads: int = dataclasses.field(default_factory=_default_threads)
+    asr_threads: int = 1
+    # -- shutdown
+    drain_grace_s: float = 10.0
+    # -- security
+    tls_cert_file: Path | None = None
+    tls_key_file: Path | None = None
+    tls_client_ca_file: Path | None = None
+    tokens_file: Path | None = None
+    insecure: bool = False
+    # -- logs
+    log_format: Literal["text", "json"] = "text"
+
+    def __post_init__(self) -> None:
+        _int_range(self, "port", 0, 65535)
+        if self.metrics_port is not None:
+            _int_range(self, "metrics_port", 0, 65535)
+        _int_range(self, "max_message_bytes", 1024, 64 * 1024 * 1024)
+        _int_range(self, "max_sessions", 1, 100_000)
+        _int_range(self, "max_resumable_sessions", 0, 1_000_000)
+        _int_range(self, "max_frame_queue", 1, 64)
+        _int_range(self, "max_queued_inputs", 8, 1_000_000)
+        _int_range(self, "max_output_queue", 16, 1_000_000)
+        _int_range(self, "max_estimate_decimation", 1, 10_000)
+        _int_range(self, "perception_threads", 1, 256)
+        _int_range(self, "asr_threads", 1, 256)
+        _float_range(self, "max_audio_queue_s", 0.1, 3600.0)
+        _float_range(self, "idle_timeout_s", 0.1, 86400.0)
+        _float_range(self, "first_message_timeout_s", 0.1, 3600.0)
+        _float_range(self, "max_lateness_budget_s", 0.0, 600.0)
+        _float_range(self, "lateness_budget_s", 0.0, self.max_lateness_budget_s)
+        _float_range(self, "drain_grace_s", 0.0, 3600.0)
+        if not self.bundles:
+            raise ParameterError("expected at least one bundle", field="bundles")
+        for spec in self.bundles:
+            self.bundle_spec(spec)
+        if self.log_format not in ("text", "json"):
+            raise ParameterError(f"expected 'text' or 'json', got {self.log_format!r}", field="log_format")
+        if (self.tls_cert_file is None) != (self.tls_key_file is None):
+            raise ParameterError("tls_cert_file and tls_key_file go together", field="tls_key_file")
+        if self.tls_client_ca_file is not None and self.tls_cert_file is None:
+            raise ParameterError("client certificates need TLS (tls_cert_file)", field="tls_client_ca_file")
+        if not self.is_loopback and not self.insecure and (self.tls_cert_file is None or self.tokens_file is None):
+            raise ParameterError(
+                f"binding {self.host!r} (not loopback) needs TLS (tls_cert_file, tls_key_file) and tokens "
+                "(tokens_file), or an explicit --insecure",
+                field="host",
+            )
+
+    @property
+    def is_loopback(self) -> bool:
+        return self.host in _LOOPBACK
+
+    @property
+    def address(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host and not self.host.startswith("[") else self.host
+        return f"{host}:{self.port}"
+
+    @staticmethod
+    def bundle_spec(spec: str) -> tuple[str, int | None]:
+        """``"name"`` → (name, None); ``"name:3"`` → (name, 3)."""
+        name, _, version = spec.partition(":")
+        if not name or not all(c.isalnum() or c in "._-" for c in name):
+            raise ParameterError(f"expected a bundle name like 'default' or 'default:2', got {spec!r}", field="bundles")
+        if not version:
+            return name, None
+        if not version.isdigit() or int(version) < 1:
+            raise ParameterError(f"expected a positive version after ':', got {spec!r}", field="bundles")
+        return name, int(version)
+
+    # ------------------------------------------------------------ sources
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def from_sources(
+        cls,
+        *,
+        file: Path | None = None,
+        env: Mapping[str, str] | None = None,
+        overrides: Mapping[str, Any] | None = None,
+    ) -> ServerConfig:
+        """Defaults < ``file`` (TOML) < ``env`` (``HELPCUE_*``) < ``overrides`` (parsed flags)."""
+        values: dict[str, Any] = {}
+        if file is not None:
+            values.update(read_toml(file))
+        if env is not None:
+            for name in cls.field_names():
+                key = ENV_PREFIX + name.upper()
+                if key in env:
+                    values[name] = _coerce(name, env[key], source=key)
+        for name, value in (overrides or {}).items():
+            if name not in cls.field_names():
+                raise ParameterError("unknown server option", field=name)
+            values[name] = _coerce(name, value, source=f"--{name.replace('_', '-')}")
+        return cls(**values)
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """The ``[server]`` table (or the top level) of a TOML file, coerced field by field."""
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ParameterError(f"config file not found: {path}", field="config") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{path}: {exc}", field="config") from None
+    table = data.get("server", data)
+    if not isinstance(table, dict):
+        raise ParameterError("expected a [server] table", field="config")
+    out: dict[str, Any] = {}
+    known = ServerConfig.field_names()
+    for name, value in table.items():
+        if name not in known:
+            raise ParameterError(f"unknown option in {path}; expected one of {sorted(known)}", field=name)
+        out[name] = _coerce(name, value, source=str(path))
+    return out
+
+
+def _coerce(name: str, value: Any, *, source: str) -> Any:
+    """``value`` (a string from env/flags, or a TOML value) as the field's type."""
+    tp = typing.get_type_hints(ServerConfig)[name]
+    optional = False
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        optional, tp = True, args[0]
+    if value is None or (optional and isinstance(value, str) and value.lower() in ("", "none", "off")):
+        if optional:
+            return None
+        raise ParameterError(f"a value is required ({source})", field=name)
+    try:
+        if tp is bool:
+            if isinstance(value, bool):
+                return value
+            if str(value).lower() in ("1", "true", "yes", "on"):
+                return True
+            if str(value).lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(value)
+        if tp is int:
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise ValueError(value)
+            return int(value)
+        if tp is float:
+            if isinstance(value, bool):
+                raise ValueError(value)
+            return float(value)
+        if tp is Path:
+            return Path(os.path.expanduser(str(value)))
+        if typing.get_origin(tp) is tuple:
+            items = value.split(",") if isinstance(value, str) else list(value)
+            return tuple(str(v).strip() for v in items if str(v).strip())
+        if typing.get_origin(tp) is Literal or tp is str:
+            return str(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"cannot read {value!r} as {getattr(tp, '__name__', tp)} ({source})", field=name) from None
+    raise ParameterError(f"unsupported option type {tp!r}", field=name)  # pragma: no cover
+
+
+def _int_range(cfg: ServerConfig, name: str, lo: int, hi: int) -> None:
+    v = getattr(cfg, name)
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ParameterError(f"expected an integer in [{lo}, {hi}], got {v!r}", field=name)
+
+
+def _float_range(cfg: ServerConfig, name: str, lo: float, hi: float) -> None:
+    v = getattr(cfg, name)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+        raise ParameterError(f"expected a number in [{lo}, {hi}], got {v!r}", field=name)

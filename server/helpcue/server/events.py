@@ -1,0 +1,81 @@
+"""What a live session produces, before the servicer turns it into proto messages.
+
+Plain frozen dataclasses of engine values: the batch scheduler (in the engine thread)
+and the perception stage make them; :mod:`helpcue.server.servicer` translates them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from helpcue.inputs import NeedEstimate, Utterance
+
+__all__ = [
+    "EndedEvent",
+    "EstimateEvent",
+    "Event",
+    "FatalEvent",
+    "FrameGazeEvent",
+    "RejectedEvent",
+    "TranscriptEvent",
+    "WarningEvent",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateEvent:
+    estimate: NeedEstimate
+    trigger_arrival_s: float  # monotonic arrival of the input that made it due
+
+
+@dataclass(frozen=True, slots=True)
+class TranscriptEvent:
+    utterance: Utterance
+    p_help: float
+    server_asr: bool
+
+
+@dataclass(frozen=True, slots=True)
+class WarningEvent:
+    kind: str  # "frames_dropped" | "late_utterance"
+    message: str
+    time_s: float
+    count: int
+
+
+@dataclass(frozen=True, slots=True)
+class RejectedEvent:
+    status_code: int
+    field: str
+    message: str
+    input_kind: str
+    message_index: int
+
+
+@dataclass(frozen=True, slots=True)
+class FrameGazeEvent:
+    capture_time_s: float
+    face_found: bool
+    gaze_angle_x_rad: float
+    gaze_angle_y_rad: float
+    pose_rx_rad: float
+    pose_ry_rad: float
+    pose_rz_rad: float
+    confidence: float
+
+
+@dataclass(frozen=True, slots=True)
+class EndedEvent:
+    reason: str  # "client_end" | "server_draining"
+
+
+@dataclass(frozen=True, slots=True)
+class FatalEvent:
+    """The session ends with the status of ``error`` (see :mod:`helpcue.server.status`)."""
+
+    error: BaseException
+
+
+Event = (
+    EstimateEvent | TranscriptEvent | WarningEvent | RejectedEvent | FrameGazeEvent | EndedEvent | FatalEvent
+)

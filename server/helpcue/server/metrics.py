@@ -1,0 +1,73 @@
+"""Prometheus metrics of one server, in a registry of its own, served over HTTP.
+
+=====================================  =========  ===========================================
+name                                   type       meaning
+=====================================  =========  ===========================================
+helpcue_active_sessions                gauge      sessions with a stream attached
+helpcue_resumable_sessions             gauge      detached sessions kept for a resume
+helpcue_sessions_total{outcome}        counter    ended sessions by outcome (end, cancel, ...)
+helpcue_inputs_total{kind}             counter    accepted inputs by ClientMessage kind
+helpcue_inputs_rejected_total{kind}    counter    inputs rejected in-band
+helpcue_estimates_total                counter    need estimates sent
+helpcue_frames_dropped_total           counter    video frames dropped (keep-newest policy)
+helpcue_errors_total{code}             counter    calls ended with a non-OK status, by code
+helpcue_stage_seconds{stage}           histogram  time per stage: frame, audio, engine_batch,
+                                                  estimate_latency (input → estimate sent)
+helpcue_estimate_lag_seconds           histogram  now − originating time of an estimate, on the
+                                                  session clock aligned at its first input
+helpcue_batch_sessions                 histogram  sessions per fusion call
+helpcue_bundle_info{name,version}      gauge      1 for each loaded bundle
+=====================================  =========  ===========================================
+"""
+
+from __future__ import annotations
+
+from wsgiref.simple_server import WSGIServer
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, start_http_server
+
+__all__ = ["Metrics"]
+
+_LATENCY_BUCKETS_S = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0)
+_BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512)
+
+
+class Metrics:
+    """The server's metrics (see the module table)."""
+
+    def __init__(self) -> None:
+        r = self.registry = CollectorRegistry()
+        self.active_sessions = Gauge("helpcue_active_sessions", "Sessions with a stream attached", registry=r)
+        self.resumable_sessions = Gauge("helpcue_resumable_sessions", "Detached sessions kept for resume", registry=r)
+        self.sessions = Counter("helpcue_sessions", "Ended sessions by outcome", ["outcome"], registry=r)
+        self.inputs = Counter("helpcue_inputs", "Accepted inputs by kind", ["kind"], registry=r)
+        self.inputs_rejected = Counter("helpcue_inputs_rejected", "Inputs rejected in-band", ["kind"], registry=r)
+        self.estimates = Counter("helpcue_estimates", "Need estimates sent", registry=r)
+        self.frames_dropped = Counter("helpcue_frames_dropped", "Video frames dropped", registry=r)
+        self.errors = Counter("helpcue_errors", "Calls ended with a non-OK status", ["code"], registry=r)
+        self.stage_seconds = Histogram(
+            "helpcue_stage_seconds", "Time per stage", ["stage"], buckets=_LATENCY_BUCKETS_S, registry=r
+        )
+        self.estimate_lag_seconds = Histogram(
+            "helpcue_estimate_lag_seconds",
+            "Now minus the estimate's originating time (session clock aligned at its first input)",
+            buckets=_LATENCY_BUCKETS_S,
+            registry=r,
+        )
+        self.batch_sessions = Histogram(
+            "helpcue_batch_sessions", "Sessions per fusion call", buckets=_BATCH_BUCKETS, registry=r
+        )
+        self.bundle_info = Gauge("helpcue_bundle_info", "Loaded bundles", ["name", "version"], registry=r)
+        self._http: WSGIServer | None = None
+
+    def serve_http(self, host: str, port: int) -> int:
+        """Serve ``/metrics`` on ``host:port`` (0: a free port) in a thread; returns the port."""
+        server, _thread = start_http_server(port, addr=host, registry=self.registry)
+        self._http = server
+        return int(server.server_port)
+
+    def close(self) -> None:
+        if self._http is not None:
+            self._http.shutdown()
+            self._http.server_close()
+            self._http = None

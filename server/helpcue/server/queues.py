@@ -1,0 +1,127 @@
+"""A session's input queue: one ordered queue with a documented policy per input kind.
+
+Inputs are processed in the order they arrived (so the originating-time rule can hold);
+the queue only decides what happens when the client sends faster than the session is
+processed:
+
+==============  =========================================  ============================
+input           QUEUE_POLICY_LIVE (default)                QUEUE_POLICY_BACKPRESSURE
+==============  =========================================  ============================
+video frame     keep the newest ``max_frames`` queued      wait for room (lossless)
+                frames: the oldest queued one is dropped
+                and counted (``frames_dropped``)
+audio chunk     lossless up to ``max_audio_s`` seconds     wait for room (lossless)
+                queued; beyond: LimitError (the session
+                ends with RESOURCE_EXHAUSTED)
+anything else   wait for room (lossless, at most           wait for room
+                ``max_items`` queued)
+==============  =========================================  ============================
+
+"Wait for room" means the server stops reading the stream, and gRPC flow control slows
+the client down. The queue lives on the event loop; it is not thread-safe.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+from helpcue.errors import LimitError
+
+__all__ = ["InputQueue", "Item"]
+
+
+@dataclass(slots=True)
+class Item:
+    """One input as it waits: ``kind`` is the ClientMessage field name."""
+
+    kind: str
+    payload: Any
+    arrival_s: float  # time.monotonic() when the message was read
+    index: int  # position in the stream (0 = the config)
+    audio_s: float = 0.0  # seconds of audio (audio chunks only)
+
+
+class InputQueue:
+    """See the module docstring for the policies."""
+
+    def __init__(self, *, lossless: bool, max_items: int, max_frames: int, max_audio_s: float) -> None:
+        self.lossless = lossless
+        self.max_items = max_items
+        self.max_frames = max_frames
+        self.max_audio_s = max_audio_s
+        self._items: deque[Item] = deque()
+        self._frames = 0
+        self._audio_s = 0.0
+        self._cond = asyncio.Condition()
+        self._closed = False
+        self.frames_dropped = 0
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    @property
+    def audio_queued_s(self) -> float:
+        return self._audio_s
+
+    async def put(self, item: Item) -> int:
+        """Queue ``item``; returns how many frames were dropped to make room (LIVE only)."""
+        dropped = 0
+        async with self._cond:
+            if item.kind == "video_frame" and not self.lossless:
+                while self._frames >= self.max_frames:
+                    self._drop_oldest_frame()
+                    dropped += 1
+            elif item.kind == "audio_chunk" and not self.lossless and self._audio_s + item.audio_s > self.max_audio_s:
+                raise LimitError(
+                    f"more than {self.max_audio_s:g} s of audio queued: the server cannot keep up "
+                    "(send audio in real time, or use QUEUE_POLICY_BACKPRESSURE)",
+                    field="max_audio_queue_s",
+                )
+            await self._cond.wait_for(lambda: self._closed or self._has_room(item))
+            if self._closed:
+                return dropped
+            self._items.append(item)
+            if item.kind == "video_frame":
+                self._frames += 1
+            self._audio_s += item.audio_s
+            self._cond.notify_all()
+        self.frames_dropped += dropped
+        return dropped
+
+    def _has_room(self, item: Item) -> bool:
+        if len(self._items) >= self.max_items:
+            return False
+        if item.kind == "video_frame":
+            return self._frames < self.max_frames
+        if item.kind == "audio_chunk":
+            return self._audio_s == 0.0 or self._audio_s + item.audio_s <= self.max_audio_s
+        return True
+
+    def _drop_oldest_frame(self) -> None:
+        for i, queued in enumerate(self._items):
+            if queued.kind == "video_frame":
+                del self._items[i]
+                self._frames -= 1
+                return
+
+    async def get(self) -> Item | None:
+        """The next item, or None once the queue is closed and empty."""
+        async with self._cond:
+            await self._cond.wait_for(lambda: self._closed or bool(self._items))
+            if not self._items:
+                return None
+            item = self._items.popleft()
+            if item.kind == "video_frame":
+                self._frames -= 1
+            self._audio_s = max(0.0, self._audio_s - item.audio_s)
+            self._cond.notify_all()
+            return item
+
+    async def close(self) -> None:
+        """No more puts; :meth:`get` drains what is queued, then returns None."""
+        async with self._cond:
+            self._closed = True
+            self._cond.notify_all()

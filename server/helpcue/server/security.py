@@ -1,0 +1,198 @@
+"""Transport security and bearer tokens.
+
+* **TLS** from PEM files (``tls_cert_file``, ``tls_key_file``); with
+  ``tls_client_ca_file`` the server also *requires* a client certificate signed by that
+  CA (mutual TLS; a client without one cannot even connect).
+* **Tokens** from ``tokens_file``: one token per line, ``TOKEN SCOPES [NAME]``, where
+  SCOPES is a comma-separated subset of ``robot`` (sessions, scoring, session state) and
+  ``admin`` (model management); ``#`` starts a comment. Tokens are at least 16
+  characters; only their SHA-256 is kept in memory and compared in constant time.
+  Clients send ``authorization: Bearer TOKEN`` metadata.
+* **Codes**: no token or an unknown token → UNAUTHENTICATED; a known token without the
+  method's scope → PERMISSION_DENIED. The health and reflection services need no token
+  (load balancers probe them); every other method needs one.
+* **Binding**: loopback needs nothing; any other address needs TLS and tokens, or an
+  explicit ``--insecure`` (checked in :class:`~helpcue.server.config.ServerConfig`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import logging
+import stat
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import grpc
+
+from helpcue.errors import ParameterError
+from helpcue.server.config import ServerConfig
+
+__all__ = [
+    "SCOPES",
+    "AuthInterceptor",
+    "TokenTable",
+    "load_tokens",
+    "required_scope",
+    "server_credentials",
+]
+
+logger = logging.getLogger(__name__)
+
+SCOPES = frozenset({"robot", "admin"})
+MIN_TOKEN_CHARS = 16
+#: Methods callable without a token.
+_OPEN_PREFIXES = ("/grpc.health.v1.Health/", "/grpc.reflection.v1alpha.ServerReflection/",
+                  "/grpc.reflection.v1.ServerReflection/")
+_ROBOT_PREFIXES = ("/helpcue.v1.NeedService/",)
+
+
+@dataclass(frozen=True, slots=True)
+class _Token:
+    name: str
+    scopes: frozenset[str]
+    digest: bytes
+
+
+class TokenTable:
+    """Known tokens by SHA-256; :meth:`lookup` compares in constant time."""
+
+    def __init__(self, tokens: list[_Token]) -> None:
+        self._tokens = tokens
+
+    def __len__(self) -> int:
+        return len(self._tokens)
+
+    def lookup(self, token: str) -> _Token | None:
+        digest = hashlib.sha256(token.encode()).digest()
+        found = None
+        for t in self._tokens:  # no early exit: time does not depend on which token matched
+            if hmac.compare_digest(t.digest, digest):
+                found = t
+        return found
+
+
+def load_tokens(path: Path) -> TokenTable:
+    """Read a tokens file (see module docstring); errors name ``FILE:LINE``."""
+    try:
+        text = path.read_text(encoding="utf-8")
+        mode = path.stat().st_mode
+    except OSError as exc:
+        raise ParameterError(f"cannot read tokens file: {exc}", field="tokens_file") from None
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        logger.warning("tokens file %s is readable by group/others; chmod 600 it", path)
+    tokens: list[_Token] = []
+    for lineno, raw in enumerate(text.splitlines(), 1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.split()
+        where = f"{path}:{lineno}"
+        if len(parts) not in (2, 3):
+            raise ParameterError("expected 'TOKEN SCOPES [NAME]'", field=where)
+        token, scopes_text = parts[0], parts[1]
+        if len(token) < MIN_TOKEN_CHARS:
+            raise ParameterError(f"tokens must have at least {MIN_TOKEN_CHARS} characters", field=where)
+        scopes = frozenset(s for s in scopes_text.split(",") if s)
+        if not scopes or not scopes <= SCOPES:
+            raise ParameterError(f"expected scopes from {sorted(SCOPES)}, got {scopes_text!r}", field=where)
+        name = parts[2] if len(parts) == 3 else f"line{lineno}"
+        tokens.append(_Token(name, scopes, hashlib.sha256(token.encode()).digest()))
+    if not tokens:
+        raise ParameterError("no tokens in file", field="tokens_file")
+    return TokenTable(tokens)
+
+
+def required_scope(method: str) -> str | None:
+    """The scope a full method name needs; None for the open (health, reflection) ones."""
+    if method.startswith(_OPEN_PREFIXES):
+        return None
+    if method.startswith(_ROBOT_PREFIXES):
+        return "robot"
+    return "admin"
+
+
+def server_credentials(config: ServerConfig) -> grpc.ServerCredentials | None:
+    """TLS credentials from the config's PEM files, or None for plaintext."""
+    if config.tls_cert_file is None or config.tls_key_file is None:
+        return None
+
+    def read(path: Path, field: str) -> bytes:
+        try:
+            return path.read_bytes()
+        except OSError as exc:
+            raise ParameterError(f"cannot read {path}: {exc}", field=field) from None
+
+    cert = read(config.tls_cert_file, "tls_cert_file")
+    key = read(config.tls_key_file, "tls_key_file")
+    ca = read(config.tls_client_ca_file, "tls_client_ca_file") if config.tls_client_ca_file else None
+    return grpc.ssl_server_credentials([(key, cert)], root_certificates=ca, require_client_auth=ca is not None)
+
+
+if TYPE_CHECKING:
+    Handler = grpc.RpcMethodHandler[Any, Any]
+else:
+    Handler = grpc.RpcMethodHandler
+
+
+def _deny(handler: Handler, code: grpc.StatusCode, details: str) -> Handler:
+    """A handler of the same kind as ``handler`` that ends the call with ``code``."""
+
+    async def unary(request: Any, context: grpc.aio.ServicerContext[Any, Any]) -> Any:
+        await context.abort(code, details)
+
+    async def streaming(request: Any, context: grpc.aio.ServicerContext[Any, Any]) -> Any:
+        await context.abort(code, details)
+        yield  # pragma: no cover - makes this an async generator
+
+    des, ser = handler.request_deserializer, handler.response_serializer
+    if handler.unary_unary is not None:
+        return grpc.unary_unary_rpc_method_handler(unary, des, ser)
+    if handler.unary_stream is not None:
+        return grpc.unary_stream_rpc_method_handler(streaming, des, ser)
+    if handler.stream_unary is not None:
+        return grpc.stream_unary_rpc_method_handler(unary, des, ser)
+    return grpc.stream_stream_rpc_method_handler(streaming, des, ser)
+
+
+class AuthInterceptor(grpc.aio.ServerInterceptor):
+    """Checks ``authorization: Bearer`` tokens and their scopes before any handler runs."""
+
+    def __init__(self, tokens: TokenTable, on_denied: Callable[[str, grpc.StatusCode], None] | None = None) -> None:
+        self._tokens = tokens
+        self._on_denied = on_denied
+
+    async def intercept_service(
+        self,
+        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[grpc.RpcMethodHandler[Any, Any] | None]],
+        handler_call_details: grpc.HandlerCallDetails,
+    ) -> grpc.RpcMethodHandler[Any, Any] | None:
+        method = handler_call_details.method
+        scope = required_scope(method)
+        handler = await continuation(handler_call_details)
+        if scope is None or handler is None:
+            return handler
+        metadata: Mapping[str, Any] = dict(handler_call_details.invocation_metadata or ())
+        auth = metadata.get("authorization", "")
+        if isinstance(auth, bytes):
+            auth = auth.decode("latin-1")
+        kind, _, token = str(auth).partition(" ")
+        found = self._tokens.lookup(token.strip()) if kind.lower() == "bearer" and token.strip() else None
+        if found is None:
+            return self._denied(handler, method, grpc.StatusCode.UNAUTHENTICATED,
+                                "missing or unknown bearer token (metadata 'authorization: Bearer TOKEN')")
+        if scope not in found.scopes:
+            return self._denied(handler, method, grpc.StatusCode.PERMISSION_DENIED,
+                                f"token {found.name!r} lacks scope {scope!r} needed by {method}")
+        return handler
+
+    def _denied(
+        self, handler: grpc.RpcMethodHandler[Any, Any], method: str, code: grpc.StatusCode, details: str
+    ) -> grpc.RpcMethodHandler[Any, Any]:
+        logger.info("denied %s: %s", method, code.name)
+        if self._on_denied is not None:
+            self._on_denied(method, code)
+        return _deny(handler, code, details)

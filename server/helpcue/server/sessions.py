@@ -1,0 +1,378 @@
+"""Live sessions: the registry, per-session processing, idle timeout, resume, drain.
+
+A :class:`LiveSession` is one attached stream. Its inputs go through an
+:class:`~helpcue.server.queues.InputQueue` (policies there) to the session's *processor*
+task, which runs perception (frames, audio) in the bounded pools, one input at a time in
+arrival order, and hands engine ops to the :class:`~helpcue.server.batcher.Batcher`.
+Results come back as events on the session's output queue (at most
+``max_output_queue``; a client that stops reading ends with RESOURCE_EXHAUSTED).
+
+Lifecycle and limits (all in :class:`~helpcue.server.config.ServerConfig`):
+
+* at most ``max_sessions`` attached sessions; one more is RESOURCE_EXHAUSTED;
+* a session id can be attached once; a second stream with it is FAILED_PRECONDITION;
+* no input for ``idle_timeout_s``: the session ends with RESOURCE_EXHAUSTED;
+* when a stream ends without ``End`` (cancel, disconnect, idle, error) the session is
+  freed at once (it no longer counts as active) and its snapshot is kept for
+  ``idle_timeout_s`` (at most ``max_resumable_sessions``, oldest dropped first): a
+  ``SessionConfig`` with the same ``session_id`` and its ``resume_token`` continues it.
+  Ops that had not reached the engine when the stream broke are lost;
+  ``SessionStarted.resumed_after_time_s`` says up to which originating time the
+  restored state has inputs, so the client resends from there;
+* drain: no new sessions (UNAVAILABLE); each open session processes what it has queued,
+  gets its last estimates (``End`` semantics) and ``SessionEnded(SERVER_DRAINING)``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import secrets
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+from helpcue.engine import NeedEngine, Session
+from helpcue.errors import HelpcueError, InputError, LimitError, ProtocolError
+from helpcue.server.backends import AudioStage, FrameInput, FrameStage, PerceptionOptions
+from helpcue.server.batcher import Batcher, Op, SessionCore
+from helpcue.server.config import ServerConfig
+from helpcue.server.events import EndedEvent, Event, FatalEvent, RejectedEvent, WarningEvent
+from helpcue.server.metrics import Metrics
+from helpcue.server.queues import InputQueue, Item
+from helpcue.server.status import DrainingError, code_number, status_for
+
+__all__ = ["LiveSession", "SessionOptions", "SessionRegistry"]
+
+logger = logging.getLogger(__name__)
+
+#: Engine ops a session may have waiting for the batcher before its processor waits.
+MAX_PENDING_OPS = 256
+
+
+@dataclass(frozen=True, kw_only=True)
+class SessionOptions:
+    """A validated ``SessionConfig`` (built by the servicer)."""
+
+    session_id: str
+    engine: NeedEngine
+    center_offset_x_rad: float = 0.0
+    center_offset_y_rad: float = 0.0
+    outputs: frozenset[str] = frozenset({"estimate", "transcript"})
+    decimation: int = 1
+    lateness_budget_s: float = 0.5
+    lossless: bool = False
+    camera: tuple[float | None, float | None, float | None, float | None] = (None, None, None, None)
+    resume_token: str = ""
+    resume_snapshot: bytes = b""
+
+
+@dataclass
+class _Detached:
+    token: str
+    engine: NeedEngine
+    snapshot: asyncio.Future[bytes]
+    expires_s: float
+    last_estimate_s: float
+
+
+@dataclass(eq=False)
+class LiveSession:
+    """One attached stream's session (see module docstring)."""
+
+    id: str
+    token: str
+    options: SessionOptions
+    core: SessionCore
+    queue: InputQueue
+    out: asyncio.Queue[Event]
+    resumed: bool
+    resumed_after_s: float
+    last_input_s: float = field(default_factory=time.monotonic)
+    closed: bool = False
+    ending: bool = False
+    clock_offset_s: float | None = None  # monotonic − originating time, fixed at the first timed input
+    rejected: int = 0
+    frames_dropped: int = 0
+    _ops: list[Op] = field(default_factory=list)
+    _ops_room: asyncio.Event = field(default_factory=asyncio.Event)
+    _batcher: Batcher | None = None
+    _max_out: int = 4096
+    tasks: list[asyncio.Task[Any]] = field(default_factory=list)
+
+    def take_ops(self) -> list[Op]:
+        ops, self._ops = self._ops, []
+        self._ops_room.set()
+        return ops
+
+    async def add_op(self, op: Op) -> None:
+        while len(self._ops) >= MAX_PENDING_OPS and not self.closed:
+            self._ops_room.clear()
+            await self._ops_room.wait()
+        self._ops.append(op)
+        assert self._batcher is not None
+        self._batcher.notify(self)
+
+    def emit(self, event: Event) -> None:
+        if self.closed:
+            return
+        if self.out.qsize() >= self._max_out and not isinstance(event, (FatalEvent, EndedEvent)):
+            self.fail(LimitError(f"more than {self._max_out} outputs unread: the client is not reading",
+                                 field="max_output_queue"))
+            return
+        if isinstance(event, RejectedEvent):
+            self.rejected += 1
+        self.out.put_nowait(event)
+
+    def deliver(self, events: list[Event]) -> None:
+        for e in events:
+            self.emit(e)
+        if self.core.finished and not self.closed:
+            self.emit(EndedEvent("server_draining" if self.ending else "client_end"))
+
+    def fail(self, exc: BaseException) -> None:
+        """End the session with the status of ``exc`` (the servicer aborts the call)."""
+        if not self.closed:
+            self.out.put_nowait(FatalEvent(exc))
+
+
+class SessionRegistry:
+    """All live and resumable sessions of one server."""
+
+    def __init__(
+        self,
+        config: ServerConfig,
+        engines: dict[tuple[str, int], NeedEngine],
+        *,
+        metrics: Metrics,
+        engine_pool: ThreadPoolExecutor,
+        perception_pool: ThreadPoolExecutor,
+        asr_pool: ThreadPoolExecutor,
+        perception: PerceptionOptions,
+    ) -> None:
+        self.config = config
+        self.engines = engines
+        self.metrics = metrics
+        self.engine_pool = engine_pool
+        self.perception_pool = perception_pool
+        self.asr_pool = asr_pool
+        self.perception = perception
+        self.batcher = Batcher(engine_pool, metrics)
+        self.active: dict[str, LiveSession] = {}
+        self.resumable: OrderedDict[str, _Detached] = OrderedDict()
+        self.draining = False
+        self._sweeper: asyncio.Task[None] | None = None
+
+    # ------------------------------------------------------------ life cycle
+    def start(self) -> None:
+        self.batcher.start()
+        self._sweeper = asyncio.get_running_loop().create_task(self._sweep(), name="helpcue-sweeper")
+
+    async def stop(self) -> None:
+        if self._sweeper is not None:
+            self._sweeper.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._sweeper
+        await self.batcher.stop()
+
+    async def _sweep(self) -> None:
+        while True:
+            await asyncio.sleep(min(1.0, self.config.idle_timeout_s / 4))
+            now = time.monotonic()
+            for live in list(self.active.values()):
+                if now - live.last_input_s > self.config.idle_timeout_s and not live.ending:
+                    live.fail(LimitError(f"no input for {self.config.idle_timeout_s:g} s", field="idle_timeout_s"))
+            for sid, det in list(self.resumable.items()):
+                if det.expires_s < now:
+                    del self.resumable[sid]
+            self.metrics.resumable_sessions.set(len(self.resumable))
+
+    # ------------------------------------------------------------ open / close
+    async def open(self, options: SessionOptions) -> LiveSession:
+        """Attach a session (new, or resumed by token or snapshot)."""
+        if self.draining:
+            raise DrainingError("the server is shutting down; connect to another instance")
+        sid = options.session_id or secrets.token_hex(8)
+        if sid in self.active:
+            raise ProtocolError(f"session {sid!r} is already attached to another stream", field="config.session_id")
+        if len(self.active) >= self.config.max_sessions:
+            raise LimitError(f"the server holds its maximum of {self.config.max_sessions} sessions",
+                             field="max_sessions")
+        engine = options.engine
+        resumed, after = False, 0.0
+        session: Session
+        if options.resume_token:
+            det = self.resumable.get(sid)
+            if det is None or not secrets.compare_digest(det.token, options.resume_token):
+                raise InputError(f"no resumable session {sid!r} with this token (expired after "
+                                 f"{self.config.idle_timeout_s:g} s, or never existed)", field="config.resume_token")
+            if det.engine is not engine:
+                raise InputError(f"session {sid!r} runs bundle {det.engine.name} v{det.engine.version}",
+                                 field="config.bundle_version")
+            del self.resumable[sid]
+            data = await det.snapshot
+            session = await self._in_engine(engine.restore_session, data)
+            resumed, after = True, session.state.last_input_s or 0.0
+        elif options.resume_snapshot:
+            session = await self._in_engine(engine.restore_session, options.resume_snapshot)
+            resumed, after = True, session.state.last_input_s or 0.0
+        else:
+            session = engine.new_session(
+                center_offset_x_rad=options.center_offset_x_rad, center_offset_y_rad=options.center_offset_y_rad
+            )
+        if sid in self.active or len(self.active) >= self.config.max_sessions:  # raced while awaiting
+            raise LimitError(f"the server holds its maximum of {self.config.max_sessions} sessions",
+                             field="max_sessions")
+        core = SessionCore(
+            session,
+            lateness_budget_s=options.lateness_budget_s,
+            decimation=options.decimation,
+            want_estimates="estimate" in options.outputs,
+            want_transcripts="transcript" in options.outputs,
+        )
+        cfg = self.config
+        live = LiveSession(
+            id=sid,
+            token=secrets.token_urlsafe(24),
+            options=options,
+            core=core,
+            queue=InputQueue(lossless=options.lossless, max_items=cfg.max_queued_inputs,
+                             max_frames=cfg.max_frame_queue, max_audio_s=cfg.max_audio_queue_s),
+            out=asyncio.Queue(),
+            resumed=resumed,
+            resumed_after_s=after,
+        )
+        live._batcher = self.batcher
+        live._max_out = cfg.max_output_queue
+        self.active[sid] = live
+        self.metrics.active_sessions.set(len(self.active))
+        live.tasks.append(asyncio.get_running_loop().create_task(self._process(live), name=f"helpcue-session-{sid}"))
+        logger.info("session opened", extra={"session_id": sid, "resumed": resumed, "bundle": engine.name,
+                                             "bundle_version": engine.version})
+        return live
+
+    def close(self, live: LiveSession, *, outcome: str, resumable: bool) -> None:
+        """Free ``live`` now; keep its snapshot for a resume when ``resumable``."""
+        if live.closed:
+            return
+        live.closed = True
+        for task in live.tasks:
+            task.cancel()
+        live._ops_room.set()
+        if self.active.get(live.id) is live:
+            del self.active[live.id]
+        self.metrics.active_sessions.set(len(self.active))
+        self.metrics.sessions.labels(outcome).inc()
+        if resumable and self.config.max_resumable_sessions > 0 and not self.draining:
+            loop = asyncio.get_running_loop()
+            snap = asyncio.wrap_future(self.engine_pool.submit(live.core.session.snapshot), loop=loop)
+            snap.add_done_callback(lambda f: f.exception())  # retrieved here if nobody resumes
+            self.resumable[live.id] = _Detached(
+                live.token, live.core.engine, snap, time.monotonic() + self.config.idle_timeout_s,
+                live.core.last_estimate_s,
+            )
+            while len(self.resumable) > self.config.max_resumable_sessions:
+                self.resumable.popitem(last=False)
+        self.metrics.resumable_sessions.set(len(self.resumable))
+        logger.info("session closed", extra={"session_id": live.id, "outcome": outcome, "resumable": resumable,
+                                             "estimates_sent": live.core.estimates_sent})
+
+    async def _in_engine(self, fn: Callable[..., Any], *args: Any) -> Any:
+        return await asyncio.get_running_loop().run_in_executor(self.engine_pool, fn, *args)
+
+    # ------------------------------------------------------------ state
+    async def state(self, session_id: str, token: str) -> dict[str, Any]:
+        """What ``GetSessionState`` returns (the token is the session's capability)."""
+        live = self.active.get(session_id)
+        if live is not None and secrets.compare_digest(live.token, token or "-"):
+            data = await self._in_engine(live.core.session.snapshot)
+            engine = live.core.engine
+            return {"attached": True, "engine": engine, "snapshot": data, "last": live.core.last_estimate_s,
+                    "left": 0.0}
+        det = self.resumable.get(session_id)
+        if det is not None and secrets.compare_digest(det.token, token or "-"):
+            return {"attached": False, "engine": det.engine, "snapshot": await det.snapshot,
+                    "last": det.last_estimate_s, "left": max(0.0, det.expires_s - time.monotonic())}
+        raise InputError(f"no session {session_id!r} with this resume token", field="session_id")
+
+    # ------------------------------------------------------------ processing
+    async def _process(self, live: LiveSession) -> None:
+        """Run the session's inputs in order: perception in the pools, ops to the batcher."""
+        loop = asyncio.get_running_loop()
+        frames: FrameStage | None = None
+        audio: AudioStage | None = None
+        try:
+            while True:
+                item = await live.queue.get()
+                if item is None:
+                    return
+                try:
+                    if item.kind == "video_frame":
+                        if frames is None:
+                            frames = FrameStage(self.perception, live.options.camera)
+                        t0 = time.monotonic()
+                        sample, fg = await loop.run_in_executor(self.perception_pool, frames.process, item.payload)
+                        self.metrics.stage_seconds.labels("frame").observe(time.monotonic() - t0)
+                        if "frame_gaze" in live.options.outputs:
+                            live.emit(fg)
+                        await live.add_op(Op("gaze", sample, item.arrival_s, item.index, item.kind))
+                    elif item.kind == "audio_chunk":
+                        if audio is None:
+                            audio = AudioStage(self.perception)
+                        t0 = time.monotonic()
+                        utts = await loop.run_in_executor(self.asr_pool, audio.feed, *item.payload)
+                        self.metrics.stage_seconds.labels("audio").observe(time.monotonic() - t0)
+                        for u in utts:
+                            await live.add_op(Op("asr_utterance", u, item.arrival_s, item.index, item.kind))
+                        await live.add_op(Op("audio_mark", audio.audio_end_s, item.arrival_s, item.index, item.kind))
+                    elif item.kind == "end":
+                        if audio is not None:
+                            for u in await loop.run_in_executor(self.asr_pool, audio.finish):
+                                await live.add_op(Op("asr_utterance", u, item.arrival_s, item.index, "audio_chunk"))
+                        await live.add_op(Op("finish", None, item.arrival_s, item.index, "end"))
+                        return
+                    else:
+                        await live.add_op(Op(item.kind, item.payload, item.arrival_s, item.index, item.kind))
+                except HelpcueError as exc:
+                    self.metrics.inputs_rejected.labels(item.kind).inc()
+                    live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, item.kind,
+                                            item.index))
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:
+            live.fail(exc)
+
+    async def submit(self, live: LiveSession, item: Item) -> None:
+        """Queue one input of an attached session (called by the servicer's reader)."""
+        live.last_input_s = time.monotonic()
+        try:
+            dropped = await live.queue.put(item)
+        except LimitError as exc:
+            live.fail(exc)
+            return
+        self.metrics.inputs.labels(item.kind).inc()
+        if dropped:
+            live.frames_dropped += dropped
+            self.metrics.frames_dropped.inc(dropped)
+            live.emit(WarningEvent("frames_dropped", f"{dropped} queued frame(s) dropped: frames arrive faster "
+                                   "than they are processed (keep-newest policy)", item.payload.capture_time_s
+                                   if isinstance(item.payload, FrameInput) else 0.0, live.frames_dropped))
+
+    async def drain(self, grace_s: float) -> None:
+        """Stop accepting sessions; end each open one cleanly within ``grace_s``."""
+        self.draining = True
+        lives = list(self.active.values())
+        for live in lives:
+            live.ending = True
+            for task in live.tasks[1:]:  # the readers: no more inputs
+                task.cancel()
+            await live.queue.put(Item("end", None, time.monotonic(), -1))
+        deadline = time.monotonic() + grace_s
+        while self.active and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)
+        for live in list(self.active.values()):
+            live.fail(LimitError(f"not ended within the drain grace of {grace_s:g} s", field="drain_grace_s"))
