@@ -16,6 +16,7 @@ COMMANDS: tuple[str, ...] = (
     "classify_text",
     "transcribe",
     "gaze",
+    "serve",
 )
 
 
