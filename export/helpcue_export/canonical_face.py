@@ -7,7 +7,7 @@ The points are then
 
 1. centred on their mean;
 2. made left-right symmetric: each point is averaged with the mirror image of its
-   mirror partner (nearest neighbour of its reflection), which removes yaw;
+   mirror partner (one-to-one assignment to the reflection), which removes yaw;
 3. levelled in pitch so that forehead (10) and chin (152) have equal depth;
 4. scaled so that the outer eye corners (33, 263) are 90 mm apart (adult biocular
    breadth).
@@ -23,6 +23,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 __all__ = ["REFERENCE_IMAGE", "build_canonical_face", "symmetrize"]
 
@@ -42,7 +43,7 @@ def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 def symmetrize(points: np.ndarray, iterations: int = 10) -> np.ndarray:
     """Rotate the face to its mirror-symmetric pose and average it with its mirror image.
 
-    Each point's partner is the nearest neighbour of its reflection (x → -x); the face is
+    Each point's partner is its reflection's (x → -x) match in a one-to-one assignment; the face is
     rotated (Kabsch) onto its symmetrised self and re-paired until the pairing settles.
     """
     flip = np.array([-1.0, 1.0, 1.0])
@@ -51,7 +52,8 @@ def symmetrize(points: np.ndarray, iterations: int = 10) -> np.ndarray:
     for _ in range(iterations):
         mirrored = p * flip
         d = np.linalg.norm(p[:, None, :] - mirrored[None, :, :], axis=2)
-        partner = d.argmin(axis=1)
+        # One-to-one pairing (the cost is symmetric, so the pairing is its own inverse).
+        _, partner = linear_sum_assignment(d)
         sym = (p + mirrored[partner]) / 2.0
         sym -= sym.mean(axis=0)
         p = p @ _kabsch(p, sym).T

@@ -98,7 +98,9 @@ class FaceDetector:
         h, w = frame_bgr.shape[:2]
         scale = INPUT_PX / max(h, w)
         pad_x, pad_y = (INPUT_PX - w * scale) / 2.0, (INPUT_PX - h * scale) / 2.0
-        m = np.array([[scale, 0.0, pad_x], [0.0, scale, pad_y]])
+        # Continuous coordinates (pixel i spans [i, i+1]) on both sides, OpenCV indices at the ends.
+        half = 0.5 * scale - 0.5
+        m = np.array([[scale, 0.0, pad_x + half], [0.0, scale, pad_y + half]])
         img = cv2.warpAffine(frame_bgr, m, (INPUT_PX, INPUT_PX), flags=cv2.INTER_LINEAR,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
         x = (img[None, :, :, ::-1].astype(np.float32) / 127.5) - 1.0
@@ -115,7 +117,7 @@ class FaceDetector:
         kps = r[:, 4:16].reshape(-1, 6, 2) + a[:, None, :]
         dets = []
         for box, kp, score in weighted_nms(boxes, kps, scores[keep].astype(np.float64)):
-            bx = (box * INPUT_PX - np.array([pad_x, pad_y, pad_x, pad_y])) / scale
-            kpx = (kp * INPUT_PX - np.array([pad_x, pad_y])) / scale
+            bx = (box * INPUT_PX - np.array([pad_x, pad_y, pad_x, pad_y])) / scale - 0.5
+            kpx = (kp * INPUT_PX - np.array([pad_x, pad_y])) / scale - 0.5
             dets.append(Detection((float(bx[0]), float(bx[1]), float(bx[2]), float(bx[3])), kpx, score))
         return dets

@@ -33,9 +33,13 @@ class EyeModel:
 
     def __init__(self, canonical_mm: np.ndarray, *, radius_mm: float, depth_mm: float) -> None:
         self.radius_mm = radius_mm
-        self.centres_head_mm = np.array(
+        centres = np.array(
             [(canonical_mm[a] + canonical_mm[b]) / 2.0 + np.array([0.0, 0.0, depth_mm]) for a, b in EYE_CORNERS]
         )
+        # Mirror-symmetric about the face's midline (x = 0), so a mirrored face gives a mirrored gaze.
+        mirror = np.array([-1.0, 1.0, 1.0])
+        sym = (centres[0] + centres[1] * mirror) / 2.0
+        self.centres_head_mm = np.stack([sym, sym * mirror])
 
     def gaze_vectors(self, pose: HeadPose, iris_px: np.ndarray, camera_matrix: np.ndarray) -> np.ndarray:
         """Unit gaze vectors ``(2, 3)`` in the camera frame for iris centres ``(2, 2)``."""

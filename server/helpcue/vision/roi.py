@@ -26,7 +26,12 @@ class Roi:
     angle_rad: float
 
     def crop_matrix(self, size_px: int) -> np.ndarray:
-        """2×3 affine matrix mapping crop pixels (size_px square) to image pixels."""
+        """2×3 affine matrix from continuous crop coordinates to image pixel coordinates.
+
+        Crop coordinates are continuous (the crop spans [0, size_px], pixel ``u`` covers
+        [u, u+1], as the models' outputs are); image coordinates are OpenCV's (pixel
+        ``i`` is centred on ``i``).
+        """
         c, s = math.cos(self.angle_rad), math.sin(self.angle_rad)
         sx, sy = self.width / size_px, self.height / size_px
         a = np.array([[c * sx, -s * sy], [s * sx, c * sy]])
@@ -34,11 +39,16 @@ class Roi:
         return np.hstack([a, t[:, None]])
 
     def crop(self, image: np.ndarray, size_px: int, *, flip: bool = False) -> np.ndarray:
-        """The ROI resampled to ``size_px × size_px`` (bilinear, black outside the image)."""
-        m = self.crop_matrix(size_px)
+        """The ROI resampled to ``size_px × size_px`` (bilinear, black outside the image).
+
+        With ``flip`` the crop is mirrored left-right (continuous x → size_px - x).
+        """
+        m = np.vstack([self.crop_matrix(size_px), [0.0, 0.0, 1.0]])
         if flip:
             m = m @ np.array([[-1.0, 0.0, size_px], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
-        return cv2.warpAffine(image, m, (size_px, size_px), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        # Crop pixel u is sampled at its centre, continuous u + 0.5.
+        m = m @ np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
+        return cv2.warpAffine(image, m[:2], (size_px, size_px), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
 
     def crop_to_image(self, pts: np.ndarray, size_px: int, *, flip: bool = False) -> np.ndarray:
