@@ -1,0 +1,162 @@
+"""Per-frame time of the vision stage on one core at 640×480, beside mediapipe's own runtime.
+
+Frames: every frame of the vendored py-feat clip, resized to 640×480 and JPEG-encoded,
+so that decoding is part of the measured work. Ours: decode + detect/track + mesh +
+iris (both eyes in one batch) + head pose + gaze, onnxruntime with one intra-op thread,
+the process pinned to one core. Mediapipe: ``mediapipe==0.10.21`` FaceMesh (legacy
+solution, tracking mode) in a benchmark-only venv (``.cache/venv-mediapipe``, created on
+first use with ``pip install mediapipe==0.10.21``), run in a subprocess pinned to the same
+core, on the same JPEG bytes, decode included. ``refine_landmarks=True`` is its
+counterpart of our mesh + iris (one attention mesh model with iris points);
+``refine_landmarks=False`` is mesh only. Results go to ``benchmarks/results/vision.json``.
+
+    .venv/bin/python benchmarks/vision.py [--frames N] [--skip-mediapipe]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from helpcue.vision import FaceGazePipeline, VisionConfig, decode_image_bytes
+from helpcue_export.mediapipe_models import ensure_perception_models
+
+ROOT = Path(__file__).resolve().parents[1]
+VIDEO = ROOT / "tests" / "data" / "vision" / "pyfeat_WolfgangLanger_Pexels.mp4"
+MP_VENV = ROOT / ".cache" / "venv-mediapipe"
+OUT = ROOT / "benchmarks" / "results" / "vision.json"
+CORE = 0
+
+MP_SCRIPT = r"""
+import json, sys, time, cv2, numpy as np, mediapipe as mp
+frames = np.load(sys.argv[1], allow_pickle=True)["jpeg"]
+out = {}
+for refine in (True, False):
+    fm = mp.solutions.face_mesh.FaceMesh(static_image_mode=False, max_num_faces=1, refine_landmarks=refine,
+                                         min_detection_confidence=0.5, min_tracking_confidence=0.5)
+    times, pts = [], []
+    for k, b in enumerate(frames):
+        t0 = time.perf_counter()
+        img = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR)
+        res = fm.process(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+        times.append(time.perf_counter() - t0)
+        if res.multi_face_landmarks:
+            lm = res.multi_face_landmarks[0].landmark
+            pts.append([[p.x * img.shape[1], p.y * img.shape[0]] for p in lm[:468]])
+        else:
+            pts.append(None)
+    fm.close()
+    out["refine" if refine else "mesh_only"] = {"times_s": times, "points": pts}
+json.dump(out, sys.stdout)
+"""
+
+
+def load_frames(n: int | None) -> list[bytes]:
+    cap = cv2.VideoCapture(str(VIDEO))
+    frames = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        ok, buf = cv2.imencode(".jpg", cv2.resize(f, (640, 480)), [cv2.IMWRITE_JPEG_QUALITY, 90])
+        frames.append(buf.tobytes())
+    cap.release()
+    return frames[:n] if n else frames
+
+
+def stats(times_s: list[float]) -> dict[str, float]:
+    a = np.array(times_s[5:]) * 1e3  # the first frames warm caches up
+    return {"median_ms": round(float(np.median(a)), 3), "p95_ms": round(float(np.percentile(a, 95)), 3),
+            "mean_ms": round(float(a.mean()), 3), "frames": int(a.size)}
+
+
+def run_ours(frames: list[bytes], **config: object) -> tuple[dict[str, float], list[np.ndarray | None]]:
+    pipe = FaceGazePipeline(VisionConfig(**config))  # type: ignore[arg-type]
+    times, pts = [], []
+    for k, b in enumerate(frames):
+        t0 = time.perf_counter()
+        r = pipe.process(decode_image_bytes(b), k / 24.0)
+        times.append(time.perf_counter() - t0)
+        pts.append(r.landmarks_px[:, :2] if r.face and r.landmarks_px is not None else None)
+    return stats(times), pts
+
+
+def run_detect_every_frame(frames: list[bytes]) -> dict[str, float]:
+    pipe = FaceGazePipeline(VisionConfig())
+    times = []
+    for k, b in enumerate(frames):
+        t0 = time.perf_counter()
+        pipe.reset()
+        pipe.process(decode_image_bytes(b), k / 24.0)
+        times.append(time.perf_counter() - t0)
+    return stats(times)
+
+
+def ensure_mediapipe_venv() -> Path:
+    py = MP_VENV / "bin" / "python"
+    if not py.exists():
+        subprocess.run([sys.executable, "-m", "venv", str(MP_VENV)], check=True)
+        subprocess.run([str(py), "-m", "pip", "install", "-q", "mediapipe==0.10.21"], check=True)
+    return py
+
+
+def run_mediapipe(frames: list[bytes]) -> dict[str, dict[str, object]]:
+    py = ensure_mediapipe_venv()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "frames.npz"
+        np.savez(path, jpeg=np.array(frames, dtype=object))
+        env = dict(os.environ, OMP_NUM_THREADS="1", GLOG_minloglevel="3", TF_CPP_MIN_LOG_LEVEL="3")
+        res = subprocess.run(["taskset", "-c", str(CORE), str(py), "-c", MP_SCRIPT, str(path)],
+                             capture_output=True, text=True, check=True, env=env)
+    raw = json.loads(res.stdout)
+    return {k: {"stats": stats(v["times_s"]), "points": v["points"]} for k, v in raw.items()}
+
+
+def landmark_agreement(ours: list[np.ndarray | None], theirs: list[object]) -> dict[str, float]:
+    d = [float(np.linalg.norm(a - np.array(b), axis=1).mean()) for a, b in zip(ours, theirs, strict=True)
+         if a is not None and b is not None]
+    return {"frames_both": len(d), "mean_px": round(float(np.mean(d)), 3) if d else float("nan"),
+            "p95_px": round(float(np.percentile(d, 95)), 3) if d else float("nan")}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=None, help="use only the first N frames")
+    parser.add_argument("--skip-mediapipe", action="store_true", help="measure ours only")
+    args = parser.parse_args()
+    os.sched_setaffinity(0, {CORE})
+    ensure_perception_models()
+    frames = load_frames(args.frames)
+    result: dict[str, object] = {"frames": len(frames), "size": "640x480", "core": CORE,
+                                 "machine": platform.processor() or platform.machine()}
+    ours, ours_pts = run_ours(frames)
+    result["helpcue_onnx"] = ours
+    result["helpcue_onnx_detect_every_frame"] = run_detect_every_frame(frames)
+    if not args.skip_mediapipe:
+        mp = run_mediapipe(frames)
+        for key, v in mp.items():
+            result[f"mediapipe_{key}"] = v["stats"]
+        result["ratio_median_vs_mediapipe_refine"] = round(
+            ours["median_ms"] / mp["refine"]["stats"]["median_ms"], 3)  # type: ignore[index]
+        result["ratio_median_vs_mediapipe_mesh_only"] = round(
+            ours["median_ms"] / mp["mesh_only"]["stats"]["median_ms"], 3)  # type: ignore[index]
+        result["mesh_agreement_vs_mediapipe_mesh_only"] = landmark_agreement(
+            ours_pts, mp["mesh_only"]["points"])  # type: ignore[arg-type]
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
