@@ -27,7 +27,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-
 from helpcue.vision import FaceGazePipeline, VisionConfig, decode_image_bytes
 from helpcue_export.mediapipe_models import ensure_perception_models
 
