@@ -224,7 +224,7 @@ def simulate_participants(
         )
         metadata = {
             "synthetic": True,
-            "simulator": __name__,
+            "simulator": "helpcue_export.simulate",
             "seed": seed,
             "split": split,
             "participant": i,

@@ -44,11 +44,11 @@ class SimulatorParams:
     level_jumps: tuple[_Row, _Row, _Row, _Row, _Row] = (
         (0.00, 0.65, 0.35, 0.00, 0.00),  # flow -> mostly 0, "the transition from Flow to level 1"
         (0.25, 0.00, 0.75, 0.00, 0.00),  # 0
-        (0.40, 0.00, 0.00, 0.50, 0.10),  # 1
+        (0.30, 0.00, 0.00, 0.55, 0.15),  # 1
         (0.30, 0.00, 0.20, 0.00, 0.50),  # 2
         (0.45, 0.00, 0.15, 0.40, 0.00),  # 3: after the robot's help
     )
-    level_median_s: _Row = (31.0, 4.0, 10.0, 17.0, 12.0)
+    level_median_s: _Row = (37.0, 3.0, 7.0, 22.0, 12.0)
     level_log_sd: _Row = (0.6, 0.5, 0.5, 0.6, 0.5)
     #: A level-3 span is long enough to ask and be answered (s).
     level3_min_s: float = 6.0
