@@ -38,9 +38,9 @@ class SimulatorParams:
     never_speaker_share: float = 4.0 / 21.0
 
     # --- need-level process: semi-Markov over (flow, 0, 1, 2, 3). Embedded jump chain rows
-    # (no self-jumps) and lognormal sojourn times. Our assumption, tuned so that 21
-    # participants give the paper's 74.3 of 146.2 min outside Flow and an average help of
-    # about 0.32 (flow counted -1, paper's validity analysis).
+    # (no self-jumps) and lognormal sojourn times. Our assumption, tuned so that cohorts of
+    # 21 give about the paper's 74.3 of 146.2 min outside Flow and its average help of 0.32
+    # (Flow counted -1, the paper's validity analysis); measured: docs/simulator.md, sec. 6.
     level_jumps: tuple[_Row, _Row, _Row, _Row, _Row] = (
         (0.00, 0.65, 0.35, 0.00, 0.00),  # flow -> mostly 0, "the transition from Flow to level 1"
         (0.25, 0.00, 0.75, 0.00, 0.00),  # 0
@@ -59,7 +59,7 @@ class SimulatorParams:
     speakers_ask_at_least_once: bool = True
     #: Probability that a session starts in each level.
     level_start: _Row = (0.7, 0.0, 0.3, 0.0, 0.0)
-    #: Participant "struggle" z ~ N(0, sd): flow sojourns scale by exp(-0.6 z), need
+    #: Participant "struggle" z (normal, sd, stratified): flow sojourns scale by exp(-0.6 z), need
     #: sojourns by exp(0.25 z), jumps back to flow by exp(-0.5 z). Correlated with the
     #: participant's log duration (those who struggle take longer; our assumption).
     struggle_sd: float = 0.5
