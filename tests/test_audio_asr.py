@@ -13,7 +13,7 @@ import pytest
 from helpcue.audio.asr import AsrOptions, Recognizer, _verify_dir, create_recognizer, default_whisper_model_dir
 from helpcue.audio.pcm import decode_file, pcm16_to_float, resample
 from helpcue.audio.scoring import corpus_wer, normalize_transcript, word_error_rate
-from helpcue.audio.transcriber import transcribe_file
+from helpcue.audio.transcriber import StreamingTranscriber, transcribe_file
 from helpcue.errors import BackendError, InputError, ParameterError
 
 SPEECH = Path(__file__).parent / "data" / "speech"
@@ -83,11 +83,17 @@ def test_real_speech_wer(whisper: Recognizer) -> None:
 
 @pytest.mark.slow
 def test_synthetic_help_requests_wer(whisper: Recognizer, tmp_path: Path) -> None:
+    """Through the whole chain (VAD then ASR), as a session's audio would go."""
+
+    def text_of(x: np.ndarray, hotwords: tuple[str, ...] = ()) -> str:
+        t = StreamingTranscriber(whisper, hotwords=hotwords, partials=False)
+        return " ".join(u.text for u in t.feed_samples(x, 0.0) + t.finish())
+
     plain, hinted = [], []
     for text in HELP_REQUESTS:
         x = espeak(text, tmp_path)
-        plain.append((text, whisper.transcribe(x)))
-        hinted.append((text, whisper.transcribe(x, hotwords=BUILDING_HOTWORDS)))
+        plain.append((text, text_of(x)))
+        hinted.append((text, text_of(x, BUILDING_HOTWORDS)))
     assert corpus_wer(plain)[0] <= 0.12, plain
     assert corpus_wer(hinted)[0] <= 0.12, hinted
 

@@ -244,6 +244,8 @@ def _read_wav_pcm16(path: Path) -> FloatArray | None:
             data = w.readframes(n)
     except (wave.Error, EOFError):
         return None
+    if len(data) < n * 2 * channels:
+        logger.warning("%s is truncated: header says %d frames, %d present", path, n, len(data) // (2 * channels))
     if len(data) % (2 * channels):
         data = data[: len(data) - len(data) % (2 * channels)]
     x = pcm16_to_float(data, channels=channels, field="path")
