@@ -145,7 +145,17 @@ def test_time_going_backwards_is_an_order_error_and_the_session_goes_on(engine: 
         s.push_gaze(GazeSample(t_s=1.0))
     assert exc.value.field == "gaze.t_s"
     s.push_gaze(GazeSample(t_s=2.5))
-    assert [round(e.t_s, 3) for e in s.advance()] == [2.0, 2.1, 2.2, 2.3, 2.4, 2.5][: len(s.advance(2.0)) or 6]
+    ticks = [round(e.t_s, 3) for e in s.advance()]
+    assert ticks[0] == 0.0 and ticks[-1] == 2.5 and len(ticks) == 26
+
+
+def test_inputs_before_the_session_start_are_rejected(engine: NeedEngine) -> None:
+    s = engine.new_session(start_s=10.0)
+    with pytest.raises(InputError) as exc:
+        s.push_gaze(GazeSample(t_s=9.0))
+    assert exc.value.field == "gaze.t_s"
+    s.push_gaze(GazeSample(t_s=10.05))
+    assert [e.t_s for e in s.advance()] == [10.0]
 
 
 def test_bulk_gaze_arrays_are_validated(engine: NeedEngine) -> None:

@@ -109,14 +109,19 @@ def _spec_dict(spec: BuildSpec) -> dict[str, Any]:
 
 def _recordings(spec: BuildSpec) -> tuple[list[Recording], list[Recording], dict[str, Any]]:
     if spec.recordings:
-        recs = sorted((read_recording_dir(p) for p in spec.recordings), key=lambda r: r.name)
+        pairs = sorted(((read_recording_dir(p), p) for p in spec.recordings), key=lambda rp: rp[0].name)
         rng = np.random.default_rng(spec.seed)
-        order = rng.permutation(len(recs))
-        n_held = max(1, round(spec.heldout_share * len(recs))) if len(recs) > 1 else 0
-        held = [recs[i] for i in sorted(order[:n_held].tolist())]
-        train = [recs[i] for i in sorted(order[n_held:].tolist())]
-        source = {"kind": "recordings", "train": [r.name for r in train], "heldout": [r.name for r in held]}
-        return train, held, source
+        order = rng.permutation(len(pairs))
+        n_held = max(1, round(spec.heldout_share * len(pairs))) if len(pairs) > 1 else 0
+        held = [pairs[i] for i in sorted(order[:n_held].tolist())]
+        train = [pairs[i] for i in sorted(order[n_held:].tolist())]
+        source: dict[str, Any] = {
+            "kind": "recordings",
+            "train": [r.name for r, _ in train],
+            "heldout": [r.name for r, _ in held],
+            "heldout_paths": [str(p.resolve()) for _, p in held],
+        }
+        return [r for r, _ in train], [r for r, _ in held], source
     from helpcue_export.simulate import simulate_participants
 
     train = simulate_participants(spec.n_train_participants, seed=spec.seed, split="train")
@@ -137,7 +142,7 @@ def heldout_recordings(manifest: dict[str, Any]) -> list[Recording]:
 
         h = src["heldout"]
         return simulate_participants(int(h["n"]), seed=int(h["seed"]), split=str(h["split"]))
-    return [read_recording_dir(Path(p)) for p in manifest["training"]["recording_paths"]["heldout"]]
+    return [read_recording_dir(Path(p)) for p in src["heldout_paths"]]
 
 
 def _grouped_cv(x: np.ndarray, levels: np.ndarray, groups: np.ndarray, spec: BuildSpec, target: str) -> dict[str, Any]:
@@ -206,8 +211,8 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
         y = levels if target == "levels" else train_fusion.help_target(levels)
         rf = train_fusion.fit_forest(x, y, spec.forest, spec.seed)
         proba = rf.predict_proba(xh)
-        p = train_fusion.p_help_from_proba(proba, rf.classes_.tolist(), target)
-        cv["heldout"] = prf(yh, p >= cv["threshold"])
+        p_held = train_fusion.p_help_from_proba(proba, rf.classes_.tolist(), target)
+        cv["heldout"] = prf(yh, p_held >= cv["threshold"])
         if target == "levels":
             pred_level = np.asarray(rf.classes_)[np.argmax(proba, axis=1)]
             cv["heldout_level_accuracy"] = float(np.mean(pred_level == levels_h))
@@ -245,17 +250,11 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
             "spec": _spec_dict(spec),
             "inputs_sha256": inputs_sha256(spec),
             "sessions": source,
-            "recording_paths": {"train": [str(p) for p in spec.recordings]} if spec.recordings else {},
             "ds1_sha256": ds1_hashes,
             "rows": {"train": len(x), "heldout": len(xh)},
         },
         "metrics": {"fusion_cv": comparison},
     }
-    if spec.recordings:
-        names = {r.name for r in held_recs}
-        manifest["training"]["recording_paths"]["heldout"] = [
-            str(p) for p in spec.recordings if read_recording_dir(p).name in names
-        ]
     _write_manifest(tmp, manifest)
 
     # The report through the deployed engine (ONNX), and a golden pair for validation.

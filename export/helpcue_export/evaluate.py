@@ -72,10 +72,8 @@ def evaluate_engine(engine: NeedEngine, recordings: Sequence[Recording], *, seed
     }
     table = {}
     for name, pred in preds.items():
-        m = prf(y, pred)
         lo, hi = bootstrap_f1_ci(y, pred, g, n_boot=500, seed=seed)
-        m["f1_ci95"] = [lo, hi]
-        table[name] = m
+        table[name] = {**prf(y, pred), "f1_ci95": [lo, hi]}
     return {
         "recordings": len(recordings),
         "ticks": int(y.size),

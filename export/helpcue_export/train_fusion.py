@@ -88,7 +88,8 @@ def windows_from_ds1(ds1: DS1, window_len: int, language_neutral: float) -> np.n
     pad = np.tile(np.array([0.0, 0.0, language_neutral]), (window_len - 1, 1))
     full = np.vstack([pad, ds1.components]).astype(np.float32)
     idx = np.arange(n)[:, None] + np.arange(window_len)[None, :]
-    return full[idx].reshape(n, 3 * window_len)
+    windows: np.ndarray = full[idx].reshape(n, 3 * window_len)
+    return windows
 
 
 def write_ds1(ds1: DS1, path: Path) -> None:
@@ -162,9 +163,11 @@ def p_help_from_proba(proba: np.ndarray, classes: Sequence[int], target: str) ->
     """P(needs help) from ``predict_proba`` of a binary or a levels forest."""
     cls = list(classes)
     if target == "binary":
-        return proba[:, cls.index(1)] if 1 in cls else np.zeros(len(proba))
-    cols = [cls.index(c) for c in _HELP_CODES.tolist() if c in cls]
-    return proba[:, cols].sum(axis=1)
+        cols = [cls.index(1)] if 1 in cls else []
+    else:
+        cols = [cls.index(c) for c in _HELP_CODES.tolist() if c in cls]
+    p: np.ndarray = proba[:, cols].sum(axis=1)
+    return p
 
 
 def export_forest(rf: Any, n_features: int, path: Path) -> None:

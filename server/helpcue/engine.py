@@ -70,13 +70,19 @@ class NeedEngine:
         )
         return cls(ref, text, fusion)
 
-    def new_session(self, *, center_offset_x_rad: float = 0.0, center_offset_y_rad: float = 0.0) -> Session:
-        """A fresh session; the offsets calibrate where Center is for this user."""
+    def new_session(
+        self, *, start_s: float = 0.0, center_offset_x_rad: float = 0.0, center_offset_y_rad: float = 0.0
+    ) -> Session:
+        """A fresh session whose clock starts at ``start_s`` (ticks from there on); the
+        offsets calibrate where Center is for this user."""
         for name, v in (("center_offset_x_rad", center_offset_x_rad), ("center_offset_y_rad", center_offset_y_rad)):
             if not (isinstance(v, (int, float)) and abs(v) <= 1.0):
                 raise InputError(f"expected radians in [-1, 1], got {v!r}", field=f"calibration.{name}")
         state = SessionState(
-            self.params, center_offset_x_rad=float(center_offset_x_rad), center_offset_y_rad=float(center_offset_y_rad)
+            self.params,
+            start_s=start_s,
+            center_offset_x_rad=float(center_offset_x_rad),
+            center_offset_y_rad=float(center_offset_y_rad),
         )
         return Session(self, state)
 

@@ -62,7 +62,7 @@ class FusionModel:
                 )
             self._help_cols = [1]
         elif target == "levels":
-            if cls != list(range(5)) and cls != [str(i) for i in range(5)]:
+            if cls != [str(i) for i in range(5)]:
                 raise BundleError(
                     f"levels fusion model needs classes 0..4 (flow, 0, 1, 2, 3), got {cls}",
                     field="components.fusion.classes",

@@ -102,18 +102,23 @@ class GazeAnalyzer:
     def since_s(self) -> float:
         return self._cur_since
 
-    def update(self, t: float, x: float, y: float, confidence: float, face: bool) -> None:
-        """Consume one sample (originating time ``t``, non-decreasing)."""
+    def update(self, t: float, x: float, y: float, confidence: float, face: bool) -> bool:
+        """Consume one sample (originating time ``t``, non-decreasing).
+
+        Returns True when the current direction changed.
+        """
         p = self.params
         if not face or confidence < p.min_confidence:
             last = self._last_face_t
+            self._cand = None
             if self._cur != NO_FACE and (last is None or t - last > p.dropout_hold_s):
                 # The face has been gone for longer than the hold: the look ended when
                 # it was last seen.
                 self._switch(NO_FACE, last if last is not None else t)
-            self._cand = None
-            return
+                return True
+            return False
         self._last_face_t = t
+        before = self._cur
         dx = x - (p.robot_x_rad + self.offset_x)
         dy = y - (p.robot_y_rad + self.offset_y)
         cur = self._cur
@@ -133,6 +138,7 @@ class GazeAnalyzer:
             m = p.max_center_offset_rad
             self.offset_x = min(m, max(-m, self.offset_x + a * (x - p.robot_x_rad - self.offset_x)))
             self.offset_y = min(m, max(-m, self.offset_y + a * (y - p.robot_y_rad - self.offset_y)))
+        return self._cur != before
 
     def _switch(self, direction: str, since: float) -> None:
         self._cur = direction

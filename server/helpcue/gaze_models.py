@@ -22,7 +22,7 @@ from __future__ import annotations
 from typing import Any
 
 from helpcue.gaze_analyzer import NO_FACE
-from helpcue.params import GazeModelParams
+from helpcue.params import DIRECTIONS, GazeModelParams
 
 __all__ = ["GazeClassifier", "confirmatory_gaze", "mutual_gaze", "target_of"]
 
@@ -59,11 +59,12 @@ def confirmatory_gaze(
 class GazeClassifier:
     """Tracks looks from the analyzer's (direction, since) and evaluates both models."""
 
-    __slots__ = ("_cur", "_prev", "_prev_d", "_since", "params", "task_directions")
+    __slots__ = ("_cur", "_prev", "_prev_d", "_since", "_targets", "params", "task_directions")
 
     def __init__(self, params: GazeModelParams, task_directions: tuple[str, ...]) -> None:
         self.params = params
         self.task_directions = task_directions
+        self._targets = {d: target_of(d, task_directions) for d in (*DIRECTIONS, NO_FACE)}
         self._cur = NONE
         self._since = 0.0
         self._prev: str | None = None
@@ -71,7 +72,7 @@ class GazeClassifier:
 
     def observe(self, direction: str, since_s: float) -> None:
         """Tell the classifier the analyzer's current direction and its start time."""
-        target = target_of(direction, self.task_directions)
+        target = self._targets[direction]
         if target != self._cur:
             self._prev = self._cur
             self._prev_d = max(0.0, since_s - self._since)

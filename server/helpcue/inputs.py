@@ -54,12 +54,15 @@ def _check_angle(value: float, field_name: str) -> float:
     return v
 
 
+_PI = math.pi
+
+
 @dataclass(frozen=True, slots=True)
 class GazeSample:
     """One gaze observation, as OpenFace or our own vision stage produces it.
 
     ``face`` False (or ``confidence`` below the bundle's threshold) means the tracker
-    lost the face; the angles of such a sample are ignored and may be 0.
+    lost the face; the angles of such a sample are ignored and may be 0 or NaN.
     """
 
     t_s: float
@@ -72,9 +75,23 @@ class GazeSample:
     face: bool = True
 
     def __post_init__(self) -> None:
+        # Fast path: plain floats in range (NaN fails every comparison). Anything else
+        # goes through the checks that say precisely what is wrong.
+        t, c = self.t_s, self.confidence
+        ok = type(t) is float and 0.0 <= t <= MAX_TIME_S and type(c) is float and 0.0 <= c <= 1.0
+        if ok and self.face:
+            for v in (self.gaze_angle_x, self.gaze_angle_y, self.pose_rx, self.pose_ry, self.pose_rz):
+                if type(v) is not float or not -_PI <= v <= _PI:
+                    ok = False
+                    break
+        if not ok:
+            self._check()
+
+    def _check(self) -> None:
         check_time(self.t_s, "gaze.t_s")
-        if not isinstance(self.confidence, (int, float)) or not (0.0 <= float(self.confidence) <= 1.0):
-            raise InputError(f"expected confidence in [0, 1], got {self.confidence!r}", field="gaze.confidence")
+        c = self.confidence
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not (0.0 <= float(c) <= 1.0):
+            raise InputError(f"expected confidence in [0, 1], got {c!r}", field="gaze.confidence")
         if self.face:
             for name in ("gaze_angle_x", "gaze_angle_y", "pose_rx", "pose_ry", "pose_rz"):
                 _check_angle(getattr(self, name), f"gaze.{name}")

@@ -8,7 +8,9 @@ clocks, no I/O, no model calls (the language P arrives already scored). Its
 
 Time rules (the originating-time rule):
 
-* ticks fall at ``k / rate_hz`` on the session clock, from the first input on;
+* ticks fall at ``k / rate_hz`` on the session clock, from the session's ``start_s``
+  (default 0: originating times are seconds since the session started) on, whatever
+  order inputs arrive in; an input before ``start_s`` is an :class:`InputError`;
 * a tick at ``T`` uses exactly the gaze samples with ``t_s <= T`` and the utterances
   that ended at or before ``T`` — whenever they arrived;
 * gaze samples must come in non-decreasing time order (:class:`OrderError` otherwise);
@@ -67,17 +69,19 @@ class SessionState:
         self,
         params: EngineParams,
         *,
+        start_s: float = 0.0,
         center_offset_x_rad: float = 0.0,
         center_offset_y_rad: float = 0.0,
     ) -> None:
         self.params = params
+        self.start_s = check_time(start_s, "session.start_s")
         ga = params.gaze_analyzer
         self.analyzer = GazeAnalyzer(
             ga, center_offset_x_rad=center_offset_x_rad, center_offset_y_rad=center_offset_y_rad
         )
         self.classifier = GazeClassifier(params.gaze_models, ga.task_directions)
         self._rate = params.fusion.rate_hz
-        self._k_next: int | None = None
+        self._k_next: int = math.ceil(self.start_s * self._rate - 1e-9)
         self._last_gaze_t: float | None = None
         self._last_tick_t: float | None = None
         self._pending: deque[tuple[float, float, float, float, bool]] = deque()
@@ -86,17 +90,20 @@ class SessionState:
         self._lang: list[tuple[float, float, str]] = []
         self._lang_cur: tuple[float, float, str] | None = None
         self._robot: list[tuple[float, float]] = []
-        neutral = (0.0, 0.0, params.language.neutral)
-        self._window: deque[tuple[float, float, float]] = deque(
-            [neutral] * params.fusion.window_len, maxlen=params.fusion.window_len
-        )
+        # The window as a doubled ring buffer: row i and row i + W hold the same sample,
+        # so the W samples oldest-first are always the contiguous rows pos .. pos + W.
+        w = params.fusion.window_len
+        self._wlen = w
+        self._wbuf = np.empty((2 * w, 3), dtype=np.float32)
+        self._wbuf[:] = (0.0, 0.0, params.language.neutral)
+        self._wpos = 0
         self.late_utterances = 0
         self.gaze_samples = 0
 
     # ----------------------------------------------------------------- inputs
-    def _start_at(self, t: float) -> None:
-        if self._k_next is None:
-            self._k_next = math.ceil(t * self._rate - 1e-9)
+    def _check_start(self, t: float, field_name: str) -> None:
+        if t < self.start_s:
+            raise InputError(f"time {t} is before the session's start_s={self.start_s}", field=field_name)
 
     def push_gaze(self, sample: GazeSample) -> None:
         t = sample.t_s
@@ -104,7 +111,7 @@ class SessionState:
             raise OrderError(
                 f"gaze samples must be in time order: {t} < previous {self._last_gaze_t}", field="gaze.t_s"
             )
-        self._start_at(t)
+        self._check_start(t, "gaze.t_s")
         self._last_gaze_t = t
         self.gaze_samples += 1
         self._pending.append((t, sample.gaze_angle_x, sample.gaze_angle_y, sample.confidence, sample.face))
@@ -151,7 +158,7 @@ class SessionState:
             raise OrderError("gaze samples must be in time order", field="gaze.t_s")
         if np.any((c < 0) | (c > 1)):
             raise InputError("expected confidence in [0, 1]", field="gaze.confidence")
-        self._start_at(float(t[0]))
+        self._check_start(float(t[0]), "gaze.t_s")
         self._last_gaze_t = float(t[-1])
         self.gaze_samples += n
         self._pending.extend(zip(t.tolist(), x.tolist(), y.tolist(), c.tolist(), f.tolist(), strict=True))
@@ -161,7 +168,7 @@ class SessionState:
         if not (math.isfinite(p_help) and 0.0 <= p_help <= 1.0):
             raise InputError(f"expected P(help) in [0, 1], got {p_help}", field="utterance.p_help")
         end = utterance.end_s
-        self._start_at(utterance.start_s)
+        self._check_start(utterance.start_s, "utterance.start_s")
         if self._last_tick_t is not None and end < self._last_tick_t:
             self.late_utterances += 1
             cur = self._lang_cur
@@ -199,19 +206,18 @@ class SessionState:
     def last_tick_s(self) -> float | None:
         return self._last_tick_t
 
-    def next_tick_s(self) -> float | None:
-        return None if self._k_next is None else self._k_next / self._rate
+    def next_tick_s(self) -> float:
+        return self._k_next / self._rate
 
     def collect(self, until_s: float) -> list[Tick]:
         """All ticks with time ≤ ``until_s`` not emitted yet, in order."""
-        if self._k_next is None:
-            return []
         ticks: list[Tick] = []
         rate = self._rate
         gm = self.params.gaze_models
         lang_p = self.params.language
         analyzer, classifier, pending = self.analyzer, self.classifier, self._pending
         update, observe = analyzer.update, classifier.observe
+        buf, wlen = self._wbuf, self._wlen
         while True:
             k = self._k_next
             t_tick = k / rate
@@ -219,8 +225,8 @@ class SessionState:
                 break
             while pending and pending[0][0] <= t_tick:
                 t, x, y, c, f = pending.popleft()
-                update(t, x, y, c, f)
-                observe(analyzer.direction, analyzer.since_s)
+                if update(t, x, y, c, f):
+                    observe(analyzer.direction, analyzer.since_s)
             speaking = self._robot_speaking(t_tick, gm.robot_speech_tail_s) if self._robot else False
             m, cg = classifier.values(t_tick, speaking)
             lang = self._lang
@@ -228,7 +234,9 @@ class SessionState:
                 self._lang_cur = lang.pop(0)
             cur = self._lang_cur
             lv = language_value(cur[1], t_tick - cur[0], lang_p) if cur is not None else lang_p.neutral
-            self._window.append((m, cg, lv))
+            pos = self._wpos
+            buf[pos] = buf[pos + wlen] = (m, cg, lv)
+            pos = self._wpos = (pos + 1) % wlen
             ticks.append(
                 Tick(
                     t_tick,
@@ -237,7 +245,7 @@ class SessionState:
                     lv,
                     analyzer.direction,
                     cur[2] if cur is not None else "",
-                    np.asarray(self._window, dtype=np.float32).reshape(-1),
+                    buf[pos : pos + wlen].flatten(),  # flatten copies
                 )
             )
             self._k_next = k + 1
@@ -252,6 +260,7 @@ class SessionState:
         """The whole state as JSON bytes (``extra`` is stored alongside, e.g. the bundle id)."""
         state = {
             "format": SNAPSHOT_FORMAT,
+            "start_s": self.start_s,
             "extra": extra,
             "analyzer": self.analyzer.state(),
             "classifier": self.classifier.state(),
@@ -262,7 +271,7 @@ class SessionState:
             "lang": [list(e) for e in self._lang],
             "lang_cur": list(self._lang_cur) if self._lang_cur is not None else None,
             "robot": [list(r) for r in self._robot],
-            "window": [list(w) for w in self._window],
+            "window": self._wbuf[self._wpos : self._wpos + self._wlen].tolist(),
             "late_utterances": self.late_utterances,
             "gaze_samples": self.gaze_samples,
         }
@@ -281,13 +290,13 @@ class SessionState:
     @classmethod
     def restore(cls, params: EngineParams, data: bytes) -> SessionState:
         state = cls.read_snapshot(data)
-        s = cls(params)
         try:
+            s = cls(params, start_s=float(state["start_s"]))
             s.analyzer = GazeAnalyzer.from_state(params.gaze_analyzer, state["analyzer"])
             s.classifier = GazeClassifier.from_state(
                 params.gaze_models, params.gaze_analyzer.task_directions, state["classifier"]
             )
-            s._k_next = state["k_next"]
+            s._k_next = int(state["k_next"])
             s._last_gaze_t = state["last_gaze_t"]
             s._last_tick_t = state["last_tick_t"]
             s._pending = deque((float(a), float(b), float(c), float(d), bool(e)) for a, b, c, d, e in state["pending"])
@@ -298,7 +307,9 @@ class SessionState:
             window = [(float(a), float(b), float(c)) for a, b, c in state["window"]]
             if len(window) != params.fusion.window_len:
                 raise ValueError(f"window of {len(window)} samples, bundle needs {params.fusion.window_len}")
-            s._window = deque(window, maxlen=params.fusion.window_len)
+            s._wbuf[: s._wlen] = window
+            s._wbuf[s._wlen :] = window
+            s._wpos = 0
             s.late_utterances = int(state["late_utterances"])
             s.gaze_samples = int(state["gaze_samples"])
         except (KeyError, TypeError, ValueError) as exc:
