@@ -49,6 +49,8 @@ if TYPE_CHECKING:
 else:
     Context = grpc.aio.ServicerContext
 
+#: How long a stream that ended without End is watched for a cancel before it counts as End.
+_HALF_CLOSE_GRACE_S = 0.05
 _SESSION_ID = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
 #: Engine field names → the proto fields a client sent.
 _FIELDS = {
@@ -248,12 +250,14 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         return None
 
     # ------------------------------------------------------------ Session
-    async def _read(self, requests: AsyncIterator[pb.ClientMessage], live: LiveSession) -> None:
+    async def _read(self, requests: AsyncIterator[pb.ClientMessage], live: LiveSession, context: Context) -> None:
         index = 0
         reg = self.registry
+        ended = False
         async for msg in requests:
             index += 1
             if msg.WhichOneof("kind") == "end":
+                ended = True
                 break
             if msg.WhichOneof("kind") == "config":
                 live.fail(ProtocolError("a session takes one SessionConfig, as its first message", field="config"))
@@ -265,7 +269,12 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                                         msg.WhichOneof("kind") or "", index))
                 continue
             await reg.submit(live, item)
-        # End, or the client half-closed: no more inputs.
+        if not ended:
+            # The request stream ended without End: a cancel (the session stays resumable)
+            # or a half-close, which counts as End.
+            await asyncio.sleep(_HALF_CLOSE_GRACE_S)
+            if context.cancelled() or context.done():
+                return
         await reg.submit(live, Item("end", None, time.monotonic(), index))
 
     async def Session(  # noqa: N802 - gRPC method name
@@ -291,7 +300,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             exc2 = InputError(exc.detail, field=_field(exc.field)) if type(exc) is InputError else exc
             await self._fail(context, exc2)
             return
-        reader = asyncio.get_running_loop().create_task(self._read(requests, live), name=f"helpcue-read-{live.id}")
+        reader = asyncio.get_running_loop().create_task(self._read(requests, live, context), name=f"helpcue-read-{live.id}")
         live.tasks.append(reader)
         outcome, resumable = "cancelled", True
         try:
