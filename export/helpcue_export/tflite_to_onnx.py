@@ -17,6 +17,10 @@ back to NHWC is inserted only where an operator needs NHWC semantics (RESHAPE, g
 outputs). fp16 weights (``DEQUANTIZE`` of a constant, e.g. the mesh's PReLU slopes) are
 widened to float32 at conversion time, so the ONNX graph is float32 throughout.
 
+Speed: PReLU is written as ``a*x + (1-a)*relu(x)`` with the two scalings as per-channel
+1x1 convolutions (see :meth:`_Converter._prelu_as_conv`); onnxruntime's own ``PRelu``
+kernel made the mesh and iris models 2-3x slower on one core.
+
 The batch dimension is symbolic (``batch``): both iris crops can run in one call.
 """
 
@@ -68,7 +72,8 @@ class _Value:
 
 
 class _Converter:
-    def __init__(self, data: bytes, model_name: str) -> None:
+    def __init__(self, data: bytes, model_name: str, *, prelu_as_conv: bool = True) -> None:
+        self.prelu_as_conv = prelu_as_conv
         self.model = tflite.Model.GetRootAsModel(data, 0)
         if self.model.SubgraphsLength() != 1:
             raise UnsupportedModelError(f"{model_name}: expected 1 subgraph, got {self.model.SubgraphsLength()}")
@@ -209,10 +214,31 @@ class _Converter:
             raise UnsupportedModelError(f"{self.model_name}: PRELU with non-constant slope")
         x = self.values[op.Inputs(0)]
         alpha = alpha.astype(np.float32)
+        shape = self._shape(op.Inputs(0))
+        if self.prelu_as_conv and x.nchw and len(shape) == 4:
+            self._set(op.Outputs(0), self._prelu_as_conv(x.name, alpha, shape[3]), True)
+            return
         if x.nchw:
             alpha = alpha.reshape(-1, 1, 1) if alpha.size > 1 else alpha.reshape(1)
         out = self._node("PRelu", [x.name, self._init(alpha, "slope")], "prelu")
         self._set(op.Outputs(0), out, x.nchw)
+
+    def _prelu_as_conv(self, x: str, alpha: np.ndarray, channels: int) -> str:
+        """PReLU on NCHW ``x`` as ``a*x + (1-a)*relu(x)``, the two scalings per-channel 1x1 convolutions.
+
+        onnxruntime's CPU ``PRelu`` is a generic broadcasting kernel that also breaks its
+        NCHWc (blocked-channel) layout, so each one costs a slow pass plus two layout
+        reorders; ``Relu``, depthwise ``Conv`` and ``Add`` all stay in NCHWc, and the ``Add``
+        fuses into the second convolution. Exact in real arithmetic; in float32 it differs
+        from PRelu by a few float32 rounding steps.
+        """
+        a = np.broadcast_to(alpha.reshape(-1), (channels,)).astype(np.float32)
+        relu = self._node("Relu", [x], "prelu_pos")
+        kw = {"kernel_shape": [1, 1], "group": channels}
+        ax = self._node("Conv", [x, self._init(a.reshape(channels, 1, 1, 1), "slope")], "prelu_ax", **kw)
+        rest = self._node("Conv", [relu, self._init((1.0 - a).reshape(channels, 1, 1, 1), "one_minus_slope")],
+                          "prelu_rest", **kw)
+        return self._node("Add", [rest, ax], "prelu")
 
     def _maxpool(self, op: Any) -> None:
         opts = tflite.Pool2DOptions()
@@ -313,9 +339,13 @@ class _Converter:
         return model
 
 
-def convert_tflite_to_onnx(data: bytes, model_name: str) -> onnx.ModelProto:
-    """Convert the TFLite flatbuffer ``data`` to a checked ONNX model named ``model_name``."""
-    return _Converter(data, model_name).convert()
+def convert_tflite_to_onnx(data: bytes, model_name: str, *, prelu_as_conv: bool = True) -> onnx.ModelProto:
+    """Convert the TFLite flatbuffer ``data`` to a checked ONNX model named ``model_name``.
+
+    ``prelu_as_conv`` (default) writes 4-D PReLUs as ``Relu`` + two per-channel 1x1
+    convolutions + ``Add`` (2-3x faster in onnxruntime); ``False`` writes plain ``PRelu``.
+    """
+    return _Converter(data, model_name, prelu_as_conv=prelu_as_conv).convert()
 
 
 def convert_file(src: Path, dst: Path) -> None:
