@@ -5,7 +5,8 @@
 1. Gaze samples per second through the engine (validation of each ``GazeSample``,
    Gaze Analyzer, gaze models, language interpolation, window, fusion with attribution)
    for a simulated 30 Hz stream, advancing once per second of session time, with the
-   fusion at 10 Hz (target: >= 50,000 samples/s).
+   fusion at 10 Hz (target: >= 50,000 samples/s). The default bundle fuses at 1 Hz; the
+   run overrides its rate (``--rate-hz``), which changes the cost, not the model.
 2. One fusion call for 1, 8 and 64 sessions' windows (4 rows each, with attribution):
    onnxruntime (the served model) vs scikit-learn ``predict_proba`` of the same forest
    spec trained on the bundle's DS1.
@@ -17,6 +18,7 @@ scikit-learn with ``n_jobs=1``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -107,15 +109,19 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=20.0, help="time budget of the throughput run")
     ap.add_argument("--repeats", type=int, default=200)
+    ap.add_argument("--rate-hz", type=float, default=10.0, help="fusion rate for the throughput run")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "engine.json")
     args = ap.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     bundle_dir = resolve_bundle("default")
     engine = NeedEngine.load(bundle_dir)
+    params = dataclasses.replace(engine.params, fusion=dataclasses.replace(engine.params.fusion, rate_hz=args.rate_hz))
+    fast = NeedEngine(dataclasses.replace(engine.ref, params=params), engine.text, engine.fusion)
     result = {
         "bundle": f"{engine.name}/{engine.version}",
-        "fusion_rate_hz": engine.params.fusion.rate_hz,
+        "bundle_fusion_rate_hz": engine.params.fusion.rate_hz,
+        "fusion_rate_hz": args.rate_hz,
         "window_len": engine.params.fusion.window_len,
         "fusion_target": engine.fusion.target,
         "machine": {
@@ -123,7 +129,7 @@ def main() -> int:
             "cpu": platform.processor() or platform.machine(),
             "cores_used": 1,
         },
-        "throughput": engine_throughput(engine, args.seconds),
+        "throughput": engine_throughput(fast, args.seconds),
         "fusion_cost": fusion_cost(engine, bundle_dir, args.repeats),
         "target_gaze_samples_per_s": 50_000,
     }

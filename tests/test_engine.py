@@ -145,8 +145,10 @@ def test_time_going_backwards_is_an_order_error_and_the_session_goes_on(engine: 
         s.push_gaze(GazeSample(t_s=1.0))
     assert exc.value.field == "gaze.t_s"
     s.push_gaze(GazeSample(t_s=2.5))
-    ticks = [round(e.t_s, 3) for e in s.advance()]
-    assert ticks[0] == 0.0 and ticks[-1] == 2.5 and len(ticks) == 26
+    ticks = [e.t_s for e in s.advance()]
+    period = 1 / engine.params.fusion.rate_hz
+    assert ticks == pytest.approx([k * period for k in range(len(ticks))])
+    assert ticks[-1] <= 2.5 < ticks[-1] + period
 
 
 def test_inputs_before_the_session_start_are_rejected(engine: NeedEngine) -> None:
@@ -174,12 +176,13 @@ def test_bulk_gaze_arrays_are_validated(engine: NeedEngine) -> None:
 
 def test_late_utterances_are_counted_and_used_from_then_on(engine: NeedEngine) -> None:
     s = engine.new_session()
+    period = 1 / engine.params.fusion.rate_hz
     for i in range(31):
-        s.push_gaze(GazeSample(t_s=i / 10, gaze_angle_y=0.45))
-    s.advance()
-    s.push_utterance(Utterance(1.0, 2.0, "can you help me"))
+        s.push_gaze(GazeSample(t_s=i * period / 10, gaze_angle_y=0.45))
+    assert len(s.advance()) == 4  # ticks at 0, 1, 2, 3 periods
+    s.push_utterance(Utterance(period, 2 * period, "can you help me"))
     assert s.state.late_utterances == 1
-    s.push_gaze(GazeSample(t_s=3.1, gaze_angle_y=0.45))
+    s.push_gaze(GazeSample(t_s=4 * period, gaze_angle_y=0.45))
     (e,) = s.advance()
     assert e.last_utterance == "can you help me"
 

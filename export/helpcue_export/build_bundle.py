@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import fcntl
 import hashlib
 import json
 import logging
@@ -62,11 +63,16 @@ _INPUT_FILES = (
 
 
 def default_engine_params() -> EngineParams:
-    """Engine parameters of the default bundle (the paper's where it is exact)."""
+    """Engine parameters of the default bundle (the paper's where it is exact).
+
+    The paper fixes the window (20) but not the fusion rate; labels are per second, and
+    at 1 Hz the window spans 20 s of behaviour. On simulated sessions 1 Hz beat 10 Hz
+    (2 s of context) clearly; see docs/training.md for the comparison.
+    """
     return EngineParams(
         gaze_analyzer=GazeAnalyzerParams(),
-        language=LanguageParams(interpolation="linear", horizon_s=8.0, neutral=0.0),
-        fusion=FusionParams(rate_hz=10.0, window_len=20, threshold=0.5),
+        language=LanguageParams(interpolation="linear", horizon_s=15.0, neutral=0.0),
+        fusion=FusionParams(rate_hz=1.0, window_len=20, threshold=0.5),
     )
 
 
@@ -77,7 +83,7 @@ class BuildSpec:
     name: str = "default"
     version: int | None = None
     seed: int = 0
-    text: TextModelSpec = field(default_factory=TextModelSpec)
+    text: TextModelSpec = field(default_factory=lambda: TextModelSpec(kind="minilm"))
     engine: EngineParams = field(default_factory=default_engine_params)
     forest: train_fusion.ForestSpec = field(default_factory=train_fusion.ForestSpec)
     fusion_target: Literal["auto", "binary", "levels"] = "auto"
@@ -86,7 +92,7 @@ class BuildSpec:
     recordings: tuple[Path, ...] = ()
     heldout_share: float = 0.3
     cv_folds: int = 10
-    text_report: bool = False
+    text_report: bool = True
 
 
 def inputs_sha256(spec: BuildSpec) -> str:
@@ -264,9 +270,10 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
     manifest["metrics"]["heldout"] = held
     manifest["metrics"]["rate_hz"] = params.fusion.rate_hz
     if spec.text_report:
-        from helpcue_export.text_report import evaluate_text_models
+        from helpcue_export.text_report import evaluate_text_models, markdown_table
 
-        manifest["metrics"]["text"] = evaluate_text_models(seed=spec.seed)
+        text_report = evaluate_text_models(seed=spec.seed)
+        manifest["metrics"]["text"] = {"report": text_report, "markdown": markdown_table(text_report)}
     manifest["golden"] = _golden(engine, xh)
     manifest["training"]["build_seconds"] = round(time.perf_counter() - t0, 1)
     _write_manifest(tmp, manifest)
@@ -302,8 +309,17 @@ def ensure_default_bundle(models_dir: Path | None = None) -> Path:
     """Build ``default`` version 1 unless it exists, verifies, and was built from the
     current sources and data (``training.inputs_sha256``)."""
     spec = BuildSpec(version=1)
-    folder = (models_dir or default_models_dir()) / spec.name / "1"
+    root = models_dir or default_models_dir()
+    folder = root / spec.name / "1"
     want = inputs_sha256(spec)
+    root.mkdir(parents=True, exist_ok=True)
+    # One builder at a time (parallel test runs, set-up racing a test run).
+    with (root / ".default-build.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return _ensure(spec, root, folder, want)
+
+
+def _ensure(spec: BuildSpec, root: Path, folder: Path, want: str) -> Path:
     if (folder / MANIFEST).is_file():
         try:
             ref = read_manifest(folder)
@@ -313,7 +329,7 @@ def ensure_default_bundle(models_dir: Path | None = None) -> Path:
             logger.info("default bundle is stale (sources or data changed): rebuilding")
         except Exception as exc:  # any defect means: rebuild
             logger.warning("default bundle is unusable (%s): rebuilding", exc)
-    return build_bundle(spec, models_dir)
+    return build_bundle(spec, root)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -326,12 +342,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--version", type=int, default=None, help="default: next integer version")
     ap.add_argument("--models-dir", type=Path, default=None)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--text-model", choices=("naive_bayes", "minilm"), default="naive_bayes")
+    ap.add_argument("--text-model", choices=("naive_bayes", "minilm"), default="minilm")
     ap.add_argument("--no-question-words", action="store_true")
     ap.add_argument("--no-negations", action="store_true")
     ap.add_argument("--fusion-target", choices=("auto", "binary", "levels"), default="auto")
     ap.add_argument("--recordings", type=Path, nargs="*", default=(), help="labelled recording folders")
-    ap.add_argument("--text-report", action="store_true", help="add the text-model CV report to the metrics")
+    ap.add_argument("--no-text-report", action="store_true", help="skip the text-model CV report (~1 min)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     spec = BuildSpec(
@@ -346,7 +362,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ),
         fusion_target=args.fusion_target,
         recordings=tuple(args.recordings),
-        text_report=args.text_report,
+        text_report=not args.no_text_report,
     )
     print(build_bundle(spec, args.models_dir))
     return 0

@@ -69,6 +69,8 @@ def evaluate_engine(engine: NeedEngine, recordings: Sequence[Recording], *, seed
         "confirmatory_gaze": data["confirmatory_gaze"] > 0.5,
         "language": data["language"] > 0.5,
         "fusion": data["needs_help"],
+        # The trivial baseline: "always needs help". Any model worth having beats it.
+        "always_help": np.ones_like(y),
     }
     table = {}
     for name, pred in preds.items():
@@ -107,11 +109,11 @@ def render_markdown(report: dict[str, Any]) -> str:
         m = held.get("table", {}).get(key)
         if m is None:
             continue
-        pp = PAPER_TABLE[key]
+        pp = PAPER_TABLE.get(key)
         lo, hi = m["f1_ci95"]
+        paper = f"{pp[0]:.2f} / {pp[1]:.2f} / {pp[2]:.2f}" if pp else "—"
         lines.append(
-            f"| {label} | {m['precision']:.2f} | {m['recall']:.2f} | {m['f1']:.2f} ({lo:.2f}–{hi:.2f}) "
-            f"| {pp[0]:.2f} / {pp[1]:.2f} / {pp[2]:.2f} |"
+            f"| {label} | {m['precision']:.2f} | {m['recall']:.2f} | {m['f1']:.2f} ({lo:.2f}–{hi:.2f}) | {paper} |"
         )
     cv = report.get("fusion_cv")
     if cv:
