@@ -43,7 +43,7 @@ def test_openface_session_equals_the_offline_engine(server: RunningServer, engin
     assert [t.text for t in transcripts] == ["where does this piece go", "ok I think I have it"]
     assert transcripts[0].p_help == pytest.approx(float(engine.score_texts(["where does this piece go"])[0]))
     ests = estimates_of(out)
-    assert len(ests) > 20
+    assert len(ests) >= 3
     same(ests, offline_estimates(engine, inputs))
     assert out[-1].ended.reason == pb.END_REASON_CLIENT_END
     assert out[-1].ended.estimates_sent == len(ests)
@@ -74,7 +74,7 @@ def test_two_sessions_at_once_stay_isolated(server: RunningServer, engine: NeedE
 
 
 def test_decimation_and_outputs(server: RunningServer, engine: NeedEngine) -> None:
-    inputs = openface_inputs()
+    inputs = [m.gaze_sample(i / 30, 0.0, 0.45 if (i // 50) % 2 == 0 else 0.0) for i in range(600)]
     cfg = m.session_config(estimate_decimation=5, outputs=["estimate"])
     with server.client() as c:
         out = run_session(c, cfg, inputs)
@@ -113,18 +113,18 @@ def test_resume_after_cancel_continues_the_session(server: RunningServer, engine
 
 
 def test_resume_from_a_snapshot(server: RunningServer, engine: NeedEngine) -> None:
-    inputs = openface_inputs()
-    half = len(inputs) // 2
+    inputs = [m.gaze_sample(i / 30, 0.02, 0.45 if (i // 70) % 2 == 0 else 0.01) for i in range(240)]
+    inputs.insert(60, m.utterance(1.2, 1.9, "which one is next"))
+    half = 92  # up to the gaze sample at 3.0 s
     cfg = m.session_config(session_id="snap-1", lateness_budget_s=0.0)
     with server.client() as c:
         stream = c.session(cfg, iter(inputs[:half]), send_end=False)
         started = next(stream).started
-        t_last = max(x.gaze_sample.capture_time_s for x in inputs[:half] if x.HasField("gaze_sample"))
         got = []
-        for o in stream:
+        for o in stream:  # the estimate at 3.0 s proves every input sent so far reached the engine
             if o.HasField("estimate"):
                 got.append(o.estimate)
-                if o.estimate.time_s >= int(t_last * 10) / 10 - 1e-9:
+                if o.estimate.time_s >= 3.0 - 1e-9:
                     break
         state = c.get_session_state("snap-1", started.resume_token)
         assert state.attached

@@ -43,6 +43,7 @@ def session_config(
     camera_px: tuple[float, float, float, float] | None = None,
     resume_token: str = "",
     resume_snapshot: bytes = b"",
+    start_s: float | None = None,
 ) -> pb.ClientMessage:
     """The first message of a session (``outputs`` from "estimate", "transcript", "frame_gaze")."""
     cfg = pb.SessionConfig(
@@ -58,6 +59,8 @@ def session_config(
     )
     if lateness_budget_s is not None:
         cfg.lateness_budget_s = lateness_budget_s
+    if start_s is not None:
+        cfg.start_s = start_s
     if camera_px is not None:
         cfg.camera.CopyFrom(pb.CameraIntrinsics(fx_px=camera_px[0], fy_px=camera_px[1], cx_px=camera_px[2],
                                                 cy_px=camera_px[3]))

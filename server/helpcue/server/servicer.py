@@ -20,7 +20,7 @@ import grpc
 
 from helpcue.engine import NeedEngine
 from helpcue.errors import BackendError, HelpcueError, InputError, LimitError, ProtocolError
-from helpcue.inputs import GazeSample, RobotSpeech, Utterance
+from helpcue.inputs import MAX_TIME_S, GazeSample, RobotSpeech, Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
 from helpcue.server.backends import FrameInput
@@ -55,6 +55,8 @@ _SESSION_ID = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
 #: Engine field names → the proto fields a client sent.
 _FIELDS = {
     "gaze.t_s": "gaze_sample.capture_time_s",
+    "utterance.start_s": "utterance.start_s",
+    "session.start_s": "config.start_s",
     "gaze.gaze_angle_x": "gaze_sample.gaze_angle_x_rad",
     "gaze.gaze_angle_y": "gaze_sample.gaze_angle_y_rad",
     "gaze.pose_rx": "gaze_sample.pose_rx_rad",
@@ -144,9 +146,13 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             v = getattr(c.calibration, name)
             if not (math.isfinite(v) and abs(v) <= 1.0):
                 raise InputError(f"expected radians in [-1, 1], got {v}", field=f"config.calibration.{name}")
+        start_s = c.start_s if c.HasField("start_s") else 0.0
+        if not (math.isfinite(start_s) and 0.0 <= start_s <= MAX_TIME_S):
+            raise InputError(f"expected seconds in [0, {MAX_TIME_S:.0f}], got {start_s}", field="config.start_s")
         return SessionOptions(
             session_id=c.session_id,
             engine=engine,
+            start_s=start_s,
             center_offset_x_rad=c.calibration.center_offset_x_rad,
             center_offset_y_rad=c.calibration.center_offset_y_rad,
             outputs=frozenset(outputs or {"estimate", "transcript"}),

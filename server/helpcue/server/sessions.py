@@ -60,6 +60,7 @@ class SessionOptions:
 
     session_id: str
     engine: NeedEngine
+    start_s: float = 0.0
     center_offset_x_rad: float = 0.0
     center_offset_y_rad: float = 0.0
     outputs: frozenset[str] = frozenset({"estimate", "transcript"})
@@ -222,7 +223,7 @@ class SessionRegistry:
             resumed, after = True, session.state.last_input_s or 0.0
         else:
             session = engine.new_session(
-                center_offset_x_rad=options.center_offset_x_rad, center_offset_y_rad=options.center_offset_y_rad
+                start_s=options.start_s, center_offset_x_rad=options.center_offset_x_rad, center_offset_y_rad=options.center_offset_y_rad
             )
         if sid in self.active or len(self.active) >= self.config.max_sessions:  # raced while awaiting
             raise LimitError(f"the server holds its maximum of {self.config.max_sessions} sessions",
