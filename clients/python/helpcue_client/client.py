@@ -17,6 +17,7 @@ token and resends the inputs after ``SessionStarted.resumed_after_time_s``.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -72,6 +73,14 @@ def channel_args(options: ConnectOptions) -> list[tuple[str, int | str]]:
     return args
 
 
+class _Gate:
+    """Holds a resumed stream's inputs until ``SessionStarted`` says where to resend from."""
+
+    def __init__(self) -> None:
+        self.ready = threading.Event()
+        self.after: float | None = None
+
+
 class Client:
     """A channel to one helpcue server (see module docstring)."""
 
@@ -120,30 +129,49 @@ class Client:
         self, config: pb.ClientMessage, inputs: Iterable[pb.ClientMessage], *, max_attempts: int = 5,
         backoff_s: float = 0.5,
     ) -> Iterator[pb.ServerMessage]:
-        """Like :meth:`session`, reconnecting with the resume token when the stream breaks."""
+        """Like :meth:`session`, reconnecting with the resume token when the stream breaks.
+
+        Every input is kept until the session ends; a resumed stream resends those after
+        ``SessionStarted.resumed_after_time_s`` (the newest input the server still had),
+        then goes on with ``inputs``. Estimates the server computed but could not deliver
+        before the break are not sent again.
+        """
         sent: list[pb.ClientMessage] = []
         source = iter(inputs)
+        lock = threading.Lock()
 
-        def recording() -> Iterator[pb.ClientMessage]:
-            for msg in source:
-                sent.append(msg)
-                yield msg
+        def stream(gate: _Gate | None) -> Iterator[pb.ClientMessage]:
+            after = None
+            if gate is not None:  # a resume: wait for the server's resend point
+                gate.ready.wait(60.0)
+                if gate.after is None:
+                    return
+                after = gate.after
+            i = 0
+            while True:
+                with lock:  # the request thread of a broken call may still be pulling
+                    if i == len(sent):
+                        msg = next(source, None)
+                        if msg is None:
+                            return
+                        sent.append(msg)
+                    msg = sent[i]
+                i += 1
+                if after is None or (input_time(msg) or 0.0) > after:
+                    yield msg
 
         current = config
         attempt = 0
-        after: float | None = None
+        gate: _Gate | None = None
         while True:
-            replay = [m for m in sent if after is None or (input_time(m) or 0.0) > after] if attempt else []
             started: pb.SessionStarted | None = None
             try:
-                def stream(replay: list[pb.ClientMessage] = replay) -> Iterator[pb.ClientMessage]:
-                    yield from replay
-                    yield from recording()
-
-                for out in self.session(current, stream()):
+                for out in self.session(current, stream(gate)):
                     if out.HasField("started"):
                         started = out.started
-                        after = out.started.resumed_after_time_s if out.started.resumed else None
+                        if gate is not None:
+                            gate.after = started.resumed_after_time_s
+                            gate.ready.set()
                         current = pb.ClientMessage()
                         current.CopyFrom(config)
                         current.config.session_id = started.session_id
@@ -151,6 +179,8 @@ class Client:
                     yield out
                 return
             except grpc.RpcError as exc:
+                if gate is not None:
+                    gate.ready.set()  # release a request thread still waiting
                 code = exc.code() if isinstance(exc, grpc.Call) else None
                 attempt += 1
                 if code not in RETRYABLE or started is None or attempt >= max_attempts:
@@ -158,6 +188,7 @@ class Client:
                 logger.warning("stream broke (%s); resuming session %s (attempt %d)", code, started.session_id,
                                attempt)
                 time.sleep(backoff_s * attempt)
+                gate = _Gate()
 
     def score_utterance(self, text: str, *, bundle_name: str = "", bundle_version: int = 0) -> float:
         """P(help) of ``text`` under the server's (or the named) bundle."""

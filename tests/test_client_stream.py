@@ -1,0 +1,140 @@
+"""The client against a real server: the ``helpcue-client`` command, the asyncio API, and
+reconnect-with-resume through a TCP proxy that cuts the connection mid-session."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from helpcue.engine import NeedEngine
+from helpcue_client import AsyncClient, Client
+from helpcue_client import messages as m
+from helpcue_client.proto import helpcue_pb2 as pb
+from helpcue_client.sources import merge, openface_gaze, utterances_tsv
+from server_testing import OPENFACE_V1, REPO, RunningServer, estimates_of, offline_estimates, same
+
+
+@pytest.fixture(scope="module")
+def server(default_bundle_dir: object) -> Iterator[RunningServer]:
+    with RunningServer() as s:
+        yield s
+
+
+def test_stream_command_writes_the_estimates(server: RunningServer, engine: NeedEngine, tmp_path: Path) -> None:
+    tsv = tmp_path / "asr.tsv"
+    tsv.write_text("0.4\t1.2\twhere does this piece go\n2.0\t2.6\tok I think I have it\n")
+    out = tmp_path / "estimates.jsonl"
+    proc = subprocess.run(
+        [sys.executable, "-m", "helpcue_client.cli", "stream", "--target", server.target, "--openface",
+         str(OPENFACE_V1), "--utterances", str(tsv), "--fast", "--out", str(out)],
+        cwd=REPO, capture_output=True, text=True, timeout=60, check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    rows = [json.loads(line)["estimate"] for line in out.read_text().splitlines()]
+    expected = offline_estimates(engine, list(merge(openface_gaze(OPENFACE_V1), utterances_tsv(tsv))))
+    assert [r.get("time_s", 0.0) for r in rows] == [e.t_s for e in expected]
+    assert [r["p_need"] for r in rows] == pytest.approx([e.p_need for e in expected], abs=1e-12)
+    score = subprocess.run([sys.executable, "-m", "helpcue_client.cli", "score", "--target", server.target,
+                            "where does this piece go"], capture_output=True, text=True, timeout=30, check=True)
+    assert float(score.stdout) == pytest.approx(float(engine.score_texts(["where does this piece go"])[0]), abs=1e-6)
+
+
+def test_asyncio_client(server: RunningServer, engine: NeedEngine) -> None:
+    inputs = openface_gaze(OPENFACE_V1)
+
+    async def run() -> list[pb.ServerMessage]:
+        async with AsyncClient(server.target) as c:
+            await c.wait_ready()
+            assert 0 <= await c.score_utterance("help") <= 1
+            return [o async for o in c.session(m.session_config(), inputs)]
+
+    same(estimates_of(asyncio.run(run())), offline_estimates(engine, inputs))
+
+
+class CuttingProxy:
+    """A TCP forwarder to the server whose open connections :meth:`cut` drops."""
+
+    def __init__(self, upstream_port: int) -> None:
+        self.upstream_port = upstream_port
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self.listener.getsockname()[1]
+        self.conns: list[socket.socket] = []
+        self.lock = threading.Lock()
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                down, _ = self.listener.accept()
+            except OSError:
+                return
+            up = socket.create_connection(("127.0.0.1", self.upstream_port))
+            with self.lock:
+                self.conns += [down, up]
+            for a, b in ((down, up), (up, down)):
+                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+
+    @staticmethod
+    def _pump(a: socket.socket, b: socket.socket) -> None:
+        try:
+            while data := a.recv(65536):
+                b.sendall(data)
+        except OSError:
+            pass
+        finally:
+            for s in (a, b):
+                try:
+                    s.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+
+    def cut(self) -> None:
+        with self.lock:
+            conns, self.conns = self.conns, []
+        for s in conns:
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            s.close()
+
+    def close(self) -> None:
+        self.listener.close()
+        self.cut()
+
+
+def test_reconnect_resumes_the_session(server: RunningServer, engine: NeedEngine) -> None:
+    inputs = [m.gaze_sample(i / 30, 0.01, 0.44 if (i // 55) % 2 == 0 else 0.02) for i in range(300)]
+    inputs.insert(35, m.utterance(0.5, 1.3, "which piece is next"))  # before the gaze at 1.3 s
+    inputs.insert(235, m.utterance(7.0, 8.0, "I am stuck"))  # before the gaze at 8.0 s
+    proxy = CuttingProxy(server.port)
+    reached = threading.Event()
+
+    def source() -> Iterator[pb.ClientMessage]:
+        for i, msg in enumerate(inputs):
+            if i == 152:  # gaze up to 5.0 s sent: wait until the server has used it all, then cut
+                assert reached.wait(20)
+                proxy.cut()
+            yield msg
+
+    got: list[pb.ServerMessage] = []
+    try:
+        with Client(f"127.0.0.1:{proxy.port}") as c:
+            for out in c.session_with_resume(m.session_config(session_id="cut-1", lateness_budget_s=0.0), source(),
+                                             backoff_s=0.1):
+                got.append(out)
+                if out.HasField("estimate") and out.estimate.time_s >= 5.0:
+                    reached.set()
+    finally:
+        proxy.close()
+    starts = [o.started for o in got if o.HasField("started")]
+    assert len(starts) == 2 and starts[1].resumed and starts[1].resumed_after_time_s == pytest.approx(5.0)
+    same(estimates_of(got), offline_estimates(engine, inputs))
+    assert server.wait_inactive() == 0
