@@ -47,6 +47,6 @@ def test_utterances_and_merge(tmp_path: Path) -> None:
     merged = list(merge(gaze, utts))
     times = [m.input_time(x) for x in merged]
     assert times == sorted(t for t in times if t is not None) and len(merged) == 10
-    with pytest.raises(ValueError, match="asr.tsv:1"):
+    with pytest.raises(ValueError, match=r"asr\.tsv:1"):
         (tmp_path / "asr.tsv").write_text("no tabs here\n")
         utterances_tsv(tsv)
