@@ -11,13 +11,12 @@ from pathlib import Path
 import grpc
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
-from helpcue_client import ConnectOptions
-from helpcue_client import messages as m
-from server_testing import RunningServer, estimates_of, run_session, status_of
-
 from helpcue.errors import ParameterError
 from helpcue.server.config import ServerConfig
 from helpcue.server.security import load_tokens, required_scope
+from helpcue_client import ConnectOptions
+from helpcue_client import messages as m
+from server_testing import RunningServer, estimates_of, run_session, status_of
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl program")
 

@@ -7,16 +7,15 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from helpcue_client import messages as m
-from helpcue_client.proto import helpcue_pb2 as pb
-from helpcue_client.sources import merge, video_frames, wav_audio
-from server_testing import DATA, VIDEO, RunningServer, estimates_of, run_session, same
-
 from helpcue.audio.asr import create_recognizer
 from helpcue.audio.transcriber import StreamingTranscriber
 from helpcue.engine import NeedEngine
 from helpcue.vision.decode import decode_image_bytes
 from helpcue.vision.pipeline import FaceGazePipeline
+from helpcue_client import messages as m
+from helpcue_client.proto import helpcue_pb2 as pb
+from helpcue_client.sources import merge, video_frames, wav_audio
+from server_testing import DATA, VIDEO, RunningServer, estimates_of, run_session, same
 
 SPEECH = DATA / "speech" / "deepspeech_LDC93S1.wav"  # 2.9 s: "She had your dark suit in greasy wash water all year."
 SPEECH_START_S = 1.0
