@@ -22,7 +22,8 @@ def test_generated_code_is_fresh(tmp_path: Path) -> None:
         names = sorted(p.name for p in fresh.iterdir() if p.is_file())
         assert names == sorted(p.name for p in committed.iterdir() if p.is_file() and p.suffix in (".py", ".pyi"))
         for name in names:
-            assert (committed / name).read_text() == (fresh / name).read_text(), f"{committed / name} is stale: run scripts/gen_protos"
+            stale = f"{committed / name} is stale: run scripts/gen_protos"
+            assert (committed / name).read_text() == (fresh / name).read_text(), stale
 
 
 def test_proto_conventions() -> None:
