@@ -1,47 +1,10 @@
-"""Precision, recall and F1 of binary decisions, with grouped bootstrap intervals."""
+"""Precision, recall and F1 of binary decisions, with grouped bootstrap intervals.
+
+The implementation is runtime code shared with the batch scorer: :mod:`helpcue.scoring.metrics`.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
-import numpy as np
+from helpcue.scoring.metrics import best_threshold, bootstrap_f1_ci, prf
 
 __all__ = ["best_threshold", "bootstrap_f1_ci", "prf"]
-
-
-def prf(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, float]:
-    """Precision, recall, F1 and support of boolean predictions (0 where undefined)."""
-    t = np.asarray(y_true, dtype=bool)
-    p = np.asarray(y_pred, dtype=bool)
-    tp = int(np.sum(t & p))
-    fp = int(np.sum(~t & p))
-    fn = int(np.sum(t & ~p))
-    precision = tp / (tp + fp) if tp + fp else 0.0
-    recall = tp / (tp + fn) if tp + fn else 0.0
-    f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
-    return {"precision": precision, "recall": recall, "f1": f1, "positives": int(t.sum()), "n": int(t.size)}
-
-
-def best_threshold(y_true: np.ndarray, p: np.ndarray, grid: Sequence[float] | None = None) -> float:
-    """The threshold on ``p`` that maximises F1 (ties → the one closest to 0.5)."""
-    thresholds = np.asarray(grid if grid is not None else np.round(np.arange(0.2, 0.81, 0.02), 2))
-    scores = [prf(y_true, p >= th)["f1"] for th in thresholds]
-    best = max(scores)
-    candidates = [float(th) for th, s in zip(thresholds, scores, strict=True) if s >= best - 1e-12]
-    return min(candidates, key=lambda th: abs(th - 0.5))
-
-
-def bootstrap_f1_ci(
-    y_true: np.ndarray, y_pred: np.ndarray, groups: np.ndarray, *, n_boot: int = 1000, seed: int = 0
-) -> tuple[float, float]:
-    """95 % interval of F1, resampling whole groups (participants) with replacement."""
-    rng = np.random.default_rng(seed)
-    ids = np.unique(groups)
-    index = {g: np.flatnonzero(groups == g) for g in ids.tolist()}
-    f1s = []
-    for _ in range(n_boot):
-        pick = rng.choice(ids, size=len(ids), replace=True)
-        rows = np.concatenate([index[g] for g in pick.tolist()])
-        f1s.append(prf(y_true[rows], y_pred[rows])["f1"])
-    lo, hi = np.percentile(f1s, [2.5, 97.5])
-    return float(lo), float(hi)
