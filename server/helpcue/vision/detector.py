@@ -17,6 +17,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from helpcue.vision.roi import bgr_to_rgb_float
 from helpcue.vision.runtime import perception_session
 
 __all__ = ["Detection", "FaceDetector", "ssd_anchors"]
@@ -92,6 +93,8 @@ class FaceDetector:
         self._input = self._session.get_inputs()[0].name
         self._anchors = ssd_anchors()
         self.min_score = min_score
+        self._img = np.empty((INPUT_PX, INPUT_PX, 3), np.uint8)
+        self._x = np.empty((1, INPUT_PX, INPUT_PX, 3), np.float32)
 
     def detect(self, frame_bgr: np.ndarray) -> list[Detection]:
         """All faces above ``min_score``, best first."""
@@ -101,9 +104,9 @@ class FaceDetector:
         # Continuous coordinates (pixel i spans [i, i+1]) on both sides, OpenCV indices at the ends.
         half = 0.5 * scale - 0.5
         m = np.array([[scale, 0.0, pad_x + half], [0.0, scale, pad_y + half]])
-        img = cv2.warpAffine(frame_bgr, m, (INPUT_PX, INPUT_PX), flags=cv2.INTER_LINEAR,
+        img = cv2.warpAffine(frame_bgr, m, (INPUT_PX, INPUT_PX), dst=self._img, flags=cv2.INTER_LINEAR,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
-        x = (img[None, :, :, ::-1].astype(np.float32) / 127.5) - 1.0
+        x = bgr_to_rgb_float(img, self._x[0], scale=127.5, offset=-1.0)[None]
         raw, logits = self._session.run(None, {self._input: x})
         scores = 1.0 / (1.0 + np.exp(-np.clip(logits[0, :, 0].astype(np.float64), -100.0, 100.0)))
         keep = np.nonzero(scores >= self.min_score)[0]

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from helpcue.vision.roi import Roi, roi_from_points
+from helpcue.vision.roi import Roi, bgr_to_rgb_float, roi_from_points
 from helpcue.vision.runtime import perception_session
 
 __all__ = ["EYE_CORNERS", "EyeResult", "IrisModel", "eye_rois"]
@@ -50,18 +50,27 @@ class IrisModel:
         self._session: Any = perception_session(model_path, intra_op_threads=intra_op_threads,
                                                 inter_op_threads=inter_op_threads)
         self._input = self._session.get_inputs()[0].name
+        # Per-instance buffers for the two eyes, reused every frame.
+        self._crops = np.empty((len(_FLIP), INPUT_PX, INPUT_PX, 3), np.uint8)
+        self._x = np.empty((len(_FLIP), INPUT_PX, INPUT_PX, 3), np.float32)
 
     def run_crops(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Raw outputs for crops ``(N, 64, 64, 3)`` BGR: contours ``(N, 71, 3)``, iris ``(N, 5, 3)``."""
-        x = crops_bgr[:, :, :, ::-1].astype(np.float32) / 255.0
-        contours, iris = self._session.run(None, {self._input: x})
+        """Raw outputs for crops ``(N, 64, 64, 3)`` BGR: contours ``(N, 71, 3)``, iris ``(N, 5, 3)``.
+
+        All crops go through the model in one batched call.
+        """
         n = crops_bgr.shape[0]
+        x = self._x if n == self._x.shape[0] else np.empty((n, INPUT_PX, INPUT_PX, 3), np.float32)
+        for k in range(n):
+            bgr_to_rgb_float(crops_bgr[k], x[k], scale=255.0)
+        contours, iris = self._session.run(None, {self._input: x})
         return contours.reshape(n, 71, 3).astype(np.float64), iris.reshape(n, 5, 3).astype(np.float64)
 
     def run(self, frame_bgr: np.ndarray, mesh_points: np.ndarray) -> list[EyeResult]:
         rois = eye_rois(mesh_points)
-        crops = np.stack([roi.crop(frame_bgr, INPUT_PX, flip=f) for roi, f in zip(rois, _FLIP, strict=True)])
-        contours, iris = self.run_crops(crops)
+        for k, (roi, flip) in enumerate(zip(rois, _FLIP, strict=True)):
+            roi.crop(frame_bgr, INPUT_PX, flip=flip, out=self._crops[k])
+        contours, iris = self.run_crops(self._crops)
         out = []
         for k, (roi, flip) in enumerate(zip(rois, _FLIP, strict=True)):
             iris_img = roi.crop_to_image(iris[k, :, :2], INPUT_PX, flip=flip)

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from helpcue.vision.detector import Detection
-from helpcue.vision.roi import Roi, roi_from_points
+from helpcue.vision.roi import Roi, bgr_to_rgb_float, roi_from_points
 from helpcue.vision.runtime import perception_session
 
 __all__ = ["FaceMesh", "MeshResult", "face_roi_from_detection", "face_roi_from_mesh"]
@@ -57,14 +57,17 @@ class FaceMesh:
         self._session: Any = perception_session(model_path, intra_op_threads=intra_op_threads,
                                                 inter_op_threads=inter_op_threads)
         self._input = self._session.get_inputs()[0].name
+        # Per-instance buffers reused every frame (a FaceMesh serves one stream at a time).
+        self._crop = np.empty((INPUT_PX, INPUT_PX, 3), np.uint8)
+        self._x = np.empty((1, INPUT_PX, INPUT_PX, 3), np.float32)
 
     def run_crop(self, crop_bgr: np.ndarray) -> tuple[np.ndarray, float]:
         """Raw model output for one 192×192 BGR crop: points in crop pixels and presence."""
-        x = crop_bgr[None, :, :, ::-1].astype(np.float32) / 255.0
+        x = bgr_to_rgb_float(crop_bgr, self._x[0], scale=255.0)[None]
         pts, flag = self._session.run(None, {self._input: x})
         presence = 1.0 / (1.0 + math.exp(-float(np.clip(flag.reshape(-1)[0], -100.0, 100.0))))
         return pts.reshape(468, 3).astype(np.float64), presence
 
     def run(self, frame_bgr: np.ndarray, roi: Roi) -> MeshResult:
-        pts, presence = self.run_crop(roi.crop(frame_bgr, INPUT_PX))
+        pts, presence = self.run_crop(roi.crop(frame_bgr, INPUT_PX, out=self._crop))
         return MeshResult(roi.crop_to_image(pts, INPUT_PX), presence, roi)
