@@ -10,7 +10,12 @@ core, on the same JPEG bytes, decode included. ``refine_landmarks=True`` is its
 counterpart of our mesh + iris (one attention mesh model with iris points);
 ``refine_landmarks=False`` is mesh only. Results go to ``benchmarks/results/vision.json``.
 
-    .venv/bin/python benchmarks/vision.py [--frames N] [--skip-mediapipe]
+The machine may be shared, so the comparison runs in ``--rounds`` rounds (default 3),
+each measuring ours (tracking), ours (detector on every frame) and mediapipe back to
+back; every round's medians and its ratio are kept, beside the pooled statistics, the
+median of the per-round ratios and the load average before and after.
+
+    .venv/bin/python benchmarks/vision.py [--frames N] [--rounds R] [--skip-mediapipe]
 """
 
 from __future__ import annotations
@@ -73,13 +78,14 @@ def load_frames(n: int | None) -> list[bytes]:
     return frames[:n] if n else frames
 
 
-def stats(times_s: list[float]) -> dict[str, float]:
-    a = np.array(times_s[5:]) * 1e3  # the first frames warm caches up
+def stats(times_s: list[float], warm: int = 5) -> dict[str, float]:
+    """Median, p95 and mean in ms, leaving out the first ``warm`` frames (caches warming up)."""
+    a = np.array(times_s[warm:]) * 1e3
     return {"median_ms": round(float(np.median(a)), 3), "p95_ms": round(float(np.percentile(a, 95)), 3),
             "mean_ms": round(float(a.mean()), 3), "frames": int(a.size)}
 
 
-def run_ours(frames: list[bytes], **config: object) -> tuple[dict[str, float], list[np.ndarray | None]]:
+def run_ours(frames: list[bytes], **config: object) -> tuple[list[float], list[np.ndarray | None]]:
     pipe = FaceGazePipeline(VisionConfig(**config))  # type: ignore[arg-type]
     times, pts = [], []
     for k, b in enumerate(frames):
@@ -87,10 +93,10 @@ def run_ours(frames: list[bytes], **config: object) -> tuple[dict[str, float], l
         r = pipe.process(decode_image_bytes(b), k / 24.0)
         times.append(time.perf_counter() - t0)
         pts.append(r.landmarks_px[:, :2] if r.face and r.landmarks_px is not None else None)
-    return stats(times), pts
+    return times, pts
 
 
-def run_detect_every_frame(frames: list[bytes]) -> dict[str, float]:
+def run_detect_every_frame(frames: list[bytes]) -> list[float]:
     pipe = FaceGazePipeline(VisionConfig())
     times = []
     for k, b in enumerate(frames):
@@ -98,7 +104,7 @@ def run_detect_every_frame(frames: list[bytes]) -> dict[str, float]:
         pipe.reset()
         pipe.process(decode_image_bytes(b), k / 24.0)
         times.append(time.perf_counter() - t0)
-    return stats(times)
+    return times
 
 
 def ensure_mediapipe_venv() -> Path:
@@ -117,8 +123,8 @@ def run_mediapipe(frames: list[bytes]) -> dict[str, dict[str, object]]:
         env = dict(os.environ, OMP_NUM_THREADS="1", GLOG_minloglevel="3", TF_CPP_MIN_LOG_LEVEL="3")
         res = subprocess.run(["taskset", "-c", str(CORE), str(py), "-c", MP_SCRIPT, str(path)],
                              capture_output=True, text=True, check=True, env=env)
-    raw = json.loads(res.stdout)
-    return {k: {"stats": stats(v["times_s"]), "points": v["points"]} for k, v in raw.items()}
+    raw: dict[str, dict[str, object]] = json.loads(res.stdout)
+    return raw
 
 
 def landmark_agreement(ours: list[np.ndarray | None], theirs: list[object]) -> dict[str, float]:
@@ -128,29 +134,56 @@ def landmark_agreement(ours: list[np.ndarray | None], theirs: list[object]) -> d
             "p95_px": round(float(np.percentile(d, 95)), 3) if d else float("nan")}
 
 
+def _pooled(rounds: list[dict[str, object]], key: str) -> dict[str, float]:
+    times: list[float] = []
+    for r in rounds:
+        times.extend(r[key + "_times_s"])  # type: ignore[arg-type]
+    return stats(times, warm=0)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=None, help="use only the first N frames")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating rounds of ours and mediapipe")
     parser.add_argument("--skip-mediapipe", action="store_true", help="measure ours only")
     args = parser.parse_args()
     os.sched_setaffinity(0, {CORE})
     ensure_perception_models()
     frames = load_frames(args.frames)
     result: dict[str, object] = {"frames": len(frames), "size": "640x480", "core": CORE,
-                                 "machine": platform.processor() or platform.machine()}
-    ours, ours_pts = run_ours(frames)
-    result["helpcue_onnx"] = ours
-    result["helpcue_onnx_detect_every_frame"] = run_detect_every_frame(frames)
+                                 "machine": platform.processor() or platform.machine(),
+                                 "rounds": args.rounds, "loadavg_before": [round(v, 2) for v in os.getloadavg()]}
+    rounds: list[dict[str, object]] = []
+    ours_pts: list[np.ndarray | None] = []
+    mp: dict[str, dict[str, object]] = {}
+    for _ in range(max(1, args.rounds)):
+        rnd: dict[str, object] = {}
+        ours_times, ours_pts = run_ours(frames)
+        rnd["helpcue_onnx_times_s"] = ours_times[5:]
+        rnd["helpcue_onnx_detect_every_frame_times_s"] = run_detect_every_frame(frames)[5:]
+        if not args.skip_mediapipe:
+            mp = run_mediapipe(frames)
+            for key, v in mp.items():
+                rnd[f"mediapipe_{key}_times_s"] = v["times_s"][5:]  # type: ignore[index]
+        rounds.append(rnd)
+    keys = ["helpcue_onnx", "helpcue_onnx_detect_every_frame"]
     if not args.skip_mediapipe:
-        mp = run_mediapipe(frames)
-        for key, v in mp.items():
-            result[f"mediapipe_{key}"] = v["stats"]
-        result["ratio_median_vs_mediapipe_refine"] = round(
-            ours["median_ms"] / mp["refine"]["stats"]["median_ms"], 3)  # type: ignore[index]
-        result["ratio_median_vs_mediapipe_mesh_only"] = round(
-            ours["median_ms"] / mp["mesh_only"]["stats"]["median_ms"], 3)  # type: ignore[index]
+        keys += [f"mediapipe_{k}" for k in mp]
+    for key in keys:
+        result[key] = _pooled(rounds, key)
+    result["per_round_median_ms"] = {
+        key: [stats(r[key + "_times_s"], warm=0)["median_ms"] for r in rounds] for key in keys  # type: ignore[arg-type]
+    }
+    if not args.skip_mediapipe:
+        med = result["per_round_median_ms"]
+        for other in ("refine", "mesh_only"):
+            ratios = [round(a / b, 3) for a, b in zip(med["helpcue_onnx"], med[f"mediapipe_{other}"],  # type: ignore[index]
+                                                      strict=True)]
+            result[f"ratio_median_vs_mediapipe_{other}_per_round"] = ratios
+            result[f"ratio_median_vs_mediapipe_{other}"] = round(float(np.median(ratios)), 3)
         result["mesh_agreement_vs_mediapipe_mesh_only"] = landmark_agreement(
             ours_pts, mp["mesh_only"]["points"])  # type: ignore[arg-type]
+    result["loadavg_after"] = [round(v, 2) for v in os.getloadavg()]
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
