@@ -138,7 +138,7 @@ def main() -> int:
     tp = result["throughput"]
     print(
         f"engine: {tp['gaze_samples_per_s']:,.0f} gaze samples/s on one core "
-        f"(target 50,000), {tp['estimates_per_s']:,.0f} estimates/s at {engine.params.fusion.rate_hz:g} Hz"
+        f"(target 50,000), {tp['estimates_per_s']:,.0f} estimates/s at {args.rate_hz:g} Hz"
     )
     print("fusion call (windows of N sessions, 4 rows each with attribution):")
     print("  sessions  onnxruntime ms  sklearn ms  speedup")
