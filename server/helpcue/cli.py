@@ -17,6 +17,7 @@ COMMANDS: tuple[str, ...] = (
     "transcribe",
     "gaze",
     "serve",
+    "score",
 )
 
 

@@ -1,0 +1,18 @@
+"""Batch scoring of recordings with the engine the robots use (``helpcue score``).
+
+:mod:`~helpcue.scoring.inputs` (what a recording is), :mod:`~helpcue.scoring.runner`
+(score one: :func:`score_input`), :mod:`~helpcue.scoring.driver` (the server's
+originating-time rule over a stream of inputs), :mod:`~helpcue.scoring.stages` (vision
+and speech on their own threads), :mod:`~helpcue.scoring.replay` (MCAP session
+recordings), :mod:`~helpcue.scoring.outputs` (timelines, summaries, scores),
+:mod:`~helpcue.scoring.plot` (the PNG), :mod:`~helpcue.scoring.metrics` (precision,
+recall, F1). See ``docs/scoring.md``.
+"""
+
+from __future__ import annotations
+
+from helpcue.scoring.inputs import ScoreInput, parse_input, resolve_inputs
+from helpcue.scoring.runner import ScoredUtterance, ScoreOptions, ScoreResult, score_input
+
+__all__ = ["ScoreInput", "ScoreOptions", "ScoreResult", "ScoredUtterance", "parse_input", "resolve_inputs",
+           "score_input"]

@@ -1,0 +1,193 @@
+"""What a recording to score is, and how ``helpcue score`` arguments name one.
+
+A recording is one of:
+
+* a **video** file with its own audio track, or with a separate audio file (wav, flac, ...);
+  frames go through the vision stage, audio through VAD + speech recognition;
+* an **OpenFace CSV** (1.x or 2.x) with an audio file, or with a transcript CSV
+  ``start_s,end_s,text`` (and optionally a robot-speech CSV ``start_s,end_s``);
+* an **MCAP session recording** written by the server (:mod:`helpcue.recorder`),
+  replayed in the order its inputs arrived;
+* a **recording folder** (``docs/recordings.md``: ``gaze.csv``, ``transcript.csv``, ...).
+
+On the command line one recording is one argument: a single path, or several paths joined
+with ``+`` (``clip.mp4+speech.wav``, ``p07.csv+p07_transcript.csv+p07_labels.csv``). The
+role of each CSV is read from its header (OpenFace, transcript, robot speech or labels);
+a path that exists as typed is never split, so file names may contain ``+``.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Sequence
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+from helpcue.errors import InputError
+
+__all__ = ["AUDIO_SUFFIXES", "VIDEO_SUFFIXES", "ScoreInput", "csv_role", "parse_input", "resolve_inputs"]
+
+VIDEO_SUFFIXES = frozenset({".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm", ".mpg", ".mpeg"})
+AUDIO_SUFFIXES = frozenset({".wav", ".wave", ".flac", ".mp3", ".ogg", ".opus", ".m4a", ".aac"})
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class ScoreInput:
+    """One recording to score (see module docstring); paths that are ``None`` are absent.
+
+    ``audio`` may be the video file itself (its sound track). ``labels`` is a
+    ``start_s,end_s,level`` CSV to score against.
+    """
+
+    name: str
+    video: Path | None = None
+    audio: Path | None = None
+    openface: Path | None = None
+    transcript: Path | None = None
+    robot_speech: Path | None = None
+    mcap: Path | None = None
+    folder: Path | None = None
+    labels: Path | None = None
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            raise InputError("expected a non-empty name", field="input.name")
+        sources = [f for f in ("video", "openface", "mcap", "folder") if getattr(self, f) is not None]
+        if len(sources) != 1:
+            raise InputError(
+                f"expected exactly one of a video, an OpenFace CSV, an MCAP recording or a recording folder, "
+                f"got {', '.join(sources) or 'none'}",
+                field=f"input {self.name}",
+            )
+        if self.audio is not None and self.transcript is not None:
+            raise InputError("give an audio file or a transcript, not both", field=f"input {self.name}")
+        if (self.mcap or self.folder) and (self.audio or self.transcript or self.robot_speech):
+            raise InputError(
+                "an MCAP recording or a recording folder carries its own speech; give no audio or transcript",
+                field=f"input {self.name}",
+            )
+
+    @property
+    def kind(self) -> str:
+        """``"video"``, ``"openface"``, ``"mcap"`` or ``"folder"``."""
+        for f in ("video", "openface", "mcap", "folder"):
+            if getattr(self, f) is not None:
+                return f
+        raise AssertionError("unreachable: checked in __post_init__")  # pragma: no cover
+
+    def paths(self) -> dict[str, str]:
+        """The paths given, by role (for summaries)."""
+        return {f.name: str(v) for f in fields(self) if isinstance(v := getattr(self, f.name), Path)}
+
+
+def csv_role(path: Path) -> str:
+    """``"openface"``, ``"transcript"``, ``"labels"`` or ``"robot_speech"`` from a CSV's header."""
+    try:
+        with Path(path).open(encoding="utf-8-sig", newline="") as f:
+            header = next(csv.reader(f), None)
+    except FileNotFoundError:
+        raise InputError("no such file", field=str(path)) from None
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(f"cannot read CSV: {exc}", field=str(path)) from None
+    cols = {h.strip() for h in header or ()}
+    if {"timestamp", "confidence", "success"} <= cols:
+        return "openface"
+    if {"start_s", "end_s", "text"} <= cols:
+        return "transcript"
+    if {"start_s", "end_s", "level"} <= cols:
+        return "labels"
+    if {"start_s", "end_s"} <= cols:
+        return "robot_speech"
+    raise InputError(
+        "not an OpenFace, transcript (start_s,end_s,text), labels (start_s,end_s,level) or robot speech "
+        f"(start_s,end_s) CSV; header: {','.join(sorted(cols))}",
+        field=f"{path}:1",
+    )
+
+
+def _role(path: Path) -> str:
+    if path.is_dir():
+        return "folder"
+    if not path.is_file():
+        raise InputError("no such file or folder", field=str(path))
+    suffix = path.suffix.lower()
+    if suffix == ".mcap":
+        return "mcap"
+    if suffix in VIDEO_SUFFIXES:
+        return "video"
+    if suffix in AUDIO_SUFFIXES:
+        return "audio"
+    if suffix in (".csv", ".tsv", ".txt"):
+        return csv_role(path)
+    raise InputError(
+        f"unknown kind of file {suffix or '(no suffix)'}: expected a video, audio, CSV, .mcap or a folder",
+        field=str(path),
+    )
+
+
+def parse_input(text: str) -> ScoreInput:
+    """One command-line argument as a :class:`ScoreInput` (see module docstring)."""
+    if not text:
+        raise InputError("empty input argument", field="input")
+    parts = [text] if Path(text).exists() or "+" not in text else text.split("+")
+    found: dict[str, Path] = {}
+    for part in parts:
+        p = Path(part)
+        role = _role(p)
+        if role in found:
+            raise InputError(f"two {role} files in one input: {found[role]} and {p}", field=text)
+        found[role] = p
+    primary = next((found[r] for r in ("video", "openface", "mcap", "folder") if r in found), None)
+    if primary is None:
+        raise InputError("expected a video, an OpenFace CSV, an .mcap recording or a recording folder", field=text)
+    name = primary.name if primary.is_dir() else primary.stem
+    spec = ScoreInput(name=name, **found)
+    if spec.video is not None and spec.audio is None and spec.transcript is None:
+        spec = replace(spec, audio=spec.video)  # the video's own sound track
+    return spec
+
+
+def resolve_inputs(
+    texts: Sequence[str], labels: Sequence[Path] = ()
+) -> tuple[list[ScoreInput], list[tuple[str, InputError]]]:
+    """Parse every argument; give each recording a unique name and its labels.
+
+    ``labels``: none; one CSV for a single recording; one CSV per argument (in order);
+    or one folder holding ``<name>.csv`` per recording. Labels inside a ``+`` group or a
+    recording folder's ``labels.csv`` are used when no ``labels`` are given for it.
+
+    Returns the recordings and ``(argument, error)`` for each argument that does not
+    name one (the others are still scored). A ``labels`` list that does not fit the
+    arguments is an :class:`InputError` for the whole call.
+    """
+    if labels and not (len(labels) == 1 and labels[0].is_dir()):
+        if len(labels) != len(texts):
+            raise InputError(
+                f"got {len(labels)} --labels for {len(texts)} recordings: give one per recording (in order), "
+                "or one folder of <name>.csv",
+                field="--labels",
+            )
+        for lab in labels:
+            if not lab.is_file():
+                raise InputError("no such file", field=str(lab))
+    specs: list[ScoreInput] = []
+    failures: list[tuple[str, InputError]] = []
+    seen: dict[str, int] = {}
+    for i, text in enumerate(texts):
+        try:
+            s = parse_input(text)
+        except InputError as exc:
+            failures.append((text, exc))
+            continue
+        n = seen.get(s.name, 0)
+        seen[s.name] = n + 1
+        if n:
+            s = replace(s, name=f"{s.name}-{n + 1}")
+        if labels and labels[0].is_dir():
+            lab = labels[0] / f"{s.name}.csv"
+            if lab.is_file():
+                s = replace(s, labels=lab)
+        elif labels:
+            s = replace(s, labels=labels[i])
+        specs.append(s)
+    return specs, failures

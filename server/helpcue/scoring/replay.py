@@ -1,0 +1,139 @@
+"""Replay an MCAP session recording (:mod:`helpcue.recorder`) through the engine.
+
+The recorded inputs are applied in the order they arrived (their MCAP ``sequence``),
+through the server's own perception stages (:class:`helpcue.server.backends.FrameStage`
+for frames, :class:`~helpcue.server.backends.AudioStage` for audio) and the server's
+watermark rule with the session's own lateness budget, start time, calibration and
+camera. The estimates come out identical to those the server sent, which
+:func:`helpcue.scoring.driver.compare_estimates` checks against the recorded ones.
+
+A session resumed with a token starts from state held in an earlier recording; it cannot
+be replayed alone (an error). One resumed from a snapshot carries the snapshot in its
+config and replays from it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from helpcue.engine import NeedEngine
+from helpcue.errors import HelpcueError, InputError
+from helpcue.inputs import RobotSpeech, Utterance
+from helpcue.recorder import RecordedSession, input_time_s, read_session_recording
+from helpcue.scoring.driver import Driver, Op, gaze_sample_of
+from helpcue.scoring.inputs import ScoreInput
+from helpcue.scoring.stages import AudioChunk, Background, run_speech, run_vision
+
+__all__ = ["replay_ops"]
+
+
+def replay_ops(
+    spec: ScoreInput,
+    engine: NeedEngine,
+    lateness_budget_s: float,
+    perception: Any,
+    timings: dict[str, float],
+    warnings: list[str],
+    counts: dict[str, int],
+    progress: Callable[[str, int], Callable[[int], None]] | None = None,
+) -> tuple[Driver, RecordedSession, float]:
+    """Drive a session through the recording's inputs; returns the driver (ticks not yet
+    fused), the recording, and its duration (newest input time)."""
+    from helpcue.server.backends import AudioStage, FrameInput, FrameStage
+
+    assert spec.mcap is not None
+    t0 = time.perf_counter()
+    rec = read_session_recording(spec.mcap)
+    timings["read"] = time.perf_counter() - t0
+    cfg = rec.config
+    where = str(spec.mcap)
+    if cfg.resume_token:
+        raise InputError("this session was resumed with a token: its state before the resume is in an earlier "
+                         "recording, so it cannot be replayed alone", field=where)
+    if rec.truncated:
+        warnings.append("the recording has no footer (the server stopped before closing it); replayed as far as "
+                        "it goes")
+    if rec.started is not None:
+        budget = rec.started.lateness_budget_s
+        if (rec.started.bundle_name, rec.started.bundle_version) != (engine.name, engine.version):
+            warnings.append(f"recorded with bundle {rec.started.bundle_name} v{rec.started.bundle_version}, "
+                            f"replayed with {engine.name} v{engine.version}: estimates will differ")
+    else:
+        budget = cfg.lateness_budget_s if cfg.HasField("lateness_budget_s") else lateness_budget_s
+    if cfg.resume_snapshot:
+        session = engine.restore_session(bytes(cfg.resume_snapshot))
+    else:
+        session = engine.new_session(
+            start_s=cfg.start_s if cfg.HasField("start_s") else 0.0,
+            center_offset_x_rad=cfg.calibration.center_offset_x_rad,
+            center_offset_y_rad=cfg.calibration.center_offset_y_rad,
+        )
+    driver = Driver(session, budget)
+    ended = any(kind == "end" for _s, kind, _m in rec.inputs)
+    inputs = rec.inputs
+    if ended:
+        stop = next(i for i, (_s, kind, _m) in enumerate(inputs) if kind == "end")
+        inputs = inputs[: stop + 1]
+
+    chunks = [AudioChunk(m.capture_time_s, m.sample_rate_hz, m.channels, bytes(m.pcm16))
+              for _s, kind, m in inputs if kind == "audio_chunk"]
+    speech_job: Background | None = None
+    if chunks:
+        stage = AudioStage(perception)
+        tick = progress("speech", len(chunks)) if progress else None
+        speech_job = Background(lambda: run_speech(chunks, stage, finish=ended, tick=tick), "helpcue-replay-asr")
+    frames = [FrameInput(m.capture_time_s, m.encoding, bytes(m.data), m.width_px, m.height_px)
+              for _s, kind, m in inputs if kind == "video_frame"]
+    samples: list[Any] = []
+    if frames:
+        c = cfg.camera
+        fstage = FrameStage(perception, (c.fx_px or None, c.fy_px or None, c.cx_px or None, c.cy_px or None))
+        tick = progress("frames", len(frames)) if progress else None
+        samples, bad = run_vision(((f.capture_time_s, f) for f in frames), lambda f, _t: fstage.process(f)[0],
+                                  timings, tick=tick)
+        warnings += [f"frame {i}: {e}" for i, e in bad[:20]]
+        counts["frames"] = len(frames)
+        counts["frames_with_face"] = sum(1 for s in samples if s is not None and s.face)
+    speech = speech_job.result() if speech_job is not None else None
+    if speech is not None:
+        timings["asr"] = speech.seconds
+        warnings += [f"audio chunk {i}: {e}" for i, e in speech.rejected[:20]]
+
+    ops: list[Op] = []
+    fi = ai = 0
+    rejected = 0
+    for _seq, kind, m in inputs:
+        try:
+            if kind == "video_frame":
+                sample = samples[fi]
+                fi += 1
+                if sample is not None:
+                    ops.append(("gaze", sample))
+            elif kind == "gaze_sample":
+                ops.append(("gaze", gaze_sample_of(m)))
+            elif kind == "audio_chunk":
+                assert speech is not None
+                ops += [("utterance", (u, "asr")) for u in speech.per_chunk[ai]]
+                if speech.ends_s[ai] is not None:
+                    ops.append(("audio_mark", speech.ends_s[ai]))
+                ai += 1
+            elif kind == "utterance":
+                ops.append(("utterance", (Utterance(m.start_s, m.end_s, m.text), "client")))
+            elif kind == "robot_speech":
+                ops.append(("robot_speech", RobotSpeech(m.start_s, m.end_s)))
+            elif kind == "end":
+                if speech is not None:
+                    ops += [("utterance", (u, "asr")) for u in speech.final]
+                ops.append(("finish", None))
+        except HelpcueError as exc:
+            rejected += 1
+            if rejected <= 20:
+                warnings.append(f"{kind}: {exc}")
+    counts["inputs"] = len(inputs)
+    counts["inputs_rejected_in_replay"] = rejected
+    counts["gaze_samples"] = sum(1 for k, _p in ops if k == "gaze")
+    driver.apply(ops)
+    duration = max((input_time_s(kind, m) for _s, kind, m in inputs), default=0.0)
+    return driver, rec, duration

@@ -1,0 +1,280 @@
+"""Perception for the batch scorer: video frames → gaze, audio → utterances, run in parallel.
+
+The stages are the server's own: frames go through the same
+:class:`~helpcue.vision.pipeline.FaceGazePipeline` (built as the server builds it, one
+thread), recorded frames through :class:`helpcue.server.backends.FrameStage`, audio
+chunks through :class:`helpcue.server.backends.AudioStage` (PCM → VAD → speech
+recognition). What differs is scheduling: a decode thread feeds the vision loop, and
+the speech stage runs on its own thread while vision runs, so the two cores are busy.
+
+Audio is cut into chunks the way ``helpcue_client.sources`` sends it (``wav_audio`` for
+16-bit PCM WAV files: native rate, ``chunk_s`` chunks; ``video_audio`` for anything else:
+ffmpeg → 16 kHz mono 16-bit), so a file scored here and the same file streamed to the
+server give the same utterances.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import shutil
+import subprocess
+import threading
+import time
+import wave
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from helpcue.errors import BackendError, HelpcueError, InputError
+from helpcue.inputs import GazeSample, Utterance
+from helpcue.vision.config import CameraIntrinsics, VisionConfig
+
+__all__ = ["AudioChunk", "GazeArrays", "SpeechResult", "audio_chunks", "run_speech", "run_vision", "video_frames"]
+
+logger = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class GazeArrays:
+    """Gaze samples as columns (the engine's ``push_gaze_arrays`` form)."""
+
+    t_s: FloatArray
+    gaze_angle_x: FloatArray
+    gaze_angle_y: FloatArray
+    confidence: FloatArray
+    face: npt.NDArray[np.bool_]
+
+    @classmethod
+    def of(cls, samples: Sequence[GazeSample]) -> GazeArrays:
+        n = len(samples)
+        t, x, y, c = (np.empty(n) for _ in range(4))
+        f = np.empty(n, dtype=bool)
+        for i, s in enumerate(samples):
+            t[i], x[i], y[i], c[i], f[i] = s.t_s, s.gaze_angle_x, s.gaze_angle_y, s.confidence, s.face
+        return cls(t, x, y, c, f)
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    def block(self, a: int, b: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+        return self.t_s[a:b], self.gaze_angle_x[a:b], self.gaze_angle_y[a:b], self.confidence[a:b], self.face[a:b]
+
+
+@dataclass(frozen=True, slots=True)
+class AudioChunk:
+    """One chunk as a client sends it: capture time of its first frame, format, PCM16 bytes."""
+
+    capture_time_s: float
+    sample_rate_hz: int
+    channels: int
+    pcm16: bytes
+
+
+@dataclass
+class SpeechResult:
+    """Utterances per chunk (index-aligned with the chunks), the audio end after each
+    chunk, the utterances of the final flush, and the time spent (s)."""
+
+    per_chunk: list[list[Utterance]] = field(default_factory=list)
+    ends_s: list[float | None] = field(default_factory=list)
+    final: list[Utterance] = field(default_factory=list)
+    rejected: list[tuple[int, str]] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def video_frames(path: Path, max_fps: float) -> Iterator[tuple[float, np.ndarray]]:
+    """Frames of a video with their times; ``max_fps`` > 0 keeps at most that many per
+    second with the client's rule (a frame is kept when its time reaches the previous
+    kept frame's time + 1 / max_fps)."""
+    from helpcue.vision.media import iter_media_frames
+
+    step = 1.0 / max_fps if max_fps > 0 else 0.0
+    next_t = 0.0
+    for t, frame in iter_media_frames(path):
+        if t + 1e-9 < next_t:
+            continue
+        next_t = t + step
+        yield t, frame
+
+
+def vision_config(camera: tuple[float | None, float | None, float | None, float | None],
+                  models_dir: Path | None) -> VisionConfig:
+    """The vision options the server's frame stage uses for a session with ``camera``."""
+    kwargs: dict[str, Any] = {"camera": CameraIntrinsics(fx_px=camera[0], fy_px=camera[1], cx_px=camera[2],
+                                                         cy_px=camera[3])}
+    if models_dir is not None:
+        kwargs["models_dir"] = models_dir
+    return VisionConfig(**kwargs)
+
+
+def run_vision(
+    frames: Iterable[tuple[float, Any]],
+    process: Callable[[Any, float], GazeSample],
+    timings: dict[str, float],
+    *,
+    tick: Callable[[int], None] | None = None,
+    max_queue: int = 32,
+) -> tuple[list[GazeSample | None], list[tuple[int, str]]]:
+    """``process(frame, t)`` over ``frames`` decoded on a separate thread.
+
+    Returns one sample per frame (``None`` where the stage rejected the frame) and
+    ``(frame index, error)`` of the rejected frames.
+    Adds ``decode`` and ``vision`` seconds to ``timings``.
+    """
+    q: queue.Queue[tuple[float, Any] | BaseException | None] = queue.Queue(max_queue)
+    decode_s = 0.0
+    stop = threading.Event()
+
+    def produce() -> None:
+        nonlocal decode_s
+        it = iter(frames)
+        try:
+            while not stop.is_set():
+                t0 = time.perf_counter()
+                item = next(it, None)
+                decode_s += time.perf_counter() - t0
+                q.put(item)
+                if item is None:
+                    return
+        except BaseException as exc:  # handed to the consumer, raised there
+            q.put(exc)
+
+    thread = threading.Thread(target=produce, name="helpcue-score-decode", daemon=True)
+    thread.start()
+    samples: list[GazeSample | None] = []
+    rejected: list[tuple[int, str]] = []
+    vision_s = 0.0
+    index = 0
+    try:
+        while True:
+            item = q.get()
+            if item is None:
+                break
+            if isinstance(item, BaseException):
+                raise item
+            t, frame = item
+            t0 = time.perf_counter()
+            try:
+                samples.append(process(frame, t))
+            except InputError as exc:
+                samples.append(None)
+                rejected.append((index, str(exc)))
+            vision_s += time.perf_counter() - t0
+            index += 1
+            if tick is not None:
+                tick(1)
+    finally:
+        stop.set()
+        while thread.is_alive():  # unblock a producer waiting on a full queue
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                thread.join(0.01)
+    timings["decode"] = timings.get("decode", 0.0) + decode_s
+    timings["vision"] = timings.get("vision", 0.0) + vision_s
+    return samples, rejected
+
+
+def _wav_chunks(path: Path, chunk_s: float) -> list[AudioChunk] | None:
+    try:
+        with wave.open(str(path), "rb") as w:
+            if w.getsampwidth() != 2 or w.getnchannels() not in (1, 2) or w.getcomptype() != "NONE":
+                return None
+            rate, channels = w.getframerate(), w.getnchannels()
+            data = w.readframes(w.getnframes())
+    except (wave.Error, EOFError):
+        return None
+    frames = max(1, int(rate * chunk_s))
+    step = frames * 2 * channels
+    data = data[: len(data) - len(data) % (2 * channels)]
+    return [AudioChunk(i // (2 * channels) / rate, rate, channels, data[i:i + step]) for i in range(0, len(data), step)]
+
+
+def audio_chunks(path: Path, chunk_s: float) -> list[AudioChunk]:
+    """The audio of ``path`` as a client would send it (see module docstring).
+
+    Raises :class:`InputError` (field = the path) when the file has no audio, and
+    :class:`BackendError` when a non-WAV file needs ffmpeg and it is missing.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("no such file", field=str(p))
+    if p.suffix.lower() in (".wav", ".wave"):
+        chunks = _wav_chunks(p, chunk_s)
+        if chunks is not None:
+            if not chunks:
+                raise InputError("the WAV file has no audio frames", field=str(p))
+            return chunks
+    exe = shutil.which("ffmpeg")
+    if exe is None:
+        raise BackendError(f"decoding {p.suffix or 'this file'} needs the ffmpeg program (apt-get install ffmpeg)",
+                           field="ffmpeg")
+    rate = 16000
+    proc = subprocess.run([exe, "-nostdin", "-v", "error", "-i", str(p), "-vn", "-ac", "1", "-ar", str(rate),
+                           "-f", "s16le", "-"], capture_output=True, check=False)
+    if proc.returncode != 0 or not proc.stdout:
+        lines = proc.stderr.decode("utf-8", "replace").strip().splitlines()
+        reason = lines[-1] if lines else "no audio stream"
+        raise InputError(f"no audio: {reason}", field=str(p))
+    data = proc.stdout[: len(proc.stdout) - len(proc.stdout) % 2]
+    step = 2 * int(rate * chunk_s)
+    return [AudioChunk(i / 2 / rate, rate, 1, data[i:i + step]) for i in range(0, len(data), step)]
+
+
+def run_speech(chunks: Sequence[AudioChunk], stage: Any, *, finish: bool,
+               tick: Callable[[int], None] | None = None) -> SpeechResult:
+    """Feed ``chunks`` to an :class:`~helpcue.server.backends.AudioStage` in order.
+
+    A chunk the stage rejects (bad format, time going backwards) is recorded in
+    ``rejected`` and skipped, as the server skips it. ``finish``: flush at the end (the
+    session's ``End``).
+    """
+    out = SpeechResult()
+    t0 = time.perf_counter()
+    for i, c in enumerate(chunks):
+        try:
+            utts = stage.feed(c.capture_time_s, c.sample_rate_hz, c.channels, c.pcm16)
+            out.per_chunk.append(list(utts))
+            out.ends_s.append(float(stage.audio_end_s))
+        except BackendError:
+            raise
+        except HelpcueError as exc:
+            out.per_chunk.append([])
+            out.ends_s.append(None)
+            out.rejected.append((i, str(exc)))
+        if tick is not None:
+            tick(1)
+    if finish:
+        out.final = list(stage.finish())
+    out.seconds = time.perf_counter() - t0
+    return out
+
+
+class Background:
+    """Run ``fn()`` on a thread; :meth:`result` joins and returns (or raises) its outcome."""
+
+    def __init__(self, fn: Callable[[], Any], name: str) -> None:
+        self._result: Any = None
+        self._error: BaseException | None = None
+
+        def run() -> None:
+            try:
+                self._result = fn()
+            except BaseException as exc:
+                self._error = exc
+
+        self._thread = threading.Thread(target=run, name=name, daemon=True)
+        self._thread.start()
+
+    def result(self) -> Any:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._result
