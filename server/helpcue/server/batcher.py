@@ -4,8 +4,9 @@ Each live session's inputs become *ops* in arrival order. The :class:`Batcher` t
 pending ops of every session that has some, and in ONE call on the engine thread applies
 them session by session (:meth:`SessionCore.apply`), then fuses the ticks of all
 sessions of a bundle in one fusion call (:meth:`NeedEngine.estimates`, the second half
-of :meth:`NeedEngine.advance_many`). Under load a batch simply takes longer and the next
-one holds more sessions: there is no timer, so an idle server adds no delay.
+of :meth:`NeedEngine.advance_many`). A batch starts ``batch_window_ms`` after the first
+session has ops (so that sessions arriving together share one call); under load a batch
+takes longer and the next one holds more sessions.
 
 The originating-time rule. After each op a session is advanced to its *watermark*::
 
@@ -177,8 +178,9 @@ def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]]) -> list[list[Eve
 class Batcher:
     """Schedules :func:`run_batch` on the single engine thread (see module docstring)."""
 
-    def __init__(self, pool: ThreadPoolExecutor, metrics: Metrics) -> None:
+    def __init__(self, pool: ThreadPoolExecutor, metrics: Metrics, *, window_s: float = 0.0) -> None:
         self._pool = pool
+        self._window_s = window_s
         self._metrics = metrics
         self._due: dict[int, Any] = {}
         self._wake = asyncio.Event()
@@ -203,6 +205,8 @@ class Batcher:
         loop = asyncio.get_running_loop()
         while True:
             await self._wake.wait()
+            if self._window_s > 0:
+                await asyncio.sleep(self._window_s)  # let more sessions join this fusion call
             self._wake.clear()
             due = list(self._due.values())
             self._due.clear()

@@ -58,6 +58,8 @@ class ServerConfig:
     lateness_budget_s: float = 0.5
     max_lateness_budget_s: float = 10.0
     max_estimate_decimation: int = 100
+    #: Wait this long after the first due session before a fusion call, to batch more sessions.
+    batch_window_ms: float = 2.0
     # -- threads
     perception_threads: int = dataclasses.field(default_factory=_default_threads)
     asr_threads: int = 1
@@ -91,6 +93,7 @@ class ServerConfig:
         _float_range(self, "max_lateness_budget_s", 0.0, 600.0)
         _float_range(self, "lateness_budget_s", 0.0, self.max_lateness_budget_s)
         _float_range(self, "drain_grace_s", 0.0, 3600.0)
+        _float_range(self, "batch_window_ms", 0.0, 100.0)
         if not self.bundles:
             raise ParameterError("expected at least one bundle", field="bundles")
         for spec in self.bundles:

@@ -306,7 +306,9 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             exc2 = InputError(exc.detail, field=_field(exc.field)) if type(exc) is InputError else exc
             await self._fail(context, exc2)
             return
-        reader = asyncio.get_running_loop().create_task(self._read(requests, live, context), name=f"helpcue-read-{live.id}")
+        reader = asyncio.get_running_loop().create_task(
+            self._read(requests, live, context), name=f"helpcue-read-{live.id}"
+        )
         live.tasks.append(reader)
         outcome, resumable = "cancelled", True
         try:

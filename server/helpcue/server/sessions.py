@@ -52,6 +52,8 @@ logger = logging.getLogger(__name__)
 
 #: Engine ops a session may have waiting for the batcher before its processor waits.
 MAX_PENDING_OPS = 256
+#: Inputs that need no perception stage.
+_LIGHT = frozenset({"gaze", "utterance", "robot_speech"})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -96,6 +98,7 @@ class LiveSession:
     last_input_s: float = field(default_factory=time.monotonic)
     closed: bool = False
     ending: bool = False
+    busy: bool = False  # the processor holds an input (perception running, or ops waiting for room)
     clock_offset_s: float | None = None  # monotonic − originating time, fixed at the first timed input
     rejected: int = 0
     frames_dropped: int = 0
@@ -162,7 +165,7 @@ class SessionRegistry:
         self.perception_pool = perception_pool
         self.asr_pool = asr_pool
         self.perception = perception
-        self.batcher = Batcher(engine_pool, metrics)
+        self.batcher = Batcher(engine_pool, metrics, window_s=config.batch_window_ms / 1000.0)
         self.active: dict[str, LiveSession] = {}
         self.resumable: OrderedDict[str, _Detached] = OrderedDict()
         self.draining = False
@@ -223,7 +226,9 @@ class SessionRegistry:
             resumed, after = True, session.state.last_input_s or 0.0
         else:
             session = engine.new_session(
-                start_s=options.start_s, center_offset_x_rad=options.center_offset_x_rad, center_offset_y_rad=options.center_offset_y_rad
+                start_s=options.start_s,
+                center_offset_x_rad=options.center_offset_x_rad,
+                center_offset_y_rad=options.center_offset_y_rad,
             )
         if sid in self.active or len(self.active) >= self.config.max_sessions:  # raced while awaiting
             raise LimitError(f"the server holds its maximum of {self.config.max_sessions} sessions",
@@ -311,6 +316,7 @@ class SessionRegistry:
                 item = await live.queue.get()
                 if item is None:
                     return
+                live.busy = True
                 try:
                     if item.kind == "video_frame":
                         if frames is None:
@@ -342,6 +348,8 @@ class SessionRegistry:
                     self.metrics.inputs_rejected.labels(item.kind).inc()
                     live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, item.kind,
                                             item.index))
+                finally:
+                    live.busy = False
         except asyncio.CancelledError:
             raise
         except Exception as exc:
@@ -350,6 +358,11 @@ class SessionRegistry:
     async def submit(self, live: LiveSession, item: Item) -> None:
         """Queue one input of an attached session (called by the servicer's reader)."""
         live.last_input_s = time.monotonic()
+        if item.kind in _LIGHT and not live.busy and not len(live.queue):
+            # Nothing ahead of it: straight to the engine ops (same order, less hand-off).
+            self.metrics.inputs.labels(item.kind).inc()
+            await live.add_op(Op(item.kind, item.payload, item.arrival_s, item.index, item.kind))
+            return
         try:
             dropped = await live.queue.put(item)
         except LimitError as exc:

@@ -1,0 +1,374 @@
+"""Load benchmark of the gRPC server, with the client load in separate processes.
+
+1. Gaze sessions: N concurrent sessions, each sending OpenFace-style gaze samples at 30 Hz
+   in real time (lateness budget 0, as for a robot without its own ASR). Estimate latency
+   is measured at the client, from sending the gaze sample that makes an estimate due to
+   receiving it. N steps up until p99 > 50 ms or a session falls behind.
+2. Video sessions: M concurrent sessions sending JPEG frames of a real video at 15 fps
+   (live policy: keep the newest frame); M steps up until frames are dropped (> 1 %).
+3. Memory: the server's resident memory per open gaze session.
+4. Cost per message: the server's CPU time per input message at a fixed load, against a
+   bare ``grpc.aio`` echo server (bytes in, the same bytes out) measured in the same run.
+
+Results print and go to ``benchmarks/results/server.json``. Run:
+``.venv/bin/python benchmarks/server.py [--quick]``. The machine's cores are shared by the
+server and the load processes, so the numbers are a floor for a dedicated server.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import multiprocessing as mp
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import grpc
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "benchmarks" / "results" / "server.json"
+VIDEO = REPO / "tests" / "data" / "vision" / "pyfeat_WolfgangLanger_Pexels.mp4"
+GAZE_HZ = 30.0
+ECHO_METHOD = "/bench.Echo/Echo"
+
+
+# ---------------------------------------------------------------- server processes
+def start_helpcue(max_sessions: int) -> tuple[subprocess.Popen[bytes], int]:
+    port_file = Path(tempfile.mkdtemp()) / "ports"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "helpcue.cli", "serve", "--port", "0", "--metrics-port", "off", "--port-file",
+         str(port_file), "--max-sessions", str(max_sessions), "--idle-timeout-s", "60"],
+        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    while not port_file.exists():
+        if proc.poll() is not None:
+            raise RuntimeError("helpcue serve did not start")
+        time.sleep(0.05)
+    return proc, int(port_file.read_text().split()[0])
+
+
+ECHO_SERVER = """
+import asyncio, grpc, sys
+async def echo(requests, context):
+    async for r in requests:
+        yield r
+async def main():
+    server = grpc.aio.server()
+    handler = grpc.method_handlers_generic_handler("bench.Echo", {"Echo": grpc.stream_stream_rpc_method_handler(echo)})
+    server.add_generic_rpc_handlers((handler,))
+    port = server.add_insecure_port("127.0.0.1:0")
+    await server.start()
+    print(port, flush=True)
+    await server.wait_for_termination()
+asyncio.run(main())
+"""
+
+
+def start_echo() -> tuple[subprocess.Popen[bytes], int]:
+    proc = subprocess.Popen([sys.executable, "-c", ECHO_SERVER], stdout=subprocess.PIPE)
+    assert proc.stdout is not None
+    return proc, int(proc.stdout.readline())
+
+
+def cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return math.nan
+
+
+# ---------------------------------------------------------------- load workers
+def _gaze(i: int, phase: int) -> tuple[float, float]:
+    """A user who looks at the task, then at the robot, in turns of a few seconds."""
+    return (0.01, 0.42) if ((i + phase) // 100) % 2 == 0 else (0.02, 0.01)
+
+
+async def _gaze_session(target: str, n: int, duration_s: float, start_at: float, k: int, out: dict[str, Any]) -> None:
+    from helpcue_client import messages as m
+
+    loop = asyncio.get_running_loop()
+    sent: dict[int, float] = {}
+    total = int(duration_s * GAZE_HZ)
+
+    async def requests() -> Any:
+        yield m.session_config(lateness_budget_s=0.0, outputs=["estimate"])
+        t0 = start_at + (k % 30) / GAZE_HZ / 30  # spread the sessions over one sample period
+        for i in range(total):
+            delay = t0 + i / GAZE_HZ - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            x, y = _gaze(i, k)
+            sent[i] = time.monotonic()
+            yield m.gaze_sample(i / GAZE_HZ, x, y)
+        yield m.end()
+
+    async with grpc.aio.insecure_channel(target) as ch:
+        from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
+
+        stub = pb_grpc.NeedServiceStub(ch)  # type: ignore[no-untyped-call]
+        try:
+            async for msg in stub.Session(requests()):
+                if msg.HasField("estimate"):
+                    idx = math.ceil(msg.estimate.time_s * GAZE_HZ - 1e-6)
+                    if idx in sent:
+                        out["latency_s"].append(time.monotonic() - sent[idx])
+                        out["server_latency_s"].append(msg.estimate.server_latency_s)
+                    out["estimates"] += 1
+                elif msg.HasField("ended"):
+                    out["ended"] += 1
+                    out["estimates_reported"] += msg.ended.estimates_sent
+        except grpc.aio.AioRpcError as exc:
+            out["errors"].append(exc.code().name)
+    out["sent"] += len(sent)
+
+
+async def _video_session(target: str, frames: list[bytes], fps: float, start_at: float, out: dict[str, Any]) -> None:
+    from helpcue_client import messages as m
+    from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
+
+    loop = asyncio.get_running_loop()
+
+    async def requests() -> Any:
+        yield m.session_config(lateness_budget_s=0.0, outputs=["estimate"])
+        for i, data in enumerate(frames):
+            delay = start_at + i / fps - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            yield m.video_frame(i / fps, data)
+        yield m.end()
+
+    async with grpc.aio.insecure_channel(target) as ch:
+        stub = pb_grpc.NeedServiceStub(ch)  # type: ignore[no-untyped-call]
+        try:
+            async for msg in stub.Session(requests()):
+                if msg.HasField("estimate"):
+                    out["estimates"] += 1
+                    out["server_latency_s"].append(msg.estimate.server_latency_s)
+                elif msg.HasField("ended"):
+                    out["frames_dropped"] += msg.ended.frames_dropped
+                    out["ended"] += 1
+        except grpc.aio.AioRpcError as exc:
+            out["errors"].append(exc.code().name)
+    out["sent"] += len(frames)
+
+
+async def _echo_session(target: str, n: int, start_at: float, k: int, out: dict[str, Any]) -> None:
+    from helpcue_client import messages as m
+
+    loop = asyncio.get_running_loop()
+    payload = m.gaze_sample(1.0, 0.01, 0.42).SerializeToString()
+
+    async def requests() -> Any:
+        t0 = start_at + (k % 30) / GAZE_HZ / 30
+        for i in range(n):
+            delay = t0 + i / GAZE_HZ - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            yield payload
+
+    async with grpc.aio.insecure_channel(target) as ch:
+        call = ch.stream_stream(ECHO_METHOD)(requests())
+        async for _ in call:
+            out["estimates"] += 1
+    out["sent"] += n
+
+
+def worker(kind: str, target: str, sessions: int, duration_s: float, offset: int, queue: Any) -> None:
+    out: dict[str, Any] = {"latency_s": [], "server_latency_s": [], "estimates": 0, "ended": 0, "errors": [],
+                           "sent": 0, "frames_dropped": 0, "estimates_reported": 0}
+
+    async def main() -> None:
+        start_at = asyncio.get_running_loop().time() + 1.0
+        if kind == "gaze":
+            jobs = [_gaze_session(target, 0, duration_s, start_at, offset + k, out) for k in range(sessions)]
+        elif kind == "echo":
+            n = int(duration_s * GAZE_HZ)
+            jobs = [_echo_session(target, n, start_at, offset + k, out) for k in range(sessions)]
+        else:
+            from helpcue_client.sources import video_frames
+
+            frames = [f.video_frame.data for f in video_frames(VIDEO, fps=15.0, max_frames=int(duration_s * 15))]
+            jobs = [_video_session(target, frames, 15.0, start_at, out) for _ in range(sessions)]
+        await asyncio.gather(*jobs)
+
+    asyncio.run(main())
+    queue.put(out)
+
+
+def run_load(kind: str, target: str, sessions: int, duration_s: float, processes: int) -> dict[str, Any]:
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    per = [sessions // processes + (1 if i < sessions % processes else 0) for i in range(processes)]
+    procs = [ctx.Process(target=worker, args=(kind, target, n, duration_s, sum(per[:i]), queue))
+             for i, n in enumerate(per) if n]
+    for p in procs:
+        p.start()
+    parts = [queue.get(timeout=duration_s + 120) for _ in procs]
+    for p in procs:
+        p.join(30)
+    merged: dict[str, Any] = {"latency_s": [], "server_latency_s": [], "estimates": 0, "ended": 0, "errors": [],
+                              "sent": 0, "frames_dropped": 0, "estimates_reported": 0}
+    for part in parts:
+        for key, value in part.items():
+            merged[key] = merged[key] + value
+    return merged
+
+
+def pct(values: list[float], q: float) -> float:
+    if not values:
+        return math.nan
+    s = sorted(values)
+    return s[min(len(s) - 1, int(q / 100 * len(s)))]
+
+
+# ---------------------------------------------------------------- the benchmark
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short steps (for a smoke run)")
+    parser.add_argument("--duration-s", type=float, default=15.0)
+    parser.add_argument("--processes", type=int, default=2, help="load processes")
+    args = parser.parse_args()
+    duration = 5.0 if args.quick else args.duration_s
+    levels = [25, 50] if args.quick else [25, 50, 100, 150, 200, 300, 400]
+    result: dict[str, Any] = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                                          "grpcio": grpc.__version__}, "duration_s": duration}
+
+    proc, port = start_helpcue(max(levels) + 16)
+    target = f"127.0.0.1:{port}"
+    try:
+        time.sleep(1.0)
+        base_rss = rss_mb(proc.pid)
+        gaze_steps = []
+        held = 0
+        for n in levels:
+            rss_before, cpu_before = rss_mb(proc.pid), cpu_s(proc.pid)
+            r = run_load("gaze", target, n, duration, args.processes)
+            step = {
+                "sessions": n,
+                "estimates": r["estimates"],
+                "sessions_ended_cleanly": r["ended"],
+                "gaze_messages": r["sent"],
+                "latency_samples": len(r["latency_s"]),
+                "errors": sorted(set(r["errors"])),
+                "p50_latency_ms": 1000 * pct(r["latency_s"], 50),
+                "p99_latency_ms": 1000 * pct(r["latency_s"], 99),
+                "p99_server_latency_ms": 1000 * pct(r["server_latency_s"], 99),
+                "server_cpu_s_per_s": (cpu_s(proc.pid) - cpu_before) / duration,
+                "rss_mb_before": rss_before,
+            }
+            ok = (not r["errors"] and r["ended"] == n and r["estimates"] == r["estimates_reported"]
+                  and step["p99_latency_ms"] <= 50.0)
+            step["holds"] = ok
+            gaze_steps.append(step)
+            print(json.dumps(step), flush=True)
+            if ok:
+                held = n
+            else:
+                break
+        result["gaze_30hz"] = {"steps": gaze_steps, "sessions_held_p99_le_50ms": held}
+        # Memory: open sessions that stay open (idle) and measure the server's RSS.
+        result["memory"] = measure_memory(target, proc.pid, 200 if not args.quick else 20, base_rss)
+        print(json.dumps(result["memory"]), flush=True)
+        # Cost per message at a fixed load, helpcue vs a bare echo server.
+        n_cost = 50
+        c0 = cpu_s(proc.pid)
+        r = run_load("gaze", target, n_cost, duration, args.processes)
+        helpcue_cost = (cpu_s(proc.pid) - c0) / max(1, r["sent"])
+        echo, echo_port = start_echo()
+        try:
+            e0 = cpu_s(echo.pid)
+            re = run_load("echo", f"127.0.0.1:{echo_port}", n_cost, duration, args.processes)
+            echo_cost = (cpu_s(echo.pid) - e0) / max(1, re["sent"])
+        finally:
+            echo.kill()
+            echo.wait()
+        result["cost_per_message"] = {
+            "sessions": n_cost, "helpcue_cpu_us_per_input": 1e6 * helpcue_cost,
+            "echo_cpu_us_per_message": 1e6 * echo_cost, "ratio": helpcue_cost / echo_cost if echo_cost else math.nan,
+        }
+        print(json.dumps(result["cost_per_message"]), flush=True)
+        # Video sessions at 15 fps.
+        video_steps = []
+        held_v = 0
+        for mcount in ([1, 2] if args.quick else [1, 2, 3, 4, 6, 8]):
+            c0 = cpu_s(proc.pid)
+            r = run_load("video", target, mcount, duration, min(args.processes, mcount))
+            step = {"sessions": mcount, "frames_sent": r["sent"], "frames_dropped": r["frames_dropped"],
+                    "drop_fraction": r["frames_dropped"] / max(1, r["sent"]), "errors": sorted(set(r["errors"])),
+                    "p99_server_latency_ms": 1000 * pct(r["server_latency_s"], 99),
+                    "server_cpu_s_per_s": (cpu_s(proc.pid) - c0) / duration}
+            step["holds"] = not r["errors"] and step["drop_fraction"] <= 0.01
+            video_steps.append(step)
+            print(json.dumps(step), flush=True)
+            if step["holds"]:
+                held_v = mcount
+            else:
+                break
+        result["video_15fps"] = {"steps": video_steps, "sessions_held_without_drops": held_v}
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {RESULTS}")
+    return 0
+
+
+def measure_memory(target: str, pid: int, n: int, base_rss: float) -> dict[str, float]:
+    """RSS growth per open session: n sessions each with 10 s of gaze, held open."""
+    from helpcue_client import messages as m
+    from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
+
+    async def run() -> dict[str, float]:
+        stop = asyncio.Event()
+        async with grpc.aio.insecure_channel(target) as ch:
+            stub = pb_grpc.NeedServiceStub(ch)  # type: ignore[no-untyped-call]
+            before = rss_mb(pid)
+
+            async def requests() -> Any:
+                yield m.session_config(lateness_budget_s=0.0)
+                for i in range(300):
+                    yield m.gaze_sample(i / GAZE_HZ, *_gaze(i, 0))
+                await stop.wait()
+
+            calls = [stub.Session(requests()) for _ in range(n)]
+            firsts: list[Any] = []
+            readers = [asyncio.ensure_future(_drain(c, firsts)) for c in calls]
+            await asyncio.sleep(5.0)
+            during = rss_mb(pid)
+            from helpcue_client.proto import helpcue_pb2 as pb
+
+            s0 = firsts[0].started
+            state = await stub.GetSessionState(pb.GetSessionStateRequest(session_id=s0.session_id,
+                                                                         resume_token=s0.resume_token))
+            stop.set()
+            for c in calls:
+                c.cancel()
+            await asyncio.gather(*readers, return_exceptions=True)
+        return {"sessions": n, "rss_mb_idle_server": base_rss, "rss_mb_before": before, "rss_mb_with_sessions": during,
+                "kb_per_session": 1024 * (during - before) / n, "snapshot_bytes_per_session": len(state.snapshot)}
+
+    return asyncio.run(run())
+
+
+async def _drain(call: Any, firsts: list[Any]) -> None:
+    async for msg in call:
+        if msg.HasField("started"):
+            firsts.append(msg)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
