@@ -58,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--utterances", type=Path, help="start_s<TAB>end_s<TAB>text lines from the robot's own ASR")
     s.add_argument("--audio", type=Path, help="16-bit PCM WAV file for the server's ASR")
     s.add_argument("--audio-from-video", action="store_true", help="send the video's sound track (ffmpeg)")
+    s.add_argument("--mic", action="store_true", help="with --webcam: send the default microphone (extra 'live')")
     s.add_argument("--fps", type=float, help="send at most this many video frames per second")
     s.add_argument("--fast", action="store_true", help="as fast as possible (lossless backpressure)")
     s.add_argument("--session-id", default="")
@@ -93,6 +94,8 @@ def _inputs(args: argparse.Namespace) -> Iterator[pb.ClientMessage]:
             streams.append(sources.video_audio(args.video))
     else:
         streams.append(sources.video_frames(args.webcam, fps=args.fps))
+        if args.mic:
+            streams.append(sources.microphone_audio())
     if args.audio is not None:
         streams.append(sources.wav_audio(args.audio))
     if args.utterances is not None:

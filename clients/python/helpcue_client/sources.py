@@ -8,6 +8,7 @@
 * :func:`wav_audio` — a 16-bit PCM WAV file as audio chunks.
 * :func:`video_frames` / :func:`video_audio` — a video file as JPEG frames (OpenCV, extra
   ``video``) and its sound track (the ``ffmpeg`` program).
+* :func:`microphone_audio` — live microphone chunks (extra ``live``).
 * :func:`merge` — several time-ordered message streams as one, ordered by input time.
 """
 
@@ -26,7 +27,7 @@ from typing import Any
 from helpcue_client.messages import audio_chunk, gaze_sample, input_time, utterance, video_frame
 from helpcue_client.proto import helpcue_pb2 as pb
 
-__all__ = ["merge", "openface_gaze", "utterances_tsv", "video_audio", "video_frames", "wav_audio"]
+__all__ = ["merge", "microphone_audio", "openface_gaze", "utterances_tsv", "video_audio", "video_frames", "wav_audio"]
 
 
 def _float(row: dict[str, str], name: str, where: str) -> float:
@@ -158,6 +159,27 @@ def video_frames(path: Path | int, *, fps: float | None = None, jpeg_quality: in
                 yield video_frame(t, buf.tobytes(), encoding="jpeg")
     finally:
         cap.release()
+
+
+def microphone_audio(*, device: int | str | None = None, chunk_s: float = 0.1,
+                     rate_hz: int = 16000) -> Iterator[pb.ClientMessage]:
+    """Live 16 kHz mono PCM16 chunks from a microphone (extra ``live``: sounddevice).
+
+    Times are seconds of audio captured since the first chunk, the clock the webcam
+    source also starts at 0 (start both together).
+    """
+    try:
+        import sounddevice
+    except ImportError:
+        raise RuntimeError("the microphone needs sounddevice: pip install 'helpcue-client[live]'") from None
+    frames = int(rate_hz * chunk_s)
+    n = 0
+    with sounddevice.RawInputStream(samplerate=rate_hz, channels=1, dtype="int16", blocksize=frames,
+                                    device=device) as stream:
+        while True:
+            data, _overflowed = stream.read(frames)
+            yield audio_chunk(n / rate_hz, bytes(data), sample_rate_hz=rate_hz, channels=1)
+            n += frames
 
 
 def merge(*streams: Iterable[pb.ClientMessage]) -> Iterator[pb.ClientMessage]:
