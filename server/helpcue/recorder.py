@@ -112,10 +112,12 @@ class SessionRecorder:
 
     Call :meth:`input` for every client message after the config (in arrival order),
     :meth:`output` for every server message, and :meth:`close` once at the end.
+    Messages are written in compressed chunks of about ``chunk_size_bytes``: if the
+    process dies, what was in the last unfinished chunk is lost, the rest reads back.
     """
 
     def __init__(
-        self, folder: Path, session_id: str, config: pb.SessionConfig, *, chunk_size_bytes: int = 1 << 20
+        self, folder: Path, session_id: str, config: pb.SessionConfig, *, chunk_size_bytes: int = 256 * 1024
     ) -> None:
         from mcap_protobuf.writer import Writer
 
@@ -256,7 +258,6 @@ def read_session_recording(path: Path) -> RecordedSession:
     helpcue config channel, or holds a message that does not parse. A file cut short
     (no footer) is read up to where it ends, with ``truncated=True``.
     """
-    from mcap.exceptions import McapError
     from mcap.reader import NonSeekingReader, make_reader
 
     p = Path(path)
@@ -274,17 +275,17 @@ def read_session_recording(path: Path) -> RecordedSession:
             for m in reader.iter_metadata():
                 if m.name == "helpcue":
                     metadata = dict(m.metadata)
-        except (McapError, EOFError, ValueError, OSError) as exc:
+        except Exception as exc:  # the reader raises several unrelated types on a damaged file
             logger.info("%s has no usable summary (%s); reading it as a stream", p, exc)
             truncated = True
             records.clear()
             f.seek(0)
             try:
-                for _schema, channel, rec in NonSeekingReader(f).iter_messages():
+                for _schema, channel, rec in NonSeekingReader(f).iter_messages(log_time_order=False):
                     records.append((channel.topic, rec.sequence, rec.data))
-            except (McapError, EOFError, ValueError, OSError) as exc2:
+            except Exception as exc2:
                 if not records:
-                    raise InputError(f"not a readable MCAP file: {exc2}", field=name) from None
+                    raise InputError(f"not a readable MCAP file ({type(exc2).__name__}: {exc2})", field=name) from None
     config: pb.SessionConfig | None = None
     started: pb.SessionStarted | None = None
     ended: pb.SessionEnded | None = None

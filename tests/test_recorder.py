@@ -1,0 +1,165 @@
+"""MCAP session recordings: written around a live session, read by the standard MCAP
+reader, replayed by ``helpcue score`` to the very estimates the server sent."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from helpcue.cli import main
+from helpcue.engine import NeedEngine
+from helpcue.openface import read_openface_csv
+from helpcue.proto import helpcue_pb2 as pb
+from helpcue.recorder import SessionRecorder, read_session_recording, topic_for
+from helpcue.scoring import parse_input, score_input
+from helpcue.server.config import ServerConfig
+from helpcue_client import messages as m
+from helpcue_client.proto import helpcue_pb2 as cpb
+from helpcue_client.sources import merge
+from server_testing import OPENFACE_V1, RunningServer, estimates_of, run_session, same
+
+
+@pytest.fixture(scope="module")
+def server(default_bundle_dir: object) -> Iterator[RunningServer]:
+    with RunningServer() as s:
+        yield s
+
+
+def gaze_inputs() -> list[cpb.ClientMessage]:
+    """The real OpenFace clip stretched to 12 s (its 0.1 s would give one estimate)."""
+    out = []
+    for i, g in enumerate(read_openface_csv(OPENFACE_V1)):
+        out.append(m.gaze_sample(i * 0.12, g.gaze_angle_x, g.gaze_angle_y, pose_rx_rad=g.pose_rx,
+                                 pose_ry_rad=g.pose_ry, pose_rz_rad=g.pose_rz, confidence=g.confidence,
+                                 success=g.face))
+    return out
+
+
+def recorded_session(server: RunningServer, folder: Path, config: cpb.ClientMessage,
+                     inputs: list[cpb.ClientMessage], chunk_size_bytes: int = 256 * 1024,
+                     ) -> tuple[Path, list[cpb.ServerMessage]]:
+    """Run a live session and record it the way the servicer is to: the config, every
+    input in arrival order, every output."""
+    with server.client() as c:
+        out = run_session(c, config, inputs)
+    cfg = pb.SessionConfig.FromString(config.config.SerializeToString())
+    rec = SessionRecorder(folder, out[0].started.session_id, cfg, chunk_size_bytes=chunk_size_bytes)
+    for msg in [*inputs, m.end()]:
+        kind = msg.WhichOneof("kind")
+        rec.input(kind, getattr(pb.ClientMessage.FromString(msg.SerializeToString()), kind))
+    for o in out:
+        rec.output(pb.ServerMessage.FromString(o.SerializeToString()))
+    rec.close()
+    return rec.path, out
+
+
+def test_replay_reproduces_the_recorded_estimates(server: RunningServer, engine: NeedEngine, tmp_path: Path) -> None:
+    inputs = list(merge(gaze := gaze_inputs(), [m.utterance(2.0, 3.1, "where does this piece go"),
+                                                       m.utterance(7.5, 8.0, "got it")],
+                        [m.robot_speech(4.0, 5.5)]))
+    assert len(inputs) == len(gaze) + 3
+    path, out = recorded_session(server, tmp_path, m.session_config(session_id="rec-1", start_s=0.0), inputs)
+    assert path == tmp_path / "rec-1.mcap"
+    result = score_input(parse_input(str(path)), engine)
+    online = estimates_of(out)
+    assert len(online) >= 10
+    same(online, result.estimates)
+    assert result.replay is not None and result.replay["identical"] and result.replay["matched"] == len(online)
+    assert [u.source for u in result.utterances] == ["client", "client"]
+
+
+def test_replay_keeps_arrival_order_for_late_utterances(server: RunningServer, engine: NeedEngine,
+                                                        tmp_path: Path) -> None:
+    """Sent after all the gaze, the utterance is late live; the replay follows the arrival order."""
+    inputs = [*gaze_inputs(), m.utterance(2.0, 3.1, "can you help me with this")]
+    path, out = recorded_session(server, tmp_path, m.session_config(session_id="late"), inputs)
+    assert any(o.HasField("warning") and o.warning.kind == cpb.WARNING_KIND_LATE_UTTERANCE for o in out)
+    result = score_input(parse_input(str(path)), engine)
+    same(estimates_of(out), result.estimates)
+    assert result.counts["late_utterances"] == 1 and result.replay is not None and result.replay["identical"]
+
+
+def test_decimated_recording_is_checked_on_the_sent_ticks(server: RunningServer, engine: NeedEngine,
+                                                           tmp_path: Path) -> None:
+    cfg = m.session_config(session_id="dec", estimate_decimation=3, lateness_budget_s=0.0)
+    path, out = recorded_session(server, tmp_path, cfg, gaze_inputs())
+    result = score_input(parse_input(str(path)), engine)
+    online = estimates_of(out)
+    assert result.replay is not None and result.replay["identical"]
+    assert result.replay["matched"] == len(online) < len(result.estimates)
+
+
+def test_files_open_in_the_standard_mcap_reader(server: RunningServer, tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    inputs = list(merge(gaze_inputs(), [m.utterance(2.0, 3.1, "where does this piece go")]))
+    path, out = recorded_session(server, tmp_path, m.session_config(session_id="std"), inputs)
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None
+        topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        assert topics[topic_for("gaze_sample")] == "helpcue.v1.GazeSample"
+        assert topics[topic_for("estimate")] == "helpcue.v1.NeedEstimate"
+        assert topics[topic_for("config")] == "helpcue.v1.SessionConfig"
+        decoded = list(reader.iter_decoded_messages(topics=[topic_for("gaze_sample"), topic_for("estimate")]))
+        meta = {md.name: md.metadata for md in reader.iter_metadata()}
+    gaze = [(msg, obj) for _s, ch, msg, obj in decoded if ch.topic == topic_for("gaze_sample")]
+    ests = [(msg, obj) for _s, ch, msg, obj in decoded if ch.topic == topic_for("estimate")]
+    assert len(gaze) == len(gaze_inputs()) and len(ests) == len(estimates_of(out))
+    # log time = originating time; sequence = arrival index
+    assert all(msg.log_time == round(obj.capture_time_s * 1e9) for msg, obj in gaze)
+    assert all(msg.log_time == round(obj.time_s * 1e9) for msg, obj in ests)
+    assert sorted(msg.sequence for msg, _ in gaze) == [msg.sequence for msg, _ in gaze]
+    assert meta["helpcue"]["session_id"] == "std" and meta["helpcue"]["format"] == "helpcue.session.v1"
+
+
+def test_a_cut_off_recording_is_read_up_to_the_cut(server: RunningServer, tmp_path: Path) -> None:
+    path, _out = recorded_session(server, tmp_path, m.session_config(session_id="cut"), gaze_inputs(),
+                                  chunk_size_bytes=1024)
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) > 3
+    fourth = sorted(c.chunk_start_offset for c in summary.chunk_indexes)[3]
+    cut = tmp_path / "cut-short.mcap"
+    cut.write_bytes(path.read_bytes()[: fourth + 20])  # three whole chunks and a piece of the fourth
+    whole, rec = read_session_recording(path), read_session_recording(cut)
+    assert rec.truncated and not whole.truncated and rec.config.session_id == "cut"
+    assert 0 < len(rec.inputs) < len(whole.inputs)
+    assert rec.inputs == whole.inputs[: len(rec.inputs)]
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
+    assert main(["score", str(tmp_path / "junk.mcap"), "--out", str(tmp_path / "o"), "--no-plot"]) == 1
+
+
+def test_two_recordings_of_one_id_get_two_files(tmp_path: Path) -> None:
+    cfg = pb.SessionConfig(session_id="same:id")
+    with SessionRecorder(tmp_path, "same:id", cfg) as a, SessionRecorder(tmp_path, "same:id", cfg) as b:
+        assert a.path != b.path
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["same_id.1.mcap", "same_id.mcap"]
+    assert read_session_recording(b.path).inputs == []
+
+
+_RECORD_FIELD = "record_dir"
+
+
+@pytest.mark.skipif(
+    _RECORD_FIELD not in {f.name for f in dataclasses.fields(ServerConfig)},
+    reason="the servicer does not record yet: SessionConfig.record is rejected until ServerConfig gets a "
+           f"{_RECORD_FIELD!r} folder and the servicer calls SessionRecorder",
+)
+def test_a_live_server_recording_replays_to_its_estimates(engine: NeedEngine, tmp_path: Path) -> None:
+    inputs = list(merge(gaze_inputs(), [m.utterance(2.0, 3.1, "where does this piece go")]))
+    with RunningServer(**{_RECORD_FIELD: tmp_path}) as s, s.client() as c:
+        cfg = m.session_config(session_id="live-rec")
+        cfg.config.record = True
+        out = run_session(c, cfg, inputs)
+    files = list(tmp_path.glob("live-rec*.mcap"))
+    assert len(files) == 1
+    result = score_input(parse_input(str(files[0])), engine)
+    same(estimates_of(out), result.estimates)
+    assert result.replay is not None and result.replay["identical"]
