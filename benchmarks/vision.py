@@ -13,7 +13,10 @@ counterpart of our mesh + iris (one attention mesh model with iris points);
 The machine may be shared, so the comparison runs in ``--rounds`` rounds (default 3),
 each measuring ours (tracking), ours (detector on every frame) and mediapipe back to
 back; every round's medians and its ratio are kept, beside the pooled statistics, the
-median of the per-round ratios and the load average before and after.
+median of the per-round ratios and the load average before and after. Besides wall
+time, CPU time per frame (``time.process_time``, all threads of the measured process)
+is recorded: it leaves out time spent descheduled by other jobs on the core, so its
+ratio is the steadier one on a busy machine.
 
     .venv/bin/python benchmarks/vision.py [--frames N] [--rounds R] [--skip-mediapipe]
 """
@@ -48,19 +51,20 @@ out = {}
 for refine in (True, False):
     fm = mp.solutions.face_mesh.FaceMesh(static_image_mode=False, max_num_faces=1, refine_landmarks=refine,
                                          min_detection_confidence=0.5, min_tracking_confidence=0.5)
-    times, pts = [], []
+    times, cpu, pts = [], [], []
     for k, b in enumerate(frames):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         img = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR)
         res = fm.process(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         if res.multi_face_landmarks:
             lm = res.multi_face_landmarks[0].landmark
             pts.append([[p.x * img.shape[1], p.y * img.shape[0]] for p in lm[:468]])
         else:
             pts.append(None)
     fm.close()
-    out["refine" if refine else "mesh_only"] = {"times_s": times, "points": pts}
+    out["refine" if refine else "mesh_only"] = {"times_s": times, "cpu_s": cpu, "points": pts}
 json.dump(out, sys.stdout)
 """
 
@@ -85,26 +89,30 @@ def stats(times_s: list[float], warm: int = 5) -> dict[str, float]:
             "mean_ms": round(float(a.mean()), 3), "frames": int(a.size)}
 
 
-def run_ours(frames: list[bytes], **config: object) -> tuple[list[float], list[np.ndarray | None]]:
+def run_ours(frames: list[bytes], **config: object) -> tuple[list[float], list[float], list[np.ndarray | None]]:
+    """Wall and CPU seconds per frame, tracking, and the mesh points (None without a face)."""
     pipe = FaceGazePipeline(VisionConfig(**config))  # type: ignore[arg-type]
-    times, pts = [], []
+    times, cpu, pts = [], [], []
     for k, b in enumerate(frames):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = pipe.process(decode_image_bytes(b), k / 24.0)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         pts.append(r.landmarks_px[:, :2] if r.face and r.landmarks_px is not None else None)
-    return times, pts
+    return times, cpu, pts
 
 
-def run_detect_every_frame(frames: list[bytes]) -> list[float]:
+def run_detect_every_frame(frames: list[bytes]) -> tuple[list[float], list[float]]:
+    """Wall and CPU seconds per frame with the detector on every frame (no tracking)."""
     pipe = FaceGazePipeline(VisionConfig())
-    times = []
+    times, cpu = [], []
     for k, b in enumerate(frames):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         pipe.reset()
         pipe.process(decode_image_bytes(b), k / 24.0)
         times.append(time.perf_counter() - t0)
-    return times
+        cpu.append(time.process_time() - c0)
+    return times, cpu
 
 
 def ensure_mediapipe_venv() -> Path:
@@ -134,11 +142,16 @@ def landmark_agreement(ours: list[np.ndarray | None], theirs: list[object]) -> d
             "p95_px": round(float(np.percentile(d, 95)), 3) if d else float("nan")}
 
 
-def _pooled(rounds: list[dict[str, object]], key: str) -> dict[str, float]:
+def _pooled(rounds: list[dict[str, list[float]]], key: str) -> dict[str, float]:
+    """Wall-time statistics over all rounds, plus the median CPU time per frame."""
     times: list[float] = []
+    cpu: list[float] = []
     for r in rounds:
-        times.extend(r[key + "_times_s"])  # type: ignore[arg-type]
-    return stats(times, warm=0)
+        times.extend(r[key + "_times_s"])
+        cpu.extend(r[key + "_cpu_s"])
+    out = stats(times, warm=0)
+    out["cpu_median_ms"] = round(float(np.median(cpu)) * 1e3, 3)
+    return out
 
 
 def main() -> int:
@@ -153,34 +166,38 @@ def main() -> int:
     result: dict[str, object] = {"frames": len(frames), "size": "640x480", "core": CORE,
                                  "machine": platform.processor() or platform.machine(),
                                  "rounds": args.rounds, "loadavg_before": [round(v, 2) for v in os.getloadavg()]}
-    rounds: list[dict[str, object]] = []
+    rounds: list[dict[str, list[float]]] = []
     ours_pts: list[np.ndarray | None] = []
     mp: dict[str, dict[str, object]] = {}
     for _ in range(max(1, args.rounds)):
-        rnd: dict[str, object] = {}
-        ours_times, ours_pts = run_ours(frames)
-        rnd["helpcue_onnx_times_s"] = ours_times[5:]
-        rnd["helpcue_onnx_detect_every_frame_times_s"] = run_detect_every_frame(frames)[5:]
+        rnd: dict[str, list[float]] = {}
+        ours_times, ours_cpu, ours_pts = run_ours(frames)
+        rnd["helpcue_onnx_times_s"], rnd["helpcue_onnx_cpu_s"] = ours_times[5:], ours_cpu[5:]
+        det_times, det_cpu = run_detect_every_frame(frames)
+        rnd["helpcue_onnx_detect_every_frame_times_s"] = det_times[5:]
+        rnd["helpcue_onnx_detect_every_frame_cpu_s"] = det_cpu[5:]
         if not args.skip_mediapipe:
             mp = run_mediapipe(frames)
             for key, v in mp.items():
                 rnd[f"mediapipe_{key}_times_s"] = v["times_s"][5:]  # type: ignore[index]
+                rnd[f"mediapipe_{key}_cpu_s"] = v["cpu_s"][5:]  # type: ignore[index]
         rounds.append(rnd)
     keys = ["helpcue_onnx", "helpcue_onnx_detect_every_frame"]
     if not args.skip_mediapipe:
         keys += [f"mediapipe_{k}" for k in mp]
     for key in keys:
         result[key] = _pooled(rounds, key)
-    result["per_round_median_ms"] = {
-        key: [stats(r[key + "_times_s"], warm=0)["median_ms"] for r in rounds] for key in keys  # type: ignore[arg-type]
-    }
+    med = {key: [stats(r[key + "_times_s"], warm=0)["median_ms"] for r in rounds] for key in keys}
+    cpu_med = {key: [round(float(np.median(r[key + "_cpu_s"])) * 1e3, 3) for r in rounds] for key in keys}
+    result["per_round_median_ms"] = med
+    result["per_round_cpu_median_ms"] = cpu_med
     if not args.skip_mediapipe:
-        med = result["per_round_median_ms"]
         for other in ("refine", "mesh_only"):
-            ratios = [round(a / b, 3) for a, b in zip(med["helpcue_onnx"], med[f"mediapipe_{other}"],  # type: ignore[index]
-                                                      strict=True)]
-            result[f"ratio_median_vs_mediapipe_{other}_per_round"] = ratios
-            result[f"ratio_median_vs_mediapipe_{other}"] = round(float(np.median(ratios)), 3)
+            for label, table in (("median", med), ("cpu_median", cpu_med)):
+                ratios = [round(a / b, 3) for a, b in zip(table["helpcue_onnx"], table[f"mediapipe_{other}"],
+                                                          strict=True)]
+                result[f"ratio_{label}_vs_mediapipe_{other}_per_round"] = ratios
+                result[f"ratio_{label}_vs_mediapipe_{other}"] = round(float(np.median(ratios)), 3)
         result["mesh_agreement_vs_mediapipe_mesh_only"] = landmark_agreement(
             ours_pts, mp["mesh_only"]["points"])  # type: ignore[arg-type]
     result["loadavg_after"] = [round(v, 2) for v in os.getloadavg()]
