@@ -6,7 +6,7 @@ name                                   type       meaning
 helpcue_active_sessions                gauge      sessions with a stream attached
 helpcue_resumable_sessions             gauge      detached sessions kept for a resume
 helpcue_sessions_total{outcome}        counter    ended sessions by outcome (end, cancel, ...)
-helpcue_inputs_total{kind}             counter    accepted inputs by ClientMessage kind
+helpcue_inputs_total{kind}             counter    inputs queued, by kind (may still be rejected)
 helpcue_inputs_rejected_total{kind}    counter    inputs rejected in-band
 helpcue_estimates_total                counter    need estimates sent
 helpcue_frames_dropped_total           counter    video frames dropped (keep-newest policy)

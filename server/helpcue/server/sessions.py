@@ -344,8 +344,7 @@ class SessionRegistry:
                         return
                     else:
                         await live.add_op(Op(item.kind, item.payload, item.arrival_s, item.index, item.kind))
-                except HelpcueError as exc:
-                    self.metrics.inputs_rejected.labels(item.kind).inc()
+                except HelpcueError as exc:  # counted in helpcue_inputs_rejected_total when sent
                     live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, item.kind,
                                             item.index))
                 finally:
