@@ -47,7 +47,7 @@ def media(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         parts.append(d / f"s{i}.wav")
     delays = "".join(f"[{i}]aresample=16000,adelay={int(t * 1000)}[a{i}];" for i, (t, _s) in enumerate(SPEECH))
     mix = "".join(f"[a{i}]" for i in range(len(SPEECH)))
-    _run(["ffmpeg", "-y", "-v", "error", *sum((["-i", str(p)] for p in parts), []),
+    _run(["ffmpeg", "-y", "-v", "error", *[a for p in parts for a in ("-i", str(p))],
           "-f", "lavfi", "-i", "anullsrc=r=16000:cl=mono", "-filter_complex",
           f"{delays}[{len(SPEECH)}]{mix}amix=inputs={len(SPEECH) + 1}:normalize=0,atrim=0:19.5",
           "-ar", "16000", "-ac", "1", "-c:a", "pcm_s16le", str(d / "speech.wav")])
