@@ -96,7 +96,8 @@ def _gaze(i: int, phase: int) -> tuple[float, float]:
     return (0.01, 0.42) if ((i + phase) // 100) % 2 == 0 else (0.02, 0.01)
 
 
-async def _gaze_session(target: str, n: int, duration_s: float, start_at: float, k: int, out: dict[str, Any]) -> None:
+async def _gaze_session(target: str, batch: int, duration_s: float, start_at: float, k: int,
+                        out: dict[str, Any]) -> None:
     from helpcue_client import messages as m
 
     loop = asyncio.get_running_loop()
@@ -106,13 +107,20 @@ async def _gaze_session(target: str, n: int, duration_s: float, start_at: float,
     async def requests() -> Any:
         yield m.session_config(lateness_budget_s=0.0, outputs=["estimate"])
         t0 = start_at + (k % 30) / GAZE_HZ / 30  # spread the sessions over one sample period
+        pending = []
         for i in range(total):
-            delay = t0 + i / GAZE_HZ - loop.time()
+            x, y = _gaze(i, k)
+            pending.append(m.gaze_sample(i / GAZE_HZ, x, y))
+            if len(pending) < batch and i < total - 1:
+                continue
+            delay = t0 + i / GAZE_HZ - loop.time()  # a message goes out when its last sample is taken
             if delay > 0:
                 await asyncio.sleep(delay)
-            x, y = _gaze(i, k)
-            sent[i] = time.monotonic()
-            yield m.gaze_sample(i / GAZE_HZ, x, y)
+            now = time.monotonic()
+            for j in range(i - len(pending) + 1, i + 1):
+                sent[j] = now
+            yield pending[0] if batch == 1 else m.gaze_samples(pending)
+            pending = []
         yield m.end()
 
     async with grpc.aio.insecure_channel(target) as ch:
@@ -192,8 +200,9 @@ def worker(kind: str, target: str, sessions: int, duration_s: float, offset: int
 
     async def main() -> None:
         start_at = asyncio.get_running_loop().time() + 1.0
-        if kind == "gaze":
-            jobs = [_gaze_session(target, 0, duration_s, start_at, offset + k, out) for k in range(sessions)]
+        if kind.startswith("gaze"):
+            batch = int(kind[4:] or 1)
+            jobs = [_gaze_session(target, batch, duration_s, start_at, offset + k, out) for k in range(sessions)]
         elif kind == "echo":
             n = int(duration_s * GAZE_HZ)
             jobs = [_echo_session(target, n, start_at, offset + k, out) for k in range(sessions)]
@@ -251,34 +260,9 @@ def main() -> int:
     try:
         time.sleep(1.0)
         base_rss = rss_mb(proc.pid)
-        gaze_steps = []
-        held = 0
-        for n in levels:
-            rss_before, cpu_before = rss_mb(proc.pid), cpu_s(proc.pid)
-            r = run_load("gaze", target, n, duration, args.processes)
-            step = {
-                "sessions": n,
-                "estimates": r["estimates"],
-                "sessions_ended_cleanly": r["ended"],
-                "gaze_messages": r["sent"],
-                "latency_samples": len(r["latency_s"]),
-                "errors": sorted(set(r["errors"])),
-                "p50_latency_ms": 1000 * pct(r["latency_s"], 50),
-                "p99_latency_ms": 1000 * pct(r["latency_s"], 99),
-                "p99_server_latency_ms": 1000 * pct(r["server_latency_s"], 99),
-                "server_cpu_s_per_s": (cpu_s(proc.pid) - cpu_before) / duration,
-                "rss_mb_before": rss_before,
-            }
-            ok = (not r["errors"] and r["ended"] == n and r["estimates"] == r["estimates_reported"]
-                  and step["p99_latency_ms"] <= 50.0)
-            step["holds"] = ok
-            gaze_steps.append(step)
-            print(json.dumps(step), flush=True)
-            if ok:
-                held = n
-            else:
-                break
-        result["gaze_30hz"] = {"steps": gaze_steps, "sessions_held_p99_le_50ms": held}
+        for batch in (1, 3):
+            key = "gaze_30hz" if batch == 1 else f"gaze_30hz_{batch}_per_message"
+            result[key] = gaze_steps(proc.pid, target, levels, duration, args.processes, batch)
         # Memory: open sessions that stay open (idle) and measure the server's RSS.
         result["memory"] = measure_memory(target, proc.pid, 200 if not args.quick else 20, base_rss)
         print(json.dumps(result["memory"]), flush=True)
@@ -325,6 +309,39 @@ def main() -> int:
     RESULTS.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {RESULTS}")
     return 0
+
+
+def gaze_steps(pid: int, target: str, levels: list[int], duration: float, processes: int,
+               batch: int) -> dict[str, Any]:
+    """Step the number of 30 Hz gaze sessions up until p99 latency > 50 ms or a session fails."""
+    steps = []
+    held = 0
+    for n in levels:
+        rss_before, cpu_before = rss_mb(pid), cpu_s(pid)
+        r = run_load("gaze" if batch == 1 else f"gaze{batch}", target, n, duration, processes)
+        step = {
+            "sessions": n,
+            "samples_per_message": batch,
+            "estimates": r["estimates"],
+            "sessions_ended_cleanly": r["ended"],
+            "gaze_samples": r["sent"],
+            "latency_samples": len(r["latency_s"]),
+            "errors": sorted(set(r["errors"])),
+            "p50_latency_ms": 1000 * pct(r["latency_s"], 50),
+            "p99_latency_ms": 1000 * pct(r["latency_s"], 99),
+            "p99_server_latency_ms": 1000 * pct(r["server_latency_s"], 99),
+            "server_cpu_s_per_s": (cpu_s(pid) - cpu_before) / duration,
+            "rss_mb_before": rss_before,
+        }
+        ok = (not r["errors"] and r["ended"] == n and r["estimates"] == r["estimates_reported"]
+              and step["p99_latency_ms"] <= 50.0)
+        step["holds"] = ok
+        steps.append(step)
+        print(json.dumps(step), flush=True)
+        if not ok:
+            break
+        held = n
+    return {"steps": steps, "sessions_held_p99_le_50ms": held}
 
 
 def measure_memory(target: str, pid: int, n: int, base_rss: float) -> dict[str, float]:

@@ -29,13 +29,14 @@ times = st.one_of(
     st.sampled_from([float("nan"), float("inf"), -0.0, 1e12]),
 )
 angles = st.one_of(st.floats(min_value=-1.2, max_value=1.2), st.sampled_from([float("nan"), 7.0, -4.0]))
-texts = st.one_of(st.sampled_from(["where does it go", "", "   ", "x" * 2500, "ok", "\x00\udcff"[:1]]), st.text(max_size=30))
+texts = st.one_of(st.sampled_from(["where does it go", "", "   ", "x" * 2500, "ok", "\x00"]), st.text(max_size=30))
 
 gaze_msgs = st.builds(
     m.gaze_sample, times, angles, angles,
     confidence=st.one_of(st.none(), st.floats(min_value=-1, max_value=2), st.just(float("nan"))),
     success=st.one_of(st.none(), st.booleans()),
 )
+batch_msgs = st.lists(gaze_msgs, max_size=4).map(m.gaze_samples)
 utterance_msgs = st.builds(m.utterance, times, times, texts)
 speech_msgs = st.builds(m.robot_speech, times, times)
 frame_msgs = st.builds(
@@ -60,7 +61,7 @@ config_msgs = st.builds(
     st.one_of(st.none(), times),
 )
 input_msgs = st.one_of(
-    gaze_msgs, gaze_msgs, gaze_msgs, utterance_msgs, speech_msgs, frame_msgs, audio_msgs,
+    gaze_msgs, gaze_msgs, gaze_msgs, batch_msgs, utterance_msgs, speech_msgs, frame_msgs, audio_msgs,
     st.just(pb.ClientMessage()), st.just(m.end()),
 )
 # Mostly a config first (else FAILED_PRECONDITION ends most streams at once); now and then

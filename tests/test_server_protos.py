@@ -35,7 +35,8 @@ def test_proto_conventions() -> None:
         assert first.number == 0 and first.name.endswith("_UNSPECIFIED"), enum.name
     messages = {m.name: m for m in fd.message_type}
     kinds = {f.name for f in messages["ClientMessage"].field if f.HasField("oneof_index")}
-    assert kinds == {"config", "video_frame", "gaze_sample", "audio_chunk", "utterance", "robot_speech", "end"}
+    assert kinds == {"config", "video_frame", "gaze_sample", "gaze_samples", "audio_chunk", "utterance", "robot_speech",
+                     "end"}
     for name in ("VideoFrame", "GazeSample", "AudioChunk"):
         assert "capture_time_s" in {f.name for f in messages[name].field}
     # Times, angles, rates and sizes carry their unit in the name.

@@ -11,12 +11,11 @@ import grpc
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
+from helpcue.engine import NeedEngine
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.sources import merge, openface_gaze
 from server_testing import OPENFACE_V1, RunningServer, estimates_of, offline_estimates, run_session, same
-
-from helpcue.engine import NeedEngine
 
 
 @pytest.fixture(scope="module")
@@ -71,6 +70,28 @@ def test_two_sessions_at_once_stay_isolated(server: RunningServer, engine: NeedE
     same(estimates_of(results["a"]), offline_estimates(engine, a))
     same(estimates_of(results["b"]), offline_estimates(engine, b))
     assert estimates_of(results["a"]) != estimates_of(results["b"])
+
+
+def test_batched_gaze_samples_equal_single_ones(server: RunningServer, engine: NeedEngine) -> None:
+    inputs = openface_inputs()
+    batched: list[pb.ClientMessage] = []
+    run: list[pb.ClientMessage] = []
+    for msg in inputs:
+        if msg.HasField("gaze_sample"):
+            run.append(msg)
+            if len(run) == 3:
+                batched.append(m.gaze_samples(run))
+                run = []
+        else:
+            batched.extend([m.gaze_samples(run)] if run else [])
+            run = []
+            batched.append(msg)
+    batched.append(m.gaze_samples(run + [m.gaze_sample(99.0, 5.0, 0.0)]))  # a bad sample at the end
+    with server.client() as c:
+        out = run_session(c, m.session_config(), batched)
+    rejected = [o.input_rejected for o in out if o.HasField("input_rejected")]
+    assert [r.field for r in rejected] == [f"gaze_samples.samples[{len(run)}].gaze_angle_x_rad"]
+    same(estimates_of(out), offline_estimates(engine, inputs))
 
 
 def test_decimation_and_outputs(server: RunningServer, engine: NeedEngine) -> None:

@@ -17,6 +17,7 @@ __all__ = [
     "audio_chunk",
     "end",
     "gaze_sample",
+    "gaze_samples",
     "input_time",
     "paced",
     "robot_speech",
@@ -87,6 +88,11 @@ def gaze_sample(
     return pb.ClientMessage(gaze_sample=g)
 
 
+def gaze_samples(samples: Iterable[pb.ClientMessage]) -> pb.ClientMessage:
+    """Several :func:`gaze_sample` messages as one ``gaze_samples`` message (same effect, less overhead)."""
+    return pb.ClientMessage(gaze_samples=pb.GazeSamples(samples=[s.gaze_sample for s in samples]))
+
+
 def utterance(start_s: float, end_s: float, text: str) -> pb.ClientMessage:
     return pb.ClientMessage(utterance=pb.Utterance(start_s=start_s, end_s=end_s, text=text))
 
@@ -122,6 +128,9 @@ def input_time(msg: pb.ClientMessage) -> float | None:
     if kind in ("utterance", "robot_speech"):
         e: float = getattr(msg, kind).end_s
         return e
+    if kind == "gaze_samples" and msg.gaze_samples.samples:
+        last: float = msg.gaze_samples.samples[-1].capture_time_s
+        return last
     return None
 
 

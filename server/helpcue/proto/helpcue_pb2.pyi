@@ -94,7 +94,7 @@ END_REASON_CLIENT_END: EndReason
 END_REASON_SERVER_DRAINING: EndReason
 
 class ClientMessage(_message.Message):
-    __slots__ = ("config", "video_frame", "gaze_sample", "audio_chunk", "utterance", "robot_speech", "end")
+    __slots__ = ("config", "video_frame", "gaze_sample", "audio_chunk", "utterance", "robot_speech", "end", "gaze_samples")
     CONFIG_FIELD_NUMBER: _ClassVar[int]
     VIDEO_FRAME_FIELD_NUMBER: _ClassVar[int]
     GAZE_SAMPLE_FIELD_NUMBER: _ClassVar[int]
@@ -102,6 +102,7 @@ class ClientMessage(_message.Message):
     UTTERANCE_FIELD_NUMBER: _ClassVar[int]
     ROBOT_SPEECH_FIELD_NUMBER: _ClassVar[int]
     END_FIELD_NUMBER: _ClassVar[int]
+    GAZE_SAMPLES_FIELD_NUMBER: _ClassVar[int]
     config: SessionConfig
     video_frame: VideoFrame
     gaze_sample: GazeSample
@@ -109,7 +110,8 @@ class ClientMessage(_message.Message):
     utterance: Utterance
     robot_speech: RobotSpeech
     end: End
-    def __init__(self, config: _Optional[_Union[SessionConfig, _Mapping]] = ..., video_frame: _Optional[_Union[VideoFrame, _Mapping]] = ..., gaze_sample: _Optional[_Union[GazeSample, _Mapping]] = ..., audio_chunk: _Optional[_Union[AudioChunk, _Mapping]] = ..., utterance: _Optional[_Union[Utterance, _Mapping]] = ..., robot_speech: _Optional[_Union[RobotSpeech, _Mapping]] = ..., end: _Optional[_Union[End, _Mapping]] = ...) -> None: ...
+    gaze_samples: GazeSamples
+    def __init__(self, config: _Optional[_Union[SessionConfig, _Mapping]] = ..., video_frame: _Optional[_Union[VideoFrame, _Mapping]] = ..., gaze_sample: _Optional[_Union[GazeSample, _Mapping]] = ..., audio_chunk: _Optional[_Union[AudioChunk, _Mapping]] = ..., utterance: _Optional[_Union[Utterance, _Mapping]] = ..., robot_speech: _Optional[_Union[RobotSpeech, _Mapping]] = ..., end: _Optional[_Union[End, _Mapping]] = ..., gaze_samples: _Optional[_Union[GazeSamples, _Mapping]] = ...) -> None: ...
 
 class SessionConfig(_message.Message):
     __slots__ = ("session_id", "bundle_name", "bundle_version", "camera", "calibration", "outputs", "estimate_decimation", "record", "resume_token", "resume_snapshot", "lateness_budget_s", "queue_policy", "start_s")
@@ -194,6 +196,12 @@ class GazeSample(_message.Message):
     confidence: float
     success: bool
     def __init__(self, capture_time_s: _Optional[float] = ..., gaze_angle_x_rad: _Optional[float] = ..., gaze_angle_y_rad: _Optional[float] = ..., pose_rx_rad: _Optional[float] = ..., pose_ry_rad: _Optional[float] = ..., pose_rz_rad: _Optional[float] = ..., confidence: _Optional[float] = ..., success: _Optional[bool] = ...) -> None: ...
+
+class GazeSamples(_message.Message):
+    __slots__ = ("samples",)
+    SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    samples: _containers.RepeatedCompositeFieldContainer[GazeSample]
+    def __init__(self, samples: _Optional[_Iterable[_Union[GazeSample, _Mapping]]] = ...) -> None: ...
 
 class AudioChunk(_message.Message):
     __slots__ = ("capture_time_s", "sample_rate_hz", "channels", "pcm16")

@@ -165,20 +165,26 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         )
 
     @staticmethod
+    def gaze(g: pb.GazeSample, index: int, now: float) -> Item:
+        try:
+            sample = GazeSample(
+                t_s=g.capture_time_s, gaze_angle_x=g.gaze_angle_x_rad, gaze_angle_y=g.gaze_angle_y_rad,
+                pose_rx=g.pose_rx_rad, pose_ry=g.pose_ry_rad, pose_rz=g.pose_rz_rad,
+                confidence=g.confidence if g.HasField("confidence") else 1.0,
+                face=g.success if g.HasField("success") else True,
+            )
+        except InputError as exc:
+            raise InputError(exc.detail, field=_field(exc.field)) from None
+        return Item("gaze", sample, now, index)
+
+    @staticmethod
     def item(msg: pb.ClientMessage, index: int) -> Item:
         """One input message as a queue item (engine types validate the values)."""
         kind = msg.WhichOneof("kind")
         now = time.monotonic()
         try:
             if kind == "gaze_sample":
-                g = msg.gaze_sample
-                sample = GazeSample(
-                    t_s=g.capture_time_s, gaze_angle_x=g.gaze_angle_x_rad, gaze_angle_y=g.gaze_angle_y_rad,
-                    pose_rx=g.pose_rx_rad, pose_ry=g.pose_ry_rad, pose_rz=g.pose_rz_rad,
-                    confidence=g.confidence if g.HasField("confidence") else 1.0,
-                    face=g.success if g.HasField("success") else True,
-                )
-                return Item("gaze", sample, now, index)
+                return NeedServicer.gaze(msg.gaze_sample, index, now)
             if kind == "utterance":
                 u = msg.utterance
                 return Item("utterance", Utterance(u.start_s, u.end_s, u.text), now, index)
@@ -268,6 +274,18 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             if msg.WhichOneof("kind") == "config":
                 live.fail(ProtocolError("a session takes one SessionConfig, as its first message", field="config"))
                 return
+            if msg.WhichOneof("kind") == "gaze_samples":
+                now = time.monotonic()
+                for k, g in enumerate(msg.gaze_samples.samples):
+                    try:
+                        item = self.gaze(g, index, now)
+                    except InputError as exc:
+                        field = exc.field.replace("gaze_sample.", f"gaze_samples.samples[{k}].")
+                        live.emit(RejectedEvent(code_number(status_for(exc)), field, exc.detail, "gaze_samples",
+                                                index))
+                        continue
+                    await reg.submit(live, item)
+                continue
             try:
                 item = self.item(msg, index)
             except HelpcueError as exc:
