@@ -1,0 +1,164 @@
+"""``helpcue score`` throughput as multiples of real time on this machine (2 cores).
+
+    .venv/bin/python benchmarks/score.py [--participants 21] [--out benchmarks/results/score.json]
+
+1. **OpenFace CSV + transcript** (target >= 500x real time): simulated participants
+   (``helpcue_export.simulate``, 30 Hz gaze, utterances, labels) written as recording
+   folders, scored one after the other in one process: reading the files, the engine's
+   component stage, the text model (one call per utterance), fusion (one call per
+   recording). Reported without outputs, with the timeline/summary files, and with the
+   PNG plot too.
+2. **Video + audio** (target >= 5x real time): the sample face video
+   (``tests/data/vision``, 19.6 s, 640x360, 24 fps) with three espeak-ng sentences as
+   its sound track; decode and vision on one thread pair, speech recognition
+   (faster-whisper tiny.en, one thread) on another. At ``--max-fps`` 15 (the default) and
+   at every frame. Model loading (once per process) is timed apart.
+
+``cpu_s`` is the process's CPU time, so ``2 * duration / cpu_s`` bounds what two
+otherwise idle cores give; the wall-clock figure depends on what else the machine runs
+(its load average is recorded). The split of time between decode, vision, ASR (VAD + recognition), text and fusion is
+the sum over the stage's own thread; stages overlap, so they add up to more than the
+wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from helpcue.engine import NeedEngine
+from helpcue.recording import write_recording_dir
+from helpcue.scoring import ScoreOptions, parse_input, score_input
+from helpcue.scoring.outputs import pooled_scores, write_recording
+from helpcue_export.simulate import simulate_participants
+
+ROOT = Path(__file__).resolve().parents[1]
+VIDEO = ROOT / "tests" / "data" / "vision" / "pyfeat_WolfgangLanger_Pexels.mp4"
+STAGES = ("decode", "decode_audio", "vision", "asr", "text", "engine", "fusion")
+
+
+def _split(results: list[Any]) -> dict[str, float]:
+    return {k: round(sum(r.timings_s.get(k, 0.0) for r in results), 4) for k in STAGES}
+
+
+def openface_transcript(engine: NeedEngine, n: int, work: Path) -> dict[str, Any]:
+    recs = simulate_participants(n, seed=7, split="heldout")
+    folders = []
+    for r in recs:
+        write_recording_dir(r, work / r.name)
+        folders.append(work / r.name)
+    total_s = sum(r.duration_s for r in recs)
+    specs = [parse_input(str(f)) for f in folders]
+    score_input(specs[0], engine)  # warm-up (first onnxruntime runs)
+    t0 = time.perf_counter()
+    results = [score_input(s, engine) for s in specs]
+    scoring_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for r in results:
+        write_recording(r, work / "out" / r.name, plot=False)
+    files_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for r in results[:3]:
+        write_recording(r, work / "out-plot" / r.name, plot=True)
+    plot_s_each = (time.perf_counter() - t0) / min(3, len(results))
+    pooled = pooled_scores(results, n_boot=200)
+    return {
+        "recordings": len(results),
+        "recorded_s": round(total_s, 1),
+        "gaze_samples": sum(r.counts["gaze_samples"] for r in results),
+        "utterances": sum(r.counts["utterances"] for r in results),
+        "scoring_s": round(scoring_s, 3),
+        "x_real_time_scoring": round(total_s / scoring_s, 1),
+        "x_real_time_with_files": round(total_s / (scoring_s + files_s), 1),
+        "plot_s_per_recording": round(plot_s_each, 3),
+        "x_real_time_with_files_and_plots": round(total_s / (scoring_s + files_s + plot_s_each * len(results)), 1),
+        "split_s": _split(results),
+        "pooled_f1_vs_simulated_labels": round(pooled["f1"], 3) if pooled else None,
+        "target_x": 500,
+    }
+
+
+def _speech_clip(work: Path) -> Path:
+    parts = []
+    for i, text in enumerate(["where does this piece go", "can you help me with this please",
+                              "ok I think I have it now"]):
+        subprocess.run(["espeak-ng", "-w", str(work / f"s{i}.wav"), text], check=True)
+        parts.append(work / f"s{i}.wav")
+    filt = "".join(f"[{i}]aresample=16000,adelay={d}[a{i}];" for i, d in enumerate((2000, 8000, 14000)))
+    subprocess.run(["ffmpeg", "-y", "-v", "error", *[a for p in parts for a in ("-i", str(p))], "-f", "lavfi",
+                    "-i", "anullsrc=r=16000:cl=mono", "-filter_complex",
+                    f"{filt}[3][a0][a1][a2]amix=inputs=4:normalize=0,atrim=0:19.5", "-ar", "16000", "-ac", "1",
+                    str(work / "speech.wav")], check=True)
+    clip = work / "clip.mp4"
+    subprocess.run(["ffmpeg", "-y", "-v", "error", "-i", str(VIDEO), "-i", str(work / "speech.wav"), "-map", "0:v",
+                    "-map", "1:a", "-c:v", "copy", "-c:a", "aac", "-shortest", str(clip)], check=True)
+    return clip
+
+
+def video_audio(engine: NeedEngine, work: Path, repeats: int) -> dict[str, Any]:
+    from helpcue.audio.asr import create_recognizer
+    from helpcue.vision.pipeline import FaceGazePipeline
+
+    clip = _speech_clip(work)
+    t0 = time.perf_counter()
+    FaceGazePipeline()
+    vision_load_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    create_recognizer()
+    asr_load_s = time.perf_counter() - t0
+    out: dict[str, Any] = {"vision_load_s": round(vision_load_s, 3), "asr_load_s": round(asr_load_s, 3),
+                           "target_x": 5}
+    spec = parse_input(str(clip))
+    score_input(spec, engine, ScoreOptions())  # warm-up: the server stage caches the recogniser
+    for fps in (15.0, 0.0):
+        runs = []
+        for _ in range(repeats):
+            t0, c0 = time.perf_counter(), time.process_time()
+            r = score_input(spec, engine, ScoreOptions(max_video_fps=fps))
+            runs.append((time.perf_counter() - t0, time.process_time() - c0, r))
+        wall, cpu, r = min(runs, key=lambda x: x[0])
+        out[f"max_fps_{fps:g}" if fps else "every_frame"] = {
+            "duration_s": round(r.duration_s, 2), "frames": r.counts["frames"], "wall_s": round(wall, 3),
+            "x_real_time": round(r.duration_s / wall, 2), "cpu_s": round(cpu, 3),
+            # what two otherwise idle cores would give if the threads shared them perfectly
+            "x_real_time_two_idle_cores_bound": round(2 * r.duration_s / cpu, 2), "split_s": _split([r]),
+            "utterances": [u.text for u in r.utterances],
+        }
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--participants", type=int, default=21)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "score.json")
+    args = ap.parse_args()
+    engine = NeedEngine.load()
+    load = os.getloadavg()
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        (work / "of").mkdir()
+        (work / "video").mkdir()
+        result: dict[str, Any] = {
+            "machine": platform.machine(), "cpus": os.cpu_count(), "load_avg_1min_at_start": round(load[0], 2),
+            "bundle": f"{engine.name} v{engine.version}",
+            "openface_transcript": openface_transcript(engine, args.participants, work / "of"),
+        }
+        if shutil.which("espeak-ng") and shutil.which("ffmpeg"):
+            result["video_audio"] = video_audio(engine, work / "video", args.repeats)
+    result["load_avg_1min_at_end"] = round(os.getloadavg()[0], 2)
+    print(json.dumps(result, indent=2))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
