@@ -115,14 +115,19 @@ def plot_timeline(result: ScoreResult, path: Path, *, dpi: int = 110) -> None:
     ax_u.set_ylim(0, 3.25)
     ax_u.set_yticks([])
     ax_u.set_ylabel("speech", rotation=0, ha="right", va="center")
-    dense = len(result.utterances) > 60
-    for i, u in enumerate(result.utterances):
+    # Greedy rows: a text goes in the first row where it does not run into the previous one
+    # (about 210 characters fit across the axis at this font size); else only the bar shows.
+    char_s = end / 210.0
+    row_free = [0.0, 0.0, 0.0]
+    for u in result.utterances:
         colour: Any = cmap(0.25 + 0.75 * u.p_help)
-        row = i % 3
-        ax_u.broken_barh([(u.start_s, max(u.end_s - u.start_s, end / 400))], (row + 0.15, 0.5), color=colour)
-        if not dense or u.p_help >= 0.5:
-            ax_u.text(u.start_s, row + 0.72, f"{_short(u.text)} ({u.p_help:.2f})", fontsize=7, va="bottom",
-                      clip_on=True)
+        label = f"{_short(u.text)} ({u.p_help:.2f})"
+        row = next((r for r in range(3) if row_free[r] <= u.start_s), None)
+        bar_row = row if row is not None else min(range(3), key=lambda r: row_free[r])
+        ax_u.broken_barh([(u.start_s, max(u.end_s - u.start_s, end / 400))], (bar_row + 0.15, 0.5), color=colour)
+        if row is not None:
+            ax_u.text(u.start_s, row + 0.72, label, fontsize=7, va="bottom", clip_on=True)
+            row_free[row] = u.start_s + (len(label) + 2) * char_s
 
     # 4. gaze direction band
     for s, w, v in _runs(t, [e.gaze_direction for e in ests], end):
@@ -132,7 +137,7 @@ def plot_timeline(result: ScoreResult, path: Path, *, dpi: int = 110) -> None:
     seen = [d for d in DIRECTION_COLOURS if d in {e.gaze_direction for e in ests}]
     ax_u.legend(handles=[Patch(facecolor=DIRECTION_COLOURS[d], edgecolor="grey", lw=0.5, label=_direction_name(d))
                          for d in seen],
-                loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=7, frameon=False, title="gaze",
+                loc="upper left", bbox_to_anchor=(1.005, 1.05), fontsize=6.5, frameon=False, title="gaze",
                 title_fontsize=8, alignment="left")
 
     # 5. labels
