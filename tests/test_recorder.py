@@ -81,6 +81,17 @@ def test_replay_keeps_arrival_order_for_late_utterances(server: RunningServer, e
     assert result.counts["late_utterances"] == 1 and result.replay is not None and result.replay["identical"]
 
 
+def test_batched_gaze_messages_replay_like_single_ones(server: RunningServer, engine: NeedEngine,
+                                                       tmp_path: Path) -> None:
+    single = gaze_inputs()
+    batched = [cpb.ClientMessage(gaze_samples=cpb.GazeSamples(samples=[g.gaze_sample for g in single[i:i + 3]]))
+               for i in range(0, len(single), 3)]
+    path, out = recorded_session(server, tmp_path, m.session_config(session_id="batched"), batched)
+    result = score_input(parse_input(str(path)), engine)
+    same(estimates_of(out), result.estimates)
+    assert result.replay is not None and result.replay["identical"] and result.counts["gaze_samples"] == len(single)
+
+
 def test_decimated_recording_is_checked_on_the_sent_ticks(server: RunningServer, engine: NeedEngine,
                                                            tmp_path: Path) -> None:
     cfg = m.session_config(session_id="dec", estimate_decimation=3, lateness_budget_s=0.0)

@@ -10,6 +10,7 @@ server returned (schemas: ``protos/helpcue/v1/helpcue.proto``, embedded in the f
     /helpcue/started              helpcue.v1.SessionStarted    what the server settled on
     /helpcue/input/video_frame    helpcue.v1.VideoFrame
     /helpcue/input/gaze_sample    helpcue.v1.GazeSample
+    /helpcue/input/gaze_samples   helpcue.v1.GazeSamples       (several samples, one message)
     /helpcue/input/audio_chunk    helpcue.v1.AudioChunk
     /helpcue/input/utterance      helpcue.v1.Utterance
     /helpcue/input/robot_speech   helpcue.v1.RobotSpeech
@@ -63,13 +64,16 @@ logger = logging.getLogger(__name__)
 #: Value of the ``format`` key of the file's ``helpcue`` metadata record.
 FORMAT = "helpcue.session.v1"
 #: ``ClientMessage`` fields recorded as inputs (the config has its own channel).
-INPUT_KINDS: tuple[str, ...] = ("video_frame", "gaze_sample", "audio_chunk", "utterance", "robot_speech", "end")
+INPUT_KINDS: tuple[str, ...] = (
+    "video_frame", "gaze_sample", "gaze_samples", "audio_chunk", "utterance", "robot_speech", "end",
+)
 #: ``ServerMessage`` fields recorded as outputs.
 OUTPUT_KINDS: tuple[str, ...] = (
     "started", "estimate", "transcript", "warning", "input_rejected", "frame_gaze", "ended",
 )
 _INPUT_TYPES: dict[str, type[Message]] = {
-    "video_frame": pb.VideoFrame, "gaze_sample": pb.GazeSample, "audio_chunk": pb.AudioChunk,
+    "video_frame": pb.VideoFrame, "gaze_sample": pb.GazeSample, "gaze_samples": pb.GazeSamples,
+    "audio_chunk": pb.AudioChunk,
     "utterance": pb.Utterance, "robot_speech": pb.RobotSpeech, "end": pb.End,
 }
 
@@ -90,6 +94,8 @@ def input_time_s(kind: str, message: Any) -> float:
     speech or transcript, else its capture or tick time (0 where it has none)."""
     if kind in ("utterance", "robot_speech", "transcript"):
         return float(message.end_s)
+    if kind == "gaze_samples":
+        return float(message.samples[-1].capture_time_s) if message.samples else 0.0
     for name in ("capture_time_s", "time_s", "last_estimate_time_s"):
         v = getattr(message, name, None)
         if isinstance(v, float):

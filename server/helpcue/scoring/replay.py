@@ -113,6 +113,8 @@ def replay_ops(
                     ops.append(("gaze", sample))
             elif kind == "gaze_sample":
                 ops.append(("gaze", gaze_sample_of(m)))
+            elif kind == "gaze_samples":
+                ops += [("gaze", gaze_sample_of(g)) for g in m.samples]
             elif kind == "audio_chunk":
                 assert speech is not None
                 ops += [("utterance", (u, "asr")) for u in speech.per_chunk[ai]]
