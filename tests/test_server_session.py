@@ -74,19 +74,10 @@ def test_two_sessions_at_once_stay_isolated(server: RunningServer, engine: NeedE
 
 def test_batched_gaze_samples_equal_single_ones(server: RunningServer, engine: NeedEngine) -> None:
     inputs = openface_inputs()
-    batched: list[pb.ClientMessage] = []
-    run: list[pb.ClientMessage] = []
-    for msg in inputs:
-        if msg.HasField("gaze_sample"):
-            run.append(msg)
-            if len(run) == 3:
-                batched.append(m.gaze_samples(run))
-                run = []
-        else:
-            batched.extend([m.gaze_samples(run)] if run else [])
-            run = []
-            batched.append(msg)
-    batched.append(m.gaze_samples(run + [m.gaze_sample(99.0, 5.0, 0.0)]))  # a bad sample at the end
+    batched = list(m.batched_gaze(inputs, 3))
+    assert len(batched) < len(inputs) / 2
+    run = [pb.ClientMessage(gaze_sample=g) for g in batched.pop().gaze_samples.samples]
+    batched.append(m.gaze_samples([*run, m.gaze_sample(99.0, 5.0, 0.0)]))  # a bad sample at the end
     with server.client() as c:
         out = run_session(c, m.session_config(), batched)
     rejected = [o.input_rejected for o in out if o.HasField("input_rejected")]

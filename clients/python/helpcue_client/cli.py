@@ -61,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--mic", action="store_true", help="with --webcam: send the default microphone (extra 'live')")
     s.add_argument("--fps", type=float, help="send at most this many video frames per second")
     s.add_argument("--fast", action="store_true", help="as fast as possible (lossless backpressure)")
+    s.add_argument("--gaze-per-message", type=int, default=1, help="send gaze samples N per message")
     s.add_argument("--session-id", default="")
     s.add_argument("--bundle", default="", help="bundle name (default: the server's)")
     s.add_argument("--bundle-version", type=int, default=0)
@@ -100,7 +101,7 @@ def _inputs(args: argparse.Namespace) -> Iterator[pb.ClientMessage]:
         streams.append(sources.wav_audio(args.audio))
     if args.utterances is not None:
         streams.append(sources.utterances_tsv(args.utterances))
-    merged = sources.merge(*streams)
+    merged = m.batched_gaze(sources.merge(*streams), args.gaze_per_message)
     live = args.webcam is not None
     return merged if (args.fast or live) else m.paced(merged)
 

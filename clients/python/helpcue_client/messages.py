@@ -15,6 +15,7 @@ from helpcue_client.proto import helpcue_pb2 as pb
 
 __all__ = [
     "audio_chunk",
+    "batched_gaze",
     "end",
     "gaze_sample",
     "gaze_samples",
@@ -91,6 +92,24 @@ def gaze_sample(
 def gaze_samples(samples: Iterable[pb.ClientMessage]) -> pb.ClientMessage:
     """Several :func:`gaze_sample` messages as one ``gaze_samples`` message (same effect, less overhead)."""
     return pb.ClientMessage(gaze_samples=pb.GazeSamples(samples=[s.gaze_sample for s in samples]))
+
+
+def batched_gaze(messages: Iterable[pb.ClientMessage], per_message: int) -> Iterator[pb.ClientMessage]:
+    """Runs of consecutive gaze samples as ``gaze_samples`` messages of up to ``per_message``."""
+    run: list[pb.ClientMessage] = []
+    for msg in messages:
+        if msg.HasField("gaze_sample") and per_message > 1:
+            run.append(msg)
+            if len(run) == per_message:
+                yield gaze_samples(run)
+                run = []
+            continue
+        if run:
+            yield gaze_samples(run)
+            run = []
+        yield msg
+    if run:
+        yield gaze_samples(run)
 
 
 def utterance(start_s: float, end_s: float, text: str) -> pb.ClientMessage:
