@@ -228,8 +228,14 @@ class TextClassifier:
             return np.asarray(proba, dtype=np.float64)[:, 1]
         if self._tokenizer is None:
             raise BundleError("minilm text model loaded without a tokenizer", field="text.files.tokenizer")
-        enc = self._tokenizer.encode_batch(list(texts))
-        ids = np.array([e.ids for e in enc], dtype=np.int64)
-        mask = np.array([e.attention_mask for e in enc], dtype=np.int64)
-        (p,) = self._session.run(["p_help"], {"input_ids": ids, "attention_mask": mask})
-        return np.asarray(p, dtype=np.float64).reshape(-1)
+        # One text per call: a padded batch changes the float results in the last bits
+        # (measured up to 1.2e-7), and P(help) must not depend on which other texts were
+        # scored with it, or offline scoring and streaming would part ways.
+        out = np.empty(len(texts), dtype=np.float64)
+        for i, text in enumerate(texts):
+            enc = self._tokenizer.encode(text)
+            ids = np.array([enc.ids], dtype=np.int64)
+            mask = np.array([enc.attention_mask], dtype=np.int64)
+            (p,) = self._session.run(["p_help"], {"input_ids": ids, "attention_mask": mask})
+            out[i] = float(np.asarray(p).reshape(-1)[0])
+        return out
