@@ -3,6 +3,7 @@ decimation, resume, state, scoring, health, reflection and metrics."""
 
 from __future__ import annotations
 
+import math
 import threading
 import urllib.request
 from collections.abc import Iterator
@@ -25,9 +26,20 @@ def server(default_bundle_dir: object) -> Iterator[RunningServer]:
 
 
 def openface_inputs() -> list[pb.ClientMessage]:
-    """The real OpenFace recording plus two utterances, in originating-time order."""
-    gaze = openface_gaze(OPENFACE_V1)
-    utts = [m.utterance(0.4, 1.2, "where does this piece go"), m.utterance(2.0, 2.6, "ok I think I have it")]
+    """The real OpenFace recording, three times over, plus three utterances, in time order.
+
+    The file's timestamps are 1 ms apart (100 frames in 0.1 s); its frames are re-timed to
+    30 fps so that the session spans 10 s of the engine's clock.
+    """
+    frames = openface_gaze(OPENFACE_V1)
+    gaze = []
+    for i in range(3 * len(frames)):
+        g = pb.ClientMessage()
+        g.CopyFrom(frames[i % len(frames)])
+        g.gaze_sample.capture_time_s = i / 30
+        gaze.append(g)
+    utts = [m.utterance(0.4, 1.2, "where does this piece go"), m.utterance(2.0, 2.6, "ok I think I have it"),
+            m.utterance(6.0, 7.1, "can you show me")]
     return list(merge(gaze, utts))
 
 
@@ -39,10 +51,10 @@ def test_openface_session_equals_the_offline_engine(server: RunningServer, engin
     assert kinds[0] == "started" and kinds[-1] == "ended"
     assert out[0].started.session_id == "of-1" and out[0].started.bundle_name == engine.name
     transcripts = [o.transcript for o in out if o.HasField("transcript")]
-    assert [t.text for t in transcripts] == ["where does this piece go", "ok I think I have it"]
+    assert [t.text for t in transcripts] == ["where does this piece go", "ok I think I have it", "can you show me"]
     assert transcripts[0].p_help == pytest.approx(float(engine.score_texts(["where does this piece go"])[0]))
     ests = estimates_of(out)
-    assert len(ests) >= 3
+    assert len(ests) == math.floor(299 / 30 * engine.params.fusion.rate_hz + 1e-9) + 1  # a tick per period, 0 .. 9.97 s
     same(ests, offline_estimates(engine, inputs))
     assert out[-1].ended.reason == pb.END_REASON_CLIENT_END
     assert out[-1].ended.estimates_sent == len(ests)
