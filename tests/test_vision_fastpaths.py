@@ -151,3 +151,39 @@ def test_reused_buffers_do_not_leak_between_frames(pipeline: FaceGazePipeline) -
     np.testing.assert_array_equal(again.landmarks_px, kept[0])
     np.testing.assert_array_equal(again.iris_px, kept[1])
     assert again.gaze_angle_x == first.gaze_angle_x and again.pose_ry == first.pose_ry
+
+
+def _reference_gaze(centres_head: np.ndarray, radius: float, rot: np.ndarray, t: np.ndarray, iris_px: np.ndarray,
+                    k: np.ndarray) -> np.ndarray:
+    """Ray-sphere gaze one eye at a time with a general ``inv(K)``."""
+    out = []
+    for i in range(2):
+        c = rot @ centres_head[i] + t
+        ray = np.linalg.inv(k) @ np.array([iris_px[i, 0], iris_px[i, 1], 1.0])
+        ray /= np.linalg.norm(ray)
+        b = float(ray @ c)
+        disc = b * b - (float(c @ c) - radius**2)
+        s = b - math.sqrt(disc) if disc > 0 else b
+        v = s * ray - c
+        out.append(v / np.linalg.norm(v))
+    return np.array(out)
+
+
+def test_gaze_vectors_match_per_eye_reference(pipeline: FaceGazePipeline) -> None:
+    img = cv2.imread(str(DATA / "pexels_frame312.png"))
+    assert img is not None
+    pipeline.reset()
+    r = pipeline.process(img, 0.0)
+    assert r.face and r.landmarks_px is not None and r.iris_px is not None
+    k = pipeline.config.camera.matrix(img.shape[1], img.shape[0])
+    k_skew = k.copy()
+    k_skew[0, 1] = 3.5  # a skewed camera matrix goes through the same formula
+    pose = pipeline.head_pose.solve(r.landmarks_px, k)
+    eyes = pipeline.eyes
+    # Real iris centres (rays hit the sphere) and points far outside the eye (rays miss).
+    far = r.iris_px + np.array([[-400.0, 0.0], [400.0, 300.0]])
+    for iris, cam in ((r.iris_px, k), (r.iris_px, k_skew), (far, k)):
+        got = eyes.gaze_vectors(pose, iris, cam)
+        ref = _reference_gaze(eyes.centres_head_mm, eyes.radius_mm, pose.rotation, pose.translation_mm, iris, cam)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-12)

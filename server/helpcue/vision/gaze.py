@@ -42,20 +42,23 @@ class EyeModel:
         self.centres_head_mm = np.stack([sym, sym * mirror])
 
     def gaze_vectors(self, pose: HeadPose, iris_px: np.ndarray, camera_matrix: np.ndarray) -> np.ndarray:
-        """Unit gaze vectors ``(2, 3)`` in the camera frame for iris centres ``(2, 2)``."""
-        k_inv = np.linalg.inv(camera_matrix)
-        out = np.empty((2, 3))
-        for i in range(2):
-            centre = pose.rotation @ self.centres_head_mm[i] + pose.translation_mm
-            ray = k_inv @ np.array([iris_px[i, 0], iris_px[i, 1], 1.0])
-            ray /= np.linalg.norm(ray)
-            b = float(ray @ centre)
-            disc = b * b - (float(centre @ centre) - self.radius_mm**2)
-            # A ray that misses (noise at extreme angles) takes the sphere's nearest point.
-            s = b - math.sqrt(disc) if disc > 0.0 else b
-            v = s * ray - centre
-            out[i] = v / max(float(np.linalg.norm(v)), 1e-9)
-        return out
+        """Unit gaze vectors ``(2, 3)`` in the camera frame for iris centres ``(2, 2)``.
+
+        Both eyes at once; the camera ray of pixel (u, v) is ``K⁻¹ (u, v, 1)``, written out
+        for the upper-triangular pinhole matrix (fx, skew, cx / fy, cy).
+        """
+        k = camera_matrix
+        centres = self.centres_head_mm @ pose.rotation.T + pose.translation_mm
+        y = (iris_px[:, 1] - k[1, 2]) / k[1, 1]
+        x = (iris_px[:, 0] - k[0, 2] - k[0, 1] * y) / k[0, 0]
+        rays = np.stack([x, y, np.ones_like(x)], axis=1)
+        rays /= np.sqrt((rays * rays).sum(axis=1))[:, None]
+        b = (rays * centres).sum(axis=1)
+        disc = b * b - ((centres * centres).sum(axis=1) - self.radius_mm**2)
+        # A ray that misses (noise at extreme angles) takes the sphere's nearest point.
+        dist = np.where(disc > 0.0, b - np.sqrt(np.maximum(disc, 0.0)), b)
+        v = dist[:, None] * rays - centres
+        return np.asarray(v / np.maximum(np.sqrt((v * v).sum(axis=1)), 1e-9)[:, None])
 
 
 def gaze_angles(vectors: np.ndarray) -> tuple[np.ndarray, float, float]:
@@ -68,8 +71,9 @@ def gaze_angles(vectors: np.ndarray) -> tuple[np.ndarray, float, float]:
 def eye_openness(points_px: np.ndarray) -> tuple[float, float]:
     """Lid gap over corner distance per eye (about 0.3 open, under 0.1 closed)."""
     out = []
+    p = points_px
     for (a, b), (up, low) in zip(EYE_CORNERS, _LIDS, strict=True):
-        width = float(np.linalg.norm(points_px[a, :2] - points_px[b, :2]))
-        gap = float(np.linalg.norm(points_px[up, :2] - points_px[low, :2]))
+        width = math.hypot(float(p[a, 0] - p[b, 0]), float(p[a, 1] - p[b, 1]))
+        gap = math.hypot(float(p[up, 0] - p[low, 0]), float(p[up, 1] - p[low, 1]))
         out.append(gap / width if width > 1e-6 else 0.0)
     return out[0], out[1]

@@ -73,8 +73,10 @@ class IrisModel:
         contours, iris = self.run_crops(self._crops)
         out = []
         for k, (roi, flip) in enumerate(zip(rois, _FLIP, strict=True)):
-            iris_img = roi.crop_to_image(iris[k, :, :2], INPUT_PX, flip=flip)
-            contour_img = roi.crop_to_image(contours[k, :, :2], INPUT_PX, flip=flip)
-            radius = float(np.mean(np.linalg.norm(iris_img[1:] - iris_img[0], axis=1)))
+            # Iris (5) and contour (71) points mapped to the image in one go.
+            img = roi.crop_to_image(np.concatenate([iris[k, :, :2], contours[k, :, :2]]), INPUT_PX, flip=flip)
+            iris_img, contour_img = img[:5], img[5:]
+            d = iris_img[1:] - iris_img[0]
+            radius = float(np.sqrt((d * d).sum(axis=1)).mean())
             out.append(EyeResult(iris_img[0], radius, contour_img))
         return out
