@@ -18,13 +18,12 @@ from pathlib import Path
 from typing import Any
 
 import grpc
-from helpcue_client import Client, ConnectOptions
-from helpcue_client.proto import helpcue_pb2 as pb
-
 from helpcue.engine import NeedEngine
 from helpcue.inputs import GazeSample, NeedEstimate, RobotSpeech, Utterance
 from helpcue.server.app import HelpcueServer, create_server
 from helpcue.server.config import ServerConfig
+from helpcue_client import Client, ConnectOptions
+from helpcue_client.proto import helpcue_pb2 as pb
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "tests" / "data"

@@ -8,13 +8,12 @@ from collections.abc import Iterator
 
 import grpc
 import pytest
-from helpcue_client import messages as m
-from helpcue_client.proto import helpcue_pb2 as pb
-from server_testing import RunningServer, estimates_of, offline_estimates, run_session, same, status_of
-
 from helpcue.engine import NeedEngine
 from helpcue.errors import BackendError, BundleError, InputError, LimitError, OrderError, ProtocolError
 from helpcue.server.status import DrainingError, status_for
+from helpcue_client import messages as m
+from helpcue_client.proto import helpcue_pb2 as pb
+from server_testing import RunningServer, estimates_of, offline_estimates, run_session, same, status_of
 
 C = grpc.StatusCode
 
