@@ -29,7 +29,7 @@ from grpc_reflection.v1alpha import reflection
 from helpcue.engine import NeedEngine
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.proto import helpcue_pb2, helpcue_pb2_grpc
-from helpcue.server.backends import PerceptionOptions
+from helpcue.server.backends import PerceptionOptions, warm_up_perception
 from helpcue.server.config import ServerConfig
 from helpcue.server.metrics import Metrics
 from helpcue.server.security import AuthInterceptor, load_tokens, server_credentials
@@ -75,9 +75,10 @@ class HelpcueServer:
         self.engine_pool = ThreadPoolExecutor(1, thread_name_prefix="helpcue-engine")
         self.perception_pool = ThreadPoolExecutor(config.perception_threads, thread_name_prefix="helpcue-vision")
         self.asr_pool = ThreadPoolExecutor(config.asr_threads, thread_name_prefix="helpcue-asr")
+        self.perception = PerceptionOptions()
         self.registry = SessionRegistry(
             config, engines, metrics=self.metrics, engine_pool=self.engine_pool,
-            perception_pool=self.perception_pool, asr_pool=self.asr_pool, perception=PerceptionOptions(),
+            perception_pool=self.perception_pool, asr_pool=self.asr_pool, perception=self.perception,
         )
         default = ServerConfig.bundle_spec(config.bundles[0])[0]
         self.servicer = NeedServicer(config, self.registry, self.metrics, engines, default)
@@ -120,13 +121,16 @@ class HelpcueServer:
             await self.health.set(service, status)
 
     async def start(self) -> None:
-        """Start serving: NOT_SERVING while the bundles warm up, then SERVING."""
+        """Start serving: NOT_SERVING while the bundles (and perception) warm up, then SERVING."""
         await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
         await self.grpc.start()
         loop = asyncio.get_running_loop()
         t0 = time.monotonic()
         for engine in self.engines.values():
             await loop.run_in_executor(self.engine_pool, warm_up, engine)
+        if self.config.warm_up_perception:
+            for problem in await loop.run_in_executor(self.perception_pool, warm_up_perception, self.perception):
+                logger.warning("perception not available: %s", problem)
         self.registry.start()
         if self.config.metrics_port is not None:
             self.metrics_port = self.metrics.serve_http(self.config.metrics_host, self.config.metrics_port)

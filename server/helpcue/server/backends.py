@@ -22,7 +22,7 @@ from helpcue.errors import BackendError, HelpcueError, InputError
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.server.events import FrameGazeEvent
 
-__all__ = ["AudioStage", "FrameInput", "FrameStage", "PerceptionOptions"]
+__all__ = ["AudioStage", "FrameInput", "FrameStage", "PerceptionOptions", "warm_up_perception"]
 
 logger = logging.getLogger(__name__)
 
@@ -181,3 +181,22 @@ class AudioStage:
             return []
         out: list[Utterance] = self._transcriber.finish()
         return out
+
+
+def warm_up_perception(options: PerceptionOptions) -> list[str]:
+    """Load the speech recogniser and run the vision pipeline on one blank frame, so the
+    first session with audio or video does not pay for loading them. Returns what could
+    not be loaded (the server then serves without that input kind)."""
+    import numpy as np
+
+    problems = []
+    try:
+        AudioStage(options)._recognizer()
+    except BackendError as exc:
+        problems.append(str(exc))
+    try:
+        blank = np.zeros((64, 64, 3), dtype=np.uint8).tobytes()
+        FrameStage(options, (None, None, None, None)).process(FrameInput(0.0, 3, blank, 64, 64))
+    except BackendError as exc:
+        problems.append(str(exc))
+    return problems

@@ -60,6 +60,8 @@ class ServerConfig:
     max_estimate_decimation: int = 100
     #: Wait this long after the first due session before a fusion call, to batch more sessions.
     batch_window_ms: float = 2.0
+    #: Load the speech recogniser and vision models before reporting SERVING.
+    warm_up_perception: bool = True
     # -- threads
     perception_threads: int = dataclasses.field(default_factory=_default_threads)
     asr_threads: int = 1
