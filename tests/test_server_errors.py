@@ -171,3 +171,14 @@ def test_limits(default_bundle_dir: object) -> None:
         code, _details = status_of(lambda: run_session(c, m.session_config(), [big]))
         assert code == C.RESOURCE_EXHAUSTED
         assert s.wait_inactive() == 0
+
+
+def test_a_clock_far_from_the_session_start_needs_start_s(server: RunningServer) -> None:
+    far = [m.gaze_sample(5000.0 + i / 30, 0.0, 0.3) for i in range(40)]
+    with server.client() as c:
+        out = run_session(c, m.session_config(), far)
+        rejected = [o.input_rejected for o in out if o.HasField("input_rejected")]
+        assert rejected and rejected[0].field == "gaze_sample.capture_time_s" and "start_s" in rejected[0].message
+        out = run_session(c, m.session_config(start_s=5000.0), far)
+    assert not [o for o in out if o.HasField("input_rejected")]
+    assert estimates_of(out) and estimates_of(out)[0].time_s == 5000.0

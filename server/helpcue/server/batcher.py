@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from helpcue.engine import NeedEngine, Session
-from helpcue.errors import HelpcueError
+from helpcue.errors import HelpcueError, InputError
 from helpcue.inputs import GazeSample, RobotSpeech, Utterance
 from helpcue.server.events import EstimateEvent, Event, FatalEvent, RejectedEvent, TranscriptEvent, WarningEvent
 from helpcue.server.metrics import Metrics
@@ -70,8 +70,10 @@ class SessionCore:
         decimation: int,
         want_estimates: bool,
         want_transcripts: bool,
+        max_input_gap_s: float = 600.0,
     ) -> None:
         self.session = session
+        self.max_input_gap_s = max_input_gap_s
         self.engine: NeedEngine = session.engine
         self.lateness_budget_s = lateness_budget_s
         self.decimation = max(1, decimation)
@@ -99,10 +101,13 @@ class SessionCore:
             try:
                 if kind == "gaze":
                     sample: GazeSample = op.payload
+                    self._check_gap(sample.t_s, self.gaze_t, "gaze_sample.capture_time_s")
                     session.push_gaze(sample)
                     self.gaze_t = sample.t_s
                 elif kind in ("utterance", "asr_utterance"):
                     utt: Utterance = op.payload
+                    known = [x for x in (self.gaze_t, self.audio_t) if x is not None]
+                    self._check_gap(utt.end_s, max(known) if known else None, "utterance.end_s")
                     late_before = state.late_utterances
                     p = session.push_utterance(utt)
                     if self.want_transcripts:
@@ -121,6 +126,7 @@ class SessionCore:
                     speech: RobotSpeech = op.payload
                     session.push_robot_speech(speech)
                 elif kind == "audio_mark":
+                    self._check_gap(float(op.payload), self.audio_t, "audio_chunk.capture_time_s")
                     self.audio_t = float(op.payload)
                 elif kind == "finish":
                     last = state.last_input_s
@@ -139,6 +145,18 @@ class SessionCore:
                 ticks.extend((t, op.arrival_s) for t in state.collect(w))
                 self.target_s = w
         return events, ticks
+
+    def _check_gap(self, t: float, previous: float | None, field: str) -> None:
+        """Refuse a jump of more than ``max_input_gap_s`` past the stream's previous input (or
+        the session start): it would make the engine emit every tick in between at once."""
+        ref = previous if previous is not None else self.session.state.start_s
+        if t - ref > self.max_input_gap_s:
+            raise InputError(
+                f"time {t:.3f} s is {t - ref:.0f} s after the previous input (or the session start at "
+                f"{self.session.state.start_s:g} s); at most max_input_gap_s={self.max_input_gap_s:g} s: set "
+                "SessionConfig.start_s to the time of the first input",
+                field=field,
+            )
 
     def keep(self, tick: Tick) -> bool:
         """Whether this tick's estimate is sent (every ``decimation``-th tick of the clock)."""

@@ -58,6 +58,8 @@ class ServerConfig:
     lateness_budget_s: float = 0.5
     max_lateness_budget_s: float = 10.0
     max_estimate_decimation: int = 100
+    #: Largest jump of an input's time past its stream's previous input (or the session start).
+    max_input_gap_s: float = 600.0
     #: Wait this long after the first due session before a fusion call, to batch more sessions.
     batch_window_ms: float = 2.0
     #: Load the speech recogniser and vision models before reporting SERVING.
@@ -96,6 +98,7 @@ class ServerConfig:
         _float_range(self, "lateness_budget_s", 0.0, self.max_lateness_budget_s)
         _float_range(self, "drain_grace_s", 0.0, 3600.0)
         _float_range(self, "batch_window_ms", 0.0, 100.0)
+        _float_range(self, "max_input_gap_s", 1.0, 7 * 24 * 3600.0)
         if not self.bundles:
             raise ParameterError("expected at least one bundle", field="bundles")
         for spec in self.bundles:

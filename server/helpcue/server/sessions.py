@@ -230,7 +230,9 @@ class SessionRegistry:
                 center_offset_x_rad=options.center_offset_x_rad,
                 center_offset_y_rad=options.center_offset_y_rad,
             )
-        if sid in self.active or len(self.active) >= self.config.max_sessions:  # raced while awaiting
+        if sid in self.active:  # raced while awaiting
+            raise ProtocolError(f"session {sid!r} is already attached to another stream", field="config.session_id")
+        if len(self.active) >= self.config.max_sessions:
             raise LimitError(f"the server holds its maximum of {self.config.max_sessions} sessions",
                              field="max_sessions")
         core = SessionCore(
@@ -239,6 +241,7 @@ class SessionRegistry:
             decimation=options.decimation,
             want_estimates="estimate" in options.outputs,
             want_transcripts="transcript" in options.outputs,
+            max_input_gap_s=self.config.max_input_gap_s,
         )
         cfg = self.config
         live = LiveSession(
