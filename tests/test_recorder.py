@@ -3,7 +3,6 @@ reader, replayed by ``helpcue score`` to the very estimates the server sent."""
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -14,7 +13,6 @@ from helpcue.openface import read_openface_csv
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.recorder import SessionRecorder, read_session_recording, topic_for
 from helpcue.scoring import parse_input, score_input
-from helpcue.server.config import ServerConfig
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as cpb
 from helpcue_client.sources import merge
@@ -155,17 +153,9 @@ def test_two_recordings_of_one_id_get_two_files(tmp_path: Path) -> None:
     assert read_session_recording(b.path).inputs == []
 
 
-_RECORD_FIELD = "record_dir"
-
-
-@pytest.mark.skipif(
-    _RECORD_FIELD not in {f.name for f in dataclasses.fields(ServerConfig)},
-    reason="the servicer does not record yet: SessionConfig.record is rejected until ServerConfig gets a "
-           f"{_RECORD_FIELD!r} folder and the servicer calls SessionRecorder",
-)
 def test_a_live_server_recording_replays_to_its_estimates(engine: NeedEngine, tmp_path: Path) -> None:
     inputs = list(merge(gaze_inputs(), [m.utterance(2.0, 3.1, "where does this piece go")]))
-    with RunningServer(**{_RECORD_FIELD: tmp_path}) as s, s.client() as c:
+    with RunningServer(record_dir=tmp_path) as s, s.client() as c:
         cfg = m.session_config(session_id="live-rec")
         cfg.config.record = True
         out = run_session(c, cfg, inputs)

@@ -44,6 +44,9 @@ class ServerConfig:
     max_message_bytes: int = 4 * 1024 * 1024
     # -- models
     models_dir: Path | None = None
+    #: Folder for session recordings (MCAP, one file per session that asks with
+    #: SessionConfig.record); None: sessions asking to be recorded are refused.
+    record_dir: Path | None = None
     #: Bundles to load at start, each "name" (highest version) or "name:version"; the first is the default.
     bundles: tuple[str, ...] = ("default",)
     # -- limits

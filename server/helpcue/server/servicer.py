@@ -23,6 +23,7 @@ from helpcue.errors import BackendError, HelpcueError, InputError, LimitError, P
 from helpcue.inputs import MAX_TIME_S, GazeSample, RobotSpeech, Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
+from helpcue.recorder import SessionRecorder
 from helpcue.server.backends import FrameInput
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import (
@@ -119,8 +120,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         if c.resume_token and not c.session_id:
             raise InputError("a resume needs the session_id the token belongs to", field="config.session_id")
         engine = self.engine(c.bundle_name, c.bundle_version, "config.")
-        if c.record:
-            raise BackendError("recording sessions on the server is not available yet", field="config.record")
+        if c.record and self.config.record_dir is None:
+            raise BackendError("this server records no sessions (start it with --record-dir)", field="config.record")
         outputs = set()
         for kind in c.outputs:
             if kind not in _OUTPUTS:
@@ -262,12 +263,21 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         return None
 
     # ------------------------------------------------------------ Session
-    async def _read(self, requests: AsyncIterator[pb.ClientMessage], live: LiveSession, context: Context) -> None:
+    async def _read(
+        self,
+        requests: AsyncIterator[pb.ClientMessage],
+        live: LiveSession,
+        context: Context,
+        recorder: SessionRecorder | None,
+    ) -> None:
         index = 0
         reg = self.registry
         ended = False
         async for msg in requests:
             index += 1
+            if recorder is not None and (kind := msg.WhichOneof("kind")) is not None:
+                # Every input as sent, rejected ones too: a replay rejects them the same way.
+                recorder.input(kind, getattr(msg, kind), index=index)
             if msg.WhichOneof("kind") == "end":
                 ended = True
                 break
@@ -324,15 +334,18 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             exc2 = InputError(exc.detail, field=_field(exc.field)) if type(exc) is InputError else exc
             await self._fail(context, exc2)
             return
+        recorder = None
+        if first.config.record and self.config.record_dir is not None:
+            recorder = SessionRecorder(self.config.record_dir, live.id, first.config)
         reader = asyncio.get_running_loop().create_task(
-            self._read(requests, live, context), name=f"helpcue-read-{live.id}"
+            self._read(requests, live, context, recorder), name=f"helpcue-read-{live.id}"
         )
         live.tasks.append(reader)
         outcome, resumable = "cancelled", True
         try:
             core = live.core
             rate = core.rate_hz
-            yield pb.ServerMessage(started=pb.SessionStarted(
+            started = pb.ServerMessage(started=pb.SessionStarted(
                 session_id=live.id, resume_token=live.token, bundle_name=core.engine.name,
                 bundle_version=core.engine.version, fusion_rate_hz=rate, estimate_rate_hz=rate / core.decimation,
                 window_len=core.engine.params.fusion.window_len, lateness_budget_s=core.lateness_budget_s,
@@ -340,6 +353,9 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 resumed=live.resumed, resumed_after_time_s=live.resumed_after_s,
                 max_frame_queue=self.config.max_frame_queue, max_audio_queue_s=self.config.max_audio_queue_s,
                 idle_timeout_s=self.config.idle_timeout_s))
+            if recorder is not None:
+                recorder.output(started)
+            yield started
             while True:
                 ev = await live.out.get()
                 if isinstance(ev, FatalEvent):
@@ -350,16 +366,24 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                     return
                 if isinstance(ev, EndedEvent):
                     outcome, resumable = ev.reason, False
-                    yield pb.ServerMessage(ended=pb.SessionEnded(
+                    ended = pb.ServerMessage(ended=pb.SessionEnded(
                         reason=_ENDS[ev.reason], estimates_sent=core.estimates_sent,
                         frames_dropped=live.frames_dropped, late_utterances=core.session.state.late_utterances,
                         inputs_rejected=live.rejected, last_estimate_time_s=core.last_estimate_s))
+                    if recorder is not None:
+                        recorder.output(ended)
+                    yield ended
                     return
                 msg = self.to_proto(ev, live)
                 if msg is not None:
+                    if recorder is not None:
+                        recorder.output(msg)
                     yield msg
         finally:
             self.registry.close(live, outcome=outcome, resumable=resumable)
+            if recorder is not None:
+                # Joins the writer thread: off the event loop.
+                await asyncio.get_running_loop().run_in_executor(None, recorder.close)
 
     # ------------------------------------------------------------ unary calls
     async def ScoreUtterance(  # noqa: N802
