@@ -62,12 +62,12 @@ def openface_transcript(engine: NeedEngine, n: int, work: Path) -> dict[str, Any
     results = [score_input(s, engine) for s in specs]
     scoring_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    for r in results:
-        write_recording(r, work / "out" / r.name, plot=False)
+    for res in results:
+        write_recording(res, work / "out" / res.name, plot=False)
     files_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    for r in results[:3]:
-        write_recording(r, work / "out-plot" / r.name, plot=True)
+    for res in results[:3]:
+        write_recording(res, work / "out-plot" / res.name, plot=True)
     plot_s_each = (time.perf_counter() - t0) / min(3, len(results))
     pooled = pooled_scores(results, n_boot=200)
     return {

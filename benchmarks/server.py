@@ -188,7 +188,7 @@ async def _echo_session(target: str, n: int, start_at: float, k: int, out: dict[
             yield payload
 
     async with grpc.aio.insecure_channel(target) as ch:
-        call = ch.stream_stream(ECHO_METHOD)(requests())
+        call: Any = ch.stream_stream(ECHO_METHOD)(requests())
         async for _ in call:
             out["estimates"] += 1
     out["sent"] += n

@@ -140,7 +140,9 @@ def test_robot_speech_suppresses_mutual_gaze_when_the_bundle_says_so() -> None:
     g = GazeClassifier(GazeModelParams(suppress_mutual_during_robot_speech=True), ("Down",))
     g.observe("Down", 0.0)
     g.observe("Center", 2.0)
-    assert g.values(3.0, robot_speaking=True) == (0.0, pytest.approx(0.4))
+    mutual, confirmatory = g.values(3.0, robot_speaking=True)
+    assert mutual == 0.0
+    assert confirmatory == pytest.approx(0.4)
     assert g.values(3.0, robot_speaking=False)[0] == pytest.approx(0.4)
     g = GazeClassifier(GazeModelParams(), ("Down",))
     g.observe("Down", 0.0)

@@ -73,7 +73,8 @@ def test_metrics_on_known_cases() -> None:
     t = np.array([1, 1, 0, 0, 1], bool)
     p = np.array([1, 0, 1, 0, 1], bool)
     m = prf(t, p)
-    assert (m["precision"], m["recall"]) == (pytest.approx(2 / 3), pytest.approx(2 / 3))
+    assert m["precision"] == pytest.approx(2 / 3)
+    assert m["recall"] == pytest.approx(2 / 3)
     assert prf(t, np.zeros(5, bool))["f1"] == 0.0
     assert best_threshold(np.array([0, 0, 1, 1]), np.array([0.1, 0.3, 0.6, 0.9])) == pytest.approx(0.5, abs=0.11)
     lo, hi = bootstrap_f1_ci(t, p, np.array([0, 0, 1, 1, 2]), n_boot=200)
