@@ -55,6 +55,13 @@ class WarningKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     WARNING_KIND_FRAMES_DROPPED: _ClassVar[WarningKind]
     WARNING_KIND_LATE_UTTERANCE: _ClassVar[WarningKind]
 
+class MigrationMode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    MIGRATION_MODE_UNSPECIFIED: _ClassVar[MigrationMode]
+    MIGRATION_MODE_STATE_RESTORED: _ClassVar[MigrationMode]
+    MIGRATION_MODE_FRESH_WINDOW: _ClassVar[MigrationMode]
+    MIGRATION_MODE_UNCHANGED: _ClassVar[MigrationMode]
+
 class EndReason(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     END_REASON_UNSPECIFIED: _ClassVar[EndReason]
@@ -89,12 +96,16 @@ TRANSCRIPT_SOURCE_CLIENT: TranscriptSource
 WARNING_KIND_UNSPECIFIED: WarningKind
 WARNING_KIND_FRAMES_DROPPED: WarningKind
 WARNING_KIND_LATE_UTTERANCE: WarningKind
+MIGRATION_MODE_UNSPECIFIED: MigrationMode
+MIGRATION_MODE_STATE_RESTORED: MigrationMode
+MIGRATION_MODE_FRESH_WINDOW: MigrationMode
+MIGRATION_MODE_UNCHANGED: MigrationMode
 END_REASON_UNSPECIFIED: EndReason
 END_REASON_CLIENT_END: EndReason
 END_REASON_SERVER_DRAINING: EndReason
 
 class ClientMessage(_message.Message):
-    __slots__ = ("config", "video_frame", "gaze_sample", "audio_chunk", "utterance", "robot_speech", "end", "gaze_samples")
+    __slots__ = ("config", "video_frame", "gaze_sample", "audio_chunk", "utterance", "robot_speech", "end", "gaze_samples", "migrate")
     CONFIG_FIELD_NUMBER: _ClassVar[int]
     VIDEO_FRAME_FIELD_NUMBER: _ClassVar[int]
     GAZE_SAMPLE_FIELD_NUMBER: _ClassVar[int]
@@ -103,6 +114,7 @@ class ClientMessage(_message.Message):
     ROBOT_SPEECH_FIELD_NUMBER: _ClassVar[int]
     END_FIELD_NUMBER: _ClassVar[int]
     GAZE_SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    MIGRATE_FIELD_NUMBER: _ClassVar[int]
     config: SessionConfig
     video_frame: VideoFrame
     gaze_sample: GazeSample
@@ -111,7 +123,8 @@ class ClientMessage(_message.Message):
     robot_speech: RobotSpeech
     end: End
     gaze_samples: GazeSamples
-    def __init__(self, config: _Optional[_Union[SessionConfig, _Mapping]] = ..., video_frame: _Optional[_Union[VideoFrame, _Mapping]] = ..., gaze_sample: _Optional[_Union[GazeSample, _Mapping]] = ..., audio_chunk: _Optional[_Union[AudioChunk, _Mapping]] = ..., utterance: _Optional[_Union[Utterance, _Mapping]] = ..., robot_speech: _Optional[_Union[RobotSpeech, _Mapping]] = ..., end: _Optional[_Union[End, _Mapping]] = ..., gaze_samples: _Optional[_Union[GazeSamples, _Mapping]] = ...) -> None: ...
+    migrate: Migrate
+    def __init__(self, config: _Optional[_Union[SessionConfig, _Mapping]] = ..., video_frame: _Optional[_Union[VideoFrame, _Mapping]] = ..., gaze_sample: _Optional[_Union[GazeSample, _Mapping]] = ..., audio_chunk: _Optional[_Union[AudioChunk, _Mapping]] = ..., utterance: _Optional[_Union[Utterance, _Mapping]] = ..., robot_speech: _Optional[_Union[RobotSpeech, _Mapping]] = ..., end: _Optional[_Union[End, _Mapping]] = ..., gaze_samples: _Optional[_Union[GazeSamples, _Mapping]] = ..., migrate: _Optional[_Union[Migrate, _Mapping]] = ...) -> None: ...
 
 class SessionConfig(_message.Message):
     __slots__ = ("session_id", "bundle_name", "bundle_version", "camera", "calibration", "outputs", "estimate_decimation", "record", "resume_token", "resume_snapshot", "lateness_budget_s", "queue_policy", "start_s")
@@ -237,8 +250,14 @@ class End(_message.Message):
     __slots__ = ()
     def __init__(self) -> None: ...
 
+class Migrate(_message.Message):
+    __slots__ = ("bundle_version",)
+    BUNDLE_VERSION_FIELD_NUMBER: _ClassVar[int]
+    bundle_version: int
+    def __init__(self, bundle_version: _Optional[int] = ...) -> None: ...
+
 class ServerMessage(_message.Message):
-    __slots__ = ("started", "estimate", "transcript", "warning", "input_rejected", "frame_gaze", "ended")
+    __slots__ = ("started", "estimate", "transcript", "warning", "input_rejected", "frame_gaze", "ended", "migrated")
     STARTED_FIELD_NUMBER: _ClassVar[int]
     ESTIMATE_FIELD_NUMBER: _ClassVar[int]
     TRANSCRIPT_FIELD_NUMBER: _ClassVar[int]
@@ -246,6 +265,7 @@ class ServerMessage(_message.Message):
     INPUT_REJECTED_FIELD_NUMBER: _ClassVar[int]
     FRAME_GAZE_FIELD_NUMBER: _ClassVar[int]
     ENDED_FIELD_NUMBER: _ClassVar[int]
+    MIGRATED_FIELD_NUMBER: _ClassVar[int]
     started: SessionStarted
     estimate: NeedEstimate
     transcript: Transcript
@@ -253,7 +273,8 @@ class ServerMessage(_message.Message):
     input_rejected: InputRejected
     frame_gaze: FrameGaze
     ended: SessionEnded
-    def __init__(self, started: _Optional[_Union[SessionStarted, _Mapping]] = ..., estimate: _Optional[_Union[NeedEstimate, _Mapping]] = ..., transcript: _Optional[_Union[Transcript, _Mapping]] = ..., warning: _Optional[_Union[Warning, _Mapping]] = ..., input_rejected: _Optional[_Union[InputRejected, _Mapping]] = ..., frame_gaze: _Optional[_Union[FrameGaze, _Mapping]] = ..., ended: _Optional[_Union[SessionEnded, _Mapping]] = ...) -> None: ...
+    migrated: SessionMigrated
+    def __init__(self, started: _Optional[_Union[SessionStarted, _Mapping]] = ..., estimate: _Optional[_Union[NeedEstimate, _Mapping]] = ..., transcript: _Optional[_Union[Transcript, _Mapping]] = ..., warning: _Optional[_Union[Warning, _Mapping]] = ..., input_rejected: _Optional[_Union[InputRejected, _Mapping]] = ..., frame_gaze: _Optional[_Union[FrameGaze, _Mapping]] = ..., ended: _Optional[_Union[SessionEnded, _Mapping]] = ..., migrated: _Optional[_Union[SessionMigrated, _Mapping]] = ...) -> None: ...
 
 class SessionStarted(_message.Message):
     __slots__ = ("session_id", "resume_token", "bundle_name", "bundle_version", "fusion_rate_hz", "estimate_rate_hz", "window_len", "lateness_budget_s", "queue_policy", "resumed", "resumed_after_time_s", "max_frame_queue", "max_audio_queue_s", "idle_timeout_s")
@@ -400,6 +421,28 @@ class FrameGaze(_message.Message):
     pose_rz_rad: float
     confidence: float
     def __init__(self, capture_time_s: _Optional[float] = ..., face_found: _Optional[bool] = ..., gaze_angle_x_rad: _Optional[float] = ..., gaze_angle_y_rad: _Optional[float] = ..., pose_rx_rad: _Optional[float] = ..., pose_ry_rad: _Optional[float] = ..., pose_rz_rad: _Optional[float] = ..., confidence: _Optional[float] = ...) -> None: ...
+
+class SessionMigrated(_message.Message):
+    __slots__ = ("from_bundle_name", "from_bundle_version", "bundle_name", "bundle_version", "mode", "boundary_time_s", "message", "fusion_rate_hz", "window_len")
+    FROM_BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
+    FROM_BUNDLE_VERSION_FIELD_NUMBER: _ClassVar[int]
+    BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
+    BUNDLE_VERSION_FIELD_NUMBER: _ClassVar[int]
+    MODE_FIELD_NUMBER: _ClassVar[int]
+    BOUNDARY_TIME_S_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    FUSION_RATE_HZ_FIELD_NUMBER: _ClassVar[int]
+    WINDOW_LEN_FIELD_NUMBER: _ClassVar[int]
+    from_bundle_name: str
+    from_bundle_version: int
+    bundle_name: str
+    bundle_version: int
+    mode: MigrationMode
+    boundary_time_s: float
+    message: str
+    fusion_rate_hz: float
+    window_len: int
+    def __init__(self, from_bundle_name: _Optional[str] = ..., from_bundle_version: _Optional[int] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., mode: _Optional[_Union[MigrationMode, str]] = ..., boundary_time_s: _Optional[float] = ..., message: _Optional[str] = ..., fusion_rate_hz: _Optional[float] = ..., window_len: _Optional[int] = ...) -> None: ...
 
 class SessionEnded(_message.Message):
     __slots__ = ("reason", "estimates_sent", "frames_dropped", "late_utterances", "inputs_rejected", "last_estimate_time_s")

@@ -1,10 +1,12 @@
 """Build, start, drain and stop the server.
 
-``server, port = await create_server(config)`` loads and warms up the bundles (a
+``server, port = await create_server(config)`` loads, validates and warms up the
+bundles into the model registry (:mod:`helpcue.server.registry`; a
 :class:`~helpcue.errors.BundleError` fails the start), builds the ``grpc.aio`` server with
-the servicer, the health service (NOT_SERVING until :meth:`HelpcueServer.start` has
-warmed up the models) and reflection, and binds ``config.address`` (port 0: a free port,
-returned). ``await serve(config)`` runs it until SIGTERM/SIGINT, then drains.
+the session servicer, the model admin service (:mod:`helpcue.server.admin`), the health
+service (NOT_SERVING until :meth:`HelpcueServer.start` has warmed up perception) and
+reflection, and binds ``config.address`` (port 0: a free port, returned).
+``await serve(config)`` runs it until SIGTERM/SIGINT, then drains.
 
 Drain (:meth:`HelpcueServer.drain`): health goes NOT_SERVING, new calls get UNAVAILABLE,
 every open session is ended cleanly with its last estimates within ``drain_grace_s``,
@@ -26,62 +28,52 @@ import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
-from helpcue.engine import NeedEngine
-from helpcue.inputs import GazeSample, Utterance
-from helpcue.proto import helpcue_pb2, helpcue_pb2_grpc
+from helpcue.proto import helpcue_pb2, helpcue_pb2_grpc, model_admin_pb2, model_admin_pb2_grpc
+from helpcue.server.admin import ModelAdminServicer
 from helpcue.server.backends import PerceptionOptions, warm_up_perception
 from helpcue.server.config import ServerConfig
 from helpcue.server.metrics import Metrics
+from helpcue.server.registry import ModelRegistry
 from helpcue.server.security import AuthInterceptor, load_tokens, server_credentials
 from helpcue.server.servicer import NeedServicer
 from helpcue.server.sessions import SessionRegistry
 
-__all__ = ["SERVICE_NAME", "HelpcueServer", "create_server", "load_engines", "serve"]
+__all__ = ["ADMIN_SERVICE_NAME", "SERVICE_NAME", "HelpcueServer", "create_server", "load_models", "serve"]
 
 logger = logging.getLogger(__name__)
 
 SERVICE_NAME = helpcue_pb2.DESCRIPTOR.services_by_name["NeedService"].full_name
 
 
-def load_engines(config: ServerConfig) -> dict[tuple[str, int], NeedEngine]:
-    """Every bundle of ``config.bundles``, loaded (BundleError if one cannot be)."""
-    engines: dict[tuple[str, int], NeedEngine] = {}
-    for spec in config.bundles:
-        name, version = ServerConfig.bundle_spec(spec)
-        engine = NeedEngine.load(name=name, version=version, models_dir=config.models_dir)
-        engines[(engine.name, engine.version)] = engine
-    return engines
+ADMIN_SERVICE_NAME = model_admin_pb2.DESCRIPTOR.services_by_name["ModelAdmin"].full_name
 
 
-def warm_up(engine: NeedEngine) -> None:
-    """Run every model once so that the first real session pays no first-call cost."""
-    s = engine.new_session()
-    for i in range(30):
-        s.push_gaze(GazeSample(t_s=i / 30.0, gaze_angle_x=0.0, gaze_angle_y=0.3 if i < 15 else 0.0))
-    s.push_utterance(Utterance(0.1, 0.5, "where does this piece go"))
-    s.finish()
-    engine.score_texts(["warm up"])
+def load_models(config: ServerConfig) -> ModelRegistry:
+    """Every bundle of ``config.bundles``, loaded, validated and warmed up (blocking;
+    BundleError if one cannot be)."""
+    return ModelRegistry.from_config(config)
 
 
 class HelpcueServer:
     """The running pieces of one server (see module docstring)."""
 
-    def __init__(self, config: ServerConfig, engines: dict[tuple[str, int], NeedEngine]) -> None:
+    def __init__(self, config: ServerConfig, models: ModelRegistry) -> None:
         self.config = config
-        self.engines = engines
+        self.models = models
+        self.engines = models.engines  # the registry's live dict of loaded versions
         self.metrics = Metrics()
-        for name, version in engines:
-            self.metrics.bundle_info.labels(name, str(version)).set(1)
+        models.attach_metrics(self.metrics)
         self.engine_pool = ThreadPoolExecutor(1, thread_name_prefix="helpcue-engine")
         self.perception_pool = ThreadPoolExecutor(config.perception_threads, thread_name_prefix="helpcue-vision")
         self.asr_pool = ThreadPoolExecutor(config.asr_threads, thread_name_prefix="helpcue-asr")
         self.perception = PerceptionOptions()
         self.registry = SessionRegistry(
-            config, engines, metrics=self.metrics, engine_pool=self.engine_pool,
+            config, models.engines, metrics=self.metrics, engine_pool=self.engine_pool,
             perception_pool=self.perception_pool, asr_pool=self.asr_pool, perception=self.perception,
+            default_of=lambda name: models.resolve(name, 0, ""),
         )
-        default = ServerConfig.bundle_spec(config.bundles[0])[0]
-        self.servicer = NeedServicer(config, self.registry, self.metrics, engines, default)
+        self.servicer = NeedServicer(config, self.registry, self.metrics, models)
+        self.admin = ModelAdminServicer(models, self.registry, self.metrics)
         interceptors = []
         if config.tokens_file is not None:
             tokens = load_tokens(config.tokens_file)
@@ -100,10 +92,12 @@ class HelpcueServer:
         self.grpc = grpc.aio.server(interceptors=interceptors, options=opts,
                                     maximum_concurrent_rpcs=config.max_sessions + 64)
         helpcue_pb2_grpc.add_NeedServiceServicer_to_server(self.servicer, self.grpc)  # type: ignore[no-untyped-call]
+        model_admin_pb2_grpc.add_ModelAdminServicer_to_server(self.admin, self.grpc)  # type: ignore[no-untyped-call]
         self.health = health.aio.HealthServicer()
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.grpc)
         reflection.enable_server_reflection(
-            (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name, reflection.SERVICE_NAME),
+            (SERVICE_NAME, ADMIN_SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
+             reflection.SERVICE_NAME),
             self.grpc,
         )
         creds = server_credentials(config)
@@ -121,13 +115,12 @@ class HelpcueServer:
             await self.health.set(service, status)
 
     async def start(self) -> None:
-        """Start serving: NOT_SERVING while the bundles (and perception) warm up, then SERVING."""
+        """Start serving: NOT_SERVING while perception warms up (the bundles were warmed up
+        as they were loaded), then SERVING."""
         await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
         await self.grpc.start()
         loop = asyncio.get_running_loop()
         t0 = time.monotonic()
-        for engine in self.engines.values():
-            await loop.run_in_executor(self.engine_pool, warm_up, engine)
         if self.config.warm_up_perception:
             for problem in await loop.run_in_executor(self.perception_pool, warm_up_perception, self.perception):
                 logger.warning("perception not available: %s", problem)
@@ -159,6 +152,7 @@ class HelpcueServer:
         self.metrics.close()
         for pool in (self.engine_pool, self.perception_pool, self.asr_pool):
             pool.shutdown(wait=False, cancel_futures=True)
+        self.models.close()
         logger.info("stopped")
 
     async def wait_for_termination(self) -> None:
@@ -168,8 +162,8 @@ class HelpcueServer:
 async def create_server(config: ServerConfig) -> tuple[HelpcueServer, int]:
     """Load the bundles and build the server (not started); returns it and its port."""
     loop = asyncio.get_running_loop()
-    engines = await loop.run_in_executor(None, load_engines, config)
-    server = HelpcueServer(config, engines)
+    models = await loop.run_in_executor(None, load_models, config)
+    server = HelpcueServer(config, models)
     return server, server.port
 
 

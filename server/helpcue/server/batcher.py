@@ -3,8 +3,9 @@
 Each live session's inputs become *ops* in arrival order. The :class:`Batcher` takes the
 pending ops of every session that has some, and in ONE call on the engine thread applies
 them session by session (:meth:`SessionCore.apply`), then fuses the ticks of all
-sessions of a bundle in one fusion call (:meth:`NeedEngine.estimates`, the second half
-of :meth:`NeedEngine.advance_many`). A batch starts ``batch_window_ms`` after the first
+sessions of one loaded (bundle, version) in one fusion call (:meth:`NeedEngine.estimates`,
+the second half of :meth:`NeedEngine.advance_many`): sessions pinned to different
+versions of a bundle are fused by their own versions, side by side. A batch starts ``batch_window_ms`` after the first
 session has ops (so that sessions arriving together share one call); under load a batch
 takes longer and the next one holds more sessions.
 
@@ -20,7 +21,9 @@ the gaze stream is ``lateness_budget_s`` past its end is on time. ``End`` (and a
 advances to the newest input of any stream, ignoring the budget (``Session.finish``).
 
 The engine thread is a single worker, so a session's engine state is only ever touched
-by one thread; snapshots run on the same worker.
+by one thread; snapshots run on the same worker, and so do migrations (a ``migrate`` op
+moves the session to another version at its place in the op stream, see
+:mod:`helpcue.server.migration`): each tick is fused by the version that made it.
 """
 
 from __future__ import annotations
@@ -37,12 +40,21 @@ from typing import Any
 from helpcue.engine import NeedEngine, Session
 from helpcue.errors import HelpcueError, InputError
 from helpcue.inputs import GazeSample, RobotSpeech, Utterance
-from helpcue.server.events import EstimateEvent, Event, FatalEvent, RejectedEvent, TranscriptEvent, WarningEvent
+from helpcue.server.events import (
+    EstimateEvent,
+    Event,
+    FatalEvent,
+    MigratedEvent,
+    RejectedEvent,
+    TranscriptEvent,
+    WarningEvent,
+)
 from helpcue.server.metrics import Metrics
+from helpcue.server.migration import migrate_session
 from helpcue.server.status import code_number, status_for
 from helpcue.session import Tick
 
-__all__ = ["Batcher", "Op", "SessionCore", "run_batch"]
+__all__ = ["Batcher", "MigrateTarget", "Op", "SessionCore", "run_batch"]
 
 logger = logging.getLogger(__name__)
 
@@ -50,13 +62,28 @@ logger = logging.getLogger(__name__)
 @dataclass(frozen=True, slots=True)
 class Op:
     """One input for the engine: ``gaze``, ``utterance``, ``asr_utterance``,
-    ``robot_speech``, ``audio_mark`` (audio processed up to a time) or ``finish``."""
+    ``robot_speech``, ``audio_mark`` (audio processed up to a time), ``migrate``
+    (a :class:`MigrateTarget`) or ``finish``."""
 
     kind: str
     payload: Any
     arrival_s: float
     index: int
     input_kind: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class MigrateTarget:
+    """Payload of a ``migrate`` op: the version to move to, why, the session's calibration."""
+
+    engine: NeedEngine
+    reason: str
+    center_offset_x_rad: float = 0.0
+    center_offset_y_rad: float = 0.0
+
+
+#: A collected tick, the arrival time of the input that made it due, the engine that made it.
+TickItem = tuple[Tick, float, NeedEngine]
 
 
 class SessionCore:
@@ -91,10 +118,11 @@ class SessionCore:
         streams = [t for t in (self.gaze_t, self.audio_t) if t is not None]
         return min(streams) - self.lateness_budget_s if streams else None
 
-    def apply(self, ops: Sequence[Op]) -> tuple[list[Event], list[tuple[Tick, float]]]:
-        """Apply ``ops`` in order, collecting ticks as the watermark moves (see module doc)."""
+    def apply(self, ops: Sequence[Op]) -> tuple[list[Event], list[TickItem | MigratedEvent]]:
+        """Apply ``ops`` in order, collecting ticks as the watermark moves (see module doc).
+        A migration appears among the ticks, at the boundary it makes."""
         events: list[Event] = []
-        ticks: list[tuple[Tick, float]] = []
+        ticks: list[TickItem | MigratedEvent] = []
         session, state = self.session, self.session.state
         for op in ops:
             kind = op.kind
@@ -128,10 +156,13 @@ class SessionCore:
                 elif kind == "audio_mark":
                     self._check_gap(float(op.payload), self.audio_t, "audio_chunk.capture_time_s")
                     self.audio_t = float(op.payload)
+                elif kind == "migrate":
+                    ticks.append(self._migrate(op.payload))
+                    session, state = self.session, self.session.state
                 elif kind == "finish":
                     last = state.last_input_s
                     if last is not None:
-                        ticks.extend((t, op.arrival_s) for t in state.collect(last))
+                        ticks.extend((t, op.arrival_s, self.engine) for t in state.collect(last))
                     self.finished = True
                     continue
                 else:  # pragma: no cover - ops are made by our own code
@@ -142,9 +173,21 @@ class SessionCore:
                 continue
             w = self.watermark()
             if w is not None and (self.target_s is None or w > self.target_s):
-                ticks.extend((t, op.arrival_s) for t in state.collect(w))
+                ticks.extend((t, op.arrival_s, self.engine) for t in state.collect(w))
                 self.target_s = w
         return events, ticks
+
+    def _migrate(self, target: MigrateTarget) -> MigratedEvent:
+        old = self.engine
+        boundary = self.session.state.last_tick_s
+        self.session, mode = migrate_session(
+            self.session, target.engine, center_offset_x_rad=target.center_offset_x_rad,
+            center_offset_y_rad=target.center_offset_y_rad,
+        )
+        self.engine = target.engine
+        self.rate_hz = target.engine.params.fusion.rate_hz
+        return MigratedEvent(old.name, old.version, self.engine.name, self.engine.version, mode,
+                             boundary or 0.0, target.reason, self.rate_hz, self.engine.params.fusion.window_len)
 
     def _check_gap(self, t: float, previous: float | None, field: str) -> None:
         """Refuse a jump of more than ``max_input_gap_s`` past the stream's previous input (or
@@ -158,15 +201,18 @@ class SessionCore:
                 field=field,
             )
 
-    def keep(self, tick: Tick) -> bool:
-        """Whether this tick's estimate is sent (every ``decimation``-th tick of the clock)."""
-        return self.want_estimates and round(tick.t_s * self.rate_hz) % self.decimation == 0
+    def keep(self, tick: Tick, engine: NeedEngine | None = None) -> bool:
+        """Whether this tick's estimate is sent (every ``decimation``-th tick of the clock
+        of the version that made it)."""
+        rate = self.rate_hz if engine is None else engine.params.fusion.rate_hz
+        return self.want_estimates and round(tick.t_s * rate) % self.decimation == 0
 
 
 def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]]) -> list[list[Event]]:
-    """Apply each session's ops, then one fusion call per bundle for all kept ticks."""
+    """Apply each session's ops, then one fusion call per engine (loaded bundle version)
+    for all kept ticks; each session's estimates and migrations come out in tick order."""
     out: list[list[Event]] = []
-    kept: list[list[tuple[Tick, float]]] = []
+    kept: list[list[TickItem | MigratedEvent]] = []
     for core, ops in work:
         try:
             events, ticks = core.apply(ops)
@@ -176,20 +222,34 @@ def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]]) -> list[list[Eve
             kept.append([])
             continue
         out.append(events)
-        kept.append([(t, a) for t, a in ticks if core.keep(t)])
-    by_engine: dict[int, list[int]] = {}
-    for i, (core, _ops) in enumerate(work):
-        if kept[i]:
-            by_engine.setdefault(id(core.engine), []).append(i)
-    for members in by_engine.values():
-        engine = work[members[0]][0].engine
-        estimates = engine.estimates([[t for t, _a in kept[i]] for i in members])
-        for i, ests in zip(members, estimates, strict=True):
-            core = work[i][0]
-            for est, (_t, arrival) in zip(ests, kept[i], strict=True):
-                out[i].append(EstimateEvent(est, arrival))
-            core.estimates_sent += len(ests)
-            core.last_estimate_s = ests[-1].t_s
+        kept.append([x for x in ticks if isinstance(x, MigratedEvent) or core.keep(x[0], x[2])])
+    # Slots in each session's output, filled with estimates after one fusion call per engine.
+    rows: list[list[Event | None]] = []
+    by_engine: dict[int, tuple[NeedEngine, list[tuple[int, int, float]], list[Tick]]] = {}
+    for i, items in enumerate(kept):
+        row: list[Event | None] = []
+        for item in items:
+            if isinstance(item, MigratedEvent):
+                row.append(item)
+                continue
+            tick, arrival, engine = item
+            group = by_engine.setdefault(id(engine), (engine, [], []))
+            group[1].append((i, len(row), arrival))
+            group[2].append(tick)
+            row.append(None)
+        rows.append(row)
+    for engine, places, group_ticks in by_engine.values():
+        (estimates,) = engine.estimates([group_ticks])
+        for (i, pos, arrival), est in zip(places, estimates, strict=True):
+            rows[i][pos] = EstimateEvent(est, arrival)
+    for i, row in enumerate(rows):
+        core = work[i][0]
+        for ev in row:
+            assert ev is not None  # every slot was filled above
+            out[i].append(ev)
+            if isinstance(ev, EstimateEvent):
+                core.estimates_sent += 1
+                core.last_estimate_s = ev.estimate.t_s
     return out
 
 

@@ -16,6 +16,7 @@ __all__ = [
     "Event",
     "FatalEvent",
     "FrameGazeEvent",
+    "MigratedEvent",
     "RejectedEvent",
     "TranscriptEvent",
     "WarningEvent",
@@ -65,6 +66,21 @@ class FrameGazeEvent:
 
 
 @dataclass(frozen=True, slots=True)
+class MigratedEvent:
+    """The session moved to another version between two ticks (see ``migration``)."""
+
+    from_bundle: str
+    from_version: int
+    bundle: str
+    version: int
+    mode: str  # "restored" | "fresh" | "unchanged"
+    boundary_time_s: float
+    reason: str
+    fusion_rate_hz: float
+    window_len: int
+
+
+@dataclass(frozen=True, slots=True)
 class EndedEvent:
     reason: str  # "client_end" | "server_draining"
 
@@ -77,5 +93,12 @@ class FatalEvent:
 
 
 Event = (
-    EstimateEvent | TranscriptEvent | WarningEvent | RejectedEvent | FrameGazeEvent | EndedEvent | FatalEvent
+    EstimateEvent
+    | TranscriptEvent
+    | WarningEvent
+    | RejectedEvent
+    | FrameGazeEvent
+    | MigratedEvent
+    | EndedEvent
+    | FatalEvent
 )

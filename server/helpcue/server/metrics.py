@@ -16,7 +16,15 @@ helpcue_stage_seconds{stage}           histogram  time per stage: frame, audio, 
 helpcue_estimate_lag_seconds           histogram  now − originating time of an estimate, on the
                                                   session clock aligned at its first input
 helpcue_batch_sessions                 histogram  sessions per fusion call
-helpcue_bundle_info{name,version}      gauge      1 for each loaded bundle
+helpcue_bundle_info{name,version}      gauge      1 for each loaded bundle version
+helpcue_default_version{name}          gauge      the version new sessions of a bundle get
+helpcue_canary_percent{name,version}   gauge      share of new sessions routed to a candidate
+helpcue_version_sessions_total         counter    sessions put on a version, by ``assignment``:
+  {name,version,assignment}                       default, canary, explicit, resumed, migrated
+helpcue_version_active_sessions        gauge      attached sessions running a version now
+  {name,version}
+helpcue_version_estimates_total        counter    estimates sent, by the version that made them
+  {name,version}
 =====================================  =========  ===========================================
 """
 
@@ -58,6 +66,19 @@ class Metrics:
             "helpcue_batch_sessions", "Sessions per fusion call", buckets=_BATCH_BUCKETS, registry=r
         )
         self.bundle_info = Gauge("helpcue_bundle_info", "Loaded bundles", ["name", "version"], registry=r)
+        self.default_version = Gauge("helpcue_default_version", "Default version per bundle", ["name"], registry=r)
+        self.canary_percent = Gauge(
+            "helpcue_canary_percent", "Share of new sessions routed to a canary", ["name", "version"], registry=r
+        )
+        self.version_sessions = Counter(
+            "helpcue_version_sessions", "Sessions put on a version", ["name", "version", "assignment"], registry=r
+        )
+        self.version_active_sessions = Gauge(
+            "helpcue_version_active_sessions", "Attached sessions per version", ["name", "version"], registry=r
+        )
+        self.version_estimates = Counter(
+            "helpcue_version_estimates", "Estimates sent per version", ["name", "version"], registry=r
+        )
         self._http: WSGIServer | None = None
 
     def serve_http(self, host: str, port: int) -> int:

@@ -3,7 +3,10 @@
 Every rule (ordering, watermark, queues, limits) lives in the engine or in
 :mod:`helpcue.server.sessions`; this module turns proto messages into engine inputs
 (:mod:`helpcue.inputs` types validate them) and engine events into proto messages, and
-maps errors to statuses through :mod:`helpcue.server.status`.
+maps errors to statuses through :mod:`helpcue.server.status`. Which version a new
+session gets (default, canary, or the one it names) is the model registry's rule
+(:meth:`~helpcue.server.registry.ModelRegistry.assign`); a ``migrate`` message becomes an
+engine op (:mod:`helpcue.server.migration`).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ import asyncio
 import logging
 import math
 import re
+import secrets
 import time
 from collections.abc import AsyncIterable, AsyncIterator
 from typing import TYPE_CHECKING, Any
@@ -23,8 +27,9 @@ from helpcue.errors import BackendError, HelpcueError, InputError, LimitError, P
 from helpcue.inputs import MAX_TIME_S, GazeSample, RobotSpeech, Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
-from helpcue.recorder import SessionRecorder
+from helpcue.recorder import INPUT_KINDS, OUTPUT_KINDS, SessionRecorder
 from helpcue.server.backends import FrameInput
+from helpcue.server.batcher import MigrateTarget
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import (
     EndedEvent,
@@ -32,12 +37,14 @@ from helpcue.server.events import (
     Event,
     FatalEvent,
     FrameGazeEvent,
+    MigratedEvent,
     RejectedEvent,
     TranscriptEvent,
     WarningEvent,
 )
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import Item
+from helpcue.server.registry import ModelRegistry
 from helpcue.server.sessions import LiveSession, SessionOptions, SessionRegistry
 from helpcue.server.status import DrainingError, abort, code_number, status_for
 
@@ -80,6 +87,8 @@ _OUTPUTS = {pb.OUTPUT_KIND_NEED_ESTIMATE: "estimate", pb.OUTPUT_KIND_TRANSCRIPT:
             pb.OUTPUT_KIND_FRAME_GAZE: "frame_gaze"}
 _WARNINGS = {"frames_dropped": pb.WARNING_KIND_FRAMES_DROPPED, "late_utterance": pb.WARNING_KIND_LATE_UTTERANCE}
 _ENDS = {"client_end": pb.END_REASON_CLIENT_END, "server_draining": pb.END_REASON_SERVER_DRAINING}
+_MODES = {"restored": pb.MIGRATION_MODE_STATE_RESTORED, "fresh": pb.MIGRATION_MODE_FRESH_WINDOW,
+          "unchanged": pb.MIGRATION_MODE_UNCHANGED}
 
 
 def _field(name: str) -> str:
@@ -88,26 +97,17 @@ def _field(name: str) -> str:
 
 class NeedServicer(pb_grpc.NeedServiceServicer):
     def __init__(self, config: ServerConfig, registry: SessionRegistry, metrics: Metrics,
-                 engines: dict[tuple[str, int], NeedEngine], default_bundle: str) -> None:
+                 models: ModelRegistry) -> None:
         self.config = config
         self.registry = registry
         self.metrics = metrics
-        self.engines = engines
-        self.default_bundle = default_bundle
+        self.models = models
+        self.engines = models.engines
 
     # ------------------------------------------------------------ helpers
     def engine(self, name: str, version: int, field: str) -> NeedEngine:
-        name = name or self.default_bundle
-        versions = sorted(v for n, v in self.engines if n == name)
-        if not versions:
-            loaded = ", ".join(f"{n}:{v}" for n, v in sorted(self.engines))
-            raise InputError(f"bundle {name!r} is not loaded here (loaded: {loaded})", field=f"{field}bundle_name")
-        if version == 0:
-            version = versions[-1]
-        if version not in versions:
-            raise InputError(f"bundle {name!r} version {version} is not loaded here (loaded: {versions})",
-                             field=f"{field}bundle_version")
-        return self.engines[(name, version)]
+        """A loaded engine: ``version`` 0 is the bundle's default (never the canary)."""
+        return self.models.resolve(name, version, field)
 
     async def _fail(self, context: Context, exc: BaseException) -> None:
         self.metrics.errors.labels(status_for(exc).name).inc()
@@ -119,7 +119,11 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             raise InputError("expected 1-128 characters of [A-Za-z0-9._:-]", field="config.session_id")
         if c.resume_token and not c.session_id:
             raise InputError("a resume needs the session_id the token belongs to", field="config.session_id")
-        engine = self.engine(c.bundle_name, c.bundle_version, "config.")
+        session_id = c.session_id or secrets.token_hex(8)
+        if c.resume_token or c.resume_snapshot:
+            engine, assignment = self.engine(c.bundle_name, c.bundle_version, "config."), "resumed"
+        else:
+            engine, assignment = self.models.assign(c.bundle_name, c.bundle_version, session_id, "config.")
         if c.record and self.config.record_dir is None:
             raise BackendError("this server records no sessions (start it with --record-dir)", field="config.record")
         outputs = set()
@@ -151,8 +155,10 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         if not (math.isfinite(start_s) and 0.0 <= start_s <= MAX_TIME_S):
             raise InputError(f"expected seconds in [0, {MAX_TIME_S:.0f}], got {start_s}", field="config.start_s")
         return SessionOptions(
-            session_id=c.session_id,
+            session_id=session_id,
             engine=engine,
+            explicit_version=c.bundle_version != 0,
+            assignment=assignment,
             start_s=start_s,
             center_offset_x_rad=c.calibration.center_offset_x_rad,
             center_offset_y_rad=c.calibration.center_offset_y_rad,
@@ -222,6 +228,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             if live.clock_offset_s is None:
                 live.clock_offset_s = ev.trigger_arrival_s - e.t_s
             self.metrics.estimates.inc()
+            self.models.count_estimate(e.bundle, e.bundle_version)
             self.metrics.stage_seconds.labels("estimate_latency").observe(now - ev.trigger_arrival_s)
             self.metrics.estimate_lag_seconds.observe(max(0.0, now - (e.t_s + live.clock_offset_s)))
             a = e.attribution
@@ -255,6 +262,14 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             return pb.ServerMessage(input_rejected=pb.InputRejected(
                 status_code=ev.status_code, field=_field(ev.field), message=ev.message, input_kind=ev.input_kind,
                 message_index=max(0, ev.message_index)))
+        if isinstance(ev, MigratedEvent):
+            self.registry.update_version_gauges()
+            if ev.mode != "unchanged":
+                self.models.count_session(live.core.engine, "migrated")
+            return pb.ServerMessage(migrated=pb.SessionMigrated(
+                from_bundle_name=ev.from_bundle, from_bundle_version=ev.from_version, bundle_name=ev.bundle,
+                bundle_version=ev.version, mode=_MODES[ev.mode], boundary_time_s=ev.boundary_time_s,
+                message=ev.reason, fusion_rate_hz=ev.fusion_rate_hz, window_len=ev.window_len))
         if isinstance(ev, FrameGazeEvent):
             return pb.ServerMessage(frame_gaze=pb.FrameGaze(
                 capture_time_s=ev.capture_time_s, face_found=ev.face_found, gaze_angle_x_rad=ev.gaze_angle_x_rad,
@@ -275,7 +290,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         ended = False
         async for msg in requests:
             index += 1
-            if recorder is not None and (kind := msg.WhichOneof("kind")) is not None:
+            if recorder is not None and (kind := msg.WhichOneof("kind")) in INPUT_KINDS:
                 # Every input as sent, rejected ones too: a replay rejects them the same way.
                 recorder.input(kind, getattr(msg, kind), index=index)
             if msg.WhichOneof("kind") == "end":
@@ -284,6 +299,17 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             if msg.WhichOneof("kind") == "config":
                 live.fail(ProtocolError("a session takes one SessionConfig, as its first message", field="config"))
                 return
+            if msg.WhichOneof("kind") == "migrate":
+                try:
+                    target = self.engine(live.core.engine.name, msg.migrate.bundle_version, "migrate.")
+                except InputError as exc:
+                    live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, "migrate", index))
+                    continue
+                opts = live.options
+                payload = MigrateTarget(target, "requested by the client", opts.center_offset_x_rad,
+                                        opts.center_offset_y_rad)
+                await reg.submit(live, Item("migrate", payload, time.monotonic(), index))
+                continue
             if msg.WhichOneof("kind") == "gaze_samples":
                 now = time.monotonic()
                 for k, g in enumerate(msg.gaze_samples.samples):
@@ -330,6 +356,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                                     field="config")
             options = self.options(first.config)
             live = await self.registry.open(options)
+            self.models.count_session(live.core.engine, "resumed" if live.resumed else options.assignment)
         except HelpcueError as exc:
             exc2 = InputError(exc.detail, field=_field(exc.field)) if type(exc) is InputError else exc
             await self._fail(context, exc2)
@@ -376,7 +403,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                     return
                 msg = self.to_proto(ev, live)
                 if msg is not None:
-                    if recorder is not None:
+                    if recorder is not None and msg.WhichOneof("kind") in OUTPUT_KINDS:
                         recorder.output(msg)
                     yield msg
         finally:

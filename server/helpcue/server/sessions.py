@@ -20,7 +20,11 @@ Lifecycle and limits (all in :class:`~helpcue.server.config.ServerConfig`):
   ``SessionStarted.resumed_after_time_s`` says up to which originating time the
   restored state has inputs, so the client resends from there;
 * drain: no new sessions (UNAVAILABLE); each open session processes what it has queued,
-  gets its last estimates (``End`` semantics) and ``SessionEnded(SERVER_DRAINING)``.
+  gets its last estimates (``End`` semantics) and ``SessionEnded(SERVER_DRAINING)``;
+* versions: a session is pinned to the engine (bundle version) it was opened on, and a
+  resume by token continues on that version whatever the default is now (unless the
+  config names another version: INVALID_ARGUMENT). A session whose version was
+  force-unloaded while it was detached migrates to the bundle's default as it resumes.
 """
 
 from __future__ import annotations
@@ -39,7 +43,7 @@ from typing import Any
 from helpcue.engine import NeedEngine, Session
 from helpcue.errors import HelpcueError, InputError, LimitError, ProtocolError
 from helpcue.server.backends import AudioStage, FrameInput, FrameStage, PerceptionOptions
-from helpcue.server.batcher import Batcher, Op, SessionCore
+from helpcue.server.batcher import Batcher, MigrateTarget, Op, SessionCore
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import EndedEvent, Event, FatalEvent, RejectedEvent, WarningEvent
 from helpcue.server.metrics import Metrics
@@ -72,6 +76,10 @@ class SessionOptions:
     camera: tuple[float | None, float | None, float | None, float | None] = (None, None, None, None)
     resume_token: str = ""
     resume_snapshot: bytes = b""
+    #: The config named a version (not 0): a resume must be of that version.
+    explicit_version: bool = False
+    #: How the version was chosen: "default", "canary" or "explicit".
+    assignment: str = "default"
 
 
 @dataclass
@@ -157,9 +165,13 @@ class SessionRegistry:
         perception_pool: ThreadPoolExecutor,
         asr_pool: ThreadPoolExecutor,
         perception: PerceptionOptions,
+        default_of: Callable[[str], NeedEngine] | None = None,
     ) -> None:
         self.config = config
+        #: The loaded versions (the model registry's dict, shared).
         self.engines = engines
+        #: The default engine of a bundle name (for sessions whose version was unloaded).
+        self.default_of = default_of
         self.metrics = metrics
         self.engine_pool = engine_pool
         self.perception_pool = perception_pool
@@ -214,9 +226,10 @@ class SessionRegistry:
             if det is None or not secrets.compare_digest(det.token, options.resume_token):
                 raise InputError(f"no resumable session {sid!r} with this token (expired after "
                                  f"{self.config.idle_timeout_s:g} s, or never existed)", field="config.resume_token")
-            if det.engine is not engine:
+            if options.explicit_version and det.engine is not engine:
                 raise InputError(f"session {sid!r} runs bundle {det.engine.name} v{det.engine.version}",
                                  field="config.bundle_version")
+            engine = det.engine  # pinned: the version it ran on, whatever the default is now
             del self.resumable[sid]
             data = await det.snapshot
             session = await self._in_engine(engine.restore_session, data)
@@ -259,6 +272,13 @@ class SessionRegistry:
         live._max_out = cfg.max_output_queue
         self.active[sid] = live
         self.metrics.active_sessions.set(len(self.active))
+        self.update_version_gauges()
+        key = (engine.name, engine.version)
+        if resumed and self.engines.get(key) is not engine and self.default_of is not None:
+            target = self.default_of(engine.name)
+            await live.add_op(Op("migrate", MigrateTarget(
+                target, f"version {engine.version} was unloaded while the session was detached",
+                options.center_offset_x_rad, options.center_offset_y_rad), time.monotonic(), 0, "migrate"))
         live.tasks.append(asyncio.get_running_loop().create_task(self._process(live), name=f"helpcue-session-{sid}"))
         logger.info("session opened", extra={"session_id": sid, "resumed": resumed, "bundle": engine.name,
                                              "bundle_version": engine.version})
@@ -275,6 +295,7 @@ class SessionRegistry:
         if self.active.get(live.id) is live:
             del self.active[live.id]
         self.metrics.active_sessions.set(len(self.active))
+        self.update_version_gauges()
         self.metrics.sessions.labels(outcome).inc()
         if resumable and self.config.max_resumable_sessions > 0 and not self.draining:
             loop = asyncio.get_running_loop()
@@ -289,6 +310,25 @@ class SessionRegistry:
         self.metrics.resumable_sessions.set(len(self.resumable))
         logger.info("session closed", extra={"session_id": live.id, "outcome": outcome, "resumable": resumable,
                                              "estimates_sent": live.core.estimates_sent})
+
+    def version_counts(self) -> dict[tuple[str, int], tuple[int, int]]:
+        """(attached, resumable) sessions per (bundle, version) they run on."""
+        counts: dict[tuple[str, int], list[int]] = {}
+        for live in self.active.values():
+            e = live.core.engine
+            counts.setdefault((e.name, e.version), [0, 0])[0] += 1
+        for det in self.resumable.values():
+            counts.setdefault((det.engine.name, det.engine.version), [0, 0])[1] += 1
+        return {k: (a, r) for k, (a, r) in counts.items()}
+
+    def sessions_on(self, engine: NeedEngine) -> list[LiveSession]:
+        """Attached sessions running ``engine`` now."""
+        return [live for live in self.active.values() if live.core.engine is engine]
+
+    def update_version_gauges(self) -> None:
+        counts = self.version_counts()
+        for key in set(counts) | set(self.engines):
+            self.metrics.version_active_sessions.labels(key[0], str(key[1])).set(counts.get(key, (0, 0))[0])
 
     async def _in_engine(self, fn: Callable[..., Any], *args: Any) -> Any:
         return await asyncio.get_running_loop().run_in_executor(self.engine_pool, fn, *args)

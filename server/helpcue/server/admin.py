@@ -1,0 +1,177 @@
+"""``helpcue.v1.ModelAdmin``: the model registry over gRPC (token scope ``admin``).
+
+Translation only: the rules live in :class:`~helpcue.server.registry.ModelRegistry`
+(loading, defaults, history, canaries) and in the session registry (who runs what);
+errors map to statuses through :mod:`helpcue.server.status` (a rejected bundle is a
+:class:`~helpcue.errors.BundleError`, FAILED_PRECONDITION with the problem in the
+details; a refused change — unloading a version in use, rolling back with no history —
+is a :class:`~helpcue.errors.ProtocolError`, FAILED_PRECONDITION too).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any, NoReturn
+
+import grpc
+
+from helpcue.errors import BundleError, HelpcueError, ProtocolError
+from helpcue.proto import model_admin_pb2 as apb
+from helpcue.proto import model_admin_pb2_grpc as apb_grpc
+from helpcue.server.batcher import MigrateTarget, Op
+from helpcue.server.metrics import Metrics
+from helpcue.server.registry import ASSIGNMENT_RULE, ModelRegistry
+from helpcue.server.sessions import SessionRegistry
+from helpcue.server.status import abort, status_for
+from helpcue.server.validation import Check
+
+__all__ = ["ModelAdminServicer", "flat_metrics"]
+
+logger = logging.getLogger(__name__)
+
+if TYPE_CHECKING:
+    Context = grpc.aio.ServicerContext[Any, Any]
+else:
+    Context = grpc.aio.ServicerContext
+
+#: Most metrics a VersionInfo carries (the manifest's text report alone has hundreds).
+MAX_METRICS = 400
+_STATUS = {"default": apb.VERSION_STATUS_DEFAULT, "canary": apb.VERSION_STATUS_CANARY,
+           "loaded": apb.VERSION_STATUS_LOADED}
+
+
+def flat_metrics(metrics: Any, prefix: str = "") -> dict[str, float]:
+    """Numeric leaves of a manifest's ``metrics`` (lists and strings skipped), dotted keys."""
+    out: dict[str, float] = {}
+    if not isinstance(metrics, Mapping):
+        return out
+    for key, value in metrics.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flat_metrics(value, name + "."))
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            out[name] = float(value)
+        if len(out) >= MAX_METRICS:
+            break
+    return dict(list(out.items())[:MAX_METRICS])
+
+
+def _checks(checks: tuple[Check, ...]) -> list[apb.ValidationCheck]:
+    return [apb.ValidationCheck(name=c.name, detail=c.detail) for c in checks]
+
+
+class ModelAdminServicer(apb_grpc.ModelAdminServicer):
+    def __init__(self, models: ModelRegistry, sessions: SessionRegistry, metrics: Metrics) -> None:
+        self.models = models
+        self.sessions = sessions
+        self.metrics = metrics
+
+    async def _fail(self, context: Context, exc: BaseException) -> NoReturn:
+        self.metrics.errors.labels(status_for(exc).name).inc()
+        await abort(context, exc)
+
+    def info(self, key: tuple[str, int]) -> apb.VersionInfo:
+        loaded = self.models.versions[key]
+        stats = self.models.stats[key]
+        engine = loaded.engine
+        active, resumable = self.sessions.version_counts().get(key, (0, 0))
+        canary = self.models.canaries.get(key[0])
+        params = engine.params
+        return apb.VersionInfo(
+            bundle_name=key[0], bundle_version=key[1], status=_STATUS[self.models.status(key)],
+            path=str(loaded.path), files_sha256=loaded.files_sha256, active_sessions=active,
+            resumable_sessions=resumable, sessions_default=stats.sessions.get("default", 0),
+            sessions_canary=stats.sessions.get("canary", 0), sessions_explicit=stats.sessions.get("explicit", 0),
+            sessions_migrated=stats.sessions.get("migrated", 0), estimates=stats.estimates,
+            canary_percent=canary.percent if canary is not None and canary.version == key[1] else 0.0,
+            metrics=flat_metrics(engine.ref.manifest.get("metrics")), fusion_rate_hz=params.fusion.rate_hz,
+            window_len=params.fusion.window_len, text_model_kind=engine.text.kind, threshold=params.fusion.threshold,
+            load_time_s=loaded.load_time_s, warm_time_s=loaded.warm_time_s,
+            loaded_at_unix_s=loaded.loaded_at_unix_s,
+        )
+
+    async def List(self, request: apb.ListRequest, context: Context) -> apb.ListResponse:  # noqa: N802
+        keys = sorted(k for k in self.models.versions if not request.bundle_name or k[0] == request.bundle_name)
+        return apb.ListResponse(versions=[self.info(k) for k in keys],
+                                server_default_bundle=self.models.default_bundle)
+
+    async def Load(self, request: apb.LoadRequest, context: Context) -> apb.LoadResponse:  # noqa: N802
+        src = request.source
+        try:
+            loaded, already = await self.models.load(src.bundle_name, src.bundle_version, src.path)
+        except HelpcueError as exc:
+            logger.warning("load refused: %s", exc)
+            await self._fail(context, exc)
+        key = (loaded.engine.name, loaded.engine.version)
+        return apb.LoadResponse(version=self.info(key), checks=_checks(loaded.checks), already_loaded=already)
+
+    async def Validate(self, request: apb.ValidateRequest, context: Context) -> apb.ValidateResponse:  # noqa: N802
+        src = request.source
+        try:
+            loaded = await self.models.validate(src.bundle_name, src.bundle_version, src.path)
+        except BundleError as exc:
+            return apb.ValidateResponse(valid=False, bundle_name=src.bundle_name, bundle_version=src.bundle_version,
+                                        problem=str(exc))
+        except HelpcueError as exc:
+            await self._fail(context, exc)
+        return apb.ValidateResponse(valid=True, bundle_name=loaded.engine.name, bundle_version=loaded.engine.version,
+                                    checks=_checks(loaded.checks))
+
+    async def SetDefault(  # noqa: N802
+        self, request: apb.SetDefaultRequest, context: Context
+    ) -> apb.SetDefaultResponse:
+        name = request.bundle_name or self.models.default_bundle
+        try:
+            previous = self.models.set_default(name, request.bundle_version)
+        except HelpcueError as exc:
+            await self._fail(context, exc)
+        return apb.SetDefaultResponse(previous_version=previous, version=self.info((name, request.bundle_version)))
+
+    async def Unload(self, request: apb.UnloadRequest, context: Context) -> apb.UnloadResponse:  # noqa: N802
+        name = request.bundle_name or self.models.default_bundle
+        version = request.bundle_version
+        key = (name, version)
+        try:
+            engine = self.models.engines.get(key)
+            if engine is None:
+                raise ProtocolError(f"bundle {name!r} version {version} is not loaded (loaded: "
+                                    f"{self.models.versions_of(name)})", field="bundle_version")
+            if self.models.defaults.get(name) == version:
+                raise ProtocolError(f"version {version} is the default of {name!r}: set another default (or roll "
+                                    "back) first", field="bundle_version")
+            active, resumable = self.sessions.version_counts().get(key, (0, 0))
+            if (active or resumable) and not request.force:
+                raise ProtocolError(
+                    f"bundle {name!r} version {version} is used by {active + resumable} session(s) ({active} "
+                    f"attached, {resumable} resumable); let them end, or unload with force to migrate them to "
+                    f"the default version {self.models.defaults[name]}", field="bundle_version")
+            target = self.models.resolve(name, 0, "")
+            self.models.remove(name, version)
+        except HelpcueError as exc:
+            await self._fail(context, exc)
+        moved = self.sessions.sessions_on(engine)
+        for live in moved:
+            opts = live.options
+            await live.add_op(Op("migrate", MigrateTarget(
+                target, f"version {version} was unloaded", opts.center_offset_x_rad, opts.center_offset_y_rad),
+                time.monotonic(), 0, "migrate"))
+        self.sessions.update_version_gauges()
+        return apb.UnloadResponse(sessions_migrated=len(moved))
+
+    async def Rollback(self, request: apb.RollbackRequest, context: Context) -> apb.RollbackResponse:  # noqa: N802
+        try:
+            from_version, to_version = self.models.rollback(request.bundle_name)
+        except HelpcueError as exc:
+            await self._fail(context, exc)
+        return apb.RollbackResponse(from_version=from_version, to_version=to_version)
+
+    async def SetCanary(  # noqa: N802
+        self, request: apb.SetCanaryRequest, context: Context
+    ) -> apb.SetCanaryResponse:
+        try:
+            self.models.set_canary(request.bundle_name, request.bundle_version, request.canary_percent)
+        except HelpcueError as exc:
+            await self._fail(context, exc)
+        return apb.SetCanaryResponse(assignment_rule=ASSIGNMENT_RULE)

@@ -1,0 +1,284 @@
+"""The model registry of a running server: loaded bundle versions keyed by (bundle, version).
+
+The repository on disk is ``models/<bundle>/<version>/`` (integer versions, each a folder
+with its ``manifest.json``; see :mod:`helpcue.bundle`). The registry holds the versions a
+server has *loaded*, and per bundle:
+
+* the **default** version: what a new session that asks for the bundle without a version
+  gets (at start: the highest version loaded of it);
+* the **history** of earlier defaults, for :meth:`ModelRegistry.rollback`;
+* an optional **canary**: a candidate version and a share of new sessions. The
+  assignment is deterministic: a new session of id ``S`` (the server picks a random id
+  when the client sends none) goes to the candidate when
+  ``int.from_bytes(sha256(S)[:8], "big") % 10000 < round(percent * 100)``
+  (:func:`canary_bucket`); the same id always lands on the same side.
+
+Loading (:meth:`ModelRegistry.load`) runs :func:`~helpcue.server.validation.load_version`
+in the registry's own worker thread, one load at a time, never on the event loop and
+never on the engine thread; only a version that passed every check is published (one
+dict assignment on the event loop), so a failed load leaves the serving versions as they
+were. Everything else here is bookkeeping on the event loop. Sessions are not the
+registry's business: they hold their engine object (pinned), and
+:mod:`helpcue.server.admin` asks the session registry who uses what.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import logging
+from collections import defaultdict
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from helpcue.bundle import resolve_bundle
+from helpcue.engine import NeedEngine
+from helpcue.errors import BundleError, InputError, ProtocolError
+from helpcue.server.config import ServerConfig
+from helpcue.server.metrics import Metrics
+from helpcue.server.validation import LoadedVersion, load_version
+
+__all__ = ["ASSIGNMENT_RULE", "Canary", "ModelRegistry", "VersionStats", "canary_bucket"]
+
+logger = logging.getLogger(__name__)
+
+Key = tuple[str, int]
+ASSIGNMENT_RULE = "int.from_bytes(sha256(session_id)[:8], 'big') % 10000 < round(canary_percent * 100)"
+
+
+def canary_bucket(session_id: str) -> int:
+    """The session's bucket in 0..9999 (see the module docstring)."""
+    return int.from_bytes(hashlib.sha256(session_id.encode()).digest()[:8], "big") % 10000
+
+
+@dataclass(frozen=True, slots=True)
+class Canary:
+    version: int
+    basis_points: int  # percent * 100
+
+    @property
+    def percent(self) -> float:
+        return self.basis_points / 100.0
+
+
+@dataclass(slots=True)
+class VersionStats:
+    """New sessions put on a version since it was loaded, by how; estimates sent."""
+
+    sessions: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    estimates: int = 0
+
+
+class ModelRegistry:
+    """Loaded versions, defaults, history and canaries (see module docstring)."""
+
+    def __init__(self, *, models_dir: Path | None, default_bundle: str, metrics: Metrics | None = None) -> None:
+        self.models_dir = models_dir
+        self.default_bundle = default_bundle
+        self.metrics = metrics
+        self.engines: dict[Key, NeedEngine] = {}
+        self.versions: dict[Key, LoadedVersion] = {}
+        self.stats: dict[Key, VersionStats] = {}
+        self.defaults: dict[str, int] = {}
+        self.history: dict[str, list[int]] = defaultdict(list)
+        self.canaries: dict[str, Canary] = {}
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="helpcue-models")
+        self._lock = asyncio.Lock()
+
+    @classmethod
+    def from_config(cls, config: ServerConfig) -> ModelRegistry:
+        """Load every bundle of ``config.bundles`` (blocking; a failure raises BundleError)."""
+        names = [ServerConfig.bundle_spec(spec) for spec in config.bundles]
+        reg = cls(models_dir=config.models_dir, default_bundle=names[0][0])
+        for name, version in names:
+            path = resolve_bundle(name, version, models_dir=config.models_dir)
+            reg.publish(load_version(path, name=name, version=version))
+        for (name, version) in reg.engines:
+            reg.defaults[name] = max(version, reg.defaults.get(name, 0))
+        return reg
+
+    def attach_metrics(self, metrics: Metrics) -> None:
+        self.metrics = metrics
+        for name, version in self.engines:
+            metrics.bundle_info.labels(name, str(version)).set(1)
+        for name, version in self.defaults.items():
+            metrics.default_version.labels(name).set(version)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+    # ------------------------------------------------------------ loading
+    def source_path(self, name: str, version: int, path: str) -> tuple[Path, str | None, int | None]:
+        """Folder of a Load/Validate source, and the name/version it must hold."""
+        if path:
+            return Path(path), (name or None), (version or None)
+        if not name:
+            raise InputError("name a bundle (and version), or give a folder path", field="source.bundle_name")
+        return resolve_bundle(name, version or None, models_dir=self.models_dir), name, (version or None)
+
+    async def validate(self, name: str, version: int, path: str) -> LoadedVersion:
+        """Every check of a load, in the registry's thread; nothing is published."""
+        folder, want_name, want_version = self.source_path(name, version, path)
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self.pool, lambda: load_version(folder, name=want_name, version=want_version))
+
+    async def load(self, name: str, version: int, path: str) -> tuple[LoadedVersion, bool]:
+        """Load, validate, warm up and publish a version; returns it and whether it was
+        loaded already (same files: nothing changes). A failure raises BundleError."""
+        async with self._lock:
+            loaded = await self.validate(name, version, path)
+            key = (loaded.engine.name, loaded.engine.version)
+            old = self.versions.get(key)
+            if old is not None:
+                if old.files_sha256 == loaded.files_sha256:
+                    return old, True
+                raise BundleError(
+                    f"bundle {key[0]!r} version {key[1]} is loaded already with other files (from {old.path}); "
+                    "versions are immutable: build a new version", field="manifest.version")
+            self.publish(loaded)
+            if key[0] not in self.defaults:
+                self._set_default(key[0], key[1])
+            logger.info("bundle loaded", extra={"bundle": key[0], "bundle_version": key[1],
+                                                "load_s": round(loaded.load_time_s, 3),
+                                                "warm_s": round(loaded.warm_time_s, 3)})
+            return loaded, False
+
+    def publish(self, loaded: LoadedVersion) -> None:
+        key = (loaded.engine.name, loaded.engine.version)
+        self.versions[key] = loaded
+        self.stats[key] = VersionStats()
+        self.engines[key] = loaded.engine
+        if self.metrics is not None:
+            self.metrics.bundle_info.labels(key[0], str(key[1])).set(1)
+
+    # ------------------------------------------------------------ lookups
+    def versions_of(self, name: str) -> list[int]:
+        return sorted(v for n, v in self.engines if n == name)
+
+    def resolve(self, name: str, version: int, field: str) -> NeedEngine:
+        """The loaded engine of ``name`` (empty: the server's default bundle) at ``version``
+        (0: the bundle's default version); InputError naming ``field`` otherwise."""
+        name = name or self.default_bundle
+        versions = self.versions_of(name)
+        if not versions:
+            loaded = ", ".join(f"{n}:{v}" for n, v in sorted(self.engines))
+            raise InputError(f"bundle {name!r} is not loaded here (loaded: {loaded})", field=f"{field}bundle_name")
+        if version == 0:
+            version = self.defaults[name]
+        if version not in versions:
+            raise InputError(f"bundle {name!r} version {version} is not loaded here (loaded: {versions})",
+                             field=f"{field}bundle_version")
+        return self.engines[(name, version)]
+
+    def assign(self, name: str, version: int, session_id: str, field: str) -> tuple[NeedEngine, str]:
+        """The engine a NEW session gets, and how: ``explicit`` (it named a version),
+        ``canary`` (its bucket is under the canary share) or ``default``."""
+        if version:
+            return self.resolve(name, version, field), "explicit"
+        engine = self.resolve(name, 0, field)
+        canary = self.canaries.get(engine.name)
+        if canary is not None and canary_bucket(session_id) < canary.basis_points:
+            return self.engines[(engine.name, canary.version)], "canary"
+        return engine, "default"
+
+    def count_session(self, engine: NeedEngine, assignment: str) -> None:
+        """A session was opened on (or migrated to) ``engine``."""
+        stats = self.stats.get((engine.name, engine.version))
+        if stats is not None:
+            stats.sessions[assignment] += 1
+        if self.metrics is not None:
+            self.metrics.version_sessions.labels(engine.name, str(engine.version), assignment).inc()
+
+    def count_estimate(self, name: str, version: int) -> None:
+        stats = self.stats.get((name, version))
+        if stats is not None:
+            stats.estimates += 1
+        if self.metrics is not None:
+            self.metrics.version_estimates.labels(name, str(version)).inc()
+
+    def status(self, key: Key) -> str:
+        if self.defaults.get(key[0]) == key[1]:
+            return "default"
+        canary = self.canaries.get(key[0])
+        return "canary" if canary is not None and canary.version == key[1] else "loaded"
+
+    # ------------------------------------------------------------ changes
+    def _need_loaded(self, name: str, version: int) -> None:
+        if (name, version) not in self.engines:
+            raise ProtocolError(f"bundle {name!r} version {version} is not loaded (loaded: "
+                                f"{self.versions_of(name)}); load it first", field="bundle_version")
+
+    def _set_default(self, name: str, version: int) -> None:
+        self.defaults[name] = version
+        if self.metrics is not None:
+            self.metrics.default_version.labels(name).set(version)
+
+    def set_default(self, name: str, version: int) -> int:
+        """Make ``version`` the default of ``name`` (ends its canary); returns the previous."""
+        name = name or self.default_bundle
+        self._need_loaded(name, version)
+        previous = self.defaults[name]
+        if previous != version:
+            self.history[name].append(previous)
+            self._set_default(name, version)
+        canary = self.canaries.get(name)
+        if canary is not None and canary.version == version:
+            self.set_canary(name, version, 0.0)
+        logger.info("default version set", extra={"bundle": name, "bundle_version": version, "previous": previous})
+        return previous
+
+    def rollback(self, name: str) -> tuple[int, int]:
+        """The previous default becomes the default again (any canary ends); (from, to)."""
+        name = name or self.default_bundle
+        if name not in self.defaults:
+            raise ProtocolError(f"bundle {name!r} is not loaded", field="bundle_name")
+        history = self.history[name]
+        if not history:
+            raise ProtocolError(f"bundle {name!r} has no earlier default to roll back to", field="bundle_name")
+        to = history[-1]
+        self._need_loaded(name, to)
+        history.pop()
+        current = self.defaults[name]
+        self._set_default(name, to)
+        if name in self.canaries:
+            self.set_canary(name, 0, 0.0)
+        logger.info("rolled back", extra={"bundle": name, "from_version": current, "bundle_version": to})
+        return current, to
+
+    def set_canary(self, name: str, version: int, percent: float) -> None:
+        """Route ``percent`` % of new default sessions of ``name`` to ``version`` (0: stop)."""
+        name = name or self.default_bundle
+        if not (0.0 <= percent <= 100.0):
+            raise InputError(f"expected a percentage in [0, 100], got {percent!r}", field="canary_percent")
+        old = self.canaries.pop(name, None)
+        if old is not None and self.metrics is not None:
+            self.metrics.canary_percent.labels(name, str(old.version)).set(0)
+        if percent == 0.0:
+            return
+        self._need_loaded(name, version)
+        if self.defaults.get(name) == version:
+            if old is not None:
+                self.canaries[name] = old
+            raise ProtocolError(f"version {version} is the default of {name!r} already", field="bundle_version")
+        self.canaries[name] = Canary(version, round(percent * 100))
+        if self.metrics is not None:
+            self.metrics.canary_percent.labels(name, str(version)).set(percent)
+        logger.info("canary set", extra={"bundle": name, "bundle_version": version, "percent": percent})
+
+    def remove(self, name: str, version: int) -> None:
+        """Drop a version from the registry (the caller checked its sessions)."""
+        name = name or self.default_bundle
+        self._need_loaded(name, version)
+        if self.defaults.get(name) == version:
+            raise ProtocolError(f"version {version} is the default of {name!r}: set another default (or roll "
+                                "back) first", field="bundle_version")
+        canary = self.canaries.get(name)
+        if canary is not None and canary.version == version:
+            self.set_canary(name, 0, 0.0)
+        del self.engines[(name, version)]
+        del self.versions[(name, version)]
+        del self.stats[(name, version)]
+        if self.metrics is not None:
+            self.metrics.bundle_info.remove(name, str(version))
+        logger.info("bundle unloaded", extra={"bundle": name, "bundle_version": version})
