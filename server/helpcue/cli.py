@@ -18,6 +18,7 @@ COMMANDS: tuple[str, ...] = (
     "gaze",
     "serve",
     "score",
+    "models",
 )
 
 

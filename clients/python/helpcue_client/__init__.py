@@ -2,6 +2,8 @@
 
 * :class:`Client` (blocking) and :class:`AsyncClient` (asyncio): sessions, scoring,
   session state; :meth:`Client.session_with_resume` reconnects and resumes.
+* :class:`ModelAdminClient`: the server's model registry (load, validate, canary,
+  promote, roll back, unload; needs an ``admin`` token).
 * :mod:`helpcue_client.messages`: builders for the client messages, real-time pacing.
 * :mod:`helpcue_client.sources`: inputs from OpenFace CSVs, WAV files, video files.
 * ``helpcue-client stream``: the command line (:mod:`helpcue_client.cli`).
@@ -10,9 +12,10 @@
 from __future__ import annotations
 
 from helpcue_client import messages
+from helpcue_client.admin import ModelAdminClient
 from helpcue_client.aio import AsyncClient
 from helpcue_client.client import Client, ConnectOptions
 from helpcue_client.proto import helpcue_pb2 as pb
 
-__all__ = ["AsyncClient", "Client", "ConnectOptions", "messages", "pb"]
+__all__ = ["AsyncClient", "Client", "ConnectOptions", "ModelAdminClient", "messages", "pb"]
 __version__ = "0.1.0"

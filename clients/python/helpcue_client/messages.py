@@ -20,6 +20,7 @@ __all__ = [
     "gaze_sample",
     "gaze_samples",
     "input_time",
+    "migrate",
     "paced",
     "robot_speech",
     "session_config",
@@ -136,6 +137,12 @@ def audio_chunk(t_s: float, pcm16: bytes, *, sample_rate_hz: int = 16000, channe
 
 def end() -> pb.ClientMessage:
     return pb.ClientMessage(end=pb.End())
+
+
+def migrate(bundle_version: int = 0) -> pb.ClientMessage:
+    """Move the session to ``bundle_version`` of its bundle (0: the bundle's default) at
+    the next window boundary; the server answers ``migrated`` (``SessionMigrated``)."""
+    return pb.ClientMessage(migrate=pb.Migrate(bundle_version=bundle_version))
 
 
 def input_time(msg: pb.ClientMessage) -> float | None:

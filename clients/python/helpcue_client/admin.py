@@ -1,0 +1,100 @@
+"""Model administration of a running server (``helpcue.v1.ModelAdmin``, token scope ``admin``)::
+
+    from helpcue_client import ConnectOptions, ModelAdminClient
+
+    with ModelAdminClient("127.0.0.1:50051", ConnectOptions(token=ADMIN_TOKEN)) as admin:
+        admin.load("default", 2)                 # validate + warm up; serving versions untouched on failure
+        admin.set_canary("default", 2, 10.0)     # 10 % of new sessions
+        for v in admin.list():
+            print(v.bundle_version, v.status, v.active_sessions, v.metrics["heldout.table.fusion.f1"])
+        admin.set_default("default", 2)          # promote (ends the canary)
+        admin.rollback("default")                # ... or back to the previous default
+
+A refused call raises :class:`grpc.RpcError` (FAILED_PRECONDITION for a rejected bundle
+or a refused change, with the reason in ``.details()``).
+"""
+
+from __future__ import annotations
+
+from types import TracebackType
+
+import grpc
+
+from helpcue_client.client import ConnectOptions, channel_args
+from helpcue_client.proto import model_admin_pb2 as apb
+from helpcue_client.proto import model_admin_pb2_grpc as apb_grpc
+
+__all__ = ["ModelAdminClient", "status_name"]
+
+
+def status_name(status: int) -> str:
+    """``"default"``, ``"canary"`` or ``"loaded"`` for a ``VersionStatus`` value."""
+    return apb.VersionStatus.Name(status).removeprefix("VERSION_STATUS_").lower()
+
+
+class ModelAdminClient:
+    """A channel to one server's ``ModelAdmin`` service (see module docstring)."""
+
+    def __init__(self, target: str, options: ConnectOptions | None = None, *, timeout_s: float = 300.0) -> None:
+        self.target = target
+        self.options = options or ConnectOptions()
+        self.timeout_s = timeout_s
+        creds = self.options.credentials()
+        args = channel_args(self.options)
+        self.channel = (grpc.secure_channel(target, creds, options=args) if creds is not None
+                        else grpc.insecure_channel(target, options=args))
+        self.stub = apb_grpc.ModelAdminStub(self.channel)  # type: ignore[no-untyped-call]
+
+    def __enter__(self) -> ModelAdminClient:
+        return self
+
+    def __exit__(self, *exc: object | TracebackType | None) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.channel.close()
+
+    def _kw(self) -> dict[str, object]:
+        return {"metadata": self.options.metadata(), "timeout": self.timeout_s}
+
+    @staticmethod
+    def _source(bundle_name: str, bundle_version: int, path: str) -> apb.BundleSource:
+        return apb.BundleSource(bundle_name=bundle_name, bundle_version=bundle_version, path=path)
+
+    def list(self, bundle_name: str = "") -> list[apb.VersionInfo]:
+        resp: apb.ListResponse = self.stub.List(apb.ListRequest(bundle_name=bundle_name), **self._kw())
+        return list(resp.versions)
+
+    def load(self, bundle_name: str = "", bundle_version: int = 0, *, path: str = "") -> apb.LoadResponse:
+        """Load a version from the server's repository (version 0: the highest there), or
+        the bundle folder ``path`` on the server's machine."""
+        resp: apb.LoadResponse = self.stub.Load(
+            apb.LoadRequest(source=self._source(bundle_name, bundle_version, path)), **self._kw())
+        return resp
+
+    def validate(self, bundle_name: str = "", bundle_version: int = 0, *, path: str = "") -> apb.ValidateResponse:
+        resp: apb.ValidateResponse = self.stub.Validate(
+            apb.ValidateRequest(source=self._source(bundle_name, bundle_version, path)), **self._kw())
+        return resp
+
+    def set_default(self, bundle_name: str, bundle_version: int) -> apb.SetDefaultResponse:
+        resp: apb.SetDefaultResponse = self.stub.SetDefault(
+            apb.SetDefaultRequest(bundle_name=bundle_name, bundle_version=bundle_version), **self._kw())
+        return resp
+
+    def unload(self, bundle_name: str, bundle_version: int, *, force: bool = False) -> apb.UnloadResponse:
+        resp: apb.UnloadResponse = self.stub.Unload(
+            apb.UnloadRequest(bundle_name=bundle_name, bundle_version=bundle_version, force=force), **self._kw())
+        return resp
+
+    def rollback(self, bundle_name: str = "") -> apb.RollbackResponse:
+        resp: apb.RollbackResponse = self.stub.Rollback(apb.RollbackRequest(bundle_name=bundle_name), **self._kw())
+        return resp
+
+    def set_canary(self, bundle_name: str, bundle_version: int, percent: float) -> apb.SetCanaryResponse:
+        """Route ``percent`` % of new sessions asking for the default to ``bundle_version``
+        (0 % ends the canary)."""
+        resp: apb.SetCanaryResponse = self.stub.SetCanary(
+            apb.SetCanaryRequest(bundle_name=bundle_name, bundle_version=bundle_version, canary_percent=percent),
+            **self._kw())
+        return resp

@@ -1,0 +1,216 @@
+"""``helpcue models``: manage the bundle versions of a running server (its ModelAdmin service).
+
+    helpcue models list                                  # versions, status, sessions, metrics
+    helpcue models validate default 2                    # every check a load makes, nothing loaded
+    helpcue models validate --local --path models/default/2   # the same checks in this process
+    helpcue models load default 2                        # validate, warm up, add to the registry
+    helpcue models canary default 2 10                   # 10 % of new sessions get version 2
+    helpcue models set-default default 2                 # promote: new sessions get version 2
+    helpcue models rollback default                      # the previous default again
+    helpcue models unload default 1 [--force]            # refused while sessions use it, unless forced
+
+The server is ``--target`` (default 127.0.0.1:50051); the admin token comes from
+``--token-file`` or the ``HELPCUE_ADMIN_TOKEN`` environment variable (needed when the server
+has a tokens file). A refused call prints the server's reason and exits 1. See docs/models.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from helpcue.errors import BundleError, ParameterError
+
+__all__ = ["add_parser", "run"]
+
+_VERSION_HELP = "bundle version (0 or omitted: the highest in the server's repository)"
+
+
+def _connect(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--target", default="127.0.0.1:50051", help="HOST:PORT of the server")
+    p.add_argument("--token-file", type=Path, help="file whose first line is an admin token "
+                   "(default: $HELPCUE_ADMIN_TOKEN)")
+    p.add_argument("--tls", action="store_true", help="TLS with the system's CA certificates")
+    p.add_argument("--tls-ca", type=Path, help="CA certificate (PEM) of the server")
+    p.add_argument("--client-cert", type=Path, help="client certificate (PEM) for mutual TLS")
+    p.add_argument("--client-key", type=Path, help="client key (PEM) for mutual TLS")
+    p.add_argument("--server-name", help="expected TLS server name, if not the target host")
+    p.add_argument("--timeout-s", type=float, default=300.0, help="deadline of each call")
+    p.add_argument("--json", action="store_true", help="print the response as JSON")
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("models", help="manage bundle versions of a running server", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    actions = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    a = actions.add_parser("list", help="loaded versions with status, sessions and metrics")
+    a.add_argument("bundle", nargs="?", default="", help="only this bundle")
+    for name, text in (("load", "load, validate and warm up a version"),
+                       ("validate", "run every check of a load without loading")):
+        a = actions.add_parser(name, help=text)
+        a.add_argument("bundle", nargs="?", default="", help="bundle name in the server's repository")
+        a.add_argument("version", nargs="?", type=int, default=0, help=_VERSION_HELP)
+        a.add_argument("--path", default="", help="a bundle folder (on the server's machine) instead")
+        if name == "validate":
+            a.add_argument("--local", action="store_true", help="validate --path (or models/BUNDLE/VERSION) here, "
+                           "without a server")
+            a.add_argument("--models-dir", type=Path, help="repository for --local (default: $HELPCUE_MODELS "
+                           "or models/)")
+    a = actions.add_parser("set-default", help="the version new sessions get (ends its canary)")
+    a.add_argument("bundle")
+    a.add_argument("version", type=int)
+    a = actions.add_parser("unload", help="remove a version (not the default; not while in use unless --force)")
+    a.add_argument("bundle")
+    a.add_argument("version", type=int)
+    a.add_argument("--force", action="store_true", help="migrate its sessions to the default and unload")
+    a = actions.add_parser("rollback", help="make the previous default the default again (ends any canary)")
+    a.add_argument("bundle", nargs="?", default="")
+    a = actions.add_parser("canary", help="route a share of new sessions to a candidate version (0 %%: stop)")
+    a.add_argument("bundle")
+    a.add_argument("version", type=int)
+    a.add_argument("percent", type=float, help="share of new sessions, 0-100")
+    for action in actions.choices.values():
+        _connect(action)
+    p.set_defaults(func=run)
+
+
+def _token(args: argparse.Namespace) -> str | None:
+    if args.token_file is not None:
+        try:
+            lines = args.token_file.read_text(encoding="utf-8").split()
+        except OSError as exc:
+            raise ParameterError(f"cannot read {args.token_file}: {exc}", field="token_file") from None
+        return lines[0] if lines else None
+    return os.environ.get("HELPCUE_ADMIN_TOKEN") or None
+
+
+def _channel(args: argparse.Namespace) -> Any:
+    import grpc
+
+    creds = None
+    if args.tls or args.tls_ca or args.client_cert:
+        creds = grpc.ssl_channel_credentials(
+            root_certificates=args.tls_ca.read_bytes() if args.tls_ca else None,
+            private_key=args.client_key.read_bytes() if args.client_key else None,
+            certificate_chain=args.client_cert.read_bytes() if args.client_cert else None,
+        )
+    opts = [("grpc.ssl_target_name_override", args.server_name)] if args.server_name else []
+    if creds is not None:
+        return grpc.secure_channel(args.target, creds, options=opts)
+    return grpc.insecure_channel(args.target, options=opts)
+
+
+def _print_versions(versions: Any) -> None:
+    from helpcue.proto import model_admin_pb2 as apb
+
+    print(f"{'bundle':<12} {'ver':>4} {'status':<8} {'sessions':>8} {'resum.':>6} {'canary%':>7} {'text':<11} "
+          f"{'rate':>5} {'F1 held-out':>11}  path")
+    for v in versions:
+        status = apb.VersionStatus.Name(v.status).removeprefix("VERSION_STATUS_").lower()
+        f1 = v.metrics.get("heldout.table.fusion.f1")
+        print(f"{v.bundle_name:<12} {v.bundle_version:>4} {status:<8} {v.active_sessions:>8} "
+              f"{v.resumable_sessions:>6} {v.canary_percent:>7.2f} {v.text_model_kind:<11} {v.fusion_rate_hz:>5g} "
+              f"{'-' if f1 is None else f'{f1:.3f}':>11}  {v.path}")
+
+
+def _validate_local(args: argparse.Namespace) -> int:
+    from helpcue.bundle import resolve_bundle
+    from helpcue.server.validation import load_version
+
+    if args.path:
+        folder = Path(args.path)
+    else:
+        if not args.bundle:
+            raise ParameterError("name a bundle (and version) or give --path", field="bundle")
+        folder = resolve_bundle(args.bundle, args.version or None, models_dir=args.models_dir)
+    try:
+        loaded = load_version(folder, name=args.bundle or None, version=args.version or None)
+    except BundleError as exc:
+        print(f"invalid: {exc}")
+        return 1
+    for c in loaded.checks:
+        print(f"ok  {c.name:<14} {c.detail}")
+    print(f"valid: {loaded.engine.name} version {loaded.engine.version} ({folder})")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.action == "validate" and args.local:
+        return _validate_local(args)
+    import grpc
+    from google.protobuf import json_format
+
+    from helpcue.proto import model_admin_pb2 as apb
+    from helpcue.proto import model_admin_pb2_grpc as apb_grpc
+
+    token = _token(args)
+    kw: dict[str, Any] = {"timeout": args.timeout_s,
+                          "metadata": (("authorization", f"Bearer {token}"),) if token else ()}
+    channel = _channel(args)
+    stub = apb_grpc.ModelAdminStub(channel)  # type: ignore[no-untyped-call]
+    source = apb.BundleSource(bundle_name=getattr(args, "bundle", ""), bundle_version=getattr(args, "version", 0),
+                              path=getattr(args, "path", ""))
+    try:
+        if args.action == "list":
+            resp: Any = stub.List(apb.ListRequest(bundle_name=args.bundle), **kw)
+        elif args.action == "load":
+            resp = stub.Load(apb.LoadRequest(source=source), **kw)
+        elif args.action == "validate":
+            resp = stub.Validate(apb.ValidateRequest(source=source), **kw)
+        elif args.action == "set-default":
+            resp = stub.SetDefault(apb.SetDefaultRequest(bundle_name=args.bundle, bundle_version=args.version), **kw)
+        elif args.action == "unload":
+            resp = stub.Unload(apb.UnloadRequest(bundle_name=args.bundle, bundle_version=args.version,
+                                                 force=args.force), **kw)
+        elif args.action == "rollback":
+            resp = stub.Rollback(apb.RollbackRequest(bundle_name=args.bundle), **kw)
+        else:
+            resp = stub.SetCanary(apb.SetCanaryRequest(bundle_name=args.bundle, bundle_version=args.version,
+                                                       canary_percent=args.percent), **kw)
+    except grpc.RpcError as exc:
+        code = exc.code().name if isinstance(exc, grpc.Call) else "ERROR"
+        details = exc.details() if isinstance(exc, grpc.Call) else str(exc)
+        print(f"helpcue models {args.action}: {code}: {details}", file=sys.stderr)
+        return 1
+    finally:
+        channel.close()
+    if args.json:
+        print(json.dumps(json_format.MessageToDict(resp, preserving_proto_field_name=True), indent=2))
+        return 0 if args.action != "validate" or resp.valid else 1
+    return _print(args, resp)
+
+
+def _print(args: argparse.Namespace, resp: Any) -> int:
+    action = args.action
+    if action == "list":
+        print(f"server default bundle: {resp.server_default_bundle}")
+        _print_versions(resp.versions)
+    elif action == "load":
+        v = resp.version
+        for c in resp.checks:
+            print(f"ok  {c.name:<14} {c.detail}")
+        state = "already loaded" if resp.already_loaded else f"loaded in {v.load_time_s:.2f} s + warm-up " \
+                f"{v.warm_time_s:.2f} s"
+        print(f"{v.bundle_name} version {v.bundle_version}: {state} (not the default until set-default)"
+              if v.status != 2 else f"{v.bundle_name} version {v.bundle_version}: {state}, default")
+    elif action == "validate":
+        if not resp.valid:
+            print(f"invalid: {resp.problem}")
+            return 1
+        for c in resp.checks:
+            print(f"ok  {c.name:<14} {c.detail}")
+        print(f"valid: {resp.bundle_name} version {resp.bundle_version}")
+    elif action == "set-default":
+        print(f"{args.bundle}: default version {resp.previous_version} -> {args.version}")
+    elif action == "unload":
+        print(f"{args.bundle} version {args.version} unloaded ({resp.sessions_migrated} session(s) migrated)")
+    elif action == "rollback":
+        print(f"{args.bundle or 'default bundle'}: default version {resp.from_version} -> {resp.to_version}")
+    else:
+        what = "canary ended" if args.percent == 0 else f"{args.percent:g} % of new sessions -> version {args.version}"
+        print(f"{args.bundle}: {what} (assignment: {resp.assignment_rule})")
+    return 0
