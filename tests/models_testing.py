@@ -1,0 +1,141 @@
+"""Helpers of the model-repository tests: small real bundles, a server on them, streams.
+
+:func:`small_repository` trains (once per test process) a repository of small, fast
+bundles with the real two-stage training (Naive Bayes text model, a 10-tree forest, six
+simulated participants): ``lab`` versions 1 and 2 (same engine parameters, different
+seeds: a migration between them restores the session state) and version 3 (another
+window length: a migration to it starts a fresh window). The fusion runs at 4 Hz so
+that a few seconds of streaming give many estimates.
+"""
+
+from __future__ import annotations
+
+import atexit
+import functools
+import json
+import shutil
+import tempfile
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from helpcue.bundle import MANIFEST, file_sha256
+from helpcue.params import EngineParams, FusionParams, LanguageParams
+from helpcue_client import messages as m
+from helpcue_client.proto import helpcue_pb2 as pb
+
+BUNDLE = "lab"
+RATE_HZ = 4.0
+
+
+def _params(window_len: int) -> EngineParams:
+    return EngineParams(language=LanguageParams(interpolation="linear", horizon_s=15.0, neutral=0.0),
+                        fusion=FusionParams(rate_hz=RATE_HZ, window_len=window_len, threshold=0.5))
+
+
+@functools.cache
+def small_repository() -> Path:
+    """A models folder with ``lab`` versions 1, 2 (window 20) and 3 (window 12)."""
+    from helpcue_export.build_bundle import BuildSpec, build_bundle
+    from helpcue_export.text_models import TextModelSpec
+    from helpcue_export.train_fusion import ForestSpec
+
+    root = Path(tempfile.mkdtemp(prefix="helpcue-models-"))
+    atexit.register(shutil.rmtree, root, True)
+    for version, seed, window in ((1, 0, 20), (2, 1, 20), (3, 2, 12)):
+        build_bundle(BuildSpec(name=BUNDLE, version=version, seed=seed, text=TextModelSpec(kind="naive_bayes"),
+                               engine=_params(window), forest=ForestSpec(n_estimators=10, n_jobs=1),
+                               n_train_participants=6, n_heldout_participants=3, cv_folds=3, text_report=False),
+                     root)
+    return root
+
+
+def copy_version(src: Path, dest_root: Path, version: int) -> Path:
+    """A copy of the bundle folder ``src`` as ``version`` of its bundle under ``dest_root``
+    (the same model files under a new version number; for corrupting them in tests)."""
+    manifest = json.loads((src / MANIFEST).read_text())
+    dest = dest_root / manifest["name"] / str(version)
+    shutil.copytree(src, dest, ignore=shutil.ignore_patterns("ds1"))
+    manifest["version"] = version
+    write_manifest(dest, manifest)
+    return dest
+
+
+def read_manifest_json(folder: Path) -> dict[str, Any]:
+    data: dict[str, Any] = json.loads((folder / MANIFEST).read_text())
+    return data
+
+
+def write_manifest(folder: Path, manifest: dict[str, Any]) -> None:
+    (folder / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+def rehash(folder: Path, name: str) -> None:
+    """Record the current sha256 of ``name`` in the manifest (a consistent but changed file)."""
+    manifest = read_manifest_json(folder)
+    manifest["files"][name] = file_sha256(folder / name)
+    write_manifest(folder, manifest)
+
+
+def gaze(t_s: float) -> pb.ClientMessage:
+    """A gaze sample that alternates between the task and the robot every 2 s."""
+    down = int(t_s / 2.0) % 2 == 0
+    return m.gaze_sample(t_s, 0.02, 0.45 if down else 0.0)
+
+
+class Stream:
+    """A session in a thread that sends a gaze sample every ``step_s`` of real time (with
+    originating times at 30 Hz), optionally a Migrate, and records what comes back."""
+
+    def __init__(self, client: Any, *, session_id: str, duration_s: float, step_s: float = 1 / 30,
+                 bundle_version: int = 0, migrate_at_s: float | None = None, migrate_to: int = 0) -> None:
+        self.client = client
+        self.session_id = session_id
+        self.duration_s = duration_s
+        self.step_s = step_s
+        self.bundle_version = bundle_version
+        self.migrate_at_s = migrate_at_s
+        self.migrate_to = migrate_to
+        self.outputs: list[pb.ServerMessage] = []
+        self.error: BaseException | None = None
+        self.started = threading.Event()
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def inputs(self) -> Iterator[pb.ClientMessage]:
+        n = int(self.duration_s * 30)
+        for i in range(n):
+            t = i / 30.0
+            if self.migrate_at_s is not None and abs(t - self.migrate_at_s) < 1e-9:
+                yield m.migrate(self.migrate_to)
+            yield gaze(t)
+            if self._stop.wait(self.step_s):
+                return
+
+    def _run(self) -> None:
+        cfg = m.session_config(session_id=self.session_id, bundle_name=BUNDLE, bundle_version=self.bundle_version,
+                               lateness_budget_s=0.0, backpressure=True)
+        try:
+            for out in self.client.session(cfg, self.inputs()):
+                if out.HasField("started"):
+                    self.started.set()
+                self.outputs.append(out)
+        except BaseException as exc:  # recorded for the test to assert on
+            self.error = exc
+            self.started.set()
+
+    def start(self) -> Stream:
+        self.thread.start()
+        return self
+
+    def join(self, timeout_s: float = 60.0) -> Stream:
+        self.thread.join(timeout_s)
+        assert not self.thread.is_alive(), f"session {self.session_id} did not end"
+        return self
+
+    def estimates(self) -> list[pb.NeedEstimate]:
+        return [o.estimate for o in self.outputs if o.HasField("estimate")]
+
+    def kinds(self) -> list[str]:
+        return [str(o.WhichOneof("kind")) for o in self.outputs]
