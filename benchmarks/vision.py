@@ -8,7 +8,11 @@ solution, tracking mode) in a benchmark-only venv (``.cache/venv-mediapipe``, cr
 first use with ``pip install mediapipe==0.10.21``), run in a subprocess pinned to the same
 core, on the same JPEG bytes, decode included. ``refine_landmarks=True`` is its
 counterpart of our mesh + iris (one attention mesh model with iris points);
-``refine_landmarks=False`` is mesh only. Results go to ``benchmarks/results/vision.json``.
+``refine_landmarks=False`` is mesh only. Both of our landmark variants run in every round:
+``helpcue_onnx`` is the configured default, ``helpcue_onnx_mesh_iris`` the plain mesh +
+iris model and ``helpcue_onnx_attention`` the converted attention mesh (mediapipe's
+refine model); their 478 points are compared with mediapipe's refined output. Results go
+to ``benchmarks/results/vision.json``.
 
 The machine may be shared, so the comparison runs in ``--rounds`` rounds (default 3),
 each measuring ours (tracking), ours (detector on every frame) and mediapipe back to
@@ -60,7 +64,7 @@ for refine in (True, False):
         cpu.append(time.process_time() - c0)
         if res.multi_face_landmarks:
             lm = res.multi_face_landmarks[0].landmark
-            pts.append([[p.x * img.shape[1], p.y * img.shape[0]] for p in lm[:468]])
+            pts.append([[p.x * img.shape[1], p.y * img.shape[0]] for p in lm])
         else:
             pts.append(None)
     fm.close()
@@ -90,15 +94,25 @@ def stats(times_s: list[float], warm: int = 5) -> dict[str, float]:
 
 
 def run_ours(frames: list[bytes], **config: object) -> tuple[list[float], list[float], list[np.ndarray | None]]:
-    """Wall and CPU seconds per frame, tracking, and the mesh points (None without a face)."""
+    """Wall and CPU seconds per frame, tracking, and the landmarks (None without a face).
+
+    Landmarks are the 468 mesh points followed, with the attention mesh, by its ten iris
+    points (478 in mediapipe's order), x and y in image pixels.
+    """
     pipe = FaceGazePipeline(VisionConfig(**config))  # type: ignore[arg-type]
-    times, cpu, pts = [], [], []
+    times: list[float] = []
+    cpu: list[float] = []
+    pts: list[np.ndarray | None] = []
     for k, b in enumerate(frames):
         t0, c0 = time.perf_counter(), time.process_time()
         r = pipe.process(decode_image_bytes(b), k / 24.0)
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
-        pts.append(r.landmarks_px[:, :2] if r.face and r.landmarks_px is not None else None)
+        if r.face and r.landmarks_px is not None:
+            extra = r.iris_landmarks_px[:, :2] if r.iris_landmarks_px is not None else np.empty((0, 2))
+            pts.append(np.concatenate([r.landmarks_px[:, :2], extra]))
+        else:
+            pts.append(None)
     return times, cpu, pts
 
 
@@ -135,9 +149,10 @@ def run_mediapipe(frames: list[bytes]) -> dict[str, dict[str, object]]:
     return raw
 
 
-def landmark_agreement(ours: list[np.ndarray | None], theirs: list[object]) -> dict[str, float]:
-    d = [float(np.linalg.norm(a - np.array(b), axis=1).mean()) for a, b in zip(ours, theirs, strict=True)
-         if a is not None and b is not None]
+def landmark_agreement(ours: list[np.ndarray | None], theirs: list[object], points: slice) -> dict[str, float]:
+    """Mean and p95 over frames of the mean distance (px) of the ``points`` both sides have."""
+    d = [float(np.linalg.norm(a[points] - np.array(b)[points], axis=1).mean())
+         for a, b in zip(ours, theirs, strict=True) if a is not None and b is not None]
     return {"frames_both": len(d), "mean_px": round(float(np.mean(d)), 3) if d else float("nan"),
             "p95_px": round(float(np.percentile(d, 95)), 3) if d else float("nan")}
 
@@ -167,12 +182,17 @@ def main() -> int:
                                  "machine": platform.processor() or platform.machine(),
                                  "rounds": args.rounds, "loadavg_before": [round(v, 2) for v in os.getloadavg()]}
     rounds: list[dict[str, list[float]]] = []
-    ours_pts: list[np.ndarray | None] = []
+    pts: dict[str, list[np.ndarray | None]] = {}
     mp: dict[str, dict[str, object]] = {}
+    default = VisionConfig().landmark_model
+    result["default_landmark_model"] = default
     for _ in range(max(1, args.rounds)):
         rnd: dict[str, list[float]] = {}
-        ours_times, ours_cpu, ours_pts = run_ours(frames)
-        rnd["helpcue_onnx_times_s"], rnd["helpcue_onnx_cpu_s"] = ours_times[5:], ours_cpu[5:]
+        for key, variant in (("mesh_iris", "mesh+iris"), ("attention", "attention")):
+            times, cpu, pts[key] = run_ours(frames, landmark_model=variant)
+            rnd[f"helpcue_onnx_{key}_times_s"], rnd[f"helpcue_onnx_{key}_cpu_s"] = times[5:], cpu[5:]
+            if variant == default:
+                rnd["helpcue_onnx_times_s"], rnd["helpcue_onnx_cpu_s"] = times[5:], cpu[5:]
         det_times, det_cpu = run_detect_every_frame(frames)
         rnd["helpcue_onnx_detect_every_frame_times_s"] = det_times[5:]
         rnd["helpcue_onnx_detect_every_frame_cpu_s"] = det_cpu[5:]
@@ -182,7 +202,8 @@ def main() -> int:
                 rnd[f"mediapipe_{key}_times_s"] = v["times_s"][5:]  # type: ignore[index]
                 rnd[f"mediapipe_{key}_cpu_s"] = v["cpu_s"][5:]  # type: ignore[index]
         rounds.append(rnd)
-    keys = ["helpcue_onnx", "helpcue_onnx_detect_every_frame"]
+    ours_keys = ["helpcue_onnx", "helpcue_onnx_mesh_iris", "helpcue_onnx_attention"]
+    keys = [*ours_keys, "helpcue_onnx_detect_every_frame"]
     if not args.skip_mediapipe:
         keys += [f"mediapipe_{k}" for k in mp]
     for key in keys:
@@ -192,14 +213,21 @@ def main() -> int:
     result["per_round_median_ms"] = med
     result["per_round_cpu_median_ms"] = cpu_med
     if not args.skip_mediapipe:
-        for other in ("refine", "mesh_only"):
-            for label, table in (("median", med), ("cpu_median", cpu_med)):
-                ratios = [round(a / b, 3) for a, b in zip(table["helpcue_onnx"], table[f"mediapipe_{other}"],
-                                                          strict=True)]
-                result[f"ratio_{label}_vs_mediapipe_{other}_per_round"] = ratios
-                result[f"ratio_{label}_vs_mediapipe_{other}"] = round(float(np.median(ratios)), 3)
+        for ours_key in ours_keys:
+            prefix = "ratio" + ours_key.removeprefix("helpcue_onnx")
+            for other in ("refine", "mesh_only"):
+                for label, table in (("median", med), ("cpu_median", cpu_med)):
+                    ratios = [round(a / b, 3) for a, b in zip(table[ours_key], table[f"mediapipe_{other}"],
+                                                              strict=True)]
+                    result[f"{prefix}_{label}_vs_mediapipe_{other}_per_round"] = ratios
+                    result[f"{prefix}_{label}_vs_mediapipe_{other}"] = round(float(np.median(ratios)), 3)
+        refine_pts, mesh_pts = mp["refine"]["points"], mp["mesh_only"]["points"]
         result["mesh_agreement_vs_mediapipe_mesh_only"] = landmark_agreement(
-            ours_pts, mp["mesh_only"]["points"])  # type: ignore[arg-type]
+            pts["mesh_iris"], mesh_pts, slice(0, 468))  # type: ignore[arg-type]
+        result["attention_mesh_agreement_vs_mediapipe_refine"] = landmark_agreement(
+            pts["attention"], refine_pts, slice(0, 468))  # type: ignore[arg-type]
+        result["attention_iris_agreement_vs_mediapipe_refine"] = landmark_agreement(
+            pts["attention"], refine_pts, slice(468, 478))  # type: ignore[arg-type]
     result["loadavg_after"] = [round(v, 2) for v in os.getloadavg()]
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=2) + "\n")

@@ -1,6 +1,8 @@
 """The converted ONNX face models against the original TFLite models on real images.
 
-Needs the test-only extra ``tflite-check`` (ai-edge-litert) for the reference runs.
+Needs the test-only extra ``tflite-check`` (ai-edge-litert) for the reference runs. The
+attention mesh uses MediaPipe custom operators a stock interpreter cannot run; it is
+checked in ``test_vision_custom_ops.py`` and ``test_vision_attention.py`` instead.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from helpcue.vision.iris import INPUT_PX as IRIS_PX
 from helpcue.vision.iris import eye_rois
 from helpcue.vision.pipeline import FaceGazePipeline
 from helpcue.vision.runtime import perception_session
-from helpcue_export.mediapipe_models import MODELS, ensure_perception_models, extract_tflite
+from helpcue_export.mediapipe_models import CUSTOM_OP_MODELS, MODELS, ensure_perception_models, extract_tflite
 
 litert = pytest.importorskip(
     "ai_edge_litert.interpreter", reason="TFLite reference needs the 'tflite-check' extra (ai-edge-litert)"
@@ -92,7 +94,7 @@ def _max_difference(name: str, got: dict[str, np.ndarray], ref: dict[str, np.nda
     return max(float(np.abs(p_got - p_ref).max()), box)
 
 
-@pytest.mark.parametrize("name", sorted(MODELS))
+@pytest.mark.parametrize("name", sorted(set(MODELS) - CUSTOM_OP_MODELS))
 def test_onnx_matches_tflite_on_real_images(name: str, models_dir: Path, tflite_paths: dict[str, Path],
                                             real_inputs: dict[str, np.ndarray]) -> None:
     sess = perception_session(models_dir / f"{name}.onnx", intra_op_threads=1, inter_op_threads=1)

@@ -2,9 +2,13 @@
 
 1. ``pip download mediapipe==0.10.21 --no-deps`` (the wheel is never installed) into
    ``.cache/mediapipe/`` and check its sha256 against :data:`WHEEL_SHA256`.
-2. Read ``face_detection_short_range.tflite``, ``face_landmark.tflite`` and
-   ``iris_landmark.tflite`` out of the wheel (Apache-2.0) and check their sha256.
-3. Convert each to ONNX with :mod:`helpcue_export.tflite_to_onnx`.
+2. Read ``face_detection_short_range.tflite``, ``face_landmark.tflite``,
+   ``iris_landmark.tflite`` and ``face_landmark_with_attention.tflite`` (the mesh with
+   lips/eye/iris refinement, MediaPipe's ``refine_landmarks=True`` model) out of the
+   wheel (Apache-2.0) and check their sha256.
+3. Convert each to ONNX with :mod:`helpcue_export.tflite_to_onnx` (the attention mesh's
+   three MediaPipe custom operators become ONNX subgraphs, see
+   :mod:`helpcue_export.tflite_custom_ops`).
 4. Build the canonical face (468 points, millimetres, head frame) from the converted
    mesh run on a vendored frontal photograph (see :mod:`helpcue_export.canonical_face`):
    the wheel carries no canonical face geometry file (its C++ graph loads
@@ -27,7 +31,7 @@ from pathlib import Path
 
 from helpcue_export.tflite_to_onnx import convert_file
 
-__all__ = ["MODELS", "WHEEL_SHA256", "ensure_perception_models"]
+__all__ = ["CUSTOM_OP_MODELS", "MODELS", "WHEEL_SHA256", "ensure_perception_models"]
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +40,7 @@ MEDIAPIPE_VERSION = "0.10.21"
 WHEEL_NAME = f"mediapipe-{MEDIAPIPE_VERSION}-cp311-cp311-manylinux_2_28_x86_64.whl"
 WHEEL_SHA256 = "05dc4a9e593655a79558d05d6227d31018c2537a4bd3362b51e230cf22aecfe3"
 #: Bump when the converter's output changes, so existing exports are rebuilt.
-CONVERTER_VERSION = 3
+CONVERTER_VERSION = 4
 
 #: ONNX name -> (path inside the wheel, sha256 of the .tflite).
 MODELS: dict[str, tuple[str, str]] = {
@@ -52,7 +56,14 @@ MODELS: dict[str, tuple[str, str]] = {
         "mediapipe/modules/iris_landmark/iris_landmark.tflite",
         "d1744d2a09c25f501d39eba4faff47e53ecca8852c5ce19bce8eeac39357521f",
     ),
+    "face_landmark_with_attention": (
+        "mediapipe/modules/face_landmark/face_landmark_with_attention.tflite",
+        "e06a804e0144f9929eda782122916b35d60c697c3c9344013ca2bbe76a6ce2b4",
+    ),
 }
+#: Models with MediaPipe custom operators: a stock TFLite interpreter cannot run them, so
+#: they are checked against numpy references of the operators and mediapipe's own runtime.
+CUSTOM_OP_MODELS = frozenset({"face_landmark_with_attention"})
 CANONICAL_FACE = "canonical_face.npz"
 
 
@@ -85,7 +96,7 @@ def _download_wheel(cache_dir: Path) -> Path:
 
 
 def extract_tflite(cache_dir: Path | None = None) -> dict[str, Path]:
-    """Download (if needed) the pinned wheel and extract the three .tflite files; return their paths."""
+    """Download (if needed) the pinned wheel and extract the .tflite files of :data:`MODELS`; return their paths."""
     cache_dir = cache_dir or REPO_ROOT / ".cache" / "mediapipe"
     wheel = _download_wheel(cache_dir)
     out: dict[str, Path] = {}

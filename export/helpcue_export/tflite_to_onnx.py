@@ -5,10 +5,14 @@ ONNX graph with ``onnx.helper``. It handles exactly the operators the face detec
 (``face_detection_short_range``), the 468-point mesh (``face_landmark``) and the iris
 model (``iris_landmark``) use:
 
-``CONV_2D, DEPTHWISE_CONV_2D, ADD, PRELU, RELU, MAX_POOL_2D, PAD, RESHAPE,
-CONCATENATION, DEQUANTIZE`` (fp16 constants)
+``CONV_2D, DEPTHWISE_CONV_2D, ADD, MUL, PRELU, RELU, MAX_POOL_2D, PAD, RESHAPE,
+CONCATENATION, STRIDED_SLICE, DEQUANTIZE`` (fp16 constants)
 
-Any other operator raises :class:`UnsupportedModelError` naming it.
+and, for the attention mesh (``face_landmark_with_attention``), MediaPipe's custom
+operators ``Landmarks2TransformMatrix``, ``TransformTensorBilinear`` and
+``TransformLandmarks`` (version 2), each written as a subgraph of standard ONNX
+operators by :mod:`helpcue_export.tflite_custom_ops`. Any other operator raises
+:class:`UnsupportedModelError` naming it.
 
 Layout: the ONNX model keeps TFLite's NHWC float32 input and output shapes, so callers
 feed the same arrays to either runtime. Inside, every 4-D activation is NCHW (one
@@ -34,11 +38,14 @@ from typing import Any
 import numpy as np
 import onnx
 import tflite
+from flatbuffers import flexbuffers  # type: ignore[import-untyped]
 from onnx import TensorProto, helper, numpy_helper
 from tflite.ActivationFunctionType import ActivationFunctionType
 from tflite.BuiltinOperator import BuiltinOperator
 from tflite.Padding import Padding
 from tflite.TensorType import TensorType
+
+from helpcue_export import tflite_custom_ops
 
 __all__ = ["UnsupportedModelError", "convert_file", "convert_tflite_to_onnx"]
 
@@ -72,8 +79,10 @@ class _Value:
 
 
 class _Converter:
-    def __init__(self, data: bytes, model_name: str, *, prelu_as_conv: bool = True) -> None:
+    def __init__(self, data: bytes, model_name: str, *, prelu_as_conv: bool = True,
+                 extra_outputs: tuple[str, ...] = ()) -> None:
         self.prelu_as_conv = prelu_as_conv
+        self.extra_outputs = extra_outputs
         self.model = tflite.Model.GetRootAsModel(data, 0)
         if self.model.SubgraphsLength() != 1:
             raise UnsupportedModelError(f"{model_name}: expected 1 subgraph, got {self.model.SubgraphsLength()}")
@@ -187,9 +196,10 @@ class _Converter:
                          group=group)
         self._set(op.Outputs(0), self._activation(out, opts.FusedActivationFunction()), True)
 
-    def _add(self, op: Any) -> None:
+    def _add(self, op: Any, onnx_op: str = "Add") -> None:
+        """Elementwise ``ADD`` / ``MUL`` (``onnx_op``) of activations and constants, fused activation."""
         a, b = op.Inputs(0), op.Inputs(1)
-        opts = tflite.AddOptions()
+        opts = tflite.AddOptions() if onnx_op == "Add" else tflite.MulOptions()
         table = op.BuiltinOptions()
         opts.Init(table.Bytes, table.Pos)
         names = []
@@ -204,8 +214,8 @@ class _Converter:
                     c = c.transpose(_TO_NCHW)
                 elif nchw and c.ndim >= 1 and c.size > 1:
                     c = c.reshape(-1, 1, 1)
-                names.append(self._init(c, "addc"))
-        out = self._node("Add", names, "add")
+                names.append(self._init(c, onnx_op.lower() + "c"))
+        out = self._node(onnx_op, names, onnx_op.lower())
         self._set(op.Outputs(0), self._activation(out, opts.FusedActivationFunction()), nchw)
 
     def _prelu(self, op: Any) -> None:
@@ -286,6 +296,58 @@ class _Converter:
         out = self._node("Concat", [self._input(i, nchw) for i in ins], "concat", axis=axis)
         self._set(op.Outputs(0), self._activation(out, opts.FusedActivationFunction()), nchw)
 
+    def _strided_slice(self, op: Any) -> None:
+        opts = tflite.StridedSliceOptions()
+        table = op.BuiltinOptions()
+        opts.Init(table.Bytes, table.Pos)
+        if opts.EllipsisMask() or opts.NewAxisMask() or opts.ShrinkAxisMask():
+            raise UnsupportedModelError(f"{self.model_name}: STRIDED_SLICE with ellipsis/new-axis/shrink masks")
+        consts = [self._const(op.Inputs(i)) for i in (1, 2, 3)]
+        if any(c is None for c in consts):
+            raise UnsupportedModelError(f"{self.model_name}: STRIDED_SLICE with non-constant bounds")
+        shape = self._shape(op.Inputs(0))
+        begin, end, steps = ([int(v) for v in np.asarray(c).reshape(-1)] for c in consts)
+        for k in range(len(shape)):
+            if opts.BeginMask() >> k & 1:
+                begin[k] = 0 if steps[k] > 0 else shape[k] - 1
+            if opts.EndMask() >> k & 1:
+                end[k] = shape[k] if steps[k] > 0 else -(2**62)
+        if begin == [0] * len(shape) and end == shape and steps == [1] * len(shape):
+            self.values[op.Outputs(0)] = self.values[op.Inputs(0)]  # the whole tensor: no node
+            return
+        # Axis 0 (the symbolic batch) is always taken whole.
+        axes = list(range(1, len(shape)))
+        ins = [self._input(op.Inputs(0), False), self._init(np.array(begin[1:], np.int64), "begin"),
+               self._init(np.array(end[1:], np.int64), "end"), self._init(np.array(axes, np.int64), "axes"),
+               self._init(np.array(steps[1:], np.int64), "steps")]
+        self._set(op.Outputs(0), self._node("Slice", ins, "slice"), False)
+
+    def _custom(self, op: Any, code: Any) -> None:
+        """One of MediaPipe's custom operators (version 2), as an ONNX subgraph."""
+        name, version = code.CustomCode().decode(), code.Version()
+        if version != 2 or name not in ("Landmarks2TransformMatrix", "TransformTensorBilinear",
+                                        "TransformLandmarks"):
+            raise UnsupportedModelError(f"{self.model_name}: custom operator {name} v{version} is not supported")
+        raw = bytes(op.CustomOptionsAsNumpy()) if op.CustomOptionsLength() else b""
+        opts: dict[str, Any] = flexbuffers.Loads(raw) if raw else {}
+        ins = [op.Inputs(i) for i in range(op.InputsLength())]
+        out_shape = self._shape(op.Outputs(0))
+        if name == "Landmarks2TransformMatrix":
+            out = tflite_custom_ops.landmarks_to_transform_matrix(self, self._input(ins[0], False), opts)
+            self._set(op.Outputs(0), out, False)
+        elif name == "TransformTensorBilinear":
+            in_shape = self._shape(ins[0])
+            out = tflite_custom_ops.transform_tensor_bilinear(
+                self, self._input(ins[0], False), self._input(ins[1], False), in_hw=(in_shape[1], in_shape[2]),
+                out_hw=(int(opts["output_height"]), int(opts["output_width"])))
+            self._set(op.Outputs(0), out, True)
+        else:
+            if len(out_shape) != 3:
+                raise UnsupportedModelError(f"{self.model_name}: TransformLandmarks v2 on shape {out_shape}")
+            out = tflite_custom_ops.transform_landmarks(self, self._input(ins[0], False),
+                                                        self._input(ins[1], False), dims=out_shape[2])
+            self._set(op.Outputs(0), out, False)
+
     def _dequantize(self, op: Any) -> None:
         c = self._const(op.Inputs(0))
         if c is None:
@@ -308,6 +370,8 @@ class _Converter:
             "CONV_2D": lambda o: self._conv(o, False),
             "DEPTHWISE_CONV_2D": lambda o: self._conv(o, True),
             "ADD": self._add,
+            "MUL": lambda o: self._add(o, "Mul"),
+            "STRIDED_SLICE": self._strided_slice,
             "PRELU": self._prelu,
             "RELU": lambda o: self._set(o.Outputs(0), self._node("Relu", [self.values[o.Inputs(0)].name], "relu"),
                                         self.values[o.Inputs(0)].nchw),
@@ -321,12 +385,18 @@ class _Converter:
             op = g.Operators(i)
             code = self.model.OperatorCodes(op.OpcodeIndex())
             name = _OP_NAMES.get(max(code.BuiltinCode(), code.DeprecatedBuiltinCode()), "?")
+            if name == "CUSTOM":
+                self._custom(op, code)
+                continue
             if name not in handlers:
                 raise UnsupportedModelError(f"{self.model_name}: operator {name} is not supported")
             handlers[name](op)
         graph_outputs = []
-        for k in range(g.OutputsLength()):
-            idx = g.Outputs(k)
+        by_name = {self._tensor(i).Name().decode(): i for i in self.values}
+        missing = [n for n in self.extra_outputs if n not in by_name]
+        if missing:
+            raise UnsupportedModelError(f"{self.model_name}: no activation named {missing}")
+        for idx in [g.Outputs(k) for k in range(g.OutputsLength())] + [by_name[n] for n in self.extra_outputs]:
             shape = self._shape(idx)
             name = self._tensor(idx).Name().decode()
             self.nodes.append(helper.make_node("Identity", [self._input(idx, False)], [name], name=name))
@@ -339,13 +409,16 @@ class _Converter:
         return model
 
 
-def convert_tflite_to_onnx(data: bytes, model_name: str, *, prelu_as_conv: bool = True) -> onnx.ModelProto:
+def convert_tflite_to_onnx(data: bytes, model_name: str, *, prelu_as_conv: bool = True,
+                           extra_outputs: tuple[str, ...] = ()) -> onnx.ModelProto:
     """Convert the TFLite flatbuffer ``data`` to a checked ONNX model named ``model_name``.
 
     ``prelu_as_conv`` (default) writes 4-D PReLUs as ``Relu`` + two per-channel 1x1
     convolutions + ``Add`` (2-3x faster in onnxruntime); ``False`` writes plain ``PRelu``.
+    ``extra_outputs`` names TFLite activations to expose as further graph outputs (in
+    TFLite's layout), e.g. to check intermediate tensors.
     """
-    return _Converter(data, model_name, prelu_as_conv=prelu_as_conv).convert()
+    return _Converter(data, model_name, prelu_as_conv=prelu_as_conv, extra_outputs=extra_outputs).convert()
 
 
 def convert_file(src: Path, dst: Path) -> None:

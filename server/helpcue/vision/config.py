@@ -67,6 +67,11 @@ class VisionConfig:
       ``target_xy_norm`` (normalised image coordinates, 0..1) when several are present.
     - ``eyeball_radius_mm``: radius of the eyeball sphere; ``eyeball_depth_mm``: how far
       behind the midpoint of the eye corners its centre sits, in the head frame.
+    - ``landmark_model``: ``"attention"`` runs MediaPipe's attention mesh
+      (``face_landmark_with_attention.onnx``: mesh with refined lips, eyes and irises in
+      one model, MediaPipe's ``refine_landmarks=True``) and takes the iris centres from
+      its points 468 and 473; ``"mesh+iris"`` runs the plain mesh and then the iris model
+      on two eye crops.
     """
 
     models_dir: Path = field(default_factory=default_models_dir)
@@ -79,6 +84,7 @@ class VisionConfig:
     target_xy_norm: tuple[float, float] = (0.5, 0.5)
     eyeball_radius_mm: float = 12.0
     eyeball_depth_mm: float = 9.0
+    landmark_model: Literal["attention", "mesh+iris"] = "mesh+iris"
 
     def __post_init__(self) -> None:
         for name in ("intra_op_threads", "inter_op_threads"):
@@ -96,6 +102,10 @@ class VisionConfig:
         if len(self.target_xy_norm) != 2 or not all(0.0 <= float(v) <= 1.0 for v in self.target_xy_norm):
             raise ParameterError(
                 f"expected two numbers in [0, 1], got {self.target_xy_norm!r}", field="vision.target_xy_norm"
+            )
+        if self.landmark_model not in ("attention", "mesh+iris"):
+            raise ParameterError(
+                f"expected 'attention' or 'mesh+iris', got {self.landmark_model!r}", field="vision.landmark_model"
             )
         for name in ("eyeball_radius_mm", "eyeball_depth_mm"):
             v = getattr(self, name)

@@ -1,5 +1,8 @@
 """Frames in, gaze out: detector/tracker → mesh → iris → head pose → gaze angles.
 
+The mesh and iris step is either the attention mesh alone (iris points from the same
+model) or the plain mesh followed by the iris model (``VisionConfig.landmark_model``).
+
 :class:`FaceGazePipeline` holds the onnxruntime sessions and the per-stream tracking
 state; use one pipeline per camera stream (it is not thread-safe).
 """
@@ -18,7 +21,7 @@ from helpcue.vision.detector import FaceDetector
 from helpcue.vision.gaze import EyeModel, eye_openness, gaze_angles
 from helpcue.vision.head_pose import HeadPoseSolver, load_canonical_face
 from helpcue.vision.iris import IrisModel
-from helpcue.vision.mesh import FaceMesh
+from helpcue.vision.mesh import AttentionFaceMesh, FaceMesh
 from helpcue.vision.runtime import load_manifest
 from helpcue.vision.tracker import FaceTracker
 
@@ -33,7 +36,10 @@ class FrameGaze:
     ``pose_rx/ry/rz`` are pitch, yaw, roll; ``pose_t_mm`` the head's position in the
     camera frame. ``confidence`` is the mesh's face-presence score (0 without a face).
     ``eye_openness`` is the mean lid gap over eye width of both eyes. Without a face
-    every geometric field is 0 / empty.
+    every geometric field is 0 / empty. ``landmarks_px`` are the 468 mesh points (refined
+    by the attention mesh when it runs); ``iris_px`` the two iris centres (image-left eye
+    first); ``iris_landmarks_px`` the ten iris points 468–477 of the attention mesh
+    (``None`` with the mesh + iris models).
     """
 
     t_s: float
@@ -50,6 +56,7 @@ class FrameGaze:
     landmarks_px: np.ndarray | None = None
     iris_px: np.ndarray | None = None
     detected: bool = False
+    iris_landmarks_px: np.ndarray | None = None
 
     def to_sample(self) -> GazeSample:
         """The engine's input type for this frame."""
@@ -89,8 +96,14 @@ class FaceGazePipeline:
         threads = {"intra_op_threads": config.intra_op_threads, "inter_op_threads": config.inter_op_threads}
         detector = FaceDetector(d / "face_detection_short_range.onnx", min_score=config.min_detection_score,
                                 **threads)
-        self.tracker = FaceTracker(detector, FaceMesh(d / "face_landmark.onnx", **threads), config)
-        self.iris = IrisModel(d / "iris_landmark.onnx", **threads)
+        self.iris: IrisModel | None = None
+        mesh: FaceMesh
+        if config.landmark_model == "attention":
+            mesh = AttentionFaceMesh(d / "face_landmark_with_attention.onnx", **threads)
+        else:
+            mesh = FaceMesh(d / "face_landmark.onnx", **threads)
+            self.iris = IrisModel(d / "iris_landmark.onnx", **threads)
+        self.tracker = FaceTracker(detector, mesh, config)
         canonical = load_canonical_face(d / "canonical_face.npz")
         self.head_pose = HeadPoseSolver(canonical)
         self.eyes = EyeModel(canonical, radius_mm=config.eyeball_radius_mm, depth_mm=config.eyeball_depth_mm)
@@ -112,8 +125,11 @@ class FaceGazePipeline:
             return FrameGaze(t_s=t, face=False, confidence=conf, detected=tr.detected)
         h, w = frame.shape[:2]
         k = self.config.camera.matrix(w, h)
-        eyes = self.iris.run(frame, mesh.points)
-        iris_px = np.stack([e.iris_centre for e in eyes])
+        if mesh.iris is not None:
+            iris_px = mesh.iris[[0, 5], :2]
+        else:
+            assert self.iris is not None  # mesh + iris models
+            iris_px = np.stack([e.iris_centre for e in self.iris.run(frame, mesh.points)])
         pose = self.head_pose.solve(mesh.points, k)
         g, ax, ay = gaze_angles(self.eyes.gaze_vectors(pose, iris_px, k))
         o_a, o_b = eye_openness(mesh.points)
@@ -135,4 +151,5 @@ class FaceGazePipeline:
             landmarks_px=mesh.points,
             iris_px=iris_px,
             detected=tr.detected,
+            iris_landmarks_px=mesh.iris,
         )
