@@ -134,20 +134,18 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
         version = request.bundle_version
         key = (name, version)
         try:
-            engine = self.models.engines.get(key)
-            if engine is None:
-                raise ProtocolError(f"bundle {name!r} version {version} is not loaded (loaded: "
-                                    f"{self.models.versions_of(name)})", field="bundle_version")
-            if self.models.defaults.get(name) == version:
-                raise ProtocolError(f"version {version} is the default of {name!r}: set another default (or roll "
-                                    "back) first", field="bundle_version")
+            self.models.check_removable(name, version)
+            engine = self.models.engines[key]
             active, resumable = self.sessions.version_counts().get(key, (0, 0))
             if (active or resumable) and not request.force:
                 raise ProtocolError(
                     f"bundle {name!r} version {version} is used by {active + resumable} session(s) ({active} "
                     f"attached, {resumable} resumable); let them end, or unload with force to migrate them to "
-                    f"the default version {self.models.defaults[name]}", field="bundle_version")
+                    "the default version", field="bundle_version")
             target = self.models.resolve(name, 0, "")
+            if target is engine and (active or resumable):
+                raise ProtocolError(f"version {version} is the last of {name!r}: its sessions have no version to "
+                                    "migrate to", field="bundle_version")
             self.models.remove(name, version)
         except HelpcueError as exc:
             await self._fail(context, exc)

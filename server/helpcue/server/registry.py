@@ -266,19 +266,31 @@ class ModelRegistry:
             self.metrics.canary_percent.labels(name, str(version)).set(percent)
         logger.info("canary set", extra={"bundle": name, "bundle_version": version, "percent": percent})
 
+    def check_removable(self, name: str, version: int) -> None:
+        """ProtocolError unless ``version`` may be unloaded (sessions aside): it is loaded,
+        and it is not the default — except as the last version of a bundle other than the
+        server's default bundle, which then goes away altogether."""
+        self._need_loaded(name, version)
+        last = self.versions_of(name) == [version] and name != self.default_bundle
+        if self.defaults.get(name) == version and not last:
+            raise ProtocolError(f"version {version} is the default of {name!r}: set another default (or roll "
+                                "back) first", field="bundle_version")
+
     def remove(self, name: str, version: int) -> None:
         """Drop a version from the registry (the caller checked its sessions)."""
         name = name or self.default_bundle
-        self._need_loaded(name, version)
-        if self.defaults.get(name) == version:
-            raise ProtocolError(f"version {version} is the default of {name!r}: set another default (or roll "
-                                "back) first", field="bundle_version")
+        self.check_removable(name, version)
         canary = self.canaries.get(name)
         if canary is not None and canary.version == version:
             self.set_canary(name, 0, 0.0)
         del self.engines[(name, version)]
         del self.versions[(name, version)]
         del self.stats[(name, version)]
+        if not self.versions_of(name):
+            self.defaults.pop(name, None)
+            self.history.pop(name, None)
+            if self.metrics is not None:
+                self.metrics.default_version.remove(name)
         if self.metrics is not None:
             self.metrics.bundle_info.remove(name, str(version))
         logger.info("bundle unloaded", extra={"bundle": name, "bundle_version": version})
