@@ -200,7 +200,7 @@ def main() -> int:
     ap.add_argument("--swaps", type=int, default=50)
     ap.add_argument("--baseline-s", type=float, default=10.0)
     ap.add_argument("--swap-pace-s", type=float, default=0.3, help="pause after each swap")
-    ap.add_argument("--heavy-loads", type=int, default=3)
+    ap.add_argument("--heavy-loads", type=int, default=5)
     ap.add_argument("--processes", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="10 sessions, 10 swaps, 5 s baseline, 1 heavy load")
     args = ap.parse_args()
