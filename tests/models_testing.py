@@ -55,7 +55,7 @@ def copy_version(src: Path, dest_root: Path, version: int) -> Path:
     """A copy of the bundle folder ``src`` as ``version`` of its bundle under ``dest_root``
     (the same model files under a new version number; for corrupting them in tests)."""
     manifest = json.loads((src / MANIFEST).read_text())
-    dest = dest_root / manifest["name"] / str(version)
+    dest = dest_root / str(manifest["name"]) / str(version)
     shutil.copytree(src, dest, ignore=shutil.ignore_patterns("ds1"))
     manifest["version"] = version
     write_manifest(dest, manifest)

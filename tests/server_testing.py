@@ -15,9 +15,11 @@ from collections.abc import Iterable, Iterator
 from concurrent.futures import Future
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, cast
 
 import grpc
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 from helpcue.engine import NeedEngine
 from helpcue.inputs import GazeSample, NeedEstimate, RobotSpeech, Utterance
 from helpcue.server.app import HelpcueServer, create_server
@@ -29,6 +31,34 @@ REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "tests" / "data"
 OPENFACE_V1 = DATA / "openface" / "pyfeat_OpenFace_Test_v1format.csv"
 VIDEO = DATA / "vision" / "pyfeat_WolfgangLanger_Pexels.mp4"
+
+
+class HealthCalls(Protocol):
+    """The unary call of ``grpc.health.v1.Health`` that a ``HealthStub`` has at run time."""
+
+    Check: grpc.UnaryUnaryMultiCallable[health_pb2.HealthCheckRequest, health_pb2.HealthCheckResponse]
+
+
+class ReflectionCalls(Protocol):
+    """The stream call of ``grpc.reflection.v1alpha.ServerReflection`` of a ``ServerReflectionStub``."""
+
+    ServerReflectionInfo: grpc.StreamStreamMultiCallable[
+        reflection_pb2.ServerReflectionRequest, reflection_pb2.ServerReflectionResponse
+    ]
+
+
+def health_stub(channel: grpc.Channel) -> HealthCalls:
+    """``HealthStub(channel)`` typed by its calls."""
+    # cast: the types-grpcio-health-checking stubs declare HealthStub without its Check and
+    # Watch attributes (the generated class sets them in __init__).
+    return cast(HealthCalls, health_pb2_grpc.HealthStub(channel))
+
+
+def reflection_stub(channel: grpc.Channel) -> ReflectionCalls:
+    """``ServerReflectionStub(channel)`` typed by its calls."""
+    # cast: the types-grpcio-reflection stubs type ServerReflectionInfo as binascii.Incomplete
+    # (not callable).
+    return cast(ReflectionCalls, reflection_pb2_grpc.ServerReflectionStub(channel))
 
 
 class RunningServer:

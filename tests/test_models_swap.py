@@ -198,6 +198,7 @@ def test_canary_share_of_new_sessions(server: RunningServer) -> None:
         out = list(client.session(m.session_config(bundle_name=BUNDLE, bundle_version=1), []))
         assert out[0].started.bundle_version == 1
         listing = {v.bundle_version: v for v in admin.list()}
+        assert server.server is not None
         metrics = urllib.request.urlopen(f"http://127.0.0.1:{server.server.metrics_port}/metrics").read().decode()
     # Exact: the documented bucket rule decides every session ...
     assert all(v == (2 if canary_bucket(sid) < percent * 100 else 1) for sid, v in got.items())

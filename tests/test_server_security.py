@@ -10,13 +10,13 @@ from pathlib import Path
 
 import grpc
 import pytest
-from grpc_health.v1 import health_pb2, health_pb2_grpc
+from grpc_health.v1 import health_pb2
 from helpcue.errors import ParameterError
 from helpcue.server.config import ServerConfig
 from helpcue.server.security import load_tokens, required_scope
 from helpcue_client import ConnectOptions
 from helpcue_client import messages as m
-from server_testing import RunningServer, estimates_of, run_session, status_of
+from server_testing import RunningServer, estimates_of, health_stub, run_session, status_of
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl program")
 
@@ -88,7 +88,7 @@ def test_token_scopes(tls_server: RunningServer, pki: Path, token: str | None, c
 def test_health_needs_no_token_and_plaintext_cannot_connect(tls_server: RunningServer, pki: Path) -> None:
     creds = grpc.ssl_channel_credentials(root_certificates=(pki / "ca.pem").read_bytes())
     with grpc.secure_channel(tls_server.target, creds) as ch:
-        stub = health_pb2_grpc.HealthStub(ch)  # type: ignore[no-untyped-call]
+        stub = health_stub(ch)
         assert stub.Check(health_pb2.HealthCheckRequest()).status == health_pb2.HealthCheckResponse.SERVING
     with tls_server.client(ConnectOptions(token=ROBOT)) as c:  # no TLS
         got, _ = status_of(lambda: c.score_utterance("help"))

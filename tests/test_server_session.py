@@ -10,13 +10,22 @@ from collections.abc import Iterator
 
 import grpc
 import pytest
-from grpc_health.v1 import health_pb2, health_pb2_grpc
-from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
+from grpc_health.v1 import health_pb2
+from grpc_reflection.v1alpha import reflection_pb2
 from helpcue.engine import NeedEngine
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.sources import merge, openface_gaze
-from server_testing import OPENFACE_V1, RunningServer, estimates_of, offline_estimates, run_session, same
+from server_testing import (
+    OPENFACE_V1,
+    RunningServer,
+    estimates_of,
+    health_stub,
+    offline_estimates,
+    reflection_stub,
+    run_session,
+    same,
+)
 
 
 @pytest.fixture(scope="module")
@@ -166,11 +175,11 @@ def test_score_utterance(server: RunningServer, engine: NeedEngine) -> None:
 
 def test_health_reflection_and_metrics(server: RunningServer) -> None:
     with grpc.insecure_channel(server.target) as ch:
-        health = health_pb2_grpc.HealthStub(ch)  # type: ignore[no-untyped-call]
+        health = health_stub(ch)
         for service in ("", "helpcue.v1.NeedService"):
             resp = health.Check(health_pb2.HealthCheckRequest(service=service))
             assert resp.status == health_pb2.HealthCheckResponse.SERVING
-        refl = reflection_pb2_grpc.ServerReflectionStub(ch)  # type: ignore[no-untyped-call]
+        refl = reflection_stub(ch)
         answers = list(refl.ServerReflectionInfo(iter([reflection_pb2.ServerReflectionRequest(list_services="")])))
         names = {s.name for s in answers[0].list_services_response.service}
         assert {"helpcue.v1.NeedService", "grpc.health.v1.Health"} <= names

@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Generator, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -107,10 +107,11 @@ class Client:
 
     def session(
         self, config: pb.ClientMessage, inputs: Iterable[pb.ClientMessage], *, send_end: bool = True
-    ) -> Iterator[pb.ServerMessage]:
+    ) -> Generator[pb.ServerMessage, None, None]:
         """Run one session: ``config``, then ``inputs`` (then ``End``); yields server messages.
 
-        A call error raises :class:`grpc.RpcError` (``.code()``, ``.details()``).
+        A call error raises :class:`grpc.RpcError` (``.code()``, ``.details()``). Closing the
+        generator (``.close()``) before the end cancels the call.
         """
 
         def requests() -> Iterator[pb.ClientMessage]:
@@ -128,7 +129,7 @@ class Client:
     def session_with_resume(
         self, config: pb.ClientMessage, inputs: Iterable[pb.ClientMessage], *, max_attempts: int = 5,
         backoff_s: float = 0.5,
-    ) -> Iterator[pb.ServerMessage]:
+    ) -> Generator[pb.ServerMessage, None, None]:
         """Like :meth:`session`, reconnecting with the resume token when the stream breaks.
 
         Every input is kept until the session ends; a resumed stream resends those after

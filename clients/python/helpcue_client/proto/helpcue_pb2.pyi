@@ -29,6 +29,12 @@ class ImageEncoding(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     IMAGE_ENCODING_RAW_BGR8: _ClassVar[ImageEncoding]
     IMAGE_ENCODING_RAW_GRAY8: _ClassVar[ImageEncoding]
 
+class WarningKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    WARNING_KIND_UNSPECIFIED: _ClassVar[WarningKind]
+    WARNING_KIND_FRAMES_DROPPED: _ClassVar[WarningKind]
+    WARNING_KIND_LATE_UTTERANCE: _ClassVar[WarningKind]
+
 class GazeDirection(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     GAZE_DIRECTION_UNSPECIFIED: _ClassVar[GazeDirection]
@@ -48,12 +54,6 @@ class TranscriptSource(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     TRANSCRIPT_SOURCE_UNSPECIFIED: _ClassVar[TranscriptSource]
     TRANSCRIPT_SOURCE_SERVER_ASR: _ClassVar[TranscriptSource]
     TRANSCRIPT_SOURCE_CLIENT: _ClassVar[TranscriptSource]
-
-class WarningKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
-    __slots__ = ()
-    WARNING_KIND_UNSPECIFIED: _ClassVar[WarningKind]
-    WARNING_KIND_FRAMES_DROPPED: _ClassVar[WarningKind]
-    WARNING_KIND_LATE_UTTERANCE: _ClassVar[WarningKind]
 
 class MigrationMode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -79,6 +79,9 @@ IMAGE_ENCODING_JPEG: ImageEncoding
 IMAGE_ENCODING_PNG: ImageEncoding
 IMAGE_ENCODING_RAW_BGR8: ImageEncoding
 IMAGE_ENCODING_RAW_GRAY8: ImageEncoding
+WARNING_KIND_UNSPECIFIED: WarningKind
+WARNING_KIND_FRAMES_DROPPED: WarningKind
+WARNING_KIND_LATE_UTTERANCE: WarningKind
 GAZE_DIRECTION_UNSPECIFIED: GazeDirection
 GAZE_DIRECTION_NO_FACE: GazeDirection
 GAZE_DIRECTION_UP: GazeDirection
@@ -93,9 +96,6 @@ GAZE_DIRECTION_CENTER: GazeDirection
 TRANSCRIPT_SOURCE_UNSPECIFIED: TranscriptSource
 TRANSCRIPT_SOURCE_SERVER_ASR: TranscriptSource
 TRANSCRIPT_SOURCE_CLIENT: TranscriptSource
-WARNING_KIND_UNSPECIFIED: WarningKind
-WARNING_KIND_FRAMES_DROPPED: WarningKind
-WARNING_KIND_LATE_UTTERANCE: WarningKind
 MIGRATION_MODE_UNSPECIFIED: MigrationMode
 MIGRATION_MODE_STATE_RESTORED: MigrationMode
 MIGRATION_MODE_FRESH_WINDOW: MigrationMode
@@ -256,6 +256,18 @@ class Migrate(_message.Message):
     bundle_version: int
     def __init__(self, bundle_version: _Optional[int] = ...) -> None: ...
 
+class Warning(_message.Message):
+    __slots__ = ("kind", "message", "time_s", "count")
+    KIND_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    TIME_S_FIELD_NUMBER: _ClassVar[int]
+    COUNT_FIELD_NUMBER: _ClassVar[int]
+    kind: WarningKind
+    message: str
+    time_s: float
+    count: int
+    def __init__(self, kind: _Optional[_Union[WarningKind, str]] = ..., message: _Optional[str] = ..., time_s: _Optional[float] = ..., count: _Optional[int] = ...) -> None: ...
+
 class ServerMessage(_message.Message):
     __slots__ = ("started", "estimate", "transcript", "warning", "input_rejected", "frame_gaze", "ended", "migrated")
     STARTED_FIELD_NUMBER: _ClassVar[int]
@@ -375,18 +387,6 @@ class Transcript(_message.Message):
     p_help: float
     source: TranscriptSource
     def __init__(self, start_s: _Optional[float] = ..., end_s: _Optional[float] = ..., text: _Optional[str] = ..., p_help: _Optional[float] = ..., source: _Optional[_Union[TranscriptSource, str]] = ...) -> None: ...
-
-class Warning(_message.Message):
-    __slots__ = ("kind", "message", "time_s", "count")
-    KIND_FIELD_NUMBER: _ClassVar[int]
-    MESSAGE_FIELD_NUMBER: _ClassVar[int]
-    TIME_S_FIELD_NUMBER: _ClassVar[int]
-    COUNT_FIELD_NUMBER: _ClassVar[int]
-    kind: WarningKind
-    message: str
-    time_s: float
-    count: int
-    def __init__(self, kind: _Optional[_Union[WarningKind, str]] = ..., message: _Optional[str] = ..., time_s: _Optional[float] = ..., count: _Optional[int] = ...) -> None: ...
 
 class InputRejected(_message.Message):
     __slots__ = ("status_code", "field", "message", "input_kind", "message_index")
