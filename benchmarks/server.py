@@ -97,7 +97,7 @@ def _gaze(i: int, phase: int) -> tuple[float, float]:
 
 
 async def _gaze_session(target: str, batch: int, duration_s: float, start_at: float, k: int,
-                        out: dict[str, Any]) -> None:
+                        out: dict[str, Any], stagger_s: float = 0.0) -> None:
     from helpcue_client import messages as m
 
     loop = asyncio.get_running_loop()
@@ -106,7 +106,10 @@ async def _gaze_session(target: str, batch: int, duration_s: float, start_at: fl
 
     async def requests() -> Any:
         yield m.session_config(lateness_budget_s=0.0, outputs=["estimate"])
-        t0 = start_at + (k % 30) / GAZE_HZ / 30  # spread the sessions over one sample period
+        # Aligned: spread over one sample period only, so every session's estimates fall due
+        # at the same instants (the worst case). Staggered: session starts spread over
+        # ``stagger_s`` (one fusion period), as for robots started independently.
+        t0 = start_at + ((k % 30) / GAZE_HZ / 30 if stagger_s <= 0 else stagger_s * ((k * 0.618034) % 1.0))
         pending = []
         for i in range(total):
             x, y = _gaze(i, k)
@@ -194,15 +197,18 @@ async def _echo_session(target: str, n: int, start_at: float, k: int, out: dict[
     out["sent"] += n
 
 
-def worker(kind: str, target: str, sessions: int, duration_s: float, offset: int, queue: Any) -> None:
+def worker(kind: str, target: str, sessions: int, duration_s: float, offset: int, queue: Any,
+           stagger_s: float = 0.0) -> None:
     out: dict[str, Any] = {"latency_s": [], "server_latency_s": [], "estimates": 0, "ended": 0, "errors": [],
-                           "sent": 0, "frames_dropped": 0, "estimates_reported": 0}
+                           "sent": 0, "frames_dropped": 0, "estimates_reported": 0, "client_cpu_s": 0.0}
+    cpu0 = time.process_time()
 
     async def main() -> None:
         start_at = asyncio.get_running_loop().time() + 1.0
         if kind.startswith("gaze"):
             batch = int(kind[4:] or 1)
-            jobs = [_gaze_session(target, batch, duration_s, start_at, offset + k, out) for k in range(sessions)]
+            jobs = [_gaze_session(target, batch, duration_s, start_at, offset + k, out, stagger_s)
+                    for k in range(sessions)]
         elif kind == "echo":
             n = int(duration_s * GAZE_HZ)
             jobs = [_echo_session(target, n, start_at, offset + k, out) for k in range(sessions)]
@@ -214,14 +220,16 @@ def worker(kind: str, target: str, sessions: int, duration_s: float, offset: int
         await asyncio.gather(*jobs)
 
     asyncio.run(main())
+    out["client_cpu_s"] = time.process_time() - cpu0
     queue.put(out)
 
 
-def run_load(kind: str, target: str, sessions: int, duration_s: float, processes: int) -> dict[str, Any]:
+def run_load(kind: str, target: str, sessions: int, duration_s: float, processes: int,
+             stagger_s: float = 0.0) -> dict[str, Any]:
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     per = [sessions // processes + (1 if i < sessions % processes else 0) for i in range(processes)]
-    procs = [ctx.Process(target=worker, args=(kind, target, n, duration_s, sum(per[:i]), queue))
+    procs = [ctx.Process(target=worker, args=(kind, target, n, duration_s, sum(per[:i]), queue, stagger_s))
              for i, n in enumerate(per) if n]
     for p in procs:
         p.start()
@@ -229,7 +237,7 @@ def run_load(kind: str, target: str, sessions: int, duration_s: float, processes
     for p in procs:
         p.join(30)
     merged: dict[str, Any] = {"latency_s": [], "server_latency_s": [], "estimates": 0, "ended": 0, "errors": [],
-                              "sent": 0, "frames_dropped": 0, "estimates_reported": 0}
+                              "sent": 0, "frames_dropped": 0, "estimates_reported": 0, "client_cpu_s": 0.0}
     for part in parts:
         for key, value in part.items():
             merged[key] = merged[key] + value
@@ -249,9 +257,16 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="short steps (for a smoke run)")
     parser.add_argument("--duration-s", type=float, default=15.0)
     parser.add_argument("--processes", type=int, default=2, help="load processes")
+    parser.add_argument("--levels", default="", help="gaze session counts, comma-separated (default: a ladder)")
+    parser.add_argument("--parts", default="gaze,gaze3,staggered,memory,cost,video",
+                        help="what to run, comma-separated (default: everything)")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="where the JSON goes")
     args = parser.parse_args()
     duration = 5.0 if args.quick else args.duration_s
     levels = [25, 50] if args.quick else [25, 50, 100, 150, 200, 300, 400]
+    if args.levels:
+        levels = [int(x) for x in args.levels.split(",")]
+    parts = set(args.parts.split(","))
     result: dict[str, Any] = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                                           "grpcio": grpc.__version__}, "duration_s": duration}
 
@@ -260,65 +275,80 @@ def main() -> int:
     try:
         time.sleep(1.0)
         base_rss = rss_mb(proc.pid)
-        for batch in (1, 3):
-            key = "gaze_30hz" if batch == 1 else f"gaze_30hz_{batch}_per_message"
-            result[key] = gaze_steps(proc.pid, target, levels, duration, args.processes, batch)
-        # Memory: open sessions that stay open (idle) and measure the server's RSS.
-        result["memory"] = measure_memory(target, proc.pid, 200 if not args.quick else 20, base_rss)
-        print(json.dumps(result["memory"]), flush=True)
-        # Cost per message at a fixed load, helpcue vs a bare echo server.
-        n_cost = 50
-        c0 = cpu_s(proc.pid)
-        r = run_load("gaze", target, n_cost, duration, args.processes)
-        helpcue_cost = (cpu_s(proc.pid) - c0) / max(1, r["sent"])
-        echo, echo_port = start_echo()
-        try:
-            e0 = cpu_s(echo.pid)
-            re = run_load("echo", f"127.0.0.1:{echo_port}", n_cost, duration, args.processes)
-            echo_cost = (cpu_s(echo.pid) - e0) / max(1, re["sent"])
-        finally:
-            echo.kill()
-            echo.wait()
-        result["cost_per_message"] = {
-            "sessions": n_cost, "helpcue_cpu_us_per_input": 1e6 * helpcue_cost,
-            "echo_cpu_us_per_message": 1e6 * echo_cost, "ratio": helpcue_cost / echo_cost if echo_cost else math.nan,
-        }
-        print(json.dumps(result["cost_per_message"]), flush=True)
-        # Video sessions at 15 fps.
-        video_steps = []
-        held_v = 0
-        for mcount in ([1, 2] if args.quick else [1, 2, 3, 4, 6, 8]):
-            c0 = cpu_s(proc.pid)
-            r = run_load("video", target, mcount, duration, min(args.processes, mcount))
-            step = {"sessions": mcount, "frames_sent": r["sent"], "frames_dropped": r["frames_dropped"],
-                    "drop_fraction": r["frames_dropped"] / max(1, r["sent"]), "errors": sorted(set(r["errors"])),
-                    "p99_server_latency_ms": 1000 * pct(r["server_latency_s"], 99),
-                    "server_cpu_s_per_s": (cpu_s(proc.pid) - c0) / duration}
-            step["holds"] = not r["errors"] and step["drop_fraction"] <= 0.01
-            video_steps.append(step)
-            print(json.dumps(step), flush=True)
-            if step["holds"]:
-                held_v = mcount
-            else:
-                break
-        result["video_15fps"] = {"steps": video_steps, "sessions_held_without_drops": held_v}
+        # Aligned starts (every session's estimates due at the same instants: the worst case)
+        # with 1 and 3 samples per message, then starts staggered over one fusion period.
+        for part, key, batch, stagger in (("gaze", "gaze_30hz", 1, 0.0),
+                                          ("gaze3", "gaze_30hz_3_per_message", 3, 0.0),
+                                          ("staggered", "gaze_30hz_staggered", 1, 1.0)):
+            if part in parts:
+                result[key] = gaze_steps(proc.pid, target, levels, duration, args.processes, batch, stagger)
+                result[key]["start"] = "aligned" if stagger <= 0 else f"staggered over {stagger:g} s"
+        if "memory" in parts:  # open sessions that stay open (idle) and measure the server's RSS
+            result["memory"] = measure_memory(target, proc.pid, 200 if not args.quick else 20, base_rss)
+            print(json.dumps(result["memory"]), flush=True)
+        if "cost" in parts:  # cost per message at a fixed load, helpcue vs a bare echo server
+            result["cost_per_message"] = measure_cost(proc.pid, target, duration, args.processes)
+            print(json.dumps(result["cost_per_message"]), flush=True)
+        if "video" in parts:
+            result["video_15fps"] = video_steps(proc.pid, target, duration, args.processes, args.quick)
     finally:
         proc.terminate()
         proc.wait(30)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {RESULTS}")
+    result["load_average_after"] = os.getloadavg()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {args.out}")
     return 0
 
 
+def measure_cost(pid: int, target: str, duration: float, processes: int) -> dict[str, Any]:
+    """Server CPU per input message at 50 sessions, against a bare grpc.aio echo server."""
+    n_cost = 50
+    c0 = cpu_s(pid)
+    r = run_load("gaze", target, n_cost, duration, processes)
+    helpcue_cost = (cpu_s(pid) - c0) / max(1, r["sent"])
+    echo, echo_port = start_echo()
+    try:
+        e0 = cpu_s(echo.pid)
+        re = run_load("echo", f"127.0.0.1:{echo_port}", n_cost, duration, processes)
+        echo_cost = (cpu_s(echo.pid) - e0) / max(1, re["sent"])
+    finally:
+        echo.kill()
+        echo.wait()
+    return {"sessions": n_cost, "helpcue_cpu_us_per_input": 1e6 * helpcue_cost,
+            "echo_cpu_us_per_message": 1e6 * echo_cost, "ratio": helpcue_cost / echo_cost if echo_cost else math.nan}
+
+
+def video_steps(pid: int, target: str, duration: float, processes: int, quick: bool) -> dict[str, Any]:
+    """Video sessions at 15 fps, stepped up until more than 1 % of the frames are dropped."""
+    steps = []
+    held_v = 0
+    for mcount in ([1, 2] if quick else [1, 2, 3, 4, 6, 8]):
+        c0 = cpu_s(pid)
+        r = run_load("video", target, mcount, duration, min(processes, mcount))
+        step = {"sessions": mcount, "frames_sent": r["sent"], "frames_dropped": r["frames_dropped"],
+                "drop_fraction": r["frames_dropped"] / max(1, r["sent"]), "errors": sorted(set(r["errors"])),
+                "p99_server_latency_ms": 1000 * pct(r["server_latency_s"], 99),
+                "server_cpu_s_per_s": (cpu_s(pid) - c0) / duration}
+        step["holds"] = not r["errors"] and step["drop_fraction"] <= 0.01
+        steps.append(step)
+        print(json.dumps(step), flush=True)
+        if step["holds"]:
+            held_v = mcount
+        else:
+            break
+    return {"steps": steps, "sessions_held_without_drops": held_v}
+
+
 def gaze_steps(pid: int, target: str, levels: list[int], duration: float, processes: int,
-               batch: int) -> dict[str, Any]:
+               batch: int, stagger_s: float = 0.0) -> dict[str, Any]:
     """Step the number of 30 Hz gaze sessions up until p99 latency > 50 ms or a session fails."""
     steps = []
     held = 0
     for n in levels:
         rss_before, cpu_before = rss_mb(pid), cpu_s(pid)
-        r = run_load("gaze" if batch == 1 else f"gaze{batch}", target, n, duration, processes)
+        load0 = os.getloadavg()[0]
+        r = run_load("gaze" if batch == 1 else f"gaze{batch}", target, n, duration, processes, stagger_s)
         step = {
             "sessions": n,
             "samples_per_message": batch,
@@ -331,6 +361,8 @@ def gaze_steps(pid: int, target: str, levels: list[int], duration: float, proces
             "p99_latency_ms": 1000 * pct(r["latency_s"], 99),
             "p99_server_latency_ms": 1000 * pct(r["server_latency_s"], 99),
             "server_cpu_s_per_s": (cpu_s(pid) - cpu_before) / duration,
+            "client_cpu_s_per_s": r["client_cpu_s"] / (duration + 1.0),
+            "load_average_1min": [load0, os.getloadavg()[0]],
             "rss_mb_before": rss_before,
         }
         ok = (not r["errors"] and r["ended"] == n and r["estimates"] == r["estimates_reported"]

@@ -16,6 +16,7 @@ then the gRPC server stops.
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import signal
 import time
@@ -167,10 +168,32 @@ async def create_server(config: ServerConfig) -> tuple[HelpcueServer, int]:
     return server, server.port
 
 
+#: Young-generation threshold of the garbage collector in a serving process (default 700).
+GC_GEN0_THRESHOLD = 10_000
+
+
+def settle_gc() -> None:
+    """Collect once, then move everything alive (bundles, models, modules) to the
+    collector's permanent generation, and collect the young generation less often.
+
+    Without this a full collection walks every object of the loaded models, and under
+    load stalls the event loop for tens of milliseconds (up to 300 ms seen at 200
+    sessions); after it, collections only see the objects made while serving. Objects
+    frozen here are still freed by reference counting; only reference cycles among them
+    are never collected, which is right for things that live as long as the process.
+    """
+    gc.collect()
+    gc.freeze()
+    _gen0, gen1, gen2 = gc.get_threshold()
+    gc.set_threshold(GC_GEN0_THRESHOLD, gen1, gen2)
+
+
 async def serve(config: ServerConfig, *, port_file: Path | None = None,
                 on_ready: Callable[[HelpcueServer], None] | None = None) -> None:
-    """Run until SIGTERM or SIGINT, then drain and exit."""
+    """Run until SIGTERM or SIGINT, then drain and exit (the process is the server:
+    its garbage collector is settled with :func:`settle_gc` before it serves)."""
     server, port = await create_server(config)
+    settle_gc()
     await server.start()
     if port_file is not None:
         tmp = port_file.with_suffix(port_file.suffix + ".tmp")

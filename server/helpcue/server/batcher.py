@@ -302,7 +302,7 @@ class Batcher:
             except Exception as exc:  # pragma: no cover - run_batch catches per session
                 logger.exception("engine batch failed")
                 results = [[FatalEvent(exc)] for _ in work]
-            self._metrics.stage_seconds.labels("engine_batch").observe(time.monotonic() - t0)
+            self._metrics.child("stage_seconds", "engine_batch").observe(time.monotonic() - t0)
             self._metrics.batch_sessions.observe(len(work))
             for live, events in zip(lives, results, strict=True):
                 live.deliver(events)

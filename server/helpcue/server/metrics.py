@@ -30,6 +30,7 @@ helpcue_version_estimates_total        counter    estimates sent, by the version
 
 from __future__ import annotations
 
+from typing import Any
 from wsgiref.simple_server import WSGIServer
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, start_http_server
@@ -80,6 +81,16 @@ class Metrics:
             "helpcue_version_estimates", "Estimates sent per version", ["name", "version"], registry=r
         )
         self._http: WSGIServer | None = None
+        self._children: dict[tuple[str, tuple[str, ...]], Any] = {}
+
+    def child(self, metric: str, *labels: str) -> Any:
+        """``getattr(self, metric).labels(*labels)``, looked up once: a labelled child is
+        found under a lock in prometheus-client, which costs microseconds on every input."""
+        key = (metric, labels)
+        found = self._children.get(key)
+        if found is None:
+            found = self._children[key] = getattr(self, metric).labels(*labels)
+        return found
 
     def serve_http(self, host: str, port: int) -> int:
         """Serve ``/metrics`` on ``host:port`` (0: a free port) in a thread; returns the port."""

@@ -195,7 +195,7 @@ class ModelRegistry:
         if stats is not None:
             stats.estimates += 1
         if self.metrics is not None:
-            self.metrics.version_estimates.labels(name, str(version)).inc()
+            self.metrics.child("version_estimates", name, str(version)).inc()
 
     def status(self, key: Key) -> str:
         if self.defaults.get(key[0]) == key[1]:

@@ -229,7 +229,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 live.clock_offset_s = ev.trigger_arrival_s - e.t_s
             self.metrics.estimates.inc()
             self.models.count_estimate(e.bundle, e.bundle_version)
-            self.metrics.stage_seconds.labels("estimate_latency").observe(now - ev.trigger_arrival_s)
+            self.metrics.child("stage_seconds", "estimate_latency").observe(now - ev.trigger_arrival_s)
             self.metrics.estimate_lag_seconds.observe(max(0.0, now - (e.t_s + live.clock_offset_s)))
             a = e.attribution
             est = pb.NeedEstimate(
@@ -258,7 +258,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             return pb.ServerMessage(warning=pb.Warning(kind=_WARNINGS[ev.kind], message=ev.message,
                                                        time_s=ev.time_s, count=ev.count))
         if isinstance(ev, RejectedEvent):
-            self.metrics.inputs_rejected.labels(ev.input_kind).inc()
+            self.metrics.child("inputs_rejected", ev.input_kind).inc()
             return pb.ServerMessage(input_rejected=pb.InputRejected(
                 status_code=ev.status_code, field=_field(ev.field), message=ev.message, input_kind=ev.input_kind,
                 message_index=max(0, ev.message_index)))
@@ -290,16 +290,25 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         ended = False
         async for msg in requests:
             index += 1
-            if recorder is not None and (kind := msg.WhichOneof("kind")) in INPUT_KINDS:
+            kind = msg.WhichOneof("kind")
+            if recorder is not None and kind in INPUT_KINDS:
                 # Every input as sent, rejected ones too: a replay rejects them the same way.
                 recorder.input(kind, getattr(msg, kind), index=index)
-            if msg.WhichOneof("kind") == "end":
+            if kind == "gaze_sample":  # the most frequent input first
+                try:
+                    item = self.gaze(msg.gaze_sample, index, time.monotonic())
+                except InputError as exc:
+                    live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind, index))
+                    continue
+                await reg.submit(live, item)
+                continue
+            if kind == "end":
                 ended = True
                 break
-            if msg.WhichOneof("kind") == "config":
+            if kind == "config":
                 live.fail(ProtocolError("a session takes one SessionConfig, as its first message", field="config"))
                 return
-            if msg.WhichOneof("kind") == "migrate":
+            if kind == "migrate":
                 try:
                     target = self.engine(live.core.engine.name, msg.migrate.bundle_version, "migrate.")
                 except InputError as exc:
@@ -310,7 +319,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                                         opts.center_offset_y_rad)
                 await reg.submit(live, Item("migrate", payload, time.monotonic(), index))
                 continue
-            if msg.WhichOneof("kind") == "gaze_samples":
+            if kind == "gaze_samples":
                 now = time.monotonic()
                 for k, g in enumerate(msg.gaze_samples.samples):
                     try:
@@ -325,8 +334,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             try:
                 item = self.item(msg, index)
             except HelpcueError as exc:
-                live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail,
-                                        msg.WhichOneof("kind") or "", index))
+                live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind or "", index))
                 continue
             await reg.submit(live, item)
         if not ended:

@@ -366,7 +366,7 @@ class SessionRegistry:
                             frames = FrameStage(self.perception, live.options.camera)
                         t0 = time.monotonic()
                         sample, fg = await loop.run_in_executor(self.perception_pool, frames.process, item.payload)
-                        self.metrics.stage_seconds.labels("frame").observe(time.monotonic() - t0)
+                        self.metrics.child("stage_seconds", "frame").observe(time.monotonic() - t0)
                         if "frame_gaze" in live.options.outputs:
                             live.emit(fg)
                         await live.add_op(Op("gaze", sample, item.arrival_s, item.index, item.kind))
@@ -375,7 +375,7 @@ class SessionRegistry:
                             audio = AudioStage(self.perception)
                         t0 = time.monotonic()
                         utts = await loop.run_in_executor(self.asr_pool, audio.feed, *item.payload)
-                        self.metrics.stage_seconds.labels("audio").observe(time.monotonic() - t0)
+                        self.metrics.child("stage_seconds", "audio").observe(time.monotonic() - t0)
                         for u in utts:
                             await live.add_op(Op("asr_utterance", u, item.arrival_s, item.index, item.kind))
                         await live.add_op(Op("audio_mark", audio.audio_end_s, item.arrival_s, item.index, item.kind))
@@ -402,7 +402,7 @@ class SessionRegistry:
         live.last_input_s = time.monotonic()
         if item.kind in _LIGHT and not live.busy and not len(live.queue):
             # Nothing ahead of it: straight to the engine ops (same order, less hand-off).
-            self.metrics.inputs.labels(item.kind).inc()
+            self.metrics.child("inputs", item.kind).inc()
             await live.add_op(Op(item.kind, item.payload, item.arrival_s, item.index, item.kind))
             return
         try:
@@ -410,7 +410,7 @@ class SessionRegistry:
         except LimitError as exc:
             live.fail(exc)
             return
-        self.metrics.inputs.labels(item.kind).inc()
+        self.metrics.child("inputs", item.kind).inc()
         if dropped:
             live.frames_dropped += dropped
             self.metrics.frames_dropped.inc(dropped)
