@@ -3,7 +3,11 @@
 1. Gaze sessions: N concurrent sessions, each sending OpenFace-style gaze samples at 30 Hz
    in real time (lateness budget 0, as for a robot without its own ASR). Estimate latency
    is measured at the client, from sending the gaze sample that makes an estimate due to
-   receiving it. N steps up until p99 > 50 ms or a session falls behind.
+   receiving it. N steps up until p99 > 50 ms or a session falls behind. Run with
+   *aligned* starts (all sessions within one sample period: every estimate falls due at
+   the same instants, the worst case), with one and with three samples per message, and
+   with starts *staggered* over one fusion period (1 s), as for independent robots. Each
+   step also records the load processes' CPU and the load average before and after.
 2. Video sessions: M concurrent sessions sending JPEG frames of a real video at 15 fps
    (live policy: keep the newest frame); M steps up until frames are dropped (> 1 %).
 3. Memory: the server's resident memory per open gaze session.
@@ -263,7 +267,7 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=RESULTS, help="where the JSON goes")
     args = parser.parse_args()
     duration = 5.0 if args.quick else args.duration_s
-    levels = [25, 50] if args.quick else [25, 50, 100, 150, 200, 300, 400]
+    levels = [25, 50] if args.quick else [25, 50, 100, 150, 200, 300, 400, 500]
     if args.levels:
         levels = [int(x) for x in args.levels.split(",")]
     parts = set(args.parts.split(","))
