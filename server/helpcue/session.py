@@ -114,7 +114,15 @@ class SessionState:
         self._check_start(t, "gaze.t_s")
         self._last_gaze_t = t
         self.gaze_samples += 1
-        self._pending.append((t, sample.gaze_angle_x, sample.gaze_angle_y, sample.confidence, sample.face))
+        item = (t, sample.gaze_angle_x, sample.gaze_angle_y, sample.confidence, sample.face)
+        if not self._pending and t <= self._k_next / self._rate:
+            # Every tick before the next one has been emitted, so this sample can only
+            # count for the next tick and later ones: take it now, exactly as collect
+            # would, instead of in the burst when the tick falls due.
+            if self.analyzer.update(*item):
+                self.classifier.observe(self.analyzer.direction, self.analyzer.since_s)
+        else:
+            self._pending.append(item)
 
     def push_gaze_arrays(
         self,
@@ -250,6 +258,12 @@ class SessionState:
             )
             self._k_next = k + 1
             self._last_tick_t = t_tick
+        # Samples up to the next tick time count for it whatever comes later (see push_gaze).
+        t_next = self._k_next / rate
+        while pending and pending[0][0] <= t_next:
+            t, x, y, c, f = pending.popleft()
+            if update(t, x, y, c, f):
+                observe(analyzer.direction, analyzer.since_s)
         return ticks
 
     def _robot_speaking(self, t: float, tail_s: float) -> bool:
