@@ -223,18 +223,14 @@ class SessionState:
         rate = self._rate
         gm = self.params.gaze_models
         lang_p = self.params.language
-        analyzer, classifier, pending = self.analyzer, self.classifier, self._pending
-        update, observe = analyzer.update, classifier.observe
+        analyzer, classifier = self.analyzer, self.classifier
         buf, wlen = self._wbuf, self._wlen
         while True:
             k = self._k_next
             t_tick = k / rate
             if t_tick > until_s + 1e-9:
                 break
-            while pending and pending[0][0] <= t_tick:
-                t, x, y, c, f = pending.popleft()
-                if update(t, x, y, c, f):
-                    observe(analyzer.direction, analyzer.since_s)
+            self._take_pending(t_tick)
             speaking = self._robot_speaking(t_tick, gm.robot_speech_tail_s) if self._robot else False
             m, cg = classifier.values(t_tick, speaking)
             lang = self._lang
@@ -259,12 +255,16 @@ class SessionState:
             self._k_next = k + 1
             self._last_tick_t = t_tick
         # Samples up to the next tick time count for it whatever comes later (see push_gaze).
-        t_next = self._k_next / rate
-        while pending and pending[0][0] <= t_next:
-            t, x, y, c, f = pending.popleft()
-            if update(t, x, y, c, f):
-                observe(analyzer.direction, analyzer.since_s)
+        self._take_pending(self._k_next / rate)
         return ticks
+
+    def _take_pending(self, until_s: float) -> None:
+        """Run the gaze analyzer and models over the pending samples with ``t_s <= until_s``."""
+        pending, analyzer = self._pending, self.analyzer
+        update, observe = analyzer.update, self.classifier.observe
+        while pending and pending[0][0] <= until_s:
+            if update(*pending.popleft()):
+                observe(analyzer.direction, analyzer.since_s)
 
     def _robot_speaking(self, t: float, tail_s: float) -> bool:
         return any(s <= t <= e + tail_s for s, e in self._robot)
