@@ -7,7 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from helpcue_export.mediapipe_models import ensure_perception_models, sha256_file
+from helpcue.bundle import file_sha256
+from helpcue_export.mediapipe_models import ensure_perception_models
 
 DATA = Path(__file__).parent / "data" / "vision"
 KEYS = {"t", "face", "confidence", "gaze_angle_x", "gaze_angle_y", "pose_Rx", "pose_Ry", "pose_Rz", "direction"}
@@ -25,7 +26,7 @@ def test_export_is_idempotent() -> None:
     assert ensure_perception_models() == out
     for f, sha in manifest["outputs"].items():
         assert (out / f).stat().st_mtime_ns == before[f]
-        assert sha256_file(out / f) == sha
+        assert file_sha256(out / f) == sha
 
 
 def test_gaze_command_on_images() -> None:

@@ -26,7 +26,6 @@ Backends (:func:`create_recognizer` picks one from :class:`AsrOptions`):
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import math
@@ -40,6 +39,7 @@ from typing import Any, ClassVar
 import numpy as np
 import numpy.typing as npt
 
+from helpcue.bundle import file_sha256
 from helpcue.errors import BackendError, InputError, ParameterError
 
 __all__ = [
@@ -185,11 +185,7 @@ def _verify_dir(path: str) -> None:
         f = Path(path) / name
         if not f.is_file():
             raise BackendError(f"model file {f} is missing", field="asr.model_dir")
-        h = hashlib.sha256()
-        with f.open("rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                h.update(block)
-        if h.hexdigest() != digest:
+        if file_sha256(f) != digest:
             raise BackendError(f"{f} does not match its pinned sha256 {digest}", field="asr.model_dir")
 
 
