@@ -18,7 +18,13 @@ from helpcue.vision.iris import INPUT_PX as IRIS_PX
 from helpcue.vision.iris import eye_rois
 from helpcue.vision.pipeline import FaceGazePipeline
 from helpcue.vision.runtime import perception_session
-from helpcue_export.mediapipe_models import CUSTOM_OP_MODELS, MODELS, ensure_perception_models, extract_tflite
+from helpcue_export.mediapipe_models import (
+    CUSTOM_OP_MODELS,
+    KEPT_OUTPUTS,
+    MODELS,
+    ensure_perception_models,
+    extract_tflite,
+)
 
 litert = pytest.importorskip(
     "ai_edge_litert.interpreter", reason="TFLite reference needs the 'tflite-check' extra (ai-edge-litert)"
@@ -103,9 +109,12 @@ def test_onnx_matches_tflite_on_real_images(name: str, models_dir: Path, tflite_
     onnx_out = dict(zip([o.name for o in sess.get_outputs()],
                         sess.run(None, {sess.get_inputs()[0].name: inputs}), strict=True))
     worst = 0.0
+    # The export keeps only the outputs helpcue reads (KEPT_OUTPUTS); those must match.
+    assert list(onnx_out) == list(KEPT_OUTPUTS.get(name, onnx_out))
     for k in range(inputs.shape[0]):
         ref = _tflite_run(tflite_paths[name], inputs[k])
-        assert set(ref) == set(onnx_out)
+        assert set(onnx_out) <= set(ref)
+        ref = {n: ref[n] for n in onnx_out}
         for out_name, value in ref.items():
             assert onnx_out[out_name][k].shape == value[0].shape
         got = {n: v[k] for n, v in onnx_out.items()}

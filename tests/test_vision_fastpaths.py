@@ -3,6 +3,8 @@
 - The converter writes PReLU as ``Relu`` + per-channel 1x1 convolutions; on real face and
   eye crops it must match the plain ``PRelu`` graph (itself checked against TFLite in
   ``test_vision_convert.py``).
+- The iris export keeps only the iris output: the pruned graph must give exactly the full
+  graph's iris points with fewer operators and weights.
 - Crops are taken with a closed-form affine map into reused buffers, and converted to
   the models' float RGB input with ``cvtColor`` + ``divide``; both must equal the
   straightforward matrix products and the ``[..., ::-1].astype(float32) / s`` form.
@@ -26,7 +28,7 @@ from helpcue.vision.mesh import face_roi_from_mesh
 from helpcue.vision.roi import Roi, bgr_to_rgb_float
 from helpcue.vision.runtime import perception_session
 from helpcue_export.mediapipe_models import ensure_perception_models, extract_tflite
-from helpcue_export.tflite_to_onnx import convert_tflite_to_onnx
+from helpcue_export.tflite_to_onnx import UnsupportedModelError, convert_tflite_to_onnx
 
 DATA = Path(__file__).parent / "data" / "vision"
 IMAGES = ("pyfeat_single_face.jpg", "pexels_frame144.png", "pexels_frame024.png")
@@ -77,6 +79,21 @@ def test_prelu_as_convolutions_matches_plain_prelu(name: str, crops: dict[str, n
     for g, r in zip(got, ref, strict=True):
         assert g.shape == r.shape
         assert float(np.abs(g - r).max()) < 1e-4  # crop pixels (and the presence logit)
+
+
+def test_pruned_iris_graph_equals_the_full_one(crops: dict[str, np.ndarray], tmp_path: Path) -> None:
+    data = extract_tflite()["iris_landmark"].read_bytes()
+    full = convert_tflite_to_onnx(data, "iris_landmark")
+    pruned = convert_tflite_to_onnx(data, "iris_landmark", outputs=("output_iris",))
+    assert [o.name for o in full.graph.output] == ["output_eyes_contours_and_brows", "output_iris"]
+    assert [o.name for o in pruned.graph.output] == ["output_iris"]
+    assert len(pruned.graph.node) < len(full.graph.node)
+    assert len(pruned.graph.initializer) < len(full.graph.initializer)
+    (iris_full,) = _run(full, tmp_path / "full.onnx", crops["iris_landmark"])[1:]
+    (iris_pruned,) = _run(pruned, tmp_path / "pruned.onnx", crops["iris_landmark"])
+    np.testing.assert_array_equal(iris_pruned, iris_full)
+    with pytest.raises(UnsupportedModelError, match="no graph output named"):
+        convert_tflite_to_onnx(data, "iris_landmark", outputs=("output_iris_typo",))
 
 
 def test_exported_models_are_the_fast_form() -> None:

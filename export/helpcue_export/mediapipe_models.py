@@ -8,7 +8,9 @@
    wheel (Apache-2.0) and check their sha256.
 3. Convert each to ONNX with :mod:`helpcue_export.tflite_to_onnx` (the attention mesh's
    three MediaPipe custom operators become ONNX subgraphs, see
-   :mod:`helpcue_export.tflite_custom_ops`).
+   :mod:`helpcue_export.tflite_custom_ops`). Outputs helpcue never reads are dropped with
+   the layers only they need (:data:`KEPT_OUTPUTS`): the iris model keeps its five iris
+   points and loses the 71-point eye contour head, 11 % of its time per crop.
 4. Build the canonical face (468 points, millimetres, head frame) from the converted
    mesh run on a vendored frontal photograph (see :mod:`helpcue_export.canonical_face`):
    the wheel carries no canonical face geometry file (its C++ graph loads
@@ -32,7 +34,7 @@ from helpcue.bundle import file_sha256
 
 from helpcue_export.tflite_to_onnx import convert_file
 
-__all__ = ["CUSTOM_OP_MODELS", "MODELS", "WHEEL_SHA256", "ensure_perception_models"]
+__all__ = ["CUSTOM_OP_MODELS", "KEPT_OUTPUTS", "MODELS", "WHEEL_SHA256", "ensure_perception_models"]
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +43,7 @@ MEDIAPIPE_VERSION = "0.10.21"
 WHEEL_NAME = f"mediapipe-{MEDIAPIPE_VERSION}-cp311-cp311-manylinux_2_28_x86_64.whl"
 WHEEL_SHA256 = "05dc4a9e593655a79558d05d6227d31018c2537a4bd3362b51e230cf22aecfe3"
 #: Bump when the converter's output changes, so existing exports are rebuilt.
-CONVERTER_VERSION = 4
+CONVERTER_VERSION = 5
 
 #: ONNX name -> (path inside the wheel, sha256 of the .tflite).
 MODELS: dict[str, tuple[str, str]] = {
@@ -62,6 +64,9 @@ MODELS: dict[str, tuple[str, str]] = {
         "e06a804e0144f9929eda782122916b35d60c697c3c9344013ca2bbe76a6ce2b4",
     ),
 }
+#: ONNX name -> the TFLite graph outputs the export keeps (models not listed keep all).
+KEPT_OUTPUTS: dict[str, tuple[str, ...]] = {"iris_landmark": ("output_iris",)}
+
 #: Models with MediaPipe custom operators: a stock TFLite interpreter cannot run them, so
 #: they are checked against numpy references of the operators and mediapipe's own runtime.
 CUSTOM_OP_MODELS = frozenset({"face_landmark_with_attention"})
@@ -130,7 +135,7 @@ def ensure_perception_models(out_dir: Path | None = None, cache_dir: Path | None
     out_dir.mkdir(parents=True, exist_ok=True)
     tflites = extract_tflite(cache_dir)
     for name, src in tflites.items():
-        convert_file(src, out_dir / f"{name}.onnx")
+        convert_file(src, out_dir / f"{name}.onnx", outputs=KEPT_OUTPUTS.get(name))
     # Imported here: the canonical face needs the converted models and the runtime package.
     from helpcue_export.canonical_face import build_canonical_face
 
@@ -142,6 +147,7 @@ def ensure_perception_models(out_dir: Path | None = None, cache_dir: Path | None
         "wheel_sha256": WHEEL_SHA256,
         "converter_version": CONVERTER_VERSION,
         "inputs": {f"{n}.tflite": sha for n, (_, sha) in MODELS.items()},
+        "kept_outputs": {f"{n}.onnx": list(o) for n, o in KEPT_OUTPUTS.items()},
         "outputs": outputs,
     }
     (out_dir / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")

@@ -80,9 +80,10 @@ class _Value:
 
 class _Converter:
     def __init__(self, data: bytes, model_name: str, *, prelu_as_conv: bool = True,
-                 extra_outputs: tuple[str, ...] = ()) -> None:
+                 extra_outputs: tuple[str, ...] = (), outputs: tuple[str, ...] | None = None) -> None:
         self.prelu_as_conv = prelu_as_conv
         self.extra_outputs = extra_outputs
+        self.outputs = outputs
         self.model = tflite.Model.GetRootAsModel(data, 0)
         if self.model.SubgraphsLength() != 1:
             raise UnsupportedModelError(f"{model_name}: expected 1 subgraph, got {self.model.SubgraphsLength()}")
@@ -162,6 +163,16 @@ class _Converter:
 
     def _set(self, idx: int, name: str, nchw: bool) -> None:
         self.values[idx] = _Value(name, nchw)
+
+    def _live(self, outputs: list[str]) -> tuple[list[onnx.NodeProto], list[onnx.TensorProto]]:
+        """The nodes (in order) and weights that ``outputs`` depend on."""
+        needed = set(outputs)
+        keep: list[onnx.NodeProto] = []
+        for node in reversed(self.nodes):
+            if needed.intersection(node.output):
+                keep.append(node)
+                needed.update(i for i in node.input if i)
+        return keep[::-1], [t for t in self.inits if t.name in needed]
 
     # ------------------------------------------------------------------ ops
     def _conv(self, op: Any, depthwise: bool) -> None:
@@ -396,12 +407,21 @@ class _Converter:
         missing = [n for n in self.extra_outputs if n not in by_name]
         if missing:
             raise UnsupportedModelError(f"{self.model_name}: no activation named {missing}")
-        for idx in [g.Outputs(k) for k in range(g.OutputsLength())] + [by_name[n] for n in self.extra_outputs]:
+        tflite_outputs = [g.Outputs(k) for k in range(g.OutputsLength())]
+        if self.outputs is not None:
+            known = {self._tensor(i).Name().decode(): i for i in tflite_outputs}
+            unknown = [n for n in self.outputs if n not in known]
+            if unknown or not self.outputs:
+                raise UnsupportedModelError(f"{self.model_name}: no graph output named {unknown} "
+                                            f"(outputs are {sorted(known)})")
+            tflite_outputs = [known[n] for n in self.outputs]
+        for idx in tflite_outputs + [by_name[n] for n in self.extra_outputs]:
             shape = self._shape(idx)
             name = self._tensor(idx).Name().decode()
             self.nodes.append(helper.make_node("Identity", [self._input(idx, False)], [name], name=name))
             graph_outputs.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, ["batch", *shape[1:]]))
-        graph = helper.make_graph(self.nodes, self.model_name, graph_inputs, graph_outputs, self.inits)
+        nodes, inits = self._live([o.name for o in graph_outputs])
+        graph = helper.make_graph(nodes, self.model_name, graph_inputs, graph_outputs, inits)
         model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
                                   producer_name="helpcue_export.tflite_to_onnx")
         model.ir_version = 8
@@ -410,20 +430,27 @@ class _Converter:
 
 
 def convert_tflite_to_onnx(data: bytes, model_name: str, *, prelu_as_conv: bool = True,
-                           extra_outputs: tuple[str, ...] = ()) -> onnx.ModelProto:
+                           extra_outputs: tuple[str, ...] = (),
+                           outputs: tuple[str, ...] | None = None) -> onnx.ModelProto:
     """Convert the TFLite flatbuffer ``data`` to a checked ONNX model named ``model_name``.
 
     ``prelu_as_conv`` (default) writes 4-D PReLUs as ``Relu`` + two per-channel 1x1
     convolutions + ``Add`` (2-3x faster in onnxruntime); ``False`` writes plain ``PRelu``.
+    ``outputs`` keeps only the named TFLite graph outputs (in that order) and drops every
+    operator and weight that only the others need; None keeps them all.
     ``extra_outputs`` names TFLite activations to expose as further graph outputs (in
     TFLite's layout), e.g. to check intermediate tensors.
     """
-    return _Converter(data, model_name, prelu_as_conv=prelu_as_conv, extra_outputs=extra_outputs).convert()
+    return _Converter(data, model_name, prelu_as_conv=prelu_as_conv, extra_outputs=extra_outputs,
+                      outputs=outputs).convert()
 
 
-def convert_file(src: Path, dst: Path) -> None:
-    """Convert ``src`` (.tflite) to ``dst`` (.onnx), writing atomically."""
-    model = convert_tflite_to_onnx(src.read_bytes(), src.stem)
+def convert_file(src: Path, dst: Path, *, outputs: tuple[str, ...] | None = None) -> None:
+    """Convert ``src`` (.tflite) to ``dst`` (.onnx), writing atomically.
+
+    ``outputs`` is as in :func:`convert_tflite_to_onnx`.
+    """
+    model = convert_tflite_to_onnx(src.read_bytes(), src.stem, outputs=outputs)
     tmp = dst.with_suffix(".onnx.tmp")
     onnx.save(model, str(tmp))
     tmp.replace(dst)

@@ -1,8 +1,9 @@
 """Iris landmarks for both eyes in one batched model call.
 
 ``iris_landmark.onnx`` takes 64×64 RGB eye crops scaled to [0, 1] (batch of any size)
-and returns 71 eye-contour/brow points and 5 iris points (centre first) per crop, in
-crop pixels. The model is trained on one eye side; the other eye's crop is mirrored
+and returns 5 iris points (centre first) per crop, in crop pixels (the export drops
+MediaPipe's 71-point eye contour head, which helpcue does not use: lids come from the
+mesh). The model is trained on one eye side; the other eye's crop is mirrored
 and its points mirrored back (as MediaPipe does). Eye crops are squares 2.3× the
 corner-to-corner distance, rotated so the corners are level.
 """
@@ -15,12 +16,15 @@ from typing import Any
 
 import numpy as np
 
+from helpcue.errors import BundleError
 from helpcue.vision.roi import Roi, bgr_to_rgb_float, roi_from_points
 from helpcue.vision.runtime import perception_session
 
 __all__ = ["EYE_CORNERS", "EyeResult", "IrisModel", "eye_rois"]
 
 INPUT_PX = 64
+#: The iris model's one output (as named in MediaPipe's TFLite file).
+OUTPUT = "output_iris"
 ROI_SCALE = 2.3
 #: Mesh indices of the eye corners, (image-left corner, image-right corner), for the eye
 #: on the image's left (the subject's right eye) and the eye on the image's right.
@@ -31,11 +35,10 @@ _FLIP = (False, True)
 
 @dataclass(frozen=True, slots=True)
 class EyeResult:
-    """Iris centre ``(2,)`` and iris radius in image pixels; eye contour ``(71, 2)``."""
+    """Iris centre ``(2,)`` and iris radius in image pixels."""
 
     iris_centre: np.ndarray
     iris_radius_px: float
-    contour: np.ndarray
 
 
 def eye_rois(mesh_points: np.ndarray) -> list[Roi]:
@@ -50,12 +53,16 @@ class IrisModel:
         self._session: Any = perception_session(model_path, intra_op_threads=intra_op_threads,
                                                 inter_op_threads=inter_op_threads)
         self._input = self._session.get_inputs()[0].name
+        outputs = [o.name for o in self._session.get_outputs()]
+        if outputs != [OUTPUT]:
+            raise BundleError(f"{model_path.name}: expected the single output {OUTPUT!r}, got {outputs}; "
+                              "re-run the export step (scripts/setup)", field="vision.models_dir")
         # Per-instance buffers for the two eyes, reused every frame.
         self._crops = np.empty((len(_FLIP), INPUT_PX, INPUT_PX, 3), np.uint8)
         self._x = np.empty((len(_FLIP), INPUT_PX, INPUT_PX, 3), np.float32)
 
-    def run_crops(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Raw outputs for crops ``(N, 64, 64, 3)`` BGR: contours ``(N, 71, 3)``, iris ``(N, 5, 3)``.
+    def run_crops(self, crops_bgr: np.ndarray) -> np.ndarray:
+        """Raw iris points ``(N, 5, 3)`` (crop pixels) for crops ``(N, 64, 64, 3)`` BGR.
 
         All crops go through the model in one batched call.
         """
@@ -63,20 +70,18 @@ class IrisModel:
         x = self._x if n == self._x.shape[0] else np.empty((n, INPUT_PX, INPUT_PX, 3), np.float32)
         for k in range(n):
             bgr_to_rgb_float(crops_bgr[k], x[k], scale=255.0)
-        contours, iris = self._session.run(None, {self._input: x})
-        return contours.reshape(n, 71, 3).astype(np.float64), iris.reshape(n, 5, 3).astype(np.float64)
+        (iris,) = self._session.run(None, {self._input: x})
+        return np.asarray(iris.reshape(n, 5, 3), dtype=np.float64)
 
     def run(self, frame_bgr: np.ndarray, mesh_points: np.ndarray) -> list[EyeResult]:
         rois = eye_rois(mesh_points)
         for k, (roi, flip) in enumerate(zip(rois, _FLIP, strict=True)):
             roi.crop(frame_bgr, INPUT_PX, flip=flip, out=self._crops[k])
-        contours, iris = self.run_crops(self._crops)
+        iris = self.run_crops(self._crops)
         out = []
         for k, (roi, flip) in enumerate(zip(rois, _FLIP, strict=True)):
-            # Iris (5) and contour (71) points mapped to the image in one go.
-            img = roi.crop_to_image(np.concatenate([iris[k, :, :2], contours[k, :, :2]]), INPUT_PX, flip=flip)
-            iris_img, contour_img = img[:5], img[5:]
-            d = iris_img[1:] - iris_img[0]
+            img = roi.crop_to_image(iris[k, :, :2], INPUT_PX, flip=flip)
+            d = img[1:] - img[0]
             radius = float(np.sqrt((d * d).sum(axis=1)).mean())
-            out.append(EyeResult(iris_img[0], radius, contour_img))
+            out.append(EyeResult(img[0], radius))
         return out
