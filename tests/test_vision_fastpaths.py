@@ -5,6 +5,8 @@
   ``test_vision_convert.py``).
 - The iris export keeps only the iris output: the pruned graph must give exactly the full
   graph's iris points with fewer operators and weights.
+- The mesh and iris models run on bound, reused buffers (:class:`BoundRun`): each run
+  must equal a plain ``session.run`` on the same input.
 - Crops are taken with a closed-form affine map into reused buffers, and converted to
   the models' float RGB input with ``cvtColor`` + ``divide``; both must equal the
   straightforward matrix products and the ``[..., ::-1].astype(float32) / s`` form.
@@ -26,7 +28,7 @@ from helpcue.vision.iris import eye_rois
 from helpcue.vision.mesh import INPUT_PX as MESH_PX
 from helpcue.vision.mesh import face_roi_from_mesh
 from helpcue.vision.roi import Roi, bgr_to_rgb_float
-from helpcue.vision.runtime import perception_session
+from helpcue.vision.runtime import BoundRun, perception_session
 from helpcue_export.mediapipe_models import ensure_perception_models, extract_tflite
 from helpcue_export.tflite_to_onnx import UnsupportedModelError, convert_tflite_to_onnx
 
@@ -94,6 +96,24 @@ def test_pruned_iris_graph_equals_the_full_one(crops: dict[str, np.ndarray], tmp
     np.testing.assert_array_equal(iris_pruned, iris_full)
     with pytest.raises(UnsupportedModelError, match="no graph output named"):
         convert_tflite_to_onnx(data, "iris_landmark", outputs=("output_iris_typo",))
+
+
+@pytest.mark.parametrize("name", ["face_landmark", "iris_landmark"])
+def test_bound_run_equals_plain_run(name: str, crops: dict[str, np.ndarray]) -> None:
+    sess = perception_session(ensure_perception_models() / f"{name}.onnx", intra_op_threads=1, inter_op_threads=1)
+    data = crops[name]
+    batch = 2 if name == "iris_landmark" else 1
+    buf = np.empty((batch, *data.shape[1:]), np.float32)
+    bound = BoundRun(sess, buf, name)
+    for k in range(0, data.shape[0] - batch + 1, batch):
+        buf[...] = data[k : k + batch]  # filled in place, as the pipeline does
+        got = [o.copy() for o in bound.run()]
+        ref = sess.run(None, {sess.get_inputs()[0].name: data[k : k + batch]})
+        assert len(got) == len(ref)
+        for g, r in zip(got, ref, strict=True):
+            np.testing.assert_array_equal(g, r)
+    with pytest.raises(ValueError, match="float32"):
+        BoundRun(sess, buf.astype(np.float64), name)
 
 
 def test_exported_models_are_the_fast_form() -> None:

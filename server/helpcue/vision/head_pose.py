@@ -74,20 +74,25 @@ def refine_pose(object_mm: np.ndarray, image_px: np.ndarray, camera_matrix: np.n
     """
     fx, sk, cx = float(camera_matrix[0, 0]), float(camera_matrix[0, 1]), float(camera_matrix[0, 2])
     fy, cy = float(camera_matrix[1, 1]), float(camera_matrix[1, 2])
+    n = object_mm.shape[0]
+    jac = np.zeros((2 * n, 6))  # rows: u residuals, then v residuals
+    ju, jv = jac[:n], jac[n:]
+    res = np.empty(2 * n)
+    obj_t = np.ascontiguousarray(object_mm.T)
     r, t = rotation, translation_mm
     for _ in range(steps):
-        p = object_mm @ r.T  # rotated points; camera-frame points are p + t
-        y = p + t
-        iz = 1.0 / y[:, 2]
-        xn, yn = y[:, 0] * iz, y[:, 1] * iz
-        res = np.concatenate([fx * xn + sk * yn + cx - image_px[:, 0], fy * yn + cy - image_px[:, 1]])
+        px, py, pz = r @ obj_t  # rotated points; camera-frame points are these + t
+        iz = 1.0 / (pz + t[2])
+        xn, yn = (px + t[0]) * iz, (py + t[1]) * iz
+        np.subtract(fx * xn + sk * yn + cx, image_px[:, 0], out=res[:n])
+        np.subtract(fy * yn + cy, image_px[:, 1], out=res[n:])
         # d(u, v)/dY, then dY/dω_j = e_j × p and dY/dt = I.
         a0, a1, a2 = fx * iz, sk * iz, -(fx * xn + sk * yn) * iz
         b1, b2 = fy * iz, -fy * yn * iz
-        px, py, pz = p[:, 0], p[:, 1], p[:, 2]
-        ju = np.stack([a2 * py - a1 * pz, a0 * pz - a2 * px, a1 * px - a0 * py, a0, a1, a2], axis=1)
-        jv = np.stack([b2 * py - b1 * pz, -b2 * px, b1 * px, np.zeros_like(b1), b1, b2], axis=1)
-        jac = np.concatenate([ju, jv])
+        ju[:, 0], ju[:, 1], ju[:, 2] = a2 * py - a1 * pz, a0 * pz - a2 * px, a1 * px - a0 * py
+        ju[:, 3], ju[:, 4], ju[:, 5] = a0, a1, a2
+        jv[:, 0], jv[:, 1], jv[:, 2] = b2 * py - b1 * pz, -b2 * px, b1 * px
+        jv[:, 4], jv[:, 5] = b1, b2
         step = np.linalg.solve(jac.T @ jac, -(jac.T @ res))
         r = _rotation(step[:3]) @ r
         t = t + step[3:]

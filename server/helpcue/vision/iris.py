@@ -18,7 +18,7 @@ import numpy as np
 
 from helpcue.errors import BundleError
 from helpcue.vision.roi import Roi, bgr_to_rgb_float, roi_from_points
-from helpcue.vision.runtime import perception_session
+from helpcue.vision.runtime import BoundRun, perception_session
 
 __all__ = ["EYE_CORNERS", "EyeResult", "IrisModel", "eye_rois"]
 
@@ -60,6 +60,7 @@ class IrisModel:
         # Per-instance buffers for the two eyes, reused every frame.
         self._crops = np.empty((len(_FLIP), INPUT_PX, INPUT_PX, 3), np.uint8)
         self._x = np.empty((len(_FLIP), INPUT_PX, INPUT_PX, 3), np.float32)
+        self._bound = BoundRun(self._session, self._x, model_path.name)
 
     def run_crops(self, crops_bgr: np.ndarray) -> np.ndarray:
         """Raw iris points ``(N, 5, 3)`` (crop pixels) for crops ``(N, 64, 64, 3)`` BGR.
@@ -67,10 +68,11 @@ class IrisModel:
         All crops go through the model in one batched call.
         """
         n = crops_bgr.shape[0]
-        x = self._x if n == self._x.shape[0] else np.empty((n, INPUT_PX, INPUT_PX, 3), np.float32)
+        bound = n == self._x.shape[0]
+        x = self._x if bound else np.empty((n, INPUT_PX, INPUT_PX, 3), np.float32)
         for k in range(n):
             bgr_to_rgb_float(crops_bgr[k], x[k], scale=255.0)
-        (iris,) = self._session.run(None, {self._input: x})
+        (iris,) = self._bound.run() if bound else self._session.run(None, {self._input: x})
         return np.asarray(iris.reshape(n, 5, 3), dtype=np.float64)
 
     def run(self, frame_bgr: np.ndarray, mesh_points: np.ndarray) -> list[EyeResult]:

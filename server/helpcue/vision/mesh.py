@@ -21,7 +21,7 @@ import numpy as np
 from helpcue.vision.detector import Detection
 from helpcue.vision.refinement import refine_landmarks
 from helpcue.vision.roi import Roi, bgr_to_rgb_float, roi_from_points
-from helpcue.vision.runtime import perception_session
+from helpcue.vision.runtime import BoundRun, perception_session
 
 __all__ = ["AttentionFaceMesh", "FaceMesh", "MeshResult", "face_roi_from_detection", "face_roi_from_mesh"]
 
@@ -63,6 +63,10 @@ class FaceMesh:
     """Runs the mesh model on a face ROI."""
 
     def __init__(self, model_path: Path, *, intra_op_threads: int = 1, inter_op_threads: int = 1) -> None:
+        self._open(model_path, intra_op_threads, inter_op_threads)
+        self._bound = BoundRun(self._session, self._x, model_path.name)
+
+    def _open(self, model_path: Path, intra_op_threads: int, inter_op_threads: int) -> None:
         self._session: Any = perception_session(model_path, intra_op_threads=intra_op_threads,
                                                 inter_op_threads=inter_op_threads)
         self._input = self._session.get_inputs()[0].name
@@ -72,8 +76,8 @@ class FaceMesh:
 
     def run_crop(self, crop_bgr: np.ndarray) -> tuple[np.ndarray, float]:
         """Raw model output for one 192×192 BGR crop: points in crop pixels and presence."""
-        x = bgr_to_rgb_float(crop_bgr, self._x[0], scale=255.0)[None]
-        pts, flag = self._session.run(None, {self._input: x})
+        bgr_to_rgb_float(crop_bgr, self._x[0], scale=255.0)
+        pts, flag = self._bound.run()
         presence = 1.0 / (1.0 + math.exp(-float(np.clip(flag.reshape(-1)[0], -100.0, 100.0))))
         return pts.reshape(468, 3).astype(np.float64), presence
 
@@ -86,7 +90,7 @@ class AttentionFaceMesh(FaceMesh):
     """Runs the attention mesh on a face ROI: 468 refined points plus the 10 iris points."""
 
     def __init__(self, model_path: Path, *, intra_op_threads: int = 1, inter_op_threads: int = 1) -> None:
-        super().__init__(model_path, intra_op_threads=intra_op_threads, inter_op_threads=inter_op_threads)
+        self._open(model_path, intra_op_threads, inter_op_threads)
         names = [o.name for o in self._session.get_outputs()]
         self._outputs = ["output_mesh_identity", "output_lips", "output_left_eye", "output_right_eye",
                          "output_left_iris", "output_right_iris", "conv_faceflag"]

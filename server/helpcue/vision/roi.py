@@ -99,12 +99,12 @@ def roi_from_points(pts_xy: np.ndarray, start: int, end: int, scale: float) -> R
     The box is the points' bounding box in the rotated frame, made square on its long
     side and enlarged by ``scale``.
     """
-    d = pts_xy[end] - pts_xy[start]
-    angle = math.atan2(float(d[1]), float(d[0]))
+    x, y = pts_xy[:, 0], pts_xy[:, 1]
+    angle = math.atan2(float(y[end] - y[start]), float(x[end] - x[start]))
     c, s = math.cos(angle), math.sin(angle)
-    rot = np.array([[c, s], [-s, c]])  # image -> rotated frame
-    local = pts_xy @ rot.T
-    lo, hi = local.min(axis=0), local.max(axis=0)
-    centre = rot.T @ ((lo + hi) / 2.0)
-    size = float(max(hi - lo)) * scale
-    return Roi(float(centre[0]), float(centre[1]), size, size, angle)
+    u = c * x + s * y  # the points in the rotated frame
+    v = c * y - s * x
+    u0, u1, v0, v1 = float(u.min()), float(u.max()), float(v.min()), float(v.max())
+    mu, mv = (u0 + u1) / 2.0, (v0 + v1) / 2.0
+    size = max(u1 - u0, v1 - v0) * scale
+    return Roi(c * mu - s * mv, s * mu + c * mv, size, size, angle)
