@@ -26,6 +26,7 @@ _HELP = {
     "bundles": "comma-separated bundles to load, 'name' or 'name:version'; the first is the default",
     "tokens_file": "bearer tokens: lines 'TOKEN SCOPES [NAME]', scopes robot,admin",
     "insecure": "allow a non-loopback bind without TLS and tokens",
+    "state_file": "keep loaded versions, defaults, history and canaries in this file across restarts",
 }
 
 

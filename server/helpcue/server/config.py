@@ -49,6 +49,9 @@ class ServerConfig:
     record_dir: Path | None = None
     #: Bundles to load at start, each "name" (highest version) or "name:version"; the first is the default.
     bundles: tuple[str, ...] = ("default",)
+    #: File that keeps the model registry's serving state (loaded versions, defaults,
+    #: history, canary) across restarts; None: it lives in memory only (docs/models.md).
+    state_file: Path | None = None
     # -- limits
     max_sessions: int = 256
     max_resumable_sessions: int = 1024

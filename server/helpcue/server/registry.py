@@ -17,7 +17,9 @@ Loading (:meth:`ModelRegistry.load`) runs :func:`~helpcue.server.validation.load
 in the registry's own worker thread, one load at a time, never on the event loop and
 never on the engine thread; only a version that passed every check is published (one
 dict assignment on the event loop), so a failed load leaves the serving versions as they
-were. Everything else here is bookkeeping on the event loop. Sessions are not the
+were. Everything else here is bookkeeping on the event loop. With a state file
+(``ServerConfig.state_file``, :mod:`helpcue.server.serving_state`) every change is
+written to disk and restored at the next start. Sessions are not the
 registry's business: they hold their engine object (pinned), and
 :mod:`helpcue.server.admin` asks the session registry who uses what.
 """
@@ -35,6 +37,7 @@ from pathlib import Path
 from helpcue.bundle import resolve_bundle
 from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, InputError, ProtocolError
+from helpcue.server import serving_state
 from helpcue.server.config import ServerConfig
 from helpcue.server.metrics import Metrics
 from helpcue.server.validation import LoadedVersion, load_version
@@ -85,6 +88,8 @@ class ModelRegistry:
         self.canaries: dict[str, Canary] = {}
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="helpcue-models")
         self._lock = asyncio.Lock()
+        #: Where the serving state is kept across restarts (None: in memory only).
+        self.state_file: Path | None = None
 
     @classmethod
     def from_config(cls, config: ServerConfig) -> ModelRegistry:
@@ -96,7 +101,22 @@ class ModelRegistry:
             reg.publish(load_version(path, name=name, version=version))
         for (name, version) in reg.engines:
             reg.defaults[name] = max(version, reg.defaults.get(name, 0))
+        if config.state_file is not None:
+            if config.state_file.exists():
+                serving_state.restore(reg, config.state_file)
+            reg.state_file = config.state_file
+            reg.persist()
         return reg
+
+    def persist(self) -> None:
+        """Write the serving state to :attr:`state_file` (if any); a failure is logged, not raised:
+        the change it records has been made in memory already."""
+        if self.state_file is None:
+            return
+        try:
+            serving_state.write_state(self.state_file, self)
+        except OSError as exc:
+            logger.error("serving state not written", extra={"path": str(self.state_file), "error": str(exc)})
 
     def attach_metrics(self, metrics: Metrics) -> None:
         self.metrics = metrics
@@ -104,6 +124,8 @@ class ModelRegistry:
             metrics.bundle_info.labels(name, str(version)).set(1)
         for name, version in self.defaults.items():
             metrics.default_version.labels(name).set(version)
+        for name, canary in self.canaries.items():
+            metrics.canary_percent.labels(name, str(canary.version)).set(canary.percent)
 
     def close(self) -> None:
         self.pool.shutdown(wait=False, cancel_futures=True)
@@ -139,6 +161,7 @@ class ModelRegistry:
             self.publish(loaded)
             if key[0] not in self.defaults:
                 self._set_default(key[0], key[1])
+            self.persist()
             logger.info("bundle loaded", extra={"bundle": key[0], "bundle_version": key[1],
                                                 "load_s": round(loaded.load_time_s, 3),
                                                 "warm_s": round(loaded.warm_time_s, 3)})
@@ -225,6 +248,7 @@ class ModelRegistry:
         canary = self.canaries.get(name)
         if canary is not None and canary.version == version:
             self.set_canary(name, version, 0.0)
+        self.persist()
         logger.info("default version set", extra={"bundle": name, "bundle_version": version, "previous": previous})
         return previous
 
@@ -243,6 +267,7 @@ class ModelRegistry:
         self._set_default(name, to)
         if name in self.canaries:
             self.set_canary(name, 0, 0.0)
+        self.persist()
         logger.info("rolled back", extra={"bundle": name, "from_version": current, "bundle_version": to})
         return current, to
 
@@ -255,6 +280,7 @@ class ModelRegistry:
         if old is not None and self.metrics is not None:
             self.metrics.canary_percent.labels(name, str(old.version)).set(0)
         if percent == 0.0:
+            self.persist()
             return
         self._need_loaded(name, version)
         if self.defaults.get(name) == version:
@@ -264,6 +290,7 @@ class ModelRegistry:
         self.canaries[name] = Canary(version, round(percent * 100))
         if self.metrics is not None:
             self.metrics.canary_percent.labels(name, str(version)).set(percent)
+        self.persist()
         logger.info("canary set", extra={"bundle": name, "bundle_version": version, "percent": percent})
 
     def check_removable(self, name: str, version: int) -> None:
@@ -293,4 +320,5 @@ class ModelRegistry:
                 self.metrics.default_version.remove(name)
         if self.metrics is not None:
             self.metrics.bundle_info.remove(name, str(version))
+        self.persist()
         logger.info("bundle unloaded", extra={"bundle": name, "bundle_version": version})
