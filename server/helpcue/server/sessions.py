@@ -1,6 +1,6 @@
 """Live sessions: the registry, per-session processing, idle timeout, resume, drain.
 
-A :class:`LiveSession` is one attached stream. Its inputs go through an
+A :class:`~helpcue.server.live.LiveSession` is one attached stream. Its inputs go through an
 :class:`~helpcue.server.queues.InputQueue` (policies there) to the session's *processor*
 task, which runs perception (frames, audio) in the bounded pools, one input at a time in
 arrival order, and hands engine ops to the :class:`~helpcue.server.batcher.Batcher`.
@@ -37,7 +37,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from helpcue.engine import NeedEngine, Session
@@ -45,41 +45,18 @@ from helpcue.errors import HelpcueError, InputError, LimitError, ProtocolError
 from helpcue.server.backends import AudioStage, FrameInput, FrameStage, PerceptionOptions
 from helpcue.server.batcher import Batcher, MigrateTarget, Op, SessionCore
 from helpcue.server.config import ServerConfig
-from helpcue.server.events import EndedEvent, Event, FatalEvent, RejectedEvent, WarningEvent
+from helpcue.server.events import RejectedEvent, WarningEvent
+from helpcue.server.live import LiveSession, SessionOptions
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import InputQueue, Item
 from helpcue.server.status import DrainingError, code_number, status_for
 
-__all__ = ["LiveSession", "SessionOptions", "SessionRegistry"]
+__all__ = ["SessionRegistry"]
 
 logger = logging.getLogger(__name__)
 
-#: Engine ops a session may have waiting for the batcher before its processor waits.
-MAX_PENDING_OPS = 256
 #: Inputs that need no perception stage.
 _LIGHT = frozenset({"gaze", "utterance", "robot_speech"})
-
-
-@dataclass(frozen=True, kw_only=True)
-class SessionOptions:
-    """A validated ``SessionConfig`` (built by the servicer)."""
-
-    session_id: str
-    engine: NeedEngine
-    start_s: float = 0.0
-    center_offset_x_rad: float = 0.0
-    center_offset_y_rad: float = 0.0
-    outputs: frozenset[str] = frozenset({"estimate", "transcript"})
-    decimation: int = 1
-    lateness_budget_s: float = 0.5
-    lossless: bool = False
-    camera: tuple[float | None, float | None, float | None, float | None] = (None, None, None, None)
-    resume_token: str = ""
-    resume_snapshot: bytes = b""
-    #: The config named a version (not 0): a resume must be of that version.
-    explicit_version: bool = False
-    #: How the version was chosen: "default", "canary" or "explicit".
-    assignment: str = "default"
 
 
 @dataclass
@@ -89,67 +66,6 @@ class _Detached:
     snapshot: asyncio.Future[bytes]
     expires_s: float
     last_estimate_s: float
-
-
-@dataclass(eq=False)
-class LiveSession:
-    """One attached stream's session (see module docstring)."""
-
-    id: str
-    token: str
-    options: SessionOptions
-    core: SessionCore
-    queue: InputQueue
-    out: asyncio.Queue[Event]
-    resumed: bool
-    resumed_after_s: float
-    last_input_s: float = field(default_factory=time.monotonic)
-    closed: bool = False
-    ending: bool = False
-    busy: bool = False  # the processor holds an input (perception running, or ops waiting for room)
-    clock_offset_s: float | None = None  # monotonic − originating time, fixed at the first timed input
-    rejected: int = 0
-    frames_dropped: int = 0
-    _ops: list[Op] = field(default_factory=list)
-    _ops_room: asyncio.Event = field(default_factory=asyncio.Event)
-    _batcher: Batcher | None = None
-    _max_out: int = 4096
-    tasks: list[asyncio.Task[Any]] = field(default_factory=list)
-
-    def take_ops(self) -> list[Op]:
-        ops, self._ops = self._ops, []
-        self._ops_room.set()
-        return ops
-
-    async def add_op(self, op: Op) -> None:
-        while len(self._ops) >= MAX_PENDING_OPS and not self.closed:
-            self._ops_room.clear()
-            await self._ops_room.wait()
-        self._ops.append(op)
-        assert self._batcher is not None
-        self._batcher.notify(self)
-
-    def emit(self, event: Event) -> None:
-        if self.closed:
-            return
-        if self.out.qsize() >= self._max_out and not isinstance(event, (FatalEvent, EndedEvent)):
-            self.fail(LimitError(f"more than {self._max_out} outputs unread: the client is not reading",
-                                 field="max_output_queue"))
-            return
-        if isinstance(event, RejectedEvent):
-            self.rejected += 1
-        self.out.put_nowait(event)
-
-    def deliver(self, events: list[Event]) -> None:
-        for e in events:
-            self.emit(e)
-        if self.core.finished and not self.closed:
-            self.emit(EndedEvent("server_draining" if self.ending else "client_end"))
-
-    def fail(self, exc: BaseException) -> None:
-        """End the session with the status of ``exc`` (the servicer aborts the call)."""
-        if not self.closed:
-            self.out.put_nowait(FatalEvent(exc))
 
 
 class SessionRegistry:

@@ -1,0 +1,106 @@
+"""One attached session: its validated options, its pending engine ops and its outputs.
+
+A :class:`LiveSession` is created by :class:`~helpcue.server.sessions.SessionRegistry`
+(which owns the lifecycle: limits, idle timeout, resume, drain) and read by the servicer,
+which writes its output queue to the client.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from helpcue.engine import NeedEngine
+from helpcue.errors import LimitError
+from helpcue.server.batcher import Batcher, Op, SessionCore
+from helpcue.server.events import EndedEvent, Event, FatalEvent, RejectedEvent
+from helpcue.server.queues import InputQueue
+
+__all__ = ["MAX_PENDING_OPS", "LiveSession", "SessionOptions"]
+
+#: Engine ops a session may have waiting for the batcher before its processor waits.
+MAX_PENDING_OPS = 256
+
+@dataclass(frozen=True, kw_only=True)
+class SessionOptions:
+    """A validated ``SessionConfig`` (built by the servicer)."""
+
+    session_id: str
+    engine: NeedEngine
+    start_s: float = 0.0
+    center_offset_x_rad: float = 0.0
+    center_offset_y_rad: float = 0.0
+    outputs: frozenset[str] = frozenset({"estimate", "transcript"})
+    decimation: int = 1
+    lateness_budget_s: float = 0.5
+    lossless: bool = False
+    camera: tuple[float | None, float | None, float | None, float | None] = (None, None, None, None)
+    resume_token: str = ""
+    resume_snapshot: bytes = b""
+    #: The config named a version (not 0): a resume must be of that version.
+    explicit_version: bool = False
+    #: How the version was chosen: "default", "canary" or "explicit".
+    assignment: str = "default"
+
+
+@dataclass(eq=False)
+class LiveSession:
+    """One attached stream's session (see module docstring)."""
+
+    id: str
+    token: str
+    options: SessionOptions
+    core: SessionCore
+    queue: InputQueue
+    out: asyncio.Queue[Event]
+    resumed: bool
+    resumed_after_s: float
+    last_input_s: float = field(default_factory=time.monotonic)
+    closed: bool = False
+    ending: bool = False
+    busy: bool = False  # the processor holds an input (perception running, or ops waiting for room)
+    clock_offset_s: float | None = None  # monotonic − originating time, fixed at the first timed input
+    rejected: int = 0
+    frames_dropped: int = 0
+    _ops: list[Op] = field(default_factory=list)
+    _ops_room: asyncio.Event = field(default_factory=asyncio.Event)
+    _batcher: Batcher | None = None
+    _max_out: int = 4096
+    tasks: list[asyncio.Task[Any]] = field(default_factory=list)
+
+    def take_ops(self) -> list[Op]:
+        ops, self._ops = self._ops, []
+        self._ops_room.set()
+        return ops
+
+    async def add_op(self, op: Op) -> None:
+        while len(self._ops) >= MAX_PENDING_OPS and not self.closed:
+            self._ops_room.clear()
+            await self._ops_room.wait()
+        self._ops.append(op)
+        assert self._batcher is not None
+        self._batcher.notify(self)
+
+    def emit(self, event: Event) -> None:
+        if self.closed:
+            return
+        if self.out.qsize() >= self._max_out and not isinstance(event, (FatalEvent, EndedEvent)):
+            self.fail(LimitError(f"more than {self._max_out} outputs unread: the client is not reading",
+                                 field="max_output_queue"))
+            return
+        if isinstance(event, RejectedEvent):
+            self.rejected += 1
+        self.out.put_nowait(event)
+
+    def deliver(self, events: list[Event]) -> None:
+        for e in events:
+            self.emit(e)
+        if self.core.finished and not self.closed:
+            self.emit(EndedEvent("server_draining" if self.ending else "client_end"))
+
+    def fail(self, exc: BaseException) -> None:
+        """End the session with the status of ``exc`` (the servicer aborts the call)."""
+        if not self.closed:
+            self.out.put_nowait(FatalEvent(exc))

@@ -1,0 +1,222 @@
+"""The proto side of ``helpcue.v1.NeedService``: proto messages to engine inputs, engine
+events to proto messages, and engine field names to the proto fields a client sent.
+
+Pure translation: the servicer (:mod:`helpcue.server.servicer`) adds the metrics and
+counts, and every rule (ordering, watermark, queues, limits) stays in the engine and
+:mod:`helpcue.server.sessions`.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import secrets
+import time
+
+from helpcue.errors import BackendError, InputError, ProtocolError
+from helpcue.inputs import MAX_TIME_S, GazeSample, NeedEstimate, RobotSpeech, Utterance
+from helpcue.proto import helpcue_pb2 as pb
+from helpcue.server.backends import FrameInput
+from helpcue.server.config import ServerConfig
+from helpcue.server.events import Event, FrameGazeEvent, MigratedEvent, RejectedEvent, TranscriptEvent, WarningEvent
+from helpcue.server.live import SessionOptions
+from helpcue.server.queues import Item
+from helpcue.server.registry import ModelRegistry
+
+__all__ = ["END_REASONS", "client_field", "estimate_message", "event_message", "gaze_item", "input_item",
+           "session_options"]
+
+_SESSION_ID = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
+#: Engine field names → the proto fields a client sent.
+_FIELDS = {
+    "gaze.t_s": "gaze_sample.capture_time_s",
+    "utterance.start_s": "utterance.start_s",
+    "session.start_s": "config.start_s",
+    "gaze.gaze_angle_x": "gaze_sample.gaze_angle_x_rad",
+    "gaze.gaze_angle_y": "gaze_sample.gaze_angle_y_rad",
+    "gaze.pose_rx": "gaze_sample.pose_rx_rad",
+    "gaze.pose_ry": "gaze_sample.pose_ry_rad",
+    "gaze.pose_rz": "gaze_sample.pose_rz_rad",
+    "gaze.confidence": "gaze_sample.confidence",
+    "calibration.center_offset_x_rad": "config.calibration.center_offset_x_rad",
+    "calibration.center_offset_y_rad": "config.calibration.center_offset_y_rad",
+    "snapshot": "config.resume_snapshot",
+    "snapshot.format": "config.resume_snapshot",
+    "snapshot.bundle": "config.resume_snapshot",
+}
+_DIRECTIONS = {
+    "None": pb.GAZE_DIRECTION_NO_FACE, "Up": pb.GAZE_DIRECTION_UP, "UpRight": pb.GAZE_DIRECTION_UP_RIGHT,
+    "Right": pb.GAZE_DIRECTION_RIGHT, "DownRight": pb.GAZE_DIRECTION_DOWN_RIGHT, "Down": pb.GAZE_DIRECTION_DOWN,
+    "DownLeft": pb.GAZE_DIRECTION_DOWN_LEFT, "Left": pb.GAZE_DIRECTION_LEFT, "UpLeft": pb.GAZE_DIRECTION_UP_LEFT,
+    "Center": pb.GAZE_DIRECTION_CENTER,
+}
+_OUTPUTS = {pb.OUTPUT_KIND_NEED_ESTIMATE: "estimate", pb.OUTPUT_KIND_TRANSCRIPT: "transcript",
+            pb.OUTPUT_KIND_FRAME_GAZE: "frame_gaze"}
+_WARNINGS = {"frames_dropped": pb.WARNING_KIND_FRAMES_DROPPED, "late_utterance": pb.WARNING_KIND_LATE_UTTERANCE}
+END_REASONS = {"client_end": pb.END_REASON_CLIENT_END, "server_draining": pb.END_REASON_SERVER_DRAINING}
+_MODES = {"restored": pb.MIGRATION_MODE_STATE_RESTORED, "fresh": pb.MIGRATION_MODE_FRESH_WINDOW,
+          "unchanged": pb.MIGRATION_MODE_UNCHANGED}
+
+
+def client_field(name: str) -> str:
+    """The proto field a client sent for an engine field name."""
+    return _FIELDS.get(name, name)
+
+
+def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegistry) -> SessionOptions:
+    """A validated :class:`SessionOptions` from a SessionConfig; errors name ``config.*``."""
+    if c.session_id and not _SESSION_ID.match(c.session_id):
+        raise InputError("expected 1-128 characters of [A-Za-z0-9._:-]", field="config.session_id")
+    if c.resume_token and not c.session_id:
+        raise InputError("a resume needs the session_id the token belongs to", field="config.session_id")
+    session_id = c.session_id or secrets.token_hex(8)
+    if c.resume_token or c.resume_snapshot:
+        engine, assignment = models.resolve(c.bundle_name, c.bundle_version, "config."), "resumed"
+    else:
+        engine, assignment = models.assign(c.bundle_name, c.bundle_version, session_id, "config.")
+    if c.record and config.record_dir is None:
+        raise BackendError("this server records no sessions (start it with --record-dir)", field="config.record")
+    outputs = set()
+    for kind in c.outputs:
+        if kind not in _OUTPUTS:
+            raise InputError(f"unknown output kind {kind}", field="config.outputs")
+        outputs.add(_OUTPUTS[kind])
+    decimation = max(1, c.estimate_decimation)
+    if decimation > config.max_estimate_decimation:
+        raise InputError(f"expected at most {config.max_estimate_decimation}, got {decimation}",
+                         field="config.estimate_decimation")
+    budget = c.lateness_budget_s if c.HasField("lateness_budget_s") else config.lateness_budget_s
+    if not (math.isfinite(budget) and 0.0 <= budget <= config.max_lateness_budget_s):
+        raise InputError(f"expected seconds in [0, {config.max_lateness_budget_s:g}], got {budget}",
+                         field="config.lateness_budget_s")
+    if c.queue_policy not in (pb.QUEUE_POLICY_UNSPECIFIED, pb.QUEUE_POLICY_LIVE, pb.QUEUE_POLICY_BACKPRESSURE):
+        raise InputError(f"unknown queue policy {c.queue_policy}", field="config.queue_policy")
+    camera: list[float | None] = []
+    for name in ("fx_px", "fy_px", "cx_px", "cy_px"):
+        v = getattr(c.camera, name)
+        if not (math.isfinite(v) and v >= 0.0):
+            raise InputError(f"expected positive pixels (0 = unset), got {v}", field=f"config.camera.{name}")
+        camera.append(v or None)
+    for name in ("center_offset_x_rad", "center_offset_y_rad"):
+        v = getattr(c.calibration, name)
+        if not (math.isfinite(v) and abs(v) <= 1.0):
+            raise InputError(f"expected radians in [-1, 1], got {v}", field=f"config.calibration.{name}")
+    start_s = c.start_s if c.HasField("start_s") else 0.0
+    if not (math.isfinite(start_s) and 0.0 <= start_s <= MAX_TIME_S):
+        raise InputError(f"expected seconds in [0, {MAX_TIME_S:.0f}], got {start_s}", field="config.start_s")
+    return SessionOptions(
+        session_id=session_id,
+        engine=engine,
+        explicit_version=c.bundle_version != 0,
+        assignment=assignment,
+        start_s=start_s,
+        center_offset_x_rad=c.calibration.center_offset_x_rad,
+        center_offset_y_rad=c.calibration.center_offset_y_rad,
+        outputs=frozenset(outputs or {"estimate", "transcript"}),
+        decimation=decimation,
+        lateness_budget_s=budget,
+        lossless=c.queue_policy == pb.QUEUE_POLICY_BACKPRESSURE,
+        camera=(camera[0], camera[1], camera[2], camera[3]),
+        resume_token=c.resume_token,
+        resume_snapshot=bytes(c.resume_snapshot),
+    )
+
+
+def gaze_item(g: pb.GazeSample, index: int, now: float) -> Item:
+    """One gaze sample as a queue item; errors name the proto fields."""
+    try:
+        sample = GazeSample(
+            t_s=g.capture_time_s, gaze_angle_x=g.gaze_angle_x_rad, gaze_angle_y=g.gaze_angle_y_rad,
+            pose_rx=g.pose_rx_rad, pose_ry=g.pose_ry_rad, pose_rz=g.pose_rz_rad,
+            confidence=g.confidence if g.HasField("confidence") else 1.0,
+            face=g.success if g.HasField("success") else True,
+        )
+    except InputError as exc:
+        raise InputError(exc.detail, field=client_field(exc.field)) from None
+    return Item("gaze", sample, now, index)
+
+
+def input_item(msg: pb.ClientMessage, index: int) -> Item:
+    """One input message as a queue item (engine types validate the values)."""
+    kind = msg.WhichOneof("kind")
+    now = time.monotonic()
+    try:
+        if kind == "gaze_sample":
+            return gaze_item(msg.gaze_sample, index, now)
+        if kind == "utterance":
+            u = msg.utterance
+            return Item("utterance", Utterance(u.start_s, u.end_s, u.text), now, index)
+        if kind == "robot_speech":
+            r = msg.robot_speech
+            return Item("robot_speech", RobotSpeech(r.start_s, r.end_s), now, index)
+        if kind == "video_frame":
+            f = msg.video_frame
+            if not (math.isfinite(f.capture_time_s) and f.capture_time_s >= 0):
+                raise InputError(f"expected seconds >= 0, got {f.capture_time_s}",
+                                 field="video_frame.capture_time_s")
+            payload = FrameInput(f.capture_time_s, f.encoding, f.data, f.width_px, f.height_px)
+            return Item("video_frame", payload, now, index)
+        if kind == "audio_chunk":
+            a = msg.audio_chunk
+            if not (math.isfinite(a.capture_time_s) and a.capture_time_s >= 0):
+                raise InputError(f"expected seconds >= 0, got {a.capture_time_s}",
+                                 field="audio_chunk.capture_time_s")
+            if a.sample_rate_hz <= 0 or a.channels <= 0:
+                raise InputError("expected sample_rate_hz > 0 and channels > 0", field="audio_chunk.sample_rate_hz")
+            seconds = len(a.pcm16) / (2.0 * a.channels * a.sample_rate_hz)
+            payload4 = (a.capture_time_s, a.sample_rate_hz, a.channels, a.pcm16)
+            return Item("audio_chunk", payload4, now, index, audio_s=seconds)
+    except InputError as exc:
+        raise InputError(exc.detail, field=client_field(exc.field)) from None
+    if kind is None:
+        raise InputError("empty message: set one field of the 'kind' oneof", field="kind")
+    raise ProtocolError(f"{kind} is only valid as the first message", field=kind)  # config
+
+
+def estimate_message(e: NeedEstimate, server_latency_s: float) -> pb.ServerMessage:
+    """A need estimate as sent to the client."""
+    a = e.attribution
+    est = pb.NeedEstimate(
+        time_s=e.t_s, p_need=e.p_need, needs_help=e.needs_help, mutual_gaze=e.mutual_gaze,
+        confirmatory_gaze=e.confirmatory_gaze, language=e.language,
+        gaze_direction=_DIRECTIONS.get(e.gaze_direction, pb.GAZE_DIRECTION_UNSPECIFIED),
+        last_utterance=e.last_utterance,
+        attribution=pb.Attribution(mutual_gaze=a.get("mutual_gaze", 0.0),
+                                   confirmatory_gaze=a.get("confirmatory_gaze", 0.0),
+                                   language=a.get("language", 0.0)),
+        bundle_name=e.bundle, bundle_version=e.bundle_version,
+        server_latency_s=server_latency_s,
+    )
+    if e.levels:
+        lv = e.levels
+        est.levels.CopyFrom(pb.NeedLevels(flow=lv.get("flow", 0.0), level_0=lv.get("0", 0.0),
+                                          level_1=lv.get("1", 0.0), level_2=lv.get("2", 0.0),
+                                          level_3=lv.get("3", 0.0)))
+    return pb.ServerMessage(estimate=est)
+
+
+def event_message(ev: Event) -> pb.ServerMessage | None:
+    """Any other event as sent to the client (None: the event has no message)."""
+    if isinstance(ev, TranscriptEvent):
+        source = pb.TRANSCRIPT_SOURCE_SERVER_ASR if ev.server_asr else pb.TRANSCRIPT_SOURCE_CLIENT
+        u = ev.utterance
+        return pb.ServerMessage(transcript=pb.Transcript(start_s=u.start_s, end_s=u.end_s, text=u.text,
+                                                         p_help=ev.p_help, source=source))
+    if isinstance(ev, WarningEvent):
+        return pb.ServerMessage(warning=pb.Warning(kind=_WARNINGS[ev.kind], message=ev.message,
+                                                   time_s=ev.time_s, count=ev.count))
+    if isinstance(ev, RejectedEvent):
+        return pb.ServerMessage(input_rejected=pb.InputRejected(
+            status_code=ev.status_code, field=client_field(ev.field), message=ev.message, input_kind=ev.input_kind,
+            message_index=max(0, ev.message_index)))
+    if isinstance(ev, MigratedEvent):
+        return pb.ServerMessage(migrated=pb.SessionMigrated(
+            from_bundle_name=ev.from_bundle, from_bundle_version=ev.from_version, bundle_name=ev.bundle,
+            bundle_version=ev.version, mode=_MODES[ev.mode], boundary_time_s=ev.boundary_time_s,
+            message=ev.reason, fusion_rate_hz=ev.fusion_rate_hz, window_len=ev.window_len))
+    if isinstance(ev, FrameGazeEvent):
+        return pb.ServerMessage(frame_gaze=pb.FrameGaze(
+            capture_time_s=ev.capture_time_s, face_found=ev.face_found, gaze_angle_x_rad=ev.gaze_angle_x_rad,
+            gaze_angle_y_rad=ev.gaze_angle_y_rad, pose_rx_rad=ev.pose_rx_rad, pose_ry_rad=ev.pose_ry_rad,
+            pose_rz_rad=ev.pose_rz_rad, confidence=ev.confidence))
+    return None
