@@ -3,8 +3,9 @@
 The first frame of a track (and any frame whose fit fails) is solved from scratch with
 ``cv2.solvePnP`` (SQPnP, global). Every later frame starts from the previous pose and
 takes :data:`GN_STEPS` Gauss–Newton steps on the reprojection error
-(:func:`refine_pose`): from a warm start that is within 0.1° of a fully converged
-fit on the sample video and takes 0.3 ms where OpenCV's iterative solver took 0.66 ms.
+(:func:`refine_pose`). On the sample video that stays within 0.2° (mean under 0.02°)
+of the fit converged from the same start, and takes 0.3 ms where OpenCV's iterative
+solver took 0.66 ms.
 
 The canonical face (``canonical_face.npz``, built by the export step) is in millimetres
 in a head frame with OpenCV camera axes (x image-right, y down, z away from the camera),
