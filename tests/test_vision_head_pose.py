@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import pytest
 from helpcue.vision import FaceGazePipeline, VisionConfig
-from helpcue.vision.head_pose import HeadPoseSolver, euler_from_matrix, load_canonical_face, refine_pose
+from helpcue.vision.head_pose import RIGID_MAX_Y_MM, HeadPoseSolver, euler_from_matrix, load_canonical_face, refine_pose
 from helpcue_export.mediapipe_models import ensure_perception_models
 
 DATA = Path(__file__).parent / "data" / "vision"
@@ -58,7 +58,7 @@ def test_video_pose_is_within_a_fifth_of_a_degree_of_the_converged_fit(canonical
     pipe = FaceGazePipeline(VisionConfig())
     cap = cv2.VideoCapture(str(DATA / "pyfeat_WolfgangLanger_Pexels.mp4"))
     solver = HeadPoseSolver(canonical)
-    rigid = np.nonzero(canonical[:, 1] < 30.0)[0]
+    rigid = np.nonzero(canonical[:, 1] < RIGID_MAX_Y_MM)[0]
     diffs: list[float] = []
     k_frame = 0
     while True:

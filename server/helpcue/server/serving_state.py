@@ -143,6 +143,5 @@ def restore(registry: ModelRegistry, path: Path) -> None:
     for name, state in states.items():
         registry.defaults[name] = state.default
         registry.history[name] = list(state.history)
-        registry.canaries.pop(name, None)
         if state.canary is not None:
             registry.set_canary(name, state.canary[0], state.canary[1])
