@@ -74,8 +74,13 @@ def test_prelu_as_convolutions_matches_plain_prelu(name: str, crops: dict[str, n
     assert "PRelu" not in fast_ops
     n_prelu = plain_ops.count("PRelu")
     assert n_prelu > 10
-    # Each PReLU became Relu + two 1x1 depthwise convolutions + Add.
+    # Each PReLU became one Relu, two 1x1 depthwise convolutions and an Add: x + (1-a)*relu(-x)
+    # where x stays in onnxruntime's blocked layout, a*x + (1-a)*relu(x) after a channel Pad.
     assert sum(n.op_type == "Relu" for n in fast.graph.node) == plain_ops.count("Relu") + n_prelu
+    two_pass = sum(n.name.startswith("prelu_neg__") for n in fast.graph.node if n.op_type == "Conv")
+    three_pass = sum(n.name.startswith("prelu_ax__") for n in fast.graph.node)
+    assert two_pass + three_pass == n_prelu
+    assert two_pass > 2 * three_pass > 0
     got = _run(fast, tmp_path / "fast.onnx", crops[name])
     ref = _run(plain, tmp_path / "plain.onnx", crops[name])
     for g, r in zip(got, ref, strict=True):

@@ -21,9 +21,9 @@ back to NHWC is inserted only where an operator needs NHWC semantics (RESHAPE, g
 outputs). fp16 weights (``DEQUANTIZE`` of a constant, e.g. the mesh's PReLU slopes) are
 widened to float32 at conversion time, so the ONNX graph is float32 throughout.
 
-Speed: PReLU is written as ``a*x + (1-a)*relu(x)`` with the two scalings as per-channel
-1x1 convolutions (see :meth:`_Converter._prelu_as_conv`); onnxruntime's own ``PRelu``
-kernel made the mesh and iris models 2-3x slower on one core.
+Speed: PReLU is written with ``Relu``, per-channel 1x1 convolutions and ``Add`` (see
+:meth:`_Converter._prelu_as_conv`); onnxruntime's own ``PRelu`` kernel made the mesh and
+iris models 2-3x slower on one core.
 
 The batch dimension is symbolic (``batch``): both iris crops can run in one call.
 """
@@ -90,6 +90,7 @@ class _Converter:
         self.graph = self.model.Subgraphs(0)
         self.model_name = model_name
         self.nodes: list[onnx.NodeProto] = []
+        self.producers: dict[str, onnx.NodeProto] = {}
         self.inits: list[onnx.TensorProto] = []
         self.values: dict[int, _Value] = {}
         self.consts: dict[int, np.ndarray] = {}
@@ -130,8 +131,26 @@ class _Converter:
 
     def _node(self, op: str, inputs: list[str], base: str, **attrs: Any) -> str:
         out = self._fresh(base)
-        self.nodes.append(helper.make_node(op, inputs, [out], name=out, **attrs))
+        node = helper.make_node(op, inputs, [out], name=out, **attrs)
+        self.nodes.append(node)
+        self.producers[out] = node
         return out
+
+    def _blocked(self, name: str) -> bool:
+        """Whether onnxruntime keeps value ``name`` in its NCHWc (blocked-channel) layout.
+
+        Convolutions and max pools produce NCHWc; ``Relu`` and ``Add`` keep it when all
+        their activation inputs have it; anything else (``Pad``, ``Transpose``, graph
+        inputs) does not.
+        """
+        node = self.producers.get(name)
+        if node is None:
+            return False
+        if node.op_type in ("Conv", "MaxPool"):
+            return True
+        if node.op_type in ("Relu", "Add"):
+            return all(self._blocked(i) for i in node.input if i in self.producers)
+        return False
 
     def _input(self, idx: int, want_nchw: bool | None) -> str:
         """ONNX name of activation ``idx`` in the requested layout (None: whatever it is)."""
@@ -245,20 +264,29 @@ class _Converter:
         self._set(op.Outputs(0), out, x.nchw)
 
     def _prelu_as_conv(self, x: str, alpha: np.ndarray, channels: int) -> str:
-        """PReLU on NCHW ``x`` as ``a*x + (1-a)*relu(x)``, the two scalings per-channel 1x1 convolutions.
+        """PReLU on NCHW ``x`` from ``Relu``, per-channel 1x1 convolutions and ``Add``.
 
         onnxruntime's CPU ``PRelu`` is a generic broadcasting kernel that also breaks its
         NCHWc (blocked-channel) layout, so each one costs a slow pass plus two layout
-        reorders; ``Relu``, depthwise ``Conv`` and ``Add`` all stay in NCHWc, and the ``Add``
-        fuses into the second convolution. Exact in real arithmetic; in float32 it differs
-        from PRelu by a few float32 rounding steps.
+        reorders, whereas ``Relu``, depthwise ``Conv`` and ``Add`` all stay in NCHWc, a
+        ``Relu`` fuses into the convolution before it and an ``Add`` into the one that
+        feeds it. When ``x`` itself is NCHWc this is ``x + (1-a)*relu(-x)``: two passes
+        over the tensor (negate with the ``Relu`` fused, then scale with the ``Add``
+        fused). Otherwise (``x`` from a channel ``Pad``) onnxruntime would not fuse that
+        ``Add``, and it is ``a*x + (1-a)*relu(x)``, whose ``Add`` takes two convolution
+        outputs: three passes. Both are exact in real arithmetic; in float32 they differ
+        from ``PRelu`` by a few rounding steps.
         """
         a = np.broadcast_to(alpha.reshape(-1), (channels,)).astype(np.float32)
-        relu = self._node("Relu", [x], "prelu_pos")
         kw = {"kernel_shape": [1, 1], "group": channels}
+        one_minus = self._init((1.0 - a).reshape(channels, 1, 1, 1), "one_minus_slope")
+        if self._blocked(x):
+            minus_one = self._init(np.full((channels, 1, 1, 1), -1.0, np.float32), "minus_one")
+            neg = self._node("Relu", [self._node("Conv", [x, minus_one], "prelu_neg", **kw)], "prelu_neg_relu")
+            return self._node("Add", [self._node("Conv", [neg, one_minus], "prelu_rest", **kw), x], "prelu")
+        relu = self._node("Relu", [x], "prelu_pos")
         ax = self._node("Conv", [x, self._init(a.reshape(channels, 1, 1, 1), "slope")], "prelu_ax", **kw)
-        rest = self._node("Conv", [relu, self._init((1.0 - a).reshape(channels, 1, 1, 1), "one_minus_slope")],
-                          "prelu_rest", **kw)
+        rest = self._node("Conv", [relu, one_minus], "prelu_rest", **kw)
         return self._node("Add", [rest, ax], "prelu")
 
     def _maxpool(self, op: Any) -> None:
@@ -434,8 +462,8 @@ def convert_tflite_to_onnx(data: bytes, model_name: str, *, prelu_as_conv: bool 
                            outputs: tuple[str, ...] | None = None) -> onnx.ModelProto:
     """Convert the TFLite flatbuffer ``data`` to a checked ONNX model named ``model_name``.
 
-    ``prelu_as_conv`` (default) writes 4-D PReLUs as ``Relu`` + two per-channel 1x1
-    convolutions + ``Add`` (2-3x faster in onnxruntime); ``False`` writes plain ``PRelu``.
+    ``prelu_as_conv`` (default) writes 4-D PReLUs with ``Relu``, per-channel 1x1
+    convolutions and ``Add`` (2-3x faster in onnxruntime); ``False`` writes plain ``PRelu``.
     ``outputs`` keeps only the named TFLite graph outputs (in that order) and drops every
     operator and weight that only the others need; None keeps them all.
     ``extra_outputs`` names TFLite activations to expose as further graph outputs (in
