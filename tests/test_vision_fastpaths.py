@@ -65,22 +65,23 @@ def _run(model: onnx.ModelProto, path: Path, x: np.ndarray) -> list[np.ndarray]:
 
 
 @pytest.mark.parametrize("name", ["face_landmark", "iris_landmark"])
-def test_prelu_as_convolutions_matches_plain_prelu(name: str, crops: dict[str, np.ndarray], tmp_path: Path) -> None:
+def test_fast_layout_matches_the_literal_translation(name: str, crops: dict[str, np.ndarray], tmp_path: Path) -> None:
     data = extract_tflite()[name].read_bytes()
     fast = convert_tflite_to_onnx(data, name)
-    plain = convert_tflite_to_onnx(data, name, prelu_as_conv=False)
+    plain = convert_tflite_to_onnx(data, name, fast_layout=False)
     fast_ops = {n.op_type for n in fast.graph.node}
     plain_ops = [n.op_type for n in plain.graph.node]
     assert "PRelu" not in fast_ops
     n_prelu = plain_ops.count("PRelu")
     assert n_prelu > 10
-    # Each PReLU became one Relu, two 1x1 depthwise convolutions and an Add: x + (1-a)*relu(-x)
-    # where x stays in onnxruntime's blocked layout, a*x + (1-a)*relu(x) after a channel Pad.
+    # Every channel-padded residual became a split convolution and a Concat ...
+    n_pad = plain_ops.count("Pad")
+    assert n_pad > 0 and "Pad" not in fast_ops
+    assert sum(n.name.startswith("residual_concat__") for n in fast.graph.node) == n_pad
+    # ... so every PReLU input is in onnxruntime's blocked layout and each PReLU became
+    # x + (1-a)*relu(-x): one Relu, two 1x1 depthwise convolutions and an Add.
     assert sum(n.op_type == "Relu" for n in fast.graph.node) == plain_ops.count("Relu") + n_prelu
-    two_pass = sum(n.name.startswith("prelu_neg__") for n in fast.graph.node if n.op_type == "Conv")
-    three_pass = sum(n.name.startswith("prelu_ax__") for n in fast.graph.node)
-    assert two_pass + three_pass == n_prelu
-    assert two_pass > 2 * three_pass > 0
+    assert sum(n.op_type == "Conv" and n.name.startswith("prelu_neg__") for n in fast.graph.node) == n_prelu
     got = _run(fast, tmp_path / "fast.onnx", crops[name])
     ref = _run(plain, tmp_path / "plain.onnx", crops[name])
     for g, r in zip(got, ref, strict=True):

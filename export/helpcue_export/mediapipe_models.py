@@ -43,7 +43,7 @@ MEDIAPIPE_VERSION = "0.10.21"
 WHEEL_NAME = f"mediapipe-{MEDIAPIPE_VERSION}-cp311-cp311-manylinux_2_28_x86_64.whl"
 WHEEL_SHA256 = "05dc4a9e593655a79558d05d6227d31018c2537a4bd3362b51e230cf22aecfe3"
 #: Bump when the converter's output changes, so existing exports are rebuilt.
-CONVERTER_VERSION = 6
+CONVERTER_VERSION = 7
 
 #: ONNX name -> (path inside the wheel, sha256 of the .tflite).
 MODELS: dict[str, tuple[str, str]] = {

@@ -21,9 +21,12 @@ back to NHWC is inserted only where an operator needs NHWC semantics (RESHAPE, g
 outputs). fp16 weights (``DEQUANTIZE`` of a constant, e.g. the mesh's PReLU slopes) are
 widened to float32 at conversion time, so the ONNX graph is float32 throughout.
 
-Speed: PReLU is written with ``Relu``, per-channel 1x1 convolutions and ``Add`` (see
-:meth:`_Converter._prelu_as_conv`); onnxruntime's own ``PRelu`` kernel made the mesh and
-iris models 2-3x slower on one core.
+Speed (``fast_layout``, the default): the graph is written so that onnxruntime keeps it
+in its NCHWc (blocked-channel) layout from the first convolution to the outputs. PReLU
+becomes ``Relu``, per-channel 1x1 convolutions and ``Add`` (see
+:meth:`_Converter._prelu_as_conv`; onnxruntime's own ``PRelu`` kernel made the mesh and
+iris models 2-3x slower on one core), and a residual ``Add`` of a channel-padded input
+becomes a split convolution and a ``Concat`` (:meth:`_Converter._padded_residual`).
 
 The batch dimension is symbolic (``batch``): both iris crops can run in one call.
 """
@@ -79,9 +82,9 @@ class _Value:
 
 
 class _Converter:
-    def __init__(self, data: bytes, model_name: str, *, prelu_as_conv: bool = True,
+    def __init__(self, data: bytes, model_name: str, *, fast_layout: bool = True,
                  extra_outputs: tuple[str, ...] = (), outputs: tuple[str, ...] | None = None) -> None:
-        self.prelu_as_conv = prelu_as_conv
+        self.fast_layout = fast_layout
         self.extra_outputs = extra_outputs
         self.outputs = outputs
         self.model = tflite.Model.GetRootAsModel(data, 0)
@@ -91,6 +94,13 @@ class _Converter:
         self.model_name = model_name
         self.nodes: list[onnx.NodeProto] = []
         self.producers: dict[str, onnx.NodeProto] = {}
+        self.arrays: dict[str, np.ndarray] = {}
+        #: How many operators read each TFLite tensor (a value read once can be rewritten).
+        self.uses: dict[int, int] = {}
+        for i in range(self.graph.OperatorsLength()):
+            op = self.graph.Operators(i)
+            for k in range(op.InputsLength()):
+                self.uses[op.Inputs(k)] = self.uses.get(op.Inputs(k), 0) + 1
         self.inits: list[onnx.TensorProto] = []
         self.values: dict[int, _Value] = {}
         self.consts: dict[int, np.ndarray] = {}
@@ -126,7 +136,8 @@ class _Converter:
 
     def _init(self, arr: np.ndarray, base: str) -> str:
         name = self._fresh(base)
-        self.inits.append(numpy_helper.from_array(np.ascontiguousarray(arr), name))
+        self.arrays[name] = arr = np.ascontiguousarray(arr)
+        self.inits.append(numpy_helper.from_array(arr, name))
         return name
 
     def _node(self, op: str, inputs: list[str], base: str, **attrs: Any) -> str:
@@ -146,7 +157,7 @@ class _Converter:
         node = self.producers.get(name)
         if node is None:
             return False
-        if node.op_type in ("Conv", "MaxPool"):
+        if node.op_type in ("Conv", "MaxPool") or node.name.startswith("residual_concat__"):
             return True
         if node.op_type in ("Relu", "Add"):
             return all(self._blocked(i) for i in node.input if i in self.producers)
@@ -226,12 +237,52 @@ class _Converter:
                          group=group)
         self._set(op.Outputs(0), self._activation(out, opts.FusedActivationFunction()), True)
 
+    def _padded_residual(self, a: int, b: int) -> str | None:
+        """``Pad(x) + Conv(z)`` with ``x`` zero-padded on channels, as ``Concat(Conv1(z) + x, Conv2(z))``.
+
+        ``Conv1`` and ``Conv2`` are the convolution's first ``C`` output channels (``x``'s)
+        and the rest: the same multiply-adds, but onnxruntime keeps the residual in its
+        NCHWc layout (the ``Add`` fuses into ``Conv1``) instead of reordering around the
+        ``Pad``. Returns None (no rewrite) unless both TFLite tensors are read only by this
+        ``ADD`` and the channel counts are multiples of 16 (onnxruntime's block size).
+        """
+        if self.uses.get(a) != 1 or self.uses.get(b) != 1:
+            return None
+        for pad_idx, conv_idx in ((a, b), (b, a)):
+            pad, conv = self.producers.get(self.values[pad_idx].name), self.producers.get(self.values[conv_idx].name)
+            if pad is None or conv is None or pad.op_type != "Pad" or conv.op_type != "Conv":
+                continue
+            if not (self.values[pad_idx].nchw and self.values[conv_idx].nchw) or not self._blocked(pad.input[0]):
+                continue
+            pads = self.arrays[pad.input[1]].tolist()
+            w = self.arrays[conv.input[1]]
+            attrs = {at.name: helper.get_attribute_value(at) for at in conv.attribute}
+            extra = pads[5]
+            c = w.shape[0] - extra
+            if len(pads) != 8 or any(pads[:5]) or any(pads[6:]) or attrs.get("group", 1) != 1 or len(pad.input) > 2:
+                continue
+            if c <= 0 or c % 16 or extra % 16:
+                continue
+            bias = self.arrays[conv.input[2]] if len(conv.input) > 2 else np.zeros(w.shape[0], np.float32)
+            halves = []
+            for part, sl in (("residual_conv", slice(0, c)), ("residual_conv_pad", slice(c, None))):
+                halves.append(self._node("Conv", [conv.input[0], self._init(w[sl], "w"), self._init(bias[sl], "b")],
+                                         part, **attrs))
+            summed = self._node("Add", [halves[0], pad.input[0]], "residual_add")
+            return self._node("Concat", [summed, halves[1]], "residual_concat", axis=1)
+        return None
+
     def _add(self, op: Any, onnx_op: str = "Add") -> None:
         """Elementwise ``ADD`` / ``MUL`` (``onnx_op``) of activations and constants, fused activation."""
         a, b = op.Inputs(0), op.Inputs(1)
         opts = tflite.AddOptions() if onnx_op == "Add" else tflite.MulOptions()
         table = op.BuiltinOptions()
         opts.Init(table.Bytes, table.Pos)
+        if self.fast_layout and onnx_op == "Add" and a in self.values and b in self.values:
+            fused = self._padded_residual(a, b)
+            if fused is not None:
+                self._set(op.Outputs(0), self._activation(fused, opts.FusedActivationFunction()), True)
+                return
         names = []
         nchw = any(i in self.values and self.values[i].nchw for i in (a, b))
         for i in (a, b):
@@ -255,7 +306,7 @@ class _Converter:
         x = self.values[op.Inputs(0)]
         alpha = alpha.astype(np.float32)
         shape = self._shape(op.Inputs(0))
-        if self.prelu_as_conv and x.nchw and len(shape) == 4:
+        if self.fast_layout and x.nchw and len(shape) == 4:
             self._set(op.Outputs(0), self._prelu_as_conv(x.name, alpha, shape[3]), True)
             return
         if x.nchw:
@@ -457,19 +508,21 @@ class _Converter:
         return model
 
 
-def convert_tflite_to_onnx(data: bytes, model_name: str, *, prelu_as_conv: bool = True,
+def convert_tflite_to_onnx(data: bytes, model_name: str, *, fast_layout: bool = True,
                            extra_outputs: tuple[str, ...] = (),
                            outputs: tuple[str, ...] | None = None) -> onnx.ModelProto:
     """Convert the TFLite flatbuffer ``data`` to a checked ONNX model named ``model_name``.
 
-    ``prelu_as_conv`` (default) writes 4-D PReLUs with ``Relu``, per-channel 1x1
-    convolutions and ``Add`` (2-3x faster in onnxruntime); ``False`` writes plain ``PRelu``.
+    ``fast_layout`` (default) writes 4-D PReLUs with ``Relu``, per-channel 1x1
+    convolutions and ``Add`` (2-3x faster in onnxruntime) and splits channel-padded
+    residuals (see the module docstring); ``False`` translates operator by operator
+    (plain ``PRelu``, ``Pad`` + ``Add``).
     ``outputs`` keeps only the named TFLite graph outputs (in that order) and drops every
     operator and weight that only the others need; None keeps them all.
     ``extra_outputs`` names TFLite activations to expose as further graph outputs (in
     TFLite's layout), e.g. to check intermediate tensors.
     """
-    return _Converter(data, model_name, prelu_as_conv=prelu_as_conv, extra_outputs=extra_outputs,
+    return _Converter(data, model_name, fast_layout=fast_layout, extra_outputs=extra_outputs,
                       outputs=outputs).convert()
 
 
