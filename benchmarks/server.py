@@ -288,7 +288,7 @@ def main() -> int:
                 result[key] = gaze_steps(proc.pid, target, levels, duration, args.processes, batch, stagger)
                 result[key]["start"] = "aligned" if stagger <= 0 else f"staggered over {stagger:g} s"
         if "memory" in parts:  # open sessions that stay open (idle) and measure the server's RSS
-            result["memory"] = measure_memory(target, proc.pid, 200 if not args.quick else 20, base_rss)
+            result["memory"] = measure_memory(target, proc.pid, 500 if not args.quick else 20, base_rss)
             print(json.dumps(result["memory"]), flush=True)
         if "cost" in parts:  # cost per message at a fixed load, helpcue vs a bare echo server
             result["cost_per_message"] = measure_cost(proc.pid, target, duration, args.processes)
@@ -327,11 +327,13 @@ def video_steps(pid: int, target: str, duration: float, processes: int, quick: b
     """Video sessions at 15 fps, stepped up until more than 1 % of the frames are dropped."""
     steps = []
     held_v = 0
-    for mcount in ([1, 2] if quick else [1, 2, 3, 4, 6, 8]):
+    for mcount in ([1, 2] if quick else [1, 2, 4, 6, 8, 10, 12, 14, 16, 20]):
         c0 = cpu_s(pid)
         r = run_load("video", target, mcount, duration, min(processes, mcount))
         step = {"sessions": mcount, "frames_sent": r["sent"], "frames_dropped": r["frames_dropped"],
                 "drop_fraction": r["frames_dropped"] / max(1, r["sent"]), "errors": sorted(set(r["errors"])),
+                "p50_server_latency_ms": 1000 * pct(r["server_latency_s"], 50),
+                "p95_server_latency_ms": 1000 * pct(r["server_latency_s"], 95),
                 "p99_server_latency_ms": 1000 * pct(r["server_latency_s"], 99),
                 "server_cpu_s_per_s": (cpu_s(pid) - c0) / duration}
         step["holds"] = not r["errors"] and step["drop_fraction"] <= 0.01
