@@ -257,10 +257,11 @@ class _Converter:
             pads = self.arrays[pad.input[1]].tolist()
             w = self.arrays[conv.input[1]]
             attrs = {at.name: helper.get_attribute_value(at) for at in conv.attribute}
-            extra = pads[5]
-            c = w.shape[0] - extra
+            # Only zeros appended on the channel axis: NCHW pads [0, 0, 0, 0, 0, extra, 0, 0].
             if len(pads) != 8 or any(pads[:5]) or any(pads[6:]) or attrs.get("group", 1) != 1 or len(pad.input) > 2:
                 continue
+            extra = pads[5]
+            c = w.shape[0] - extra
             if c <= 0 or c % 16 or extra % 16:
                 continue
             bias = self.arrays[conv.input[2]] if len(conv.input) > 2 else np.zeros(w.shape[0], np.float32)
