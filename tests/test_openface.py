@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 from helpcue.errors import InputError
 from helpcue.inputs import GazeSample
-from helpcue.openface import WRITTEN_COLUMNS, read_openface_csv, read_openface_frames, write_openface_csv
+from helpcue.openface import (
+    WRITTEN_COLUMNS,
+    looks_like_openface,
+    read_openface_csv,
+    read_openface_frames,
+    write_openface_csv,
+)
 
 DATA = Path(__file__).parent / "data" / "openface"
 V1 = DATA / "pyfeat_OpenFace_Test_v1format.csv"
@@ -209,3 +215,56 @@ def test_large_file_reads_whole(tmp_path: Path) -> None:
     assert np.array_equal(frames.t_s, t)
     assert np.array_equal(frames.gaze_angle_x, np.where(frames.success, ax, 0.0))
     assert int(frames.success.sum()) == n - n // 50
+
+
+@pytest.mark.parametrize(
+    ("rows", "column", "message"),
+    [
+        (
+            "0.0, 0.9, 1, 0.1, 0.1\n1.671, 0.9, 1, 0.1, 0.1\n0.5, 0.9, 1, 0.1, 0.1\n",
+            "timestamp",
+            "timestamp goes backwards (1.671 then 0.5) within face 0",
+        ),
+        ("0.0, 0.9, 1, 1e30, 0.1\n", "gaze_angle_x", "expected a finite value in [-3.14159, 3.14159], got 1e+30"),
+        ("0.0, 0.9, 1, 0.1, inf\n", "gaze_angle_y", "expected a finite value in [-3.14159, 3.14159], got inf"),
+        ("0.0, nan, 1, 0.1, 0.1\n", "confidence", "expected a finite value in [0, 1], got nan"),
+        ("0.0, 0.9, 2, 0.1, 0.1\n", "success", "expected 0 or 1, got 2.0"),
+    ],
+)
+def test_bad_values_are_shown_as_plain_numbers(tmp_path: Path, rows: str, column: str, message: str) -> None:
+    """Messages show the number as the file held it, never a numpy repr like np.float64(0.5)."""
+    with pytest.raises(InputError) as err:
+        read_openface_csv(_write(tmp_path, _H + rows))
+    assert err.value.field.endswith(f":{column}")
+    assert err.value.detail == message
+    assert "np." not in str(err.value)
+
+
+def test_openface_header_without_timestamp_names_the_column(tmp_path: Path) -> None:
+    """A real 2.x file with its timestamp column cut out is still recognised as OpenFace."""
+    lines = V2_MULTI.read_text().splitlines()
+    header = [h.strip() for h in lines[0].split(",")]
+    drop = header.index("timestamp")
+    cut = "\n".join(", ".join(v for j, v in enumerate(ln.split(",")) if j != drop) for ln in lines) + "\n"
+    path = _write(tmp_path, cut)
+    assert looks_like_openface(h.strip() for h in cut.splitlines()[0].split(","))
+    with pytest.raises(InputError) as err:
+        read_openface_csv(path)
+    assert str(err.value) == f"{path}:1:timestamp: missing column 'timestamp' (is this an OpenFace CSV?)"
+
+
+@pytest.mark.parametrize(
+    ("header", "expected"),
+    [
+        (["AU01_r", "AU02_c"], True),
+        (["frame", "face_id", "confidence"], True),
+        (["gaze_0_x", "gaze_0_y"], True),
+        (["eye_lmk_x_0"], True),
+        (["start_s", "end_s", "text"], False),
+        (["start_s", "end_s", "level"], False),
+        (["AUTHOR", "AUx"], False),
+        ([], False),
+    ],
+)
+def test_looks_like_openface(header: list[str], expected: bool) -> None:
+    assert looks_like_openface(header) is expected

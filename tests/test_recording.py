@@ -190,3 +190,16 @@ def test_level_look_ups() -> None:
     many = tuple(LabelSpan(a, b, LEVELS[i % 5]) for i, (a, b) in enumerate(itertools.pairwise(edges)))
     q = rng.uniform(0.0, edges[-1] + 5, 2000)
     assert levels_at(many, q) == [level_at(many, float(t)) for t in q]
+
+
+def test_numpy_numbers_are_shown_plainly_in_errors() -> None:
+    """Spans and durations computed with numpy report their values as plain numbers."""
+    with pytest.raises(InputError) as err:
+        LabelSpan(np.float64("nan"), 1.0, "0")
+    assert err.value.detail == "expected a finite number of seconds, got nan"
+    with pytest.raises(InputError) as err:
+        LabelSpan(np.float64(2.5), np.float64(1.25), "0")
+    assert err.value.detail == "expected end_s > start_s, got start_s=2.5 end_s=1.25"
+    with pytest.raises(InputError) as err:
+        Recording("x", (), (), (), (), np.float64(-1.5))
+    assert err.value.detail == "expected seconds in [0, 604800], got -1.5"

@@ -43,6 +43,7 @@ from helpcue.inputs import MAX_TIME_S, GazeSample
 __all__ = [
     "WRITTEN_COLUMNS",
     "OpenFaceFrames",
+    "looks_like_openface",
     "read_openface_csv",
     "read_openface_frames",
     "write_openface_csv",
@@ -67,6 +68,25 @@ WRITTEN_COLUMNS: tuple[str, ...] = (
 )
 _GAZE_VECTOR_COLUMNS = ("gaze_0_x", "gaze_0_y", "gaze_0_z", "gaze_1_x", "gaze_1_y", "gaze_1_z")
 _POSE_COLUMNS = ("pose_Rx", "pose_Ry", "pose_Rz")
+#: Columns only OpenFace writes: a header with one of them is an OpenFace CSV, complete or not.
+_OPENFACE_MARKERS = frozenset(
+    {"face_id", "gaze_angle_x", "gaze_angle_y", *_GAZE_VECTOR_COLUMNS, *_POSE_COLUMNS, "pose_Tx", "pose_Ty", "pose_Tz"}
+)
+
+
+def looks_like_openface(columns: Iterable[str]) -> bool:
+    """True when a CSV header (stripped names) has a column only OpenFace writes.
+
+    ``gaze_angle_x``, ``gaze_0_x``, ``face_id``, ``pose_Rx``, an action unit (``AU01_r``)
+    or an eye landmark (``eye_lmk_x_0``). Such a file is meant as OpenFace output even
+    when a required column (``timestamp``, ``confidence``, ``success``) is missing, so
+    :func:`read_openface_frames` can name the missing column instead of a caller
+    rejecting the file as of unknown kind.
+    """
+    for c in columns:
+        if c in _OPENFACE_MARKERS or (c.startswith("AU") and c[2:4].isdigit()) or c.startswith("eye_lmk_"):
+            return True
+    return False
 
 
 @dataclass(frozen=True)
@@ -200,7 +220,7 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
     bad = ~np.isin(success_raw, (0.0, 1.0))
     if bad.any():
         k = int(np.argmax(bad))
-        raise InputError(f"expected 0 or 1, got {success_raw[k]!r}", field=f"{name}:{lines[k]}:success")
+        raise InputError(f"expected 0 or 1, got {_num(success_raw[k])}", field=f"{name}:{lines[k]}:success")
     success_all = success_raw == 1.0
 
     if "face_id" in wanted:
@@ -208,7 +228,9 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
         bad = (faces != np.floor(faces)) | (faces < 0)
         if bad.any():
             k = int(np.argmax(bad))
-            raise InputError(f"expected a non-negative integer, got {faces[k]!r}", field=f"{name}:{lines[k]}:face_id")
+            raise InputError(
+                f"expected a non-negative integer, got {_num(faces[k])}", field=f"{name}:{lines[k]}:face_id"
+            )
         face_ids = faces.astype(np.int64)
     else:
         face_ids = np.zeros(n, dtype=np.int64)
@@ -225,7 +247,7 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
     if back.size:
         k = int(back[0]) + 1
         raise InputError(
-            f"timestamp goes backwards ({t_s[k - 1]!r} then {t_s[k]!r}) within face {chosen}",
+            f"timestamp goes backwards ({_num(t_s[k - 1])} then {_num(t_s[k])}) within face {chosen}",
             field=f"{name}:{lines[k]}:timestamp",
         )
     confidence = column("confidence", must)[keep]
@@ -260,6 +282,15 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
         pose_ry=pose[1],
         pose_rz=pose[2],
     )
+
+
+def _num(value: float) -> str:
+    """A number as a user reads it in an error message: ``1.671``, ``1e+30``, ``inf``, ``nan``.
+
+    ``repr`` of a numpy scalar is ``np.float64(1.671)``; the shortest exact Python form is
+    what the file held.
+    """
+    return repr(float(value))
 
 
 def _fast_table(lines: list[str], columns: list[int]) -> FloatArray | None:
@@ -315,7 +346,7 @@ def _check_range(
     if bad.any():
         k = int(np.argmax(bad))
         raise InputError(
-            f"expected a finite value in [{low:g}, {high:g}], got {values[k]!r}", field=f"{name}:{lines[k]}:{col}"
+            f"expected a finite value in [{low:g}, {high:g}], got {_num(values[k])}", field=f"{name}:{lines[k]}:{col}"
         )
 
 

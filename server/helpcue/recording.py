@@ -66,6 +66,13 @@ LABELS_FILE = "labels.csv"
 META_FILE = "recording.json"
 
 
+def _shown(value: object) -> str:
+    """``value`` for an error message; numbers plainly (``0.5``, ``nan``), not as ``np.float64(0.5)``."""
+    if isinstance(value, float):  # numpy's float64 is a float too
+        return repr(float(value))
+    return repr(value)
+
+
 def parse_level(text: str, field_name: str = "level") -> str:
     """Return the canonical level (``flow``, ``0`` .. ``3``) for ``text`` (``Flow``, ``FLOW``, ``2``...)."""
     v = text.strip().lower() if isinstance(text, str) else text
@@ -86,12 +93,13 @@ class LabelSpan:
         for name in ("start_s", "end_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise InputError(f"expected a finite number of seconds, got {v!r}", field=f"label.{name}")
+                raise InputError(f"expected a finite number of seconds, got {_shown(v)}", field=f"label.{name}")
             if not 0.0 <= v <= MAX_TIME_S:
-                raise InputError(f"expected seconds in [0, {MAX_TIME_S:.0f}], got {v!r}", field=f"label.{name}")
+                raise InputError(f"expected seconds in [0, {MAX_TIME_S:.0f}], got {_shown(v)}", field=f"label.{name}")
         if self.end_s <= self.start_s:
             raise InputError(
-                f"expected end_s > start_s, got start_s={self.start_s!r} end_s={self.end_s!r}", field="label.end_s"
+                f"expected end_s > start_s, got start_s={_shown(self.start_s)} end_s={_shown(self.end_s)}",
+                field="label.end_s",
             )
         if self.level not in LEVELS:
             raise InputError(f"expected a level in {LEVELS}, got {self.level!r}", field="label.level")
@@ -124,7 +132,9 @@ class Recording:
             raise InputError("expected a non-empty name", field="recording.name")
         d = self.duration_s
         if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0.0 <= d <= MAX_TIME_S:
-            raise InputError(f"expected seconds in [0, {MAX_TIME_S:.0f}], got {d!r}", field="recording.duration_s")
+            raise InputError(
+                f"expected seconds in [0, {MAX_TIME_S:.0f}], got {_shown(d)}", field="recording.duration_s"
+            )
         _check_sorted([g.t_s for g in self.gaze], "recording.gaze", "t_s")
         _check_sorted([u.end_s for u in self.utterances], "recording.utterances", "end_s")
         _check_sorted([r.start_s for r in self.robot_speech], "recording.robot_speech", "start_s")
