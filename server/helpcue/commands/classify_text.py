@@ -1,7 +1,11 @@
 """``helpcue classify-text``: one utterance per line on stdin → one JSON object per line.
 
 Each output line is ``{"text": ..., "p_help": float}`` from the bundle's ONNX text
-model. Blank lines give ``{"text": "", "error": ...}`` rather than stopping the stream.
+model. A line that cannot be scored gives ``{"text": ..., "error": ...}`` instead, and the
+stream goes on: a blank line, a line over the length limit (its first 80 characters are
+echoed), or a line that is not valid UTF-8 (echoed with U+FFFD in place of the bad bytes;
+the error names the first bad byte). Output is always valid UTF-8 JSON; a UTF-8 byte-order
+mark at the start of the input is skipped.
 """
 
 from __future__ import annotations
@@ -21,7 +25,12 @@ BATCH_LINES = 256
 
 
 def add_parser(sub: Any) -> None:
-    p = sub.add_parser("classify-text", help="P(help) of each utterance read from stdin, as JSON lines")
+    p = sub.add_parser(
+        "classify-text",
+        help="P(help) of each utterance read from stdin, as JSON lines",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--bundle", default="default", help="bundle name (default: %(default)s)")
     p.add_argument("--version", type=int, default=None, help="bundle version (default: highest)")
     p.add_argument("--bundle-path", type=Path, default=None, help="a bundle folder, instead of name/version")
@@ -44,9 +53,11 @@ def run(args: argparse.Namespace) -> int:
         out.flush()
         batch.clear()
 
-    for line in sys.stdin:
-        text = line.rstrip("\r\n")
-        if not text.strip():
+    for number, raw in enumerate(sys.stdin.buffer):
+        text, bad_utf8 = _decode(raw.rstrip(b"\r\n").removeprefix(b"\xef\xbb\xbf" if number == 0 else b""))
+        if bad_utf8 is not None:
+            batch.append((text if len(text) <= MAX_TEXT_CHARS else text[:80], bad_utf8))
+        elif not text.strip():
             batch.append((text, "empty text"))
         elif len(text) > MAX_TEXT_CHARS:
             batch.append((text[:80], f"text has {len(text)} characters, limit {MAX_TEXT_CHARS}"))
@@ -57,3 +68,12 @@ def run(args: argparse.Namespace) -> int:
     if batch:
         flush()
     return 0
+
+
+def _decode(raw: bytes) -> tuple[str, str | None]:
+    """A line's text and, when it is not valid UTF-8, the error (text then has U+FFFD for bad bytes)."""
+    try:
+        return raw.decode("utf-8"), None
+    except UnicodeDecodeError as exc:
+        byte = raw[exc.start]
+        return raw.decode("utf-8", errors="replace"), f"not valid UTF-8: byte 0x{byte:02x} at offset {exc.start}"
