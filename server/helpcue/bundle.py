@@ -25,18 +25,21 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from helpcue.errors import BundleError, ParameterError
+from helpcue.errors import BundleError, InputError, ParameterError
 from helpcue.params import EngineParams
 
 __all__ = [
+    "BUNDLE_NAME_RULE",
     "MANIFEST",
     "MANIFEST_FORMAT",
     "BundleRef",
+    "check_bundle_name",
     "default_models_dir",
     "file_sha256",
     "read_manifest",
@@ -45,6 +48,10 @@ __all__ = [
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = 1
+#: What a bundle name may be: it names a folder directly under the models root, so no
+#: separators, no leading dot, no ``..``, at most 64 characters.
+BUNDLE_NAME_RULE = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+_BUNDLE_NAME = re.compile(BUNDLE_NAME_RULE)
 _TOP_KEYS = {"format", "name", "version", "files", "components", "engine", "training", "metrics", "golden"}
 
 
@@ -75,9 +82,27 @@ class BundleRef:
     params: EngineParams
 
 
-def resolve_bundle(name: str = "default", version: int | None = None, *, models_dir: Path | None = None) -> Path:
-    """Folder of ``name`` at ``version`` (the highest integer version when None)."""
-    root = (models_dir or default_models_dir()) / name
+def check_bundle_name(name: str, *, field: str = "bundle_name") -> str:
+    """``name`` if it follows :data:`BUNDLE_NAME_RULE` (and holds no ``..``); otherwise an
+    :class:`InputError` naming ``field``. Every path that turns a bundle name into a folder
+    goes through this, so no name can leave the models root."""
+    if not _BUNDLE_NAME.fullmatch(name) or ".." in name:
+        shown = name if len(name) <= 80 else f"{name[:80]}... ({len(name)} characters)"
+        raise InputError(f"expected a bundle name of 1-64 characters of [A-Za-z0-9._-], starting with a letter "
+                         f"or digit, without '..'; got {shown!r}", field=field)
+    return name
+
+
+def resolve_bundle(name: str = "default", version: int | None = None, *, models_dir: Path | None = None,
+                   field: str = "bundle_name") -> Path:
+    """Folder of ``name`` at ``version`` (the highest integer version when None) under the
+    models root; a name that breaks :data:`BUNDLE_NAME_RULE` is an :class:`InputError`
+    naming ``field``."""
+    check_bundle_name(name, field=field)
+    base = models_dir or default_models_dir()
+    root = base / name
+    if root.parent != base:  # cannot happen after the name check; kept as the last guard
+        raise InputError(f"bundle name {name!r} leaves the models root", field=field)
     if version is None:
         versions = sorted(int(p.name) for p in root.glob("*") if p.name.isdigit() and (p / MANIFEST).is_file())
         if not versions:
@@ -99,6 +124,8 @@ def read_manifest(path: Path, *, verify: bool = True) -> BundleRef:
         manifest = json.loads(mpath.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise BundleError(f"no manifest: {mpath}", field="manifest") from None
+    except OSError as exc:
+        raise BundleError(f"cannot read {mpath}: {exc.strerror or exc}", field="manifest") from None
     except (ValueError, UnicodeDecodeError) as exc:
         raise BundleError(f"manifest is not valid JSON: {exc}", field="manifest") from None
     if not isinstance(manifest, dict):
@@ -111,6 +138,10 @@ def read_manifest(path: Path, *, verify: bool = True) -> BundleRef:
             raise BundleError("missing", field=f"manifest.{key}")
     if manifest["format"] != MANIFEST_FORMAT:
         raise BundleError(f"expected format {MANIFEST_FORMAT}, got {manifest['format']!r}", field="manifest.format")
+    if not isinstance(manifest["name"], str) or not _BUNDLE_NAME.fullmatch(manifest["name"]) \
+            or ".." in manifest["name"]:
+        raise BundleError(f"expected a bundle name matching {BUNDLE_NAME_RULE} without '..', got "
+                          f"{manifest['name']!r}", field="manifest.name")
     if not isinstance(manifest["version"], int) or isinstance(manifest["version"], bool) or manifest["version"] < 1:
         raise BundleError(f"expected a positive integer, got {manifest['version']!r}", field="manifest.version")
     files = manifest["files"]

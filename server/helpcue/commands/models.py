@@ -11,7 +11,9 @@
 
 The server is ``--target`` (default 127.0.0.1:50051); the admin token comes from
 ``--token-file`` or the ``HELPCUE_ADMIN_TOKEN`` environment variable (needed when the server
-has a tokens file). A refused call prints the server's reason and exits 1. See docs/models.md.
+has a tokens file). A refused call prints the server's reason and exits 1; a bundle name that
+is not 1-64 characters of ``[A-Za-z0-9._-]`` (first a letter or digit, no ``..``) exits 2
+before anything is sent. See docs/models.md.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from helpcue.bundle import check_bundle_name
 from helpcue.errors import BundleError, ParameterError
 
 __all__ = ["add_parser", "run"]
@@ -139,6 +142,8 @@ def _validate_local(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "bundle", ""):  # the server checks too; a bad name is a usage error here (exit 2)
+        check_bundle_name(args.bundle, field="bundle")
     if args.action == "validate" and args.local:
         return _validate_local(args)
     import grpc

@@ -5,7 +5,10 @@ Translation only: the rules live in :class:`~helpcue.server.registry.ModelRegist
 errors map to statuses through :mod:`helpcue.server.status` (a rejected bundle is a
 :class:`~helpcue.errors.BundleError`, FAILED_PRECONDITION with the problem in the
 details; a refused change — unloading a version in use, rolling back with no history —
-is a :class:`~helpcue.errors.ProtocolError`, FAILED_PRECONDITION too).
+is a :class:`~helpcue.errors.ProtocolError`, FAILED_PRECONDITION too). Every call checks
+its bundle name against :data:`helpcue.bundle.BUNDLE_NAME_RULE` first (INVALID_ARGUMENT
+naming ``bundle_name`` or ``source.bundle_name``); any other exception is our bug and ends
+the call with INTERNAL (logged with its traceback, counted in ``helpcue_errors_total``).
 """
 
 from __future__ import annotations
@@ -17,7 +20,8 @@ from typing import TYPE_CHECKING, Any, NoReturn
 
 import grpc
 
-from helpcue.errors import BundleError, HelpcueError, ProtocolError
+from helpcue.bundle import check_bundle_name
+from helpcue.errors import BundleError, ProtocolError
 from helpcue.proto import model_admin_pb2 as apb
 from helpcue.proto import model_admin_pb2_grpc as apb_grpc
 from helpcue.server.batcher import MigrateTarget, Op
@@ -69,8 +73,14 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
         self.metrics = metrics
 
     async def _fail(self, context: Context, exc: BaseException) -> NoReturn:
+        """End the call with the status of ``exc`` (INTERNAL for anything outside the
+        error tree) and count it."""
         self.metrics.errors.labels(status_for(exc).name).inc()
         await abort(context, exc)
+
+    def _name(self, name: str) -> str:
+        """A request's ``bundle_name`` (empty: the server's default bundle), checked."""
+        return check_bundle_name(name) if name else self.models.default_bundle
 
     def info(self, key: tuple[str, int]) -> apb.VersionInfo:
         loaded = self.models.versions[key]
@@ -93,15 +103,22 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
         )
 
     async def List(self, request: apb.ListRequest, context: Context) -> apb.ListResponse:  # noqa: N802
-        keys = sorted(k for k in self.models.versions if not request.bundle_name or k[0] == request.bundle_name)
-        return apb.ListResponse(versions=[self.info(k) for k in keys],
+        try:
+            if request.bundle_name:
+                check_bundle_name(request.bundle_name)
+            keys = sorted(k for k in self.models.versions
+                          if not request.bundle_name or k[0] == request.bundle_name)
+            versions = [self.info(k) for k in keys]
+        except Exception as exc:
+            await self._fail(context, exc)
+        return apb.ListResponse(versions=versions,
                                 server_default_bundle=self.models.default_bundle)
 
     async def Load(self, request: apb.LoadRequest, context: Context) -> apb.LoadResponse:  # noqa: N802
         src = request.source
         try:
             loaded, already = await self.models.load(src.bundle_name, src.bundle_version, src.path)
-        except HelpcueError as exc:
+        except Exception as exc:
             logger.warning("load refused: %s", exc)
             await self._fail(context, exc)
         key = (loaded.engine.name, loaded.engine.version)
@@ -114,7 +131,7 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
         except BundleError as exc:
             return apb.ValidateResponse(valid=False, bundle_name=src.bundle_name, bundle_version=src.bundle_version,
                                         problem=str(exc))
-        except HelpcueError as exc:
+        except Exception as exc:
             await self._fail(context, exc)
         return apb.ValidateResponse(valid=True, bundle_name=loaded.engine.name, bundle_version=loaded.engine.version,
                                     checks=_checks(loaded.checks))
@@ -122,18 +139,18 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
     async def SetDefault(  # noqa: N802
         self, request: apb.SetDefaultRequest, context: Context
     ) -> apb.SetDefaultResponse:
-        name = request.bundle_name or self.models.default_bundle
         try:
+            name = self._name(request.bundle_name)
             previous = self.models.set_default(name, request.bundle_version)
-        except HelpcueError as exc:
+        except Exception as exc:
             await self._fail(context, exc)
         return apb.SetDefaultResponse(previous_version=previous, version=self.info((name, request.bundle_version)))
 
     async def Unload(self, request: apb.UnloadRequest, context: Context) -> apb.UnloadResponse:  # noqa: N802
-        name = request.bundle_name or self.models.default_bundle
         version = request.bundle_version
-        key = (name, version)
         try:
+            name = self._name(request.bundle_name)
+            key = (name, version)
             self.models.check_removable(name, version)
             engine = self.models.engines[key]
             active, resumable = self.sessions.version_counts().get(key, (0, 0))
@@ -147,7 +164,7 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
                 raise ProtocolError(f"version {version} is the last of {name!r}: its sessions have no version to "
                                     "migrate to", field="bundle_version")
             self.models.remove(name, version)
-        except HelpcueError as exc:
+        except Exception as exc:
             await self._fail(context, exc)
         moved = self.sessions.sessions_on(engine)
         for live in moved:
@@ -160,8 +177,8 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
 
     async def Rollback(self, request: apb.RollbackRequest, context: Context) -> apb.RollbackResponse:  # noqa: N802
         try:
-            from_version, to_version = self.models.rollback(request.bundle_name)
-        except HelpcueError as exc:
+            from_version, to_version = self.models.rollback(self._name(request.bundle_name))
+        except Exception as exc:
             await self._fail(context, exc)
         return apb.RollbackResponse(from_version=from_version, to_version=to_version)
 
@@ -169,7 +186,7 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
         self, request: apb.SetCanaryRequest, context: Context
     ) -> apb.SetCanaryResponse:
         try:
-            self.models.set_canary(request.bundle_name, request.bundle_version, request.canary_percent)
-        except HelpcueError as exc:
+            self.models.set_canary(self._name(request.bundle_name), request.bundle_version, request.canary_percent)
+        except Exception as exc:
             await self._fail(context, exc)
         return apb.SetCanaryResponse(assignment_rule=ASSIGNMENT_RULE)

@@ -34,7 +34,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from helpcue.bundle import resolve_bundle
+from helpcue.bundle import check_bundle_name, resolve_bundle
 from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, InputError, ProtocolError
 from helpcue.server import serving_state
@@ -133,11 +133,22 @@ class ModelRegistry:
     # ------------------------------------------------------------ loading
     def source_path(self, name: str, version: int, path: str) -> tuple[Path, str | None, int | None]:
         """Folder of a Load/Validate source, and the name/version it must hold."""
+        if name:
+            check_bundle_name(name, field="source.bundle_name")
         if path:
-            return Path(path), (name or None), (version or None)
+            folder = Path(path)
+            try:
+                folder.stat()
+            except FileNotFoundError:
+                pass  # validation says "no bundle folder"
+            except (OSError, ValueError) as exc:  # too long, NUL character, no permission
+                raise InputError(f"cannot use {path[:200]!r}: {getattr(exc, 'strerror', None) or exc}",
+                                 field="source.path") from None
+            return folder, (name or None), (version or None)
         if not name:
             raise InputError("name a bundle (and version), or give a folder path", field="source.bundle_name")
-        return resolve_bundle(name, version or None, models_dir=self.models_dir), name, (version or None)
+        folder = resolve_bundle(name, version or None, models_dir=self.models_dir, field="source.bundle_name")
+        return folder, name, (version or None)
 
     async def validate(self, name: str, version: int, path: str) -> LoadedVersion:
         """Every check of a load, in the registry's thread; nothing is published."""
@@ -182,7 +193,7 @@ class ModelRegistry:
     def resolve(self, name: str, version: int, field: str) -> NeedEngine:
         """The loaded engine of ``name`` (empty: the server's default bundle) at ``version``
         (0: the bundle's default version); InputError naming ``field`` otherwise."""
-        name = name or self.default_bundle
+        name = check_bundle_name(name, field=f"{field}bundle_name") if name else self.default_bundle
         versions = self.versions_of(name)
         if not versions:
             loaded = ", ".join(f"{n}:{v}" for n, v in sorted(self.engines))
