@@ -23,11 +23,14 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from helpcue.audio.asr import BACKENDS
 from helpcue.errors import HelpcueError, ParameterError
 
 logger = logging.getLogger(__name__)
 
 _ENGINE: Any = None
+#: Warnings of a recording printed on the console (all of them are in its summary.json).
+_SHOWN_WARNINGS = 5
 
 
 def add_parser(sub: Any) -> None:
@@ -40,33 +43,88 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--labels", type=Path, action="append", default=[],
                    help="start_s,end_s,level CSV: once for one recording, once per recording in order, "
                         "or a folder of <name>.csv")
-    p.add_argument("-j", "--jobs", type=int, default=1, help="recordings scored in parallel processes")
+    p.add_argument("-j", "--jobs", type=int, default=1,
+                   help="recordings scored in parallel processes (default: %(default)s)")
     p.add_argument("--bundle", default="default",
-                   help="bundle NAME or NAME:VERSION from the models folder, or a bundle folder path")
+                   help="bundle NAME or NAME:VERSION from the models folder, or a bundle folder path "
+                        "(default: %(default)s, its highest version)")
     p.add_argument("--models-dir", type=Path, default=None, help="models folder (default: the repository's)")
     p.add_argument("--max-fps", type=float, default=15.0,
-                   help="at most this many video frames per second through vision (0: every frame)")
+                   help="at most this many video frames per second through vision (0: every frame; "
+                        "default: %(default)g)")
     p.add_argument("--lateness-budget", type=float, default=0.5,
-                   help="the server's lateness budget (s) used for file inputs; MCAP uses its own")
-    p.add_argument("--vision-models-dir", type=Path, default=None, help="perception models folder")
-    p.add_argument("--asr-backend", default="faster_whisper", help="faster_whisper, vosk or pocketsphinx")
-    p.add_argument("--asr-model-dir", default=None, help="ASR model folder (vosk: required)")
-    for axis in ("fx", "fy", "cx", "cy"):
-        p.add_argument(f"--{axis}", type=float, default=None, help=f"camera {axis} in pixels (video inputs)")
+                   help="the server's lateness budget (s) used for file inputs; MCAP uses its own "
+                        "(default: %(default)g, the server's)")
+    p.add_argument("--vision-models-dir", type=Path, default=None,
+                   help="perception models folder (default: the repository's)")
+    p.add_argument("--asr-backend", choices=BACKENDS, default="faster_whisper",
+                   help="speech recogniser (default: %(default)s)")
+    p.add_argument("--asr-model-dir", default=None,
+                   help="ASR model folder (vosk: required; faster_whisper: default tiny.en)")
+    for axis, default in (("fx", "frame width"), ("fy", "frame width"), ("cx", "frame centre"),
+                          ("cy", "frame centre")):
+        p.add_argument(f"--{axis}", type=float, default=None,
+                       help=f"camera {axis} in pixels of video inputs (default: the {default})")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
 
+def _bundle_folder(bundle: str, models_dir: Path | None) -> Path:
+    """The folder ``--bundle`` names, its manifest checked (errors name ``--bundle``)."""
+    from helpcue.bundle import read_manifest, resolve_bundle
+
+    name, _, version = bundle.partition(":")
+    if not Path(bundle).is_dir() and version and not version.isdigit():
+        raise ParameterError(f"expected NAME or NAME:VERSION, got {bundle!r}", field="--bundle")
+    try:
+        folder = (Path(bundle) if Path(bundle).is_dir()
+                  else resolve_bundle(name, int(version) if version else None, models_dir=models_dir))
+        read_manifest(folder)
+    except HelpcueError as exc:
+        raise ParameterError(exc.detail, field="--bundle") from None
+    return folder
+
+
 def _load_engine(bundle: str, models_dir: Path | None) -> Any:
     from helpcue.engine import NeedEngine
 
-    if Path(bundle).is_dir():
-        return NeedEngine.load(Path(bundle))
-    name, _, version = bundle.partition(":")
-    if version and not version.isdigit():
-        raise ParameterError(f"expected NAME or NAME:VERSION, got {bundle!r}", field="--bundle")
-    return NeedEngine.load(name=name, version=int(version) if version else None, models_dir=models_dir)
+    return NeedEngine.load(_bundle_folder(bundle, models_dir))
+
+
+def _options(args: argparse.Namespace) -> Any:
+    """The scoring options, every argument checked before any recording is read.
+
+    Errors name the command-line flag (``--fx``, ``--asr-model-dir``, ...).
+    """
+    from helpcue.audio.asr import AsrOptions
+    from helpcue.scoring.runner import ScoreOptions
+    from helpcue.vision.config import CameraIntrinsics
+
+    if args.jobs < 1:
+        raise ParameterError(f"expected at least 1, got {args.jobs}", field="--jobs")
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"{out} exists and is not a folder", field="--out")
+    for flag, folder in (("--models-dir", args.models_dir), ("--vision-models-dir", args.vision_models_dir),
+                         ("--asr-model-dir", args.asr_model_dir)):
+        if folder is not None and not Path(folder).is_dir():
+            raise ParameterError(f"no such folder: {folder}", field=flag)
+    if args.asr_backend == "vosk" and args.asr_model_dir is None:
+        raise ParameterError("the vosk backend needs a model folder", field="--asr-model-dir")
+    flags = {"camera.fx_px": "--fx", "camera.fy_px": "--fy", "camera.cx_px": "--cx", "camera.cy_px": "--cy",
+             "asr.backend": "--asr-backend", "asr.model_dir": "--asr-model-dir",
+             "score.max_video_fps": "--max-fps", "score.lateness_budget_s": "--lateness-budget"}
+    try:
+        CameraIntrinsics(fx_px=args.fx, fy_px=args.fy, cx_px=args.cx, cy_px=args.cy)
+        AsrOptions(backend=args.asr_backend, model_dir=args.asr_model_dir)
+        return ScoreOptions(
+            max_video_fps=args.max_fps, lateness_budget_s=args.lateness_budget,
+            vision_models_dir=args.vision_models_dir, asr_backend=args.asr_backend,
+            asr_model_dir=args.asr_model_dir, camera_px=(args.fx, args.fy, args.cx, args.cy),
+        )
+    except HelpcueError as exc:
+        raise ParameterError(exc.detail, field=flags.get(exc.field, exc.field)) from None
 
 
 def _init_worker(bundle: str, models_dir: Path | None, verbose: int) -> None:
@@ -104,19 +162,17 @@ def run(args: argparse.Namespace) -> int:
     global _ENGINE
     from tqdm import tqdm
 
-    from helpcue.scoring.inputs import resolve_inputs
-    from helpcue.scoring.outputs import write_run_summary
-    from helpcue.scoring.runner import ScoreOptions
+    from helpcue.scoring.inputs import argument_name, resolve_inputs
+    from helpcue.scoring.outputs import score_text, write_run_summary
 
-    if args.jobs < 1:
-        raise ParameterError(f"expected at least 1, got {args.jobs}", field="--jobs")
+    options = _options(args)
+    bundle = str(_bundle_folder(args.bundle, args.models_dir))
     specs, bad_inputs = resolve_inputs(args.inputs, args.labels)
-    options = ScoreOptions(
-        max_video_fps=args.max_fps, lateness_budget_s=args.lateness_budget, vision_models_dir=args.vision_models_dir,
-        asr_backend=args.asr_backend, asr_model_dir=args.asr_model_dir, camera_px=(args.fx, args.fy, args.cx, args.cy),
-    )
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError(f"cannot create {out}: {exc.strerror or exc}", field="--out") from None
     show = not args.no_progress and sys.stderr.isatty()
     done: dict[str, tuple[Any, Any, str | None]] = {}
     jobs = min(args.jobs, len(specs), os.cpu_count() or 1) if len(specs) > 1 else 1
@@ -126,14 +182,14 @@ def run(args: argparse.Namespace) -> int:
         if jobs == 0:
             pass
         elif jobs == 1:
-            _ENGINE = _load_engine(args.bundle, args.models_dir)
+            _ENGINE = _load_engine(bundle, args.models_dir)
             for spec in specs:
                 done[spec.name] = _score_one(spec, options, out, not args.no_plot, show)
                 bar.update(1)
         else:
             ctx = get_context("spawn")  # onnxruntime and threads do not survive fork
             with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
-                                     initargs=(args.bundle, args.models_dir, args.verbose)) as pool:
+                                     initargs=(bundle, args.models_dir, args.verbose)) as pool:
                 futures = {pool.submit(_score_one, s, options, out, not args.no_plot, False): s for s in specs}
                 for fut in as_completed(futures):
                     spec = futures[fut]
@@ -144,8 +200,9 @@ def run(args: argparse.Namespace) -> int:
                     bar.update(1)
     summaries, results, failures = [], [], []
     for text, bad in bad_inputs:
-        failures.append({"name": text, "inputs": {"argument": text}, "error": str(bad)})
-        print(f"helpcue score: {text}: error: {bad}", file=sys.stderr)
+        name = argument_name(text)
+        failures.append({"name": name, "inputs": {"argument": text}, "error": str(bad)})
+        print(f"helpcue score: {name}: error: {bad}", file=sys.stderr)
     for spec in specs:
         summary, result, error = done[spec.name]
         if error is not None:
@@ -156,18 +213,24 @@ def run(args: argparse.Namespace) -> int:
             results.append(result)
     doc = write_run_summary(out, summaries, failures, results)
     for s in summaries:
-        f1 = s["scores"]["f1"] if s["scores"] else None
         speed = s["speed_x_real_time"]
+        warnings = s["warnings"]
         print(f"{s['name']}: {s['duration_s']:.1f} s, {s['estimates']} estimates, needs help "
               f"{100.0 * s['needs_help_estimates'] / max(1, s['estimates']):.0f} %"
-              + (f", F1 {f1:.3f}" if f1 is not None else "")
+              + (f", F1 {score_text(s['scores']['f1'])}" if s["scores"] else "")
               + (f", {speed:.0f}x real time" if speed else "")
-              + (f", replay identical: {s['replay']['identical']}" if s["replay"] else ""))
+              + (f", replay identical: {s['replay']['identical']}" if s["replay"] else "")
+              + (f", {len(warnings)} warning(s)" if warnings else ""))
+        for w in warnings[:_SHOWN_WARNINGS]:
+            print(f"  warning: {w}")
+        if len(warnings) > _SHOWN_WARNINGS:
+            print(f"  ... {len(warnings) - _SHOWN_WARNINGS} more in {out / s['name'] / 'summary.json'}")
     pooled = doc["pooled_scores"]
     if pooled:
         ci = pooled.get("f1_ci95")
-        print(f"pooled over {pooled['recordings']} labelled recording(s): precision {pooled['precision']:.3f}, "
-              f"recall {pooled['recall']:.3f}, F1 {pooled['f1']:.3f}"
+        print(f"pooled over {pooled['recordings']} labelled recording(s): precision "
+              f"{score_text(pooled['precision'])}, recall {score_text(pooled['recall'])}, "
+              f"F1 {score_text(pooled['f1'])}"
               + (f" (95 % CI {ci[0]:.3f}-{ci[1]:.3f})" if ci else ""))
     print(f"{len(summaries)} scored, {len(failures)} failed; results in {out}")
     return 1 if failures else 0

@@ -22,10 +22,12 @@ import csv
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
+from typing import Any
 
 from helpcue.errors import InputError
 
-__all__ = ["AUDIO_SUFFIXES", "VIDEO_SUFFIXES", "ScoreInput", "csv_role", "parse_input", "resolve_inputs"]
+__all__ = ["AUDIO_SUFFIXES", "VIDEO_SUFFIXES", "ScoreInput", "argument_name", "csv_role", "parse_input",
+           "resolve_inputs"]
 
 VIDEO_SUFFIXES = frozenset({".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm", ".mpg", ".mpeg"})
 AUDIO_SUFFIXES = frozenset({".wav", ".wave", ".flac", ".mp3", ".ogg", ".opus", ".m4a", ".aac"})
@@ -36,7 +38,8 @@ class ScoreInput:
     """One recording to score (see module docstring); paths that are ``None`` are absent.
 
     ``audio`` may be the video file itself (its sound track). ``labels`` is a
-    ``start_s,end_s,level`` CSV to score against.
+    ``start_s,end_s,level`` CSV to score against. ``notes`` are warnings about the
+    arguments (e.g. no labels found for it) that go into the recording's summary.
     """
 
     name: str
@@ -48,6 +51,7 @@ class ScoreInput:
     mcap: Path | None = None
     folder: Path | None = None
     labels: Path | None = None
+    notes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -57,14 +61,14 @@ class ScoreInput:
             raise InputError(
                 f"expected exactly one of a video, an OpenFace CSV, an MCAP recording or a recording folder, "
                 f"got {', '.join(sources) or 'none'}",
-                field=f"input {self.name}",
+                field="input",
             )
         if self.audio is not None and self.transcript is not None:
-            raise InputError("give an audio file or a transcript, not both", field=f"input {self.name}")
+            raise InputError("give an audio file or a transcript, not both", field="input")
         if (self.mcap or self.folder) and (self.audio or self.transcript or self.robot_speech):
             raise InputError(
                 "an MCAP recording or a recording folder carries its own speech; give no audio or transcript",
-                field=f"input {self.name}",
+                field="input",
             )
 
     @property
@@ -125,12 +129,28 @@ def _role(path: Path) -> str:
     )
 
 
+def _split(text: str) -> list[str]:
+    return [text] if Path(text).exists() or "+" not in text else text.split("+")
+
+
+def argument_name(text: str) -> str:
+    """The recording name an argument would get, even when it cannot be parsed (for
+    reporting a bad argument under the same kind of name as the good ones): the stem
+    of its video, OpenFace-like CSV, .mcap or folder part, else of its first part."""
+    parts = [p for p in _split(text) if p] or [text or "input"]
+    for part in parts:
+        p = Path(part)
+        if p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES | {".mcap"}:
+            return p.name if p.is_dir() else p.stem
+    return Path(parts[0]).stem or parts[0]
+
+
 def parse_input(text: str) -> ScoreInput:
     """One command-line argument as a :class:`ScoreInput` (see module docstring)."""
     if not text:
         raise InputError("empty input argument", field="input")
-    parts = [text] if Path(text).exists() or "+" not in text else text.split("+")
-    found: dict[str, Path] = {}
+    parts = _split(text)
+    found: dict[str, Any] = {}  # role -> Path (Any: ScoreInput(**found) also has notes)
     for part in parts:
         p = Path(part)
         role = _role(p)
@@ -187,6 +207,8 @@ def resolve_inputs(
             lab = labels[0] / f"{s.name}.csv"
             if lab.is_file():
                 s = replace(s, labels=lab)
+            elif s.labels is None and not (s.folder is not None and (s.folder / "labels.csv").is_file()):
+                s = replace(s, notes=(*s.notes, f"no labels: {lab} does not exist; scored unlabelled"))
         elif labels:
             s = replace(s, labels=labels[i])
         specs.append(s)

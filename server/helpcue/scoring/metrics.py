@@ -11,7 +11,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["best_threshold", "bootstrap_f1_ci", "prf"]
+__all__ = ["best_threshold", "bootstrap_f1_ci", "prf", "prf_defined"]
 
 
 def prf(y_true: npt.ArrayLike, y_pred: npt.ArrayLike) -> dict[str, float]:
@@ -25,6 +25,25 @@ def prf(y_true: npt.ArrayLike, y_pred: npt.ArrayLike) -> dict[str, float]:
     recall = tp / (tp + fn) if tp + fn else 0.0
     f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
     return {"precision": precision, "recall": recall, "f1": f1, "positives": int(t.sum()), "n": int(t.size)}
+
+
+def prf_defined(y_true: npt.ArrayLike, y_pred: npt.ArrayLike) -> dict[str, float | None]:
+    """Like :func:`prf`, but ``None`` where a score is undefined, for reports.
+
+    Precision is undefined when nothing is predicted positive, recall when there is no
+    positive label, and F1 (their harmonic mean) when either is undefined. (F1 is 0 when
+    both are defined and 0.)
+    """
+    out: dict[str, float | None] = dict(prf(y_true, y_pred))
+    t = np.asarray(y_true, dtype=bool)
+    p = np.asarray(y_pred, dtype=bool)
+    if not p.any():
+        out["precision"] = None
+    if not t.any():
+        out["recall"] = None
+    if out["precision"] is None or out["recall"] is None:
+        out["f1"] = None
+    return out
 
 
 def best_threshold(y_true: npt.ArrayLike, p: npt.ArrayLike, grid: Sequence[float] | None = None) -> float:

@@ -6,7 +6,8 @@ Per recording, in ``OUT/<name>/``:
   ``level_*`` when the bundle gives levels) plus ``label`` / ``label_needs_help`` when
   labels were given;
 * ``timeline.jsonl`` — the same estimates as JSON lines, every :class:`NeedEstimate`
-  field with ``attribution`` and ``levels`` as objects;
+  field with ``attribution`` and ``levels`` as objects, and ``label`` /
+  ``label_needs_help`` (null where unlabelled) when labels were given;
 * ``utterances.csv`` — what the engine heard: ``start_s,end_s,text,p_help,source``;
 * ``summary.json`` — counts, time in need, timings and speed, warnings, the replay check
   of an MCAP recording, and scores against labels;
@@ -34,12 +35,17 @@ import numpy as np
 
 from helpcue.fusion import LEVEL_NAMES, MODALITIES
 from helpcue.recording import LEVELS, NEED_LEVELS, level_indices_at
-from helpcue.scoring.metrics import bootstrap_f1_ci, prf
+from helpcue.scoring.metrics import bootstrap_f1_ci, prf_defined
 from helpcue.scoring.runner import ScoreResult
 
-__all__ = ["pooled_scores", "recording_scores", "summary_of", "write_recording", "write_run_summary"]
+__all__ = ["pooled_scores", "recording_scores", "score_text", "summary_of", "write_recording", "write_run_summary"]
 
 _NEED_CODES = np.array([LEVELS.index(lv) for lv in sorted(NEED_LEVELS)], dtype=np.int8)
+
+
+def score_text(value: float | None, digits: int = 3) -> str:
+    """A score for people: ``digits`` decimals, ``n/a`` when undefined (None)."""
+    return "n/a" if value is None else f"{value:.{digits}f}"
 
 
 def _labels_at(result: ScoreResult) -> np.ndarray:
@@ -47,7 +53,8 @@ def _labels_at(result: ScoreResult) -> np.ndarray:
 
 
 def recording_scores(result: ScoreResult) -> dict[str, Any] | None:
-    """Precision/recall/F1 of ``needs_help`` against the labels (None without labels)."""
+    """Precision/recall/F1 of ``needs_help`` against the labels (None without labels);
+    a score that is undefined (no positive label, or no positive prediction) is None."""
     if not result.labels:
         return None
     codes = _labels_at(result)
@@ -55,7 +62,7 @@ def recording_scores(result: ScoreResult) -> dict[str, Any] | None:
     y_true = np.isin(codes[keep], _NEED_CODES)
     y_pred = np.array([e.needs_help for e in result.estimates], dtype=bool)[keep]
     p = np.array([e.p_need for e in result.estimates])[keep]
-    out: dict[str, Any] = {**prf(y_true, y_pred), "threshold": result.threshold,
+    out: dict[str, Any] = {**prf_defined(y_true, y_pred), "threshold": result.threshold,
                            "labelled_estimates": int(keep.sum()), "unlabelled_estimates": int((~keep).sum())}
     out["mean_p_need_by_level"] = {
         lv: (float(p[codes[keep] == i].mean()) if np.any(codes[keep] == i) else None) for i, lv in enumerate(LEVELS)
@@ -65,12 +72,13 @@ def recording_scores(result: ScoreResult) -> dict[str, Any] | None:
 
 def pooled_scores(results: Sequence[ScoreResult], *, n_boot: int = 1000) -> dict[str, Any] | None:
     """Scores over every labelled estimate of all recordings, with a 95 % interval of F1
-    from resampling whole recordings (when there are at least two), and the mean of the
-    per-recording F1."""
+    from resampling whole recordings (when there are at least two and F1 is defined),
+    and the mean of the per-recording F1s that are defined. Undefined scores are
+    ``None`` (:func:`~helpcue.scoring.metrics.prf_defined`)."""
     truth: list[np.ndarray] = []
     pred: list[np.ndarray] = []
     groups: list[np.ndarray] = []
-    per: list[float] = []
+    per: list[float | None] = []
     for i, r in enumerate(results):
         if not r.labels:
             continue
@@ -79,12 +87,14 @@ def pooled_scores(results: Sequence[ScoreResult], *, n_boot: int = 1000) -> dict
         truth.append(np.isin(codes[keep], _NEED_CODES))
         pred.append(np.array([e.needs_help for e in r.estimates], dtype=bool)[keep])
         groups.append(np.full(int(keep.sum()), i))
-        per.append(prf(truth[-1], pred[-1])["f1"])
+        per.append(prf_defined(truth[-1], pred[-1])["f1"])
     if not truth:
         return None
     t, p, g = np.concatenate(truth), np.concatenate(pred), np.concatenate(groups)
-    out: dict[str, Any] = {**prf(t, p), "recordings": len(truth), "mean_recording_f1": float(np.mean(per))}
-    if len(truth) >= 2 and t.size:
+    defined = [f for f in per if f is not None]
+    out: dict[str, Any] = {**prf_defined(t, p), "recordings": len(truth),
+                           "mean_recording_f1": float(np.mean(defined)) if defined else None}
+    if len(truth) >= 2 and t.size and out["f1"] is not None:
         lo, hi = bootstrap_f1_ci(t, p, g, n_boot=n_boot)
         out["f1_ci95"] = [lo, hi]
     return out
@@ -170,6 +180,7 @@ def write_recording(result: ScoreResult, folder: Path, *, plot: bool = True) -> 
             d = dataclasses.asdict(e)
             if lab is not None:
                 d["label"] = lab or None
+                d["label_needs_help"] = (lab in NEED_LEVELS) if lab else None
             f.write(json.dumps(_clean(d), default=_json_default, allow_nan=False) + "\n")
     with (folder / "utterances.csv").open("w", encoding="utf-8", newline="") as f:
         uw = csv.writer(f, lineterminator="\n")

@@ -90,12 +90,12 @@ def plot_timeline(result: ScoreResult, path: Path, *, dpi: int = 110) -> None:
     share = 100.0 * sum(e.needs_help for e in ests) / len(ests) if ests else 0.0
     title = (f"{result.name} — {end:.0f} s, {len(ests)} estimates, needs help {share:.0f} % of the time "
              f"(bundle {result.bundle} v{result.bundle_version})")
-    from helpcue.scoring.outputs import recording_scores
+    from helpcue.scoring.outputs import recording_scores, score_text
 
     scores = recording_scores(result)
     if scores is not None:
-        title += (f"\nvs labels: precision {scores['precision']:.2f}, recall {scores['recall']:.2f}, "
-                  f"F1 {scores['f1']:.2f}")
+        title += (f"\nvs labels: precision {score_text(scores['precision'], 2)}, "
+                  f"recall {score_text(scores['recall'], 2)}, F1 {score_text(scores['f1'], 2)}")
     ax_p.set_title(title, fontsize=10, loc="left")
 
     # 2. components

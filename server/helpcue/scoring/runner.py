@@ -33,6 +33,7 @@ from helpcue.errors import InputError, ParameterError
 from helpcue.inputs import NeedEstimate, RobotSpeech, Utterance
 from helpcue.recording import (
     LabelSpan,
+    level_indices_at,
     read_labels_csv,
     read_recording_dir,
     read_robot_speech_csv,
@@ -117,16 +118,24 @@ def _perception(options: ScoreOptions) -> Any:
                              asr_model_dir=options.asr_model_dir)
 
 
-def _speech_events(spec_audio: Path, options: ScoreOptions, timings: dict[str, float], warnings: list[str],
+def _speech_events(spec: ScoreInput, options: ScoreOptions, timings: dict[str, float], warnings: list[str],
                    tick: Callable[[int], None] | None) -> Background | None:
-    """Start the speech stage on its own thread (None when the file has no audio)."""
+    """Start the speech stage on its own thread.
+
+    An audio file named explicitly that cannot be read fails the recording
+    (:class:`InputError`); a video's own sound track that is missing or unreadable is a
+    warning and the recording is scored without speech (None).
+    """
     from helpcue.server.backends import AudioStage
 
+    assert spec.audio is not None
     t0 = time.perf_counter()
     try:
-        chunks = audio_chunks(spec_audio, options.audio_chunk_s)
+        chunks = audio_chunks(spec.audio, options.audio_chunk_s, warnings)
     except InputError as exc:
-        warnings.append(f"no speech: {exc}")
+        if spec.audio != spec.video:
+            raise
+        warnings.append(f"no speech scored: {exc.detail}")
         return None
     timings["decode_audio"] = time.perf_counter() - t0
     stage = AudioStage(_perception(options))
@@ -141,6 +150,22 @@ def _audio_event_list(chunks: Sequence[Any], speech: SpeechResult) -> list[tuple
             ops.append(("audio_mark", end))
         events.append((c.capture_time_s, 1, ops))
     return events
+
+
+def label_warnings(labels: Sequence[LabelSpan], duration_s: float, estimates: Sequence[NeedEstimate]) -> list[str]:
+    """Warnings for labels that do not fit the recording: spans after its end, and
+    labels that cover no estimate at all (so nothing is scored)."""
+    if not labels:
+        return []
+    out: list[str] = []
+    late = [s for s in labels if s.start_s >= duration_s]
+    if late:
+        first = min(late, key=lambda s: s.start_s)
+        out.append(f"labels: {len(late)} of {len(labels)} span(s) start after the end of the recording "
+                   f"({duration_s:.1f} s), the first [{first.start_s:g}, {first.end_s:g})")
+    if estimates and not np.any(level_indices_at(labels, [e.t_s for e in estimates]) >= 0):
+        out.append("labels: no estimate falls in a labelled span; nothing is scored")
+    return out
 
 
 def score_input(
@@ -177,12 +202,14 @@ def score_input(
         speech_job: Background | None = None
         if spec.audio is not None:
             tick = progress("speech", 0) if progress else None
-            speech_job = _speech_events(spec.audio, opts, timings, warnings, tick)
+            speech_job = _speech_events(spec, opts, timings, warnings, tick)
         t0 = time.perf_counter()
         if spec.kind == "folder":
             assert spec.folder is not None
             rec = read_recording_dir(spec.folder)
             gaze = GazeArrays.of(rec.gaze)
+            counts["frames"] = len(gaze)
+            counts["frames_with_face"] = int(gaze.face.sum())
             utterances, robot, labels = rec.utterances, rec.robot_speech, rec.labels
             duration = rec.duration_s
             timings["decode"] = time.perf_counter() - t0
@@ -194,6 +221,8 @@ def score_input(
             gaze = GazeArrays(of.t_s.astype(np.float64), np.where(of.success, of.gaze_angle_x, 0.0),
                               np.where(of.success, of.gaze_angle_y, 0.0), of.confidence.astype(np.float64),
                               of.success.astype(bool))
+            counts["frames"] = len(gaze)
+            counts["frames_with_face"] = int(gaze.face.sum())
             timings["decode"] = time.perf_counter() - t0
         else:
             from helpcue.vision.pipeline import FaceGazePipeline
@@ -201,7 +230,7 @@ def score_input(
             assert spec.video is not None
             pipeline = FaceGazePipeline(vision_config(opts.camera_px, opts.vision_models_dir))
             tick = progress("frames", 0) if progress else None
-            results, bad = run_vision(video_frames(spec.video, opts.max_video_fps),
+            results, bad = run_vision(video_frames(spec.video, opts.max_video_fps, warnings),
                                       lambda f, t: pipeline.process(f, t).to_sample(), timings, tick=tick)
             warnings += [f"frame {i}: {err}" for i, err in bad[:20]]
             samples = [x for x in results if x is not None]
@@ -225,6 +254,9 @@ def score_input(
                 last = chunks[-1]
                 duration = max(duration, last.capture_time_s + len(last.pcm16) / (2 * last.channels
                                                                                    * last.sample_rate_hz))
+        if counts.get("frames_with_face") == 0:
+            warnings.append("no frame with a tracked face" + (" (the file has no rows)" if not len(gaze) else
+                                                              f" in {len(gaze)} frames: gaze is scored as absent"))
         ops = merged_ops(gaze, events) + final + [("finish", None)]
         driver.apply(ops)
         counts["gaze_samples"] = len(gaze)
@@ -235,6 +267,8 @@ def score_input(
     t0 = time.perf_counter()
     estimates = driver.fuse()
     timings["fusion"] = time.perf_counter() - t0
+    warnings[:0] = list(spec.notes)
+    warnings += label_warnings(labels, duration, estimates)
     timings["text"] = driver.text_s
     timings["engine"] = driver.engine_s
     if recorded is not None:

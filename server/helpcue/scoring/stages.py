@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import re
 import shutil
 import subprocess
 import threading
@@ -89,19 +90,48 @@ class SpeechResult:
     seconds: float = 0.0
 
 
-def video_frames(path: Path, max_fps: float) -> Iterator[tuple[float, np.ndarray]]:
+def video_frames(path: Path, max_fps: float, notes: list[str] | None = None) -> Iterator[tuple[float, np.ndarray]]:
     """Frames of a video with their times; ``max_fps`` > 0 keeps at most that many per
     second with the client's rule (a frame is kept when its time reaches the previous
-    kept frame's time + 1 / max_fps)."""
+    kept frame's time + 1 / max_fps).
+
+    When the file ends before the frame count its container declares (a truncated or
+    damaged file), a note saying how much was decoded is appended to ``notes``.
+    """
     from helpcue.vision.media import iter_media_frames
 
     step = 1.0 / max_fps if max_fps > 0 else 0.0
     next_t = 0.0
+    decoded = 0
+    last_t = 0.0
     for t, frame in iter_media_frames(path):
+        decoded += 1
+        last_t = t
         if t + 1e-9 < next_t:
             continue
         next_t = t + step
         yield t, frame
+    if notes is not None:
+        note = _truncation_note(path, decoded, last_t)
+        if note:
+            notes.append(note)
+
+
+def _truncation_note(path: Path, decoded: int, last_t: float) -> str | None:
+    """A note when fewer frames decoded than the container declares (tolerance: 2 frames
+    or 2 %, as some containers only estimate their frame count)."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    try:
+        declared = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+    finally:
+        cap.release()
+    if declared <= 0 or fps <= 0 or declared - decoded <= max(2, 0.02 * declared):
+        return None
+    return (f"{path.name}: video decoded only in part: {decoded} of {declared} frames, "
+            f"{last_t + 1.0 / fps:.1f} s of {declared / fps:.1f} s (truncated or damaged file?)")
 
 
 def vision_config(camera: tuple[float | None, float | None, float | None, float | None],
@@ -182,32 +212,54 @@ def run_vision(
     return samples, rejected
 
 
-def _wav_chunks(path: Path, chunk_s: float) -> list[AudioChunk] | None:
+def _wav_chunks(path: Path, chunk_s: float, notes: list[str]) -> list[AudioChunk] | None:
     try:
         with wave.open(str(path), "rb") as w:
             if w.getsampwidth() != 2 or w.getnchannels() not in (1, 2) or w.getcomptype() != "NONE":
                 return None
-            rate, channels = w.getframerate(), w.getnchannels()
-            data = w.readframes(w.getnframes())
+            rate, channels, declared = w.getframerate(), w.getnchannels(), w.getnframes()
+            data = w.readframes(declared)
     except (wave.Error, EOFError):
         return None
     frames = max(1, int(rate * chunk_s))
     step = frames * 2 * channels
     data = data[: len(data) - len(data) % (2 * channels)]
+    got = len(data) // (2 * channels)
+    if got < declared:
+        notes.append(f"{path.name}: truncated WAV file: read {got / rate:.1f} s of the {declared / rate:.1f} s "
+                     "its header declares")
     return [AudioChunk(i // (2 * channels) / rate, rate, channels, data[i:i + step]) for i in range(0, len(data), step)]
 
 
-def audio_chunks(path: Path, chunk_s: float) -> list[AudioChunk]:
+def _ffmpeg_reason(stderr: bytes, path: Path) -> str:
+    """ffmpeg's last error line, without the path it starts with, in plain words."""
+    lines = stderr.decode("utf-8", "replace").strip().splitlines()
+    reason = lines[-1].strip() if lines else "no audio stream"
+    reason = re.sub(r"^\[[^\]]* @ 0x[0-9a-f]+\] ", "", reason)  # "[mov,mp4,... @ 0x55...] "
+    if reason.startswith(f"{path}: "):
+        reason = reason[len(f"{path}: "):]
+    if "does not contain any stream" in reason or "matches no streams" in reason:
+        reason = "the file has no audio track"
+    return reason
+
+
+def audio_chunks(path: Path, chunk_s: float, notes: list[str] | None = None) -> list[AudioChunk]:
     """The audio of ``path`` as a client would send it (see module docstring).
 
-    Raises :class:`InputError` (field = the path) when the file has no audio, and
-    :class:`BackendError` when a non-WAV file needs ffmpeg and it is missing.
+    Raises :class:`InputError` (field = the path) when the file is missing, empty,
+    unreadable or has no audio, and :class:`BackendError` when a non-WAV file needs ffmpeg
+    and it is missing. A file read only in part (a WAV file shorter than its header says,
+    a stream ffmpeg reports errors in) is decoded as far as it goes, with a note appended
+    to ``notes``.
     """
     p = Path(path)
+    notes = notes if notes is not None else []
     if not p.is_file():
         raise InputError("no such file", field=str(p))
+    if p.stat().st_size == 0:
+        raise InputError("the file is empty (0 bytes)", field=str(p))
     if p.suffix.lower() in (".wav", ".wave"):
-        chunks = _wav_chunks(p, chunk_s)
+        chunks = _wav_chunks(p, chunk_s, notes)
         if chunks is not None:
             if not chunks:
                 raise InputError("the WAV file has no audio frames", field=str(p))
@@ -220,9 +272,10 @@ def audio_chunks(path: Path, chunk_s: float) -> list[AudioChunk]:
     proc = subprocess.run([exe, "-nostdin", "-v", "error", "-i", str(p), "-vn", "-ac", "1", "-ar", str(rate),
                            "-f", "s16le", "-"], capture_output=True, check=False)
     if proc.returncode != 0 or not proc.stdout:
-        lines = proc.stderr.decode("utf-8", "replace").strip().splitlines()
-        reason = lines[-1] if lines else "no audio stream"
-        raise InputError(f"no audio: {reason}", field=str(p))
+        raise InputError(f"cannot read audio from {p.name}: {_ffmpeg_reason(proc.stderr, p)}", field=str(p))
+    if proc.stderr.strip():
+        notes.append(f"{p.name}: audio decoded with errors ({len(proc.stdout) / 2 / rate:.1f} s read): "
+                     f"{_ffmpeg_reason(proc.stderr, p)}")
     data = proc.stdout[: len(proc.stdout) - len(proc.stdout) % 2]
     step = 2 * int(rate * chunk_s)
     return [AudioChunk(i / 2 / rate, rate, 1, data[i:i + step]) for i in range(0, len(data), step)]
