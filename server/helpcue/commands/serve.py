@@ -1,7 +1,9 @@
 """``helpcue serve``: run the gRPC server (see docs/server.md).
 
 Options come from flags, ``--config FILE`` (TOML) and ``HELPCUE_*`` environment
-variables; flags win over the environment, which wins over the file.
+variables; flags win over the environment, which wins over the file. Every yes/no option
+has a ``--no-...`` form (``--no-warm-up-perception``). An address that cannot be bound ends
+with ``helpcue serve: error: cannot listen on HOST:PORT: address in use`` (exit 2).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import asyncio
 import dataclasses
 import logging
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +29,20 @@ _HELP = {
     "bundles": "comma-separated bundles to load, 'name' or 'name:version'; the first is the default",
     "tokens_file": "bearer tokens: lines 'TOKEN SCOPES [NAME]', scopes robot,admin",
     "insecure": "allow a non-loopback bind without TLS and tokens",
+    "warm_up_perception": "load and run the speech recogniser and vision models once before serving "
+                          "(default on; --no-warm-up-perception serves at once and loads them on first use)",
     "state_file": "keep loaded versions, defaults, history and canaries in this file across restarts",
 }
+
+
+class _Switch(argparse.BooleanOptionalAction):
+    """``--name`` / ``--no-name``, stored as ``"true"`` / ``"false"`` like every other flag's
+    string (the config coerces them; unset stays None)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        if option_string in self.option_strings:
+            setattr(namespace, self.dest, "false" if option_string and option_string.startswith("--no-") else "true")
 
 
 def add_parser(sub: Any) -> None:
@@ -37,8 +52,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--port-file", type=Path, help="write the bound gRPC and metrics ports here once serving")
     for f in dataclasses.fields(ServerConfig):
         flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            p.add_argument(flag, dest=f.name, action="store_const", const="true", default=None,
+        if f.type in ("bool", bool):  # --name / --no-name; unset: the file, the environment, the default
+            p.add_argument(flag, dest=f.name, action=_Switch, default=None,
                            help=_HELP.get(f.name, f"see docs/server.md (default {f.default!r})"))
         else:
             default = f.default if f.default is not dataclasses.MISSING else "(per machine)"
@@ -55,5 +70,9 @@ def run(args: argparse.Namespace) -> int:
     configure_logging(min(level, logging.INFO), config.log_format)
     from helpcue.server.app import serve
 
-    asyncio.run(serve(config, port_file=args.port_file))
+    try:
+        asyncio.run(serve(config, port_file=args.port_file))
+    except OSError as exc:  # the address cannot be bound (in use, not ours, no such host)
+        print(f"helpcue serve: error: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     return 0

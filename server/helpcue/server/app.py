@@ -5,7 +5,8 @@ bundles into the model registry (:mod:`helpcue.server.registry`; a
 :class:`~helpcue.errors.BundleError` fails the start), builds the ``grpc.aio`` server with
 the session servicer, the model admin service (:mod:`helpcue.server.admin`), the health
 service (NOT_SERVING until :meth:`HelpcueServer.start` has warmed up perception) and
-reflection, and binds ``config.address`` (port 0: a free port, returned).
+reflection, and binds ``config.address`` (port 0: a free port, returned; an address that
+cannot be bound is an :class:`OSError` "cannot listen on HOST:PORT: address in use").
 ``await serve(config)`` runs it until SIGTERM/SIGINT, then drains.
 
 Drain (:meth:`HelpcueServer.drain`): health goes NOT_SERVING, new calls get UNAVAILABLE,
@@ -16,9 +17,11 @@ then the gRPC server stops.
 from __future__ import annotations
 
 import asyncio
+import errno
 import gc
 import logging
 import signal
+import socket
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -39,7 +42,8 @@ from helpcue.server.security import AuthInterceptor, load_tokens, server_credent
 from helpcue.server.servicer import NeedServicer
 from helpcue.server.sessions import SessionRegistry
 
-__all__ = ["ADMIN_SERVICE_NAME", "SERVICE_NAME", "HelpcueServer", "create_server", "load_models", "serve"]
+__all__ = ["ADMIN_SERVICE_NAME", "SERVICE_NAME", "HelpcueServer", "bind_problem", "create_server", "load_models",
+           "serve"]
 
 logger = logging.getLogger(__name__)
 
@@ -47,6 +51,21 @@ SERVICE_NAME = helpcue_pb2.DESCRIPTOR.services_by_name["NeedService"].full_name
 
 
 ADMIN_SERVICE_NAME = model_admin_pb2.DESCRIPTOR.services_by_name["ModelAdmin"].full_name
+
+
+def bind_problem(host: str, port: int) -> tuple[str, int]:
+    """Why ``host:port`` cannot be bound (after gRPC failed to): ``("address in use",
+    EADDRINUSE)``, or the operating system's own words and errno."""
+    try:
+        infos = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM)
+        for family, kind, proto, _name, address in infos:
+            with socket.socket(family, kind, proto) as probe:
+                probe.bind(address)
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            return "address in use", errno.EADDRINUSE
+        return str(exc.strerror or exc), exc.errno or errno.EINVAL
+    return "gRPC could not bind it", errno.EINVAL
 
 
 def load_models(config: ServerConfig) -> ModelRegistry:
@@ -102,12 +121,16 @@ class HelpcueServer:
             self.grpc,
         )
         creds = server_credentials(config)
-        if creds is None:
-            self.port = self.grpc.add_insecure_port(config.address)
-        else:
-            self.port = self.grpc.add_secure_port(config.address, creds)
+        try:
+            if creds is None:
+                self.port = self.grpc.add_insecure_port(config.address)
+            else:
+                self.port = self.grpc.add_secure_port(config.address, creds)
+        except RuntimeError:  # gRPC says only "Failed to bind"; find out why
+            self.port = 0
         if self.port == 0:
-            raise OSError(f"cannot bind {config.address}")
+            reason, code = bind_problem(config.host, config.port)
+            raise OSError(code, f"cannot listen on {config.address}: {reason}")
         self.metrics_port: int | None = None
         self._stopped = asyncio.Event()
 
