@@ -48,4 +48,6 @@ def test_evaluate_prints_and_writes_the_paper_table(engine: NeedEngine, tmp_path
     built = engine.ref.manifest["metrics"]["heldout"]["table"]
     for model in ("mutual_gaze", "confirmatory_gaze", "language", "fusion"):
         assert table[model]["f1"] == pytest.approx(built[model]["f1"], abs=1e-12)
-    assert (tmp_path / "evaluation.md").read_text().startswith("## Need detection")
+    md = (tmp_path / "evaluation.md").read_text()
+    assert md.startswith("## Need detection")
+    assert '| Baseline: always "needs help" |' in md and md in out.stdout  # the console shows the same table

@@ -86,7 +86,11 @@ def evaluate_engine(engine: NeedEngine, recordings: Sequence[Recording], *, seed
 
 
 def render_markdown(report: dict[str, Any]) -> str:
-    """The report as markdown: the paper's table side by side, then the comparisons."""
+    """The report as markdown: the paper's table side by side, then the comparisons.
+
+    The table has a row per component model, the fusion, and the trivial "always needs
+    help" baseline (no paper figure), so the fusion's F1 can be read against it.
+    """
     lines = []
     held = report.get("heldout", {})
     lines.append(f"## Need detection on held-out participants ({held.get('source', 'simulated sessions')})")
@@ -104,6 +108,7 @@ def render_markdown(report: dict[str, Any]) -> str:
         "confirmatory_gaze": "Confirmatory gaze",
         "language": "Language",
         "fusion": "Multimodal fusion",
+        "always_help": 'Baseline: always "needs help"',
     }
     for key, label in names.items():
         m = held.get("table", {}).get(key)
