@@ -123,7 +123,7 @@ def test_outputs_hold_every_estimate_field(engine: NeedEngine, tmp_path: Path) -
     lines = (tmp_path / "out" / "timeline.jsonl").read_text().splitlines()
     assert len(lines) == len(result.estimates)
     first = json.loads(lines[0])
-    assert set(first) == {f.name for f in dataclasses.fields(NeedEstimate)} | {"label"}
+    assert set(first) == {f.name for f in dataclasses.fields(NeedEstimate)} | {"label", "label_needs_help"}
     assert first["p_need"] == result.estimates[0].p_need
     with (tmp_path / "out" / "timeline.csv").open() as f:
         rows = list(csv.DictReader(f))
