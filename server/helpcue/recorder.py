@@ -34,9 +34,12 @@ and the recording stops. :func:`read_session_recording` reads a file back for a 
 
 from __future__ import annotations
 
+import importlib
+import io
 import logging
 import math
 import queue
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -262,9 +265,11 @@ def read_session_recording(path: Path) -> RecordedSession:
 
     Raises :class:`InputError` (field = the path) for a file that is not MCAP, has no
     helpcue config channel, or holds a message that does not parse. A file cut short
-    (no footer) is read up to where it ends, with ``truncated=True``.
+    (no footer) is read up to where it ends, with ``truncated=True``: every complete
+    record, and of a chunk that is cut off, the messages of its compressed blocks that
+    are whole. A file cut off before any message can be read is an error that says so.
     """
-    from mcap.reader import NonSeekingReader, make_reader
+    from mcap.reader import make_reader
 
     p = Path(path)
     name = str(p)
@@ -284,14 +289,15 @@ def read_session_recording(path: Path) -> RecordedSession:
         except Exception as exc:  # the reader raises several unrelated types on a damaged file
             logger.info("%s has no usable summary (%s); reading it as a stream", p, exc)
             truncated = True
-            records.clear()
             f.seek(0)
-            try:
-                for _schema, channel, rec in NonSeekingReader(f).iter_messages(log_time_order=False):
-                    records.append((channel.topic, rec.sequence, rec.data))
-            except Exception as exc2:
-                if not records:
-                    raise InputError(f"not a readable MCAP file ({type(exc2).__name__}: {exc2})", field=name) from None
+            data = f.read()
+            records = _read_cut_off(data, name)
+            if not records:
+                raise InputError(
+                    f"the file is cut off after {len(data)} bytes, before its first complete block of "
+                    "messages: nothing to replay",
+                    field=name,
+                ) from None
     config: pb.SessionConfig | None = None
     started: pb.SessionStarted | None = None
     ended: pb.SessionEnded | None = None
@@ -324,3 +330,69 @@ def read_session_recording(path: Path) -> RecordedSession:
     estimates.sort(key=lambda e: e.time_s)
     sid = metadata.get("session_id") or config.session_id or (started.session_id if started else "") or p.stem
     return RecordedSession(p, sid, config, started, inputs, estimates, transcripts, ended, truncated, metadata)
+
+
+_MAGIC = b"\x89MCAP0\r\n"
+_CHANNEL, _MESSAGE, _CHUNK = 0x04, 0x05, 0x06  # MCAP record opcodes
+
+
+def _read_cut_off(data: bytes, name: str) -> list[tuple[str, int, bytes]]:
+    """``(topic, sequence, data)`` of the messages in an MCAP file without a usable end.
+
+    Walks the records in file order and stops at the first one that is cut off. A cut
+    chunk is decompressed as far as its data goes (zstd decodes whole blocks, about
+    128 KB of messages each) and its complete records are read.
+    """
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Channel
+    from mcap.records import Message as McapMessage
+
+    if not data.startswith(_MAGIC):
+        raise InputError("not a readable MCAP file (it does not start with the MCAP magic bytes)", field=name)
+    topics: dict[int, str] = {}
+    out: list[tuple[str, int, bytes]] = []
+
+    def walk(buf: bytes, pos: int, top: bool) -> None:
+        while pos + 9 <= len(buf):
+            opcode, length = buf[pos], struct.unpack_from("<Q", buf, pos + 1)[0]
+            body = buf[pos + 9 : pos + 9 + length]
+            if opcode == _CHUNK and top:
+                walk(_chunk_records(body), 0, False)
+            elif len(body) == length and opcode == _CHANNEL:
+                channel = Channel.read(ReadDataStream(io.BytesIO(body)))
+                topics[channel.id] = channel.topic
+            elif len(body) == length and opcode == _MESSAGE:
+                msg = McapMessage.read(ReadDataStream(io.BytesIO(body)), length)
+                if msg.channel_id in topics:
+                    out.append((topics[msg.channel_id], msg.sequence, msg.data))
+            if len(body) < length:
+                return
+            pos += 9 + length
+
+    walk(data, len(_MAGIC), True)
+    return out
+
+
+def _chunk_records(body: bytes) -> bytes:
+    """The (possibly partial) records of an MCAP chunk record's content, decompressed."""
+    head = 8 + 8 + 8 + 4  # start and end time, uncompressed size and CRC
+    if len(body) < head + 4:
+        return b""
+    n = struct.unpack_from("<I", body, head)[0]
+    compression = body[head + 4 : head + 4 + n].decode("utf-8", "replace")
+    start = head + 4 + n + 8
+    if len(body) < start:
+        return b""
+    length = struct.unpack_from("<Q", body, start - 8)[0]
+    compressed = body[start : start + length]
+    try:
+        if compression == "zstd":
+            zstd: Any = importlib.import_module("zstandard")
+            return bytes(zstd.ZstdDecompressor().decompressobj().decompress(compressed))
+        if compression == "lz4":
+            lz4: Any = importlib.import_module("lz4.frame")
+            return bytes(lz4.LZ4FrameDecompressor().decompress(compressed))
+    except Exception as exc:  # a damaged or missing decompressor: the chunk is lost, earlier ones are kept
+        logger.info("cannot decompress a %s chunk (%s)", compression, exc)
+        return b""
+    return compressed
