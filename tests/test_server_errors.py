@@ -152,7 +152,7 @@ def test_score_and_state_errors(server: RunningServer) -> None:
         code, details = status_of(lambda: c.score_utterance("hi", bundle_name="nope"))
         assert code == C.INVALID_ARGUMENT and details.startswith("bundle_name:")
         code, details = status_of(lambda: c.get_session_state("nobody", "token"))
-        assert code == C.INVALID_ARGUMENT and details.startswith("session_id:")
+        assert code == C.INVALID_ARGUMENT and details.startswith("resume_token:")
 
 
 def test_limits(default_bundle_dir: object) -> None:

@@ -18,6 +18,10 @@ Time rules (the originating-time rule):
   ticks and counted in :attr:`SessionState.late_utterances`; online, the server's
   lateness budget makes this rare (see the server docs).
 
+How far a session is advanced while inputs keep coming is :func:`watermark_s`, the one
+function the live server (:mod:`helpcue.server.batcher`) and the batch scorer and replay
+(:mod:`helpcue.scoring.driver`) both call.
+
 Before the window is full it is padded with neutral values (0 for the gaze models, the
 language neutral for language), so estimates start at the first tick.
 """
@@ -33,18 +37,61 @@ from typing import Any
 
 import numpy as np
 
-from helpcue.errors import InputError, OrderError
+from helpcue.errors import InputError, LimitError, OrderError
 from helpcue.gaze_analyzer import GazeAnalyzer
 from helpcue.gaze_models import GazeClassifier
 from helpcue.inputs import GazeSample, RobotSpeech, Utterance, check_time
 from helpcue.interpolation import language_value
 from helpcue.params import EngineParams
 
-__all__ = ["SNAPSHOT_FORMAT", "SessionState", "Tick"]
+__all__ = [
+    "DEFAULT_AUDIO_STALL_S",
+    "MAX_AUDIO_STALL_S",
+    "MAX_PENDING_UTTERANCES",
+    "SNAPSHOT_FORMAT",
+    "SessionState",
+    "Tick",
+    "audio_stalled",
+    "watermark_s",
+]
 
 SNAPSHOT_FORMAT = 1
-#: Most utterances a session keeps pending (ended after the last tick); more is an input error.
-MAX_PENDING_UTTERANCES = 100_000
+#: Most utterances a session keeps pending (ended after the last tick, i.e. ahead of the
+#: gaze stream); one more is a :class:`LimitError` (RESOURCE_EXHAUSTED) naming ``utterance.end_s``.
+MAX_PENDING_UTTERANCES = 1000
+#: How far (s of originating time) the audio stream may lag the gaze stream before the
+#: watermark stops waiting for it, unless the session says otherwise (``audio_stall_s``).
+DEFAULT_AUDIO_STALL_S = 2.0
+#: Largest ``audio_stall_s`` a session may ask for.
+MAX_AUDIO_STALL_S = 60.0
+
+
+def audio_stalled(gaze_t: float | None, audio_t: float | None, audio_stall_s: float) -> bool:
+    """Whether audio has been sent but lags the gaze stream by more than ``audio_stall_s``
+    (a muted microphone, push-to-talk released, a lost audio device): it then no longer
+    holds the watermark back. ``audio_stall_s = inf`` waits for audio for ever."""
+    return gaze_t is not None and audio_t is not None and audio_t < gaze_t - audio_stall_s
+
+
+def watermark_s(
+    gaze_t: float | None, audio_t: float | None, *, lateness_budget_s: float, audio_stall_s: float
+) -> float | None:
+    """How far a session may be advanced (the originating-time rule), from the newest
+    gaze time and the newest time audio was processed up to (None: none yet)::
+
+        watermark = min(newest gaze, newest audio while audio is live) - lateness_budget_s
+
+    where audio is *live* while ``newest audio >= newest gaze - audio_stall_s``; audio that
+    lags more is stalled (:func:`audio_stalled`) and the watermark follows the gaze alone
+    (``audio_stall_s = 0``: never wait for audio). Only audio and no gaze: the audio time.
+    The result depends only on the inputs' times, never on when they arrived; utterances
+    recognised from audio that comes back after a stall are late if they ended before
+    the last tick (:attr:`SessionState.late_utterances`)."""
+    if gaze_t is None:
+        return None if audio_t is None else audio_t - lateness_budget_s
+    if audio_t is None or audio_stalled(gaze_t, audio_t, audio_stall_s):
+        return gaze_t - lateness_budget_s
+    return min(gaze_t, audio_t) - lateness_budget_s
 #: Most robot-speech intervals a session keeps; older ones are dropped first.
 MAX_ROBOT_SPEECH = 1000
 
@@ -185,8 +232,10 @@ class SessionState:
             self._lang_cur = (end, p_help, utterance.text)
             return
         if len(self._lang) >= MAX_PENDING_UTTERANCES:
-            raise InputError(
-                f"more than {MAX_PENDING_UTTERANCES} utterances ahead of the gaze stream", field="utterance.end_s"
+            raise LimitError(
+                f"already {MAX_PENDING_UTTERANCES} utterances ahead of the gaze stream (ended after the last "
+                "estimate); send the gaze samples up to them first",
+                field="utterance.end_s",
             )
         bisect.insort(self._lang, (end, p_help, utterance.text))
 

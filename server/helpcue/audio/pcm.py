@@ -49,7 +49,7 @@ logger = logging.getLogger(__name__)
 #: The rate every later stage works at.
 TARGET_RATE_HZ = 16000
 #: Input sample rates accepted for raw PCM.
-SUPPORTED_SAMPLE_RATES_HZ: tuple[int, ...] = (8000, 11025, 16000, 22050, 32000, 44100, 48000)
+SUPPORTED_SAMPLE_RATES_HZ: tuple[int, ...] = (8000, 11025, 16000, 22050, 24000, 32000, 44100, 48000)
 #: Channel counts accepted for raw PCM (stereo is averaged to mono).
 SUPPORTED_CHANNELS: tuple[int, ...] = (1, 2)
 

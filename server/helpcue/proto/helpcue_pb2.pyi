@@ -34,6 +34,7 @@ class WarningKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     WARNING_KIND_UNSPECIFIED: _ClassVar[WarningKind]
     WARNING_KIND_FRAMES_DROPPED: _ClassVar[WarningKind]
     WARNING_KIND_LATE_UTTERANCE: _ClassVar[WarningKind]
+    WARNING_KIND_AUDIO_STALLED: _ClassVar[WarningKind]
 
 class GazeDirection(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -82,6 +83,7 @@ IMAGE_ENCODING_RAW_GRAY8: ImageEncoding
 WARNING_KIND_UNSPECIFIED: WarningKind
 WARNING_KIND_FRAMES_DROPPED: WarningKind
 WARNING_KIND_LATE_UTTERANCE: WarningKind
+WARNING_KIND_AUDIO_STALLED: WarningKind
 GAZE_DIRECTION_UNSPECIFIED: GazeDirection
 GAZE_DIRECTION_NO_FACE: GazeDirection
 GAZE_DIRECTION_UP: GazeDirection
@@ -127,7 +129,7 @@ class ClientMessage(_message.Message):
     def __init__(self, config: _Optional[_Union[SessionConfig, _Mapping]] = ..., video_frame: _Optional[_Union[VideoFrame, _Mapping]] = ..., gaze_sample: _Optional[_Union[GazeSample, _Mapping]] = ..., audio_chunk: _Optional[_Union[AudioChunk, _Mapping]] = ..., utterance: _Optional[_Union[Utterance, _Mapping]] = ..., robot_speech: _Optional[_Union[RobotSpeech, _Mapping]] = ..., end: _Optional[_Union[End, _Mapping]] = ..., gaze_samples: _Optional[_Union[GazeSamples, _Mapping]] = ..., migrate: _Optional[_Union[Migrate, _Mapping]] = ...) -> None: ...
 
 class SessionConfig(_message.Message):
-    __slots__ = ("session_id", "bundle_name", "bundle_version", "camera", "calibration", "outputs", "estimate_decimation", "record", "resume_token", "resume_snapshot", "lateness_budget_s", "queue_policy", "start_s")
+    __slots__ = ("session_id", "bundle_name", "bundle_version", "camera", "calibration", "outputs", "estimate_decimation", "record", "resume_token", "resume_snapshot", "lateness_budget_s", "queue_policy", "start_s", "audio_stall_s")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
     BUNDLE_VERSION_FIELD_NUMBER: _ClassVar[int]
@@ -141,6 +143,7 @@ class SessionConfig(_message.Message):
     LATENESS_BUDGET_S_FIELD_NUMBER: _ClassVar[int]
     QUEUE_POLICY_FIELD_NUMBER: _ClassVar[int]
     START_S_FIELD_NUMBER: _ClassVar[int]
+    AUDIO_STALL_S_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     bundle_name: str
     bundle_version: int
@@ -154,7 +157,8 @@ class SessionConfig(_message.Message):
     lateness_budget_s: float
     queue_policy: QueuePolicy
     start_s: float
-    def __init__(self, session_id: _Optional[str] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., camera: _Optional[_Union[CameraIntrinsics, _Mapping]] = ..., calibration: _Optional[_Union[Calibration, _Mapping]] = ..., outputs: _Optional[_Iterable[_Union[OutputKind, str]]] = ..., estimate_decimation: _Optional[int] = ..., record: _Optional[bool] = ..., resume_token: _Optional[str] = ..., resume_snapshot: _Optional[bytes] = ..., lateness_budget_s: _Optional[float] = ..., queue_policy: _Optional[_Union[QueuePolicy, str]] = ..., start_s: _Optional[float] = ...) -> None: ...
+    audio_stall_s: float
+    def __init__(self, session_id: _Optional[str] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., camera: _Optional[_Union[CameraIntrinsics, _Mapping]] = ..., calibration: _Optional[_Union[Calibration, _Mapping]] = ..., outputs: _Optional[_Iterable[_Union[OutputKind, str]]] = ..., estimate_decimation: _Optional[int] = ..., record: _Optional[bool] = ..., resume_token: _Optional[str] = ..., resume_snapshot: _Optional[bytes] = ..., lateness_budget_s: _Optional[float] = ..., queue_policy: _Optional[_Union[QueuePolicy, str]] = ..., start_s: _Optional[float] = ..., audio_stall_s: _Optional[float] = ...) -> None: ...
 
 class CameraIntrinsics(_message.Message):
     __slots__ = ("fx_px", "fy_px", "cx_px", "cy_px")
@@ -289,7 +293,7 @@ class ServerMessage(_message.Message):
     def __init__(self, started: _Optional[_Union[SessionStarted, _Mapping]] = ..., estimate: _Optional[_Union[NeedEstimate, _Mapping]] = ..., transcript: _Optional[_Union[Transcript, _Mapping]] = ..., warning: _Optional[_Union[Warning, _Mapping]] = ..., input_rejected: _Optional[_Union[InputRejected, _Mapping]] = ..., frame_gaze: _Optional[_Union[FrameGaze, _Mapping]] = ..., ended: _Optional[_Union[SessionEnded, _Mapping]] = ..., migrated: _Optional[_Union[SessionMigrated, _Mapping]] = ...) -> None: ...
 
 class SessionStarted(_message.Message):
-    __slots__ = ("session_id", "resume_token", "bundle_name", "bundle_version", "fusion_rate_hz", "estimate_rate_hz", "window_len", "lateness_budget_s", "queue_policy", "resumed", "resumed_after_time_s", "max_frame_queue", "max_audio_queue_s", "idle_timeout_s")
+    __slots__ = ("session_id", "resume_token", "bundle_name", "bundle_version", "fusion_rate_hz", "estimate_rate_hz", "window_len", "lateness_budget_s", "queue_policy", "resumed", "resumed_after_time_s", "max_frame_queue", "max_audio_queue_s", "idle_timeout_s", "audio_stall_s")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     RESUME_TOKEN_FIELD_NUMBER: _ClassVar[int]
     BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
@@ -304,6 +308,7 @@ class SessionStarted(_message.Message):
     MAX_FRAME_QUEUE_FIELD_NUMBER: _ClassVar[int]
     MAX_AUDIO_QUEUE_S_FIELD_NUMBER: _ClassVar[int]
     IDLE_TIMEOUT_S_FIELD_NUMBER: _ClassVar[int]
+    AUDIO_STALL_S_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     resume_token: str
     bundle_name: str
@@ -318,7 +323,8 @@ class SessionStarted(_message.Message):
     max_frame_queue: int
     max_audio_queue_s: float
     idle_timeout_s: float
-    def __init__(self, session_id: _Optional[str] = ..., resume_token: _Optional[str] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., fusion_rate_hz: _Optional[float] = ..., estimate_rate_hz: _Optional[float] = ..., window_len: _Optional[int] = ..., lateness_budget_s: _Optional[float] = ..., queue_policy: _Optional[_Union[QueuePolicy, str]] = ..., resumed: _Optional[bool] = ..., resumed_after_time_s: _Optional[float] = ..., max_frame_queue: _Optional[int] = ..., max_audio_queue_s: _Optional[float] = ..., idle_timeout_s: _Optional[float] = ...) -> None: ...
+    audio_stall_s: float
+    def __init__(self, session_id: _Optional[str] = ..., resume_token: _Optional[str] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., fusion_rate_hz: _Optional[float] = ..., estimate_rate_hz: _Optional[float] = ..., window_len: _Optional[int] = ..., lateness_budget_s: _Optional[float] = ..., queue_policy: _Optional[_Union[QueuePolicy, str]] = ..., resumed: _Optional[bool] = ..., resumed_after_time_s: _Optional[float] = ..., max_frame_queue: _Optional[int] = ..., max_audio_queue_s: _Optional[float] = ..., idle_timeout_s: _Optional[float] = ..., audio_stall_s: _Optional[float] = ...) -> None: ...
 
 class Attribution(_message.Message):
     __slots__ = ("mutual_gaze", "confirmatory_gaze", "language")

@@ -9,11 +9,15 @@ versions of a bundle are fused by their own versions, side by side. A batch star
 session has ops (so that sessions arriving together share one call); under load a batch
 takes longer and the next one holds more sessions.
 
-The originating-time rule. After each op a session is advanced to its *watermark*::
+The originating-time rule. After each op a session is advanced to its *watermark*
+(:func:`helpcue.session.watermark_s`, the same function the batch scorer and replay use)::
 
-    watermark = min(newest gaze time, newest audio time once audio was sent) - lateness_budget_s
+    watermark = min(newest gaze time, newest audio time while audio is live) - lateness_budget_s
 
-(no gaze and no audio yet: no watermark). Ticks are collected right after the op that
+where audio is live while it is at most ``audio_stall_s`` behind the gaze (no gaze and no
+audio yet: no watermark). When audio falls further behind (a muted microphone,
+push-to-talk, a lost device) the watermark follows the gaze alone, and the client gets one
+``audio_stalled`` warning per stall. Ticks are collected right after the op that
 moves the watermark, so what a tick sees depends only on the order and content of the
 inputs, never on when they arrived or how the batches fell: the same inputs, sent in real
 time or as fast as possible, give the same estimates. An utterance that arrives before
@@ -52,9 +56,9 @@ from helpcue.server.events import (
 from helpcue.server.metrics import Metrics
 from helpcue.server.migration import migrate_session
 from helpcue.server.status import code_number, status_for
-from helpcue.session import Tick
+from helpcue.session import DEFAULT_AUDIO_STALL_S, Tick, audio_stalled, watermark_s
 
-__all__ = ["Batcher", "MigrateTarget", "Op", "SessionCore", "run_batch"]
+__all__ = ["Batcher", "ClientGaze", "MigrateTarget", "Op", "SessionCore", "run_batch"]
 
 logger = logging.getLogger(__name__)
 
@@ -70,6 +74,18 @@ class Op:
     arrival_s: float
     index: int
     input_kind: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class ClientGaze:
+    """Payload of a ``gaze`` op for a sample the client sent: where it was in its message,
+    so that a rejection names it (``field`` is ``gaze_sample`` or ``gaze_samples.samples[k]``,
+    ``input_kind`` the ClientMessage field). Gaze measured on a video frame is a bare
+    :class:`GazeSample` (its op's ``input_kind`` is ``video_frame``)."""
+
+    sample: GazeSample
+    input_kind: str
+    field: str
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,8 +114,10 @@ class SessionCore:
         want_estimates: bool,
         want_transcripts: bool,
         max_input_gap_s: float = 600.0,
+        audio_stall_s: float = DEFAULT_AUDIO_STALL_S,
     ) -> None:
         self.session = session
+        self.audio_stall_s = audio_stall_s
         self.max_input_gap_s = max_input_gap_s
         self.engine: NeedEngine = session.engine
         self.lateness_budget_s = lateness_budget_s
@@ -113,10 +131,29 @@ class SessionCore:
         self.last_estimate_s = session.state.last_tick_s or 0.0
         self.estimates_sent = 0
         self.finished = False
+        self.audio_stalled = False
+        self.audio_stalls = 0
 
     def watermark(self) -> float | None:
-        streams = [t for t in (self.gaze_t, self.audio_t) if t is not None]
-        return min(streams) - self.lateness_budget_s if streams else None
+        return watermark_s(self.gaze_t, self.audio_t, lateness_budget_s=self.lateness_budget_s,
+                           audio_stall_s=self.audio_stall_s)
+
+    def _stall_warning(self) -> WarningEvent | None:
+        """A warning when audio has just become stalled (once per stall)."""
+        stalled = audio_stalled(self.gaze_t, self.audio_t, self.audio_stall_s)
+        was, self.audio_stalled = self.audio_stalled, stalled
+        if not stalled or was:
+            return None
+        self.audio_stalls += 1
+        assert self.audio_t is not None and self.gaze_t is not None
+        return WarningEvent(
+            "audio_stalled",
+            f"no audio after {self.audio_t:.3f} s while the gaze is at {self.gaze_t:.3f} s (more than "
+            f"audio_stall_s={self.audio_stall_s:g} s behind): estimates no longer wait for audio; utterances "
+            "from audio sent later that ended before the last estimate count as late",
+            self.audio_t,
+            self.audio_stalls,
+        )
 
     def apply(self, ops: Sequence[Op]) -> tuple[list[Event], list[TickItem | MigratedEvent]]:
         """Apply ``ops`` in order, collecting ticks as the watermark moves (see module doc).
@@ -126,11 +163,22 @@ class SessionCore:
         session, state = self.session, self.session.state
         for op in ops:
             kind = op.kind
+            input_kind = op.input_kind or kind
             try:
                 if kind == "gaze":
-                    sample: GazeSample = op.payload
-                    self._check_gap(sample.t_s, self.gaze_t, "gaze_sample.capture_time_s")
-                    session.push_gaze(sample)
+                    payload = op.payload
+                    if isinstance(payload, ClientGaze):
+                        sample, input_kind, where = payload.sample, payload.input_kind, payload.field
+                    else:
+                        sample, where = payload, "video_frame" if input_kind == "video_frame" else "gaze_sample"
+                    time_field = f"{where}.capture_time_s"
+                    self._check_gap(sample.t_s, self.gaze_t, time_field)
+                    try:
+                        session.push_gaze(sample)
+                    except HelpcueError as exc:
+                        if exc.field == "gaze.t_s":  # order and start_s: the sample's own time
+                            raise type(exc)(exc.detail, field=time_field) from None
+                        raise
                     self.gaze_t = sample.t_s
                 elif kind in ("utterance", "asr_utterance"):
                     utt: Utterance = op.payload
@@ -169,8 +217,12 @@ class SessionCore:
                     raise AssertionError(f"unknown op {kind!r}")
             except HelpcueError as exc:
                 code = code_number(status_for(exc))
-                events.append(RejectedEvent(code, exc.field, exc.detail, op.input_kind or kind, op.index))
+                events.append(RejectedEvent(code, exc.field, exc.detail, input_kind, op.index))
                 continue
+            if self.audio_t is not None:
+                warning = self._stall_warning()
+                if warning is not None:
+                    events.append(warning)
             w = self.watermark()
             if w is not None and (self.target_s is None or w > self.target_s):
                 ticks.extend((t, op.arrival_s, self.engine) for t in state.collect(w))

@@ -17,6 +17,7 @@ from helpcue.errors import LimitError
 from helpcue.server.batcher import Batcher, Op, SessionCore
 from helpcue.server.events import EndedEvent, Event, FatalEvent, RejectedEvent
 from helpcue.server.queues import InputQueue
+from helpcue.session import DEFAULT_AUDIO_STALL_S
 
 __all__ = ["MAX_PENDING_OPS", "LiveSession", "SessionOptions"]
 
@@ -35,6 +36,8 @@ class SessionOptions:
     outputs: frozenset[str] = frozenset({"estimate", "transcript"})
     decimation: int = 1
     lateness_budget_s: float = 0.5
+    #: How far audio may lag the gaze before estimates stop waiting for it (s; 0: never wait).
+    audio_stall_s: float = DEFAULT_AUDIO_STALL_S
     lossless: bool = False
     camera: tuple[float | None, float | None, float | None, float | None] = (None, None, None, None)
     resume_token: str = ""
@@ -64,11 +67,18 @@ class LiveSession:
     clock_offset_s: float | None = None  # monotonic − originating time, fixed at the first timed input
     rejected: int = 0
     frames_dropped: int = 0
+    #: Newest originating time read on the gaze stream (gaze samples and video frames), so a
+    #: frame that goes back in time is rejected before it is decoded.
+    newest_gaze_s: float | None = None
     _ops: list[Op] = field(default_factory=list)
     _ops_room: asyncio.Event = field(default_factory=asyncio.Event)
     _batcher: Batcher | None = None
     _max_out: int = 4096
     tasks: list[asyncio.Task[Any]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        # The engine side applies the session's audio stall rule (see helpcue.session.watermark_s).
+        self.core.audio_stall_s = self.options.audio_stall_s
 
     def take_ops(self) -> list[Op]:
         ops, self._ops = self._ops, []

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import grpc
 
 from helpcue.engine import NeedEngine
-from helpcue.errors import HelpcueError, InputError, LimitError, ProtocolError
+from helpcue.errors import HelpcueError, InputError, LimitError, OrderError, ProtocolError
 from helpcue.inputs import Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
@@ -63,6 +63,21 @@ else:
 
 #: How long a stream that ended without End is watched for a cancel before it counts as End.
 _HALF_CLOSE_GRACE_S = 0.05
+
+
+def _saw_gaze(live: LiveSession, t_s: float) -> None:
+    """Note a gaze-stream time the reader passed on (see :func:`_check_frame_time`)."""
+    if live.newest_gaze_s is None or t_s > live.newest_gaze_s:
+        live.newest_gaze_s = t_s
+
+
+def _check_frame_time(live: LiveSession, t_s: float) -> None:
+    """Reject a video frame that goes back in time on the gaze stream before it is decoded
+    (the engine would reject its gaze sample anyway)."""
+    if live.newest_gaze_s is not None and t_s < live.newest_gaze_s:
+        raise OrderError(f"video frames and gaze samples must be in time order: {t_s} < previous "
+                         f"{live.newest_gaze_s}", field="video_frame.capture_time_s")
+    live.newest_gaze_s = t_s
 
 
 class NeedServicer(pb_grpc.NeedServiceServicer):
@@ -121,11 +136,13 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 # Every input as sent, rejected ones too: a replay rejects them the same way.
                 recorder.input(kind, getattr(msg, kind), index=index)
             if kind == "gaze_sample":  # the most frequent input first
+                g = msg.gaze_sample
                 try:
-                    item = gaze_item(msg.gaze_sample, index, time.monotonic())
+                    item = gaze_item(g, index, time.monotonic())
                 except InputError as exc:
                     live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind, index))
                     continue
+                _saw_gaze(live, g.capture_time_s)
                 await reg.submit(live, item)
                 continue
             if kind == "end":
@@ -149,16 +166,17 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 now = time.monotonic()
                 for k, g in enumerate(msg.gaze_samples.samples):
                     try:
-                        item = gaze_item(g, index, now)
+                        item = gaze_item(g, index, now, input_kind=kind, field=f"gaze_samples.samples[{k}]")
                     except InputError as exc:
-                        field = exc.field.replace("gaze_sample.", f"gaze_samples.samples[{k}].")
-                        live.emit(RejectedEvent(code_number(status_for(exc)), field, exc.detail, "gaze_samples",
-                                                index))
+                        live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind, index))
                         continue
+                    _saw_gaze(live, g.capture_time_s)
                     await reg.submit(live, item)
                 continue
             try:
                 item = input_item(msg, index)
+                if kind == "video_frame":
+                    _check_frame_time(live, msg.video_frame.capture_time_s)
             except HelpcueError as exc:
                 live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind or "", index))
                 continue
@@ -213,7 +231,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 queue_policy=pb.QUEUE_POLICY_BACKPRESSURE if options.lossless else pb.QUEUE_POLICY_LIVE,
                 resumed=live.resumed, resumed_after_time_s=live.resumed_after_s,
                 max_frame_queue=self.config.max_frame_queue, max_audio_queue_s=self.config.max_audio_queue_s,
-                idle_timeout_s=self.config.idle_timeout_s))
+                idle_timeout_s=self.config.idle_timeout_s, audio_stall_s=options.audio_stall_s))
             if recorder is not None:
                 recorder.output(started)
             yield started
@@ -268,7 +286,12 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         self, request: pb.GetSessionStateRequest, context: Context
     ) -> pb.GetSessionStateResponse:
         try:
-            st = await self.registry.state(request.session_id, request.resume_token)
+            try:
+                st = await self.registry.state(request.session_id, request.resume_token)
+            except InputError:
+                # The token is the capability; the same answer whether or not the id exists.
+                raise InputError(f"no session {request.session_id!r} with this resume token",
+                                 field="resume_token") from None
         except HelpcueError as exc:
             await self._fail(context, exc)
         engine: NeedEngine = st["engine"]

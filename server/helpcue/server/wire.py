@@ -13,15 +13,18 @@ import re
 import secrets
 import time
 
+from helpcue.audio.pcm import check_format
 from helpcue.errors import BackendError, InputError, ProtocolError
 from helpcue.inputs import MAX_TIME_S, GazeSample, NeedEstimate, RobotSpeech, Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.server.backends import FrameInput
+from helpcue.server.batcher import ClientGaze
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import Event, FrameGazeEvent, MigratedEvent, RejectedEvent, TranscriptEvent, WarningEvent
 from helpcue.server.live import SessionOptions
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
+from helpcue.session import DEFAULT_AUDIO_STALL_S, MAX_AUDIO_STALL_S
 
 __all__ = ["END_REASONS", "client_field", "estimate_message", "event_message", "gaze_item", "input_item",
            "session_options"]
@@ -52,7 +55,10 @@ _DIRECTIONS = {
 }
 _OUTPUTS = {pb.OUTPUT_KIND_NEED_ESTIMATE: "estimate", pb.OUTPUT_KIND_TRANSCRIPT: "transcript",
             pb.OUTPUT_KIND_FRAME_GAZE: "frame_gaze"}
-_WARNINGS = {"frames_dropped": pb.WARNING_KIND_FRAMES_DROPPED, "late_utterance": pb.WARNING_KIND_LATE_UTTERANCE}
+_WARNINGS = {"frames_dropped": pb.WARNING_KIND_FRAMES_DROPPED, "late_utterance": pb.WARNING_KIND_LATE_UTTERANCE,
+             "audio_stalled": pb.WARNING_KIND_AUDIO_STALLED}
+#: How the encoded images begin (a frame whose bytes do not is rejected before decoding).
+_MAGIC = {pb.IMAGE_ENCODING_JPEG: ("JPEG", b"\xff\xd8\xff"), pb.IMAGE_ENCODING_PNG: ("PNG", b"\x89PNG")}
 END_REASONS = {"client_end": pb.END_REASON_CLIENT_END, "server_draining": pb.END_REASON_SERVER_DRAINING}
 _MODES = {"restored": pb.MIGRATION_MODE_STATE_RESTORED, "fresh": pb.MIGRATION_MODE_FRESH_WINDOW,
           "unchanged": pb.MIGRATION_MODE_UNCHANGED}
@@ -104,6 +110,9 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
     start_s = c.start_s if c.HasField("start_s") else 0.0
     if not (math.isfinite(start_s) and 0.0 <= start_s <= MAX_TIME_S):
         raise InputError(f"expected seconds in [0, {MAX_TIME_S:.0f}], got {start_s}", field="config.start_s")
+    stall = c.audio_stall_s if c.HasField("audio_stall_s") else DEFAULT_AUDIO_STALL_S
+    if not (math.isfinite(stall) and 0.0 <= stall <= MAX_AUDIO_STALL_S):
+        raise InputError(f"expected seconds in [0, {MAX_AUDIO_STALL_S:g}], got {stall}", field="config.audio_stall_s")
     return SessionOptions(
         session_id=session_id,
         engine=engine,
@@ -115,6 +124,7 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
         outputs=frozenset(outputs or {"estimate", "transcript"}),
         decimation=decimation,
         lateness_budget_s=budget,
+        audio_stall_s=stall,
         lossless=c.queue_policy == pb.QUEUE_POLICY_BACKPRESSURE,
         camera=(camera[0], camera[1], camera[2], camera[3]),
         resume_token=c.resume_token,
@@ -122,8 +132,10 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
     )
 
 
-def gaze_item(g: pb.GazeSample, index: int, now: float) -> Item:
-    """One gaze sample as a queue item; errors name the proto fields."""
+def gaze_item(g: pb.GazeSample, index: int, now: float, *, input_kind: str = "gaze_sample",
+              field: str = "gaze_sample") -> Item:
+    """One gaze sample as a queue item; errors name the proto fields under ``field`` (the
+    sample's path in its ClientMessage: ``gaze_sample`` or ``gaze_samples.samples[k]``)."""
     try:
         sample = GazeSample(
             t_s=g.capture_time_s, gaze_angle_x=g.gaze_angle_x_rad, gaze_angle_y=g.gaze_angle_y_rad,
@@ -132,8 +144,8 @@ def gaze_item(g: pb.GazeSample, index: int, now: float) -> Item:
             face=g.success if g.HasField("success") else True,
         )
     except InputError as exc:
-        raise InputError(exc.detail, field=client_field(exc.field)) from None
-    return Item("gaze", sample, now, index)
+        raise InputError(exc.detail, field=client_field(exc.field).replace("gaze_sample", field, 1)) from None
+    return Item("gaze", ClientGaze(sample, input_kind, field), now, index)
 
 
 def input_item(msg: pb.ClientMessage, index: int) -> Item:
@@ -154,6 +166,14 @@ def input_item(msg: pb.ClientMessage, index: int) -> Item:
             if not (math.isfinite(f.capture_time_s) and f.capture_time_s >= 0):
                 raise InputError(f"expected seconds >= 0, got {f.capture_time_s}",
                                  field="video_frame.capture_time_s")
+            said = _MAGIC.get(f.encoding)
+            if said is not None and not f.data.startswith(said[1]):
+                # Bytes of the other encoded format: the encoding is wrong (anything else
+                # that is not the format named is the decoder's video_frame.data error).
+                looks = next((name for name, head in _MAGIC.values() if f.data.startswith(head)), None)
+                if looks is not None:
+                    raise InputError(f"encoding is {said[0]} but the data are {looks} (they start with the "
+                                     f"{looks} signature)", field="video_frame.encoding")
             payload = FrameInput(f.capture_time_s, f.encoding, f.data, f.width_px, f.height_px)
             return Item("video_frame", payload, now, index)
         if kind == "audio_chunk":
@@ -161,8 +181,10 @@ def input_item(msg: pb.ClientMessage, index: int) -> Item:
             if not (math.isfinite(a.capture_time_s) and a.capture_time_s >= 0):
                 raise InputError(f"expected seconds >= 0, got {a.capture_time_s}",
                                  field="audio_chunk.capture_time_s")
-            if a.sample_rate_hz <= 0 or a.channels <= 0:
-                raise InputError("expected sample_rate_hz > 0 and channels > 0", field="audio_chunk.sample_rate_hz")
+            try:
+                check_format(a.sample_rate_hz, a.channels)
+            except InputError as exc:
+                raise InputError(exc.detail, field=f"audio_chunk.{exc.field}") from None
             seconds = len(a.pcm16) / (2.0 * a.channels * a.sample_rate_hz)
             payload4 = (a.capture_time_s, a.sample_rate_hz, a.channels, a.pcm16)
             return Item("audio_chunk", payload4, now, index, audio_s=seconds)
