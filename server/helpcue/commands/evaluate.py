@@ -19,7 +19,12 @@ from helpcue.errors import BackendError
 
 
 def add_parser(sub: Any) -> None:
-    p = sub.add_parser("evaluate", help="precision/recall/F1 of each model on held-out participants")
+    p = sub.add_parser(
+        "evaluate",
+        help="precision/recall/F1 of each model on held-out participants",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--bundle", default="default", help="bundle name (default: %(default)s)")
     p.add_argument("--version", type=int, default=None, help="bundle version (default: highest)")
     p.add_argument("--bundle-path", type=Path, default=None, help="a bundle folder, instead of name/version")
