@@ -131,7 +131,8 @@ def test_openface_without_a_tracked_face_warns(default_bundle_dir: Path, tmp_pat
     lost_s, bare_s, good_s = (_summary(out, n) for n in ("lost", "bare", OPENFACE_V1.stem))
     assert lost_s["counts"]["frames"] == len(rows) and lost_s["counts"]["frames_with_face"] == 0
     assert lost_s["warnings"] == [f"no frame with a tracked face in {len(rows)} frames: gaze is scored as absent"]
-    assert bare_s["counts"]["frames"] == 0 and bare_s["warnings"] == ["no frame with a tracked face (the file has no rows)"]
+    assert bare_s["counts"]["frames"] == 0
+    assert bare_s["warnings"] == ["no frame with a tracked face (the file has no rows)"]
     tracked = sum(r[col].strip() == "1" for r in rows)
     assert good_s["counts"]["frames_with_face"] == tracked > 0 and good_s["warnings"] == []
 
@@ -153,8 +154,9 @@ def test_openface_without_a_tracked_face_warns(default_bundle_dir: Path, tmp_pat
     (["--bundle", "default:x"], "--bundle"),
     (["-j", "0"], "--jobs"),
 ])
-def test_bad_options_are_one_usage_error_before_any_recording(
-        default_bundle_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], flag: str) -> None:
+def test_bad_options_are_one_usage_error_before_any_recording(default_bundle_dir: Path, tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str], args: list[str],
+                                                              flag: str) -> None:
     out = tmp_path / "out"
     argv = ["score", str(OPENFACE_V1), str(VIDEO), "--out", str(out), "--no-plot",
             *[a.format(tmp=tmp_path) for a in args]]

@@ -9,7 +9,12 @@ headers; a labels CSV may join a ``+`` group.
 For each recording ``DIR/<name>/`` gets ``timeline.csv``, ``timeline.jsonl``,
 ``utterances.csv``, ``summary.json`` and ``timeline.png``; ``DIR/summary.json`` has all
 recordings, the failed ones, and scores pooled over the labelled ones. A recording that
-fails is reported and skipped; the exit status is 1 when any failed. See docs/scoring.md.
+fails (a file named in it cannot be read) is reported under its name and skipped; the
+exit status is 1 when any failed. Problems that do not stop scoring (a video without a
+sound track, a file read only in part, no tracked face, labels outside the recording) are
+warnings in the recording's summary.json and on the console. A bad option is one usage
+error before any recording is read (exit status 2). Undefined scores print as n/a (null
+in JSON). See docs/scoring.md.
 """
 
 from __future__ import annotations
