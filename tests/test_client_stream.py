@@ -10,7 +10,7 @@ import socket
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
 import pytest
@@ -133,5 +133,41 @@ def test_reconnect_resumes_the_session(server: RunningServer, engine: NeedEngine
         proxy.close()
     starts = [o.started for o in got if o.HasField("started")]
     assert len(starts) == 2 and starts[1].resumed and starts[1].resumed_after_time_s == pytest.approx(5.0)
+    same(estimates_of(got), offline_estimates(engine, inputs))
+    assert server.wait_inactive() == 0
+
+
+def test_asyncio_reconnect_resumes_the_session(server: RunningServer, engine: NeedEngine) -> None:
+    inputs = [m.gaze_sample(i / 30, 0.01, 0.44 if (i // 55) % 2 == 0 else 0.02) for i in range(300)]
+    inputs.insert(35, m.utterance(0.5, 1.3, "which piece is next"))
+    inputs.insert(235, m.utterance(7.0, 8.0, "I am stuck"))
+    proxy = CuttingProxy(server.port)
+
+    async def run() -> list[pb.ServerMessage]:
+        reached = asyncio.Event()
+
+        async def source() -> AsyncIterator[pb.ClientMessage]:
+            for i, msg in enumerate(inputs):
+                if i == 152:  # gaze up to 5.0 s sent: wait until the server has used it all, then cut
+                    await asyncio.wait_for(reached.wait(), 20)
+                    proxy.cut()
+                yield msg
+
+        got: list[pb.ServerMessage] = []
+        async with AsyncClient(f"127.0.0.1:{proxy.port}") as c:
+            config = m.session_config(session_id="cut-aio", lateness_budget_s=0.0)
+            async for out in c.session_with_resume(config, source(), backoff_s=0.1):
+                got.append(out)
+                if out.HasField("estimate") and out.estimate.time_s >= 5.0:
+                    reached.set()
+        return got
+
+    try:
+        got = asyncio.run(run())
+    finally:
+        proxy.close()
+    starts = [o.started for o in got if o.HasField("started")]
+    assert len(starts) == 2 and starts[1].resumed and starts[1].resumed_after_time_s == pytest.approx(5.0)
+    assert got[-1].HasField("ended")
     same(estimates_of(got), offline_estimates(engine, inputs))
     assert server.wait_inactive() == 0

@@ -5,21 +5,37 @@
             ...
 
 ``inputs`` may be a plain or an async iterable of client messages.
+:meth:`AsyncClient.session_with_resume` reconnects with the resume token when the stream
+breaks, like :meth:`helpcue_client.Client.session_with_resume`.
 """
 
 from __future__ import annotations
 
+import asyncio
+import logging
 from collections.abc import AsyncIterable, AsyncIterator, Iterable
 from types import TracebackType
 
 import grpc
 
-from helpcue_client.client import ConnectOptions, channel_args
-from helpcue_client.messages import end
+from helpcue_client.client import RETRYABLE, ConnectOptions, channel_args
+from helpcue_client.messages import end, input_time
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
 
 __all__ = ["AsyncClient"]
+
+logger = logging.getLogger(__name__)
+
+
+async def _aiter(inputs: Iterable[pb.ClientMessage] | AsyncIterable[pb.ClientMessage]
+                 ) -> AsyncIterator[pb.ClientMessage]:
+    if isinstance(inputs, AsyncIterable):
+        async for msg in inputs:
+            yield msg
+    else:
+        for msg in inputs:
+            yield msg
 
 
 class AsyncClient:
@@ -57,12 +73,8 @@ class AsyncClient:
 
         async def requests() -> AsyncIterator[pb.ClientMessage]:
             yield config
-            if isinstance(inputs, AsyncIterable):
-                async for msg in inputs:
-                    yield msg
-            else:
-                for msg in inputs:
-                    yield msg
+            async for msg in _aiter(inputs):
+                yield msg
             if send_end:
                 yield end()
 
@@ -72,6 +84,80 @@ class AsyncClient:
                 yield out
         finally:
             call.cancel()
+
+    async def session_with_resume(
+        self,
+        config: pb.ClientMessage,
+        inputs: Iterable[pb.ClientMessage] | AsyncIterable[pb.ClientMessage],
+        *,
+        max_attempts: int = 5,
+        backoff_s: float = 0.5,
+    ) -> AsyncIterator[pb.ServerMessage]:
+        """Like :meth:`session`, reconnecting with the resume token when the stream breaks
+        (UNAVAILABLE after ``SessionStarted``), at most ``max_attempts`` streams in all.
+
+        Every input is kept until the session ends; a resumed stream waits for its
+        ``SessionStarted``, resends the inputs after ``resumed_after_time_s`` (the newest
+        input the server still had), then goes on with ``inputs``. Estimates the server
+        computed but could not deliver before the break are not sent again.
+        """
+        sent: list[pb.ClientMessage] = []
+        source = _aiter(inputs)
+        lock = asyncio.Lock()
+        done = False
+
+        async def stream(resend_after: asyncio.Future[float | None] | None) -> AsyncIterator[pb.ClientMessage]:
+            nonlocal done
+            after = None
+            if resend_after is not None:  # a resume: wait for the server's resend point
+                after = await resend_after
+                if after is None:
+                    return
+            i = 0
+            while True:
+                async with lock:  # a broken call's request task may still be pulling
+                    if i == len(sent):
+                        if done:
+                            return
+                        try:
+                            msg = await anext(source)
+                        except StopAsyncIteration:
+                            done = True
+                            return
+                        sent.append(msg)
+                    msg = sent[i]
+                i += 1
+                if after is None or (input_time(msg) or 0.0) > after:
+                    yield msg
+
+        current = config
+        attempt = 0
+        resend_after: asyncio.Future[float | None] | None = None
+        while True:
+            started: pb.SessionStarted | None = None
+            try:
+                async for out in self.session(current, stream(resend_after)):
+                    if out.HasField("started"):
+                        started = out.started
+                        if resend_after is not None and not resend_after.done():
+                            resend_after.set_result(started.resumed_after_time_s)
+                        current = pb.ClientMessage()
+                        current.CopyFrom(config)
+                        current.config.session_id = started.session_id
+                        current.config.resume_token = started.resume_token
+                    yield out
+                return
+            except grpc.RpcError as exc:
+                if resend_after is not None and not resend_after.done():
+                    resend_after.set_result(None)  # release a request task still waiting
+                code = exc.code() if isinstance(exc, grpc.aio.AioRpcError) else None
+                attempt += 1
+                if code not in RETRYABLE or started is None or attempt >= max_attempts:
+                    raise
+                logger.warning("stream broke (%s); resuming session %s (attempt %d)", code, started.session_id,
+                               attempt)
+                await asyncio.sleep(backoff_s * attempt)
+                resend_after = asyncio.get_running_loop().create_future()
 
     async def score_utterance(self, text: str, *, bundle_name: str = "", bundle_version: int = 0) -> float:
         resp = await self.stub.ScoreUtterance(

@@ -12,12 +12,25 @@ Output: one JSON object per server message (``--all``) or per estimate, on stdou
 dropped); the default paces the inputs in real time by their originating times. Both give
 the same estimates (the originating-time rule). The stream resumes after a broken
 connection unless ``--no-resume``.
+
+The session clock starts at ``--start-s``; unset, at the first input's time rounded down
+to a whole second (0 for a recording that starts near 0; 1000 for one whose timestamps
+start at 1000.02 s), so a recording's clock may start anywhere. ``--utterances`` reads
+``start_s<TAB>end_s<TAB>text`` lines (``.tsv``) or the ``start_s,end_s,text`` CSV with a
+header that ``helpcue score`` and recording folders use (``.csv``; other names: by the first
+line). ``--record`` asks the server to record the session (it needs ``--record-dir``).
+
+Exit status: 0 done; 1 the server refused the call, or rejected every input; 2 a local
+problem (a file that cannot be read, a source that is not what it claims), reported as
+``helpcue-client: error: ...`` before a session is opened whenever it can be found then.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
+import math
 import sys
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
@@ -55,7 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--openface", type=Path, help="OpenFace CSV of gaze samples")
     src.add_argument("--video", type=Path, help="video file (needs the 'video' extra)")
     src.add_argument("--webcam", type=int, metavar="INDEX", help="camera index (needs the 'live' extra)")
-    s.add_argument("--utterances", type=Path, help="start_s<TAB>end_s<TAB>text lines from the robot's own ASR")
+    s.add_argument("--utterances", type=Path, help="the robot's own ASR: start_s<TAB>end_s<TAB>text lines (.tsv) "
+                   "or a start_s,end_s,text CSV with header (.csv; other names: by the first line)")
     s.add_argument("--audio", type=Path, help="16-bit PCM WAV file for the server's ASR")
     s.add_argument("--audio-from-video", action="store_true", help="send the video's sound track (ffmpeg)")
     s.add_argument("--mic", action="store_true", help="with --webcam: send the default microphone (extra 'live')")
@@ -67,6 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--bundle-version", type=int, default=0)
     s.add_argument("--decimation", type=int, default=0, help="every Nth estimate of the fusion rate")
     s.add_argument("--lateness-budget-s", type=float, help="server default when unset")
+    s.add_argument("--start-s", type=float, help="start of the session clock (default: the first input's time "
+                   "rounded down to a whole second)")
+    s.add_argument("--record", action="store_true", help="ask the server to record this session (MCAP) under its "
+                   "--record-dir; a server without one refuses with UNIMPLEMENTED")
     s.add_argument("--out", type=Path, help="write JSON lines here instead of stdout")
     s.add_argument("--all", action="store_true", help="write every server message, not only estimates")
     s.add_argument("--no-resume", action="store_true", help="do not reconnect when the stream breaks")
@@ -100,10 +118,37 @@ def _inputs(args: argparse.Namespace) -> Iterator[pb.ClientMessage]:
     if args.audio is not None:
         streams.append(sources.wav_audio(args.audio))
     if args.utterances is not None:
-        streams.append(sources.utterances_tsv(args.utterances))
+        streams.append(sources.utterances_file(args.utterances))
     merged = m.batched_gaze(sources.merge(*streams), args.gaze_per_message)
     live = args.webcam is not None
     return merged if (args.fast or live) else m.paced(merged)
+
+
+class _Counted:
+    """The inputs as sent: counts them (a ``gaze_samples`` message counts its samples, as
+    the server rejects them one by one) and keeps a source's own error instead of letting
+    gRPC hide it: the stream then ends cleanly and :func:`_stream` reports the error."""
+
+    def __init__(self, messages: Iterable[pb.ClientMessage]) -> None:
+        self.messages = messages
+        self.sent = 0
+        self.error: Exception | None = None
+
+    def __iter__(self) -> Iterator[pb.ClientMessage]:
+        try:
+            for msg in self.messages:
+                self.sent += len(msg.gaze_samples.samples) if msg.HasField("gaze_samples") else 1
+                yield msg
+        except Exception as exc:  # a file that breaks off mid-way, a device error
+            self.error = exc
+
+
+def _start_s(args: argparse.Namespace, first: pb.ClientMessage | None) -> float:
+    """``--start-s``, or the first input's time rounded down to a whole second."""
+    if args.start_s is not None:
+        return float(args.start_s)
+    t = m.input_time(first) if first is not None else None
+    return float(math.floor(t)) if t is not None and t > 0 else 0.0
 
 
 def _write(out: TextIO, msg: pb.ServerMessage, everything: bool) -> None:
@@ -114,24 +159,37 @@ def _write(out: TextIO, msg: pb.ServerMessage, everything: bool) -> None:
 
 
 def _stream(args: argparse.Namespace) -> int:
+    # Sources are opened (and their first input read) before the session starts, so a bad
+    # file is reported as itself and leaves nothing behind on the server.
+    stream = iter(_inputs(args))
+    first = next(stream, None)
+    inputs = _Counted(stream if first is None else itertools.chain([first], stream))
     outputs = ["estimate", "transcript"] + (["frame_gaze"] if args.all and args.openface is None else [])
     config = m.session_config(session_id=args.session_id, bundle_name=args.bundle,
                               bundle_version=args.bundle_version, outputs=outputs,
                               estimate_decimation=args.decimation, lateness_budget_s=args.lateness_budget_s,
-                              backpressure=args.fast)
+                              backpressure=args.fast, start_s=_start_s(args, first), record=args.record)
+    rejected = 0
     out = args.out.open("w", encoding="utf-8") if args.out else sys.stdout
     try:
         with Client(args.target, _options(args)) as client:
             run = client.session if args.no_resume else client.session_with_resume
-            for msg in run(config, _inputs(args)):
+            for msg in run(config, inputs):
                 _write(out, msg, args.all)
                 if msg.HasField("input_rejected"):
+                    rejected += 1
                     r = msg.input_rejected
                     print(f"helpcue-client: rejected {r.input_kind} #{r.message_index}: {r.field}: {r.message}",
                           file=sys.stderr)
     finally:
         if out is not sys.stdout:
             out.close()
+    if inputs.error is not None:
+        print(f"helpcue-client: error: {inputs.error}", file=sys.stderr)
+        return 2
+    if inputs.sent and rejected >= inputs.sent:
+        print(f"helpcue-client: the server rejected every input ({rejected} of {inputs.sent})", file=sys.stderr)
+        return 1
     return 0
 
 

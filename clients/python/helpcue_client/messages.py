@@ -47,8 +47,16 @@ def session_config(
     resume_token: str = "",
     resume_snapshot: bytes = b"",
     start_s: float | None = None,
+    record: bool = False,
 ) -> pb.ClientMessage:
-    """The first message of a session (``outputs`` from "estimate", "transcript", "frame_gaze")."""
+    """The first message of a session (``outputs`` from "estimate", "transcript", "frame_gaze").
+
+    ``start_s``: the session clock's start (unset: 0); a recording whose clock does not start
+    near 0 must set it to about its first input's time, else every input more than the
+    server's ``max_input_gap_s`` (600 s) past it is rejected. ``record``: ask the server to
+    record the session (MCAP, under its ``--record-dir``); a server started without one
+    refuses the session with UNIMPLEMENTED (``config.record``).
+    """
     cfg = pb.SessionConfig(
         session_id=session_id,
         bundle_name=bundle_name,
@@ -59,6 +67,7 @@ def session_config(
         calibration=pb.Calibration(center_offset_x_rad=center_offset_x_rad, center_offset_y_rad=center_offset_y_rad),
         resume_token=resume_token,
         resume_snapshot=resume_snapshot,
+        record=record,
     )
     if lateness_budget_s is not None:
         cfg.lateness_budget_s = lateness_budget_s

@@ -4,12 +4,19 @@
   eyes' gaze vectors, from which the angles are computed as OpenFace 2.0 does). Values
   are separated by ``", "``; names are stripped; ``success`` = 0 rows become samples with
   ``success=False``. With several faces, the one with most successful rows is used.
-* :func:`utterances_tsv` — ``start_s<TAB>end_s<TAB>text`` lines (a robot's own ASR log).
+* :func:`utterances_tsv` — ``start_s<TAB>end_s<TAB>text`` lines (a robot's own ASR log);
+  :func:`utterances_csv` — the ``start_s,end_s,text`` CSV with a header that ``helpcue
+  score`` and recording folders (``transcript.csv``) use; :func:`utterances_file` — either,
+  by extension (``.csv`` / ``.tsv``) or else by content.
 * :func:`wav_audio` — a 16-bit PCM WAV file as audio chunks.
 * :func:`video_frames` / :func:`video_audio` — a video file as JPEG frames (OpenCV, extra
   ``video``) and its sound track (the ``ffmpeg`` program).
 * :func:`microphone_audio` — live microphone chunks (extra ``live``).
 * :func:`merge` — several time-ordered message streams as one, ordered by input time.
+
+Files are opened and checked when the function is called, not when its first message is
+read: a missing file, a file that is not a 16-bit PCM WAV, or a video OpenCV cannot open
+raises ``OSError`` / ``ValueError`` / ``RuntimeError`` at once, before a session starts.
 """
 
 from __future__ import annotations
@@ -27,7 +34,8 @@ from typing import Any
 from helpcue_client.messages import audio_chunk, gaze_sample, input_time, utterance, video_frame
 from helpcue_client.proto import helpcue_pb2 as pb
 
-__all__ = ["merge", "microphone_audio", "openface_gaze", "utterances_tsv", "video_audio", "video_frames", "wav_audio"]
+__all__ = ["merge", "microphone_audio", "openface_gaze", "utterances_csv", "utterances_file", "utterances_tsv",
+           "video_audio", "video_frames", "wav_audio"]
 
 
 def _float(row: dict[str, str], name: str, where: str) -> float:
@@ -86,11 +94,57 @@ def utterances_tsv(path: Path) -> list[pb.ClientMessage]:
     return sorted(out, key=lambda m: m.utterance.end_s)
 
 
+def utterances_csv(path: Path) -> list[pb.ClientMessage]:
+    """``start_s,end_s,text`` rows under that header (text CSV-quoted when it holds commas),
+    as ``helpcue score`` reads them and recording folders hold them (``transcript.csv``)."""
+    with path.open(newline="", encoding="utf-8") as f:
+        reader = csv.reader(f)
+        header = [h.strip() for h in next(reader, [])]
+        if header[:3] != ["start_s", "end_s", "text"]:
+            raise ValueError(f"{path}:1: expected the header start_s,end_s,text, got {','.join(header)!r}")
+        out = []
+        for lineno, row in enumerate(reader, 2):
+            if not row or not "".join(row).strip():
+                continue
+            if len(row) < 3:
+                raise ValueError(f"{path}:{lineno}: expected start_s,end_s,text")
+            where = f"{path}:{lineno}"
+            values = dict(zip(header, row, strict=False))
+            out.append(utterance(_float(values, "start_s", where), _float(values, "end_s", where),
+                                 values["text"].strip()))
+    return sorted(out, key=lambda m: m.utterance.end_s)
+
+
+def utterances_file(path: Path) -> list[pb.ClientMessage]:
+    """Utterances from a ``.csv`` (:func:`utterances_csv`) or ``.tsv`` (:func:`utterances_tsv`)
+    file; any other name is read as CSV when its first line is the ``start_s,end_s,text``
+    header, else as TSV."""
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        return utterances_csv(path)
+    if suffix == ".tsv":
+        return utterances_tsv(path)
+    with path.open(encoding="utf-8") as f:
+        first = f.readline()
+    return utterances_csv(path) if first.replace(" ", "").startswith("start_s,end_s,text") else utterances_tsv(path)
+
+
 def wav_audio(path: Path, *, chunk_s: float = 0.1, start_s: float = 0.0) -> Iterator[pb.ClientMessage]:
-    """A 16-bit PCM WAV file as chunks of ``chunk_s`` seconds."""
+    """A 16-bit PCM WAV file as chunks of ``chunk_s`` seconds (checked at once: a file that
+    is not a 16-bit PCM WAV raises ``ValueError`` here)."""
+    try:
+        with wave.open(str(path), "rb") as w:
+            width = w.getsampwidth()
+    except (wave.Error, EOFError) as exc:
+        raise ValueError(f"{path}: not a WAV file ({exc}); convert it first, e.g. "
+                         f"ffmpeg -i {path} -ac 1 -ar 16000 audio.wav") from None
+    if width != 2:
+        raise ValueError(f"{path}: expected 16-bit PCM, got {8 * width}-bit")
+    return _wav_chunks(path, chunk_s, start_s)
+
+
+def _wav_chunks(path: Path, chunk_s: float, start_s: float) -> Iterator[pb.ClientMessage]:
     with wave.open(str(path), "rb") as w:
-        if w.getsampwidth() != 2:
-            raise ValueError(f"{path}: expected 16-bit PCM, got {8 * w.getsampwidth()}-bit")
         rate, channels = w.getframerate(), w.getnchannels()
         frames = max(1, int(rate * chunk_s))
         n = 0
@@ -103,7 +157,8 @@ def wav_audio(path: Path, *, chunk_s: float = 0.1, start_s: float = 0.0) -> Iter
 
 
 def video_audio(path: Path, *, chunk_s: float = 0.1, rate_hz: int = 16000) -> Iterator[pb.ClientMessage]:
-    """The sound track of a video as 16 kHz mono chunks (through ``ffmpeg``)."""
+    """The sound track of a video as 16 kHz mono chunks (through ``ffmpeg``, run at once: a
+    file it cannot read raises ``RuntimeError`` here)."""
     if shutil.which("ffmpeg") is None:
         raise RuntimeError("taking audio out of a video needs the ffmpeg program")
     proc = subprocess.run(
@@ -113,8 +168,8 @@ def video_audio(path: Path, *, chunk_s: float = 0.1, rate_hz: int = 16000) -> It
         raise RuntimeError(f"ffmpeg failed on {path}: {proc.stderr.decode(errors='replace')[-500:]}")
     data = proc.stdout
     step = 2 * int(rate_hz * chunk_s)
-    for i in range(0, len(data), step):
-        yield audio_chunk(i / 2 / rate_hz, data[i:i + step], sample_rate_hz=rate_hz, channels=1)
+    return (audio_chunk(i / 2 / rate_hz, data[i:i + step], sample_rate_hz=rate_hz, channels=1)
+            for i in range(0, len(data), step))
 
 
 def _cv2() -> Any:
@@ -130,12 +185,21 @@ def video_frames(path: Path | int, *, fps: float | None = None, jpeg_quality: in
     """Frames of a video file (or camera index) as JPEG ``VideoFrame`` messages.
 
     Times come from the file's frame rate (frame i at i / fps); ``fps`` subsamples to at
-    most that rate. For a camera the time is the wall clock since the first frame.
+    most that rate. For a camera the time is the wall clock since the first frame. The
+    file or camera is opened at once (``FileNotFoundError`` / ``RuntimeError`` here).
     """
     cv2 = _cv2()
+    if not isinstance(path, int) and not path.is_file():
+        raise FileNotFoundError(f"no video file {path}")
     cap = cv2.VideoCapture(path if isinstance(path, int) else str(path))
     if not cap.isOpened():
-        raise RuntimeError(f"cannot open video {path}")
+        raise RuntimeError(f"cannot open video {path}" + ("" if isinstance(path, int) else
+                                                          ": OpenCV cannot read it (not a video, or no codec)"))
+    return _frames(cv2, cap, path, fps, jpeg_quality, max_frames)
+
+
+def _frames(cv2: Any, cap: Any, path: Path | int, fps: float | None, jpeg_quality: int,
+            max_frames: int | None) -> Iterator[pb.ClientMessage]:
     import time
 
     native = cap.get(cv2.CAP_PROP_FPS) or 30.0
