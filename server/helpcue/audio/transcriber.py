@@ -179,6 +179,8 @@ def transcribe_file(
     hotwords: Sequence[str] = (),
 ) -> list[Utterance]:
     """Utterances in an audio or video file, times in seconds from the file's start."""
+    if Path(path).is_dir():
+        raise InputError(f"{path} is a directory, expected an audio or video file", field="path")
     audio = decode_file(path)
     t = StreamingTranscriber(recognizer or create_recognizer(), vad_options=vad_options,
                              hotwords=hotwords, partials=False)

@@ -4,7 +4,9 @@ Each line is ``{"t": s, "face": bool, "confidence": float, "gaze_angle_x": rad,
 "gaze_angle_y": rad, "pose_Rx": rad, "pose_Ry": rad, "pose_Rz": rad, "direction": name}``
 with OpenFace 2.0 angle conventions. ``direction`` is the Gaze Analyzer's (default
 parameters: the robot straight ahead of the camera), ``None`` while no face is seen.
-Frames without a face are reported with ``"face": false`` and zero angles.
+Frames without a face are reported with ``"face": false`` and zero angles. ``t`` is the
+frame's presentation time in the video (0 for an image), so variable-frame-rate videos
+keep their real timing.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from helpcue.errors import ParameterError
 from helpcue.gaze_analyzer import GazeAnalyzer
 from helpcue.params import GazeAnalyzerParams
 from helpcue.vision.config import CameraIntrinsics, VisionConfig, default_models_dir
@@ -38,19 +41,30 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--face", choices=("largest", "nearest"), default="largest",
                    help="which face to follow when several are present")
     p.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads")
-    p.add_argument("--overlay-dir", type=Path, default=None, help="also write each frame's overlay PNG here")
+    p.add_argument("--overlay-dir", type=Path, default=None,
+                   help="also write each frame's overlay PNG to this folder (created if missing)")
     p.set_defaults(func=run)
 
 
+def _make_overlay_dir(path: Path) -> None:
+    """Create the ``--overlay-dir`` folder (and its parents); a clean error if it cannot be."""
+    if path.exists() and not path.is_dir():
+        raise ParameterError(f"{path} exists and is not a folder", field="--overlay-dir")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError(f"cannot create {path}: {exc.strerror or exc}", field="--overlay-dir") from None
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.overlay_dir is not None:
+        _make_overlay_dir(args.overlay_dir)
     camera = CameraIntrinsics(fx_px=args.fx, fy_px=args.fy, cx_px=args.cx, cy_px=args.cy)
     kwargs: dict[str, Any] = {"camera": camera, "face_selection": args.face, "intra_op_threads": args.threads}
     if args.models_dir is not None:
         kwargs["models_dir"] = args.models_dir
     pipeline = FaceGazePipeline(VisionConfig(**kwargs))
     analyzer = GazeAnalyzer(GazeAnalyzerParams())
-    if args.overlay_dir is not None:
-        args.overlay_dir.mkdir(parents=True, exist_ok=True)
     for index, (t, frame) in enumerate(iter_media_frames(Path(args.path))):
         r = pipeline.process(frame, t)
         analyzer.update(t, r.gaze_angle_x, r.gaze_angle_y, r.confidence, r.face)
@@ -71,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
 
             from helpcue.vision.overlay import draw_overlay
 
-            cv2.imwrite(str(args.overlay_dir / f"frame_{index:06d}.png"), draw_overlay(frame, r, analyzer.direction))
+            out = args.overlay_dir / f"frame_{index:06d}.png"
+            if not cv2.imwrite(str(out), draw_overlay(frame, r, analyzer.direction)):
+                raise ParameterError(f"cannot write {out}", field="--overlay-dir")
     sys.stdout.flush()
     return 0
