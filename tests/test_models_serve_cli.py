@@ -31,3 +31,11 @@ def test_boolean_options_have_a_no_form() -> None:
     assert parser.parse_args(["serve", "--warm-up-perception"]).warm_up_perception == "true"
     assert parser.parse_args(["serve"]).warm_up_perception is None  # unset: file, environment, default
     assert parser.parse_args(["serve", "--no-insecure"]).insecure == "false"
+
+
+def test_a_bundle_name_that_leaves_the_models_root_stops_the_start() -> None:
+    run = subprocess.run([sys.executable, "-m", "helpcue.cli", "serve", "--port", "0", "--metrics-port", "off",
+                          "--models-dir", str(small_repository()), "--bundles", "..", "--no-warm-up-perception"],
+                         capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert run.returncode == 2
+    assert "helpcue serve: error: bundles: expected a bundle name" in run.stderr and "Traceback" not in run.stderr

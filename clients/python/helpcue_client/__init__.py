@@ -1,7 +1,7 @@
 """Python client of the helpcue gRPC server (``helpcue.v1``); needs only grpcio and protobuf.
 
 * :class:`Client` (blocking) and :class:`AsyncClient` (asyncio): sessions, scoring,
-  session state; :meth:`Client.session_with_resume` reconnects and resumes.
+  session state; ``session_with_resume`` (on both) reconnects and resumes.
 * :class:`ModelAdminClient`: the server's model registry (load, validate, canary,
   promote, roll back, unload; needs an ``admin`` token).
 * :mod:`helpcue_client.messages`: builders for the client messages, real-time pacing.

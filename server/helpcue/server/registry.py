@@ -97,7 +97,7 @@ class ModelRegistry:
         names = [ServerConfig.bundle_spec(spec) for spec in config.bundles]
         reg = cls(models_dir=config.models_dir, default_bundle=names[0][0])
         for name, version in names:
-            path = resolve_bundle(name, version, models_dir=config.models_dir)
+            path = resolve_bundle(name, version, models_dir=config.models_dir, field="bundles")
             reg.publish(load_version(path, name=name, version=version))
         for (name, version) in reg.engines:
             reg.defaults[name] = max(version, reg.defaults.get(name, 0))
