@@ -7,9 +7,12 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import grpc
 import pytest
+from helpcue.engine import NeedEngine
+from helpcue.scoring import parse_input, score_input
 from helpcue.session import audio_stalled, watermark_s
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
@@ -134,3 +137,19 @@ def test_a_bad_audio_stall_s_is_refused(server: RunningServer, value: float) -> 
     with server.client() as c:
         code, details = status_of(lambda: list(c.session(config(audio_stall_s=value), iter([m.end()]))))
     assert code == grpc.StatusCode.INVALID_ARGUMENT and details.startswith("config.audio_stall_s:")
+
+
+def test_the_batch_scorer_replays_a_stalled_session_identically(engine: NeedEngine, tmp_path: Path) -> None:
+    """The scorer's driver applies the same rule: a live session whose audio stops, recorded
+    by the server, replays to the same estimates (the stall included)."""
+    with RunningServer(record_dir=tmp_path) as s:
+        cfg = config(session_id="stall-rec")
+        cfg.config.record = True
+        out, _ = run(s, inputs(), cfg, paced=False, wait_for_s=GAZE_S - 2.0)
+    assert warnings_of(out, pb.WARNING_KIND_AUDIO_STALLED)
+    online = estimates_of(out)
+    assert online[-1].time_s >= GAZE_S - 1.0
+    (path,) = tmp_path.glob("stall-rec*.mcap")
+    result = score_input(parse_input(str(path)), engine)
+    assert result.replay is not None and result.replay["identical"], result.replay
+    assert [e.t_s for e in result.estimates] == [e.time_s for e in online]

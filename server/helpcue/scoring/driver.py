@@ -2,8 +2,10 @@
 
 :class:`Driver` applies *ops* (the engine inputs a live session's processor produces)
 exactly as :class:`helpcue.server.batcher.SessionCore` does: after each op the session
-advances to ``min(newest gaze time, newest audio time) - lateness_budget_s``; ``finish``
-(the client's ``End``) advances to the newest input. Ticks are kept and fused in one call.
+advances to its watermark (:func:`helpcue.session.watermark_s`: the newest gaze time, or
+the newest audio time when that is earlier and audio has not stalled, minus
+``lateness_budget_s``); ``finish`` (the client's ``End``) advances to the newest input.
+Ticks are kept and fused in one call.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from helpcue.engine import Session
 from helpcue.errors import HelpcueError
 from helpcue.inputs import GazeSample, NeedEstimate
 from helpcue.scoring.stages import GazeArrays
-from helpcue.session import Tick
+from helpcue.session import DEFAULT_AUDIO_STALL_S, Tick, watermark_s
 
 __all__ = ["Driver", "ScoredUtterance", "compare_estimates", "gaze_sample_of", "merged_ops"]
 
@@ -46,9 +48,11 @@ class Driver:
     ``("audio_mark", end_s)``, ``("finish", None)``.
     """
 
-    def __init__(self, session: Session, lateness_budget_s: float) -> None:
+    def __init__(self, session: Session, lateness_budget_s: float,
+                 audio_stall_s: float = DEFAULT_AUDIO_STALL_S) -> None:
         self.session = session
         self.budget = lateness_budget_s
+        self.audio_stall_s = audio_stall_s
         self.gaze_t: float | None = None
         self.audio_t: float | None = None
         self.target: float | None = None
@@ -92,9 +96,9 @@ class Driver:
             except HelpcueError as exc:
                 self.rejected.append(f"{kind}: {exc}")
                 continue
-            streams = [t for t in (self.gaze_t, self.audio_t) if t is not None]
-            if streams:
-                w = min(streams) - self.budget
+            w = watermark_s(self.gaze_t, self.audio_t, lateness_budget_s=self.budget,
+                            audio_stall_s=self.audio_stall_s)
+            if w is not None:
                 if self.target is None or w > self.target:
                     self.ticks.extend(state.collect(w))
                     self.target = w

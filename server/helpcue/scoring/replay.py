@@ -14,6 +14,7 @@ config and replays from it.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -25,6 +26,7 @@ from helpcue.recorder import RecordedSession, input_time_s, read_session_recordi
 from helpcue.scoring.driver import Driver, Op, gaze_sample_of
 from helpcue.scoring.inputs import ScoreInput
 from helpcue.scoring.stages import AudioChunk, Background, run_speech, run_vision
+from helpcue.session import DEFAULT_AUDIO_STALL_S
 
 __all__ = ["replay_ops"]
 
@@ -55,8 +57,11 @@ def replay_ops(
     if rec.truncated:
         warnings.append("the recording has no footer (the server stopped before closing it); replayed as far as "
                         "it goes")
+    # Recordings made before audio_stall_s existed waited for the audio for ever.
+    stall = cfg.audio_stall_s if cfg.HasField("audio_stall_s") else DEFAULT_AUDIO_STALL_S
     if rec.started is not None:
         budget = rec.started.lateness_budget_s
+        stall = rec.started.audio_stall_s if rec.started.HasField("audio_stall_s") else math.inf
         if (rec.started.bundle_name, rec.started.bundle_version) != (engine.name, engine.version):
             warnings.append(f"recorded with bundle {rec.started.bundle_name} v{rec.started.bundle_version}, "
                             f"replayed with {engine.name} v{engine.version}: estimates will differ")
@@ -70,7 +75,7 @@ def replay_ops(
             center_offset_x_rad=cfg.calibration.center_offset_x_rad,
             center_offset_y_rad=cfg.calibration.center_offset_y_rad,
         )
-    driver = Driver(session, budget)
+    driver = Driver(session, budget, stall)
     ended = any(kind == "end" for _s, kind, _m in rec.inputs)
     inputs = rec.inputs
     if ended:
