@@ -206,6 +206,15 @@ def test_bad_arguments_are_reported_under_the_recording_name(default_bundle_dir:
                                                            (OPENFACE_V1.stem, {"argument": two})]
 
 
+def test_an_openface_csv_without_its_timestamp_column_names_it(default_bundle_dir: Path, tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    header, rows = _openface_rows()
+    col = [h.strip() for h in header].index("timestamp")
+    cut = _write_csv(tmp_path / "nots.csv", header[:col] + header[col + 1:], [r[:col] + r[col + 1:] for r in rows])
+    assert main(["score", str(cut), "--out", str(tmp_path / "out"), "--no-plot"]) == 1
+    assert "missing column 'timestamp' (is this an OpenFace CSV?)" in capsys.readouterr().err
+
+
 # ---------------------------------------------------------------------------- labels and scores
 
 

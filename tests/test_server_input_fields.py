@@ -85,8 +85,9 @@ def test_time_order_and_gap_rejections_name_the_message_they_came_in(server: Run
         ("gaze_samples.samples[1].capture_time_s", "gaze_samples", 5),
     ]
     assert server.server is not None
-    kinds = {s.labels["kind"] for metric in server.server.metrics.inputs_rejected.collect() for s in metric.samples}
-    assert "gaze" not in kinds and {"gaze_sample", "gaze_samples"} <= kinds
+    for counter in (server.server.metrics.inputs_rejected, server.server.metrics.inputs):
+        kinds = {s.labels["kind"] for metric in counter.collect() for s in metric.samples}
+        assert "gaze" not in kinds and {"gaze_sample", "gaze_samples"} <= kinds
 
 
 def image(encoding: str) -> bytes:

@@ -143,7 +143,8 @@ def test_the_batch_scorer_replays_a_stalled_session_identically(engine: NeedEngi
     """The scorer's driver applies the same rule: a live session whose audio stops, recorded
     by the server, replays to the same estimates (the stall included)."""
     with RunningServer(record_dir=tmp_path) as s:
-        cfg = config(session_id="stall-rec")
+        cfg = config()
+        cfg.config.session_id = "stall-rec"
         cfg.config.record = True
         out, _ = run(s, inputs(), cfg, paced=False, wait_for_s=GAZE_S - 2.0)
     assert warnings_of(out, pb.WARNING_KIND_AUDIO_STALLED)

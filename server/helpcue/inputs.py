@@ -91,7 +91,8 @@ class GazeSample:
         check_time(self.t_s, "gaze.t_s")
         c = self.confidence
         if isinstance(c, bool) or not isinstance(c, (int, float)) or not (0.0 <= float(c) <= 1.0):
-            raise InputError(f"expected confidence in [0, 1], got {c!r}", field="gaze.confidence")
+            shown = float(c) if isinstance(c, (int, float)) and not isinstance(c, bool) else c
+            raise InputError(f"expected confidence in [0, 1], got {shown!r}", field="gaze.confidence")
         if self.face:
             for name in ("gaze_angle_x", "gaze_angle_y", "pose_rx", "pose_ry", "pose_rz"):
                 _check_angle(getattr(self, name), f"gaze.{name}")

@@ -281,6 +281,8 @@ def decode_file(path: str | Path) -> FloatArray:
     non-WAV file needs ffmpeg and it is not installed.
     """
     p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{p} is a directory, expected an audio or video file", field="path")
     if not p.is_file():
         raise InputError(f"no such file: {p}", field="path")
     if p.stat().st_size == 0:

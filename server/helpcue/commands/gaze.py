@@ -3,7 +3,8 @@
 Each line is ``{"t": s, "face": bool, "confidence": float, "gaze_angle_x": rad,
 "gaze_angle_y": rad, "pose_Rx": rad, "pose_Ry": rad, "pose_Rz": rad, "direction": name}``
 with OpenFace 2.0 angle conventions. ``direction`` is the Gaze Analyzer's (default
-parameters: the robot straight ahead of the camera), ``None`` while no face is seen.
+parameters: the robot straight ahead of the camera), the string ``"None"`` (the Gaze
+Analyzer's no-face direction) while no face is seen.
 Frames without a face are reported with ``"face": false`` and zero angles. ``t`` is the
 frame's presentation time in the video (0 for an image), so variable-frame-rate videos
 keep their real timing.
@@ -39,7 +40,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--cx", type=float, default=None, help="principal point x in pixels (default: centre)")
     p.add_argument("--cy", type=float, default=None, help="principal point y in pixels (default: centre)")
     p.add_argument("--face", choices=("largest", "nearest"), default="largest",
-                   help="which face to follow when several are present")
+                   help="which face to follow when several are present: the largest, or the one nearest "
+                        "the image centre (VisionConfig.target_xy_norm, default (0.5, 0.5))")
     p.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads")
     p.add_argument("--overlay-dir", type=Path, default=None,
                    help="also write each frame's overlay PNG to this folder (created if missing)")

@@ -98,10 +98,9 @@ class Driver:
                 continue
             w = watermark_s(self.gaze_t, self.audio_t, lateness_budget_s=self.budget,
                             audio_stall_s=self.audio_stall_s)
-            if w is not None:
-                if self.target is None or w > self.target:
-                    self.ticks.extend(state.collect(w))
-                    self.target = w
+            if w is not None and (self.target is None or w > self.target):
+                self.ticks.extend(state.collect(w))
+                self.target = w
         self.engine_s += time.perf_counter() - t0 - (self.text_s - text0)
 
     def fuse(self) -> list[NeedEstimate]:

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from helpcue.errors import InputError
+from helpcue.openface import looks_like_openface
 
 __all__ = ["AUDIO_SUFFIXES", "VIDEO_SUFFIXES", "ScoreInput", "argument_name", "csv_role", "parse_input",
            "resolve_inputs"]
@@ -102,6 +103,8 @@ def csv_role(path: Path) -> str:
         return "labels"
     if {"start_s", "end_s"} <= cols:
         return "robot_speech"
+    if looks_like_openface(cols):  # the reader names the missing column
+        return "openface"
     raise InputError(
         "not an OpenFace, transcript (start_s,end_s,text), labels (start_s,end_s,level) or robot speech "
         f"(start_s,end_s) CSV; header: {','.join(sorted(cols))}",

@@ -7,8 +7,9 @@ they arrived), perception runs as the server's does, and the engine is driven by
 server's rule — after each input the session advances to its watermark
 (:func:`helpcue.session.watermark_s`: ``min(newest gaze time, newest audio time) -
 lateness_budget_s``, the audio time left out once it lags the gaze by more than
-``audio_stall_s``), and ``End`` advances to the newest input. So ``helpcue score`` and a live session give identical estimates for
-the same inputs, utterances that would arrive late included.
+``audio_stall_s``), and ``End`` advances to the newest input. So ``helpcue score`` and a
+live session give identical estimates for the same inputs, utterances that would arrive
+late included.
 
 Where batching pays it is used: gaze between two other inputs is pushed as one block of
 arrays; all ticks of the recording go through fusion in one call; decode, vision and

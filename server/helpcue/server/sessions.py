@@ -43,7 +43,7 @@ from typing import Any
 from helpcue.engine import NeedEngine, Session
 from helpcue.errors import HelpcueError, InputError, LimitError, ProtocolError
 from helpcue.server.backends import AudioStage, FrameInput, FrameStage, PerceptionOptions
-from helpcue.server.batcher import Batcher, MigrateTarget, Op, SessionCore
+from helpcue.server.batcher import Batcher, ClientGaze, MigrateTarget, Op, SessionCore
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import RejectedEvent, WarningEvent
 from helpcue.server.live import LiveSession, SessionOptions
@@ -57,6 +57,11 @@ logger = logging.getLogger(__name__)
 
 #: Inputs that need no perception stage.
 _LIGHT = frozenset({"gaze", "utterance", "robot_speech"})
+
+
+def _input_kind(item: Item) -> str:
+    """The ClientMessage field an input came in (the metrics' ``kind`` label)."""
+    return item.payload.input_kind if isinstance(item.payload, ClientGaze) else item.kind
 
 
 @dataclass
@@ -318,7 +323,7 @@ class SessionRegistry:
         live.last_input_s = time.monotonic()
         if item.kind in _LIGHT and not live.busy and not len(live.queue):
             # Nothing ahead of it: straight to the engine ops (same order, less hand-off).
-            self.metrics.child("inputs", item.kind).inc()
+            self.metrics.child("inputs", _input_kind(item)).inc()
             await live.add_op(Op(item.kind, item.payload, item.arrival_s, item.index, item.kind))
             return
         try:
@@ -326,7 +331,7 @@ class SessionRegistry:
         except LimitError as exc:
             live.fail(exc)
             return
-        self.metrics.child("inputs", item.kind).inc()
+        self.metrics.child("inputs", _input_kind(item)).inc()
         if dropped:
             live.frames_dropped += dropped
             self.metrics.frames_dropped.inc(dropped)
