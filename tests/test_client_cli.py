@@ -133,3 +133,14 @@ def test_utterances_as_csv(server: RunningServer, engine: NeedEngine, tmp_path: 
         assert [r.get("time_s", 0.0) for r in rows] == pytest.approx([e.t_s for e in expected], abs=1e-9)
         assert [r["p_need"] for r in rows] == pytest.approx([e.p_need for e in expected], abs=1e-12)
         assert any(r.get("last_utterance") == "ok, I think I have it" for r in rows)
+
+
+def test_audio_stall_flag(server: RunningServer, tmp_path: Path) -> None:
+    assert not m.session_config().config.HasField("audio_stall_s")
+    out = tmp_path / "all.jsonl"
+    run = stream(server, "--openface", str(OPENFACE_V1), "--fast", "--audio-stall-s", "0", "--all", "--out", str(out))
+    assert run.returncode == 0, run.stderr
+    started = [json.loads(line)["started"] for line in out.read_text().splitlines() if '"started"' in line]
+    assert started and started[0].get("audio_stall_s", 0.0) == 0.0 and "audio_stall_s" in started[0]
+    run = stream(server, "--openface", str(OPENFACE_V1), "--fast", "--audio-stall-s", "-1")
+    assert run.returncode != 0 and "audio_stall_s" in run.stderr, run.stderr

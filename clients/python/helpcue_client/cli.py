@@ -81,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--bundle-version", type=int, default=0)
     s.add_argument("--decimation", type=int, default=0, help="every Nth estimate of the fusion rate")
     s.add_argument("--lateness-budget-s", type=float, help="server default when unset")
+    s.add_argument("--audio-stall-s", type=float,
+                   help="how far the audio may lag the gaze before estimates stop waiting for it "
+                        "(server default 2 s; 0: never wait)")
     s.add_argument("--start-s", type=float, help="start of the session clock (default: the first input's time "
                    "rounded down to a whole second)")
     s.add_argument("--record", action="store_true", help="ask the server to record this session (MCAP) under its "
@@ -168,7 +171,8 @@ def _stream(args: argparse.Namespace) -> int:
     config = m.session_config(session_id=args.session_id, bundle_name=args.bundle,
                               bundle_version=args.bundle_version, outputs=outputs,
                               estimate_decimation=args.decimation, lateness_budget_s=args.lateness_budget_s,
-                              backpressure=args.fast, start_s=_start_s(args, first), record=args.record)
+                              backpressure=args.fast, start_s=_start_s(args, first), record=args.record,
+                              audio_stall_s=args.audio_stall_s)
     rejected = 0
     out = args.out.open("w", encoding="utf-8") if args.out else sys.stdout
     try:

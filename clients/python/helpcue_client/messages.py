@@ -48,6 +48,7 @@ def session_config(
     resume_snapshot: bytes = b"",
     start_s: float | None = None,
     record: bool = False,
+    audio_stall_s: float | None = None,
 ) -> pb.ClientMessage:
     """The first message of a session (``outputs`` from "estimate", "transcript", "frame_gaze").
 
@@ -55,7 +56,9 @@ def session_config(
     near 0 must set it to about its first input's time, else every input more than the
     server's ``max_input_gap_s`` (600 s) past it is rejected. ``record``: ask the server to
     record the session (MCAP, under its ``--record-dir``); a server started without one
-    refuses the session with UNIMPLEMENTED (``config.record``).
+    refuses the session with UNIMPLEMENTED (``config.record``). ``audio_stall_s``: how far
+    the audio may lag the gaze before estimates stop waiting for it (unset: the server's
+    2 s; 0: never wait for audio).
     """
     cfg = pb.SessionConfig(
         session_id=session_id,
@@ -73,6 +76,8 @@ def session_config(
         cfg.lateness_budget_s = lateness_budget_s
     if start_s is not None:
         cfg.start_s = start_s
+    if audio_stall_s is not None:
+        cfg.audio_stall_s = audio_stall_s
     if camera_px is not None:
         cfg.camera.CopyFrom(pb.CameraIntrinsics(fx_px=camera_px[0], fy_px=camera_px[1], cx_px=camera_px[2],
                                                 cy_px=camera_px[3]))
