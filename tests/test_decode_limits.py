@@ -145,3 +145,14 @@ def test_server_frames_use_the_same_rules(server: RunningServer) -> None:
     assert "expected sides of at most 8192 px, got 16000x16000" in rejected[0].message
     assert "truncated JPEG" in rejected[1].message
     assert out[-1].ended.inputs_rejected == 2 and out[-1].ended.frames_dropped == 0
+
+
+def test_a_png_with_bytes_after_its_end_is_read_and_a_cut_one_is_not() -> None:
+    ok, buf = cv2.imencode(".png", np.full((40, 60, 3), 90, np.uint8))
+    assert ok
+    png = bytes(buf.tobytes())
+    for tail in (b"\0" * 200, b"IEND" * 3, bytes(range(256))):
+        assert decode_image_bytes(png + tail).shape == (40, 60, 3)
+    for cut in (len(png) - 1, len(png) - 12, 40):
+        with pytest.raises(InputError, match="truncated PNG"):
+            decode_image_bytes(png[:cut])

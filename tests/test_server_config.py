@@ -33,6 +33,8 @@ def test_sources_and_precedence(tmp_path: Path) -> None:
         ({"lateness_budget_s": "20", "max_lateness_budget_s": "10"}, "lateness_budget_s"),
         ({"bundles": "bad name!"}, "bundles"),
         ({"bundles": "default:0"}, "bundles"),
+        ({"bundles": ".."}, "bundles"),
+        ({"bundles": "d\u00e9faut"}, "bundles"),  # letters outside [A-Za-z0-9._-]
         ({"log_format": "xml"}, "log_format"),
         ({"tls_cert_file": "cert.pem"}, "tls_key_file"),
         ({"tls_client_ca_file": "ca.pem"}, "tls_client_ca_file"),

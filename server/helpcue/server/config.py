@@ -19,7 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from helpcue.errors import ParameterError
+from helpcue.bundle import check_bundle_name
+from helpcue.errors import InputError, ParameterError
 
 __all__ = ["ENV_PREFIX", "ServerConfig"]
 
@@ -135,8 +136,10 @@ class ServerConfig:
     def bundle_spec(spec: str) -> tuple[str, int | None]:
         """``"name"`` → (name, None); ``"name:3"`` → (name, 3)."""
         name, _, version = spec.partition(":")
-        if not name or not all(c.isalnum() or c in "._-" for c in name):
-            raise ParameterError(f"expected a bundle name like 'default' or 'default:2', got {spec!r}", field="bundles")
+        try:
+            check_bundle_name(name, field="bundles")
+        except InputError as exc:
+            raise ParameterError(f"{exc.detail} (as 'default' or 'default:2')", field="bundles") from None
         if not version:
             return name, None
         if not version.isdigit() or int(version) < 1:

@@ -23,7 +23,6 @@ PixelFormat = Literal["bgr", "rgb", "gray", "i420", "nv12"]
 
 _JPEG_SOI = b"\xff\xd8\xff"
 _PNG_SIG = b"\x89PNG\r\n\x1a\n"
-_PNG_IEND = b"IEND\xaeB`\x82"
 #: Where entropy-coded JPEG data ends: an FF that is neither byte stuffing (FF 00) nor a
 #: restart marker (FF D0..D7).
 _JPEG_SCAN_END = re.compile(rb"\xff[^\x00\xd0-\xd7]")
@@ -125,8 +124,16 @@ def _check_png(raw: bytes, field: str) -> None:
     if w == 0 or h == 0:
         raise InputError(f"corrupt PNG: IHDR gives a {w}x{h} image", field=field)
     _check_size(w, h, field)
-    if _PNG_IEND not in raw[-32:]:
-        raise InputError(f"truncated PNG: no IEND chunk ({len(raw)} bytes)", field=field)
+    # Walk the chunks (length, type, data, CRC) to IEND; bytes after it are ignored.
+    pos = 8
+    while pos + 12 <= len(raw):
+        end = pos + 12 + int.from_bytes(raw[pos:pos + 4], "big")
+        if end > len(raw):
+            break
+        if raw[pos + 4:pos + 8] == b"IEND":
+            return
+        pos = end
+    raise InputError(f"truncated PNG: no IEND chunk ({len(raw)} bytes)", field=field)
 
 
 def _check_side(value: object, field: str) -> int:
