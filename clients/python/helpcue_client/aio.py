@@ -23,6 +23,19 @@ from helpcue_client.messages import end, input_time
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
 
+#: The status grpc.aio gives a call when one of its writes fails because the stream is
+#: already closing (a dropped connection): the real status, UNAVAILABLE, is overwritten
+#: (grpc/grpc#36066). It is made on the client's side, never sent by a server.
+_LOCAL_WRITE_FAILURE = "Internal error from Core"
+
+
+def _broken_stream(exc: grpc.RpcError) -> bool:
+    """Whether ``exc`` means the stream broke (worth resuming), not that the server refused."""
+    if not isinstance(exc, grpc.aio.AioRpcError):
+        return False
+    code = exc.code()
+    return code in RETRYABLE or (code == grpc.StatusCode.INTERNAL and exc.details() == _LOCAL_WRITE_FAILURE)
+
 __all__ = ["AsyncClient"]
 
 logger = logging.getLogger(__name__)
@@ -94,7 +107,8 @@ class AsyncClient:
         backoff_s: float = 0.5,
     ) -> AsyncIterator[pb.ServerMessage]:
         """Like :meth:`session`, reconnecting with the resume token when the stream breaks
-        (UNAVAILABLE after ``SessionStarted``), at most ``max_attempts`` streams in all.
+        (UNAVAILABLE after ``SessionStarted``, or grpc.aio's own INTERNAL for a write on a
+        dropped connection), at most ``max_attempts`` streams in all.
 
         Every input is kept until the session ends; a resumed stream waits for its
         ``SessionStarted``, resends the inputs after ``resumed_after_time_s`` (the newest
@@ -152,7 +166,7 @@ class AsyncClient:
                     resend_after.set_result(None)  # release a request task still waiting
                 code = exc.code() if isinstance(exc, grpc.aio.AioRpcError) else None
                 attempt += 1
-                if code not in RETRYABLE or started is None or attempt >= max_attempts:
+                if not _broken_stream(exc) or started is None or attempt >= max_attempts:
                     raise
                 logger.warning("stream broke (%s); resuming session %s (attempt %d)", code, started.session_id,
                                attempt)
