@@ -129,7 +129,6 @@ class SessionCore:
         self.audio_t: float | None = None
         self.target_s: float | None = session.state.last_tick_s
         self.last_estimate_s = session.state.last_tick_s or 0.0
-        self.estimates_sent = 0
         self.finished = False
         self.audio_stalled = False
         self.audio_stalls = 0
@@ -300,7 +299,6 @@ def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]]) -> list[list[Eve
             assert ev is not None  # every slot was filled above
             out[i].append(ev)
             if isinstance(ev, EstimateEvent):
-                core.estimates_sent += 1
                 core.last_estimate_s = ev.estimate.t_s
     return out
 

@@ -67,6 +67,8 @@ class LiveSession:
     clock_offset_s: float | None = None  # monotonic − originating time, fixed at the first timed input
     rejected: int = 0
     frames_dropped: int = 0
+    #: Estimates handed to gRPC on this stream (made ones a client never read are not counted).
+    estimates_sent: int = 0
     #: Newest originating time read on the gaze stream (gaze samples and video frames), so a
     #: frame that goes back in time is rejected before it is decoded.
     newest_gaze_s: float | None = None

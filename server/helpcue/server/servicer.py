@@ -246,7 +246,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 if isinstance(ev, EndedEvent):
                     outcome, resumable = ev.reason, False
                     ended = pb.ServerMessage(ended=pb.SessionEnded(
-                        reason=END_REASONS[ev.reason], estimates_sent=core.estimates_sent,
+                        reason=END_REASONS[ev.reason], estimates_sent=live.estimates_sent,
                         frames_dropped=live.frames_dropped, late_utterances=core.session.state.late_utterances,
                         inputs_rejected=live.rejected, last_estimate_time_s=core.last_estimate_s))
                     if recorder is not None:
@@ -255,8 +255,11 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                     return
                 msg = self.to_proto(ev, live)
                 if msg is not None:
-                    if recorder is not None and msg.WhichOneof("kind") in OUTPUT_KINDS:
+                    kind = msg.WhichOneof("kind")
+                    if recorder is not None and kind in OUTPUT_KINDS:
                         recorder.output(msg)
+                    if kind == "estimate":
+                        live.estimates_sent += 1
                     yield msg
         finally:
             self.registry.close(live, outcome=outcome, resumable=resumable)

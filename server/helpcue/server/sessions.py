@@ -230,7 +230,7 @@ class SessionRegistry:
                 self.resumable.popitem(last=False)
         self.metrics.resumable_sessions.set(len(self.resumable))
         logger.info("session closed", extra={"session_id": live.id, "outcome": outcome, "resumable": resumable,
-                                             "estimates_sent": live.core.estimates_sent})
+                                             "estimates_sent": live.estimates_sent})
 
     def version_counts(self) -> dict[tuple[str, int], tuple[int, int]]:
         """(attached, resumable) sessions per (bundle, version) they run on."""
