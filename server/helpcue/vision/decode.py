@@ -71,7 +71,9 @@ def _check_jpeg(raw: bytes, field: str) -> None:
     Segments are skipped by their length (so an EXIF thumbnail inside APP1, with its own
     markers, is never looked into), each scan's entropy-coded data up to the next marker
     that is neither byte stuffing nor a restart. The image is complete when an
-    end-of-image marker follows the last scan; anything after it is ignored. Each
+    end-of-image marker follows the last scan; anything after it is ignored. A file whose
+    last two bytes are that marker is complete once its header segments are (the scans are
+    not walked: the usual case, and the cheap one). Each
     start-of-frame segment's size is checked against :data:`MAX_SIDE_PX` on the way.
     """
     n = len(raw)
@@ -110,6 +112,10 @@ def _check_jpeg(raw: bytes, field: str) -> None:
             _check_size(w, h, field)
         pos = end
         if code == 0xDA:  # start of scan: entropy-coded data follows the header
+            if raw.endswith(b"\xff\xd9"):
+                # The usual case, without scanning the data: FF D9 cannot occur inside
+                # entropy-coded data, so a file that ends with it ends with its end marker.
+                return
             m = _JPEG_SCAN_END.search(raw, pos)
             if m is None:
                 raise truncated("in scan data")
