@@ -24,9 +24,9 @@ widened to float32 at conversion time, so the ONNX graph is float32 throughout.
 Speed (``fast_layout``, the default): the graph is written so that onnxruntime keeps it
 in its NCHWc (blocked-channel) layout from the first convolution to the outputs. PReLU
 becomes ``Relu``, per-channel 1x1 convolutions and ``Add`` (see
-:meth:`_Converter._prelu_as_conv`; onnxruntime's own ``PRelu`` kernel made the mesh and
-iris models 2-3x slower on one core), and a residual ``Add`` of a channel-padded input
-becomes a split convolution and a ``Concat`` (:meth:`_Converter._padded_residual`).
+:mod:`helpcue_export.onnx_fast_layout`; onnxruntime's own ``PRelu`` kernel made the mesh
+and iris models 2-3x slower on one core), and a residual ``Add`` of a channel-padded
+input becomes a split convolution and a ``Concat``.
 
 The batch dimension is symbolic (``batch``): both iris crops can run in one call.
 """
@@ -49,6 +49,7 @@ from tflite.Padding import Padding
 from tflite.TensorType import TensorType
 
 from helpcue_export import tflite_custom_ops
+from helpcue_export.onnx_fast_layout import FastLayoutMixin
 
 __all__ = ["UnsupportedModelError", "convert_file", "convert_tflite_to_onnx"]
 
@@ -81,7 +82,7 @@ class _Value:
     nchw: bool
 
 
-class _Converter:
+class _Converter(FastLayoutMixin):
     def __init__(self, data: bytes, model_name: str, *, fast_layout: bool = True,
                  extra_outputs: tuple[str, ...] = (), outputs: tuple[str, ...] | None = None) -> None:
         self.fast_layout = fast_layout
@@ -146,22 +147,6 @@ class _Converter:
         self.nodes.append(node)
         self.producers[out] = node
         return out
-
-    def _blocked(self, name: str) -> bool:
-        """Whether onnxruntime keeps value ``name`` in its NCHWc (blocked-channel) layout.
-
-        Convolutions and max pools produce NCHWc; ``Relu`` and ``Add`` keep it when all
-        their activation inputs have it; anything else (``Pad``, ``Transpose``, graph
-        inputs) does not.
-        """
-        node = self.producers.get(name)
-        if node is None:
-            return False
-        if node.op_type in ("Conv", "MaxPool") or node.name.startswith("residual_concat__"):
-            return True
-        if node.op_type in ("Relu", "Add"):
-            return all(self._blocked(i) for i in node.input if i in self.producers)
-        return False
 
     def _input(self, idx: int, want_nchw: bool | None) -> str:
         """ONNX name of activation ``idx`` in the requested layout (None: whatever it is)."""
@@ -237,50 +222,16 @@ class _Converter:
                          group=group)
         self._set(op.Outputs(0), self._activation(out, opts.FusedActivationFunction()), True)
 
-    def _padded_residual(self, a: int, b: int) -> str | None:
-        """``Pad(x) + Conv(z)`` with ``x`` zero-padded on channels, as ``Concat(Conv1(z) + x, Conv2(z))``.
-
-        ``Conv1`` and ``Conv2`` are the convolution's first ``C`` output channels (``x``'s)
-        and the rest: the same multiply-adds, but onnxruntime keeps the residual in its
-        NCHWc layout (the ``Add`` fuses into ``Conv1``) instead of reordering around the
-        ``Pad``. Returns None (no rewrite) unless both TFLite tensors are read only by this
-        ``ADD`` and the channel counts are multiples of 16 (onnxruntime's block size).
-        """
-        if self.uses.get(a) != 1 or self.uses.get(b) != 1:
-            return None
-        for pad_idx, conv_idx in ((a, b), (b, a)):
-            pad, conv = self.producers.get(self.values[pad_idx].name), self.producers.get(self.values[conv_idx].name)
-            if pad is None or conv is None or pad.op_type != "Pad" or conv.op_type != "Conv":
-                continue
-            if not (self.values[pad_idx].nchw and self.values[conv_idx].nchw) or not self._blocked(pad.input[0]):
-                continue
-            pads = self.arrays[pad.input[1]].tolist()
-            w = self.arrays[conv.input[1]]
-            attrs = {at.name: helper.get_attribute_value(at) for at in conv.attribute}
-            # Only zeros appended on the channel axis: NCHW pads [0, 0, 0, 0, 0, extra, 0, 0].
-            if len(pads) != 8 or any(pads[:5]) or any(pads[6:]) or attrs.get("group", 1) != 1 or len(pad.input) > 2:
-                continue
-            extra = pads[5]
-            c = w.shape[0] - extra
-            if c <= 0 or c % 16 or extra % 16:
-                continue
-            bias = self.arrays[conv.input[2]] if len(conv.input) > 2 else np.zeros(w.shape[0], np.float32)
-            halves = []
-            for part, sl in (("residual_conv", slice(0, c)), ("residual_conv_pad", slice(c, None))):
-                halves.append(self._node("Conv", [conv.input[0], self._init(w[sl], "w"), self._init(bias[sl], "b")],
-                                         part, **attrs))
-            summed = self._node("Add", [halves[0], pad.input[0]], "residual_add")
-            return self._node("Concat", [summed, halves[1]], "residual_concat", axis=1)
-        return None
-
     def _add(self, op: Any, onnx_op: str = "Add") -> None:
         """Elementwise ``ADD`` / ``MUL`` (``onnx_op``) of activations and constants, fused activation."""
         a, b = op.Inputs(0), op.Inputs(1)
         opts = tflite.AddOptions() if onnx_op == "Add" else tflite.MulOptions()
         table = op.BuiltinOptions()
         opts.Init(table.Bytes, table.Pos)
-        if self.fast_layout and onnx_op == "Add" and a in self.values and b in self.values:
-            fused = self._padded_residual(a, b)
+        single = a in self.values and b in self.values and self.uses.get(a) == self.uses.get(b) == 1
+        if self.fast_layout and onnx_op == "Add" and single and self.values[a].nchw and self.values[b].nchw:
+            x, y = self.values[a].name, self.values[b].name
+            fused = self._split_padded_residual(x, y) or self._split_padded_residual(y, x)
             if fused is not None:
                 self._set(op.Outputs(0), self._activation(fused, opts.FusedActivationFunction()), True)
                 return
@@ -314,32 +265,6 @@ class _Converter:
             alpha = alpha.reshape(-1, 1, 1) if alpha.size > 1 else alpha.reshape(1)
         out = self._node("PRelu", [x.name, self._init(alpha, "slope")], "prelu")
         self._set(op.Outputs(0), out, x.nchw)
-
-    def _prelu_as_conv(self, x: str, alpha: np.ndarray, channels: int) -> str:
-        """PReLU on NCHW ``x`` from ``Relu``, per-channel 1x1 convolutions and ``Add``.
-
-        onnxruntime's CPU ``PRelu`` is a generic broadcasting kernel that also breaks its
-        NCHWc (blocked-channel) layout, so each one costs a slow pass plus two layout
-        reorders, whereas ``Relu``, depthwise ``Conv`` and ``Add`` all stay in NCHWc, a
-        ``Relu`` fuses into the convolution before it and an ``Add`` into the one that
-        feeds it. When ``x`` itself is NCHWc this is ``x + (1-a)*relu(-x)``: two passes
-        over the tensor (negate with the ``Relu`` fused, then scale with the ``Add``
-        fused). Otherwise (``x`` from a channel ``Pad``) onnxruntime would not fuse that
-        ``Add``, and it is ``a*x + (1-a)*relu(x)``, whose ``Add`` takes two convolution
-        outputs: three passes. Both are exact in real arithmetic; in float32 they differ
-        from ``PRelu`` by a few rounding steps.
-        """
-        a = np.broadcast_to(alpha.reshape(-1), (channels,)).astype(np.float32)
-        kw = {"kernel_shape": [1, 1], "group": channels}
-        one_minus = self._init((1.0 - a).reshape(channels, 1, 1, 1), "one_minus_slope")
-        if self._blocked(x):
-            minus_one = self._init(np.full((channels, 1, 1, 1), -1.0, np.float32), "minus_one")
-            neg = self._node("Relu", [self._node("Conv", [x, minus_one], "prelu_neg", **kw)], "prelu_neg_relu")
-            return self._node("Add", [self._node("Conv", [neg, one_minus], "prelu_rest", **kw), x], "prelu")
-        relu = self._node("Relu", [x], "prelu_pos")
-        ax = self._node("Conv", [x, self._init(a.reshape(channels, 1, 1, 1), "slope")], "prelu_ax", **kw)
-        rest = self._node("Conv", [relu, one_minus], "prelu_rest", **kw)
-        return self._node("Add", [rest, ax], "prelu")
 
     def _maxpool(self, op: Any) -> None:
         opts = tflite.Pool2DOptions()
