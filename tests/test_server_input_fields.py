@@ -139,3 +139,12 @@ def test_get_session_state_with_a_wrong_token_names_the_token(server: RunningSer
     texts = [d[1] or "" for d in details]
     assert all(t.startswith("resume_token: no session ") for t in texts)
     assert texts[0].replace("state-token-1", "X") == texts[1].replace("no-such-session", "X")
+
+
+def test_an_audio_gap_names_the_end_of_the_chunk(server: RunningServer) -> None:
+    audio = [m.audio_chunk(0.0, tone(16000, 0.1, 1)), m.audio_chunk(700.0, tone(16000, 0.1, 1))]
+    with server.client() as c:
+        out = run_session(c, m.session_config(lateness_budget_s=0.0), audio)
+    (r,) = rejected(out)
+    assert (r.field, r.input_kind, r.message_index) == ("audio_chunk.capture_time_s", "audio_chunk", 2)
+    assert r.message.startswith("audio up to 700.100 s is 700 s after the previous input"), r.message

@@ -201,7 +201,8 @@ class SessionCore:
                     speech: RobotSpeech = op.payload
                     session.push_robot_speech(speech)
                 elif kind == "audio_mark":
-                    self._check_gap(float(op.payload), self.audio_t, "audio_chunk.capture_time_s")
+                    self._check_gap(float(op.payload), self.audio_t, "audio_chunk.capture_time_s",
+                                    what="audio up to")
                     self.audio_t = float(op.payload)
                 elif kind == "migrate":
                     ticks.append(self._migrate(op.payload))
@@ -240,13 +241,14 @@ class SessionCore:
         return MigratedEvent(old.name, old.version, self.engine.name, self.engine.version, mode,
                              boundary or 0.0, target.reason, self.rate_hz, self.engine.params.fusion.window_len)
 
-    def _check_gap(self, t: float, previous: float | None, field: str) -> None:
+    def _check_gap(self, t: float, previous: float | None, field: str, *, what: str = "time") -> None:
         """Refuse a jump of more than ``max_input_gap_s`` past the stream's previous input (or
-        the session start): it would make the engine emit every tick in between at once."""
+        the session start): it would make the engine emit every tick in between at once.
+        For audio ``t`` is the end of the chunk (``what`` says so in the message)."""
         ref = previous if previous is not None else self.session.state.start_s
         if t - ref > self.max_input_gap_s:
             raise InputError(
-                f"time {t:.3f} s is {t - ref:.0f} s after the previous input (or the session start at "
+                f"{what} {t:.3f} s is {t - ref:.0f} s after the previous input (or the session start at "
                 f"{self.session.state.start_s:g} s); at most max_input_gap_s={self.max_input_gap_s:g} s: set "
                 "SessionConfig.start_s to the time of the first input",
                 field=field,
