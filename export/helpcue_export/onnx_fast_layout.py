@@ -15,6 +15,7 @@ graph that ``tests/test_vision_fastpaths.py`` compares these against.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import Any
 
 import numpy as np
@@ -24,7 +25,7 @@ from onnx import helper
 __all__ = ["FastLayoutMixin"]
 
 
-class FastLayoutMixin:
+class FastLayoutMixin(ABC):
     """The rewrites, on the converter's graph under construction.
 
     The converter provides :attr:`producers` (ONNX value name → the node that makes it),
@@ -34,11 +35,13 @@ class FastLayoutMixin:
     producers: dict[str, onnx.NodeProto]
     arrays: dict[str, np.ndarray]
 
+    @abstractmethod
     def _node(self, op: str, inputs: list[str], base: str, **attrs: Any) -> str:
-        raise NotImplementedError  # the converter's
+        """Append a node ``op(inputs)`` and return the name of its one output."""
 
+    @abstractmethod
     def _init(self, arr: np.ndarray, base: str) -> str:
-        raise NotImplementedError  # the converter's
+        """Add ``arr`` as an initializer and return its name."""
 
     def _blocked(self, name: str) -> bool:
         """Whether onnxruntime keeps value ``name`` in its NCHWc (blocked-channel) layout.
