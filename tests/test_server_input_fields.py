@@ -109,6 +109,32 @@ def test_a_frame_back_in_time_is_rejected_before_it_is_decoded(server: RunningSe
     assert [o.frame_gaze.capture_time_s for o in out if o.HasField("frame_gaze")] == [1.0, 2.0]
 
 
+def test_a_frame_that_could_not_be_used_does_not_move_the_gaze_stream(server: RunningServer) -> None:
+    """Only gaze the engine was given orders the frames: after a corrupt frame at 3.0 s, a
+    good one at 2.0 s is used (as the batch scorer's replay uses it)."""
+    jpeg = image("jpeg")
+    inputs = [m.video_frame(1.0, jpeg), m.video_frame(3.0, jpeg[: len(jpeg) // 2]), m.video_frame(2.0, jpeg),
+              m.video_frame(4.0, jpeg)]
+    cfg = m.session_config(lateness_budget_s=0.0, backpressure=True)
+    cfg.config.outputs.extend([pb.OUTPUT_KIND_NEED_ESTIMATE, pb.OUTPUT_KIND_FRAME_GAZE])
+    with server.client() as c:
+        out = run_session(c, cfg, inputs)
+    assert [(r.field, r.message_index) for r in rejected(out)] == [("video_frame.data", 2)]
+    assert [o.frame_gaze.capture_time_s for o in out if o.HasField("frame_gaze")] == [1.0, 2.0, 4.0]
+
+
+def test_the_encoding_check_is_the_frame_stage_s(default_bundle_dir: object) -> None:
+    """The check lives in the perception stage that the server and the batch scorer's
+    replay share, so a recorded session replays with the same rejection."""
+    from helpcue.errors import InputError
+    from helpcue.server.backends import FrameInput, FrameStage, PerceptionOptions
+
+    stage = FrameStage(PerceptionOptions(), (None, None, None, None))
+    with pytest.raises(InputError) as info:
+        stage.process(FrameInput(0.0, pb.IMAGE_ENCODING_JPEG, image("png"), 0, 0))
+    assert info.value.field == "video_frame.encoding"
+
+
 @pytest.mark.parametrize(("data", "encoding"), [("png", "jpeg"), ("jpeg", "png")])
 def test_image_bytes_of_the_other_encoding_are_rejected(server: RunningServer, data: str, encoding: str) -> None:
     cfg = m.session_config(lateness_budget_s=0.0)

@@ -47,6 +47,20 @@ class FrameInput:
     height_px: int
 
 
+_SIGNATURES = {"jpeg": ("JPEG", b"\xff\xd8\xff"), "png": ("PNG", b"\x89PNG")}
+
+
+def _check_signature(kind: str, data: bytes) -> None:
+    """Bytes of the other encoded format mean the encoding is wrong (anything else that is
+    not the format named is the decoder's ``video_frame.data`` error)."""
+    said, head = _SIGNATURES[kind]
+    if not data.startswith(head):
+        looks = next((name for name, sig in _SIGNATURES.values() if data.startswith(sig)), None)
+        if looks is not None:
+            raise InputError(f"encoding is {said} but the data are {looks} (they start with the {looks} signature)",
+                             field="video_frame.encoding")
+
+
 def _rename(exc: HelpcueError, prefix: str, names: dict[str, str]) -> InputError:
     field = names.get(exc.field, exc.field)
     return InputError(exc.detail, field=field if field.startswith(prefix) else f"{prefix}.{field}")
@@ -97,6 +111,7 @@ class FrameStage:
                     field="video_frame.encoding",
                 )
             if kind in ("jpeg", "png"):
+                _check_signature(kind, frame.data)
                 image = decode_image_bytes(frame.data, field="video_frame.data")
                 h, w = image.shape[:2]
                 for name, want, got in (("width_px", frame.width_px, w), ("height_px", frame.height_px, h)):

@@ -14,7 +14,7 @@ from typing import Any
 
 from helpcue.engine import NeedEngine
 from helpcue.errors import LimitError
-from helpcue.server.batcher import Batcher, Op, SessionCore
+from helpcue.server.batcher import Batcher, ClientGaze, Op, SessionCore
 from helpcue.server.events import EndedEvent, Event, FatalEvent, RejectedEvent
 from helpcue.server.queues import InputQueue
 from helpcue.session import DEFAULT_AUDIO_STALL_S
@@ -69,8 +69,8 @@ class LiveSession:
     frames_dropped: int = 0
     #: Estimates handed to gRPC on this stream (made ones a client never read are not counted).
     estimates_sent: int = 0
-    #: Newest originating time read on the gaze stream (gaze samples and video frames), so a
-    #: frame that goes back in time is rejected before it is decoded.
+    #: Newest time of the gaze handed to the engine (samples, and frames once decoded), so
+    #: a frame that goes back in time is rejected before it is decoded.
     newest_gaze_s: float | None = None
     _ops: list[Op] = field(default_factory=list)
     _ops_room: asyncio.Event = field(default_factory=asyncio.Event)
@@ -92,6 +92,10 @@ class LiveSession:
             self._ops_room.clear()
             await self._ops_room.wait()
         self._ops.append(op)
+        if op.kind == "gaze":
+            t = (op.payload.sample if isinstance(op.payload, ClientGaze) else op.payload).t_s
+            if self.newest_gaze_s is None or t > self.newest_gaze_s:
+                self.newest_gaze_s = t
         assert self._batcher is not None
         self._batcher.notify(self)
 

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import grpc
 
 from helpcue.engine import NeedEngine
-from helpcue.errors import HelpcueError, InputError, LimitError, OrderError, ProtocolError
+from helpcue.errors import HelpcueError, InputError, LimitError, ProtocolError
 from helpcue.inputs import Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
@@ -63,21 +63,6 @@ else:
 
 #: How long a stream that ended without End is watched for a cancel before it counts as End.
 _HALF_CLOSE_GRACE_S = 0.05
-
-
-def _saw_gaze(live: LiveSession, t_s: float) -> None:
-    """Note a gaze-stream time the reader passed on (see :func:`_check_frame_time`)."""
-    if live.newest_gaze_s is None or t_s > live.newest_gaze_s:
-        live.newest_gaze_s = t_s
-
-
-def _check_frame_time(live: LiveSession, t_s: float) -> None:
-    """Reject a video frame that goes back in time on the gaze stream before it is decoded
-    (the engine would reject its gaze sample anyway)."""
-    if live.newest_gaze_s is not None and t_s < live.newest_gaze_s:
-        raise OrderError(f"video frames and gaze samples must be in time order: {t_s} < previous "
-                         f"{live.newest_gaze_s}", field="video_frame.capture_time_s")
-    live.newest_gaze_s = t_s
 
 
 class NeedServicer(pb_grpc.NeedServiceServicer):
@@ -142,7 +127,6 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 except InputError as exc:
                     live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind, index))
                     continue
-                _saw_gaze(live, g.capture_time_s)
                 await reg.submit(live, item)
                 continue
             if kind == "end":
@@ -170,13 +154,10 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                     except InputError as exc:
                         live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind, index))
                         continue
-                    _saw_gaze(live, g.capture_time_s)
                     await reg.submit(live, item)
                 continue
             try:
                 item = input_item(msg, index)
-                if kind == "video_frame":
-                    _check_frame_time(live, msg.video_frame.capture_time_s)
             except HelpcueError as exc:
                 live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind or "", index))
                 continue

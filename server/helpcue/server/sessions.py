@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from helpcue.engine import NeedEngine, Session
-from helpcue.errors import HelpcueError, InputError, LimitError, ProtocolError
+from helpcue.errors import HelpcueError, InputError, LimitError, OrderError, ProtocolError
 from helpcue.server.backends import AudioStage, FrameInput, FrameStage, PerceptionOptions
 from helpcue.server.batcher import Batcher, ClientGaze, MigrateTarget, Op, SessionCore
 from helpcue.server.config import ServerConfig
@@ -283,6 +283,11 @@ class SessionRegistry:
                 live.busy = True
                 try:
                     if item.kind == "video_frame":
+                        t = item.payload.capture_time_s
+                        if live.newest_gaze_s is not None and t < live.newest_gaze_s:
+                            # The engine would refuse its gaze sample: say so without decoding.
+                            raise OrderError(f"video frames and gaze samples must be in time order: {t} < "
+                                             f"previous {live.newest_gaze_s}", field="video_frame.capture_time_s")
                         if frames is None:
                             frames = FrameStage(self.perception, live.options.camera)
                         t0 = time.monotonic()

@@ -58,7 +58,6 @@ _OUTPUTS = {pb.OUTPUT_KIND_NEED_ESTIMATE: "estimate", pb.OUTPUT_KIND_TRANSCRIPT:
 _WARNINGS = {"frames_dropped": pb.WARNING_KIND_FRAMES_DROPPED, "late_utterance": pb.WARNING_KIND_LATE_UTTERANCE,
              "audio_stalled": pb.WARNING_KIND_AUDIO_STALLED}
 #: How the encoded images begin (a frame whose bytes do not is rejected before decoding).
-_MAGIC = {pb.IMAGE_ENCODING_JPEG: ("JPEG", b"\xff\xd8\xff"), pb.IMAGE_ENCODING_PNG: ("PNG", b"\x89PNG")}
 END_REASONS = {"client_end": pb.END_REASON_CLIENT_END, "server_draining": pb.END_REASON_SERVER_DRAINING}
 _MODES = {"restored": pb.MIGRATION_MODE_STATE_RESTORED, "fresh": pb.MIGRATION_MODE_FRESH_WINDOW,
           "unchanged": pb.MIGRATION_MODE_UNCHANGED}
@@ -166,14 +165,6 @@ def input_item(msg: pb.ClientMessage, index: int) -> Item:
             if not (math.isfinite(f.capture_time_s) and f.capture_time_s >= 0):
                 raise InputError(f"expected seconds >= 0, got {f.capture_time_s}",
                                  field="video_frame.capture_time_s")
-            said = _MAGIC.get(f.encoding)
-            if said is not None and not f.data.startswith(said[1]):
-                # Bytes of the other encoded format: the encoding is wrong (anything else
-                # that is not the format named is the decoder's video_frame.data error).
-                looks = next((name for name, head in _MAGIC.values() if f.data.startswith(head)), None)
-                if looks is not None:
-                    raise InputError(f"encoding is {said[0]} but the data are {looks} (they start with the "
-                                     f"{looks} signature)", field="video_frame.encoding")
             payload = FrameInput(f.capture_time_s, f.encoding, f.data, f.width_px, f.height_px)
             return Item("video_frame", payload, now, index)
         if kind == "audio_chunk":
