@@ -90,6 +90,20 @@ def test_a_clock_that_starts_late_is_followed(server: RunningServer, tmp_path: P
     assert estimates(tmp_path / "z.jsonl") == []
 
 
+def test_a_recording_that_starts_after_0_keeps_the_clock_at_0(server: RunningServer, tmp_path: Path) -> None:
+    """Under 600 s the clock stays at 0 (as for helpcue score): batched gaze from 0.5 s and
+    an utterance that begins before the first gaze are all accepted."""
+    rows = openface_csv(tmp_path).read_text().splitlines()
+    late = tmp_path / "late.csv"
+    late.write_text("\n".join([rows[0], *rows[45:]]) + "\n")  # the gaze starts at 1.5 s
+    tsv = tmp_path / "asr.tsv"
+    tsv.write_text("0.8\t2.0\twhere does this piece go\n")
+    run = stream(server, "--openface", str(late), "--utterances", str(tsv), "--gaze-per-message", "30", "--fast",
+                 "--out", str(tmp_path / "e.jsonl"))
+    assert run.returncode == 0 and "rejected" not in run.stderr, run.stderr
+    assert estimates(tmp_path / "e.jsonl")[0].get("time_s", 0.0) == 0.0
+
+
 @pytest.mark.parametrize(("args", "cause"), [
     (["--openface", str(OPENFACE_V1), "--audio", str(DATA / "speech" / "whisper_jfk.flac")],
      "whisper_jfk.flac: not a WAV file"),

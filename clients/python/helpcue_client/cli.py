@@ -84,8 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--audio-stall-s", type=float,
                    help="how far the audio may lag the gaze before estimates stop waiting for it "
                         "(server default 2 s; 0: never wait)")
-    s.add_argument("--start-s", type=float, help="start of the session clock (default: the first input's time "
-                   "rounded down to a whole second)")
+    s.add_argument("--start-s", type=float, help="start of the session clock (default 0; when the first input "
+                   "comes 600 s or more after 0, its time rounded down to a whole second)")
     s.add_argument("--record", action="store_true", help="ask the server to record this session (MCAP) under its "
                    "--record-dir; a server without one refuses with UNIMPLEMENTED")
     s.add_argument("--out", type=Path, help="write JSON lines here instead of stdout")
@@ -146,12 +146,30 @@ class _Counted:
             self.error = exc
 
 
-def _start_s(args: argparse.Namespace, first: pb.ClientMessage | None) -> float:
-    """``--start-s``, or the first input's time rounded down to a whole second."""
+#: A recording whose first input is this late (the server's default ``max_input_gap_s``)
+#: would have every input refused with the session clock at 0.
+_LATE_START_S = 600.0
+
+
+def _earliest_time(msg: pb.ClientMessage) -> float | None:
+    """The earliest originating time in ``msg`` (its first sample, an utterance's start)."""
+    kind = msg.WhichOneof("kind")
+    if kind == "gaze_samples":
+        return min((s.capture_time_s for s in msg.gaze_samples.samples), default=None)
+    if kind in ("utterance", "robot_speech"):
+        t: float = getattr(msg, kind).start_s
+        return t
+    return m.input_time(msg)
+
+
+def _start_s(args: argparse.Namespace, first: pb.ClientMessage | None) -> float | None:
+    """``--start-s``; else, for a recording whose first input comes after ``_LATE_START_S``,
+    that input's earliest time rounded down to a whole second; else unset (the clock
+    starts at 0, as for ``helpcue score``)."""
     if args.start_s is not None:
         return float(args.start_s)
-    t = m.input_time(first) if first is not None else None
-    return float(math.floor(t)) if t is not None and t > 0 else 0.0
+    t = _earliest_time(first) if first is not None else None
+    return float(math.floor(t)) if t is not None and t >= _LATE_START_S else None
 
 
 def _write(out: TextIO, msg: pb.ServerMessage, everything: bool) -> None:
