@@ -158,3 +158,16 @@ def test_audio_stall_flag(server: RunningServer, tmp_path: Path) -> None:
     assert started and started[0].get("audio_stall_s", 0.0) == 0.0 and "audio_stall_s" in started[0]
     run = stream(server, "--openface", str(OPENFACE_V1), "--fast", "--audio-stall-s", "-1")
     assert run.returncode != 0 and "audio_stall_s" in run.stderr, run.stderr
+
+
+def test_utterance_csv_reads_what_helpcue_score_reads(tmp_path: Path) -> None:
+    """A byte-order mark and any column order, as the scorer's transcript reader takes them."""
+    from helpcue_client.sources import utterances_file
+
+    plain = tmp_path / "plain.csv"
+    plain.write_text('start_s,end_s,text\n0.4,1.2,where does this piece go\n2.0,2.6,"ok, I have it"\n')
+    moved = tmp_path / "moved.txt"
+    moved.write_text('\ufefftext,start_s,end_s\nwhere does this piece go,0.4,1.2\n"ok, I have it",2.0,2.6\n',
+                     encoding="utf-8")
+    assert utterances_file(moved) == utterances_file(plain)
+    assert [u.utterance.text for u in utterances_file(plain)] == ["where does this piece go", "ok, I have it"]

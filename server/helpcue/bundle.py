@@ -138,10 +138,12 @@ def read_manifest(path: Path, *, verify: bool = True) -> BundleRef:
             raise BundleError("missing", field=f"manifest.{key}")
     if manifest["format"] != MANIFEST_FORMAT:
         raise BundleError(f"expected format {MANIFEST_FORMAT}, got {manifest['format']!r}", field="manifest.format")
-    if not isinstance(manifest["name"], str) or not _BUNDLE_NAME.fullmatch(manifest["name"]) \
-            or ".." in manifest["name"]:
-        raise BundleError(f"expected a bundle name matching {BUNDLE_NAME_RULE} without '..', got "
-                          f"{manifest['name']!r}", field="manifest.name")
+    if not isinstance(manifest["name"], str):
+        raise BundleError(f"expected a string, got {manifest['name']!r}", field="manifest.name")
+    try:
+        check_bundle_name(manifest["name"], field="manifest.name")
+    except InputError as exc:
+        raise BundleError(exc.detail, field="manifest.name") from None
     if not isinstance(manifest["version"], int) or isinstance(manifest["version"], bool) or manifest["version"] < 1:
         raise BundleError(f"expected a positive integer, got {manifest['version']!r}", field="manifest.version")
     files = manifest["files"]

@@ -59,6 +59,8 @@ SNAPSHOT_FORMAT = 1
 #: Most utterances a session keeps pending (ended after the last tick, i.e. ahead of the
 #: gaze stream); one more is a :class:`LimitError` (RESOURCE_EXHAUSTED) naming ``utterance.end_s``.
 MAX_PENDING_UTTERANCES = 1000
+#: Most robot-speech intervals a session keeps; older ones are dropped first.
+MAX_ROBOT_SPEECH = 1000
 #: How far (s of originating time) the audio stream may lag the gaze stream before the
 #: watermark stops waiting for it, unless the session says otherwise (``audio_stall_s``).
 DEFAULT_AUDIO_STALL_S = 2.0
@@ -92,8 +94,6 @@ def watermark_s(
     if audio_t is None or audio_stalled(gaze_t, audio_t, audio_stall_s):
         return gaze_t - lateness_budget_s
     return min(gaze_t, audio_t) - lateness_budget_s
-#: Most robot-speech intervals a session keeps; older ones are dropped first.
-MAX_ROBOT_SPEECH = 1000
 
 
 @dataclass(frozen=True, slots=True)

@@ -97,17 +97,17 @@ def utterances_tsv(path: Path) -> list[pb.ClientMessage]:
 def utterances_csv(path: Path) -> list[pb.ClientMessage]:
     """``start_s,end_s,text`` rows under that header (text CSV-quoted when it holds commas),
     as ``helpcue score`` reads them and recording folders hold them (``transcript.csv``)."""
-    with path.open(newline="", encoding="utf-8") as f:
+    with path.open(newline="", encoding="utf-8-sig") as f:
         reader = csv.reader(f)
         header = [h.strip() for h in next(reader, [])]
-        if header[:3] != ["start_s", "end_s", "text"]:
-            raise ValueError(f"{path}:1: expected the header start_s,end_s,text, got {','.join(header)!r}")
+        if not {"start_s", "end_s", "text"} <= set(header):
+            raise ValueError(f"{path}:1: expected a header with start_s, end_s and text, got {','.join(header)!r}")
         out = []
         for lineno, row in enumerate(reader, 2):
             if not row or not "".join(row).strip():
                 continue
-            if len(row) < 3:
-                raise ValueError(f"{path}:{lineno}: expected start_s,end_s,text")
+            if len(row) < len(header):
+                raise ValueError(f"{path}:{lineno}: expected {len(header)} columns ({','.join(header)})")
             where = f"{path}:{lineno}"
             values = dict(zip(header, row, strict=False))
             out.append(utterance(_float(values, "start_s", where), _float(values, "end_s", where),
@@ -124,9 +124,9 @@ def utterances_file(path: Path) -> list[pb.ClientMessage]:
         return utterances_csv(path)
     if suffix == ".tsv":
         return utterances_tsv(path)
-    with path.open(encoding="utf-8") as f:
-        first = f.readline()
-    return utterances_csv(path) if first.replace(" ", "").startswith("start_s,end_s,text") else utterances_tsv(path)
+    with path.open(encoding="utf-8-sig") as f:
+        first = {h.strip() for h in f.readline().split(",")}
+    return utterances_csv(path) if {"start_s", "end_s", "text"} <= first else utterances_tsv(path)
 
 
 def wav_audio(path: Path, *, chunk_s: float = 0.1, start_s: float = 0.0) -> Iterator[pb.ClientMessage]:

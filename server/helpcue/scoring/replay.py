@@ -57,7 +57,9 @@ def replay_ops(
     if rec.truncated:
         warnings.append("the recording has no footer (the server stopped before closing it); replayed as far as "
                         "it goes")
-    # Recordings made before audio_stall_s existed waited for the audio for ever.
+    # The session's audio_stall_s as the server reported it; recordings made before the
+    # setting existed (their SessionStarted lacks it) waited for the audio for ever. Without
+    # a SessionStarted, the value asked for, else the server's default.
     stall = cfg.audio_stall_s if cfg.HasField("audio_stall_s") else DEFAULT_AUDIO_STALL_S
     if rec.started is not None:
         budget = rec.started.lateness_budget_s
