@@ -110,6 +110,20 @@ def test_a_truncated_video_is_scored_with_a_warning(default_bundle_dir: Path, tm
 
 
 @needs_ffmpeg
+def test_a_complete_variable_rate_matroska_file_gets_no_truncation_warning(tmp_path: Path) -> None:
+    """Matroska only estimates its frame count (duration x average rate): a complete
+    variable-rate file decodes fewer frames than that, but they reach its end."""
+    from helpcue.scoring.stages import video_frames
+
+    mkv = tmp_path / "vfr.mkv"
+    subprocess.run(["ffmpeg", "-v", "error", "-y", "-i", str(DATA / "vision" / "pyfeat_vfr_320x180.mp4"), "-c", "copy",
+                    str(mkv)], check=True)
+    notes: list[str] = []
+    assert sum(1 for _ in video_frames(mkv, 15.0, notes)) > 0
+    assert notes == []
+
+
+@needs_ffmpeg
 def test_a_video_without_a_sound_track_is_scored_without_speech(default_bundle_dir: Path, tmp_path: Path) -> None:
     silent = tmp_path / "silent.mp4"
     subprocess.run(["ffmpeg", "-y", "-v", "error", "-i", str(VIDEO), "-an", "-c:v", "copy", "-t", "3", str(silent)],

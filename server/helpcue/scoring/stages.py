@@ -118,8 +118,11 @@ def video_frames(path: Path, max_fps: float, notes: list[str] | None = None) -> 
 
 
 def _truncation_note(path: Path, decoded: int, last_t: float) -> str | None:
-    """A note when fewer frames decoded than the container declares (tolerance: 2 frames
-    or 2 %, as some containers only estimate their frame count)."""
+    """A note when fewer frames decoded than the container declares and they end early.
+
+    Both must fall short (tolerance: 2 frames or 2 %): Matroska and WebM only estimate
+    their frame count (duration × average rate), so a complete variable-rate file can
+    decode fewer frames than declared, but its frames still reach its end."""
     import cv2
 
     cap = cv2.VideoCapture(str(path))
@@ -130,8 +133,11 @@ def _truncation_note(path: Path, decoded: int, last_t: float) -> str | None:
         cap.release()
     if declared <= 0 or fps <= 0 or declared - decoded <= max(2, 0.02 * declared):
         return None
+    covered_s, duration_s = last_t + 1.0 / fps, declared / fps
+    if covered_s >= duration_s - max(2.0 / fps, 0.02 * duration_s):
+        return None
     return (f"{path.name}: video decoded only in part: {decoded} of {declared} frames, "
-            f"{last_t + 1.0 / fps:.1f} s of {declared / fps:.1f} s (truncated or damaged file?)")
+            f"{covered_s:.1f} s of {duration_s:.1f} s (truncated or damaged file?)")
 
 
 def vision_config(camera: tuple[float | None, float | None, float | None, float | None],
