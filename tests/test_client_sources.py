@@ -50,3 +50,16 @@ def test_utterances_and_merge(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"asr\.tsv:1"):
         (tmp_path / "asr.tsv").write_text("no tabs here\n")
         utterances_tsv(tsv)
+
+
+def test_video_frame_times_are_the_server_reader_s(tmp_path: Path) -> None:
+    """The client's frame times equal helpcue's video reader's (what helpcue score uses):
+    presentation times for a variable-rate file, i / fps for a constant-rate one."""
+    from helpcue.vision.media import iter_media_frames
+    from helpcue_client.sources import video_frames
+
+    for name in ("pyfeat_vfr_320x180.mp4", "pyfeat_WolfgangLanger_Pexels.mp4"):
+        path = DATA / "vision" / name
+        ours = [t for t, _ in iter_media_frames(path)]
+        client = [msg.video_frame.capture_time_s for msg in video_frames(path)]
+        assert client == ours, name

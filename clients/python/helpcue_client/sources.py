@@ -184,9 +184,11 @@ def video_frames(path: Path | int, *, fps: float | None = None, jpeg_quality: in
                  max_frames: int | None = None) -> Iterator[pb.ClientMessage]:
     """Frames of a video file (or camera index) as JPEG ``VideoFrame`` messages.
 
-    Times come from the file's frame rate (frame i at i / fps); ``fps`` subsamples to at
-    most that rate. For a camera the time is the wall clock since the first frame. The
-    file or camera is opened at once (``FileNotFoundError`` / ``RuntimeError`` here).
+    Times are the file's presentation times, as the server's and ``helpcue score``'s video
+    reader gives them (:class:`_FrameClock`: variable-frame-rate files keep their timing,
+    constant-rate ones fall on i / fps); ``fps`` subsamples to at most that rate. For a
+    camera the time is the wall clock since the first frame. The file or camera is opened
+    at once (``FileNotFoundError`` / ``RuntimeError`` here).
     """
     cv2 = _cv2()
     if not isinstance(path, int) and not path.is_file():
@@ -198,22 +200,52 @@ def video_frames(path: Path | int, *, fps: float | None = None, jpeg_quality: in
     return _frames(cv2, cap, path, fps, jpeg_quality, max_frames)
 
 
+class _FrameClock:
+    """Frame times in decoding order, by the rule of ``helpcue.vision.media`` (the server
+    package's video reader; this package cannot import it): the presentation time
+    (``CAP_PROP_POS_MSEC`` after the read) when finite, >= 0 and later than the previous
+    frame's, snapped to i / fps within 1 ms; otherwise the last usable time plus the frames
+    since over fps."""
+
+    def __init__(self, fps: float) -> None:
+        self.fps, self.index = fps, 0
+        self.last_t: float | None = None
+        self._anchor: tuple[int, float] = (0, 0.0)
+
+    def next(self, pts_s: float) -> float:
+        i, last = self.index, self.last_t
+        self.index += 1
+        if math.isfinite(pts_s) and pts_s >= 0.0 and (last is None or pts_s > last):
+            t = pts_s
+            if self.fps > 0 and abs(i / self.fps - pts_s) <= 1e-3 and (last is None or i / self.fps > last):
+                t = i / self.fps
+            self._anchor = (i, t)
+        else:
+            a_index, a_t = self._anchor
+            t = a_t + (i - a_index) / self.fps if self.fps > 0 else (last or 0.0)
+        self.last_t = t
+        return t
+
+
 def _frames(cv2: Any, cap: Any, path: Path | int, fps: float | None, jpeg_quality: int,
             max_frames: int | None) -> Iterator[pb.ClientMessage]:
     import time
 
-    native = cap.get(cv2.CAP_PROP_FPS) or 30.0
+    native = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+    clock = _FrameClock(native if math.isfinite(native) and native > 0 else 0.0)
     step_s = 1.0 / fps if fps else 0.0
     next_t = 0.0
-    i = sent = 0
+    sent = 0
     t0 = time.monotonic()
     try:
         while max_frames is None or sent < max_frames:
             ok, frame = cap.read()
             if not ok:
                 return
-            t = (time.monotonic() - t0) if isinstance(path, int) else i / native
-            i += 1
+            if isinstance(path, int):
+                t = time.monotonic() - t0
+            else:
+                t = clock.next(float(cap.get(cv2.CAP_PROP_POS_MSEC)) / 1000.0)
             if t + 1e-9 < next_t:
                 continue
             next_t = t + step_s
