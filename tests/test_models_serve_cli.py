@@ -25,6 +25,21 @@ def test_a_port_in_use_is_a_clear_error() -> None:
     assert "Traceback" not in run.stderr
 
 
+def test_a_metrics_port_in_use_and_an_unwritable_port_file_say_which() -> None:
+    repo = small_repository()
+    base = [sys.executable, "-m", "helpcue.cli", "serve", "--port", "0", "--models-dir", str(repo),
+            "--bundles", f"{BUNDLE}:1", "--no-warm-up-perception"]
+    with socket.create_server(("127.0.0.1", 0)) as busy:
+        port = busy.getsockname()[1]
+        run = subprocess.run([*base, "--metrics-port", str(port)], capture_output=True, text=True, cwd=REPO,
+                             timeout=120)
+    assert run.returncode == 2 and "Traceback" not in run.stderr, run.stderr
+    assert f"cannot listen on metrics 127.0.0.1:{port}: " in run.stderr, run.stderr
+    run = subprocess.run([*base, "--metrics-port", "off", "--port-file", "/nonexistent-dir/ports"],
+                         capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert run.returncode == 2 and "/nonexistent-dir/ports" in run.stderr, run.stderr
+
+
 def test_boolean_options_have_a_no_form() -> None:
     parser = build_parser()
     assert parser.parse_args(["serve", "--no-warm-up-perception"]).warm_up_perception == "false"

@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         asyncio.run(serve(config, port_file=args.port_file))
-    except OSError as exc:  # the address cannot be bound (in use, not ours, no such host)
-        print(f"helpcue serve: error: {exc.strerror or exc}", file=sys.stderr)
+    except OSError as exc:  # an address cannot be bound (its message says which), a file not written
+        print(f"helpcue serve: error: {exc.strerror if exc.filename is None else exc}", file=sys.stderr)
         return 2
     return 0

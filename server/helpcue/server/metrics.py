@@ -94,7 +94,10 @@ class Metrics:
 
     def serve_http(self, host: str, port: int) -> int:
         """Serve ``/metrics`` on ``host:port`` (0: a free port) in a thread; returns the port."""
-        server, _thread = start_http_server(port, addr=host, registry=self.registry)
+        try:
+            server, _thread = start_http_server(port, addr=host, registry=self.registry)
+        except OSError as exc:
+            raise OSError(exc.errno, f"cannot listen on metrics {host}:{port}: {exc.strerror or exc}") from exc
         self._http = server
         return int(server.server_port)
 
