@@ -60,13 +60,15 @@ def test_asyncio_client(server: RunningServer, engine: NeedEngine) -> None:
 
 
 class CuttingProxy:
-    """A TCP forwarder to the server whose open connections :meth:`cut` drops."""
+    """A TCP forwarder to the server whose open connections :meth:`cut` drops (and then
+    the next ``refuse`` new ones, as a server that is still away)."""
 
     def __init__(self, upstream_port: int) -> None:
         self.upstream_port = upstream_port
         self.listener = socket.create_server(("127.0.0.1", 0))
         self.port = self.listener.getsockname()[1]
         self.conns: list[socket.socket] = []
+        self.refuse = 0
         self.lock = threading.Lock()
         threading.Thread(target=self._accept, daemon=True).start()
 
@@ -76,6 +78,12 @@ class CuttingProxy:
                 down, _ = self.listener.accept()
             except OSError:
                 return
+            with self.lock:
+                refused = self.refuse > 0
+                self.refuse -= refused
+            if refused:
+                down.close()
+                continue
             up = socket.create_connection(("127.0.0.1", self.upstream_port))
             with self.lock:
                 self.conns += [down, up]
@@ -94,9 +102,10 @@ class CuttingProxy:
                 with contextlib.suppress(OSError):
                     s.shutdown(socket.SHUT_RDWR)
 
-    def cut(self) -> None:
+    def cut(self, refuse: int = 0) -> None:
         with self.lock:
             conns, self.conns = self.conns, []
+            self.refuse = refuse
         for s in conns:
             with contextlib.suppress(OSError):
                 s.shutdown(socket.SHUT_RDWR)
@@ -107,7 +116,9 @@ class CuttingProxy:
         self.cut()
 
 
-def test_reconnect_resumes_the_session(server: RunningServer, engine: NeedEngine) -> None:
+@pytest.mark.parametrize("refused", [0, 1])
+def test_reconnect_resumes_the_session(server: RunningServer, engine: NeedEngine, refused: int) -> None:
+    """A cut stream resumes; so it does when the first reconnects fail (``refused``)."""
     inputs = [m.gaze_sample(i / 30, 0.01, 0.44 if (i // 55) % 2 == 0 else 0.02) for i in range(300)]
     inputs.insert(35, m.utterance(0.5, 1.3, "which piece is next"))  # before the gaze at 1.3 s
     inputs.insert(235, m.utterance(7.0, 8.0, "I am stuck"))  # before the gaze at 8.0 s
@@ -118,14 +129,15 @@ def test_reconnect_resumes_the_session(server: RunningServer, engine: NeedEngine
         for i, msg in enumerate(inputs):
             if i == 152:  # gaze up to 5.0 s sent: wait until the server has used it all, then cut
                 assert reached.wait(20)
-                proxy.cut()
+                proxy.cut(refuse=refused)
             yield msg
 
     got: list[pb.ServerMessage] = []
     try:
         with Client(f"127.0.0.1:{proxy.port}") as c:
-            for out in c.session_with_resume(m.session_config(session_id="cut-1", lateness_budget_s=0.0), source(),
-                                             backoff_s=0.1):
+            config = m.session_config(session_id=f"cut-{refused}", lateness_budget_s=0.0)
+            # gRPC itself waits about 1 s before it reconnects after a refused connection.
+            for out in c.session_with_resume(config, source(), backoff_s=0.1 if refused == 0 else 0.6):
                 got.append(out)
                 if out.HasField("estimate") and out.estimate.time_s >= 5.0:
                     reached.set()

@@ -147,8 +147,9 @@ class AsyncClient:
         current = config
         attempt = 0
         resend_after: asyncio.Future[float | None] | None = None
+        # Kept across attempts: a reconnect that fails before its SessionStarted is retried.
+        started: pb.SessionStarted | None = None
         while True:
-            started: pb.SessionStarted | None = None
             try:
                 async for out in self.session(current, stream(resend_after)):
                     if out.HasField("started"):

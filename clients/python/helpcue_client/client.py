@@ -164,8 +164,10 @@ class Client:
         current = config
         attempt = 0
         gate: _Gate | None = None
+        # The session's last SessionStarted: kept across attempts, so that a reconnect that
+        # fails before its own SessionStarted (the server still away) is retried too.
+        started: pb.SessionStarted | None = None
         while True:
-            started: pb.SessionStarted | None = None
             try:
                 for out in self.session(current, stream(gate)):
                     if out.HasField("started"):
