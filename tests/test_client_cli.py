@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -118,6 +119,13 @@ def test_a_bad_source_is_reported_as_itself(server: RunningServer, args: list[st
     assert run.stderr.startswith("helpcue-client: error: ") and cause in run.stderr, run.stderr
     assert "Exception iterating requests" not in run.stderr and "Traceback" not in run.stderr
     assert len(server.server.registry.resumable) == resumable  # no session was opened
+    # The sources are checked before any connection: with no server at all, the same error.
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        closed = f"127.0.0.1:{s.getsockname()[1]}"
+    run = subprocess.run([sys.executable, "-m", "helpcue_client.cli", "stream", "--target", closed, *args, "--fast"],
+                         cwd=REPO, capture_output=True, text=True, timeout=120, check=False)
+    assert run.returncode == 2 and cause in run.stderr, run.stderr
 
 
 def test_record_flag(server: RunningServer, record_dir: Path, tmp_path: Path) -> None:
