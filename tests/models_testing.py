@@ -22,6 +22,7 @@ from typing import Any
 
 from helpcue.bundle import MANIFEST, file_sha256
 from helpcue.params import EngineParams, FusionParams, LanguageParams
+from helpcue.server.config import ServerConfig
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
 
@@ -49,6 +50,11 @@ def small_repository() -> Path:
                                n_train_participants=6, n_heldout_participants=3, cv_folds=3, text_report=False),
                      root)
     return root
+
+
+def repository_config(repo: Path) -> ServerConfig:
+    """A server on free ports serving version 1 of the small bundle in ``repo``."""
+    return ServerConfig(port=0, metrics_port=0, models_dir=repo, bundles=(f"{BUNDLE}:1",), warm_up_perception=False)
 
 
 def copy_version(src: Path, dest_root: Path, version: int) -> Path:

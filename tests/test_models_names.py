@@ -16,10 +16,9 @@ import grpc
 import pytest
 from helpcue.bundle import check_bundle_name, resolve_bundle
 from helpcue.errors import InputError
-from helpcue.server.config import ServerConfig
 from helpcue_client import ModelAdminClient
 from helpcue_client import messages as m
-from models_testing import BUNDLE, copy_version, read_manifest_json, small_repository, write_manifest
+from models_testing import BUNDLE, copy_version, read_manifest_json, repository_config, small_repository, write_manifest
 from server_testing import REPO, RunningServer, status_of
 
 
@@ -30,9 +29,7 @@ def repo() -> Path:
 
 @pytest.fixture(scope="module")
 def server(repo: Path) -> Iterator[RunningServer]:
-    config = ServerConfig(port=0, metrics_port=0, models_dir=repo, bundles=(f"{BUNDLE}:1",),
-                          warm_up_perception=False)
-    with RunningServer(config) as srv:
+    with RunningServer(repository_config(repo)) as srv:
         yield srv
 
 

@@ -18,7 +18,16 @@ from helpcue.server.config import ServerConfig
 from helpcue.server.validation import load_version
 from helpcue_client import ConnectOptions, ModelAdminClient
 from helpcue_client import messages as m
-from models_testing import BUNDLE, Stream, copy_version, read_manifest_json, rehash, small_repository, write_manifest
+from models_testing import (
+    BUNDLE,
+    Stream,
+    copy_version,
+    read_manifest_json,
+    rehash,
+    repository_config,
+    small_repository,
+    write_manifest,
+)
 from server_testing import REPO, RunningServer, status_of
 
 ROBOT = "robot-token-0123456789abcdef"
@@ -32,9 +41,7 @@ def repo() -> Path:
 
 @pytest.fixture(scope="module")
 def server(repo: Path) -> Iterator[RunningServer]:
-    config = ServerConfig(port=0, metrics_port=0, models_dir=repo, bundles=(f"{BUNDLE}:1",),
-                          warm_up_perception=False)
-    with RunningServer(config) as srv:
+    with RunningServer(repository_config(repo)) as srv:
         yield srv
 
 

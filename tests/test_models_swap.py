@@ -15,13 +15,12 @@ import grpc
 import pytest
 from helpcue.engine import NeedEngine, Session
 from helpcue.inputs import GazeSample
-from helpcue.server.config import ServerConfig
 from helpcue.server.registry import canary_bucket
 from helpcue.session import SessionState
 from helpcue_client import ModelAdminClient
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
-from models_testing import BUNDLE, RATE_HZ, Stream, gaze, small_repository
+from models_testing import BUNDLE, RATE_HZ, Stream, gaze, repository_config, small_repository
 from server_testing import RunningServer, status_of
 
 
@@ -32,9 +31,7 @@ def repo() -> Path:
 
 @pytest.fixture()
 def server(repo: Path) -> Iterator[RunningServer]:
-    config = ServerConfig(port=0, metrics_port=0, models_dir=repo, bundles=(f"{BUNDLE}:1",),
-                          warm_up_perception=False)
-    with RunningServer(config) as srv:
+    with RunningServer(repository_config(repo)) as srv:
         yield srv
 
 
