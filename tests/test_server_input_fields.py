@@ -174,3 +174,20 @@ def test_an_audio_gap_names_the_end_of_the_chunk(server: RunningServer) -> None:
     (r,) = rejected(out)
     assert (r.field, r.input_kind, r.message_index) == ("audio_chunk.capture_time_s", "audio_chunk", 2)
     assert r.message.startswith("audio up to 700.100 s is 700 s after the previous input"), r.message
+
+
+def test_outputs_come_in_the_order_the_inputs_made_them(server: RunningServer) -> None:
+    """Estimates that fell due before a late utterance come before its transcript and its
+    LATE_UTTERANCE warning (they used to follow every other output of the same batch)."""
+    inputs = [m.gaze_sample(0.0, 0.0, 0.1), m.gaze_sample(3.0, 0.0, 0.1), m.utterance(0.5, 1.5, "where does it go"),
+              m.gaze_sample(4.0, 0.0, 0.1)]
+    cfg = m.session_config(lateness_budget_s=0.0, outputs=["estimate", "transcript"])
+    with server.client() as c:
+        out = run_session(c, cfg, inputs)
+    kinds = [(o.WhichOneof("kind"), o.estimate.time_s if o.HasField("estimate") else None) for o in out]
+    late = next(i for i, o in enumerate(out) if o.HasField("warning")
+                and o.warning.kind == pb.WARNING_KIND_LATE_UTTERANCE)
+    transcript = next(i for i, o in enumerate(out) if o.HasField("transcript"))
+    at_3 = kinds.index(("estimate", 3.0))
+    assert at_3 < transcript and at_3 < late, kinds
+    assert kinds.index(("estimate", 4.0)) > max(transcript, late), kinds

@@ -154,11 +154,12 @@ class SessionCore:
             self.audio_stalls,
         )
 
-    def apply(self, ops: Sequence[Op]) -> tuple[list[Event], list[TickItem | MigratedEvent]]:
+    def apply(self, ops: Sequence[Op]) -> list[Event | TickItem]:
         """Apply ``ops`` in order, collecting ticks as the watermark moves (see module doc).
-        A migration appears among the ticks, at the boundary it makes."""
-        events: list[Event] = []
-        ticks: list[TickItem | MigratedEvent] = []
+
+        Returns what the ops made, in their order: events (transcripts, warnings,
+        rejections, a migration at the boundary it makes) and the ticks that fell due."""
+        items: list[Event | TickItem] = []
         session, state = self.session, self.session.state
         for op in ops:
             kind = op.kind
@@ -186,9 +187,9 @@ class SessionCore:
                     late_before = state.late_utterances
                     p = session.push_utterance(utt)
                     if self.want_transcripts:
-                        events.append(TranscriptEvent(utt, p, kind == "asr_utterance"))
+                        items.append(TranscriptEvent(utt, p, kind == "asr_utterance"))
                     if state.late_utterances > late_before:
-                        events.append(
+                        items.append(
                             WarningEvent(
                                 "late_utterance",
                                 f"utterance ending at {utt.end_s:.3f} s arrived after the estimate at "
@@ -205,29 +206,29 @@ class SessionCore:
                                     what="audio up to")
                     self.audio_t = float(op.payload)
                 elif kind == "migrate":
-                    ticks.append(self._migrate(op.payload))
+                    items.append(self._migrate(op.payload))
                     session, state = self.session, self.session.state
                 elif kind == "finish":
                     last = state.last_input_s
                     if last is not None:
-                        ticks.extend((t, op.arrival_s, self.engine) for t in state.collect(last))
+                        items.extend((t, op.arrival_s, self.engine) for t in state.collect(last))
                     self.finished = True
                     continue
                 else:  # pragma: no cover - ops are made by our own code
                     raise AssertionError(f"unknown op {kind!r}")
             except HelpcueError as exc:
                 code = code_number(status_for(exc))
-                events.append(RejectedEvent(code, exc.field, exc.detail, input_kind, op.index))
+                items.append(RejectedEvent(code, exc.field, exc.detail, input_kind, op.index))
                 continue
             if self.audio_t is not None:
                 warning = self._stall_warning()
                 if warning is not None:
-                    events.append(warning)
+                    items.append(warning)
             w = self.watermark()
             if w is not None and (self.target_s is None or w > self.target_s):
-                ticks.extend((t, op.arrival_s, self.engine) for t in state.collect(w))
+                items.extend((t, op.arrival_s, self.engine) for t in state.collect(w))
                 self.target_s = w
-        return events, ticks
+        return items
 
     def _migrate(self, target: MigrateTarget) -> MigratedEvent:
         old = self.engine
@@ -263,45 +264,44 @@ class SessionCore:
 
 def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]]) -> list[list[Event]]:
     """Apply each session's ops, then one fusion call per engine (loaded bundle version)
-    for all kept ticks; each session's estimates and migrations come out in tick order."""
-    out: list[list[Event]] = []
-    kept: list[list[TickItem | MigratedEvent]] = []
-    for core, ops in work:
-        try:
-            events, ticks = core.apply(ops)
-        except Exception as exc:  # one session's bug must not take the others down
-            logger.exception("session engine step failed")
-            out.append([FatalEvent(exc)])
-            kept.append([])
-            continue
-        out.append(events)
-        kept.append([x for x in ticks if isinstance(x, MigratedEvent) or core.keep(x[0], x[2])])
-    # Slots in each session's output, filled with estimates after one fusion call per engine.
+    for all kept ticks. Each session's outputs come out in the order its ops made them:
+    an estimate where its tick fell due, among the transcripts, warnings and rejections."""
+    # Slots in each session's output; those of estimates filled after the fusion calls.
     rows: list[list[Event | None]] = []
     by_engine: dict[int, tuple[NeedEngine, list[tuple[int, int, float]], list[Tick]]] = {}
-    for i, items in enumerate(kept):
+    for i, (core, ops) in enumerate(work):
         row: list[Event | None] = []
+        rows.append(row)
+        try:
+            items = core.apply(ops)
+        except Exception as exc:  # one session's bug must not take the others down
+            logger.exception("session engine step failed")
+            row.append(FatalEvent(exc))
+            continue
         for item in items:
-            if isinstance(item, MigratedEvent):
+            if not isinstance(item, tuple):
                 row.append(item)
                 continue
             tick, arrival, engine = item
+            if not core.keep(tick, engine):
+                continue
             group = by_engine.setdefault(id(engine), (engine, [], []))
             group[1].append((i, len(row), arrival))
             group[2].append(tick)
             row.append(None)
-        rows.append(row)
     for engine, places, group_ticks in by_engine.values():
         (estimates,) = engine.estimates([group_ticks])
         for (i, pos, arrival), est in zip(places, estimates, strict=True):
             rows[i][pos] = EstimateEvent(est, arrival)
-    for i, row in enumerate(rows):
-        core = work[i][0]
+    out: list[list[Event]] = []
+    for (core, _ops), row in zip(work, rows, strict=True):
+        events: list[Event] = []
         for ev in row:
             assert ev is not None  # every slot was filled above
-            out[i].append(ev)
+            events.append(ev)
             if isinstance(ev, EstimateEvent):
                 core.last_estimate_s = ev.estimate.t_s
+        out.append(events)
     return out
 
 
