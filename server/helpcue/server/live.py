@@ -24,6 +24,7 @@ __all__ = ["MAX_PENDING_OPS", "LiveSession", "SessionOptions"]
 #: Engine ops a session may have waiting for the batcher before its processor waits.
 MAX_PENDING_OPS = 256
 
+
 @dataclass(frozen=True, kw_only=True)
 class SessionOptions:
     """A validated ``SessionConfig`` (built by the servicer)."""
@@ -77,10 +78,6 @@ class LiveSession:
     _batcher: Batcher | None = None
     _max_out: int = 4096
     tasks: list[asyncio.Task[Any]] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        # The engine side applies the session's audio stall rule (see helpcue.session.watermark_s).
-        self.core.audio_stall_s = self.options.audio_stall_s
 
     def take_ops(self) -> list[Op]:
         ops, self._ops = self._ops, []

@@ -172,6 +172,7 @@ class SessionRegistry:
         core = SessionCore(
             session,
             lateness_budget_s=options.lateness_budget_s,
+            audio_stall_s=options.audio_stall_s,
             decimation=options.decimation,
             want_estimates="estimate" in options.outputs,
             want_transcripts="transcript" in options.outputs,
