@@ -76,9 +76,11 @@ def test_real_speech_wer(whisper: Recognizer) -> None:
     for clip, ref in REFERENCES.items():
         utts = transcribe_file(SPEECH / clip, recognizer=whisper)
         pairs.append((ref, " ".join(u.text for u in utts)))
-    wer, _errors, words = corpus_wer(pairs)
+    wer, errors, words = corpus_wer(pairs)
     assert words == 61
-    assert wer <= 0.08, pairs
+    # 4 word errors, the same for cpu_threads 1, 2 and 4, pinned to one core or not (AVX2);
+    # the bound allows one word more.
+    assert errors <= 5, (wer, pairs)
 
 
 @pytest.mark.slow

@@ -66,6 +66,49 @@ def test_replay_reproduces_the_recorded_estimates(server: RunningServer, engine:
     same(online, result.estimates)
     assert result.replay is not None and result.replay["identical"] and result.replay["matched"] == len(online)
     assert [u.source for u in result.utterances] == ["client", "client"]
+    assert result.replay["machine"]["same_kernels"] is True
+    assert not any("another machine" in w for w in result.warnings)
+
+
+def _with_metadata(src: Path, dst: Path, name: str, changes: dict[str, str]) -> None:
+    """A copy of an MCAP file with the metadata record ``name`` changed."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with src.open("rb") as f_in, dst.open("wb") as f_out:
+        reader = make_reader(f_in)
+        writer = Writer(f_out)
+        writer.start(profile="", library="test")
+        for m_ in reader.iter_metadata():
+            writer.add_metadata(m_.name, {**m_.metadata, **changes} if m_.name == name else dict(m_.metadata))
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, msg in reader.iter_messages(log_time_order=False):
+            if schema is not None and schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
+                                                               schemas.get(channel.schema_id, 0), channel.metadata)
+            writer.add_message(channels[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+        writer.finish()
+
+
+def test_replay_on_another_machine_says_so(server: RunningServer, engine: NeedEngine, tmp_path: Path) -> None:
+    """A recording made on a CPU with other kernels (AVX-512 here) replays with a warning, and
+    the check in summary.json names both machines."""
+    import json
+
+    path, out = recorded_session(server, tmp_path, m.session_config(session_id="far", start_s=0.0), gaze_inputs())
+    other = {"cpu_model": "Some Xeon", "machine": "x86_64", "isa": ["avx", "avx2", "avx512f", "fma"],
+             "cpu_count": 64, "libraries": {"onnxruntime": "1.0"}}
+    moved = tmp_path / "moved.mcap"
+    _with_metadata(path, moved, "helpcue", {"machine": json.dumps(other)})
+    result = score_input(parse_input(str(moved)), engine)
+    assert result.replay is not None and result.replay["identical"]  # same kernels here, in fact
+    assert result.replay["machine"]["same_kernels"] is False
+    assert result.replay["machine"]["recorded"]["cpu_model"] == "Some Xeon"
+    assert any("recorded on another machine (Some Xeon; avx avx2 avx512f fma; onnxruntime 1.0)" in w
+               and "may differ in the last bits" in w for w in result.warnings)
 
 
 def test_replay_keeps_arrival_order_for_late_utterances(server: RunningServer, engine: NeedEngine,

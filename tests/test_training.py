@@ -62,7 +62,8 @@ def test_fusion_onnx_equals_sklearn(ds1_train: list[train_fusion.DS1], engine: N
         path = tmp_path / f"{target}.onnx"
         train_fusion.export_forest(rf, 3 * w, path)
         model = FusionModel(
-            create_session(path), target=target, classes=rf.classes_.tolist(), window_len=w, neutral=(0.0, 0.0, neutral)
+            create_session(path, field="fusion"), target=target, classes=rf.classes_.tolist(), window_len=w,
+            neutral=(0.0, 0.0, neutral),
         )
         expected = train_fusion.p_help_from_proba(rf.predict_proba(xt), rf.classes_.tolist(), target)
         got = model.predict(xt).p_need

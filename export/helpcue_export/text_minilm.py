@@ -182,7 +182,12 @@ def tokenize(texts: Sequence[str]) -> tuple[npt.NDArray[np.int64], npt.NDArray[n
 
 def embed_texts(texts: Sequence[str], encoder: MiniLMEncoder | None = None,
                 batch_size: int = 64) -> npt.NDArray[np.float32]:
-    """Sentence embeddings (n, 384) float32; batches of similar length for speed."""
+    """Sentence embeddings (n, 384) float32; batches of similar length for speed.
+
+    torch runs on one thread, so the embeddings (and the trained head) do not depend on
+    the CPUs the training process may use (helpcue.threads).
+    """
+    torch.set_num_threads(1)
     enc = encoder if encoder is not None else load_encoder()
     tok = load_minilm_tokenizer(minilm_dir() / TOKENIZER_FILE, max_length_tokens=MAX_LENGTH_TOKENS)
     order = sorted(range(len(texts)), key=lambda i: len(texts[i]))

@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-from helpcue.errors import (
+# Before anything imports numpy: every numeric library runs one thread per call, so no
+# result depends on the CPUs the process may use (see helpcue.threads).
+from helpcue.threads import pin_numeric_threads
+
+pin_numeric_threads()
+
+from helpcue.errors import (  # noqa: E402
     BackendError,
     BundleError,
     HelpcueError,
@@ -12,7 +18,7 @@ from helpcue.errors import (
     ParameterError,
     ProtocolError,
 )
-from helpcue.inputs import GazeSample, NeedEstimate, RobotSpeech, Utterance
+from helpcue.inputs import GazeSample  # noqa: E402, NeedEstimate, RobotSpeech, Utterance
 
 __version__ = "0.1.0"
 

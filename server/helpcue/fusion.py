@@ -82,7 +82,7 @@ class FusionModel:
             classes = entry["classes"]
         except KeyError as exc:
             raise BundleError(f"missing key {exc.args[0]!r}", field="components.fusion") from None
-        session = create_session(bundle_dir / str(file))
+        session = create_session(bundle_dir / str(file), field="components.fusion.file")
         return cls(
             session, target=str(target), classes=classes, window_len=window_len, neutral=(0.0, 0.0, language_neutral)
         )

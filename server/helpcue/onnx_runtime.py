@@ -1,4 +1,10 @@
-"""One place that creates onnxruntime sessions: lazily imported, threads set explicitly."""
+"""The one place that creates onnxruntime sessions: lazily imported, threads set explicitly.
+
+Every session runs on the CPU with ``intra_op_threads`` and ``inter_op_threads`` given by
+the caller (default 1, never read from the machine) and sequential execution, so a
+model's output does not depend on the CPUs the process may use (see
+:mod:`helpcue.threads`). All graph optimisations are on (onnxruntime's default).
+"""
 
 from __future__ import annotations
 
@@ -10,21 +16,33 @@ from helpcue.errors import BundleError
 __all__ = ["create_session"]
 
 
-def create_session(path: Path, *, intra_op_threads: int = 1, inter_op_threads: int = 1) -> Any:
-    """An ``onnxruntime.InferenceSession`` on the CPU for the model at ``path``.
+def create_session(
+    model: Path | bytes,
+    *,
+    field: str,
+    intra_op_threads: int = 1,
+    inter_op_threads: int = 1,
+    memory_arena: bool = True,
+) -> Any:
+    """An ``onnxruntime.InferenceSession`` on the CPU for a model file or serialised model.
 
-    A missing or unreadable model is a :class:`BundleError` naming the file.
+    A missing file or a graph onnxruntime refuses is a :class:`BundleError` on ``field``.
+    ``memory_arena=False`` suits small models run one window at a time (the VAD).
     """
     import onnxruntime as ort  # lazily: importing onnxruntime costs ~100 ms
 
-    if not path.is_file():
-        raise BundleError(f"model file not found: {path}", field=path.name)
+    if isinstance(model, Path) and not model.is_file():
+        raise BundleError(f"model file not found: {model}", field=field)
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = intra_op_threads
     opts.inter_op_num_threads = inter_op_threads
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    opts.enable_cpu_mem_arena = memory_arena
     opts.log_severity_level = 3
+    source = str(model) if isinstance(model, Path) else model
+    name = model.name if isinstance(model, Path) else "(in memory)"
     try:
-        return ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+        return ort.InferenceSession(source, sess_options=opts, providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own untyped errors for bad graphs
-        raise BundleError(f"cannot load ONNX model {path.name}: {exc}", field=path.name) from exc
+        raise BundleError(f"cannot load ONNX model {name}: {exc}", field=field) from exc

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import importlib
 import io
+import json
 import logging
 import math
 import queue
@@ -50,6 +51,7 @@ from google.protobuf.message import DecodeError, Message
 
 from helpcue.errors import InputError
 from helpcue.proto import helpcue_pb2 as pb
+from helpcue.threads import machine_fingerprint
 
 __all__ = [
     "FORMAT",
@@ -147,6 +149,7 @@ class SessionRecorder:
         self._writer = Writer(self._file, chunk_size=chunk_size_bytes)
         self._writer.add_metadata("helpcue", {
             "format": FORMAT, "session_id": session_id, "created_unix_ns": str(time.time_ns()),
+            "machine": json.dumps(machine_fingerprint(), sort_keys=True),
         })
         self._queue: queue.SimpleQueue[tuple[str, Message, int, int, int] | None] = queue.SimpleQueue()
         self._index = 0

@@ -41,6 +41,7 @@ import numpy.typing as npt
 
 from helpcue.errors import BundleError, InputError
 from helpcue.inputs import MAX_TEXT_CHARS
+from helpcue.onnx_runtime import create_session
 
 __all__ = [
     "NEGATIONS",
@@ -110,19 +111,6 @@ def load_minilm_tokenizer(path: Path, *, max_length_tokens: int) -> Any:
     return tok
 
 
-def _make_session(path: Path) -> Any:
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    so.inter_op_num_threads = 1
-    so.log_severity_level = 3
-    try:
-        return ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
-    except Exception as exc:  # onnxruntime raises its own untyped errors on a bad graph
-        raise BundleError(f"cannot load ONNX model {path}: {exc}", field="text.files.model") from exc
-
-
 def _bundle_file(bundle_dir: Path, files: Mapping[str, Any], role: str) -> Path:
     name = files.get(role)
     if not isinstance(name, str) or not name:
@@ -183,7 +171,7 @@ class TextClassifier:
                 tokenizer = load_minilm_tokenizer(tok_path, max_length_tokens=max_len)
             except Exception as exc:  # tokenizers raises a bare Exception on a bad file
                 raise BundleError(f"cannot load tokenizer {tok_path}: {exc}", field="text.files.tokenizer") from exc
-        session = _make_session(model_path)
+        session = create_session(model_path, field="text.files.model")
         logger.info("loaded %s text model from %s", kind, model_path)
         return cls(kind=str(kind), session=session, neutral_p=float(neutral), tokenizer=tokenizer)
 

@@ -39,6 +39,7 @@ import numpy.typing as npt
 
 from helpcue.errors import BackendError, OrderError, ParameterError
 from helpcue.inputs import check_time
+from helpcue.onnx_runtime import create_session
 
 __all__ = [
     "SILERO_VAD_SHA256",
@@ -122,14 +123,7 @@ def _load_session(path: str, expected_sha256: str | None) -> Any:
     data = Path(path).read_bytes()
     if expected_sha256 is not None and hashlib.sha256(data).hexdigest() != expected_sha256:
         raise BackendError(f"{path} does not match the pinned sha256 {expected_sha256}", field="vad.model")
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    so.inter_op_num_threads = 1
-    so.enable_cpu_mem_arena = False
-    so.log_severity_level = 3
-    return ort.InferenceSession(data, sess_options=so, providers=["CPUExecutionProvider"])
+    return create_session(data, field="vad.model", memory_arena=False)
 
 
 class SileroVad:

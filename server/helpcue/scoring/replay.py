@@ -14,6 +14,7 @@ config and replays from it.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
@@ -27,8 +28,34 @@ from helpcue.scoring.driver import Driver, Op, gaze_sample_of
 from helpcue.scoring.inputs import ScoreInput
 from helpcue.scoring.stages import AudioChunk, Background, run_speech, run_vision
 from helpcue.session import DEFAULT_AUDIO_STALL_S
+from helpcue.threads import machine_fingerprint, same_kernels
 
-__all__ = ["replay_ops"]
+__all__ = ["describe_machine", "recorded_machine", "replay_ops"]
+
+
+def recorded_machine(rec: RecordedSession) -> dict[str, Any]:
+    """The machine a recording was made on and this one, and whether their kernels match.
+
+    ``same_kernels`` is true when instruction set and library versions are equal, so the
+    replay is expected bit-identical (helpcue.threads); ``None`` for a recording made
+    before the fingerprint was stored.
+    """
+    here = machine_fingerprint()
+    raw = rec.metadata.get("machine")
+    there: dict[str, Any] | None = None
+    if raw:
+        try:
+            loaded = json.loads(raw)
+        except ValueError:
+            loaded = None
+        there = loaded if isinstance(loaded, dict) else None
+    return {"recorded": there, "replayed": here, "same_kernels": None if there is None else same_kernels(there, here)}
+
+
+def describe_machine(fp: dict[str, Any]) -> str:
+    """``CPU model, ISA flags, library versions`` in one line."""
+    libs = ", ".join(f"{k} {v}" for k, v in sorted(dict(fp.get("libraries") or {}).items()))
+    return f"{fp.get('cpu_model', '?')}; {' '.join(fp.get('isa') or []) or 'no ISA flags'}; {libs}"
 
 
 def replay_ops(
@@ -69,6 +96,10 @@ def replay_ops(
                             f"replayed with {engine.name} v{engine.version}: estimates will differ")
     else:
         budget = cfg.lateness_budget_s if cfg.HasField("lateness_budget_s") else lateness_budget_s
+    machine = recorded_machine(rec)
+    if machine["recorded"] is not None and not machine["same_kernels"]:
+        warnings.append(f"recorded on another machine ({describe_machine(machine['recorded'])}), replayed on "
+                        f"{describe_machine(machine['replayed'])}: estimates may differ in the last bits")
     if cfg.resume_snapshot:
         session = engine.restore_session(bytes(cfg.resume_snapshot))
     else:

@@ -43,7 +43,7 @@ from helpcue.recording import (
 )
 from helpcue.scoring.driver import Driver, Op, ScoredUtterance, compare_estimates, merged_ops
 from helpcue.scoring.inputs import ScoreInput
-from helpcue.scoring.replay import replay_ops
+from helpcue.scoring.replay import recorded_machine, replay_ops
 from helpcue.scoring.stages import (
     Background,
     GazeArrays,
@@ -191,10 +191,12 @@ def score_input(
     duration = 0.0
 
     recorded: list[Any] | None = None
+    machine: dict[str, Any] | None = None
     if spec.kind == "mcap":
         driver, recording, duration = replay_ops(spec, engine, opts.lateness_budget_s, _perception(opts), timings,
                                                  warnings, counts, progress)
         recorded = recording.estimates
+        machine = recorded_machine(recording)
     else:
         session = engine.new_session()
         driver = Driver(session, opts.lateness_budget_s)
@@ -274,7 +276,7 @@ def score_input(
     timings["text"] = driver.text_s
     timings["engine"] = driver.engine_s
     if recorded is not None:
-        replay = compare_estimates(recorded, estimates)
+        replay = {**compare_estimates(recorded, estimates), "machine": machine}
     timings["total"] = time.perf_counter() - t_start
     counts["estimates"] = len(estimates)
     counts["utterances"] = len(driver.utterances)

@@ -1,4 +1,4 @@
-"""onnxruntime sessions for the perception models (lazily imported, threads explicit)."""
+"""onnxruntime sessions for the perception models, and runs on fixed buffers."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from helpcue.errors import BundleError
+from helpcue.onnx_runtime import create_session
 
 __all__ = ["BoundRun", "load_manifest", "perception_session"]
 
@@ -33,21 +34,9 @@ def load_manifest(models_dir: Path) -> dict[str, Any]:
 
 
 def perception_session(path: Path, *, intra_op_threads: int, inter_op_threads: int) -> Any:
-    """A CPU ``InferenceSession`` for ``path`` with all graph optimisations on."""
-    import onnxruntime as ort  # lazily: importing onnxruntime is slow
-
-    if not path.is_file():
-        raise BundleError(f"model file not found: {path}", field="vision.models_dir")
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = intra_op_threads
-    opts.inter_op_num_threads = inter_op_threads
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    opts.log_severity_level = 3
-    try:
-        return ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
-    except Exception as exc:  # onnxruntime raises its own untyped errors for bad graphs
-        raise BundleError(f"cannot load ONNX model {path.name}: {exc}", field="vision.models_dir") from exc
+    """A CPU ``InferenceSession`` for a perception model (:func:`helpcue.onnx_runtime.create_session`)."""
+    return create_session(path, field="vision.models_dir", intra_op_threads=intra_op_threads,
+                          inter_op_threads=inter_op_threads)
 
 
 class BoundRun:
