@@ -98,7 +98,7 @@ def test_replay_on_another_machine_says_so(server: RunningServer, engine: NeedEn
     the check in summary.json names both machines."""
     import json
 
-    path, out = recorded_session(server, tmp_path, m.session_config(session_id="far", start_s=0.0), gaze_inputs())
+    path, _out = recorded_session(server, tmp_path, m.session_config(session_id="far", start_s=0.0), gaze_inputs())
     other = {"cpu_model": "Some Xeon", "machine": "x86_64", "isa": ["avx", "avx2", "avx512f", "fma"],
              "cpu_count": 64, "libraries": {"onnxruntime": "1.0"}}
     moved = tmp_path / "moved.mcap"
