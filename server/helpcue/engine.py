@@ -27,7 +27,7 @@ from helpcue.bundle import BundleRef, read_manifest, resolve_bundle
 from helpcue.errors import BundleError, InputError
 from helpcue.fusion import LEVEL_NAMES, MODALITIES, FusionModel
 from helpcue.inputs import GazeSample, NeedEstimate, RobotSpeech, Utterance
-from helpcue.session import SessionState, Tick
+from helpcue.session import MAX_SNAPSHOT_LEAD_S, SessionState, Tick
 from helpcue.text import TextClassifier
 
 __all__ = ["NeedEngine", "Session"]
@@ -86,16 +86,19 @@ class NeedEngine:
         )
         return Session(self, state)
 
-    def restore_session(self, data: bytes) -> Session:
-        """A session continued from :meth:`Session.snapshot` bytes of this bundle."""
+    def restore_session(self, data: bytes, *, max_lead_s: float = MAX_SNAPSHOT_LEAD_S) -> Session:
+        """A session continued from :meth:`Session.snapshot` bytes of this bundle; every
+        value is checked first (:meth:`SessionState.restore`)."""
         extra = SessionState.read_snapshot(data).get("extra", {})
-        if extra.get("bundle") != self.name or extra.get("bundle_version") != self.version:
+        if not isinstance(extra, dict) or extra.get("bundle") != self.name \
+                or extra.get("bundle_version") != self.version:
+            extra = extra if isinstance(extra, dict) else {}
             raise InputError(
                 f"snapshot is of bundle {extra.get('bundle')!r} version {extra.get('bundle_version')!r}, "
                 f"this engine runs {self.name!r} version {self.version}",
                 field="snapshot.bundle",
             )
-        return Session(self, SessionState.restore(self.params, data))
+        return Session(self, SessionState.restore(self.params, data, max_lead_s=max_lead_s))
 
     def score_texts(self, texts: Sequence[str]) -> np.ndarray:
         """P(help) of each text under the bundle's text model."""

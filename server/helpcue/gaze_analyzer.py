@@ -20,6 +20,7 @@ import math
 from typing import Any
 
 from helpcue.params import DIRECTIONS, GazeAnalyzerParams
+from helpcue.snapshots import Fields
 
 __all__ = ["NO_FACE", "SECTORS", "GazeAnalyzer", "classify_direction"]
 
@@ -157,14 +158,16 @@ class GazeAnalyzer:
         }
 
     @classmethod
-    def from_state(cls, params: GazeAnalyzerParams, state: dict[str, Any]) -> GazeAnalyzer:
-        a = cls(params, center_offset_x_rad=float(state["offset_x"]), center_offset_y_rad=float(state["offset_y"]))
-        cur = state["cur"]
-        if cur != NO_FACE and cur not in DIRECTIONS:
-            raise ValueError(f"unknown direction {cur!r} in snapshot")
-        a._cur = cur
-        a._cur_since = float(state["cur_since"])
-        a._cand = state["cand"]
-        a._cand_since = float(state["cand_since"])
-        a._last_face_t = None if state["last_face_t"] is None else float(state["last_face_t"])
+    def from_state(cls, params: GazeAnalyzerParams, state: Fields, max_time_s: float) -> GazeAnalyzer:
+        """The analyzer of a snapshot, every value checked (times in [0, ``max_time_s``])."""
+        m = params.max_center_offset_rad if params.center_adapt_rate > 0.0 else 1.0
+        limit = max(m, 1.0)
+        a = cls(params, center_offset_x_rad=state.real("offset_x", -limit, limit),
+                center_offset_y_rad=state.real("offset_y", -limit, limit))
+        allowed = (*DIRECTIONS, NO_FACE)
+        a._cur = str(state.choice("cur", allowed))
+        a._cur_since = state.real("cur_since", 0.0, max_time_s)
+        a._cand = state.choice("cand", allowed, optional=True)
+        a._cand_since = state.real("cand_since", 0.0, max_time_s)
+        a._last_face_t = state.number("last_face_t", 0.0, max_time_s, optional=True)
         return a

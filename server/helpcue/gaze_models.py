@@ -23,6 +23,7 @@ from typing import Any
 
 from helpcue.gaze_analyzer import NO_FACE
 from helpcue.params import DIRECTIONS, GazeModelParams
+from helpcue.snapshots import Fields
 
 __all__ = ["GazeClassifier", "confirmatory_gaze", "mutual_gaze", "target_of"]
 
@@ -94,11 +95,13 @@ class GazeClassifier:
 
     @classmethod
     def from_state(
-        cls, params: GazeModelParams, task_directions: tuple[str, ...], state: dict[str, Any]
+        cls, params: GazeModelParams, task_directions: tuple[str, ...], state: Fields, max_time_s: float
     ) -> GazeClassifier:
+        """The classifier of a snapshot, every value checked (times in [0, ``max_time_s``])."""
         g = cls(params, task_directions)
-        g._cur = str(state["cur"])
-        g._since = float(state["since"])
-        g._prev = None if state["prev"] is None else str(state["prev"])
-        g._prev_d = float(state["prev_d"])
+        targets = (ROBOT, TASK, AWAY, NONE)
+        g._cur = str(state.choice("cur", targets))
+        g._since = state.real("since", 0.0, max_time_s)
+        g._prev = state.choice("prev", targets, optional=True)
+        g._prev_d = state.real("prev_d", 0.0, max_time_s)
         return g

@@ -40,14 +40,17 @@ import numpy as np
 from helpcue.errors import InputError, LimitError, OrderError
 from helpcue.gaze_analyzer import GazeAnalyzer
 from helpcue.gaze_models import GazeClassifier
-from helpcue.inputs import GazeSample, RobotSpeech, Utterance, check_time
+from helpcue.inputs import MAX_TEXT_CHARS, MAX_TIME_S, GazeSample, RobotSpeech, Utterance, check_time
 from helpcue.interpolation import language_value
 from helpcue.params import EngineParams
+from helpcue.snapshots import Fields, check_number, decode_snapshot
 
 __all__ = [
     "DEFAULT_AUDIO_STALL_S",
     "MAX_AUDIO_STALL_S",
     "MAX_PENDING_UTTERANCES",
+    "MAX_SNAPSHOT_LEAD_S",
+    "MAX_SNAPSHOT_PENDING_GAZE",
     "SNAPSHOT_FORMAT",
     "SessionState",
     "Tick",
@@ -66,6 +69,12 @@ MAX_ROBOT_SPEECH = 1000
 DEFAULT_AUDIO_STALL_S = 2.0
 #: Largest ``audio_stall_s`` a session may ask for.
 MAX_AUDIO_STALL_S = 60.0
+#: How far past its next tick (s) a restored snapshot's times may lie, unless the
+#: caller says otherwise (the server: its ``max_input_gap_s``).
+MAX_SNAPSHOT_LEAD_S = 600.0
+#: Most gaze samples a snapshot may hold ahead of its next tick (a live session holds
+#: those within the lateness budget and audio stall: ~70 s at most).
+MAX_SNAPSHOT_PENDING_GAZE = 100_000
 
 
 def audio_stalled(gaze_t: float | None, audio_t: float | None, audio_stall_s: float) -> bool:
@@ -342,39 +351,101 @@ class SessionState:
 
     @staticmethod
     def read_snapshot(data: bytes) -> dict[str, Any]:
-        try:
-            state = json.loads(data)
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise InputError(f"not a session snapshot: {exc}", field="snapshot") from None
-        if not isinstance(state, dict) or state.get("format") != SNAPSHOT_FORMAT:
+        """The decoded JSON object of snapshot bytes, with its format checked (bounded:
+        :func:`helpcue.snapshots.decode_snapshot`)."""
+        state = decode_snapshot(data)
+        if state.get("format") != SNAPSHOT_FORMAT:
             raise InputError(f"expected snapshot format {SNAPSHOT_FORMAT}", field="snapshot.format")
         return state
 
     @classmethod
-    def restore(cls, params: EngineParams, data: bytes) -> SessionState:
-        state = cls.read_snapshot(data)
-        try:
-            s = cls(params, start_s=float(state["start_s"]))
-            s.analyzer = GazeAnalyzer.from_state(params.gaze_analyzer, state["analyzer"])
-            s.classifier = GazeClassifier.from_state(
-                params.gaze_models, params.gaze_analyzer.task_directions, state["classifier"]
-            )
-            s._k_next = int(state["k_next"])
-            s._last_gaze_t = state["last_gaze_t"]
-            s._last_tick_t = state["last_tick_t"]
-            s._pending = deque((float(a), float(b), float(c), float(d), bool(e)) for a, b, c, d, e in state["pending"])
-            s._lang = [(float(e), float(p), str(t)) for e, p, t in state["lang"]]
-            cur = state["lang_cur"]
-            s._lang_cur = None if cur is None else (float(cur[0]), float(cur[1]), str(cur[2]))
-            s._robot = [(float(a), float(b)) for a, b in state["robot"]]
-            window = [(float(a), float(b), float(c)) for a, b, c in state["window"]]
-            if len(window) != params.fusion.window_len:
-                raise ValueError(f"window of {len(window)} samples, bundle needs {params.fusion.window_len}")
-            s._wbuf[: s._wlen] = window
-            s._wbuf[s._wlen :] = window
-            s._wpos = 0
-            s.late_utterances = int(state["late_utterances"])
-            s.gaze_samples = int(state["gaze_samples"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(f"corrupt session snapshot: {exc!r}", field="snapshot") from None
+    def restore(cls, params: EngineParams, data: bytes, *, max_lead_s: float = MAX_SNAPSHOT_LEAD_S) -> SessionState:
+        """A session continued from :meth:`snapshot` bytes.
+
+        Every value is checked before use (InputError naming it, e.g.
+        ``snapshot.lang[2].end_s``): types, the engine's limits on counts and text, and
+        consistency with the session clock — ``k_next`` follows from the last tick, and no
+        time lies more than ``max_lead_s`` past the next tick (the server passes its
+        ``max_input_gap_s``), so a restored session never has more ticks to emit at once
+        than a live input could cause."""
+        f = Fields(cls.read_snapshot(data), "snapshot")
+        start = check_time(f.real("start_s", 0.0, MAX_TIME_S), "snapshot.start_s")
+        s = cls(params, start_s=start)
+        rate = s._rate
+        k0 = s._k_next
+        s._k_next = f.integer("k_next", k0, math.ceil(MAX_TIME_S * rate))
+        last_tick = f.number("last_tick_t", start, MAX_TIME_S, optional=True)
+        expected = None if s._k_next == k0 else (s._k_next - 1) / rate
+        if last_tick != expected:
+            raise InputError(f"expected {expected} (the tick before k_next={s._k_next}), got {last_tick}",
+                             field="snapshot.last_tick_t")
+        s._last_tick_t = last_tick
+        hi = min(MAX_TIME_S, s._k_next / rate + max_lead_s)
+        s._last_gaze_t = f.number("last_gaze_t", start, hi, optional=True)
+        s._pending = deque(_gaze_rows(f, start, s._last_gaze_t))
+        s._lang = _utterance_rows(f.rows("lang", max_rows=MAX_PENDING_UTTERANCES, width=3), "snapshot.lang", start, hi)
+        if s._lang != sorted(s._lang):
+            raise InputError("expected utterances in end time order", field="snapshot.lang")
+        cur = f.data.get("lang_cur")
+        s._lang_cur = None if cur is None else _utterance_rows([cur], "snapshot.lang_cur", start, hi)[0]
+        s._robot = []
+        for i, (a, b) in enumerate(f.rows("robot", max_rows=MAX_ROBOT_SPEECH, width=2)):
+            sa = check_number(a, f"snapshot.robot[{i}].start_s", start, hi)
+            sb = check_number(b, f"snapshot.robot[{i}].end_s", start, hi)
+            assert sa is not None and sb is not None
+            if sb < sa:
+                raise InputError(f"end {sb} before start {sa}", field=f"snapshot.robot[{i}].end_s")
+            s._robot.append((sa, sb))
+        rows = f.rows("window", max_rows=s._wlen, width=3)
+        if len(rows) != s._wlen:
+            raise InputError(f"window of {len(rows)} samples, bundle needs {s._wlen}", field="snapshot.window")
+        for i, row in enumerate(rows):
+            for j, name in enumerate(("mutual", "confirmatory", "language")):
+                s._wbuf[i, j] = check_number(row[j], f"snapshot.window[{i}].{name}", 0.0, 1.0)
+        s._wbuf[s._wlen:] = s._wbuf[: s._wlen]
+        s._wpos = 0
+        s.late_utterances = f.integer("late_utterances", 0, 2**53)
+        s.gaze_samples = f.integer("gaze_samples", 0, 2**53)
+        s.analyzer = GazeAnalyzer.from_state(params.gaze_analyzer, f.child("analyzer"), hi)
+        s.classifier = GazeClassifier.from_state(params.gaze_models, params.gaze_analyzer.task_directions,
+                                                 f.child("classifier"), hi)
+        extra = f.data.get("extra", {})
+        if not isinstance(extra, dict) or len(extra) > 16:
+            raise InputError("expected an object of at most 16 entries", field="snapshot.extra")
         return s
+
+
+def _gaze_rows(f: Fields, start: float, last_gaze_t: float | None) -> list[tuple[float, float, float, float, bool]]:
+    rows = f.rows("pending", max_rows=MAX_SNAPSHOT_PENDING_GAZE, width=5)
+    if rows and last_gaze_t is None:
+        raise InputError("pending gaze samples but no last_gaze_t", field="snapshot.pending")
+    out: list[tuple[float, float, float, float, bool]] = []
+    prev = start
+    for i, (t, x, y, c, face) in enumerate(rows):
+        name = f"snapshot.pending[{i}]"
+        tt = check_number(t, f"{name}.t_s", prev, last_gaze_t if last_gaze_t is not None else start)
+        xx = check_number(x, f"{name}.gaze_angle_x", -math.pi, math.pi)
+        yy = check_number(y, f"{name}.gaze_angle_y", -math.pi, math.pi)
+        cc = check_number(c, f"{name}.confidence", 0.0, 1.0)
+        if not isinstance(face, bool):
+            raise InputError("expected true or false", field=f"{name}.face")
+        assert tt is not None and xx is not None and yy is not None and cc is not None
+        prev = tt
+        out.append((tt, xx, yy, cc, face))
+    return out
+
+
+def _utterance_rows(rows: list[Any], name: str, start: float, hi: float) -> list[tuple[float, float, str]]:
+    out = []
+    for i, row in enumerate(rows):
+        where = f"{name}[{i}]" if name.endswith("lang") else name
+        if not isinstance(row, list) or len(row) != 3:
+            raise InputError("expected [end_s, p_help, text]", field=where)
+        end = check_number(row[0], f"{where}.end_s", start, hi)
+        p = check_number(row[1], f"{where}.p_help", 0.0, 1.0)
+        text = row[2]
+        if not isinstance(text, str) or len(text) > MAX_TEXT_CHARS:
+            raise InputError(f"expected text of at most {MAX_TEXT_CHARS} characters", field=f"{where}.text")
+        assert end is not None and p is not None
+        out.append((end, p, text))
+    return out

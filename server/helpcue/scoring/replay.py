@@ -28,6 +28,7 @@ from helpcue.scoring.driver import Driver, Op, gaze_sample_of
 from helpcue.scoring.inputs import ScoreInput
 from helpcue.scoring.stages import AudioChunk, Background, run_speech, run_vision
 from helpcue.session import DEFAULT_AUDIO_STALL_S
+from helpcue.snapshots import open_unchecked
 from helpcue.threads import machine_fingerprint, same_kernels
 
 __all__ = ["describe_machine", "recorded_machine", "replay_ops"]
@@ -101,7 +102,7 @@ def replay_ops(
         warnings.append(f"recorded on another machine ({describe_machine(machine['recorded'])}), replayed on "
                         f"{describe_machine(machine['replayed'])}: estimates may differ in the last bits")
     if cfg.resume_snapshot:
-        session = engine.restore_session(bytes(cfg.resume_snapshot))
+        session = engine.restore_session(open_unchecked(bytes(cfg.resume_snapshot)))
     else:
         session = engine.new_session(
             start_s=cfg.start_s if cfg.HasField("start_s") else 0.0,

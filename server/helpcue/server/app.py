@@ -41,6 +41,7 @@ from helpcue.server.registry import ModelRegistry
 from helpcue.server.security import AuthInterceptor, load_tokens, server_credentials
 from helpcue.server.servicer import NeedServicer
 from helpcue.server.sessions import SessionRegistry
+from helpcue.snapshots import SnapshotKeys
 
 __all__ = ["ADMIN_SERVICE_NAME", "SERVICE_NAME", "HelpcueServer", "bind_problem", "create_server", "load_models",
            "serve"]
@@ -87,10 +88,15 @@ class HelpcueServer:
         self.perception_pool = ThreadPoolExecutor(config.perception_threads, thread_name_prefix="helpcue-vision")
         self.asr_pool = ThreadPoolExecutor(config.asr_threads, thread_name_prefix="helpcue-asr")
         self.perception = PerceptionOptions()
+        if config.snapshot_keys_file is not None:
+            snapshot_keys = SnapshotKeys.from_file(config.snapshot_keys_file)
+        else:
+            snapshot_keys = SnapshotKeys.random()
+            logger.info("no snapshot_keys_file: snapshots from GetSessionState resume on this process only")
         self.registry = SessionRegistry(
             config, models.engines, metrics=self.metrics, engine_pool=self.engine_pool,
             perception_pool=self.perception_pool, asr_pool=self.asr_pool, perception=self.perception,
-            default_of=lambda name: models.resolve(name, 0, ""),
+            default_of=lambda name: models.resolve(name, 0, ""), snapshot_keys=snapshot_keys,
         )
         self.servicer = NeedServicer(config, self.registry, self.metrics, models)
         self.admin = ModelAdminServicer(models, self.registry, self.metrics)

@@ -81,6 +81,10 @@ class ServerConfig:
     tls_key_file: Path | None = None
     tls_client_ca_file: Path | None = None
     tokens_file: Path | None = None
+    #: Keys that seal the snapshots GetSessionState hands out and open those given back
+    #: in SessionConfig.resume_snapshot (lines "KEY_ID HEX_SECRET"; the first seals); None:
+    #: a random key per process, so snapshots resume on this process only.
+    snapshot_keys_file: Path | None = None
     insecure: bool = False
     # -- logs
     log_format: Literal["text", "json"] = "text"

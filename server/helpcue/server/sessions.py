@@ -50,6 +50,7 @@ from helpcue.server.live import LiveSession, SessionOptions
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import InputQueue, Item
 from helpcue.server.status import DrainingError, code_number, status_for
+from helpcue.snapshots import SnapshotKeys, seal, unseal
 
 __all__ = ["SessionRegistry"]
 
@@ -87,8 +88,11 @@ class SessionRegistry:
         asr_pool: ThreadPoolExecutor,
         perception: PerceptionOptions,
         default_of: Callable[[str], NeedEngine] | None = None,
+        snapshot_keys: SnapshotKeys | None = None,
     ) -> None:
         self.config = config
+        #: Seal the snapshots handed out and open those given back (helpcue.snapshots).
+        self.snapshot_keys = snapshot_keys if snapshot_keys is not None else SnapshotKeys.random()
         #: The loaded versions (the model registry's dict, shared).
         self.engines = engines
         #: The default engine of a bundle name (for sessions whose version was unloaded).
@@ -153,10 +157,11 @@ class SessionRegistry:
             engine = det.engine  # pinned: the version it ran on, whatever the default is now
             del self.resumable[sid]
             data = await det.snapshot
-            session = await self._in_engine(engine.restore_session, data)
+            session = await self._in_engine(self._restore, engine, data)
             resumed, after = True, session.state.last_input_s or 0.0
         elif options.resume_snapshot:
-            session = await self._in_engine(engine.restore_session, options.resume_snapshot)
+            data = unseal(options.resume_snapshot, self.snapshot_keys)
+            session = await self._in_engine(self._restore, engine, data)
             resumed, after = True, session.state.last_input_s or 0.0
         else:
             session = engine.new_session(
@@ -252,6 +257,9 @@ class SessionRegistry:
         for key in set(counts) | set(self.engines):
             self.metrics.version_active_sessions.labels(key[0], str(key[1])).set(counts.get(key, (0, 0))[0])
 
+    def _restore(self, engine: NeedEngine, data: bytes) -> Session:
+        return engine.restore_session(data, max_lead_s=self.config.max_input_gap_s)
+
     async def _in_engine(self, fn: Callable[..., Any], *args: Any) -> Any:
         return await asyncio.get_running_loop().run_in_executor(self.engine_pool, fn, *args)
 
@@ -262,11 +270,11 @@ class SessionRegistry:
         if live is not None and secrets.compare_digest(live.token, token or "-"):
             data = await self._in_engine(live.core.session.snapshot)
             engine = live.core.engine
-            return {"attached": True, "engine": engine, "snapshot": data, "last": live.core.last_estimate_s,
-                    "left": 0.0}
+            return {"attached": True, "engine": engine, "snapshot": seal(data, self.snapshot_keys),
+                    "last": live.core.last_estimate_s, "left": 0.0}
         det = self.resumable.get(session_id)
         if det is not None and secrets.compare_digest(det.token, token or "-"):
-            return {"attached": False, "engine": det.engine, "snapshot": await det.snapshot,
+            return {"attached": False, "engine": det.engine, "snapshot": seal(await det.snapshot, self.snapshot_keys),
                     "last": det.last_estimate_s, "left": max(0.0, det.expires_s - time.monotonic())}
         raise InputError(f"no session {session_id!r} with this resume token", field="session_id")
 

@@ -43,9 +43,6 @@ _FIELDS = {
     "gaze.confidence": "gaze_sample.confidence",
     "calibration.center_offset_x_rad": "config.calibration.center_offset_x_rad",
     "calibration.center_offset_y_rad": "config.calibration.center_offset_y_rad",
-    "snapshot": "config.resume_snapshot",
-    "snapshot.format": "config.resume_snapshot",
-    "snapshot.bundle": "config.resume_snapshot",
 }
 _DIRECTIONS = {
     "None": pb.GAZE_DIRECTION_NO_FACE, "Up": pb.GAZE_DIRECTION_UP, "UpRight": pb.GAZE_DIRECTION_UP_RIGHT,
@@ -64,7 +61,10 @@ _MODES = {"restored": pb.MIGRATION_MODE_STATE_RESTORED, "fresh": pb.MIGRATION_MO
 
 
 def client_field(name: str) -> str:
-    """The proto field a client sent for an engine field name."""
+    """The proto field a client sent for an engine field name (a value inside a snapshot:
+    ``config.resume_snapshot.<its path>``)."""
+    if name == "snapshot" or name.startswith("snapshot."):
+        return "config.resume_snapshot" + name[len("snapshot"):]
     return _FIELDS.get(name, name)
 
 
