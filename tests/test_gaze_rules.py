@@ -8,13 +8,16 @@ import pytest
 from helpcue.gaze_analyzer import NO_FACE, GazeAnalyzer, classify_direction
 from helpcue.gaze_models import GazeClassifier
 from helpcue.inputs import GazeSample
-from helpcue.params import EngineParams, GazeAnalyzerParams, GazeModelParams
+from helpcue.params import CalibrationParams, EngineParams, GazeAnalyzerParams, GazeModelParams
 from helpcue.session import SessionState
 
 ROBOT = (0.0, 0.0)
 TASK = (0.0, 0.45)
 AWAY = (0.0, -0.5)
 P = GazeAnalyzerParams(min_dwell_s=0.0)
+#: The paper's rules with Center where the robot is (automatic calibration is tested in
+#: test_calibration.py).
+FIXED = CalibrationParams(mode="fixed")
 
 
 def timeline(*segments: tuple[tuple[float, float], float], rate_hz: float = 30.0) -> list[GazeSample]:
@@ -29,7 +32,7 @@ def timeline(*segments: tuple[tuple[float, float], float], rate_hz: float = 30.0
 
 
 def run(samples: list[GazeSample], params: EngineParams | None = None) -> dict[float, tuple[float, float, str]]:
-    s = SessionState(params or EngineParams(gaze_analyzer=P))
+    s = SessionState(params or EngineParams(gaze_analyzer=P, calibration=FIXED))
     for x in samples:
         s.push_gaze(x)
     return {round(t.t_s, 6): (t.mutual_gaze, t.confirmatory_gaze, t.gaze_direction) for t in s.collect(samples[-1].t_s)}
@@ -102,7 +105,7 @@ def test_a_long_previous_look_is_not_confirmatory() -> None:
 
 
 def test_dwell_backdates_the_segment_start() -> None:
-    p = EngineParams(gaze_analyzer=GazeAnalyzerParams(min_dwell_s=0.2))
+    p = EngineParams(gaze_analyzer=GazeAnalyzerParams(min_dwell_s=0.2), calibration=FIXED)
     v = run(timeline((TASK, 3.0), (ROBOT, 3.0)), p)
     assert v[3.1][2] == "Down"  # not yet confirmed
     assert v[3.2][2] == "Center"

@@ -33,7 +33,10 @@ _HELP = np.array([LEVELS.index(lv) for lv in sorted(NEED_LEVELS)])
 
 def run_recording(engine: NeedEngine, rec: Recording) -> dict[str, np.ndarray]:
     """Drive one session through the engine; arrays per tick (t, components, p, level)."""
-    session = engine.new_session()
+    ga = engine.params.gaze_analyzer
+    session = engine.new_session(**rec.center.session_kwargs(ga.robot_x_rad, ga.robot_y_rad))
+    for r in rec.robot_speech:
+        session.push_robot_speech(r)
     if rec.utterances:
         session.push_utterances(list(rec.utterances))
     for g in rec.gaze:

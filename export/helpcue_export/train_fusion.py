@@ -63,7 +63,10 @@ class DS1:
 
 def compute_ds1(rec: Recording, params: EngineParams, text: TextClassifier) -> DS1:
     """Run the component stage over a whole recording (the paper's DS1)."""
-    state = SessionState(params)
+    ga = params.gaze_analyzer
+    state = SessionState(params, **rec.center.session_kwargs(ga.robot_x_rad, ga.robot_y_rad))
+    for r in rec.robot_speech:
+        state.push_robot_speech(r)
     if rec.utterances:
         ps = text.predict([u.text for u in rec.utterances]).tolist()
         for u, p in zip(rec.utterances, ps, strict=True):

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -71,10 +72,15 @@ class NeedEngine:
         return cls(ref, text, fusion)
 
     def new_session(
-        self, *, start_s: float = 0.0, center_offset_x_rad: float = 0.0, center_offset_y_rad: float = 0.0
+        self, *, start_s: float = 0.0, center_offset_x_rad: float = 0.0, center_offset_y_rad: float = 0.0,
+        calibration: Literal["auto", "fixed"] | None = None,
     ) -> Session:
-        """A fresh session whose clock starts at ``start_s`` (ticks from there on); the
-        offsets calibrate where Center is for this user."""
+        """A fresh session whose clock starts at ``start_s`` (ticks from there on).
+
+        Center: ``calibration="auto"`` finds it from the user's gaze
+        (:mod:`helpcue.calibration`); ``"fixed"`` puts it at the bundle's robot position
+        plus the offsets; None (the default) is ``fixed`` when an offset is non-zero, else
+        the bundle's mode (``auto`` unless the bundle says otherwise)."""
         for name, v in (("center_offset_x_rad", center_offset_x_rad), ("center_offset_y_rad", center_offset_y_rad)):
             if not (isinstance(v, (int, float)) and abs(v) <= 1.0):
                 raise InputError(f"expected radians in [-1, 1], got {v!r}", field=f"calibration.{name}")
@@ -83,6 +89,7 @@ class NeedEngine:
             start_s=start_s,
             center_offset_x_rad=float(center_offset_x_rad),
             center_offset_y_rad=float(center_offset_y_rad),
+            calibration=calibration,
         )
         return Session(self, state)
 
@@ -144,6 +151,9 @@ class NeedEngine:
                         levels=dict(zip(LEVEL_NAMES, levels_all[i], strict=True)) if levels_all is not None else {},
                         bundle=name,
                         bundle_version=version,
+                        center_x_rad=t.center[0] if t.center is not None else None,
+                        center_y_rad=t.center[1] if t.center is not None else None,
+                        center_source=t.center_source,
                     )
                 )
                 i += 1

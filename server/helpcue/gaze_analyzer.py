@@ -4,11 +4,14 @@ Geometry (OpenFace convention, radians): ``gaze_angle_x`` > 0 toward the image's
 which is the user's left; ``gaze_angle_y`` > 0 down. Directions are named from the
 user's point of view, so a look to the user's right (image left, x < 0) is ``Right``.
 
-Center is an ellipse around the robot's position plus the session's calibration offset.
-Outside it, the direction is the 45° sector of the offset from the centre: ``Right``
-covers [-22.5°, 22.5°) measured from the user's right, counter-clockwise with up
-positive, then ``UpRight``, ``Up``, ... ``DownRight``. When the face is lost for longer
-than ``dropout_hold_s`` the direction is ``NO_FACE``.
+Center is an ellipse around where the robot is in this user's gaze angles: found from the
+gaze itself (:mod:`helpcue.calibration`, the default: until it is found there is no Center),
+or the bundle's robot position plus the session's explicit offset. Outside it, the
+direction is the 45° sector of the offset from the centre (while auto calibration still
+searches: from the robot's nominal position): ``Right`` covers [-22.5°, 22.5°) measured
+from the user's right, counter-clockwise with up positive, then ``UpRight``, ``Up``, ...
+``DownRight``. When the face is lost for longer than ``dropout_hold_s`` the direction is
+``NO_FACE``.
 
 The analyzer is a small deterministic state machine; :meth:`GazeAnalyzer.state` and
 :meth:`GazeAnalyzer.from_state` carry it through a session snapshot.
@@ -19,7 +22,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from helpcue.params import DIRECTIONS, GazeAnalyzerParams
+from helpcue.calibration import CenterCalibrator
+from helpcue.params import DIRECTIONS, CalibrationParams, GazeAnalyzerParams
 from helpcue.snapshots import Fields
 
 __all__ = ["NO_FACE", "SECTORS", "GazeAnalyzer", "classify_direction"]
@@ -42,16 +46,20 @@ def classify_direction(
     dy: float,
     params: GazeAnalyzerParams,
     current: str | None = None,
+    *,
+    center: bool = True,
 ) -> str:
-    """Direction of a gaze offset ``(dx, dy)`` from the calibrated centre.
+    """Direction of a gaze offset ``(dx, dy)`` from the calibrated centre (``center=False``:
+    no Center is known yet, so only the eight sectors).
 
     With ``current`` given, hysteresis favours staying in it.
     """
-    r2 = (dx / params.center_radius_x_rad) ** 2 + (dy / params.center_radius_y_rad) ** 2
-    h = params.center_hysteresis
-    limit = (1.0 + h) if current == "Center" else (1.0 - h)
-    if r2 <= limit * limit:
-        return "Center"
+    if center:
+        r2 = (dx / params.center_radius_x_rad) ** 2 + (dy / params.center_radius_y_rad) ** 2
+        h = params.center_hysteresis
+        limit = (1.0 + h) if current == "Center" else (1.0 - h)
+        if r2 <= limit * limit:
+            return "Center"
     angle = _sector_angle_deg(dx, dy)
     if current is not None and current in _SECTOR_INDEX:
         centre = _SECTOR_INDEX[current] * _SECTOR_DEG
@@ -74,6 +82,7 @@ class GazeAnalyzer:
         "_cur",
         "_cur_since",
         "_last_face_t",
+        "calibrator",
         "offset_x",
         "offset_y",
         "params",
@@ -85,10 +94,13 @@ class GazeAnalyzer:
         *,
         center_offset_x_rad: float = 0.0,
         center_offset_y_rad: float = 0.0,
+        calibrator: CenterCalibrator | None = None,
     ) -> None:
         self.params = params
         self.offset_x = center_offset_x_rad
         self.offset_y = center_offset_y_rad
+        #: Finds Center from the gaze (auto calibration); None: Center = robot + offset.
+        self.calibrator = calibrator
         self._cur = NO_FACE
         self._cur_since = 0.0
         self._cand: str | None = None
@@ -102,6 +114,22 @@ class GazeAnalyzer:
     @property
     def since_s(self) -> float:
         return self._cur_since
+
+    @property
+    def center(self) -> tuple[float, float] | None:
+        """Where Center is in gaze angles (x, y), or None while auto calibration searches."""
+        if self.calibrator is not None:
+            return self.calibrator.center
+        p = self.params
+        return (p.robot_x_rad + self.offset_x, p.robot_y_rad + self.offset_y)
+
+    @property
+    def center_source(self) -> str:
+        """``fixed`` (robot position + explicit offset), ``auto`` (found from the gaze) or
+        ``searching`` (auto, not found yet)."""
+        if self.calibrator is None:
+            return "fixed"
+        return "auto" if self.calibrator.center is not None else "searching"
 
     def update(self, t: float, x: float, y: float, confidence: float, face: bool) -> bool:
         """Consume one sample (originating time ``t``, non-decreasing).
@@ -120,10 +148,18 @@ class GazeAnalyzer:
             return False
         self._last_face_t = t
         before = self._cur
-        dx = x - (p.robot_x_rad + self.offset_x)
-        dy = y - (p.robot_y_rad + self.offset_y)
+        cal = self.calibrator
+        if cal is None:
+            d = classify_direction(x - (p.robot_x_rad + self.offset_x), y - (p.robot_y_rad + self.offset_y), p,
+                                   self._cur)
+        else:
+            cal.observe(t, x, y)
+            c = cal.center
+            if c is None:
+                d = classify_direction(x - p.robot_x_rad, y - p.robot_y_rad, p, self._cur, center=False)
+            else:
+                d = classify_direction(x - c[0], y - c[1], p, self._cur)
         cur = self._cur
-        d = classify_direction(dx, dy, p, cur)
         if d == cur:
             self._cand = None
         elif cur == NO_FACE:
@@ -134,7 +170,7 @@ class GazeAnalyzer:
                 self._cand_since = t
             if t - self._cand_since >= p.min_dwell_s:
                 self._switch(d, self._cand_since)
-        if p.center_adapt_rate > 0.0 and self._cur == "Center":
+        if p.center_adapt_rate > 0.0 and self._cur == "Center" and cal is None:
             a = p.center_adapt_rate
             m = p.max_center_offset_rad
             self.offset_x = min(m, max(-m, self.offset_x + a * (x - p.robot_x_rad - self.offset_x)))
@@ -155,10 +191,12 @@ class GazeAnalyzer:
             "last_face_t": self._last_face_t,
             "offset_x": self.offset_x,
             "offset_y": self.offset_y,
+            "calibrator": self.calibrator.state() if self.calibrator is not None else None,
         }
 
     @classmethod
-    def from_state(cls, params: GazeAnalyzerParams, state: Fields, max_time_s: float) -> GazeAnalyzer:
+    def from_state(cls, params: GazeAnalyzerParams, calibration: CalibrationParams, state: Fields,
+                   max_time_s: float) -> GazeAnalyzer:
         """The analyzer of a snapshot, every value checked (times in [0, ``max_time_s``])."""
         m = params.max_center_offset_rad if params.center_adapt_rate > 0.0 else 1.0
         limit = max(m, 1.0)
@@ -170,4 +208,7 @@ class GazeAnalyzer:
         a._cand = state.choice("cand", allowed, optional=True)
         a._cand_since = state.real("cand_since", 0.0, max_time_s)
         a._last_face_t = state.number("last_face_t", 0.0, max_time_s, optional=True)
+        if state.data.get("calibrator") is not None:
+            a.calibrator = CenterCalibrator.from_state(calibration, params.robot_x_rad, params.robot_y_rad,
+                                                       state.child("calibrator"), max_time_s)
         return a

@@ -163,3 +163,10 @@ class NeedEstimate:
     levels: dict[str, float] = field(default_factory=dict)
     bundle: str = ""
     bundle_version: int = 0
+    #: Where Center was (gaze angles, rad) when this estimate was made; None while the
+    #: session's automatic calibration has not found it yet.
+    center_x_rad: float | None = None
+    center_y_rad: float | None = None
+    #: How Center was found: ``auto`` (from the gaze), ``fixed`` (robot position plus the
+    #: session's offset) or ``searching`` (auto, not found yet: no Center, no mutual gaze).
+    center_source: str = "fixed"

@@ -21,6 +21,7 @@ from helpcue.errors import ParameterError
 __all__ = [
     "DIRECTIONS",
     "TASK_DIRECTIONS_DEFAULT",
+    "CalibrationParams",
     "EngineParams",
     "FusionParams",
     "GazeAnalyzerParams",
@@ -87,6 +88,50 @@ class GazeAnalyzerParams:
         for d in self.task_directions:
             if d not in DIRECTIONS:
                 raise ParameterError(f"unknown direction {d!r}; expected one of {DIRECTIONS}", field="task_directions")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CalibrationParams:
+    """Automatic calibration of Center (:mod:`helpcue.calibration`).
+
+    ``mode = "auto"`` (the default) finds the robot's place in each session's gaze angles:
+    the upper fixation cluster of at least ``min_cluster_s`` and ``min_cluster_share`` of
+    the face time inside the robot region (``region_x_rad`` either side of ``robot_x_rad``,
+    ``region_up_rad`` above and ``region_down_rad`` below ``robot_y_rad``), on a grid of
+    ``bin_rad`` cells, clusters ``cluster_radius_rad`` wide, re-estimated every
+    ``update_period_s`` and moved only by more than ``move_threshold_rad``. A sample counts
+    for at most ``max_sample_s``. ``mode = "fixed"``: Center is the robot position plus the
+    session's explicit offset, as before calibration existed.
+    """
+
+    mode: Literal["auto", "fixed"] = "auto"
+    region_x_rad: float = 0.30
+    region_up_rad: float = 0.25
+    region_down_rad: float = 0.60
+    bin_rad: float = 0.04
+    cluster_radius_rad: float = 0.10
+    min_cluster_s: float = 2.0
+    min_cluster_share: float = 0.15
+    update_period_s: float = 1.0
+    move_threshold_rad: float = 0.04
+    max_sample_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("auto", "fixed"):
+            raise ParameterError(f"expected 'auto' or 'fixed', got {self.mode!r}", field="mode")
+        _in_range(self, "region_x_rad", 0.02, 1.0)
+        _in_range(self, "region_up_rad", 0.0, 1.0)
+        _in_range(self, "region_down_rad", 0.0, 1.5)
+        _in_range(self, "bin_rad", 0.005, 0.2)
+        _in_range(self, "cluster_radius_rad", 0.01, 0.5)
+        _in_range(self, "min_cluster_s", 0.0, 600.0)
+        _in_range(self, "min_cluster_share", 0.0, 1.0)
+        _in_range(self, "update_period_s", 0.05, 600.0)
+        _in_range(self, "move_threshold_rad", 0.0, 1.0)
+        _in_range(self, "max_sample_s", 0.001, 10.0)
+        if (2 * self.region_x_rad / self.bin_rad) * ((self.region_up_rad + self.region_down_rad) / self.bin_rad) \
+                > 40_000:
+            raise ParameterError("the robot region has more than 40 000 cells: use a larger bin_rad", field="bin_rad")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -159,6 +204,7 @@ class EngineParams:
     """Every engine parameter a bundle fixes, one section per stage."""
 
     gaze_analyzer: GazeAnalyzerParams = field(default_factory=GazeAnalyzerParams)
+    calibration: CalibrationParams = field(default_factory=CalibrationParams)
     gaze_models: GazeModelParams = field(default_factory=GazeModelParams)
     language: LanguageParams = field(default_factory=LanguageParams)
     fusion: FusionParams = field(default_factory=FusionParams)

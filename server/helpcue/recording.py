@@ -2,7 +2,7 @@
 
 A recording folder (documented for users in ``docs/recordings.md``) holds::
 
-    recording.json     {"name": ..., "duration_s": ..., "face_id": ..., "metadata": {...}}  (optional)
+    recording.json     {"name": ..., "duration_s": ..., "face_id": ..., "center": ..., "metadata": {...}}  (optional)
     gaze.csv           OpenFace 1.x/2.x CSV (any OpenFace output, or our 2.x subset)       (required)
     transcript.csv     start_s,end_s,text        what the user said                         (optional)
     robot_speech.csv   start_s,end_s             when the robot spoke                       (optional)
@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from helpcue.calibration import CenterSetting
 from helpcue.errors import InputError
 from helpcue.inputs import MAX_TIME_S, GazeSample, RobotSpeech, Utterance
 from helpcue.openface import read_openface_csv, write_openface_csv
@@ -117,6 +118,8 @@ class Recording:
     ``gaze`` is sorted by ``t_s``, ``utterances`` by ``end_s``, ``robot_speech`` by
     ``start_s``, ``labels`` by ``start_s`` without overlaps (empty when unlabelled).
     ``metadata`` is free JSON-compatible information (e.g. a simulator's parameters).
+    ``center`` says how the session's Center is set (default: the bundle's, i.e. found
+    automatically).
     """
 
     name: str
@@ -126,6 +129,7 @@ class Recording:
     labels: tuple[LabelSpan, ...]
     duration_s: float
     metadata: Mapping[str, Any] = field(default_factory=dict)
+    center: CenterSetting = field(default_factory=CenterSetting)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -344,10 +348,28 @@ def read_recording_dir(path: Path) -> Recording:
     extra = meta.get("metadata", {})
     if not isinstance(extra, dict):
         raise InputError(f"expected a JSON object, got {extra!r}", field=f"{meta_path}:metadata")
+    center = _center_of(meta.get("center"), f"{meta_path}:center")
     try:
-        return Recording(name, gaze, utterances, robot, labels, float(duration), extra)
+        return Recording(name, gaze, utterances, robot, labels, float(duration), extra, center)
     except InputError as exc:
         raise InputError(exc.detail, field=f"{folder}:{exc.field}") from None
+
+
+def _center_of(value: Any, where: str) -> CenterSetting:
+    """``recording.json``'s ``center``: absent/null (the bundle's), ``"auto"``, or
+    ``[x_rad, y_rad]`` (fixed, in gaze angles)."""
+    if value is None:
+        return CenterSetting()
+    if isinstance(value, str):
+        return CenterSetting.parse(value, where) if value.strip().lower() == "auto" else _bad_center(value, where)
+    if isinstance(value, list) and len(value) == 2 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        return CenterSetting.parse(f"{value[0]},{value[1]}", where)
+    return _bad_center(value, where)
+
+
+def _bad_center(value: Any, where: str) -> CenterSetting:
+    raise InputError(f'expected "auto" or [x_rad, y_rad], got {value!r}', field=where)
 
 
 def write_recording_dir(rec: Recording, path: Path) -> None:
@@ -358,7 +380,9 @@ def write_recording_dir(rec: Recording, path: Path) -> None:
     """
     folder = Path(path)
     folder.mkdir(parents=True, exist_ok=True)
-    meta = {"name": rec.name, "duration_s": rec.duration_s, "metadata": dict(rec.metadata)}
+    meta: dict[str, Any] = {"name": rec.name, "duration_s": rec.duration_s, "metadata": dict(rec.metadata)}
+    if rec.center.mode is not None:
+        meta["center"] = "auto" if rec.center.mode == "auto" else [rec.center.x_rad, rec.center.y_rad]
     (folder / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     write_openface_csv(rec.gaze, folder / GAZE_FILE)
     write_transcript_csv(rec.utterances, folder / TRANSCRIPT_FILE)

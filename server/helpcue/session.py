@@ -33,10 +33,11 @@ import json
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
+from helpcue.calibration import CenterCalibrator
 from helpcue.errors import InputError, LimitError, OrderError
 from helpcue.gaze_analyzer import GazeAnalyzer
 from helpcue.gaze_models import GazeClassifier
@@ -58,7 +59,7 @@ __all__ = [
     "watermark_s",
 ]
 
-SNAPSHOT_FORMAT = 1
+SNAPSHOT_FORMAT = 2
 #: Most utterances a session keeps pending (ended after the last tick, i.e. ahead of the
 #: gaze stream); one more is a :class:`LimitError` (RESOURCE_EXHAUSTED) naming ``utterance.end_s``.
 MAX_PENDING_UTTERANCES = 1000
@@ -116,6 +117,10 @@ class Tick:
     gaze_direction: str
     last_utterance: str
     window: np.ndarray  # (3 * window_len,), float32, oldest first
+    #: Where Center was at this tick (gaze angles), None while auto calibration searches.
+    center: tuple[float, float] | None = None
+    #: How Center was found: ``fixed``, ``auto`` or ``searching``.
+    center_source: str = "fixed"
 
 
 class SessionState:
@@ -128,12 +133,23 @@ class SessionState:
         start_s: float = 0.0,
         center_offset_x_rad: float = 0.0,
         center_offset_y_rad: float = 0.0,
+        calibration: Literal["auto", "fixed"] | None = None,
     ) -> None:
+        """``calibration``: how Center is found — ``auto`` from the gaze
+        (:mod:`helpcue.calibration`), ``fixed`` at the robot position plus the offsets;
+        None: ``fixed`` when an offset is given (non-zero), else the bundle's mode."""
         self.params = params
         self.start_s = check_time(start_s, "session.start_s")
         ga = params.gaze_analyzer
+        if calibration is None:
+            calibration = "fixed" if (center_offset_x_rad or center_offset_y_rad) else params.calibration.mode
+        if calibration not in ("auto", "fixed"):
+            raise InputError(f"expected 'auto' or 'fixed', got {calibration!r}", field="calibration.mode")
+        calibrator = (CenterCalibrator(params.calibration, ga.robot_x_rad, ga.robot_y_rad)
+                      if calibration == "auto" else None)
         self.analyzer = GazeAnalyzer(
-            ga, center_offset_x_rad=center_offset_x_rad, center_offset_y_rad=center_offset_y_rad
+            ga, center_offset_x_rad=center_offset_x_rad, center_offset_y_rad=center_offset_y_rad,
+            calibrator=calibrator,
         )
         self.classifier = GazeClassifier(params.gaze_models, ga.task_directions)
         self._rate = params.fusion.rate_hz
@@ -308,6 +324,8 @@ class SessionState:
                     analyzer.direction,
                     cur[2] if cur is not None else "",
                     buf[pos : pos + wlen].flatten(),  # flatten copies
+                    analyzer.center,
+                    analyzer.center_source,
                 )
             )
             self._k_next = k + 1
@@ -406,7 +424,7 @@ class SessionState:
         s._wpos = 0
         s.late_utterances = f.integer("late_utterances", 0, 2**53)
         s.gaze_samples = f.integer("gaze_samples", 0, 2**53)
-        s.analyzer = GazeAnalyzer.from_state(params.gaze_analyzer, f.child("analyzer"), hi)
+        s.analyzer = GazeAnalyzer.from_state(params.gaze_analyzer, params.calibration, f.child("analyzer"), hi)
         s.classifier = GazeClassifier.from_state(params.gaze_models, params.gaze_analyzer.task_directions,
                                                  f.child("classifier"), hi)
         extra = f.data.get("extra", {})

@@ -20,6 +20,7 @@ in JSON). See docs/scoring.md.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import sys
@@ -70,6 +71,9 @@ def add_parser(sub: Any) -> None:
                           ("cy", "frame centre")):
         p.add_argument(f"--{axis}", type=float, default=None,
                        help=f"camera {axis} in pixels of video inputs (default: the {default})")
+    p.add_argument("--center", action="append", default=[], metavar="auto|X,Y",
+                   help="where Center is: 'auto' (found from the gaze; the bundle's default) or X,Y in gaze "
+                        "angles (rad, fixed); once for every recording or once per recording in order")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -132,6 +136,21 @@ def _options(args: argparse.Namespace) -> Any:
         raise ParameterError(exc.detail, field=flags.get(exc.field, exc.field)) from None
 
 
+def _with_centers(specs: list[Any], centers: list[str], n_inputs: int) -> list[Any]:
+    """``--center`` given once (every recording) or once per recording (in argument order)."""
+    from helpcue.calibration import CenterSetting
+
+    if not centers:
+        return specs
+    if len(centers) not in (1, n_inputs):
+        raise ParameterError(f"got {len(centers)} --center for {n_inputs} recordings: give one for all, or one "
+                             "per recording (in order)", field="--center")
+    parsed = [CenterSetting.parse(c, "--center") for c in centers]
+    if len(parsed) == 1:
+        return [dataclasses.replace(s, center=parsed[0]) for s in specs]
+    return [dataclasses.replace(s, center=parsed[i]) for i, s in enumerate(specs)]
+
+
 def _init_worker(bundle: str, models_dir: Path | None, verbose: int) -> None:
     global _ENGINE
     logging.basicConfig(level=logging.WARNING - 10 * min(verbose, 2), stream=sys.stderr,
@@ -173,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
     options = _options(args)
     bundle = str(_bundle_folder(args.bundle, args.models_dir))
     specs, bad_inputs = resolve_inputs(args.inputs, args.labels)
+    specs = _with_centers(specs, args.center, len(args.inputs))
     out: Path = args.out
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -8,6 +8,19 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 
 DESCRIPTOR: _descriptor.FileDescriptor
 
+class CalibrationMode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    CALIBRATION_MODE_UNSPECIFIED: _ClassVar[CalibrationMode]
+    CALIBRATION_MODE_AUTO: _ClassVar[CalibrationMode]
+    CALIBRATION_MODE_FIXED: _ClassVar[CalibrationMode]
+
+class CenterSource(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    CENTER_SOURCE_UNSPECIFIED: _ClassVar[CenterSource]
+    CENTER_SOURCE_FIXED: _ClassVar[CenterSource]
+    CENTER_SOURCE_AUTO: _ClassVar[CenterSource]
+    CENTER_SOURCE_SEARCHING: _ClassVar[CenterSource]
+
 class OutputKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     OUTPUT_KIND_UNSPECIFIED: _ClassVar[OutputKind]
@@ -68,6 +81,13 @@ class EndReason(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     END_REASON_UNSPECIFIED: _ClassVar[EndReason]
     END_REASON_CLIENT_END: _ClassVar[EndReason]
     END_REASON_SERVER_DRAINING: _ClassVar[EndReason]
+CALIBRATION_MODE_UNSPECIFIED: CalibrationMode
+CALIBRATION_MODE_AUTO: CalibrationMode
+CALIBRATION_MODE_FIXED: CalibrationMode
+CENTER_SOURCE_UNSPECIFIED: CenterSource
+CENTER_SOURCE_FIXED: CenterSource
+CENTER_SOURCE_AUTO: CenterSource
+CENTER_SOURCE_SEARCHING: CenterSource
 OUTPUT_KIND_UNSPECIFIED: OutputKind
 OUTPUT_KIND_NEED_ESTIMATE: OutputKind
 OUTPUT_KIND_TRANSCRIPT: OutputKind
@@ -173,12 +193,24 @@ class CameraIntrinsics(_message.Message):
     def __init__(self, fx_px: _Optional[float] = ..., fy_px: _Optional[float] = ..., cx_px: _Optional[float] = ..., cy_px: _Optional[float] = ...) -> None: ...
 
 class Calibration(_message.Message):
-    __slots__ = ("center_offset_x_rad", "center_offset_y_rad")
+    __slots__ = ("center_offset_x_rad", "center_offset_y_rad", "mode")
     CENTER_OFFSET_X_RAD_FIELD_NUMBER: _ClassVar[int]
     CENTER_OFFSET_Y_RAD_FIELD_NUMBER: _ClassVar[int]
+    MODE_FIELD_NUMBER: _ClassVar[int]
     center_offset_x_rad: float
     center_offset_y_rad: float
-    def __init__(self, center_offset_x_rad: _Optional[float] = ..., center_offset_y_rad: _Optional[float] = ...) -> None: ...
+    mode: CalibrationMode
+    def __init__(self, center_offset_x_rad: _Optional[float] = ..., center_offset_y_rad: _Optional[float] = ..., mode: _Optional[_Union[CalibrationMode, str]] = ...) -> None: ...
+
+class Center(_message.Message):
+    __slots__ = ("source", "x_rad", "y_rad")
+    SOURCE_FIELD_NUMBER: _ClassVar[int]
+    X_RAD_FIELD_NUMBER: _ClassVar[int]
+    Y_RAD_FIELD_NUMBER: _ClassVar[int]
+    source: CenterSource
+    x_rad: float
+    y_rad: float
+    def __init__(self, source: _Optional[_Union[CenterSource, str]] = ..., x_rad: _Optional[float] = ..., y_rad: _Optional[float] = ...) -> None: ...
 
 class VideoFrame(_message.Message):
     __slots__ = ("capture_time_s", "encoding", "data", "width_px", "height_px")
@@ -351,7 +383,7 @@ class NeedLevels(_message.Message):
     def __init__(self, flow: _Optional[float] = ..., level_0: _Optional[float] = ..., level_1: _Optional[float] = ..., level_2: _Optional[float] = ..., level_3: _Optional[float] = ...) -> None: ...
 
 class NeedEstimate(_message.Message):
-    __slots__ = ("time_s", "p_need", "needs_help", "mutual_gaze", "confirmatory_gaze", "language", "gaze_direction", "last_utterance", "attribution", "levels", "bundle_name", "bundle_version", "server_latency_s")
+    __slots__ = ("time_s", "p_need", "needs_help", "mutual_gaze", "confirmatory_gaze", "language", "gaze_direction", "last_utterance", "attribution", "levels", "bundle_name", "bundle_version", "server_latency_s", "center")
     TIME_S_FIELD_NUMBER: _ClassVar[int]
     P_NEED_FIELD_NUMBER: _ClassVar[int]
     NEEDS_HELP_FIELD_NUMBER: _ClassVar[int]
@@ -365,6 +397,7 @@ class NeedEstimate(_message.Message):
     BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
     BUNDLE_VERSION_FIELD_NUMBER: _ClassVar[int]
     SERVER_LATENCY_S_FIELD_NUMBER: _ClassVar[int]
+    CENTER_FIELD_NUMBER: _ClassVar[int]
     time_s: float
     p_need: float
     needs_help: bool
@@ -378,7 +411,8 @@ class NeedEstimate(_message.Message):
     bundle_name: str
     bundle_version: int
     server_latency_s: float
-    def __init__(self, time_s: _Optional[float] = ..., p_need: _Optional[float] = ..., needs_help: _Optional[bool] = ..., mutual_gaze: _Optional[float] = ..., confirmatory_gaze: _Optional[float] = ..., language: _Optional[float] = ..., gaze_direction: _Optional[_Union[GazeDirection, str]] = ..., last_utterance: _Optional[str] = ..., attribution: _Optional[_Union[Attribution, _Mapping]] = ..., levels: _Optional[_Union[NeedLevels, _Mapping]] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., server_latency_s: _Optional[float] = ...) -> None: ...
+    center: Center
+    def __init__(self, time_s: _Optional[float] = ..., p_need: _Optional[float] = ..., needs_help: _Optional[bool] = ..., mutual_gaze: _Optional[float] = ..., confirmatory_gaze: _Optional[float] = ..., language: _Optional[float] = ..., gaze_direction: _Optional[_Union[GazeDirection, str]] = ..., last_utterance: _Optional[str] = ..., attribution: _Optional[_Union[Attribution, _Mapping]] = ..., levels: _Optional[_Union[NeedLevels, _Mapping]] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., server_latency_s: _Optional[float] = ..., center: _Optional[_Union[Center, _Mapping]] = ...) -> None: ...
 
 class Transcript(_message.Message):
     __slots__ = ("start_s", "end_s", "text", "p_help", "source")

@@ -24,6 +24,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+from helpcue.calibration import CenterSetting
 from helpcue.errors import InputError
 from helpcue.openface import looks_like_openface
 
@@ -53,6 +54,9 @@ class ScoreInput:
     folder: Path | None = None
     labels: Path | None = None
     notes: tuple[str, ...] = ()
+    #: How the session's Center is set (``--center``); None: the recording folder's
+    #: ``recording.json``, else the bundle's (found automatically).
+    center: CenterSetting | None = None
 
     def __post_init__(self) -> None:
         if not self.name:

@@ -38,7 +38,8 @@ from helpcue.recording import LEVELS, NEED_LEVELS, level_indices_at
 from helpcue.scoring.metrics import bootstrap_f1_ci, prf_defined
 from helpcue.scoring.runner import ScoreResult
 
-__all__ = ["pooled_scores", "recording_scores", "score_text", "summary_of", "write_recording", "write_run_summary"]
+__all__ = ["center_summary", "pooled_scores", "recording_scores", "score_text", "summary_of", "write_recording",
+           "write_run_summary"]
 
 _NEED_CODES = np.array([LEVELS.index(lv) for lv in sorted(NEED_LEVELS)], dtype=np.int8)
 
@@ -124,7 +125,28 @@ def summary_of(result: ScoreResult) -> dict[str, Any]:
         "speed_x_real_time": (result.duration_s / total) if total > 0 else None,
         "warnings": result.warnings,
         "replay": result.replay,
+        "center": center_summary(ests),
         "scores": recording_scores(result),
+    }
+
+
+_CENTER_METHODS = {"auto": "found from the gaze: the upper fixation cluster in the robot region",
+                   "searching": "automatic, never found: no Center, mutual gaze 0",
+                   "fixed": "the bundle's robot position plus the given offset"}
+
+
+def center_summary(ests: Sequence[Any]) -> dict[str, Any]:
+    """Which Center the recording's estimates used and how it was found: ``source``
+    (``auto``: found from the gaze, ``fixed``, ``searching``: never found), where it ended
+    up, and when it was first found."""
+    last = ests[-1] if ests else None
+    first_auto = next((e.t_s for e in ests if e.center_source == "auto"), None)
+    return {
+        "source": last.center_source if last is not None else None,
+        "x_rad": last.center_x_rad if last is not None else None,
+        "y_rad": last.center_y_rad if last is not None else None,
+        "found_at_s": first_auto,
+        "method": _CENTER_METHODS.get(last.center_source) if last is not None else None,
     }
 
 
@@ -132,7 +154,9 @@ def _flat(e: Any, label: str | None) -> dict[str, Any]:
     row: dict[str, Any] = {
         "t_s": e.t_s, "p_need": e.p_need, "needs_help": int(e.needs_help), "mutual_gaze": e.mutual_gaze,
         "confirmatory_gaze": e.confirmatory_gaze, "language": e.language, "gaze_direction": e.gaze_direction,
-        "last_utterance": e.last_utterance,
+        "last_utterance": e.last_utterance, "center_source": e.center_source,
+        "center_x_rad": "" if e.center_x_rad is None else e.center_x_rad,
+        "center_y_rad": "" if e.center_y_rad is None else e.center_y_rad,
     }
     for m in MODALITIES:
         row[f"attribution_{m}"] = e.attribution.get(m, "")

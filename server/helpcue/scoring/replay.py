@@ -18,7 +18,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 from helpcue.engine import NeedEngine
 from helpcue.errors import HelpcueError, InputError
@@ -32,6 +32,9 @@ from helpcue.snapshots import open_unchecked
 from helpcue.threads import machine_fingerprint, same_kernels
 
 __all__ = ["describe_machine", "recorded_machine", "replay_ops"]
+
+#: SessionConfig.calibration.mode → the engine's calibration argument (as the server maps it).
+_CALIBRATION_MODES: dict[int, Literal["auto", "fixed"] | None] = {0: None, 1: "auto", 2: "fixed"}
 
 
 def recorded_machine(rec: RecordedSession) -> dict[str, Any]:
@@ -108,6 +111,7 @@ def replay_ops(
             start_s=cfg.start_s if cfg.HasField("start_s") else 0.0,
             center_offset_x_rad=cfg.calibration.center_offset_x_rad,
             center_offset_y_rad=cfg.calibration.center_offset_y_rad,
+            calibration=_CALIBRATION_MODES.get(cfg.calibration.mode),
         )
     driver = Driver(session, budget, stall)
     ended = any(kind == "end" for _s, kind, _m in rec.inputs)

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from helpcue.calibration import CenterSetting
 from helpcue.engine import NeedEngine
 from helpcue.errors import InputError, ParameterError
 from helpcue.inputs import NeedEstimate, RobotSpeech, Utterance
@@ -198,7 +199,10 @@ def score_input(
         recorded = recording.estimates
         machine = recorded_machine(recording)
     else:
-        session = engine.new_session()
+        folder_rec = read_recording_dir(spec.folder) if spec.folder is not None else None
+        center = spec.center or (folder_rec.center if folder_rec is not None else CenterSetting())
+        ga = engine.params.gaze_analyzer
+        session = engine.new_session(**center.session_kwargs(ga.robot_x_rad, ga.robot_y_rad))
         driver = Driver(session, opts.lateness_budget_s)
         events: list[tuple[float, int, list[Op]]] = []
         utterances: tuple[Utterance, ...] = ()
@@ -208,9 +212,8 @@ def score_input(
             tick = progress("speech", 0) if progress else None
             speech_job = _speech_events(spec, opts, timings, warnings, tick)
         t0 = time.perf_counter()
-        if spec.kind == "folder":
-            assert spec.folder is not None
-            rec = read_recording_dir(spec.folder)
+        if folder_rec is not None:
+            rec = folder_rec
             gaze = GazeArrays.of(rec.gaze)
             counts["frames"] = len(gaze)
             counts["frames_with_face"] = int(gaze.face.sum())

@@ -10,7 +10,7 @@ from __future__ import annotations
 import asyncio
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from helpcue.engine import NeedEngine
 from helpcue.errors import LimitError
@@ -34,6 +34,8 @@ class SessionOptions:
     start_s: float = 0.0
     center_offset_x_rad: float = 0.0
     center_offset_y_rad: float = 0.0
+    #: How Center is found ("auto", "fixed"; None: fixed when an offset is set, else the bundle's mode).
+    calibration: Literal["auto", "fixed"] | None = None
     outputs: frozenset[str] = frozenset({"estimate", "transcript"})
     decimation: int = 1
     lateness_budget_s: float = 0.5

@@ -26,6 +26,7 @@ What moves depends on the two versions' engine parameters (:func:`compatible`):
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -68,9 +69,16 @@ def migrate_session(
     times = [float(s[0]) for s in pending] + [float(u[0]) for u in lang]
     if times:
         start = min(start, min(times))
+    old_cal = session.state.analyzer.calibrator
     fresh = target.new_session(
-        start_s=start, center_offset_x_rad=center_offset_x_rad, center_offset_y_rad=center_offset_y_rad
+        start_s=start, center_offset_x_rad=center_offset_x_rad, center_offset_y_rad=center_offset_y_rad,
+        calibration="auto" if old_cal is not None else "fixed",
     )
+    old_ga, new_ga = session.engine.params.gaze_analyzer, target.params.gaze_analyzer
+    if (old_cal is not None and session.engine.params.calibration == target.params.calibration
+            and (old_ga.robot_x_rad, old_ga.robot_y_rad) == (new_ga.robot_x_rad, new_ga.robot_y_rad)):
+        # Where this user's robot is does not depend on the bundle: keep what was found.
+        fresh.state.analyzer.calibrator = copy.deepcopy(old_cal)
     if pending:
         cols = list(zip(*pending, strict=True))
         fresh.push_gaze_arrays(

@@ -168,6 +168,7 @@ class SessionRegistry:
                 start_s=options.start_s,
                 center_offset_x_rad=options.center_offset_x_rad,
                 center_offset_y_rad=options.center_offset_y_rad,
+                calibration=options.calibration,
             )
         if sid in self.active:  # raced while awaiting
             raise ProtocolError(f"session {sid!r} is already attached to another stream", field="config.session_id")

@@ -12,6 +12,7 @@ import math
 import re
 import secrets
 import time
+from typing import Literal
 
 from helpcue.audio.pcm import check_format
 from helpcue.errors import BackendError, InputError, ProtocolError
@@ -50,6 +51,10 @@ _DIRECTIONS = {
     "DownLeft": pb.GAZE_DIRECTION_DOWN_LEFT, "Left": pb.GAZE_DIRECTION_LEFT, "UpLeft": pb.GAZE_DIRECTION_UP_LEFT,
     "Center": pb.GAZE_DIRECTION_CENTER,
 }
+_CALIBRATION_MODES: dict[int, Literal["auto", "fixed"] | None] = {
+    pb.CALIBRATION_MODE_UNSPECIFIED: None, pb.CALIBRATION_MODE_AUTO: "auto", pb.CALIBRATION_MODE_FIXED: "fixed"}
+_CENTER_SOURCES = {"fixed": pb.CENTER_SOURCE_FIXED, "auto": pb.CENTER_SOURCE_AUTO,
+                   "searching": pb.CENTER_SOURCE_SEARCHING}
 _OUTPUTS = {pb.OUTPUT_KIND_NEED_ESTIMATE: "estimate", pb.OUTPUT_KIND_TRANSCRIPT: "transcript",
             pb.OUTPUT_KIND_FRAME_GAZE: "frame_gaze"}
 _WARNINGS = {"frames_dropped": pb.WARNING_KIND_FRAMES_DROPPED, "late_utterance": pb.WARNING_KIND_LATE_UTTERANCE,
@@ -106,6 +111,8 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
         v = getattr(c.calibration, name)
         if not (math.isfinite(v) and abs(v) <= 1.0):
             raise InputError(f"expected radians in [-1, 1], got {v}", field=f"config.calibration.{name}")
+    if c.calibration.mode not in _CALIBRATION_MODES:
+        raise InputError(f"unknown calibration mode {c.calibration.mode}", field="config.calibration.mode")
     start_s = c.start_s if c.HasField("start_s") else 0.0
     if not (math.isfinite(start_s) and 0.0 <= start_s <= MAX_TIME_S):
         raise InputError(f"expected seconds in [0, {MAX_TIME_S:.0f}], got {start_s}", field="config.start_s")
@@ -120,6 +127,7 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
         start_s=start_s,
         center_offset_x_rad=c.calibration.center_offset_x_rad,
         center_offset_y_rad=c.calibration.center_offset_y_rad,
+        calibration=_CALIBRATION_MODES[c.calibration.mode],
         outputs=frozenset(outputs or {"estimate", "transcript"}),
         decimation=decimation,
         lateness_budget_s=budget,
@@ -199,6 +207,8 @@ def estimate_message(e: NeedEstimate, server_latency_s: float) -> pb.ServerMessa
                                    language=a.get("language", 0.0)),
         bundle_name=e.bundle, bundle_version=e.bundle_version,
         server_latency_s=server_latency_s,
+        center=pb.Center(source=_CENTER_SOURCES.get(e.center_source, pb.CENTER_SOURCE_UNSPECIFIED),
+                         x_rad=e.center_x_rad, y_rad=e.center_y_rad),
     )
     if e.levels:
         lv = e.levels
