@@ -68,6 +68,27 @@ _INPUT_FILES = (
 )
 
 
+#: The real-input sessions (:mod:`helpcue_export.real_input`) of training and evaluation:
+#: training from the vendored track with the train split's utterances; evaluation from every
+#: track on the machine with the held-out split's (the FACSvatar track lives in ../shared).
+REAL_INPUT: dict[str, dict[str, Any]] = {
+    "train": {"split": "train", "tracks": ("pexels_woman",), "per_track": 20, "seed": 1},
+    "heldout": {"split": "heldout", "tracks": ("facsvatar_p0", "pexels_woman"), "per_track": 10, "seed": 2},
+}
+
+
+def real_input_sessions(which: str, tracks: Sequence[str] | None = None) -> list[Path]:
+    """The cached real-input session folders of ``which`` (``train`` or ``heldout``), built
+    on first use (espeak-ng and the speech recogniser: minutes), optionally of some tracks only."""
+    from helpcue_export.real_input import cached_sessions
+
+    spec = dict(REAL_INPUT[which])
+    folders = cached_sessions(REPO / ".cache" / "real_input", **spec)
+    if tracks is None:
+        return folders
+    return [f for f in folders if any(f"-{t}-" in f.name for t in tracks)]
+
+
 def default_engine_params() -> EngineParams:
     """Engine parameters of the default bundle (the paper's where it is exact).
 

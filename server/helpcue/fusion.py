@@ -1,9 +1,12 @@
-"""Fusion: a window of component outputs → random forest (ONNX) → P(needs help).
+"""Fusion: a window of component outputs → the fusion model (ONNX) → P(needs help).
 
 The window holds the last ``window_len`` fused samples of (mutual, confirmatory,
 language), oldest first, flattened time-major: ``[m0, c0, l0, m1, c1, l1, ...]``. The
-forest is either *binary* (classes 0 = no help, 1 = needs help) or trained on the
-paper's five *levels* (Flow, 0, 1, 2, 3); with levels, P(needs help) = P(2) + P(3).
+model (monotone gradient-boosted trees, or the paper's random forest) is either *binary*
+(classes 0 = no help, 1 = needs help) or trained on the paper's five *levels* (Flow, 0,
+1, 2, 3); with levels, P(needs help) = P(2) + P(3). A bundle may calibrate the model's
+output: ``components.fusion.calibration = {"kind": "platt", "a": a, "b": b}`` gives
+``P = sigmoid(a * logit(p) + b)`` (``a > 0``, so the order of P is kept).
 
 Attribution: for each modality, the same window with that modality's columns set to its
 neutral value (0 for the gaze models, the language neutral for language) is scored in
@@ -39,8 +42,11 @@ class FusionOutput:
 class FusionModel:
     """The fusion forest of a bundle, run with onnxruntime on batches of windows."""
 
-    def __init__(self, session: Any, *, target: str, classes: Sequence[Any], window_len: int, neutral: Sequence[float]):
+    def __init__(self, session: Any, *, target: str, classes: Sequence[Any], window_len: int, neutral: Sequence[float],
+                 calibration: tuple[float, float] | None = None):
         self._session = session
+        #: Platt scaling (a, b) applied to the model's P(needs help), or None.
+        self.calibration = calibration
         self.target = target
         self.window_len = window_len
         self.n_features = 3 * window_len
@@ -84,7 +90,8 @@ class FusionModel:
             raise BundleError(f"missing key {exc.args[0]!r}", field="components.fusion") from None
         session = create_session(bundle_dir / str(file), field="components.fusion.file")
         return cls(
-            session, target=str(target), classes=classes, window_len=window_len, neutral=(0.0, 0.0, language_neutral)
+            session, target=str(target), classes=classes, window_len=window_len, neutral=(0.0, 0.0, language_neutral),
+            calibration=_calibration(entry.get("calibration")),
         )
 
     def predict(self, windows: np.ndarray) -> FusionOutput:
@@ -102,7 +109,28 @@ class FusionModel:
         probs = self._session.run([self._prob_output], {self._input: batch.reshape(4 * n, self.n_features)})[0]
         probs = np.asarray(probs, dtype=np.float64).reshape(4, n, -1)
         p_help = probs[:, :, self._help_cols].sum(axis=2)
+        if self.calibration is not None:
+            a, b = self.calibration
+            q = np.clip(p_help, 1e-6, 1.0 - 1e-6)
+            p_help = 1.0 / (1.0 + np.exp(-(a * np.log(q / (1.0 - q)) + b)))
         p = p_help[0]
         attribution = (p[None, :] - p_help[1:]).T
         levels = probs[0] if self.target == "levels" else None
         return FusionOutput(p, attribution, levels)
+
+
+def _calibration(entry: Any) -> tuple[float, float] | None:
+    """``components.fusion.calibration`` of a manifest (absent: none)."""
+    if entry is None:
+        return None
+    field = "components.fusion.calibration"
+    if not isinstance(entry, Mapping) or entry.get("kind") != "platt":
+        raise BundleError('expected {"kind": "platt", "a": ..., "b": ...}', field=field)
+    a, b = entry.get("a"), entry.get("b")
+    for name, v in (("a", a), ("b", b)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or abs(v) > 1e3:
+            raise BundleError(f"expected a finite number of magnitude at most 1000, got {v!r}", field=f"{field}.{name}")
+    assert isinstance(a, (int, float)) and isinstance(b, (int, float))
+    if a <= 0:
+        raise BundleError(f"expected a > 0 (an increasing calibration), got {a}", field=f"{field}.a")
+    return float(a), float(b)

@@ -88,6 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "comes 600 s or more after 0, its time rounded down to a whole second)")
     s.add_argument("--record", action="store_true", help="ask the server to record this session (MCAP) under its "
                    "--record-dir; a server without one refuses with UNIMPLEMENTED")
+    s.add_argument("--calibration", choices=("auto", "fixed"), default=None,
+                   help="how the server finds Center: from the user's gaze (auto, the default unless an offset "
+                        "is given) or fixed at the bundle's robot position plus --center-offset")
+    s.add_argument("--center-offset", type=_pair, default=(0.0, 0.0), metavar="X,Y",
+                   help="Center's offset from the bundle's robot position (rad; the default bundle's robot is at "
+                        "0,0, so this is where Center is in gaze angles)")
     s.add_argument("--out", type=Path, help="write JSON lines here instead of stdout")
     s.add_argument("--all", action="store_true", help="write every server message, not only estimates")
     s.add_argument("--no-resume", action="store_true", help="do not reconnect when the stream breaks")
@@ -179,6 +185,16 @@ def _write(out: TextIO, msg: pb.ServerMessage, everything: bool) -> None:
         out.flush()
 
 
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y in radians, got {text!r}") from None
+    if not all(math.isfinite(v) and abs(v) <= 1.0 for v in (x, y)):
+        raise argparse.ArgumentTypeError(f"expected radians in [-1, 1], got {text!r}")
+    return x, y
+
+
 def _stream(args: argparse.Namespace) -> int:
     # Sources are opened (and their first input read) before the session starts, so a bad
     # file is reported as itself and leaves nothing behind on the server.
@@ -190,7 +206,8 @@ def _stream(args: argparse.Namespace) -> int:
                               bundle_version=args.bundle_version, outputs=outputs,
                               estimate_decimation=args.decimation, lateness_budget_s=args.lateness_budget_s,
                               backpressure=args.fast, start_s=_start_s(args, first), record=args.record,
-                              audio_stall_s=args.audio_stall_s)
+                              audio_stall_s=args.audio_stall_s, calibration=args.calibration or "",
+                              center_offset_x_rad=args.center_offset[0], center_offset_y_rad=args.center_offset[1])
     rejected = 0
     out = args.out.open("w", encoding="utf-8") if args.out else sys.stdout
     try:

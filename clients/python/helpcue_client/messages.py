@@ -43,6 +43,7 @@ def session_config(
     backpressure: bool = False,
     center_offset_x_rad: float = 0.0,
     center_offset_y_rad: float = 0.0,
+    calibration: str = "",
     camera_px: tuple[float, float, float, float] | None = None,
     resume_token: str = "",
     resume_snapshot: bytes = b"",
@@ -58,8 +59,14 @@ def session_config(
     record the session (MCAP, under its ``--record-dir``); a server started without one
     refuses the session with UNIMPLEMENTED (``config.record``). ``audio_stall_s``: how far
     the audio may lag the gaze before estimates stop waiting for it (unset: the server's
-    2 s; 0: never wait for audio).
+    2 s; 0: never wait for audio). ``calibration``: how Center is found — ``"auto"`` (from
+    the user's gaze), ``"fixed"`` (the bundle's robot position plus the offsets), or ``""``
+    (the server's rule: fixed when an offset is non-zero, else automatic).
     """
+    modes = {"": pb.CALIBRATION_MODE_UNSPECIFIED, "auto": pb.CALIBRATION_MODE_AUTO,
+             "fixed": pb.CALIBRATION_MODE_FIXED}
+    if calibration not in modes:
+        raise ValueError(f"calibration: expected 'auto', 'fixed' or '', got {calibration!r}")
     cfg = pb.SessionConfig(
         session_id=session_id,
         bundle_name=bundle_name,
@@ -67,7 +74,8 @@ def session_config(
         outputs=[_OUTPUTS[o] for o in outputs],
         estimate_decimation=estimate_decimation,
         queue_policy=pb.QUEUE_POLICY_BACKPRESSURE if backpressure else pb.QUEUE_POLICY_LIVE,
-        calibration=pb.Calibration(center_offset_x_rad=center_offset_x_rad, center_offset_y_rad=center_offset_y_rad),
+        calibration=pb.Calibration(center_offset_x_rad=center_offset_x_rad, center_offset_y_rad=center_offset_y_rad,
+                                   mode=modes[calibration]),
         resume_token=resume_token,
         resume_snapshot=resume_snapshot,
         record=record,

@@ -7,11 +7,12 @@ Runtime code (the batch scorer uses it; training re-exports it from
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["best_threshold", "bootstrap_f1_ci", "prf", "prf_defined"]
+__all__ = ["best_threshold", "bootstrap_f1_ci", "labelled_report", "need_episode_delays", "prf", "prf_defined"]
 
 
 def prf(y_true: npt.ArrayLike, y_pred: npt.ArrayLike) -> dict[str, float]:
@@ -73,3 +74,81 @@ def bootstrap_f1_ci(
         f1s.append(prf(t[rows], p[rows])["f1"])
     lo, hi = np.percentile(f1s, [2.5, 97.5])
     return float(lo), float(hi)
+
+
+def need_episode_delays(need: npt.ArrayLike, decision: npt.ArrayLike, t_s: npt.ArrayLike,
+                        groups: npt.ArrayLike) -> dict[str, float | int | None]:
+    """How long after a need begins the decision first says "needs help".
+
+    An episode is a run of consecutive ticks labelled need within one recording; its delay
+    is the time from its first tick to its first tick with a positive decision (episodes
+    never flagged are ``missed``). Median and mean are over the detected episodes.
+    """
+    n = np.asarray(need, dtype=bool)
+    d = np.asarray(decision, dtype=bool)
+    t = np.asarray(t_s, dtype=np.float64)
+    g = np.asarray(groups)
+    delays: list[float] = []
+    episodes = 0
+    i = 0
+    while i < n.size:
+        if not n[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < n.size and n[j + 1] and g[j + 1] == g[i]:
+            j += 1
+        episodes += 1
+        hit = np.flatnonzero(d[i:j + 1])
+        if hit.size:
+            delays.append(float(t[i + hit[0]] - t[i]))
+        i = j + 1
+    return {"episodes": episodes, "detected": len(delays), "missed": episodes - len(delays),
+            "median_s": float(np.median(delays)) if delays else None,
+            "mean_s": float(np.mean(delays)) if delays else None}
+
+
+def labelled_report(need: npt.ArrayLike, decision: npt.ArrayLike, p_need: npt.ArrayLike,
+                    language_decision: npt.ArrayLike, t_s: npt.ArrayLike, groups: npt.ArrayLike,
+                    *, n_boot: int = 1000) -> dict[str, Any]:
+    """Scores of need decisions over labelled ticks, beside the baselines they must beat.
+
+    ``need``: the truth per tick (levels 2–3); ``decision``: the engine's ``needs_help``;
+    ``p_need``: its P(need); ``language_decision``: the language component alone at 0.5;
+    ``t_s`` and ``groups`` (recording of each tick, ticks in time order within one) give
+    the delays and the interval. Returns ``fusion``, ``language_alone`` and
+    ``always_help`` (precision, recall, F1 and ``false_alarm_rate``: the share of calm
+    ticks flagged), ``mean_p_need`` in need and calm time and their ``separation``,
+    ``delay`` (:func:`need_episode_delays`) for fusion and language alone, and a 95 %
+    interval of the fusion F1 over recordings when there are two or more.
+    """
+    y = np.asarray(need, dtype=bool)
+    calm = ~y
+    p = np.asarray(p_need, dtype=np.float64)
+    g = np.asarray(groups)
+
+    def scored(pred: npt.ArrayLike) -> dict[str, float | int | None]:
+        q = np.asarray(pred, dtype=bool)
+        out: dict[str, float | int | None] = dict(prf_defined(y, q))
+        out["false_alarm_rate"] = float(q[calm].mean()) if calm.any() else None
+        return out
+
+    dec = np.asarray(decision, dtype=bool)
+    lang = np.asarray(language_decision, dtype=bool)
+    need_p = float(p[y].mean()) if y.any() else None
+    calm_p = float(p[calm].mean()) if calm.any() else None
+    report: dict[str, Any] = {
+        "ticks": int(y.size), "need_ticks": int(y.sum()), "calm_ticks": int(calm.sum()),
+        "recordings": int(np.unique(g).size),
+        "fusion": scored(dec),
+        "language_alone": scored(lang),
+        "always_help": scored(np.ones_like(y)),
+        "mean_p_need": {"need": need_p, "calm": calm_p,
+                        "separation": None if need_p is None or calm_p is None else need_p - calm_p},
+        "delay": {"fusion": need_episode_delays(y, dec, t_s, g),
+                  "language_alone": need_episode_delays(y, lang, t_s, g)},
+    }
+    if np.unique(g).size >= 2 and y.any() and dec.any():
+        lo, hi = bootstrap_f1_ci(y, dec, g, n_boot=n_boot)
+        report["fusion_f1_ci95"] = [lo, hi]
+    return report

@@ -1,0 +1,143 @@
+"""The sweep that chose the default bundle's design, on training participants only.
+
+    python -m helpcue_export.design_sweep [--out reports/design_sweep.json]
+
+For each candidate — how the language output is interpolated to the fusion rate
+(``interpolation``, ``horizon_s``) and which fusion model (``monotone_gbt``, the paper's
+``forest``) — the architecture runs over the training participants (simulated sessions
+and real-input sessions, :mod:`helpcue_export.real_input`), and participant-grouped
+cross-validation gives out-of-fold P(need) for each of them. Calibration and the
+threshold for the false-alarm budget are fitted on those, and the candidate is scored at
+that threshold, beside language alone and always-help. The held-out participants are not
+touched. The choice: the best pooled out-of-fold F1; its false alarms are within the
+budget by construction. The table is written as JSON and markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from helpcue.params import EngineParams, LanguageParams
+from helpcue.recording import Recording, read_recording_dir
+from helpcue.text import TextClassifier
+
+from helpcue_export import stage2, train_fusion
+from helpcue_export.fusion_models import FusionSpec
+from helpcue_export.text_models import TextModelSpec, train_and_export_text_model
+
+__all__ = ["CANDIDATES", "run_sweep"]
+
+logger = logging.getLogger(__name__)
+
+REPO = Path(__file__).resolve().parents[2]
+#: (interpolation, horizon_s) of the language output.
+CANDIDATES: tuple[tuple[str, float], ...] = (
+    ("linear", 15.0), ("linear", 30.0), ("hold", 15.0), ("hold", 20.0), ("hold", 30.0), ("exponential", 30.0),
+)
+FUSION_KINDS = ("monotone_gbt", "forest")
+
+
+def training_recordings(seed: int) -> tuple[list[Recording], list[str]]:
+    """The default bundle's training participants and the source of each."""
+    from helpcue_export.build_bundle import real_input_sessions
+    from helpcue_export.simulate import simulate_participants
+
+    sim = simulate_participants(21, seed=seed, split="train")
+    real = [read_recording_dir(p) for p in real_input_sessions("train")]
+    return sim + real, ["simulated"] * len(sim) + ["real_input"] * len(real)
+
+
+def _subset(report: dict[str, Any], ds1s: Sequence[train_fusion.DS1], sources: Sequence[str], want: str,
+            cv: stage2.CrossValidation, params: EngineParams) -> dict[str, Any]:
+    import numpy as np
+
+    keep = [i for i, s in enumerate(sources) if s == want]
+    sizes = [int(d.labelled.sum()) for d in ds1s]
+    starts = np.cumsum([0, *sizes])
+    rows = np.concatenate([np.arange(starts[i], starts[i + 1]) for i in keep]) if keep else np.zeros(0, int)
+    a, b = cv.calibration
+    from helpcue_export.fusion_models import platt
+
+    p = platt(cv.p_raw[rows], a, b)
+    return stage2.ds1_report([ds1s[i] for i in keep], p, cv.threshold, params.fusion.window_len,
+                             params.language.neutral)
+
+
+def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10) -> dict[str, Any]:
+    from helpcue_export.build_bundle import default_engine_params
+
+    t0 = time.perf_counter()
+    recs, sources = training_recordings(seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        entry = train_and_export_text_model(TextModelSpec(kind="minilm"), Path(tmp))
+        text = TextClassifier.load(Path(tmp), entry)
+        rows: list[dict[str, Any]] = []
+        base = default_engine_params()
+        for interpolation, horizon in CANDIDATES:
+            lang = LanguageParams(interpolation=interpolation, horizon_s=horizon,  # type: ignore[arg-type]
+                                  neutral=base.language.neutral)
+            params = dataclasses.replace(base, language=lang)
+            ds1s = [train_fusion.compute_ds1(r, params, text) for r in recs]
+            for kind in FUSION_KINDS:
+                cv = stage2.cross_validate(ds1s, window_len=params.fusion.window_len,
+                                           language_neutral=lang.neutral, spec=FusionSpec(kind=kind),  # type: ignore[arg-type]
+                                           forest=train_fusion.ForestSpec(), target="binary", folds=folds,
+                                           budget=budget, seed=seed)
+                row: dict[str, Any] = {
+                       "interpolation": interpolation, "horizon_s": horizon, "fusion": kind, "folds": cv.folds,
+                       "threshold": cv.threshold, "calibration": list(cv.calibration), "all": cv.report,
+                       "simulated": _subset(cv.report, ds1s, sources, "simulated", cv, params),
+                       "real_input": _subset(cv.report, ds1s, sources, "real_input", cv, params)}
+                rows.append(row)
+                f = row["all"]["fusion"]
+                logger.info("%s %.0f s, %s: OOF F1 %.3f (language %.3f), FA %.3f (%.0f s)", interpolation, horizon,
+                            kind, f["f1"] or 0.0, row["all"]["language_alone"]["f1"] or 0.0,
+                            f["false_alarm_rate"] or 0.0, time.perf_counter() - t0)
+    best = max(rows, key=lambda r: (r["all"]["fusion"]["f1"] or 0.0))
+    return {"seed": seed, "budget": budget, "folds": folds,
+            "training": {"simulated": sources.count("simulated"), "real_input": sources.count("real_input")},
+            "rows": rows, "chosen": {k: best[k] for k in ("interpolation", "horizon_s", "fusion")},
+            "seconds": round(time.perf_counter() - t0, 1)}
+
+
+def markdown(result: dict[str, Any]) -> str:
+    def f(v: Any) -> str:
+        return "n/a" if v is None else f"{v:.3f}"
+
+    lines = ["| language | fusion | OOF F1 (all) | language alone | always help | false alarms | "
+             "F1 real-input | language alone real-input | F1 simulated |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        a, ri, si = r["all"], r["real_input"], r["simulated"]
+        lines.append(f"| {r['interpolation']} {r['horizon_s']:g} s | {r['fusion']} | {f(a['fusion']['f1'])} | "
+                     f"{f(a['language_alone']['f1'])} | {f(a['always_help']['f1'])} | "
+                     f"{f(a['fusion']['false_alarm_rate'])} | {f(ri['fusion']['f1'])} | "
+                     f"{f(ri['language_alone']['f1'])} | {f(si['fusion']['f1'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m helpcue_export.design_sweep", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=REPO / "reports" / "design_sweep.json")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--budget", type=float, default=0.10)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    result = run_sweep(seed=args.seed, budget=args.budget)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    args.out.with_suffix(".md").write_text(markdown(result), encoding="utf-8")
+    print(markdown(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,90 @@
+"""Stage 2 of training on DS1: participant-grouped cross-validation, calibration, the
+decision threshold for a false-alarm budget, and the baselines every result is shown with.
+
+Everything here is chosen on the *training* participants only: out-of-fold predictions
+of a grouped K-fold (each participant's rows in exactly one fold) stand in for people the
+model has not seen. Held-out participants are scored once, at the end, by the caller.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from helpcue.recording import LEVELS
+from helpcue.scoring.metrics import labelled_report
+
+from helpcue_export import fusion_models
+from helpcue_export.fusion_models import FusionSpec
+from helpcue_export.train_fusion import DS1, ForestSpec, help_target, stack
+
+__all__ = ["MIN_FUSION_PARTICIPANTS", "CrossValidation", "cross_validate", "ds1_report", "fit_final"]
+
+#: Fewer training participants than this cannot train a fusion model worth shipping.
+MIN_FUSION_PARTICIPANTS = 8
+#: Language alone says "needs help" at this P(help) (the paper's reading of a component).
+LANGUAGE_THRESHOLD = 0.5
+
+
+@dataclass(frozen=True)
+class CrossValidation:
+    """Out-of-fold results of one fusion design on the training participants."""
+
+    folds: int
+    folds_note: str
+    p_raw: np.ndarray
+    calibration: tuple[float, float]
+    threshold: float
+    report: dict[str, Any]
+
+
+def _calm(levels: np.ndarray) -> np.ndarray:
+    return ~help_target(levels).astype(bool)
+
+
+def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: float, spec: FusionSpec,
+                   forest: ForestSpec, target: str, folds: int, budget: float, seed: int) -> CrossValidation:
+    """Grouped K-fold out-of-fold P(need), Platt calibration and threshold fitted on them,
+    and the report at that threshold (with baselines)."""
+    from sklearn.model_selection import GroupKFold
+
+    x, levels, groups = stack(ds1s, window_len, language_neutral)
+    y = help_target(levels)
+    n_groups = len(np.unique(groups))
+    k = min(folds, n_groups)
+    note = f"{k} folds" if k == folds else f"{k} folds: only {n_groups} training participants (asked for {folds})"
+    oof = np.zeros(len(y))
+    for i, (tr, te) in enumerate(GroupKFold(n_splits=k).split(x, y, groups)):
+        model = fusion_models.fit_fusion(x[tr], y[tr], spec, seed + i, forest=forest,
+                                         levels=levels[tr] if target == "levels" else None)
+        oof[te] = fusion_models.raw_p_need(model, x[te], target)
+    a, b = fusion_models.fit_platt(oof, y)
+    p = fusion_models.platt(oof, a, b)
+    threshold = fusion_models.threshold_for_budget(p, _calm(levels), budget)
+    report = ds1_report(ds1s, p, threshold, window_len, language_neutral)
+    return CrossValidation(k, note, oof, (a, b), threshold, report)
+
+
+def fit_final(ds1s: Sequence[DS1], *, window_len: int, language_neutral: float, spec: FusionSpec,
+              forest: ForestSpec, target: str, seed: int) -> Any:
+    """The model on every training row."""
+    x, levels, _groups = stack(ds1s, window_len, language_neutral)
+    return fusion_models.fit_fusion(x, help_target(levels), spec, seed, forest=forest,
+                                    levels=levels if target == "levels" else None)
+
+
+def ds1_report(ds1s: Sequence[DS1], p_need: np.ndarray, threshold: float, window_len: int,
+               language_neutral: float) -> dict[str, Any]:
+    """:func:`helpcue.scoring.metrics.labelled_report` of P(need) for the labelled ticks of
+    ``ds1s`` (in :func:`stack` order), with the language component and its baselines."""
+    _x, levels, groups = stack(ds1s, window_len, language_neutral)
+    t_s = np.concatenate([d.t_s[d.labelled] for d in ds1s])
+    lang = np.concatenate([d.components[d.labelled, 2] for d in ds1s])
+    need = help_target(levels).astype(bool)
+    return labelled_report(need, np.asarray(p_need) >= threshold, p_need, lang >= LANGUAGE_THRESHOLD, t_s, groups)
+
+
+def level_names(levels: np.ndarray) -> list[str]:
+    return [LEVELS[int(v)] for v in levels]
