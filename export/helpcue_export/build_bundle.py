@@ -3,13 +3,20 @@
     python -m helpcue_export.build_bundle [--name default] [--version N] [--recordings DIR ...]
 
 Stage 1 trains the text model on the labelled utterance set (``data/text``). The engine
-then runs over labelled sessions — simulated ones (``helpcue_export.simulate``) or a
-lab's own recordings (``docs/recordings.md``) — to give DS1, the component outputs with
-originating times, saved under ``<bundle>/ds1/``. Stage 2 windows DS1 and trains the
-random forest (binary and five-level, compared by participant-grouped 10-fold CV). The
-bundle folder gets the ONNX files, DS1 and ``manifest.json`` (file hashes, every engine
-parameter, training data hashes, seeds, metrics). It is written to a temporary folder
-and renamed into place, so a half-built version never appears.
+then runs over labelled sessions — simulated ones (``helpcue_export.simulate``) and
+real-input ones (real gaze, synthetic speech: ``helpcue_export.real_input``), or a lab's
+own recordings (``docs/recordings.md``) — to give DS1, the component outputs with
+originating times, saved under ``<bundle>/ds1/``. Stage 2 (``helpcue_export.stage2``)
+windows DS1 and trains the fusion model (monotone gradient-boosted trees by default, or
+the paper's random forest), calibrates it and chooses its threshold for a false-alarm
+budget, all by participant-grouped cross-validation of the training participants. The
+held-out participants are scored once, at the end, beside language alone and
+always-help; a bundle whose fusion is worse than language alone, or no better than
+always-help, is refused unless ``--force`` (and the manifest then says so). A lab with
+too few recordings to train a fusion model keeps the base bundle's and re-chooses only
+the threshold. The bundle folder gets the ONNX files, DS1 and ``manifest.json`` (file
+hashes, every engine parameter, training data hashes, seeds, metrics). It is written to
+a temporary folder and renamed into place, so a half-built version never appears.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import hashlib
 import json
 import logging
 import shutil
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -28,17 +36,20 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from helpcue.bundle import MANIFEST, MANIFEST_FORMAT, default_models_dir, file_sha256, read_manifest
+from helpcue.bundle import MANIFEST, MANIFEST_FORMAT, default_models_dir, file_sha256, read_manifest, resolve_bundle
 from helpcue.engine import NeedEngine
+from helpcue.errors import BundleError, HelpcueError, ParameterError
+from helpcue.fusion import FusionModel
 from helpcue.params import EngineParams, FusionParams, GazeAnalyzerParams, LanguageParams
-from helpcue.recording import LEVELS, Recording, read_recording_dir
+from helpcue.recording import Recording
 from helpcue.text import TextClassifier
 
-from helpcue_export import evaluate, train_fusion
-from helpcue_export.metrics import best_threshold, prf
+from helpcue_export import evaluate, fusion_models, stage2, train_fusion
+from helpcue_export.fusion_models import FusionSpec
 from helpcue_export.text_models import TextModelSpec, train_and_export_text_model
+from helpcue_export.training_sets import heldout_sets, select_sets
 
-__all__ = ["BuildSpec", "build_bundle", "ensure_default_bundle"]
+__all__ = ["BuildRefusedError", "BuildSpec", "build_bundle", "ensure_default_bundle", "heldout_recordings"]
 
 logger = logging.getLogger(__name__)
 
@@ -48,6 +59,9 @@ _INPUT_FILES = (
     "data/text/utterances.csv",
     "export/helpcue_export/build_bundle.py",
     "export/helpcue_export/train_fusion.py",
+    "export/helpcue_export/fusion_models.py",
+    "export/helpcue_export/stage2.py",
+    "export/helpcue_export/real_input.py",
     "export/helpcue_export/text_models.py",
     "export/helpcue_export/text_minilm.py",
     "export/helpcue_export/simulate.py",
@@ -61,32 +75,13 @@ _INPUT_FILES = (
     "server/helpcue/engine.py",
     "server/helpcue/session.py",
     "server/helpcue/gaze_analyzer.py",
+    "server/helpcue/calibration.py",
+    "server/helpcue/scoring/metrics.py",
     "server/helpcue/gaze_models.py",
     "server/helpcue/interpolation.py",
     "server/helpcue/params.py",
     "server/helpcue/text.py",
 )
-
-
-#: The real-input sessions (:mod:`helpcue_export.real_input`) of training and evaluation:
-#: training from the vendored track with the train split's utterances; evaluation from every
-#: track on the machine with the held-out split's (the FACSvatar track lives in ../shared).
-REAL_INPUT: dict[str, dict[str, Any]] = {
-    "train": {"split": "train", "tracks": ("pexels_woman",), "per_track": 20, "seed": 1},
-    "heldout": {"split": "heldout", "tracks": ("facsvatar_p0", "pexels_woman"), "per_track": 10, "seed": 2},
-}
-
-
-def real_input_sessions(which: str, tracks: Sequence[str] | None = None) -> list[Path]:
-    """The cached real-input session folders of ``which`` (``train`` or ``heldout``), built
-    on first use (espeak-ng and the speech recogniser: minutes), optionally of some tracks only."""
-    from helpcue_export.real_input import cached_sessions
-
-    spec = dict(REAL_INPUT[which])
-    folders = cached_sessions(REPO / ".cache" / "real_input", **spec)
-    if tracks is None:
-        return folders
-    return [f for f in folders if any(f"-{t}-" in f.name for t in tracks)]
 
 
 def default_engine_params() -> EngineParams:
@@ -105,21 +100,45 @@ def default_engine_params() -> EngineParams:
 
 @dataclass(frozen=True, kw_only=True)
 class BuildSpec:
-    """What to build. ``recordings`` (labelled recording folders) replace simulation."""
+    """What to build. ``recordings`` (labelled recording folders) replace the default sets.
+
+    ``false_alarm_budget``: the threshold flags at most this share of the training
+    participants' calm ticks (out of fold). ``force``: write the bundle even when a guard
+    rail refuses it (the manifest records why). ``base_bundle``: the bundle whose fusion a
+    lab with fewer than ``MIN_FUSION_PARTICIPANTS`` training recordings keeps.
+    """
 
     name: str = "default"
     version: int | None = None
     seed: int = 0
     text: TextModelSpec = field(default_factory=lambda: TextModelSpec(kind="minilm"))
     engine: EngineParams = field(default_factory=default_engine_params)
+    fusion: FusionSpec = field(default_factory=FusionSpec)
     forest: train_fusion.ForestSpec = field(default_factory=train_fusion.ForestSpec)
-    fusion_target: Literal["auto", "binary", "levels"] = "auto"
+    fusion_target: Literal["binary", "levels"] = "binary"
     n_train_participants: int = 21
     n_heldout_participants: int = 21
+    real_input: bool = True
     recordings: tuple[Path, ...] = ()
     heldout_share: float = 0.3
     cv_folds: int = 10
+    false_alarm_budget: float = 0.10
+    force: bool = False
+    base_bundle: str = "default"
     text_report: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.false_alarm_budget < 1.0:
+            raise ParameterError(f"expected a share in (0, 1), got {self.false_alarm_budget}",
+                                 field="false_alarm_budget")
+        if self.fusion_target == "levels" and self.fusion.kind != "forest":
+            raise ParameterError("a five-level fusion needs the forest (--fusion-model forest)", field="fusion_target")
+        if self.cv_folds < 2:
+            raise ParameterError(f"expected at least 2 folds, got {self.cv_folds}", field="cv_folds")
+
+
+class BuildRefusedError(BundleError):
+    """A guard rail refused the bundle (the reasons are in the message)."""
 
 
 def inputs_sha256(spec: BuildSpec) -> str:
@@ -140,71 +159,28 @@ def _spec_dict(spec: BuildSpec) -> dict[str, Any]:
     return d
 
 
-def _recordings(spec: BuildSpec) -> tuple[list[Recording], list[Recording], dict[str, Any]]:
-    if spec.recordings:
-        pairs = sorted(((read_recording_dir(p), p) for p in spec.recordings), key=lambda rp: rp[0].name)
-        rng = np.random.default_rng(spec.seed)
-        order = rng.permutation(len(pairs))
-        n_held = max(1, round(spec.heldout_share * len(pairs))) if len(pairs) > 1 else 0
-        held = [pairs[i] for i in sorted(order[:n_held].tolist())]
-        train = [pairs[i] for i in sorted(order[n_held:].tolist())]
-        source: dict[str, Any] = {
-            "kind": "recordings",
-            "train": [r.name for r, _ in train],
-            "heldout": [r.name for r, _ in held],
-            "heldout_paths": [str(p.resolve()) for _, p in held],
-        }
-        return [r for r, _ in train], [r for r, _ in held], source
-    from helpcue_export.simulate import simulate_participants
-
-    train = simulate_participants(spec.n_train_participants, seed=spec.seed, split="train")
-    held = simulate_participants(spec.n_heldout_participants, seed=spec.seed + 1000, split="heldout")
-    source = {
-        "kind": "simulated",
-        "train": {"n": spec.n_train_participants, "seed": spec.seed, "split": "train"},
-        "heldout": {"n": spec.n_heldout_participants, "seed": spec.seed + 1000, "split": "heldout"},
-    }
-    return train, held, source
-
-
 def heldout_recordings(manifest: dict[str, Any]) -> list[Recording]:
-    """Regenerate (or re-read) the held-out recordings a bundle was evaluated on."""
-    src = manifest["training"]["sessions"]
-    if src["kind"] == "simulated":
-        from helpcue_export.simulate import simulate_participants
-
-        h = src["heldout"]
-        return simulate_participants(int(h["n"]), seed=int(h["seed"]), split=str(h["split"]))
-    return [read_recording_dir(Path(p)) for p in src["heldout_paths"]]
+    """Every held-out recording a bundle was evaluated on (all sets, in order)."""
+    return [r for recs in heldout_sets(manifest).values() for r in recs]
 
 
-def _grouped_cv(x: np.ndarray, levels: np.ndarray, groups: np.ndarray, spec: BuildSpec, target: str) -> dict[str, Any]:
-    from sklearn.model_selection import GroupKFold
-
-    y = levels if target == "levels" else train_fusion.help_target(levels)
-    y_help = train_fusion.help_target(levels)
-    n_splits = min(spec.cv_folds, len(np.unique(groups)))
-    oof = np.zeros(len(y))
-    f1s = []
-    for k, (tr, te) in enumerate(GroupKFold(n_splits=n_splits).split(x, y, groups)):
-        rf = train_fusion.fit_forest(x[tr], y[tr], spec.forest, spec.seed + k)
-        p = train_fusion.p_help_from_proba(rf.predict_proba(x[te]), rf.classes_.tolist(), target)
-        oof[te] = p
-        f1s.append(prf(y_help[te], p >= 0.5)["f1"])
-    th = best_threshold(y_help, oof)
-    return {
-        "folds": n_splits,
-        "cv_f1_mean": float(np.mean(f1s)),
-        "cv_f1_sd": float(np.std(f1s)),
-        "cv_at_threshold": prf(y_help, oof >= th),
-        "threshold": th,
-    }
+def _base_fusion(spec: BuildSpec, models_dir: Path) -> tuple[Path, dict[str, Any]] | None:
+    """The base bundle's folder and manifest, when its fusion can be kept for ``spec``."""
+    try:
+        name, _, ver = spec.base_bundle.partition(":")
+        folder = resolve_bundle(name, int(ver) if ver else None, models_dir=models_dir)
+        ref = read_manifest(folder)
+    except (HelpcueError, ValueError):
+        return None
+    return folder, dict(ref.manifest)
 
 
 def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
-    """Train and write one bundle version; returns its folder."""
+    """Train and write one bundle version; returns its folder. :class:`BuildRefusedError` when
+    a guard rail refuses it (see module docstring) and ``spec.force`` is off."""
     t0 = time.perf_counter()
-    root = (models_dir or default_models_dir()) / spec.name
+    root_dir = models_dir or default_models_dir()
+    root = root_dir / spec.name
     version = spec.version
     if version is None:
         existing = [int(p.name) for p in root.glob("*") if p.name.isdigit()]
@@ -213,95 +189,98 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
     tmp = root / f".{version}.building"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
+    notes: list[str] = []
 
     # Stage 1: the text model.
     text_entry = train_and_export_text_model(spec.text, tmp)
     text = TextClassifier.load(tmp, text_entry)
     logger.info("stage 1: %s text model trained (%.1f s)", text_entry["kind"], time.perf_counter() - t0)
 
-    # DS1: the architecture over the labelled sessions.
+    # The sessions, and whether they can train a fusion model of their own.
+    sets = select_sets(recordings=spec.recordings, heldout_share=spec.heldout_share, seed=spec.seed,
+                       n_train=spec.n_train_participants, n_heldout=spec.n_heldout_participants,
+                       real_input=spec.real_input and not spec.recordings)
     params = spec.engine
-    train_recs, held_recs, source = _recordings(spec)
-    ds1_train = [train_fusion.compute_ds1(r, params, text) for r in train_recs]
-    ds1_held = [train_fusion.compute_ds1(r, params, text) for r in held_recs]
+    base = None
+    if spec.recordings and len(sets.train) < stage2.MIN_FUSION_PARTICIPANTS:
+        base = _base_fusion(spec, root_dir)
+        if base is None:
+            raise BuildRefusedError(
+                f"{len(sets.train)} training recordings are too few to train a fusion model (at least "
+                f"{stage2.MIN_FUSION_PARTICIPANTS}), and the base bundle {spec.base_bundle!r} whose fusion would be "
+                "kept cannot be read", field="recordings")
+        params = EngineParams.from_dict(base[1]["engine"])
+        notes.append(f"{len(sets.train)} training recordings are too few to train a fusion model (at least "
+                     f"{stage2.MIN_FUSION_PARTICIPANTS}): kept the fusion of {base[1]['name']} v{base[1]['version']} "
+                     "and chose only its threshold on your recordings")
+        logger.warning(notes[-1])
+
+    # DS1: the architecture over the labelled sessions.
+    ds1_train = [train_fusion.compute_ds1(r, params, text) for r in sets.train]
+    ds1_held = {k: [train_fusion.compute_ds1(r, params, text) for r in recs] for k, recs in sets.heldout.items()}
     ds1_hashes = {}
-    for split, ds1s in (("train", ds1_train), ("heldout", ds1_held)):
+    for split, ds1s in [("train", ds1_train), *((f"heldout/{k}", v) for k, v in ds1_held.items())]:
         for i, d in enumerate(ds1s):
             p = tmp / "ds1" / split / f"{i:03d}_{d.name}.csv"
             train_fusion.write_ds1(d, p)
             ds1_hashes[str(p.relative_to(tmp))] = file_sha256(p)
-    logger.info("DS1: %d + %d recordings (%.1f s)", len(ds1_train), len(ds1_held), time.perf_counter() - t0)
+    logger.info("DS1: %d training, %s held-out recordings (%.1f s)", len(ds1_train),
+                {k: len(v) for k, v in ds1_held.items()}, time.perf_counter() - t0)
 
-    # Stage 2: windows → forest, binary vs levels by grouped CV.
+    # Stage 2: cross-validation, calibration, threshold, then the final model.
     w, neutral = params.fusion.window_len, params.language.neutral
-    x, levels, groups = train_fusion.stack(ds1_train, w, neutral)
-    xh, levels_h, _ = train_fusion.stack(ds1_held, w, neutral)
-    yh = train_fusion.help_target(levels_h)
-    comparison: dict[str, Any] = {}
-    forests: dict[str, Any] = {}
-    for target in ("binary", "levels"):
-        cv = _grouped_cv(x, levels, groups, spec, target)
-        y = levels if target == "levels" else train_fusion.help_target(levels)
-        rf = train_fusion.fit_forest(x, y, spec.forest, spec.seed)
-        proba = rf.predict_proba(xh)
-        p_held = train_fusion.p_help_from_proba(proba, rf.classes_.tolist(), target)
-        cv["heldout"] = prf(yh, p_held >= cv["threshold"])
-        if target == "levels":
-            pred_level = np.asarray(rf.classes_)[np.argmax(proba, axis=1)]
-            cv["heldout_level_accuracy"] = float(np.mean(pred_level == levels_h))
-            if set(rf.classes_.tolist()) != set(range(len(LEVELS))):
-                cv["note"] = f"training data lacks levels {sorted(set(range(5)) - set(rf.classes_.tolist()))}"
-        comparison[target] = cv
-        forests[target] = rf
-        logger.info("stage 2: %s forest, CV F1 %.3f (%.1f s)", target, cv["cv_f1_mean"], time.perf_counter() - t0)
-    if spec.fusion_target == "auto":
-        levels_ok = len(forests["levels"].classes_) == len(LEVELS)
-        better = comparison["levels"]["cv_f1_mean"] >= comparison["binary"]["cv_f1_mean"] - 0.01
-        chosen = "levels" if levels_ok and better else "binary"
-    else:
-        chosen = spec.fusion_target
-    comparison[chosen]["chosen"] = True
-    threshold = float(comparison[chosen]["threshold"])
+    fusion_entry, cv_report = _stage2(spec, params, ds1_train, base, tmp, notes)
+    threshold = float(cv_report["threshold"])
     params = dataclasses.replace(params, fusion=dataclasses.replace(params.fusion, threshold=threshold))
-    train_fusion.export_forest(forests[chosen], params.fusion.n_features, tmp / "fusion.onnx")
-    classes = [int(c) for c in forests[chosen].classes_.tolist()]
+    x_held = np.vstack([train_fusion.stack(v, w, neutral)[0] for v in ds1_held.values() if v] or
+                       [np.zeros((0, 3 * w), np.float32)])
 
-    files = {str(f): "" for f in text_entry["files"].values()}
-    files["fusion.onnx"] = ""
+    files = {str(f): "" for f in text_entry["files"].values()} | {"fusion.onnx": ""}
     manifest: dict[str, Any] = {
         "format": MANIFEST_FORMAT,
         "name": spec.name,
         "version": version,
         "files": {f: file_sha256(tmp / f) for f in sorted(files)},
-        "components": {
-            "text": text_entry,
-            "fusion": {"file": "fusion.onnx", "target": chosen, "classes": classes, "n_features": 3 * w},
-        },
+        "components": {"text": text_entry, "fusion": fusion_entry},
         "engine": params.to_dict(),
         "training": {
             "seed": spec.seed,
             "spec": _spec_dict(spec),
             "inputs_sha256": inputs_sha256(spec),
-            "sessions": source,
+            "sessions": sets.manifest,
+            "train_sources": {s: sets.train_sources.count(s) for s in sorted(set(sets.train_sources))},
             "ds1_sha256": ds1_hashes,
-            "rows": {"train": len(x), "heldout": len(xh)},
+            "notes": notes,
         },
-        "metrics": {"fusion_cv": comparison},
+        "metrics": {"fusion_cv": cv_report},
     }
     _write_manifest(tmp, manifest)
 
-    # The report through the deployed engine (ONNX), and a golden pair for validation.
+    # Held-out participants, once, through the deployed engine (ONNX); then the guard rails.
     engine = NeedEngine.load(tmp)
-    held = evaluate.evaluate_engine(engine, held_recs, seed=spec.seed)
-    held["source"] = "simulated sessions" if source["kind"] == "simulated" else "held-out recordings"
+    held = {k: evaluate.evaluate_engine(engine, recs, seed=spec.seed) for k, recs in sets.heldout.items() if recs}
+    rails: dict[str, Any] = stage2.guard_rails(held, budget=spec.false_alarm_budget) if held else {
+        "passed": True, "reasons": [], "warnings": ["no held-out recordings: the guard rails could not be checked"],
+        "budget": spec.false_alarm_budget}
+    for msg in rails["warnings"]:
+        logger.warning("%s", msg)
+    if not rails["passed"]:
+        if not spec.force:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise BuildRefusedError("not written: " + "; ".join(rails["reasons"]) + " (--force writes it anyway; the "
+                               "manifest then records this)", field="guard_rails")
+        rails["forced"] = True
+        logger.warning("written anyway (--force): %s", "; ".join(rails["reasons"]))
     manifest["metrics"]["heldout"] = held
+    manifest["metrics"]["headline"] = _headline(held)
+    manifest["metrics"]["guard_rails"] = rails
     manifest["metrics"]["rate_hz"] = params.fusion.rate_hz
     if spec.text_report:
         from helpcue_export.text_report import evaluate_text_models, markdown_table
 
         text_report = evaluate_text_models(seed=spec.seed)
         manifest["metrics"]["text"] = {"report": text_report, "markdown": markdown_table(text_report)}
-    manifest["golden"] = _golden(engine, xh)
+    manifest["golden"] = _golden(engine, x_held)
     manifest["training"]["build_seconds"] = round(time.perf_counter() - t0, 1)
     _write_manifest(tmp, manifest)
     read_manifest(tmp)  # the checks a loader makes
@@ -310,6 +289,59 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
     tmp.rename(final)
     logger.info("bundle %s version %d written to %s (%.1f s)", spec.name, version, final, time.perf_counter() - t0)
     return final
+
+
+def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fusion.DS1],
+            base: tuple[Path, dict[str, Any]] | None, tmp: Path,
+            notes: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The fusion component of the manifest and the cross-validation report (folds used,
+    out-of-fold scores with baselines, calibration, threshold)."""
+    w, neutral = params.fusion.window_len, params.language.neutral
+    budget = spec.false_alarm_budget
+    if base is not None:  # too few recordings: the base bundle's fusion, a threshold of our own
+        folder, manifest = base
+        entry = dict(manifest["components"]["fusion"])
+        shutil.copy2(folder / str(entry["file"]), tmp / "fusion.onnx")
+        entry["file"] = "fusion.onnx"
+        entry["kept_from"] = f"{manifest['name']}/{manifest['version']}"
+        engine_fusion = FusionModel.load(tmp, entry, window_len=w, language_neutral=neutral)
+        x, levels, _g = train_fusion.stack(ds1_train, w, neutral)
+        p = engine_fusion.predict(x).p_need if len(x) else np.zeros(0)
+        calm = ~train_fusion.help_target(levels).astype(bool)
+        if calm.sum() >= 60:
+            threshold = fusion_models.threshold_for_budget(p, calm, budget)
+        else:
+            threshold = float(manifest["engine"]["fusion"]["threshold"])
+            notes.append(f"only {int(calm.sum())} calm ticks in the training recordings: kept the base threshold")
+        report = stage2.ds1_report(ds1_train, p, threshold, w, neutral) if len(x) else {}
+        return entry, {"kept_fusion": entry["kept_from"], "threshold": threshold, "budget": budget,
+                       "threshold_chosen_on": f"{len(ds1_train)} training recordings (in-sample)", "report": report}
+    cv = stage2.cross_validate(ds1_train, window_len=w, language_neutral=neutral, spec=spec.fusion, forest=spec.forest,
+                               target=spec.fusion_target, folds=spec.cv_folds, budget=budget, seed=spec.seed)
+    logger.info("stage 2: %s (%s), out-of-fold F1 %s at threshold %.4f", spec.fusion.kind, cv.folds_note,
+                cv.report["fusion"]["f1"], cv.threshold)
+    model = stage2.fit_final(ds1_train, window_len=w, language_neutral=neutral, spec=spec.fusion, forest=spec.forest,
+                             target=spec.fusion_target, seed=spec.seed)
+    fusion_models.export_fusion(model, 3 * w, tmp / "fusion.onnx")
+    a, b = cv.calibration
+    entry = {"file": "fusion.onnx", "model": spec.fusion.kind, "target": spec.fusion_target,
+             "classes": [int(c) for c in model.classes_.tolist()], "n_features": 3 * w,
+             "calibration": {"kind": "platt", "a": a, "b": b}}
+    report = {"folds": cv.folds, "folds_note": cv.folds_note, "threshold": cv.threshold, "budget": budget,
+              "threshold_chosen_on": f"out-of-fold predictions of {len(ds1_train)} training participants",
+              "calibration": {"a": a, "b": b}, "report": cv.report}
+    return entry, report
+
+
+def _headline(held: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The held-out figures a listing shows: the real-input set when there is one."""
+    for name in ("real_input", "recordings", "simulated"):
+        rep = held.get(name)
+        if rep:
+            return {"set": name, "fusion_f1": rep["fusion"]["f1"], "language_f1": rep["language_alone"]["f1"],
+                    "always_help_f1": rep["always_help"]["f1"], "false_alarm_rate": rep["fusion"]["false_alarm_rate"],
+                    "separation": rep["mean_p_need"]["separation"]}
+    return {}
 
 
 _GOLDEN_TEXTS = ("can you help me", "okay", "where does this piece go", "got it this goes here")
@@ -372,27 +404,61 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--text-model", choices=("naive_bayes", "minilm"), default="minilm")
     ap.add_argument("--no-question-words", action="store_true")
     ap.add_argument("--no-negations", action="store_true")
-    ap.add_argument("--fusion-target", choices=("auto", "binary", "levels"), default="auto")
+    ap.add_argument("--fusion-model", choices=("monotone_gbt", "forest"), default="monotone_gbt",
+                    help="monotone gradient-boosted trees (default) or the paper's random forest")
+    ap.add_argument("--fusion-target", choices=("binary", "levels"), default="binary",
+                    help="levels: the forest on the five levels (estimates then carry the level distribution)")
+    ap.add_argument("--false-alarm-budget", type=float, default=0.10,
+                    help="the threshold flags at most this share of the training participants' calm ticks "
+                         "(default: %(default)s)")
+    ap.add_argument("--force", action="store_true", help="write the bundle even when a guard rail refuses it")
+    ap.add_argument("--base-bundle", default="default",
+                    help="NAME[:VERSION] whose fusion a lab with too few recordings keeps (default: %(default)s)")
+    ap.add_argument("--robot-position", type=_pair, default=None, metavar="X,Y",
+                    help="where the robot is in the users' gaze angles (rad; default 0,0), the centre of the "
+                         "region automatic calibration searches")
+    ap.add_argument("--calibration", choices=("auto", "fixed"), default="auto",
+                    help="how sessions find Center: from the gaze (auto) or at the robot position (fixed)")
+    ap.add_argument("--no-real-input", action="store_true", help="train on simulated sessions only")
     ap.add_argument("--recordings", type=Path, nargs="*", default=(), help="labelled recording folders")
     ap.add_argument("--no-text-report", action="store_true", help="skip the text-model CV report (~1 min)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    spec = BuildSpec(
-        name=args.name,
-        version=args.version,
-        seed=args.seed,
-        text=TextModelSpec(
-            kind=args.text_model,
-            question_words=not args.no_question_words,
-            negations=not args.no_negations,
+    engine = default_engine_params()
+    if args.robot_position is not None:
+        engine = dataclasses.replace(engine, gaze_analyzer=dataclasses.replace(
+            engine.gaze_analyzer, robot_x_rad=args.robot_position[0], robot_y_rad=args.robot_position[1]))
+    engine = dataclasses.replace(engine, calibration=dataclasses.replace(engine.calibration, mode=args.calibration))
+    try:
+        spec = BuildSpec(
+            name=args.name,
+            version=args.version,
             seed=args.seed,
-        ),
-        fusion_target=args.fusion_target,
-        recordings=tuple(args.recordings),
-        text_report=not args.no_text_report,
-    )
-    print(build_bundle(spec, args.models_dir))
+            text=TextModelSpec(kind=args.text_model, question_words=not args.no_question_words,
+                               negations=not args.no_negations, seed=args.seed),
+            engine=engine,
+            fusion=FusionSpec(kind=args.fusion_model),
+            fusion_target=args.fusion_target,
+            false_alarm_budget=args.false_alarm_budget,
+            force=args.force,
+            base_bundle=args.base_bundle,
+            real_input=not args.no_real_input,
+            recordings=tuple(args.recordings),
+            text_report=not args.no_text_report,
+        )
+        print(build_bundle(spec, args.models_dir))
+    except HelpcueError as exc:
+        print(f"build_bundle: {exc}", file=sys.stderr)
+        return 1
     return 0
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y in radians, got {text!r}") from None
+    return x, y
 
 
 if __name__ == "__main__":

@@ -47,8 +47,8 @@ FUSION_KINDS = ("monotone_gbt", "forest")
 
 def training_recordings(seed: int) -> tuple[list[Recording], list[str]]:
     """The default bundle's training participants and the source of each."""
-    from helpcue_export.build_bundle import real_input_sessions
     from helpcue_export.simulate import simulate_participants
+    from helpcue_export.training_sets import real_input_sessions
 
     sim = simulate_participants(21, seed=seed, split="train")
     real = [read_recording_dir(p) for p in real_input_sessions("train")]

@@ -16,10 +16,11 @@ from typing import Any
 import numpy as np
 from helpcue.engine import NeedEngine
 from helpcue.recording import LEVELS, NEED_LEVELS, Recording, level_indices_at
+from helpcue.scoring.metrics import labelled_report
 
 from helpcue_export.metrics import bootstrap_f1_ci, prf
 
-__all__ = ["PAPER_TABLE", "evaluate_engine", "render_markdown", "run_recording"]
+__all__ = ["PAPER_TABLE", "baseline_table", "evaluate_engine", "render_markdown", "run_recording"]
 
 #: The paper's Table 1 (precision, recall, F1), for side-by-side reporting.
 PAPER_TABLE: dict[str, tuple[float, float, float]] = {
@@ -55,7 +56,14 @@ def run_recording(engine: NeedEngine, rec: Recording) -> dict[str, np.ndarray]:
 
 
 def evaluate_engine(engine: NeedEngine, recordings: Sequence[Recording], *, seed: int = 0) -> dict[str, Any]:
-    """Precision/recall/F1 of the four models over all labelled ticks of ``recordings``."""
+    """Every labelled tick of ``recordings`` through the deployed engine, scored.
+
+    ``table``: precision/recall/F1 (95 % interval over recordings) and false-alarm rate of
+    each component model read the paper's way (> 0.5), the fusion's decision, and the
+    always-"needs help" baseline. The rest is :func:`helpcue.scoring.metrics.labelled_report`:
+    the fusion beside language alone and always-help, false alarms on calm ticks, mean
+    P(need) in need and calm time, and the delay from a need's start to its first flag.
+    """
     cols: dict[str, list[np.ndarray]] = {}
     groups = []
     for gi, rec in enumerate(recordings):
@@ -64,86 +72,118 @@ def evaluate_engine(engine: NeedEngine, recordings: Sequence[Recording], *, seed
         for k, v in r.items():
             cols.setdefault(k, []).append(v[keep])
         groups.append(np.full(int(keep.sum()), gi))
-    data = {k: np.concatenate(v) for k, v in cols.items()}
-    g = np.concatenate(groups)
-    y = np.isin(data["level"], _HELP)
+    data = {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
+    g = np.concatenate(groups) if groups else np.zeros(0, int)
+    y = np.isin(data.get("level", np.zeros(0)), _HELP)
     preds = {
         "mutual_gaze": data["mutual_gaze"] > 0.5,
         "confirmatory_gaze": data["confirmatory_gaze"] > 0.5,
         "language": data["language"] > 0.5,
-        "fusion": data["needs_help"],
+        "fusion": data["needs_help"].astype(bool),
         # The trivial baseline: "always needs help". Any model worth having beats it.
         "always_help": np.ones_like(y),
     }
     table = {}
     for name, pred in preds.items():
-        lo, hi = bootstrap_f1_ci(y, pred, g, n_boot=500, seed=seed)
-        table[name] = {**prf(y, pred), "f1_ci95": [lo, hi]}
+        lo, hi = bootstrap_f1_ci(y, pred, g, n_boot=500, seed=seed) if y.size else (0.0, 0.0)
+        fa = float(pred[~y].mean()) if (~y).any() else None
+        table[name] = {**prf(y, pred), "f1_ci95": [lo, hi], "false_alarm_rate": fa}
+    report = labelled_report(y, preds["fusion"], data["p_need"], data["language"] >= 0.5, data["t_s"], g)
     return {
+        **report,
         "recordings": len(recordings),
-        "ticks": int(y.size),
         "share_needs_help": float(y.mean()) if y.size else 0.0,
         "threshold": engine.params.fusion.threshold,
         "table": table,
     }
 
 
-def render_markdown(report: dict[str, Any]) -> str:
-    """The report as markdown: the paper's table side by side, then the comparisons.
+_NAMES = {
+    "mutual_gaze": "Mutual gaze",
+    "confirmatory_gaze": "Confirmatory gaze",
+    "language": "Language",
+    "fusion": "Multimodal fusion",
+    "always_help": 'Baseline: always "needs help"',
+}
 
-    The table has a row per component model, the fusion, and the trivial "always needs
-    help" baseline (no paper figure), so the fusion's F1 can be read against it.
-    """
-    lines = []
-    held = report.get("heldout", {})
-    lines.append(f"## Need detection on held-out participants ({held.get('source', 'simulated sessions')})")
-    lines.append("")
-    lines.append(
-        f"{held.get('recordings', '?')} recordings, {held.get('ticks', '?')} ticks at "
-        f"{report.get('rate_hz', '?')} Hz, {100 * held.get('share_needs_help', 0):.0f} % labelled needs help; "
-        f"fusion threshold {held.get('threshold', '?')}."
-    )
-    lines.append("")
-    lines.append("| model | precision | recall | F1 (95 % CI) | paper P / R / F1 |")
-    lines.append("|---|---|---|---|---|")
-    names = {
-        "mutual_gaze": "Mutual gaze",
-        "confirmatory_gaze": "Confirmatory gaze",
-        "language": "Language",
-        "fusion": "Multimodal fusion",
-        "always_help": 'Baseline: always "needs help"',
-    }
-    for key, label in names.items():
+
+def _f(v: Any, digits: int = 2) -> str:
+    return "n/a" if v is None else f"{v:.{digits}f}"
+
+
+def baseline_table(rep: dict[str, Any]) -> list[str]:
+    """Fusion beside language alone and always-help, with false alarms, P(need) and delays."""
+    lines = ["| model | precision | recall | F1 (95 % CI) | false alarms (share of calm ticks) |",
+             "|---|---|---|---|---|"]
+    ci = rep.get("fusion_f1_ci95")
+    for key, label in (("fusion", "Multimodal fusion"), ("language_alone", "Language alone (P(help) ≥ 0.5)"),
+                       ("always_help", 'Baseline: always "needs help"')):
+        m = rep[key]
+        f1 = _f(m["f1"]) + (f" ({ci[0]:.2f}–{ci[1]:.2f})" if key == "fusion" and ci else "")
+        lines.append(f"| {label} | {_f(m['precision'])} | {_f(m['recall'])} | {f1} | {_f(m['false_alarm_rate'])} |")
+    mp, d = rep["mean_p_need"], rep["delay"]
+    lines += ["", f"Mean P(need): {_f(mp['need'])} in need, {_f(mp['calm'])} in calm time (apart by "
+              f"{_f(mp['separation'])}). From a need's start to its first \"needs help\": median "
+              f"{_f(d['fusion']['median_s'], 1)} s for the fusion ({d['fusion']['missed']} of "
+              f"{d['fusion']['episodes']} needs never flagged), {_f(d['language_alone']['median_s'], 1)} s for "
+              f"language alone ({d['language_alone']['missed']} missed)."]
+    return lines
+
+
+def _paper_table(held: dict[str, Any], rate_hz: Any) -> list[str]:
+    lines = [f"{held.get('recordings', '?')} recordings, {held.get('ticks', '?')} ticks at {rate_hz} Hz, "
+             f"{100 * held.get('share_needs_help', 0):.0f} % labelled needs help; fusion threshold "
+             f"{held.get('threshold', '?')}.", "",
+             "| model | precision | recall | F1 (95 % CI) | paper P / R / F1 |", "|---|---|---|---|---|"]
+    for key, label in _NAMES.items():
         m = held.get("table", {}).get(key)
         if m is None:
             continue
         pp = PAPER_TABLE.get(key)
         lo, hi = m["f1_ci95"]
         paper = f"{pp[0]:.2f} / {pp[1]:.2f} / {pp[2]:.2f}" if pp else "—"
-        lines.append(
-            f"| {label} | {m['precision']:.2f} | {m['recall']:.2f} | {m['f1']:.2f} ({lo:.2f}–{hi:.2f}) | {paper} |"
-        )
-    cv = report.get("fusion_cv")
-    if cv:
-        lines += [
-            "",
-            "### Fusion: binary vs five-level forest",
-            "",
-            "| forest | grouped 10-fold CV F1 | held-out P | held-out R | held-out F1 | level accuracy |",
-            "|---|---|---|---|---|---|",
-        ]
-        for target, m in cv.items():
-            h = m.get("heldout", {})
-            acc = m.get("heldout_level_accuracy")
-            lines.append(
-                f"| {target}{' (bundle)' if m.get('chosen') else ''} | {m['cv_f1_mean']:.2f} ± {m['cv_f1_sd']:.2f} "
-                f"| {h.get('precision', 0):.2f} | {h.get('recall', 0):.2f} | {h.get('f1', 0):.2f} "
-                f"| {'' if acc is None else f'{acc:.2f}'} |"
-            )
+        lines.append(f"| {label} | {m['precision']:.2f} | {m['recall']:.2f} | {m['f1']:.2f} ({lo:.2f}–{hi:.2f}) "
+                     f"| {paper} |")
+    return lines
+
+
+def render_markdown(report: dict[str, Any]) -> str:
+    """The report as markdown: the real-input table first (the headline), then the
+    simulated sessions with the paper's table beside them, then a lab's recordings.
+
+    Every table shows the fusion beside its baselines: language alone and always "needs
+    help" (the paper's table adds each component model).
+    """
+    lines: list[str] = []
+    real = report.get("real_input")
+    if real:
+        lines += ["## Real-input sessions: real gaze, synthetic speech", "",
+                  f"{real['all']['recordings']} sessions, {real['all']['ticks']} ticks "
+                  f"({100 * real['all']['share_needs_help']:.0f} % labelled needs help): real gaze tracks of "
+                  f"{', '.join(real['tracks'])}; held-out utterances spoken by espeak-ng and heard through the "
+                  f"server's speech recognition. Center found automatically on {real['center']['found']} of "
+                  f"{real['center']['tracks']} real tracks.", ""]
+        lines += baseline_table(real["all"])
+        by = real.get("by_track", {})
+        if by:
+            lines += ["", "| gaze track | sessions | fusion F1 | language alone F1 | always-help F1 | false alarms |",
+                      "|---|---|---|---|---|---|"]
+            for name, rep in by.items():
+                lines.append(f"| {name} | {rep['recordings']} | {_f(rep['fusion']['f1'])} | "
+                             f"{_f(rep['language_alone']['f1'])} | {_f(rep['always_help']['f1'])} | "
+                             f"{_f(rep['fusion']['false_alarm_rate'])} |")
+        lines.append("")
+    sim = report.get("heldout", {}).get("simulated")
+    if sim:
+        lines += ["## Simulated sessions (held-out simulated participants; mechanics, not usefulness)", ""]
+        lines += [*_paper_table(sim, report.get("rate_hz", "?")), "", *baseline_table(sim), ""]
+    rec = report.get("recordings") or report.get("heldout", {}).get("recordings")
+    if rec:
+        lines += ["## Recordings", "", *baseline_table(rec), ""]
     text = report.get("text")
     if text and "markdown" in text:
-        lines += ["", "### Text model (stage 1)", "", text["markdown"]]
-    return "\n".join(lines) + "\n"
+        lines += ["### Text model (stage 1)", "", text["markdown"]]
+    return "\n".join(lines).rstrip("\n") + "\n"
 
 
 def write_report(report: dict[str, Any], out_dir: Path) -> tuple[Path, Path]:
@@ -155,3 +195,42 @@ def write_report(report: dict[str, Any], out_dir: Path) -> tuple[Path, Path]:
     jpath.write_text(json.dumps(report, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     mpath.write_text(render_markdown(report), encoding="utf-8")
     return jpath, mpath
+
+
+def center_found_on_tracks(engine: NeedEngine, tracks: Sequence[Any]) -> dict[str, Any]:
+    """Whether automatic calibration finds a Center on each real gaze track (the raw track,
+    no speech), and where."""
+    per: dict[str, Any] = {}
+    for track in tracks:
+        session = engine.new_session()
+        for g in track.samples:
+            session.push_gaze(g)
+        ests = session.finish()
+        last = ests[-1] if ests else None
+        found = next((e.t_s for e in ests if e.center_source == "auto"), None)
+        per[track.name] = {"found": found is not None, "found_at_s": found, "duration_s": track.samples[-1].t_s,
+                           "x_rad": last.center_x_rad if last else None, "y_rad": last.center_y_rad if last else None}
+    return {"tracks": len(per), "found": sum(v["found"] for v in per.values()), "per_track": per}
+
+
+def real_input_report(engine: NeedEngine, *, seed: int = 0) -> dict[str, Any] | None:
+    """The real-input evaluation: every held-out real-input session on this machine
+    (:mod:`helpcue_export.real_input`), pooled and per gaze track, and the calibration on
+    the raw tracks. None when no session can be built here."""
+    import json
+
+    from helpcue.recording import read_recording_dir
+
+    from helpcue_export.real_input import TRACKS, describe, load_track
+    from helpcue_export.training_sets import real_input_sessions
+
+    folders = real_input_sessions("heldout")
+    if not folders:
+        return None
+    recs = [read_recording_dir(f) for f in folders]
+    tracks_of = [json.loads((f / "recording.json").read_text())["metadata"]["gaze_track"] for f in folders]
+    by_track = {t: evaluate_engine(engine, [r for r, tt in zip(recs, tracks_of, strict=True) if tt == t], seed=seed)
+                for t in sorted(set(tracks_of))}
+    tracks = [t for t in (load_track(name) for name in TRACKS) if t is not None]
+    return {"all": evaluate_engine(engine, recs, seed=seed), "by_track": by_track, "sessions": describe(folders),
+            "tracks": sorted(set(tracks_of)), "center": center_found_on_tracks(engine, tracks)}

@@ -20,7 +20,7 @@ from helpcue_export import fusion_models
 from helpcue_export.fusion_models import FusionSpec
 from helpcue_export.train_fusion import DS1, ForestSpec, help_target, stack
 
-__all__ = ["MIN_FUSION_PARTICIPANTS", "CrossValidation", "cross_validate", "ds1_report", "fit_final"]
+__all__ = ["MIN_FUSION_PARTICIPANTS", "CrossValidation", "cross_validate", "ds1_report", "fit_final", "guard_rails"]
 
 #: Fewer training participants than this cannot train a fusion model worth shipping.
 MIN_FUSION_PARTICIPANTS = 8
@@ -88,3 +88,29 @@ def ds1_report(ds1s: Sequence[DS1], p_need: np.ndarray, threshold: float, window
 
 def level_names(levels: np.ndarray) -> list[str]:
     return [LEVELS[int(v)] for v in levels]
+
+
+def guard_rails(heldout: dict[str, dict[str, Any]], *, budget: float, min_gain_over_always: float = 0.0
+                ) -> dict[str, Any]:
+    """Whether a bundle may be written, from its held-out reports (:func:`ds1_report` or
+    ``evaluate_engine`` results, one per held-out set): its fusion must not be worse than
+    language alone and must beat always-help (by more than ``min_gain_over_always``) on
+    every set; a false-alarm rate over ``budget`` is a warning."""
+    reasons: list[str] = []
+    warnings: list[str] = []
+    for name, rep in heldout.items():
+        f = rep["fusion"]["f1"]
+        lang = rep["language_alone"]["f1"]
+        always = rep["always_help"]["f1"]
+        if f is None:
+            reasons.append(f"{name}: the fusion's F1 is undefined (it never says 'needs help', or no tick needs help)")
+            continue
+        if lang is not None and f < lang:
+            reasons.append(f"{name}: fusion F1 {f:.3f} is worse than language alone ({lang:.3f})")
+        if always is not None and f <= always + min_gain_over_always:
+            reasons.append(f"{name}: fusion F1 {f:.3f} is no better than always 'needs help' ({always:.3f})")
+        fa = rep["fusion"]["false_alarm_rate"]
+        if fa is not None and fa > budget:
+            warnings.append(f"{name}: the threshold flags {100 * fa:.1f} % of calm ticks, over the "
+                            f"{100 * budget:.0f} % budget")
+    return {"passed": not reasons, "reasons": reasons, "warnings": warnings, "budget": budget}

@@ -1,9 +1,16 @@
-"""``helpcue evaluate``: the paper's table for a bundle, on its held-out participants.
+"""``helpcue evaluate``: a bundle on real-input sessions, its held-out participants and
+any recordings, every result beside its baselines.
 
-Runs the deployed engine (ONNX) over the bundle's held-out sessions (regenerated from
-the seeds in its manifest, or re-read from the recordings it was trained with), prints
-the table as markdown and writes ``evaluation.json`` and ``evaluation.md``. Needs the
-``train`` extra (the session simulator lives in ``helpcue_export``).
+Runs the deployed engine (ONNX) over (1) the real-input evaluation sessions — real gaze
+tracks of real people with held-out utterances spoken by espeak-ng and heard through the
+server's speech recognition (``helpcue_export.real_input``; built on first use, minutes;
+the FACSvatar track only where ``../shared`` is present) — the headline; (2) the
+bundle's held-out participants (simulated ones regenerated from the seeds in its
+manifest, or the recordings it was trained with), with the paper's table; (3)
+``--recordings`` folders of your own. Each table shows the fusion beside language alone
+and always "needs help", false alarms on calm ticks, mean P(need) in need and calm time,
+and the delay from a need's start to its first flag. Prints markdown and writes
+``evaluation.json`` and ``evaluation.md``. Needs the ``train`` extra.
 """
 
 from __future__ import annotations
@@ -31,31 +38,39 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--out", type=Path, default=Path("reports"), help="folder for evaluation.json/.md (default: %(default)s)"
     )
+    p.add_argument("--recordings", type=Path, nargs="*", default=[], help="labelled recording folders to score too")
+    p.add_argument("--no-real-input", action="store_true", help="skip the real-input sessions")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         from helpcue_export import evaluate
-        from helpcue_export.build_bundle import heldout_recordings
+        from helpcue_export.training_sets import heldout_sets
     except ImportError as exc:  # pragma: no cover - depends on the installed extras
         raise BackendError(f"helpcue evaluate needs the training extra (pip install 'helpcue[train]'): {exc}") from exc
     folder = args.bundle_path or resolve_bundle(args.bundle, args.version)
     engine = NeedEngine.load(folder)
     manifest = dict(engine.ref.manifest)
-    held = evaluate.evaluate_engine(engine, heldout_recordings(manifest), seed=int(manifest["training"]["seed"]))
-    kind = manifest["training"]["sessions"]["kind"]
-    held["source"] = "simulated sessions" if kind == "simulated" else "held-out recordings"
+    seed = int(manifest["training"]["seed"])
     metrics = manifest.get("metrics", {})
-    report = {
+    report: dict[str, Any] = {
         "bundle": engine.name,
         "version": engine.version,
         "rate_hz": engine.params.fusion.rate_hz,
-        "heldout": held,
+        "heldout": {name: evaluate.evaluate_engine(engine, recs, seed=seed)
+                    for name, recs in heldout_sets(manifest).items() if recs},
         "fusion_cv": metrics.get("fusion_cv", {}),
         "text": metrics.get("text", {}),
         "paper": evaluate.PAPER_TABLE,
     }
+    if not args.no_real_input:
+        report["real_input"] = evaluate.real_input_report(engine, seed=seed)
+    if args.recordings:
+        from helpcue.recording import read_recording_dir
+
+        report["recordings"] = evaluate.evaluate_engine(engine, [read_recording_dir(p) for p in args.recordings],
+                                                        seed=seed)
     jpath, mpath = evaluate.write_report(report, args.out)
     sys.stdout.write(evaluate.render_markdown(report))
     sys.stdout.write(f"\nwritten: {jpath} {mpath}\n")

@@ -111,13 +111,28 @@ def _print_versions(versions: Any) -> None:
     from helpcue.proto import model_admin_pb2 as apb
 
     print(f"{'bundle':<12} {'ver':>4} {'status':<8} {'sessions':>8} {'resum.':>6} {'canary%':>7} {'text':<11} "
-          f"{'rate':>5} {'F1 held-out':>11}  path")
+          f"{'rate':>5} {'held-out F1 (language, always-help) false alarms':<48}  path")
     for v in versions:
         status = apb.VersionStatus.Name(v.status).removeprefix("VERSION_STATUS_").lower()
-        f1 = v.metrics.get("heldout.table.fusion.f1")
         print(f"{v.bundle_name:<12} {v.bundle_version:>4} {status:<8} {v.active_sessions:>8} "
               f"{v.resumable_sessions:>6} {v.canary_percent:>7.2f} {v.text_model_kind:<11} {v.fusion_rate_hz:>5g} "
-              f"{'-' if f1 is None else f'{f1:.3f}':>11}  {v.path}")
+              f"{heldout_summary(v.metrics):<48}  {v.path}")
+
+
+def heldout_summary(metrics: Any) -> str:
+    """``F1 0.812 (language 0.780, always-help 0.550), 8.1 % false alarms`` from a
+    version's flat metrics (its manifest's ``metrics.headline``), ``-`` when absent."""
+    f1 = metrics.get("headline.fusion_f1")
+    if f1 is None:
+        return "-"
+
+    def g(key: str) -> str:
+        v = metrics.get(key)
+        return "n/a" if v is None else f"{v:.3f}"
+
+    fa = metrics.get("headline.false_alarm_rate")
+    return (f"F1 {f1:.3f} (language {g('headline.language_f1')}, always-help {g('headline.always_help_f1')})"
+            + ("" if fa is None else f", {100 * fa:.1f} % false alarms"))
 
 
 def _validate_local(args: argparse.Namespace) -> int:

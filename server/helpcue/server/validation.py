@@ -85,6 +85,35 @@ def warm_up(engine: NeedEngine) -> None:
     engine.score_texts(["warm up"])
 
 
+def _check_evidence(metrics: Any) -> Check:
+    """What the bundle's training measured on held-out participants, beside its baselines,
+    and whether it passed the guard rails (informative: an old bundle without them loads)."""
+    if not isinstance(metrics, dict):
+        return Check("evidence", "no held-out figures in the manifest")
+    h = metrics.get("headline") or {}
+    rails = metrics.get("guard_rails") or {}
+    cv = metrics.get("fusion_cv") or {}
+
+    def f(v: Any) -> str:
+        return f"{v:.3f}" if isinstance(v, (int, float)) else "n/a"
+
+    parts = []
+    if h:
+        fa = h.get("false_alarm_rate")
+        parts.append(f"held-out {h.get('set')}: fusion F1 {f(h.get('fusion_f1'))} vs language alone "
+                     f"{f(h.get('language_f1'))}, always-help {f(h.get('always_help_f1'))}"
+                     + (f", {100 * fa:.1f} % of calm ticks flagged" if isinstance(fa, (int, float)) else ""))
+    if cv.get("folds_note") or cv.get("kept_fusion"):
+        parts.append(str(cv.get("folds_note") or f"fusion kept from {cv['kept_fusion']}"))
+    if rails:
+        if rails.get("forced"):
+            parts.append("written past the guard rails with --force: " + "; ".join(rails.get("reasons", [])))
+        else:
+            parts.append("guard rails passed" if rails.get("passed") else "guard rails failed")
+        parts += [str(w) for w in rails.get("warnings", [])]
+    return Check("evidence", "; ".join(parts) if parts else "no held-out figures in the manifest")
+
+
 def load_version(
     path: Path, *, name: str | None = None, version: int | None = None, warm: bool = True
 ) -> LoadedVersion:
@@ -105,6 +134,7 @@ def load_version(
     checks.append(_check_text_io(engine.text))
     checks.append(_check_fusion_io(engine.fusion, ref))
     checks.extend(_check_golden(engine, ref.manifest.get("golden")))
+    checks.append(_check_evidence(ref.manifest.get("metrics")))
     load_s = time.perf_counter() - t0
     warm_s = 0.0
     if warm:

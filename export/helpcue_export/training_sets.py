@@ -1,0 +1,118 @@
+"""Which labelled sessions a bundle is trained on and which it is held out on.
+
+Without a lab's recordings the default sets are (``docs/training.md``):
+
+* **training participants** — 21 simulated sessions (``helpcue_export.simulate``, seed
+  ``seed``, split ``train``) and 20 real-input sessions (real gaze of the vendored py-feat
+  clip through our vision, the train split's utterances spoken by espeak-ng, heard through
+  the server's own speech recognition: ``helpcue_export.real_input``);
+* **held-out participants** — 21 other simulated sessions (seed ``seed + 1000``, split
+  ``heldout``) and 10 real-input sessions of the same track with the held-out split's
+  utterances and other voices. The real-input evaluation of ``helpcue evaluate`` adds the
+  FACSvatar track (never trained on) where ``../shared`` is present.
+
+With ``--recordings`` the lab's folders are split by recording: ``heldout_share`` of them
+(at least one when there are two or more) held out, the rest trained on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from helpcue.recording import Recording, read_recording_dir
+
+__all__ = ["REAL_INPUT", "TrainingSets", "heldout_sets", "real_input_sessions", "select_sets"]
+
+REPO = Path(__file__).resolve().parents[2]
+
+#: The real-input sessions of training and evaluation (arguments of
+#: :func:`helpcue_export.real_input.cached_sessions`).
+REAL_INPUT: dict[str, dict[str, Any]] = {
+    "train": {"split": "train", "tracks": ("pexels_woman",), "per_track": 20, "seed": 1},
+    "heldout": {"split": "heldout", "tracks": ("facsvatar_p0", "pexels_woman"), "per_track": 10, "seed": 2},
+}
+
+
+def real_input_sessions(which: str, tracks: Sequence[str] | None = None) -> list[Path]:
+    """The cached real-input session folders of ``which`` (``train`` or ``heldout``), built
+    on first use (espeak-ng and the speech recogniser: minutes), optionally of some tracks only."""
+    from helpcue_export.real_input import cached_sessions
+
+    folders = cached_sessions(REPO / ".cache" / "real_input", **REAL_INPUT[which])
+    if tracks is None:
+        return folders
+    return [f for f in folders if any(f"-{t}-" in f.name for t in tracks)]
+
+
+@dataclass(frozen=True)
+class TrainingSets:
+    """Training participants (with the source of each) and the named held-out sets."""
+
+    train: list[Recording]
+    train_sources: list[str]
+    heldout: dict[str, list[Recording]]
+    manifest: dict[str, Any]
+
+
+def select_sets(*, recordings: Sequence[Path], heldout_share: float, seed: int, n_train: int, n_heldout: int,
+                real_input: bool) -> TrainingSets:
+    """The sets of a build (see module docstring)."""
+    if recordings:
+        pairs = sorted(((read_recording_dir(p), p) for p in recordings), key=lambda rp: rp[0].name)
+        order = np.random.default_rng(seed).permutation(len(pairs))
+        n_held = max(1, round(heldout_share * len(pairs))) if len(pairs) > 1 else 0
+        held_pairs = [pairs[i] for i in sorted(order[:n_held].tolist())]
+        train_pairs = [pairs[i] for i in sorted(order[n_held:].tolist())]
+        source: dict[str, Any] = {
+            "kind": "recordings",
+            "train": [r.name for r, _ in train_pairs],
+            "heldout": [r.name for r, _ in held_pairs],
+            "heldout_paths": [str(p.resolve()) for _, p in held_pairs],
+        }
+        return TrainingSets([r for r, _ in train_pairs], ["recordings"] * len(train_pairs),
+                            {"recordings": [r for r, _ in held_pairs]}, source)
+    from helpcue_export.simulate import simulate_participants
+
+    train = simulate_participants(n_train, seed=seed, split="train")
+    sources = ["simulated"] * len(train)
+    held: dict[str, list[Recording]] = {
+        "simulated": simulate_participants(n_heldout, seed=seed + 1000, split="heldout")}
+    source = {
+        "kind": "simulated+real_input" if real_input else "simulated",
+        "train": {"n": n_train, "seed": seed, "split": "train"},
+        "heldout": {"n": n_heldout, "seed": seed + 1000, "split": "heldout"},
+    }
+    if real_input:
+        real = [read_recording_dir(p) for p in real_input_sessions("train")]
+        train += real
+        sources += ["real_input"] * len(real)
+        held["real_input"] = heldout_real_input(trainable_only=True)
+        source["real_input"] = {"train": REAL_INPUT["train"] | {"tracks": list(REAL_INPUT["train"]["tracks"])},
+                                "heldout_tracks": ["pexels_woman"]}
+    return TrainingSets(train, sources, held, source)
+
+
+def heldout_real_input(*, trainable_only: bool) -> list[Recording]:
+    """The held-out real-input sessions: of the vendored track only (``trainable_only``,
+    the same on every machine), or of every track on this machine."""
+    tracks = ("pexels_woman",) if trainable_only else None
+    return [read_recording_dir(p) for p in real_input_sessions("heldout", tracks)]
+
+
+def heldout_sets(manifest: dict[str, Any]) -> dict[str, list[Recording]]:
+    """Regenerate (or re-read) the held-out sets a bundle was evaluated on."""
+    src = manifest["training"]["sessions"]
+    if src["kind"] == "recordings":
+        return {"recordings": [read_recording_dir(Path(p)) for p in src["heldout_paths"]]}
+    from helpcue_export.simulate import simulate_participants
+
+    h = src["heldout"]
+    out: dict[str, list[Recording]] = {
+        "simulated": simulate_participants(int(h["n"]), seed=int(h["seed"]), split=str(h["split"]))}
+    if "real_input" in src:
+        out["real_input"] = heldout_real_input(trainable_only=True)
+    return out
