@@ -104,8 +104,9 @@ class BuildSpec:
 
     ``false_alarm_budget``: the threshold flags at most this share of the training
     participants' calm ticks (out of fold). ``force``: write the bundle even when a guard
-    rail refuses it (the manifest records why). ``base_bundle``: the bundle whose fusion a
-    lab with fewer than ``MIN_FUSION_PARTICIPANTS`` training recordings keeps.
+    rail refuses it (the manifest records why). ``base_bundle``: the bundle (NAME,
+    NAME:VERSION or a folder) whose fusion a lab with fewer than
+    ``MIN_FUSION_PARTICIPANTS`` training recordings keeps.
     """
 
     name: str = "default"
@@ -167,8 +168,11 @@ def heldout_recordings(manifest: dict[str, Any]) -> list[Recording]:
 def _base_fusion(spec: BuildSpec, models_dir: Path) -> tuple[Path, dict[str, Any]] | None:
     """The base bundle's folder and manifest, when its fusion can be kept for ``spec``."""
     try:
-        name, _, ver = spec.base_bundle.partition(":")
-        folder = resolve_bundle(name, int(ver) if ver else None, models_dir=models_dir)
+        if Path(spec.base_bundle).is_dir():
+            folder = Path(spec.base_bundle)
+        else:
+            name, _, ver = spec.base_bundle.partition(":")
+            folder = resolve_bundle(name, int(ver) if ver else None, models_dir=models_dir)
         ref = read_manifest(folder)
     except (HelpcueError, ValueError):
         return None

@@ -136,6 +136,17 @@ def _options(args: argparse.Namespace) -> Any:
         raise ParameterError(exc.detail, field=flags.get(exc.field, exc.field)) from None
 
 
+def _vs_baselines(scores: dict[str, Any]) -> str:
+    """``F1 0.81 (language alone 0.76, always-help 0.55), 7 % of calm ticks flagged``."""
+    from helpcue.scoring.outputs import score_text
+
+    b = scores["baselines"]
+    fa = b["fusion"]["false_alarm_rate"]
+    return (f"F1 {score_text(scores['f1'])} (language alone {score_text(b['language_alone']['f1'])}, always-help "
+            f"{score_text(b['always_help']['f1'])}), "
+            + ("no calm ticks" if fa is None else f"{100 * fa:.0f} % of calm ticks flagged"))
+
+
 def _with_centers(specs: list[Any], centers: list[str], n_inputs: int) -> list[Any]:
     """``--center`` given once (every recording) or once per recording (in argument order)."""
     from helpcue.calibration import CenterSetting
@@ -242,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
         warnings = s["warnings"]
         print(f"{s['name']}: {s['duration_s']:.1f} s, {s['estimates']} estimates, needs help "
               f"{100.0 * s['needs_help_estimates'] / max(1, s['estimates']):.0f} %"
-              + (f", F1 {score_text(s['scores']['f1'])}" if s["scores"] else "")
+              + (f", {_vs_baselines(s['scores'])}" if s["scores"] else "")
               + (f", {speed:.0f}x real time" if speed else "")
               + (f", replay identical: {s['replay']['identical']}" if s["replay"] else "")
               + (f", {len(warnings)} warning(s)" if warnings else ""))
@@ -256,6 +267,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"pooled over {pooled['recordings']} labelled recording(s): precision "
               f"{score_text(pooled['precision'])}, recall {score_text(pooled['recall'])}, "
               f"F1 {score_text(pooled['f1'])}"
-              + (f" (95 % CI {ci[0]:.3f}-{ci[1]:.3f})" if ci else ""))
+              + (f" (95 % CI {ci[0]:.3f}-{ci[1]:.3f})" if ci else "") + f"; {_vs_baselines(pooled)}")
     print(f"{len(summaries)} scored, {len(failures)} failed; results in {out}")
     return 1 if failures else 0

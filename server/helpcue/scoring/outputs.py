@@ -35,12 +35,14 @@ import numpy as np
 
 from helpcue.fusion import LEVEL_NAMES, MODALITIES
 from helpcue.recording import LEVELS, NEED_LEVELS, level_indices_at
-from helpcue.scoring.metrics import bootstrap_f1_ci, prf_defined
+from helpcue.scoring.metrics import bootstrap_f1_ci, labelled_report, prf_defined
 from helpcue.scoring.runner import ScoreResult
 
 __all__ = ["center_summary", "pooled_scores", "recording_scores", "score_text", "summary_of", "write_recording",
            "write_run_summary"]
 
+#: Language alone says "needs help" at this P(help), as the paper reads a component model.
+LANGUAGE_THRESHOLD = 0.5
 _NEED_CODES = np.array([LEVELS.index(lv) for lv in sorted(NEED_LEVELS)], dtype=np.int8)
 
 
@@ -53,51 +55,59 @@ def _labels_at(result: ScoreResult) -> np.ndarray:
     return level_indices_at(result.labels, [e.t_s for e in result.estimates])
 
 
-def recording_scores(result: ScoreResult) -> dict[str, Any] | None:
-    """Precision/recall/F1 of ``needs_help`` against the labels (None without labels);
-    a score that is undefined (no positive label, or no positive prediction) is None."""
-    if not result.labels:
-        return None
+def _labelled(result: ScoreResult) -> tuple[np.ndarray, ...]:
     codes = _labels_at(result)
     keep = codes >= 0
+    ests = result.estimates
     y_true = np.isin(codes[keep], _NEED_CODES)
-    y_pred = np.array([e.needs_help for e in result.estimates], dtype=bool)[keep]
-    p = np.array([e.p_need for e in result.estimates])[keep]
+    decision = np.array([e.needs_help for e in ests], dtype=bool)[keep]
+    p = np.array([e.p_need for e in ests], dtype=np.float64)[keep]
+    lang = np.array([e.language for e in ests], dtype=np.float64)[keep]
+    t = np.array([e.t_s for e in ests], dtype=np.float64)[keep]
+    return codes, keep, y_true, decision, p, lang, t
+
+
+def recording_scores(result: ScoreResult) -> dict[str, Any] | None:
+    """Precision/recall/F1 of ``needs_help`` against the labels (None without labels),
+    beside the baselines (:func:`~helpcue.scoring.metrics.labelled_report`: language alone
+    at 0.5, always "needs help", false alarms on calm ticks, mean P(need) in need and calm
+    time, delays). A score that is undefined (no positive label, or no positive
+    prediction) is None."""
+    if not result.labels:
+        return None
+    codes, keep, y_true, y_pred, p, lang, t = _labelled(result)
     out: dict[str, Any] = {**prf_defined(y_true, y_pred), "threshold": result.threshold,
                            "labelled_estimates": int(keep.sum()), "unlabelled_estimates": int((~keep).sum())}
     out["mean_p_need_by_level"] = {
         lv: (float(p[codes[keep] == i].mean()) if np.any(codes[keep] == i) else None) for i, lv in enumerate(LEVELS)
     }
+    out["baselines"] = labelled_report(y_true, y_pred, p, lang >= LANGUAGE_THRESHOLD, t, np.zeros(t.size, int))
     return out
 
 
 def pooled_scores(results: Sequence[ScoreResult], *, n_boot: int = 1000) -> dict[str, Any] | None:
     """Scores over every labelled estimate of all recordings, with a 95 % interval of F1
     from resampling whole recordings (when there are at least two and F1 is defined),
-    and the mean of the per-recording F1s that are defined. Undefined scores are
-    ``None`` (:func:`~helpcue.scoring.metrics.prf_defined`)."""
-    truth: list[np.ndarray] = []
-    pred: list[np.ndarray] = []
-    groups: list[np.ndarray] = []
+    the mean of the per-recording F1s that are defined, and the baselines pooled the same
+    way. Undefined scores are ``None`` (:func:`~helpcue.scoring.metrics.prf_defined`)."""
+    cols: list[tuple[np.ndarray, ...]] = []
     per: list[float | None] = []
-    for i, r in enumerate(results):
+    for r in results:
         if not r.labels:
             continue
-        codes = _labels_at(r)
-        keep = codes >= 0
-        truth.append(np.isin(codes[keep], _NEED_CODES))
-        pred.append(np.array([e.needs_help for e in r.estimates], dtype=bool)[keep])
-        groups.append(np.full(int(keep.sum()), i))
-        per.append(prf_defined(truth[-1], pred[-1])["f1"])
-    if not truth:
+        _codes, _keep, y, d, p, lang, t = _labelled(r)
+        cols.append((y, d, p, lang, t, np.full(y.size, len(cols))))
+        per.append(prf_defined(y, d)["f1"])
+    if not cols:
         return None
-    t, p, g = np.concatenate(truth), np.concatenate(pred), np.concatenate(groups)
+    y, d, p, lang, t, g = (np.concatenate([c[i] for c in cols]) for i in range(6))
     defined = [f for f in per if f is not None]
-    out: dict[str, Any] = {**prf_defined(t, p), "recordings": len(truth),
+    out: dict[str, Any] = {**prf_defined(y, d), "recordings": len(cols),
                            "mean_recording_f1": float(np.mean(defined)) if defined else None}
-    if len(truth) >= 2 and t.size and out["f1"] is not None:
-        lo, hi = bootstrap_f1_ci(t, p, g, n_boot=n_boot)
+    if len(cols) >= 2 and y.size and out["f1"] is not None:
+        lo, hi = bootstrap_f1_ci(y, d, g, n_boot=n_boot)
         out["f1_ci95"] = [lo, hi]
+    out["baselines"] = labelled_report(y, d, p, lang >= LANGUAGE_THRESHOLD, t, g, n_boot=n_boot)
     return out
 
 

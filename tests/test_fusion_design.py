@@ -1,0 +1,120 @@
+"""The fusion cannot be worse than its evidence: monotone, calibrated, thresholded for a
+false-alarm budget, exported exactly, and refused when it does not beat its baselines."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpcue.engine import NeedEngine
+from helpcue.fusion import FusionModel
+from helpcue.recording import LabelSpan, Recording, write_recording_dir
+from helpcue_export import fusion_models
+from helpcue_export.build_bundle import BuildRefusedError, BuildSpec, build_bundle
+from helpcue_export.fusion_models import FusionSpec
+from helpcue_export.simulate import simulate_participants
+from helpcue_export.text_models import TextModelSpec
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+
+def test_default_bundle_is_monotone_gbt_calibrated(engine: NeedEngine) -> None:
+    fusion = engine.ref.manifest["components"]["fusion"]
+    assert fusion["model"] == "monotone_gbt" and fusion["calibration"]["kind"] == "platt"
+    assert engine.fusion.calibration is not None and engine.fusion.calibration[0] > 0
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(window=arrays(np.float32, (60,), elements=st.floats(0, 1, width=32)),
+       bump=arrays(np.float32, (60,), elements=st.floats(0, 1, width=32)),
+       which=st.sampled_from(["all", "mutual", "confirmatory", "language", "one"]),
+       index=st.integers(0, 59))
+def test_raising_any_evidence_never_lowers_p_need(engine: NeedEngine, window: np.ndarray, bump: np.ndarray,
+                                                 which: str, index: int) -> None:
+    """Random windows: raise the gaze or language inputs (one, one modality, all) and P(need)
+    through the deployed ONNX model, calibration included, never falls."""
+    mask = np.zeros(60, dtype=bool)
+    if which == "all":
+        mask[:] = True
+    elif which == "one":
+        mask[index] = True
+    else:
+        mask[["mutual", "confirmatory", "language"].index(which)::3] = True
+    higher = np.where(mask, np.minimum(1.0, window + bump), window).astype(np.float32)
+    p = engine.fusion.predict(np.stack([window, higher])).p_need
+    assert p[1] >= p[0] - 1e-12
+
+
+def test_no_evidence_is_the_lowest_p_need(engine: NeedEngine) -> None:
+    rng = np.random.default_rng(0)
+    windows = rng.random((500, 60), dtype=np.float32)
+    p = engine.fusion.predict(np.vstack([np.zeros((1, 60), np.float32), windows])).p_need
+    assert p[0] <= p[1:].min() + 1e-12
+
+
+def test_onnx_equals_scikit_learn_within_1e_5(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    x = rng.random((3000, 60)).astype(np.float32)
+    y = (x[:, 59] + 0.4 * x[:, 0] + 0.3 * rng.random(3000) > 1.0).astype(int)
+    model = fusion_models.fit_fusion(x, y, FusionSpec(max_iter=60), seed=0)
+    fusion_models.export_fusion(model, 60, tmp_path / "fusion.onnx")
+    a, b = 1.7, -0.4
+    entry = {"file": "fusion.onnx", "target": "binary", "classes": [0, 1], "calibration": {"kind": "platt", "a": a,
+                                                                                         "b": b}}
+    onnx = FusionModel.load(tmp_path, entry, window_len=20, language_neutral=0.0)
+    want = fusion_models.platt(fusion_models.raw_p_need(model, x, "binary"), a, b)
+    assert np.max(np.abs(onnx.predict(x).p_need - want)) < 1e-5
+
+
+def test_threshold_meets_the_budget_on_its_training_data() -> None:
+    rng = np.random.default_rng(2)
+    for budget in (0.05, 0.10, 0.25):
+        p = rng.random(5000)
+        calm = rng.random(5000) < 0.7
+        t = fusion_models.threshold_for_budget(p, calm, budget)
+        flagged = (p[calm] >= t).mean()
+        assert flagged <= budget
+        assert (p[calm] >= t - 2e-3).mean() > budget - 0.01  # and not far below it: the lowest such threshold
+
+
+def test_default_bundle_threshold_within_budget(engine: NeedEngine) -> None:
+    m = engine.ref.manifest["metrics"]
+    cv = m["fusion_cv"]
+    assert cv["report"]["fusion"]["false_alarm_rate"] <= cv["budget"] == 0.10
+    assert engine.params.fusion.threshold == pytest.approx(cv["threshold"])
+    assert m["guard_rails"]["passed"] and not m["guard_rails"].get("forced")
+
+
+def _mostly_need(rec: Recording, share: float) -> Recording:
+    """The recording with labels saying "needs help" for all but the first ``1 - share``."""
+    cut = rec.duration_s * (1.0 - share)
+    labels = (LabelSpan(0.0, cut, "flow"), LabelSpan(cut, rec.duration_s, "3"))
+    return Recording(rec.name, rec.gaze, rec.utterances, rec.robot_speech, labels, rec.duration_s, rec.metadata)
+
+
+@pytest.mark.slow
+def test_four_recordings_of_constant_need_are_refused(tmp_path: Path, default_bundle_dir: Path) -> None:
+    """A lab's four recordings (3 train, 1 held out) whose labels say "needs help" almost
+    throughout: too few to train a fusion (the default's is kept, only the threshold is
+    re-chosen), and on the held-out one the result is no better than always-help: refused,
+    with the reasons; --force writes it and the manifest says so."""
+    folders = []
+    for rec in simulate_participants(4, seed=5, split="train"):
+        write_recording_dir(_mostly_need(rec, 0.9), tmp_path / "rec" / rec.name)
+        folders.append(tmp_path / "rec" / rec.name)
+    spec = BuildSpec(name="lab", text=TextModelSpec(kind="naive_bayes"), recordings=tuple(folders),
+                     base_bundle=str(default_bundle_dir), text_report=False)
+    with pytest.raises(BuildRefusedError) as info:
+        build_bundle(spec, tmp_path / "models")
+    assert "no better than always" in str(info.value) or "worse than language alone" in str(info.value)
+    assert not (tmp_path / "models" / "lab" / "1").exists()
+    forced = build_bundle(dataclasses.replace(spec, force=True), tmp_path / "models")
+    m = json.loads((forced / "manifest.json").read_text())
+    assert m["metrics"]["guard_rails"]["forced"] and m["metrics"]["guard_rails"]["reasons"]
+    assert m["components"]["fusion"]["kept_from"] == "default/1"
+    assert any("too few to train a fusion model" in n for n in m["training"]["notes"])
+    assert m["metrics"]["fusion_cv"]["kept_fusion"] == "default/1"
