@@ -45,7 +45,8 @@ def test_default_history_and_canary_come_back_after_a_restart(repo: Path, tmp_pa
         before = _serving(admin)
     doc = json.loads(state.read_text())
     entry = doc["bundles"][BUNDLE]
-    assert doc["format"] == 1
+    assert doc["format"] == 2
+    assert doc["server"] == {"default_bundle": BUNDLE, "history": [], "canary": None}
     assert [item["version"] for item in entry["loaded"]] == [1, 2, 3, 5]
     assert entry["loaded"][3]["path"] == str(extra.resolve())
     assert (entry["default"], entry["history"], entry["canary"]) == (2, [1], {"version": 3, "percent": 25.0})
@@ -80,7 +81,7 @@ def test_without_a_state_file_the_highest_loaded_version_is_the_default(repo: Pa
 
 @pytest.mark.parametrize(("content", "message"), [
     ("{not json", "cannot read it"),
-    (json.dumps({"format": 2, "bundles": {}}), "expected {'format': 1"),
+    (json.dumps({"format": 3, "bundles": {}}), "expected {'format': 2 (or 1)"),
     (json.dumps({"format": 1, "bundles": {BUNDLE: {"loaded": [], "default": 1}}}), "lab.loaded: expected a non-empty"),
     (json.dumps({"format": 1, "bundles": {BUNDLE: {"loaded": [{"version": 1, "path": "x"}], "default": 4}}}),
      "bundles.lab.default: version 4 is not among the loaded [1]"),

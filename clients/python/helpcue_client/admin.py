@@ -10,6 +10,13 @@
         admin.set_default("default", 2)          # promote (ends the canary)
         admin.rollback("default")                # ... or back to the previous default
 
+        # Another bundle for the sessions that name none (the server's default):
+        admin.load("lab", 1)
+        admin.set_canary("lab", 1, 10.0, server_default=True)
+        admin.set_default("lab", 1, server_default=True)
+        admin.rollback(server_default=True)      # the server's previous default again
+        print(admin.server_default())            # bundle, version, canary, history
+
 A refused call raises :class:`grpc.RpcError` (FAILED_PRECONDITION for a rejected bundle
 or a refused change, with the reason in ``.details()``).
 """
@@ -65,6 +72,11 @@ class ModelAdminClient:
         resp: apb.ListResponse = self.stub.List(apb.ListRequest(bundle_name=bundle_name), **self._kw())
         return list(resp.versions)
 
+    def server_default(self) -> apb.ServerDefault:
+        """What new sessions that name no bundle get: bundle, version, canary, history."""
+        resp: apb.ListResponse = self.stub.List(apb.ListRequest(), **self._kw())
+        return resp.server_default
+
     def load(self, bundle_name: str = "", bundle_version: int = 0, *, path: str = "") -> apb.LoadResponse:
         """Load a version from the server's repository (version 0: the highest there), or
         the bundle folder ``path`` on the server's machine."""
@@ -77,9 +89,13 @@ class ModelAdminClient:
             apb.ValidateRequest(source=self._source(bundle_name, bundle_version, path)), **self._kw())
         return resp
 
-    def set_default(self, bundle_name: str, bundle_version: int) -> apb.SetDefaultResponse:
+    def set_default(self, bundle_name: str, bundle_version: int, *,
+                    server_default: bool = False) -> apb.SetDefaultResponse:
+        """Make ``bundle_version`` the bundle's default; with ``server_default`` also what
+        sessions that name no bundle get."""
         resp: apb.SetDefaultResponse = self.stub.SetDefault(
-            apb.SetDefaultRequest(bundle_name=bundle_name, bundle_version=bundle_version), **self._kw())
+            apb.SetDefaultRequest(bundle_name=bundle_name, bundle_version=bundle_version,
+                                  server_default=server_default), **self._kw())
         return resp
 
     def unload(self, bundle_name: str, bundle_version: int, *, force: bool = False) -> apb.UnloadResponse:
@@ -87,14 +103,19 @@ class ModelAdminClient:
             apb.UnloadRequest(bundle_name=bundle_name, bundle_version=bundle_version, force=force), **self._kw())
         return resp
 
-    def rollback(self, bundle_name: str = "") -> apb.RollbackResponse:
-        resp: apb.RollbackResponse = self.stub.Rollback(apb.RollbackRequest(bundle_name=bundle_name), **self._kw())
+    def rollback(self, bundle_name: str = "", *, server_default: bool = False) -> apb.RollbackResponse:
+        """The bundle's previous default again; with ``server_default``, the server's."""
+        resp: apb.RollbackResponse = self.stub.Rollback(
+            apb.RollbackRequest(bundle_name=bundle_name, server_default=server_default), **self._kw())
         return resp
 
-    def set_canary(self, bundle_name: str, bundle_version: int, percent: float) -> apb.SetCanaryResponse:
+    def set_canary(self, bundle_name: str, bundle_version: int, percent: float, *,
+                   server_default: bool = False) -> apb.SetCanaryResponse:
         """Route ``percent`` % of new sessions asking for the default to ``bundle_version``
-        (0 % ends the canary)."""
+        (0 % ends the canary); with ``server_default``, ``percent`` % of the new sessions
+        that name no bundle to this version of any bundle."""
         resp: apb.SetCanaryResponse = self.stub.SetCanary(
-            apb.SetCanaryRequest(bundle_name=bundle_name, bundle_version=bundle_version, canary_percent=percent),
+            apb.SetCanaryRequest(bundle_name=bundle_name, bundle_version=bundle_version, canary_percent=percent,
+                                 server_default=server_default),
             **self._kw())
         return resp

@@ -9,11 +9,17 @@
     helpcue models rollback default                      # the previous default again
     helpcue models unload default 1 [--force]            # refused while sessions use it, unless forced
 
+    helpcue models canary lab 1 10 --server-default      # 10 % of the sessions that name no bundle get lab 1
+    helpcue models set-default lab 1 --server-default    # lab 1 becomes the server's default
+    helpcue models rollback --server-default             # the server's previous default again
+
 The server is ``--target`` (default 127.0.0.1:50051); the admin token comes from
 ``--token-file`` or the ``HELPCUE_ADMIN_TOKEN`` environment variable (needed when the server
-has a tokens file). A refused call prints the server's reason and exits 1; a bundle name that
-is not 1-64 characters of ``[A-Za-z0-9._-]`` (first a letter or digit, no ``..``) exits 2
-before anything is sent. See docs/models.md.
+has a tokens file). ``--server-default`` acts on what sessions that name no bundle get,
+across bundle names. A refused call prints the server's reason and exits 1, as does a
+server that does not answer (the message names the address tried and how to start one);
+a bundle name that is not 1-64 characters of ``[A-Za-z0-9._-]`` (first a letter or digit,
+no ``..``) exits 2 before anything is sent. See docs/models.md.
 """
 
 from __future__ import annotations
@@ -66,16 +72,22 @@ def add_parser(sub: Any) -> None:
     a = actions.add_parser("set-default", help="the version new sessions get (ends its canary)")
     a.add_argument("bundle")
     a.add_argument("version", type=int)
+    a.add_argument("--server-default", action="store_true", help="also the server's default: what sessions that "
+                   "name no bundle get (any bundle; ends a server-wide canary)")
     a = actions.add_parser("unload", help="remove a version (not the default; not while in use unless --force)")
     a.add_argument("bundle")
     a.add_argument("version", type=int)
     a.add_argument("--force", action="store_true", help="migrate its sessions to the default and unload")
     a = actions.add_parser("rollback", help="make the previous default the default again (ends any canary)")
     a.add_argument("bundle", nargs="?", default="")
+    a.add_argument("--server-default", action="store_true", help="roll back the server's default (bundle and "
+                   "version) instead")
     a = actions.add_parser("canary", help="route a share of new sessions to a candidate version (0 %%: stop)")
     a.add_argument("bundle")
     a.add_argument("version", type=int)
     a.add_argument("percent", type=float, help="share of new sessions, 0-100")
+    a.add_argument("--server-default", action="store_true", help="a share of the sessions that name no bundle, "
+                   "against the server's default (the candidate may be of another bundle)")
     for action in actions.choices.values():
         _connect(action)
     p.set_defaults(func=run)
@@ -111,13 +123,15 @@ def _print_versions(versions: Any) -> None:
     from helpcue.proto import model_admin_pb2 as apb
 
     print(f"{'bundle':<12} {'ver':>4} {'status':<8} {'sessions':>8} {'resum.':>6} {'canary%':>7} {'text':<11} "
-          f"{'rate':>5} {'F1 held-out':>11}  path")
+          f"{'rate':>5} {'F1 held-out':>11} {'server':<11} path")
     for v in versions:
         status = apb.VersionStatus.Name(v.status).removeprefix("VERSION_STATUS_").lower()
+        server = ("default" if v.server_default else
+                  f"canary:{v.server_canary_percent:g}%" if v.server_canary_percent else "-")
         f1 = v.metrics.get("heldout.table.fusion.f1")
         print(f"{v.bundle_name:<12} {v.bundle_version:>4} {status:<8} {v.active_sessions:>8} "
               f"{v.resumable_sessions:>6} {v.canary_percent:>7.2f} {v.text_model_kind:<11} {v.fusion_rate_hz:>5g} "
-              f"{'-' if f1 is None else f'{f1:.3f}':>11}  {v.path}")
+              f"{'-' if f1 is None else f'{f1:.3f}':>11} {server:<11} {v.path}")
 
 
 def _validate_local(args: argparse.Namespace) -> int:
@@ -167,19 +181,20 @@ def run(args: argparse.Namespace) -> int:
         elif args.action == "validate":
             resp = stub.Validate(apb.ValidateRequest(source=source), **kw)
         elif args.action == "set-default":
-            resp = stub.SetDefault(apb.SetDefaultRequest(bundle_name=args.bundle, bundle_version=args.version), **kw)
+            resp = stub.SetDefault(apb.SetDefaultRequest(bundle_name=args.bundle, bundle_version=args.version,
+                                                         server_default=args.server_default), **kw)
         elif args.action == "unload":
             resp = stub.Unload(apb.UnloadRequest(bundle_name=args.bundle, bundle_version=args.version,
                                                  force=args.force), **kw)
         elif args.action == "rollback":
-            resp = stub.Rollback(apb.RollbackRequest(bundle_name=args.bundle), **kw)
+            resp = stub.Rollback(apb.RollbackRequest(bundle_name=args.bundle, server_default=args.server_default),
+                                 **kw)
         else:
             resp = stub.SetCanary(apb.SetCanaryRequest(bundle_name=args.bundle, bundle_version=args.version,
-                                                       canary_percent=args.percent), **kw)
+                                                       canary_percent=args.percent,
+                                                       server_default=args.server_default), **kw)
     except grpc.RpcError as exc:
-        code = exc.code().name if isinstance(exc, grpc.Call) else "ERROR"
-        details = exc.details() if isinstance(exc, grpc.Call) else str(exc)
-        print(f"helpcue models {args.action}: {code}: {details}", file=sys.stderr)
+        print(f"helpcue models {args.action}: {call_error(exc, args.target)}", file=sys.stderr)
         return 1
     finally:
         channel.close()
@@ -189,10 +204,34 @@ def run(args: argparse.Namespace) -> int:
     return _print(args, resp)
 
 
+def call_error(exc: Any, target: str) -> str:
+    """What a failed call to the server at ``target`` says: its status and details, and
+    for a server that does not answer, the address tried and how to start one."""
+    import grpc
+
+    code = exc.code() if isinstance(exc, grpc.Call) else None
+    details = exc.details() if isinstance(exc, grpc.Call) else str(exc)
+    if code == grpc.StatusCode.UNAVAILABLE and ("failed to connect" in (details or "")
+                                                or "Connection refused" in (details or "")):
+        return (f"no helpcue server answered at {target} ({details}); start one with 'helpcue serve' (it listens "
+                "on 127.0.0.1:50051 unless --host/--port say otherwise), or name a running one with --target "
+                "HOST:PORT")
+    return f"{getattr(code, 'name', 'ERROR')}: {details}"
+
+
+def _server_line(sd: Any) -> str:
+    line = f"server default: {sd.bundle_name} version {sd.bundle_version} (sessions that name no bundle)"
+    if sd.HasField("canary"):
+        line += f"; canary {sd.canary.bundle_name} version {sd.canary.bundle_version} at {sd.canary_percent:g} %"
+    if sd.history:
+        line += "; before: " + ", ".join(f"{h.bundle_name}:{h.bundle_version}" for h in sd.history)
+    return line
+
+
 def _print(args: argparse.Namespace, resp: Any) -> int:
     action = args.action
     if action == "list":
-        print(f"server default bundle: {resp.server_default_bundle}")
+        print(_server_line(resp.server_default))
         _print_versions(resp.versions)
     elif action == "load":
         v = resp.version
@@ -211,11 +250,25 @@ def _print(args: argparse.Namespace, resp: Any) -> int:
         print(f"valid: {resp.bundle_name} version {resp.bundle_version}")
     elif action == "set-default":
         print(f"{args.bundle}: default version {resp.previous_version} -> {args.version}")
+        before, after = resp.previous_server_default, resp.server_default
+        if (before.bundle_name, before.bundle_version) != (after.bundle_name, after.bundle_version):
+            print(f"server default: {before.bundle_name} version {before.bundle_version} -> {after.bundle_name} "
+                  f"version {after.bundle_version}")
     elif action == "unload":
         print(f"{args.bundle} version {args.version} unloaded ({resp.sessions_migrated} session(s) migrated)")
     elif action == "rollback":
-        print(f"{args.bundle or 'default bundle'}: default version {resp.from_version} -> {resp.to_version}")
+        if args.server_default:
+            print(f"server default: {resp.from_bundle_name} version {resp.from_version} -> {resp.to_bundle_name} "
+                  f"version {resp.to_version}")
+        else:
+            print(f"{resp.to_bundle_name}: default version {resp.from_version} -> {resp.to_version}")
     else:
-        what = "canary ended" if args.percent == 0 else f"{args.percent:g} % of new sessions -> version {args.version}"
-        print(f"{args.bundle}: {what} (assignment: {resp.assignment_rule})")
+        if args.server_default:
+            what = ("server-wide canary ended" if args.percent == 0 else
+                    f"{args.percent:g} % of the sessions that name no bundle -> {args.bundle} version {args.version}")
+            print(f"{what} (assignment: {resp.assignment_rule})")
+        else:
+            what = ("canary ended" if args.percent == 0 else
+                    f"{args.percent:g} % of new sessions -> version {args.version}")
+            print(f"{args.bundle}: {what} (assignment: {resp.assignment_rule})")
     return 0

@@ -30,7 +30,7 @@ class BundleSource(_message.Message):
     def __init__(self, bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., path: _Optional[str] = ...) -> None: ...
 
 class VersionInfo(_message.Message):
-    __slots__ = ("bundle_name", "bundle_version", "status", "path", "files_sha256", "active_sessions", "resumable_sessions", "sessions_default", "sessions_canary", "sessions_explicit", "sessions_migrated", "estimates", "canary_percent", "metrics", "fusion_rate_hz", "window_len", "text_model_kind", "threshold", "load_time_s", "warm_time_s", "loaded_at_unix_s")
+    __slots__ = ("bundle_name", "bundle_version", "status", "path", "files_sha256", "active_sessions", "resumable_sessions", "sessions_default", "sessions_canary", "sessions_explicit", "sessions_migrated", "estimates", "canary_percent", "metrics", "fusion_rate_hz", "window_len", "text_model_kind", "threshold", "load_time_s", "warm_time_s", "loaded_at_unix_s", "server_default", "server_canary_percent")
     class MetricsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -59,6 +59,8 @@ class VersionInfo(_message.Message):
     LOAD_TIME_S_FIELD_NUMBER: _ClassVar[int]
     WARM_TIME_S_FIELD_NUMBER: _ClassVar[int]
     LOADED_AT_UNIX_S_FIELD_NUMBER: _ClassVar[int]
+    SERVER_DEFAULT_FIELD_NUMBER: _ClassVar[int]
+    SERVER_CANARY_PERCENT_FIELD_NUMBER: _ClassVar[int]
     bundle_name: str
     bundle_version: int
     status: VersionStatus
@@ -80,7 +82,31 @@ class VersionInfo(_message.Message):
     load_time_s: float
     warm_time_s: float
     loaded_at_unix_s: float
-    def __init__(self, bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., status: _Optional[_Union[VersionStatus, str]] = ..., path: _Optional[str] = ..., files_sha256: _Optional[str] = ..., active_sessions: _Optional[int] = ..., resumable_sessions: _Optional[int] = ..., sessions_default: _Optional[int] = ..., sessions_canary: _Optional[int] = ..., sessions_explicit: _Optional[int] = ..., sessions_migrated: _Optional[int] = ..., estimates: _Optional[int] = ..., canary_percent: _Optional[float] = ..., metrics: _Optional[_Mapping[str, float]] = ..., fusion_rate_hz: _Optional[float] = ..., window_len: _Optional[int] = ..., text_model_kind: _Optional[str] = ..., threshold: _Optional[float] = ..., load_time_s: _Optional[float] = ..., warm_time_s: _Optional[float] = ..., loaded_at_unix_s: _Optional[float] = ...) -> None: ...
+    server_default: bool
+    server_canary_percent: float
+    def __init__(self, bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., status: _Optional[_Union[VersionStatus, str]] = ..., path: _Optional[str] = ..., files_sha256: _Optional[str] = ..., active_sessions: _Optional[int] = ..., resumable_sessions: _Optional[int] = ..., sessions_default: _Optional[int] = ..., sessions_canary: _Optional[int] = ..., sessions_explicit: _Optional[int] = ..., sessions_migrated: _Optional[int] = ..., estimates: _Optional[int] = ..., canary_percent: _Optional[float] = ..., metrics: _Optional[_Mapping[str, float]] = ..., fusion_rate_hz: _Optional[float] = ..., window_len: _Optional[int] = ..., text_model_kind: _Optional[str] = ..., threshold: _Optional[float] = ..., load_time_s: _Optional[float] = ..., warm_time_s: _Optional[float] = ..., loaded_at_unix_s: _Optional[float] = ..., server_default: _Optional[bool] = ..., server_canary_percent: _Optional[float] = ...) -> None: ...
+
+class BundleVersion(_message.Message):
+    __slots__ = ("bundle_name", "bundle_version")
+    BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
+    BUNDLE_VERSION_FIELD_NUMBER: _ClassVar[int]
+    bundle_name: str
+    bundle_version: int
+    def __init__(self, bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ...) -> None: ...
+
+class ServerDefault(_message.Message):
+    __slots__ = ("bundle_name", "bundle_version", "canary", "canary_percent", "history")
+    BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
+    BUNDLE_VERSION_FIELD_NUMBER: _ClassVar[int]
+    CANARY_FIELD_NUMBER: _ClassVar[int]
+    CANARY_PERCENT_FIELD_NUMBER: _ClassVar[int]
+    HISTORY_FIELD_NUMBER: _ClassVar[int]
+    bundle_name: str
+    bundle_version: int
+    canary: BundleVersion
+    canary_percent: float
+    history: _containers.RepeatedCompositeFieldContainer[BundleVersion]
+    def __init__(self, bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., canary: _Optional[_Union[BundleVersion, _Mapping]] = ..., canary_percent: _Optional[float] = ..., history: _Optional[_Iterable[_Union[BundleVersion, _Mapping]]] = ...) -> None: ...
 
 class ListRequest(_message.Message):
     __slots__ = ("bundle_name",)
@@ -89,12 +115,14 @@ class ListRequest(_message.Message):
     def __init__(self, bundle_name: _Optional[str] = ...) -> None: ...
 
 class ListResponse(_message.Message):
-    __slots__ = ("versions", "server_default_bundle")
+    __slots__ = ("versions", "server_default_bundle", "server_default")
     VERSIONS_FIELD_NUMBER: _ClassVar[int]
     SERVER_DEFAULT_BUNDLE_FIELD_NUMBER: _ClassVar[int]
+    SERVER_DEFAULT_FIELD_NUMBER: _ClassVar[int]
     versions: _containers.RepeatedCompositeFieldContainer[VersionInfo]
     server_default_bundle: str
-    def __init__(self, versions: _Optional[_Iterable[_Union[VersionInfo, _Mapping]]] = ..., server_default_bundle: _Optional[str] = ...) -> None: ...
+    server_default: ServerDefault
+    def __init__(self, versions: _Optional[_Iterable[_Union[VersionInfo, _Mapping]]] = ..., server_default_bundle: _Optional[str] = ..., server_default: _Optional[_Union[ServerDefault, _Mapping]] = ...) -> None: ...
 
 class LoadRequest(_message.Message):
     __slots__ = ("source",)
@@ -141,20 +169,26 @@ class ValidateResponse(_message.Message):
     def __init__(self, valid: _Optional[bool] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., checks: _Optional[_Iterable[_Union[ValidationCheck, _Mapping]]] = ..., problem: _Optional[str] = ...) -> None: ...
 
 class SetDefaultRequest(_message.Message):
-    __slots__ = ("bundle_name", "bundle_version")
+    __slots__ = ("bundle_name", "bundle_version", "server_default")
     BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
     BUNDLE_VERSION_FIELD_NUMBER: _ClassVar[int]
+    SERVER_DEFAULT_FIELD_NUMBER: _ClassVar[int]
     bundle_name: str
     bundle_version: int
-    def __init__(self, bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ...) -> None: ...
+    server_default: bool
+    def __init__(self, bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., server_default: _Optional[bool] = ...) -> None: ...
 
 class SetDefaultResponse(_message.Message):
-    __slots__ = ("previous_version", "version")
+    __slots__ = ("previous_version", "version", "previous_server_default", "server_default")
     PREVIOUS_VERSION_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
+    PREVIOUS_SERVER_DEFAULT_FIELD_NUMBER: _ClassVar[int]
+    SERVER_DEFAULT_FIELD_NUMBER: _ClassVar[int]
     previous_version: int
     version: VersionInfo
-    def __init__(self, previous_version: _Optional[int] = ..., version: _Optional[_Union[VersionInfo, _Mapping]] = ...) -> None: ...
+    previous_server_default: BundleVersion
+    server_default: ServerDefault
+    def __init__(self, previous_version: _Optional[int] = ..., version: _Optional[_Union[VersionInfo, _Mapping]] = ..., previous_server_default: _Optional[_Union[BundleVersion, _Mapping]] = ..., server_default: _Optional[_Union[ServerDefault, _Mapping]] = ...) -> None: ...
 
 class UnloadRequest(_message.Message):
     __slots__ = ("bundle_name", "bundle_version", "force")
@@ -173,28 +207,36 @@ class UnloadResponse(_message.Message):
     def __init__(self, sessions_migrated: _Optional[int] = ...) -> None: ...
 
 class RollbackRequest(_message.Message):
-    __slots__ = ("bundle_name",)
+    __slots__ = ("bundle_name", "server_default")
     BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
+    SERVER_DEFAULT_FIELD_NUMBER: _ClassVar[int]
     bundle_name: str
-    def __init__(self, bundle_name: _Optional[str] = ...) -> None: ...
+    server_default: bool
+    def __init__(self, bundle_name: _Optional[str] = ..., server_default: _Optional[bool] = ...) -> None: ...
 
 class RollbackResponse(_message.Message):
-    __slots__ = ("from_version", "to_version")
+    __slots__ = ("from_version", "to_version", "from_bundle_name", "to_bundle_name")
     FROM_VERSION_FIELD_NUMBER: _ClassVar[int]
     TO_VERSION_FIELD_NUMBER: _ClassVar[int]
+    FROM_BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
+    TO_BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
     from_version: int
     to_version: int
-    def __init__(self, from_version: _Optional[int] = ..., to_version: _Optional[int] = ...) -> None: ...
+    from_bundle_name: str
+    to_bundle_name: str
+    def __init__(self, from_version: _Optional[int] = ..., to_version: _Optional[int] = ..., from_bundle_name: _Optional[str] = ..., to_bundle_name: _Optional[str] = ...) -> None: ...
 
 class SetCanaryRequest(_message.Message):
-    __slots__ = ("bundle_name", "bundle_version", "canary_percent")
+    __slots__ = ("bundle_name", "bundle_version", "canary_percent", "server_default")
     BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
     BUNDLE_VERSION_FIELD_NUMBER: _ClassVar[int]
     CANARY_PERCENT_FIELD_NUMBER: _ClassVar[int]
+    SERVER_DEFAULT_FIELD_NUMBER: _ClassVar[int]
     bundle_name: str
     bundle_version: int
     canary_percent: float
-    def __init__(self, bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., canary_percent: _Optional[float] = ...) -> None: ...
+    server_default: bool
+    def __init__(self, bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., canary_percent: _Optional[float] = ..., server_default: _Optional[bool] = ...) -> None: ...
 
 class SetCanaryResponse(_message.Message):
     __slots__ = ("assignment_rule",)

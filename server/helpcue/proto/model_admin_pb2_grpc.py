@@ -97,7 +97,8 @@ class ModelAdminServicer:
         raise NotImplementedError('Method not implemented!')
 
     def SetDefault(self, request, context):
-        """The version new sessions of the bundle get (ends a canary of that version).
+        """The version new sessions of the bundle get (ends a canary of that version); with
+        `server_default`, also what sessions that name no bundle get.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -111,14 +112,16 @@ class ModelAdminServicer:
         raise NotImplementedError('Method not implemented!')
 
     def Rollback(self, request, context):
-        """The default goes back to the previous one (and any canary of the bundle ends).
+        """The default goes back to the previous one (and any canary of the bundle ends); with
+        `server_default`, the server's previous default (bundle and version).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def SetCanary(self, request, context):
-        """A share of new sessions (that ask for the default) gets the candidate version.
+        """A share of new sessions (that ask for the default) gets the candidate version; with
+        `server_default`, a share of the sessions that name no bundle gets any loaded version.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')

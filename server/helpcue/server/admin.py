@@ -99,8 +99,19 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
             metrics=flat_metrics(engine.ref.manifest.get("metrics")), fusion_rate_hz=params.fusion.rate_hz,
             window_len=params.fusion.window_len, text_model_kind=engine.text.kind, threshold=params.fusion.threshold,
             load_time_s=loaded.load_time_s, warm_time_s=loaded.warm_time_s,
-            loaded_at_unix_s=loaded.loaded_at_unix_s,
+            loaded_at_unix_s=loaded.loaded_at_unix_s, server_default=self.models.server_default() == key,
+            server_canary_percent=self.models.server_canary_percent(key),
         )
+
+    def server_default(self) -> apb.ServerDefault:
+        """What new sessions that name no bundle get, the server canary and the history."""
+        name, version = self.models.server_default()
+        sc = self.models.server_canary
+        return apb.ServerDefault(
+            bundle_name=name, bundle_version=version,
+            canary=None if sc is None else apb.BundleVersion(bundle_name=sc.bundle, bundle_version=sc.version),
+            canary_percent=0.0 if sc is None else sc.percent,
+            history=[apb.BundleVersion(bundle_name=b, bundle_version=v) for b, v in self.models.server_history])
 
     async def List(self, request: apb.ListRequest, context: Context) -> apb.ListResponse:  # noqa: N802
         try:
@@ -111,8 +122,8 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
             versions = [self.info(k) for k in keys]
         except Exception as exc:
             await self._fail(context, exc)
-        return apb.ListResponse(versions=versions,
-                                server_default_bundle=self.models.default_bundle)
+        return apb.ListResponse(versions=versions, server_default_bundle=self.models.default_bundle,
+                                server_default=self.server_default())
 
     async def Load(self, request: apb.LoadRequest, context: Context) -> apb.LoadResponse:  # noqa: N802
         src = request.source
@@ -141,10 +152,14 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
     ) -> apb.SetDefaultResponse:
         try:
             name = self._name(request.bundle_name)
-            previous = self.models.set_default(name, request.bundle_version)
+            before = self.models.server_default()
+            previous = self.models.set_default(name, request.bundle_version, server_default=request.server_default)
         except Exception as exc:
             await self._fail(context, exc)
-        return apb.SetDefaultResponse(previous_version=previous, version=self.info((name, request.bundle_version)))
+        return apb.SetDefaultResponse(
+            previous_version=previous, version=self.info((name, request.bundle_version)),
+            previous_server_default=apb.BundleVersion(bundle_name=before[0], bundle_version=before[1]),
+            server_default=self.server_default())
 
     async def Unload(self, request: apb.UnloadRequest, context: Context) -> apb.UnloadResponse:  # noqa: N802
         version = request.bundle_version
@@ -177,16 +192,20 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
 
     async def Rollback(self, request: apb.RollbackRequest, context: Context) -> apb.RollbackResponse:  # noqa: N802
         try:
-            from_version, to_version = self.models.rollback(self._name(request.bundle_name))
+            name = self._name(request.bundle_name)
+            (from_name, from_version), (to_name, to_version) = self.models.rollback(
+                name, server_default=request.server_default)
         except Exception as exc:
             await self._fail(context, exc)
-        return apb.RollbackResponse(from_version=from_version, to_version=to_version)
+        return apb.RollbackResponse(from_version=from_version, to_version=to_version, from_bundle_name=from_name,
+                                    to_bundle_name=to_name)
 
     async def SetCanary(  # noqa: N802
         self, request: apb.SetCanaryRequest, context: Context
     ) -> apb.SetCanaryResponse:
         try:
-            self.models.set_canary(self._name(request.bundle_name), request.bundle_version, request.canary_percent)
+            self.models.set_canary(self._name(request.bundle_name), request.bundle_version, request.canary_percent,
+                                   server_default=request.server_default)
         except Exception as exc:
             await self._fail(context, exc)
         return apb.SetCanaryResponse(assignment_rule=ASSIGNMENT_RULE)

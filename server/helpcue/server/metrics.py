@@ -19,6 +19,9 @@ helpcue_batch_sessions                 histogram  sessions per fusion call
 helpcue_bundle_info{name,version}      gauge      1 for each loaded bundle version
 helpcue_default_version{name}          gauge      the version new sessions of a bundle get
 helpcue_canary_percent{name,version}   gauge      share of new sessions routed to a candidate
+helpcue_server_default{name,version}   gauge      1 for what sessions that name no bundle get
+helpcue_server_canary_percent          gauge      share of those sessions routed to the server
+  {name,version}                                  canary's candidate
 helpcue_version_sessions_total         counter    sessions put on a version, by ``assignment``:
   {name,version,assignment}                       default, canary, explicit, resumed, migrated
 helpcue_version_active_sessions        gauge      attached sessions running a version now
@@ -70,6 +73,13 @@ class Metrics:
         self.default_version = Gauge("helpcue_default_version", "Default version per bundle", ["name"], registry=r)
         self.canary_percent = Gauge(
             "helpcue_canary_percent", "Share of new sessions routed to a canary", ["name", "version"], registry=r
+        )
+        self.server_default = Gauge(
+            "helpcue_server_default", "What sessions that name no bundle get", ["name", "version"], registry=r
+        )
+        self.server_canary_percent = Gauge(
+            "helpcue_server_canary_percent", "Share of sessions naming no bundle routed to the server canary",
+            ["name", "version"], registry=r,
         )
         self.version_sessions = Counter(
             "helpcue_version_sessions", "Sessions put on a version", ["name", "version", "assignment"], registry=r

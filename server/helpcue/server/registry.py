@@ -13,6 +13,10 @@ server has *loaded*, and per bundle:
   ``int.from_bytes(sha256(S)[:8], "big") % 10000 < round(percent * 100)``
   (:func:`canary_bucket`); the same id always lands on the same side.
 
+And for the server as a whole — what a new session whose config names no bundle gets —
+the server's default bundle (any loaded bundle, changed at run time), its history and a
+server canary across bundles: :mod:`helpcue.server.server_default`.
+
 Loading (:meth:`ModelRegistry.load`) runs :func:`~helpcue.server.validation.load_version`
 in the registry's own worker thread, one load at a time, never on the event loop and
 never on the engine thread; only a version that passed every check is published (one
@@ -40,29 +44,19 @@ from helpcue.errors import BundleError, InputError, ProtocolError
 from helpcue.server import serving_state
 from helpcue.server.config import ServerConfig
 from helpcue.server.metrics import Metrics
+from helpcue.server.server_default import Canary, Key, ServerDefaultRules
 from helpcue.server.validation import LoadedVersion, load_version
 
 __all__ = ["ASSIGNMENT_RULE", "Canary", "ModelRegistry", "VersionStats", "canary_bucket"]
 
 logger = logging.getLogger(__name__)
 
-Key = tuple[str, int]
 ASSIGNMENT_RULE = "int.from_bytes(sha256(session_id)[:8], 'big') % 10000 < round(canary_percent * 100)"
 
 
 def canary_bucket(session_id: str) -> int:
     """The session's bucket in 0..9999 (see the module docstring)."""
     return int.from_bytes(hashlib.sha256(session_id.encode()).digest()[:8], "big") % 10000
-
-
-@dataclass(frozen=True, slots=True)
-class Canary:
-    version: int
-    basis_points: int  # percent * 100
-
-    @property
-    def percent(self) -> float:
-        return self.basis_points / 100.0
 
 
 @dataclass(slots=True)
@@ -73,7 +67,7 @@ class VersionStats:
     estimates: int = 0
 
 
-class ModelRegistry:
+class ModelRegistry(ServerDefaultRules):
     """Loaded versions, defaults, history and canaries (see module docstring)."""
 
     def __init__(self, *, models_dir: Path | None, default_bundle: str, metrics: Metrics | None = None) -> None:
@@ -86,6 +80,9 @@ class ModelRegistry:
         self.defaults: dict[str, int] = {}
         self.history: dict[str, list[int]] = defaultdict(list)
         self.canaries: dict[str, Canary] = {}
+        #: Earlier server defaults (bundle, version), oldest first.
+        self.server_history: list[Key] = []
+        self.server_canary: Canary | None = None
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="helpcue-models")
         self._lock = asyncio.Lock()
         #: Where the serving state is kept across restarts (None: in memory only).
@@ -126,6 +123,7 @@ class ModelRegistry:
             metrics.default_version.labels(name).set(version)
         for name, canary in self.canaries.items():
             metrics.canary_percent.labels(name, str(canary.version)).set(canary.percent)
+        self._server_metrics()
 
     def close(self) -> None:
         self.pool.shutdown(wait=False, cancel_futures=True)
@@ -210,6 +208,9 @@ class ModelRegistry:
         ``canary`` (its bucket is under the canary share) or ``default``."""
         if version:
             return self.resolve(name, version, field), "explicit"
+        server = self.server_canary
+        if not name and server is not None and canary_bucket(session_id) < server.basis_points:
+            return self.engines[(server.bundle, server.version)], "canary"
         engine = self.resolve(name, 0, field)
         canary = self.canaries.get(engine.name)
         if canary is not None and canary_bucket(session_id) < canary.basis_points:
@@ -248,10 +249,13 @@ class ModelRegistry:
         if self.metrics is not None:
             self.metrics.default_version.labels(name).set(version)
 
-    def set_default(self, name: str, version: int) -> int:
-        """Make ``version`` the default of ``name`` (ends its canary); returns the previous."""
+    def set_default(self, name: str, version: int, *, server_default: bool = False) -> int:
+        """Make ``version`` the default of ``name`` (ends its canary); with ``server_default``
+        also the server's default (the server history gets the previous one; any server
+        canary ends). Returns the bundle's previous default version."""
         name = name or self.default_bundle
         self._need_loaded(name, version)
+        before = self.server_default()
         previous = self.defaults[name]
         if previous != version:
             self.history[name].append(previous)
@@ -259,18 +263,38 @@ class ModelRegistry:
         canary = self.canaries.get(name)
         if canary is not None and canary.version == version:
             self.set_canary(name, version, 0.0)
+        if server_default:
+            self._set_server_canary(None)
+            if before != (name, version):
+                self.server_history.append(before)
+            self.default_bundle = name
+        sc = self.server_canary
+        if sc is not None and (sc.bundle, sc.version) == self.server_default():
+            self._set_server_canary(None)
+        self._server_metrics()
         self.persist()
-        logger.info("default version set", extra={"bundle": name, "bundle_version": version, "previous": previous})
+        logger.info("default version set", extra={"bundle": name, "bundle_version": version, "previous": previous,
+                                                   "server_default": f"{self.default_bundle}:"
+                                                                     f"{self.defaults[self.default_bundle]}"})
         return previous
 
-    def rollback(self, name: str) -> tuple[int, int]:
-        """The previous default becomes the default again (any canary ends); (from, to)."""
+    def rollback(self, name: str, *, server_default: bool = False) -> tuple[Key, Key]:
+        """The previous default of ``name`` becomes its default again (its canary ends); with
+        ``server_default``, the server's previous default (bundle, version) becomes the
+        server's default again (the server canary ends). Returns (from, to)."""
+        if server_default:
+            return self._rollback_server()
         name = name or self.default_bundle
         if name not in self.defaults:
             raise ProtocolError(f"bundle {name!r} is not loaded", field="bundle_name")
         history = self.history[name]
         if not history:
-            raise ProtocolError(f"bundle {name!r} has no earlier default to roll back to", field="bundle_name")
+            hint = ""
+            if name == self.default_bundle and self.server_history:
+                was = self.server_history[-1]
+                hint = (f" (the server's default was {was[0]!r} version {was[1]} before: roll back the server's "
+                        "default with server_default, --server-default of helpcue models)")
+            raise ProtocolError(f"bundle {name!r} has no earlier default to roll back to{hint}", field="bundle_name")
         to = history[-1]
         self._need_loaded(name, to)
         history.pop()
@@ -278,15 +302,26 @@ class ModelRegistry:
         self._set_default(name, to)
         if name in self.canaries:
             self.set_canary(name, 0, 0.0)
+        self._server_metrics()
         self.persist()
         logger.info("rolled back", extra={"bundle": name, "from_version": current, "bundle_version": to})
-        return current, to
+        return (name, current), (name, to)
 
-    def set_canary(self, name: str, version: int, percent: float) -> None:
-        """Route ``percent`` % of new default sessions of ``name`` to ``version`` (0: stop)."""
+    def set_canary(self, name: str, version: int, percent: float, *, server_default: bool = False) -> None:
+        """Route ``percent`` % of new default sessions of ``name`` to ``version`` (0: stop);
+        with ``server_default``, ``percent`` % of the new sessions that name no bundle to
+        ``name`` at ``version`` (any bundle)."""
         name = name or self.default_bundle
         if not (0.0 <= percent <= 100.0):
             raise InputError(f"expected a percentage in [0, 100], got {percent!r}", field="canary_percent")
+        if server_default:
+            self._server_canary(name, version, percent)
+            return
+        if percent > 0.0 and name == self.default_bundle and self.server_canary is not None:
+            sc = self.server_canary
+            raise ProtocolError(f"a server-wide canary ({sc.bundle!r} version {sc.version}, {sc.percent:g} %) "
+                                f"reaches the sessions of the server's default bundle {name!r}: end it first",
+                                field="bundle_name")
         old = self.canaries.pop(name, None)
         if old is not None and self.metrics is not None:
             self.metrics.canary_percent.labels(name, str(old.version)).set(0)
@@ -297,8 +332,14 @@ class ModelRegistry:
         if self.defaults.get(name) == version:
             if old is not None:
                 self.canaries[name] = old
-            raise ProtocolError(f"version {version} is the default of {name!r} already", field="bundle_version")
-        self.canaries[name] = Canary(version, round(percent * 100))
+            hint = ""
+            if name != self.default_bundle:
+                db, dv = self.server_default()
+                hint = (f"; to canary it against the server's default ({db!r} version {dv}) for the sessions "
+                        "that name no bundle, set server_default (--server-default of helpcue models)")
+            raise ProtocolError(f"version {version} is the default of {name!r} already{hint}",
+                                field="bundle_version")
+        self.canaries[name] = Canary(version, round(percent * 100), name)
         if self.metrics is not None:
             self.metrics.canary_percent.labels(name, str(version)).set(percent)
         self.persist()
@@ -321,6 +362,13 @@ class ModelRegistry:
         canary = self.canaries.get(name)
         if canary is not None and canary.version == version:
             self.set_canary(name, 0, 0.0)
+        sc = self.server_canary
+        if sc is not None and (sc.bundle, sc.version) == (name, version):
+            self._set_server_canary(None)
+        # A rollback cannot go back to a version that is gone (nor a restart restore it).
+        if name in self.history:
+            self.history[name] = [v for v in self.history[name] if v != version]
+        self.server_history = [k for k in self.server_history if k != (name, version)]
         del self.engines[(name, version)]
         del self.versions[(name, version)]
         del self.stats[(name, version)]

@@ -3,10 +3,20 @@
 With ``--state-file PATH`` the registry writes, after every change (load, unload, new
 default, rollback, canary), one JSON document::
 
-    {"format": 1,
-     "bundles": {"lab": {"loaded": [{"version": 1, "path": "/srv/models/lab/1"}, ...],
+    {"format": 2,
+     "bundles": {"default": {"loaded": [{"version": 1, "path": "/srv/models/default/1"}],
+                             "default": 1, "history": [], "canary": null},
+                 "lab": {"loaded": [{"version": 1, "path": "/srv/models/lab/1"}, ...],
                          "default": 2, "history": [1],
-                         "canary": {"version": 3, "percent": 10.0}}}}
+                         "canary": {"version": 3, "percent": 10.0}}},
+     "server": {"default_bundle": "lab",
+                "history": [{"bundle": "default", "version": 1}],
+                "canary": null}}
+
+``server`` is the server's default (:mod:`helpcue.server.server_default`): its bundle,
+its history and the server canary (``{"bundle": ..., "version": ..., "percent": ...}``).
+A file of format 1 (no ``server`` part, written before the server's default could change)
+is read too: the server's default bundle is then the first of ``--bundles``.
 
 It is written to a temporary file and renamed into place, so a crash leaves the old or
 the new state, never half of one. At start the server loads ``--bundles`` as usual, then
@@ -30,9 +40,12 @@ from helpcue.errors import BundleError, ParameterError
 if TYPE_CHECKING:
     from helpcue.server.registry import ModelRegistry
 
-__all__ = ["FORMAT", "BundleState", "read_state", "restore", "snapshot", "write_state"]
+__all__ = ["FORMAT", "BundleState", "ServerState", "ServingState", "read_state", "restore", "snapshot",
+           "write_state"]
 
-FORMAT = 1
+FORMAT = 2
+#: Formats this version reads.
+READABLE_FORMATS = (1, 2)
 FIELD = "state_file"
 
 
@@ -44,6 +57,24 @@ class BundleState:
     default: int
     history: tuple[int, ...]
     canary: tuple[int, float] | None
+
+
+@dataclass(frozen=True, slots=True)
+class ServerState:
+    """The server's default bundle, its history (bundle, version) and its canary
+    (bundle, version, percent)."""
+
+    default_bundle: str
+    history: tuple[tuple[str, int], ...]
+    canary: tuple[str, int, float] | None
+
+
+@dataclass(frozen=True, slots=True)
+class ServingState:
+    """A state file's content (``server`` is None for format 1)."""
+
+    bundles: dict[str, BundleState]
+    server: ServerState | None
 
 
 def snapshot(registry: ModelRegistry) -> dict[str, Any]:
@@ -58,7 +89,13 @@ def snapshot(registry: ModelRegistry) -> dict[str, Any]:
             "history": list(registry.history.get(name, [])),
             "canary": None if canary is None else {"version": canary.version, "percent": canary.percent},
         }
-    return {"format": FORMAT, "bundles": bundles}
+    sc = registry.server_canary
+    server = {
+        "default_bundle": registry.default_bundle,
+        "history": [{"bundle": b, "version": v} for b, v in registry.server_history],
+        "canary": None if sc is None else {"bundle": sc.bundle, "version": sc.version, "percent": sc.percent},
+    }
+    return {"format": FORMAT, "bundles": bundles, "server": server}
 
 
 def write_state(path: Path, registry: ModelRegistry) -> None:
@@ -83,16 +120,30 @@ def _version(value: object, path: Path, where: str) -> int:
     return value
 
 
-def read_state(path: Path) -> dict[str, BundleState]:
-    """The bundles recorded in ``path``; a ParameterError naming what is wrong with it."""
+def _percent(value: object) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or not (0.0 < value <= 100.0):
+        return None
+    return float(value)
+
+
+def read_state(path: Path) -> ServingState:
+    """What ``path`` records; a ParameterError naming what is wrong with it."""
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise _bad(path, f"cannot read it ({exc})") from None
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT or not isinstance(doc.get("bundles"), dict):
-        raise _bad(path, f"expected {{'format': {FORMAT}, 'bundles': {{...}}}}")
+    if not isinstance(doc, dict) or doc.get("format") not in READABLE_FORMATS or not isinstance(doc.get("bundles"),
+                                                                                                 dict):
+        raise _bad(path, f"expected {{'format': {FORMAT} (or 1), 'bundles': {{...}}}}")
+    bundles = _read_bundles(path, doc["bundles"])
+    server = _read_server(path, doc.get("server"), bundles) if doc["format"] >= 2 else None
+    return ServingState(bundles, server)
+
+
+def _read_bundles(path: Path, entries: dict[str, Any]) -> dict[str, BundleState]:
     out: dict[str, BundleState] = {}
-    for name, entry in doc["bundles"].items():
+    for name, entry in entries.items():
         where = f"bundles.{name}"
         if not isinstance(entry, dict) or not isinstance(entry.get("loaded"), list) or not entry["loaded"]:
             raise _bad(path, f"{where}.loaded: expected a non-empty list")
@@ -110,11 +161,10 @@ def read_state(path: Path) -> dict[str, BundleState]:
         canary = entry.get("canary")
         can: tuple[int, float] | None = None
         if canary is not None:
-            pct = canary.get("percent") if isinstance(canary, dict) else None
-            if isinstance(pct, bool) or not isinstance(pct, (int, float)) or not (0.0 < pct <= 100.0) \
-                    or not math.isfinite(pct):
+            pct = _percent(canary.get("percent") if isinstance(canary, dict) else None)
+            if pct is None:
                 raise _bad(path, f"{where}.canary: expected {{'version': N, 'percent': (0, 100]}}")
-            can = (_version(canary.get("version"), path, f"{where}.canary.version"), float(pct))
+            can = (_version(canary.get("version"), path, f"{where}.canary.version"), pct)
         if can is not None and can[0] == default:
             raise _bad(path, f"{where}.canary: version {default} is the default already")
         for v, what in [(default, "default"), *((h, "history") for h in hist),
@@ -125,11 +175,44 @@ def read_state(path: Path) -> dict[str, BundleState]:
     return out
 
 
+def _read_server(path: Path, entry: object, bundles: dict[str, BundleState]) -> ServerState:
+    def loaded(name: object, version: object, where: str) -> tuple[str, int]:
+        v = _version(version, path, f"{where}.version")
+        if not isinstance(name, str) or name not in bundles:
+            raise _bad(path, f"{where}.bundle: expected one of the bundles {sorted(bundles)}, got {name!r}")
+        if v not in {lv for lv, _ in bundles[name].loaded}:
+            raise _bad(path, f"{where}: {name!r} version {v} is not among the loaded")
+        return name, v
+
+    if not isinstance(entry, dict):
+        raise _bad(path, "server: expected {'default_bundle': NAME, 'history': [...], 'canary': ...}")
+    name = entry.get("default_bundle")
+    if not isinstance(name, str) or name not in bundles:
+        raise _bad(path, f"server.default_bundle: expected one of the bundles {sorted(bundles)}, got {name!r}")
+    history = entry.get("history", [])
+    if not isinstance(history, list) or not all(isinstance(h, dict) for h in history):
+        raise _bad(path, "server.history: expected a list of {'bundle': NAME, 'version': N}")
+    hist = tuple(loaded(h.get("bundle"), h.get("version"), f"server.history[{k}]") for k, h in enumerate(history))
+    canary = entry.get("canary")
+    can: tuple[str, int, float] | None = None
+    if canary is not None:
+        pct = _percent(canary.get("percent") if isinstance(canary, dict) else None)
+        if pct is None or not isinstance(canary, dict):
+            raise _bad(path, "server.canary: expected {'bundle': NAME, 'version': N, 'percent': (0, 100]}")
+        can = (*loaded(canary.get("bundle"), canary.get("version"), "server.canary"), pct)
+        if can[:2] == (name, bundles[name].default):
+            raise _bad(path, f"server.canary: {name!r} version {can[1]} is the server's default already")
+        if bundles[name].canary is not None:
+            raise _bad(path, f"server.canary: the default bundle {name!r} has a canary of its own")
+    return ServerState(name, hist, can)
+
+
 def restore(registry: ModelRegistry, path: Path) -> None:
     """Load the versions ``path`` records and set its defaults, histories and canaries (blocking)."""
     from helpcue.server.validation import load_version
 
-    states = read_state(path)
+    recorded = read_state(path)
+    states = recorded.bundles
     for name, state in states.items():
         for version, folder in state.loaded:
             if (name, version) in registry.versions:
@@ -145,3 +228,9 @@ def restore(registry: ModelRegistry, path: Path) -> None:
         registry.history[name] = list(state.history)
         if state.canary is not None:
             registry.set_canary(name, state.canary[0], state.canary[1])
+    server = recorded.server
+    if server is not None:
+        registry.default_bundle = server.default_bundle
+        registry.server_history = list(server.history)
+        if server.canary is not None:
+            registry.set_canary(server.canary[0], server.canary[1], server.canary[2], server_default=True)
