@@ -209,13 +209,12 @@ def call_error(exc: Any, target: str) -> str:
     for a server that does not answer, the address tried and how to start one."""
     import grpc
 
+    from helpcue.commands.served_bundle import unavailable_message
+
     code = exc.code() if isinstance(exc, grpc.Call) else None
-    details = exc.details() if isinstance(exc, grpc.Call) else str(exc)
-    if code == grpc.StatusCode.UNAVAILABLE and ("failed to connect" in (details or "")
-                                                or "Connection refused" in (details or "")):
-        return (f"no helpcue server answered at {target} ({details}); start one with 'helpcue serve' (it listens "
-                "on 127.0.0.1:50051 unless --host/--port say otherwise), or name a running one with --target "
-                "HOST:PORT")
+    details = (exc.details() if isinstance(exc, grpc.Call) else None) or str(exc)
+    if code == grpc.StatusCode.UNAVAILABLE and "shutting down" not in details:  # not a drain
+        return unavailable_message(target, details)
     return f"{getattr(code, 'name', 'ERROR')}: {details}"
 
 

@@ -15,6 +15,13 @@ sound track, a file read only in part, no tracked face, labels outside the recor
 warnings in the recording's summary.json and on the console. A bad option is one usage
 error before any recording is read (exit status 2). Undefined scores print as n/a (null
 in JSON). See docs/scoring.md.
+
+The bundle: ``--bundle`` (default: ``default``, its highest version), or the version a
+running server gives new sessions (``--from-server HOST:PORT``); the first line printed
+says which version and why, and so does each recording's summary.json. An MCAP recording
+replays with the version it was recorded with (from the models folder); a ``--bundle`` or
+``--from-server`` that names another version, or a recorded version that is not there,
+fails that recording unless ``--allow-other-bundle``.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from helpcue.audio.asr import BACKENDS
+from helpcue.commands.served_bundle import add_server_arguments
 from helpcue.errors import HelpcueError, ParameterError
 
 logger = logging.getLogger(__name__)
@@ -50,10 +58,15 @@ def add_parser(sub: Any) -> None:
                         "or a folder of <name>.csv")
     p.add_argument("-j", "--jobs", type=int, default=1,
                    help="recordings scored in parallel processes (default: %(default)s)")
-    p.add_argument("--bundle", default="default",
+    p.add_argument("--bundle", default=None,
                    help="bundle NAME or NAME:VERSION from the models folder, or a bundle folder path "
-                        "(default: %(default)s, its highest version)")
+                        "(default: default, its highest version; an MCAP recording: the version it was recorded "
+                        "with)")
     p.add_argument("--models-dir", type=Path, default=None, help="models folder (default: the repository's)")
+    add_server_arguments(p)
+    p.add_argument("--allow-other-bundle", action="store_true",
+                   help="replay an MCAP recording with the bundle asked for even when it was recorded with "
+                        "another version (or the recorded one is not in the models folder); estimates will differ")
     p.add_argument("--max-fps", type=float, default=15.0,
                    help="at most this many video frames per second through vision (0: every frame; "
                         "default: %(default)g)")
@@ -97,7 +110,33 @@ def _load_engine(bundle: str, models_dir: Path | None) -> Any:
     return NeedEngine.load(_bundle_folder(bundle, models_dir))
 
 
-def _options(args: argparse.Namespace) -> Any:
+def _choose_bundle(args: argparse.Namespace) -> tuple[Path, str, bool]:
+    """The bundle folder ``--bundle`` / ``--from-server`` name, how it was chosen, and
+    whether it was named on purpose (errors name the flag)."""
+    from helpcue.bundle import read_manifest
+
+    if args.from_server:
+        from helpcue.commands.served_bundle import served_bundle
+
+        name = args.bundle or ""
+        if ":" in name or (name and Path(name).is_dir()):
+            raise ParameterError("with --from-server give a bundle NAME (the server says the version)",
+                                 field="--bundle")
+        served = served_bundle(args.from_server, bundle=name, token_file=args.token_file, tls_ca=args.tls_ca,
+                               models_dir=args.models_dir)
+        return served.folder, served.describe(), True
+    folder = _bundle_folder(args.bundle or "default", args.models_dir)
+    ref = read_manifest(folder, verify=False)
+    if args.bundle is None:
+        how = f"the highest version of {ref.name!r} in the models folder"
+    elif Path(args.bundle).is_dir():
+        how = "--bundle (a folder)"
+    else:
+        how = "--bundle" if ":" in args.bundle else f"--bundle {ref.name} (its highest version)"
+    return folder, how, args.bundle is not None
+
+
+def _options(args: argparse.Namespace, bundle_source: str = "", bundle_given: bool = False) -> Any:
     """The scoring options, every argument checked before any recording is read.
 
     Errors name the command-line flag (``--fx``, ``--asr-model-dir``, ...).
@@ -127,6 +166,8 @@ def _options(args: argparse.Namespace) -> Any:
             max_video_fps=args.max_fps, lateness_budget_s=args.lateness_budget,
             vision_models_dir=args.vision_models_dir, asr_backend=args.asr_backend,
             asr_model_dir=args.asr_model_dir, camera_px=(args.fx, args.fy, args.cx, args.cy),
+            bundle_source=bundle_source, bundle_given=bundle_given, allow_other_bundle=args.allow_other_bundle,
+            models_dir=args.models_dir,
         )
     except HelpcueError as exc:
         raise ParameterError(exc.detail, field=flags.get(exc.field, exc.field)) from None
@@ -170,8 +211,10 @@ def run(args: argparse.Namespace) -> int:
     from helpcue.scoring.inputs import argument_name, resolve_inputs
     from helpcue.scoring.outputs import score_text, write_run_summary
 
-    options = _options(args)
-    bundle = str(_bundle_folder(args.bundle, args.models_dir))
+    _options(args)  # every flag checked before the bundle is looked for (or a server asked)
+    folder, how, given = _choose_bundle(args)
+    options = _options(args, how, given)
+    bundle = str(folder)
     specs, bad_inputs = resolve_inputs(args.inputs, args.labels)
     out: Path = args.out
     try:
@@ -183,6 +226,12 @@ def run(args: argparse.Namespace) -> int:
     jobs = min(args.jobs, len(specs), os.cpu_count() or 1) if len(specs) > 1 else 1
     if not specs:
         jobs = 0
+    from helpcue.bundle import read_manifest
+
+    ref = read_manifest(folder, verify=False)
+    print(f"bundle: {ref.name} v{ref.version} ({folder}), {how}"
+          + ("; MCAP recordings replay with the version they were recorded with" if
+             any(s.kind == "mcap" for s in specs) else ""))
     with tqdm(total=len(specs), desc="recordings", unit="rec", disable=not show, dynamic_ncols=True) as bar:
         if jobs == 0:
             pass
@@ -220,7 +269,9 @@ def run(args: argparse.Namespace) -> int:
     for s in summaries:
         speed = s["speed_x_real_time"]
         warnings = s["warnings"]
-        print(f"{s['name']}: {s['duration_s']:.1f} s, {s['estimates']} estimates, needs help "
+        print(f"{s['name']}: {s['bundle']} v{s['bundle_version']}"
+              + (f" ({s['bundle_source']})" if s["bundle_source"] == "recorded in the session" else "")
+              + f", {s['duration_s']:.1f} s, {s['estimates']} estimates, needs help "
               f"{100.0 * s['needs_help_estimates'] / max(1, s['estimates']):.0f} %"
               + (f", F1 {score_text(s['scores']['f1'])}" if s["scores"] else "")
               + (f", {speed:.0f}x real time" if speed else "")

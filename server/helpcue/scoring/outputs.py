@@ -111,6 +111,7 @@ def summary_of(result: ScoreResult) -> dict[str, Any]:
         "inputs": result.paths,
         "bundle": result.bundle,
         "bundle_version": result.bundle_version,
+        "bundle_source": result.bundle_source,
         "threshold": result.threshold,
         "duration_s": result.duration_s,
         "estimates": len(ests),

@@ -10,18 +10,28 @@ camera. The estimates come out identical to those the server sent, which
 A session resumed with a token starts from state held in an earlier recording; it cannot
 be replayed alone (an error). One resumed from a snapshot carries the snapshot in its
 config and replays from it.
+
+Which bundle version replays it (:func:`replay_engine`): the one the session ran on, as its
+``SessionStarted`` records it, looked up in the models folder, so the replay reproduces
+the session. A bundle named on purpose (``helpcue score --bundle`` or ``--from-server``)
+that is another version, or a recorded version that is not in the models folder, fails
+the recording with an error saying which, unless ``allow_other_bundle`` (then it replays
+with the other version and warns that estimates will differ).
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
+from helpcue.bundle import default_models_dir, resolve_bundle
 from helpcue.engine import NeedEngine
-from helpcue.errors import HelpcueError, InputError
+from helpcue.errors import BundleError, HelpcueError, InputError
 from helpcue.inputs import RobotSpeech, Utterance
 from helpcue.recorder import RecordedSession, input_time_s, read_session_recording
 from helpcue.scoring.driver import Driver, Op, gaze_sample_of
@@ -30,7 +40,50 @@ from helpcue.scoring.stages import AudioChunk, Background, run_speech, run_visio
 from helpcue.session import DEFAULT_AUDIO_STALL_S
 from helpcue.threads import machine_fingerprint, same_kernels
 
-__all__ = ["describe_machine", "recorded_machine", "replay_ops"]
+__all__ = ["describe_machine", "recorded_bundle", "recorded_machine", "replay_engine", "replay_ops"]
+
+
+def recorded_bundle(rec: RecordedSession) -> tuple[str, int] | None:
+    """The (bundle, version) the recorded session ran on (None: no SessionStarted in it)."""
+    if rec.started is None or not rec.started.bundle_name:
+        return None
+    return rec.started.bundle_name, rec.started.bundle_version
+
+
+@functools.lru_cache(maxsize=4)
+def _load(folder: Path) -> NeedEngine:
+    return NeedEngine.load(folder)
+
+
+def replay_engine(rec: RecordedSession, engine: NeedEngine, *, given: bool, allow_other_bundle: bool,
+                  models_dir: Path | None) -> tuple[NeedEngine, str]:
+    """The engine that replays ``rec``, and why (see the module docstring).
+
+    ``engine`` is the one asked for (``given``: named on purpose, not just the default).
+    Raises :class:`InputError` naming the file when the replay would not run on the
+    recorded version and ``allow_other_bundle`` is false.
+    """
+    recorded = recorded_bundle(rec)
+    if recorded is None or recorded == (engine.name, engine.version):
+        return engine, "recorded in the session" if recorded is not None else ""
+    name, version = recorded
+    asked = f"{engine.name} v{engine.version}"
+    where = str(rec.path)
+    if given:
+        if allow_other_bundle:
+            return engine, "asked for (not the recorded version)"
+        raise InputError(f"recorded with bundle {name} v{version}, but {asked} was asked for: the replay would not "
+                         f"reproduce the session's estimates; leave out --bundle/--from-server to replay with the "
+                         f"recorded version, or add --allow-other-bundle to replay with {asked}", field=where)
+    try:
+        folder = resolve_bundle(name, version, models_dir=models_dir)
+    except (BundleError, InputError):
+        if allow_other_bundle:
+            return engine, "the default (the recorded version is not in the models folder)"
+        raise InputError(f"recorded with bundle {name} v{version}, which is not in the models folder "
+                         f"{models_dir or default_models_dir()}: copy that version there (or give --models-dir), "
+                         f"or add --allow-other-bundle to replay with {asked}", field=where) from None
+    return _load(folder.resolve()), "recorded in the session"
 
 
 def recorded_machine(rec: RecordedSession) -> dict[str, Any]:
@@ -58,8 +111,17 @@ def describe_machine(fp: dict[str, Any]) -> str:
     return f"{fp.get('cpu_model', '?')}; {' '.join(fp.get('isa') or []) or 'no ISA flags'}; {libs}"
 
 
+def read_recording(spec: ScoreInput, timings: dict[str, float]) -> RecordedSession:
+    """The MCAP recording of ``spec`` (its read time in ``timings["read"]``)."""
+    assert spec.mcap is not None
+    t0 = time.perf_counter()
+    rec = read_session_recording(spec.mcap)
+    timings["read"] = time.perf_counter() - t0
+    return rec
+
+
 def replay_ops(
-    spec: ScoreInput,
+    rec: RecordedSession,
     engine: NeedEngine,
     lateness_budget_s: float,
     perception: Any,
@@ -67,17 +129,13 @@ def replay_ops(
     warnings: list[str],
     counts: dict[str, int],
     progress: Callable[[str, int], Callable[[int], None]] | None = None,
-) -> tuple[Driver, RecordedSession, float]:
+) -> tuple[Driver, float]:
     """Drive a session through the recording's inputs; returns the driver (ticks not yet
-    fused), the recording, and its duration (newest input time)."""
+    fused) and the recording's duration (newest input time)."""
     from helpcue.server.backends import AudioStage, FrameInput, FrameStage
 
-    assert spec.mcap is not None
-    t0 = time.perf_counter()
-    rec = read_session_recording(spec.mcap)
-    timings["read"] = time.perf_counter() - t0
     cfg = rec.config
-    where = str(spec.mcap)
+    where = str(rec.path)
     if cfg.resume_token:
         raise InputError("this session was resumed with a token: its state before the resume is in an earlier "
                          "recording, so it cannot be replayed alone", field=where)
@@ -176,4 +234,4 @@ def replay_ops(
     counts["gaze_samples"] = sum(1 for k, _p in ops if k == "gaze")
     driver.apply(ops)
     duration = max((input_time_s(kind, m) for _s, kind, m in inputs), default=0.0)
-    return driver, rec, duration
+    return driver, duration

@@ -43,7 +43,7 @@ from helpcue.recording import (
 )
 from helpcue.scoring.driver import Driver, Op, ScoredUtterance, compare_estimates, merged_ops
 from helpcue.scoring.inputs import ScoreInput
-from helpcue.scoring.replay import recorded_machine, replay_ops
+from helpcue.scoring.replay import read_recording, recorded_machine, replay_engine, replay_ops
 from helpcue.scoring.stages import (
     Background,
     GazeArrays,
@@ -71,6 +71,12 @@ class ScoreOptions:
       recording uses its session's own).
     - ``vision_models_dir`` / ``asr_backend`` / ``asr_model_dir``: as ``helpcue serve``'s.
     - ``camera_px``: (fx, fy, cx, cy) of video files, ``None`` entries = the default guess.
+    - ``bundle_source``: how the engine given to :func:`score_input` was chosen, in words
+      (``helpcue score`` says it in each summary).
+    - ``bundle_given``: that engine was named on purpose (``--bundle``, ``--from-server``);
+      an MCAP recording made with another version then fails unless ``allow_other_bundle``.
+      Otherwise an MCAP recording replays with its recorded version from ``models_dir``
+      (None: the default models folder); see :func:`helpcue.scoring.replay.replay_engine`.
     """
 
     max_video_fps: float = 15.0
@@ -80,6 +86,10 @@ class ScoreOptions:
     asr_backend: str = "faster_whisper"
     asr_model_dir: str | None = None
     camera_px: tuple[float | None, float | None, float | None, float | None] = (None, None, None, None)
+    bundle_source: str = ""
+    bundle_given: bool = False
+    allow_other_bundle: bool = False
+    models_dir: Path | None = None
 
     def __post_init__(self) -> None:
         for name, lo, hi in (("max_video_fps", 0.0, 1000.0), ("audio_chunk_s", 0.01, 10.0),
@@ -103,6 +113,9 @@ class ScoreResult:
     threshold: float
     bundle: str
     bundle_version: int
+    #: How the bundle version was chosen (``"recorded in the session"`` for an MCAP replay
+    #: on its own version, else :attr:`ScoreOptions.bundle_source`).
+    bundle_source: str = ""
     timings_s: dict[str, float] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
@@ -192,9 +205,14 @@ def score_input(
 
     recorded: list[Any] | None = None
     machine: dict[str, Any] | None = None
+    source = opts.bundle_source
     if spec.kind == "mcap":
-        driver, recording, duration = replay_ops(spec, engine, opts.lateness_budget_s, _perception(opts), timings,
-                                                 warnings, counts, progress)
+        recording = read_recording(spec, timings)
+        engine, why = replay_engine(recording, engine, given=opts.bundle_given,
+                                    allow_other_bundle=opts.allow_other_bundle, models_dir=opts.models_dir)
+        source = why or source
+        driver, duration = replay_ops(recording, engine, opts.lateness_budget_s, _perception(opts), timings,
+                                      warnings, counts, progress)
         recorded = recording.estimates
         machine = recorded_machine(recording)
     else:
@@ -287,5 +305,6 @@ def score_input(
     return ScoreResult(
         name=spec.name, kind=spec.kind, paths=spec.paths(), estimates=estimates, utterances=driver.utterances,
         labels=labels, duration_s=duration, threshold=engine_.params.fusion.threshold, bundle=engine_.name,
-        bundle_version=engine_.version, timings_s=timings, counts=counts, warnings=warnings, replay=replay,
+        bundle_version=engine_.version, bundle_source=source, timings_s=timings, counts=counts, warnings=warnings,
+        replay=replay,
     )
