@@ -5,7 +5,9 @@ bundles with the real two-stage training (Naive Bayes text model, a 10-tree fore
 simulated participants): ``lab`` versions 1 and 2 (same engine parameters, different
 seeds: a migration between them restores the session state) and version 3 (another
 window length: a migration to it starts a fresh window). The fusion runs at 4 Hz so
-that a few seconds of streaming give many estimates.
+that a few seconds of streaming give many estimates. :func:`two_bundle_repository` has
+two bundles of the same kind: ``default`` version 1 (the server's default bundle) and
+``lab`` version 1, for moving the server's default across bundle names.
 """
 
 from __future__ import annotations
@@ -47,6 +49,23 @@ def small_repository() -> Path:
     for version, seed, window in ((1, 0, 20), (2, 1, 20), (3, 2, 12)):
         build_bundle(BuildSpec(name=BUNDLE, version=version, seed=seed, text=TextModelSpec(kind="naive_bayes"),
                                engine=_params(window), forest=ForestSpec(n_estimators=10, n_jobs=1),
+                               n_train_participants=6, n_heldout_participants=3, cv_folds=3, text_report=False),
+                     root)
+    return root
+
+
+@functools.cache
+def two_bundle_repository() -> Path:
+    """A models folder with ``default`` version 1 and ``lab`` version 1 (window 20, 4 Hz)."""
+    from helpcue_export.build_bundle import BuildSpec, build_bundle
+    from helpcue_export.text_models import TextModelSpec
+    from helpcue_export.train_fusion import ForestSpec
+
+    root = Path(tempfile.mkdtemp(prefix="helpcue-models-"))
+    atexit.register(shutil.rmtree, root, True)
+    for name, seed in (("default", 5), (BUNDLE, 0)):
+        build_bundle(BuildSpec(name=name, version=1, seed=seed, text=TextModelSpec(kind="naive_bayes"),
+                               engine=_params(20), forest=ForestSpec(n_estimators=10, n_jobs=1),
                                n_train_participants=6, n_heldout_participants=3, cv_folds=3, text_report=False),
                      root)
     return root
