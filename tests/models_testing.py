@@ -25,6 +25,8 @@ from typing import Any
 from helpcue.bundle import MANIFEST, file_sha256
 from helpcue.params import EngineParams, FusionParams, LanguageParams
 from helpcue.server.config import ServerConfig
+from helpcue.server.registry import canary_bucket
+from helpcue_client import Client
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
 
@@ -164,3 +166,22 @@ class Stream:
 
     def kinds(self) -> list[str]:
         return [str(o.WhichOneof("kind")) for o in self.outputs]
+
+
+def started(target: str, session_id: str, bundle: str = "") -> tuple[str, int]:
+    """The (bundle, version) a new session gets; its estimates name the same."""
+    with Client(target) as client:
+        out = list(client.session(m.session_config(session_id=session_id, bundle_name=bundle),
+                                  [m.gaze_sample(t / 10, 0.0, 0.0) for t in range(10)]))
+    got = (out[0].started.bundle_name, out[0].started.bundle_version)
+    estimates = [o.estimate for o in out if o.HasField("estimate")]
+    assert estimates and {(e.bundle_name, e.bundle_version) for e in estimates} == {got}
+    return got
+
+
+def session_ids(percent: float) -> tuple[str, str]:
+    """A session id inside the canary share and one outside it."""
+    ids = [f"robot-{i}" for i in range(200)]
+    inside = next(i for i in ids if canary_bucket(i) < round(percent * 100))
+    outside = next(i for i in ids if canary_bucket(i) >= round(percent * 100))
+    return inside, outside

@@ -16,11 +16,8 @@ from pathlib import Path
 
 from helpcue.recording import write_recording_dir
 from helpcue.server.config import ServerConfig
-from helpcue.server.registry import canary_bucket
-from helpcue_client import Client
-from helpcue_client import messages as m
 from helpcue_export.simulate import simulate_participants
-from models_testing import two_bundle_repository
+from models_testing import session_ids, started, two_bundle_repository
 from server_testing import OPENFACE_V1, REPO, RunningServer
 
 README = REPO / "README.md"
@@ -31,25 +28,6 @@ def readme_loop() -> list[list[str]]:
     section = README.read_text(encoding="utf-8").split("## Model versions", 1)[1].split("\n## ", 1)[0]
     block = section.split("```", 2)[1]
     return [shlex.split(line.split("  #", 1)[0]) for line in block.strip().splitlines() if line.strip()]
-
-
-def started(target: str, session_id: str, bundle: str = "") -> tuple[str, int]:
-    """The (bundle, version) a new session gets; its estimates name the same."""
-    with Client(target) as client:
-        out = list(client.session(m.session_config(session_id=session_id, bundle_name=bundle),
-                                  [m.gaze_sample(t / 10, 0.0, 0.0) for t in range(10)]))
-    got = (out[0].started.bundle_name, out[0].started.bundle_version)
-    estimates = [o.estimate for o in out if o.HasField("estimate")]
-    assert estimates and {(e.bundle_name, e.bundle_version) for e in estimates} == {got}
-    return got
-
-
-def session_ids(percent: float) -> tuple[str, str]:
-    """A session id inside the canary share and one outside it."""
-    ids = [f"robot-{i}" for i in range(200)]
-    inside = next(i for i in ids if canary_bucket(i) < round(percent * 100))
-    outside = next(i for i in ids if canary_bucket(i) >= round(percent * 100))
-    return inside, outside
 
 
 def test_the_readme_loop_for_a_bundle_named_lab(tmp_path: Path) -> None:
