@@ -214,7 +214,7 @@ def call_error(exc: Any, target: str) -> str:
     code = exc.code() if isinstance(exc, grpc.Call) else None
     details = (exc.details() if isinstance(exc, grpc.Call) else None) or str(exc)
     if code == grpc.StatusCode.UNAVAILABLE and "shutting down" not in details:  # not a drain
-        return unavailable_message(target, details)
+        return unavailable_message(target, details, "--target")
     return f"{getattr(code, 'name', 'ERROR')}: {details}"
 
 

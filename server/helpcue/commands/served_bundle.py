@@ -51,10 +51,10 @@ def add_server_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tls-ca", type=Path, default=None, help="with --from-server: CA certificate (PEM) of the server")
 
 
-def unavailable_message(target: str, details: str) -> str:
-    """What to say when no server answers at ``target``."""
+def unavailable_message(target: str, details: str, flag: str) -> str:
+    """What to say when no server answers at ``target`` (``flag`` names another one)."""
     return (f"no helpcue server answered at {target} ({details}); start one with 'helpcue serve' (it listens on "
-            "127.0.0.1:50051 unless --host/--port say otherwise), or name a running one with its HOST:PORT")
+            f"127.0.0.1:50051 unless --host/--port say otherwise), or name a running one with {flag} HOST:PORT")
 
 
 def _token(path: Path | None) -> str | None:
@@ -89,7 +89,7 @@ def _list(target: str, token: str | None, tls_ca: Path | None, timeout_s: float)
         code = exc.code() if isinstance(exc, grpc.Call) else None
         details = (exc.details() if isinstance(exc, grpc.Call) else None) or str(exc)
         if code == grpc.StatusCode.UNAVAILABLE and "shutting down" not in details:  # not a drain
-            raise ParameterError(unavailable_message(target, details), field=FIELD) from None
+            raise ParameterError(unavailable_message(target, details, FIELD), field=FIELD) from None
         raise ParameterError(f"the server at {target} refused to list its versions: "
                              f"{getattr(code, 'name', code)}: {details}", field=FIELD) from None
     finally:
