@@ -81,7 +81,7 @@ def test_a_clock_that_starts_late_is_followed(server: RunningServer, tmp_path: P
     a, b = estimates(tmp_path / "base.jsonl"), estimates(tmp_path / "late.jsonl")
     assert len(b) == len(a) >= 6
     # start_s = 1000 (the first input's time rounded down): the same grid, 1000 s later.
-    assert [e.get("time_s", 0.0) - SHIFT_S for e in b] == pytest.approx([e.get("time_s", 0.0) for e in a], abs=1e-6)
+    assert [e["t_s"] - SHIFT_S for e in b] == pytest.approx([e["t_s"] for e in a], abs=1e-6)
     assert [e["p_need"] for e in b] == pytest.approx([e["p_need"] for e in a], abs=1e-6)
     # An explicit --start-s wins: at 0 every input is too far past it and is rejected.
     zero = stream(server, "--openface", str(shifted), "--fast", "--start-s", "0", "--out", str(tmp_path / "z.jsonl"))
@@ -102,7 +102,7 @@ def test_a_recording_that_starts_after_0_keeps_the_clock_at_0(server: RunningSer
     run = stream(server, "--openface", str(late), "--utterances", str(tsv), "--gaze-per-message", "30", "--fast",
                  "--out", str(tmp_path / "e.jsonl"))
     assert run.returncode == 0 and "rejected" not in run.stderr, run.stderr
-    assert estimates(tmp_path / "e.jsonl")[0].get("time_s", 0.0) == 0.0
+    assert estimates(tmp_path / "e.jsonl")[0]["t_s"] == 0.0
 
 
 @pytest.mark.parametrize(("args", "cause"), [
@@ -152,7 +152,7 @@ def test_utterances_as_csv(server: RunningServer, engine: NeedEngine, tmp_path: 
                      "--out", str(out))
         assert run.returncode == 0, run.stderr
         rows = estimates(out)
-        assert [r.get("time_s", 0.0) for r in rows] == pytest.approx([e.t_s for e in expected], abs=1e-9)
+        assert [r["t_s"] for r in rows] == pytest.approx([e.t_s for e in expected], abs=1e-9)
         assert [r["p_need"] for r in rows] == pytest.approx([e.p_need for e in expected], abs=1e-12)
         assert any(r.get("last_utterance") == "ok, I think I have it" for r in rows)
 

@@ -40,7 +40,7 @@ def test_stream_command_writes_the_estimates(server: RunningServer, engine: Need
     assert proc.returncode == 0, proc.stderr
     rows = [json.loads(line)["estimate"] for line in out.read_text().splitlines()]
     expected = offline_estimates(engine, list(merge(openface_gaze(OPENFACE_V1), utterances_tsv(tsv))))
-    assert [r.get("time_s", 0.0) for r in rows] == [e.t_s for e in expected]
+    assert [r["t_s"] for r in rows] == [e.t_s for e in expected]
     assert [r["p_need"] for r in rows] == pytest.approx([e.p_need for e in expected], abs=1e-12)
     score = subprocess.run([sys.executable, "-m", "helpcue_client.cli", "score", "--target", server.target,
                             "where does this piece go"], capture_output=True, text=True, timeout=30, check=True)

@@ -8,7 +8,10 @@ Examples::
     helpcue-client score "where does this piece go"
 
 Output: one JSON object per server message (``--all``) or per estimate, on stdout or
-``--out``. ``--fast`` sends as fast as the server takes them (backpressure, nothing
+``--out``, in the vocabulary of ``helpcue score`` (:mod:`helpcue_client.output`): every
+field printed, zeros and false included, numbers as numbers, directions as ``Down``,
+``Center``, ... An estimate line has the keys of ``helpcue score``'s ``timeline.jsonl``,
+and ``server_latency_s`` beside it. ``--fast`` sends as fast as the server takes them (backpressure, nothing
 dropped); the default paces the inputs in real time by their originating times. Both give
 the same estimates (the originating-time rule). The stream resumes after a broken
 connection unless ``--no-resume``.
@@ -37,11 +40,11 @@ from pathlib import Path
 from typing import TextIO
 
 import grpc
-from google.protobuf import json_format
 
 from helpcue_client import messages as m
 from helpcue_client import sources
 from helpcue_client.client import Client, ConnectOptions
+from helpcue_client.output import message_json
 from helpcue_client.proto import helpcue_pb2 as pb
 
 __all__ = ["build_parser", "main"]
@@ -174,8 +177,7 @@ def _start_s(args: argparse.Namespace, first: pb.ClientMessage | None) -> float 
 
 def _write(out: TextIO, msg: pb.ServerMessage, everything: bool) -> None:
     if everything or msg.HasField("estimate"):
-        body = json_format.MessageToDict(msg, preserving_proto_field_name=True)
-        out.write(json.dumps(body) + "\n")
+        out.write(json.dumps(message_json(msg), allow_nan=False) + "\n")
         out.flush()
 
 
