@@ -83,12 +83,20 @@ def test_a_clock_that_starts_late_is_followed(server: RunningServer, tmp_path: P
     # start_s = 1000 (the first input's time rounded down): the same grid, 1000 s later.
     assert [e["t_s"] - SHIFT_S for e in b] == pytest.approx([e["t_s"] for e in a], abs=1e-6)
     assert [e["p_need"] for e in b] == pytest.approx([e["p_need"] for e in a], abs=1e-6)
-    # An explicit --start-s wins: at 0 every input is too far past it and is rejected.
+    # An explicit --start-s wins: at 0 every input is too far past it and is rejected, and
+    # after max_consecutive_rejections of them the session ends with INVALID_ARGUMENT.
     zero = stream(server, "--openface", str(shifted), "--fast", "--start-s", "0", "--out", str(tmp_path / "z.jsonl"))
     assert zero.returncode == 1
-    n = len(openface_gaze(shifted))
-    assert f"the server rejected every input ({n} of {n})" in zero.stderr
+    assert len(openface_gaze(shifted)) > 100
+    assert ("helpcue-client: INVALID_ARGUMENT: gaze_sample.capture_time_s: 100 input messages in a row were "
+            "rejected") in zero.stderr, zero.stderr
     assert estimates(tmp_path / "z.jsonl") == []
+    # Fewer than that, all rejected: the session ends OK and the client says so (exit 1).
+    rows = shifted.read_text().splitlines()
+    few = tmp_path / "few.csv"
+    few.write_text("\n".join(rows[:41]) + "\n")
+    run = stream(server, "--openface", str(few), "--fast", "--start-s", "0")
+    assert run.returncode == 1 and "the server rejected every input (40 of 40)" in run.stderr, run.stderr
 
 
 def test_a_recording_that_starts_after_0_keeps_the_clock_at_0(server: RunningServer, tmp_path: Path) -> None:

@@ -5,7 +5,7 @@ bundles into the model registry (:mod:`helpcue.server.registry`; a
 :class:`~helpcue.errors.BundleError` fails the start), builds the ``grpc.aio`` server with
 the session servicer, the model admin service (:mod:`helpcue.server.admin`), the health
 service (NOT_SERVING until :meth:`HelpcueServer.start` has warmed up perception) and
-reflection, and binds ``config.address`` (port 0: a free port, returned; an address that
+reflection (``v1`` and ``v1alpha``, :mod:`helpcue.server.reflection`), and binds
 cannot be bound is an :class:`OSError` "cannot listen on HOST:PORT: address in use").
 ``await serve(config)`` runs it until SIGTERM/SIGINT, then drains.
 
@@ -30,13 +30,13 @@ from typing import Any
 
 import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
-from grpc_reflection.v1alpha import reflection
 
 from helpcue.proto import helpcue_pb2, helpcue_pb2_grpc, model_admin_pb2, model_admin_pb2_grpc
 from helpcue.server.admin import ModelAdminServicer
 from helpcue.server.backends import PerceptionOptions, warm_up_perception
 from helpcue.server.config import ServerConfig
 from helpcue.server.metrics import Metrics
+from helpcue.server.reflection import enable_reflection
 from helpcue.server.registry import ModelRegistry
 from helpcue.server.security import AuthInterceptor, load_tokens, server_credentials
 from helpcue.server.servicer import NeedServicer
@@ -115,11 +115,8 @@ class HelpcueServer:
         model_admin_pb2_grpc.add_ModelAdminServicer_to_server(self.admin, self.grpc)  # type: ignore[no-untyped-call]
         self.health = health.aio.HealthServicer()
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.grpc)
-        reflection.enable_server_reflection(
-            (SERVICE_NAME, ADMIN_SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
-             reflection.SERVICE_NAME),
-            self.grpc,
-        )
+        enable_reflection(
+            self.grpc, (SERVICE_NAME, ADMIN_SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name))
         creds = server_credentials(config)
         try:
             if creds is None:

@@ -67,6 +67,9 @@ class ServerConfig:
     max_estimate_decimation: int = 100
     #: Largest jump of an input's time past its stream's previous input (or the session start).
     max_input_gap_s: float = 600.0
+    #: Input messages rejected in-band in a row after which the session ends with the last
+    #: rejection's status (INVALID_ARGUMENT for bad input); 0: never.
+    max_consecutive_rejections: int = 100
     #: Wait this long after the first due session before a fusion call, to batch more sessions.
     batch_window_ms: float = 2.0
     #: Load the speech recogniser and vision models before reporting SERVING.
@@ -96,6 +99,7 @@ class ServerConfig:
         _int_range(self, "max_queued_inputs", 8, 1_000_000)
         _int_range(self, "max_output_queue", 16, 1_000_000)
         _int_range(self, "max_estimate_decimation", 1, 10_000)
+        _int_range(self, "max_consecutive_rejections", 0, 1_000_000)
         _int_range(self, "perception_threads", 1, 256)
         _int_range(self, "asr_threads", 1, 256)
         _float_range(self, "max_audio_queue_s", 0.1, 3600.0)

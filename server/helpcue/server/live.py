@@ -13,16 +13,27 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from helpcue.engine import NeedEngine
-from helpcue.errors import LimitError
+from helpcue.errors import BackendError, HelpcueError, InputError, LimitError
 from helpcue.server.batcher import Batcher, ClientGaze, Op, SessionCore
 from helpcue.server.events import EndedEvent, Event, FatalEvent, RejectedEvent
 from helpcue.server.queues import InputQueue
 from helpcue.session import DEFAULT_AUDIO_STALL_S
 
-__all__ = ["MAX_PENDING_OPS", "LiveSession", "SessionOptions"]
+__all__ = ["MAX_PENDING_OPS", "LiveSession", "SessionOptions", "rejection_run_error"]
 
 #: Engine ops a session may have waiting for the batcher before its processor waits.
 MAX_PENDING_OPS = 256
+#: The error class of an in-band rejection's status code (3, 8, 12), for ending a session.
+_REJECTION_ERRORS: dict[int, type[HelpcueError]] = {3: InputError, 8: LimitError, 12: BackendError}
+
+
+def rejection_run_error(run: int, last: RejectedEvent) -> HelpcueError:
+    """The error that ends a session after ``run`` messages in a row were rejected in-band:
+    the last rejection's status and field, and what happened."""
+    cls = _REJECTION_ERRORS.get(last.status_code, InputError)
+    return cls(f"{run} input messages in a row were rejected (max_consecutive_rejections), the last "
+               f"(message {last.message_index}, {last.input_kind}) with: {last.message}; the session ends",
+               field=last.field)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -77,6 +88,10 @@ class LiveSession:
     _ops_room: asyncio.Event = field(default_factory=asyncio.Event)
     _batcher: Batcher | None = None
     _max_out: int = 4096
+    #: Messages rejected in a row after which the session ends (0: never; ServerConfig).
+    _max_rejections: int = 100
+    _rejected_run: int = 0
+    _last_rejected_index: int = -1
     tasks: list[asyncio.Task[Any]] = field(default_factory=list)
 
     def take_ops(self) -> list[Op]:
@@ -103,9 +118,22 @@ class LiveSession:
             self.fail(LimitError(f"more than {self._max_out} outputs unread: the client is not reading",
                                  field="max_output_queue"))
             return
+        self.out.put_nowait(event)
         if isinstance(event, RejectedEvent):
             self.rejected += 1
-        self.out.put_nowait(event)
+            self._count_rejection(event)
+
+    def _count_rejection(self, event: RejectedEvent) -> None:
+        """Messages rejected in a row (by message index: a message between two rejected
+        ones that was not rejected breaks the run; several rejections of one message count
+        once); at ``_max_rejections`` the session ends with the last one's status."""
+        index = event.message_index
+        if index == self._last_rejected_index:
+            return
+        self._rejected_run = self._rejected_run + 1 if index == self._last_rejected_index + 1 else 1
+        self._last_rejected_index = index
+        if self._max_rejections and self._rejected_run >= self._max_rejections:
+            self.fail(rejection_run_error(self._rejected_run, event))
 
     def deliver(self, events: list[Event]) -> None:
         for e in events:

@@ -192,6 +192,7 @@ class SessionRegistry:
         )
         live._batcher = self.batcher
         live._max_out = cfg.max_output_queue
+        live._max_rejections = cfg.max_consecutive_rejections
         self.active[sid] = live
         self.metrics.active_sessions.set(len(self.active))
         self.update_version_gauges()
