@@ -268,10 +268,7 @@ class ModelRegistry(ServerDefaultRules):
             if before != (name, version):
                 self.server_history.append(before)
             self.default_bundle = name
-        sc = self.server_canary
-        if sc is not None and (sc.bundle, sc.version) == self.server_default():
-            self._set_server_canary(None)
-        self._server_metrics()
+        self._end_server_canary_if_default()
         self.persist()
         logger.info("default version set", extra={"bundle": name, "bundle_version": version, "previous": previous,
                                                    "server_default": f"{self.default_bundle}:"
@@ -302,7 +299,7 @@ class ModelRegistry(ServerDefaultRules):
         self._set_default(name, to)
         if name in self.canaries:
             self.set_canary(name, 0, 0.0)
-        self._server_metrics()
+        self._end_server_canary_if_default()
         self.persist()
         logger.info("rolled back", extra={"bundle": name, "from_version": current, "bundle_version": to})
         return (name, current), (name, to)

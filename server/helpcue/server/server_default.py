@@ -119,6 +119,12 @@ class ServerDefaultRules:
         logger.info("server canary set", extra={"bundle": name, "bundle_version": version, "percent": percent,
                                                 "replaces": None if old is None else f"{old.bundle}:{old.version}"})
 
+    def _end_server_canary_if_default(self) -> None:
+        """After a bundle's default changed: a server canary that is now the server's
+        default itself ends (and the metrics follow)."""
+        sc = self.server_canary
+        self._set_server_canary(None if sc is not None and (sc.bundle, sc.version) == self.server_default() else sc)
+
     def _set_server_canary(self, canary: Canary | None) -> None:
         self.server_canary = canary
         self._server_metrics()
