@@ -20,8 +20,10 @@ numbers (uint64 counts are integers, never strings). Enum values are words:
 An estimate has exactly the keys of a line of ``helpcue score``'s ``timeline.jsonl``
 (:data:`ESTIMATE_KEYS`: ``t_s``, ``bundle`` as there, ``attribution`` always with its
 three modalities, ``levels`` ``{}`` for a bundle without levels, else ``flow``, ``0`` ..
-``3``); the server's ``server_latency_s`` is not a property of the estimate but of its
-delivery, and stands beside it: ``{"estimate": {...}, "server_latency_s": 0.0021}``.
+``3``; ``center_x_rad`` / ``center_y_rad`` ``null`` while the session's Center is still
+being searched for, ``center_source`` ``auto``, ``fixed`` or ``searching``); the server's
+``server_latency_s`` is not a property of the estimate but of its delivery, and stands
+beside it: ``{"estimate": {...}, "server_latency_s": 0.0021}``.
 """
 
 from __future__ import annotations
@@ -49,7 +51,9 @@ _SOURCES: dict[int, str | None] = {pb.TRANSCRIPT_SOURCE_UNSPECIFIED: None, pb.TR
 #: The keys of an estimate, in order: those of ``helpcue score``'s timeline.jsonl lines.
 ESTIMATE_KEYS: tuple[str, ...] = ("t_s", "p_need", "needs_help", "mutual_gaze", "confirmatory_gaze", "language",
                                   "gaze_direction", "last_utterance", "attribution", "levels", "bundle",
-                                  "bundle_version")
+                                  "bundle_version", "center_x_rad", "center_y_rad", "center_source")
+_CENTER_SOURCES: dict[int, str | None] = {pb.CENTER_SOURCE_UNSPECIFIED: None, pb.CENTER_SOURCE_FIXED: "fixed",
+                                          pb.CENTER_SOURCE_AUTO: "auto", pb.CENTER_SOURCE_SEARCHING: "searching"}
 _LEVELS = (("flow", "flow"), ("level_0", "0"), ("level_1", "1"), ("level_2", "2"), ("level_3", "3"))
 
 
@@ -104,6 +108,9 @@ def _estimate(e: pb.NeedEstimate) -> dict[str, Any]:
         "attribution": {"mutual_gaze": a.mutual_gaze, "confirmatory_gaze": a.confirmatory_gaze,
                         "language": a.language},
         "levels": levels, "bundle": e.bundle_name, "bundle_version": e.bundle_version,
+        "center_x_rad": e.center.x_rad if e.center.HasField("x_rad") else None,
+        "center_y_rad": e.center.y_rad if e.center.HasField("y_rad") else None,
+        "center_source": _CENTER_SOURCES.get(e.center.source),
     }
 
 
