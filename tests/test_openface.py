@@ -250,7 +250,10 @@ def test_openface_header_without_timestamp_names_the_column(tmp_path: Path) -> N
     assert looks_like_openface(h.strip() for h in cut.splitlines()[0].split(","))
     with pytest.raises(InputError) as err:
         read_openface_csv(path)
-    assert str(err.value) == f"{path}:1:timestamp: missing column 'timestamp' (is this an OpenFace CSV?)"
+    assert str(err.value) == (
+        f"{path}:1:timestamp: missing column 'timestamp' (an image sequence without it needs its frame rate or a "
+        "frame-time column: helpcue score --fps/--time-column, recording.json gaze_fps/gaze_time_column)"
+    )
 
 
 @pytest.mark.parametrize(

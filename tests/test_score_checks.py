@@ -226,7 +226,8 @@ def test_an_openface_csv_without_its_timestamp_column_names_it(default_bundle_di
     col = [h.strip() for h in header].index("timestamp")
     cut = _write_csv(tmp_path / "nots.csv", header[:col] + header[col + 1:], [r[:col] + r[col + 1:] for r in rows])
     assert main(["score", str(cut), "--out", str(tmp_path / "out"), "--no-plot"]) == 1
-    assert "missing column 'timestamp' (is this an OpenFace CSV?)" in capsys.readouterr().err
+    assert f"{cut}:1:timestamp: missing column 'timestamp' (an image sequence without it needs its frame rate" \
+        in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------- labels and scores

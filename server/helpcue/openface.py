@@ -16,6 +16,16 @@ of its output exist and both are read here:
 Rows with ``success`` = 0 carry garbage angles; they become samples with
 ``face=False`` and zeroed angles (their confidence is clipped into [0, 1]).
 
+**Image sequences.** ``FaceLandmarkImg`` (one image at a time) writes ``face, confidence,
+gaze_*, ...`` with neither ``frame``, ``timestamp`` nor ``success``; published data sets
+ship such rows of numbered images as ``frame, face, confidence, ...``. They are read with
+a :class:`FrameTiming`: times from the frame rate (frame *n* at ``(n - 1) / fps``, as
+OpenFace numbers frames from 1; a file whose frames start at 0 is taken as numbered from
+0) or from a named frame-time column in seconds. ``face`` is read as ``face_id`` (for
+single images it is the detection's index in its image). Without ``success``, a row is
+successful when its ``confidence`` is above :data:`DERIVED_SUCCESS_MIN_CONFIDENCE`
+(0.725: OpenFace 2.x's own rule, ``success = confidence > validation_boundary``).
+
 When a file holds several faces, ``face_id`` picks one; without it the face with the
 most successful frames is used (ties: the smallest id). Head-pose columns are optional
 (OpenFace omits them unless asked for pose); missing pose reads as 0.
@@ -29,7 +39,6 @@ from __future__ import annotations
 
 import logging
 import math
-import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,11 +46,14 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from helpcue.csv_columns import NumericColumns, check_range, read_header_and_rows, shown_number, whole_numbers
 from helpcue.errors import InputError
 from helpcue.inputs import MAX_TIME_S, GazeSample
 
 __all__ = [
+    "DERIVED_SUCCESS_MIN_CONFIDENCE",
     "WRITTEN_COLUMNS",
+    "FrameTiming",
     "OpenFaceFrames",
     "looks_like_openface",
     "read_openface_csv",
@@ -66,6 +78,12 @@ WRITTEN_COLUMNS: tuple[str, ...] = (
     "pose_Ry",
     "pose_Rz",
 )
+#: A row of a file without ``success`` is successful when its confidence is above this:
+#: OpenFace 2.x writes ``success = detection_certainty > validation_boundary`` (0.725) and
+#: ``confidence = detection_certainty``.
+DERIVED_SUCCESS_MIN_CONFIDENCE = 0.725
+#: Highest frame rate :class:`FrameTiming` accepts (frames per second).
+MAX_FPS = 1000.0
 _GAZE_VECTOR_COLUMNS = ("gaze_0_x", "gaze_0_y", "gaze_0_z", "gaze_1_x", "gaze_1_y", "gaze_1_z")
 _POSE_COLUMNS = ("pose_Rx", "pose_Ry", "pose_Rz")
 #: Columns only OpenFace writes: a header with one of them is an OpenFace CSV, complete or not.
@@ -87,6 +105,32 @@ def looks_like_openface(columns: Iterable[str]) -> bool:
         if c in _OPENFACE_MARKERS or (c.startswith("AU") and c[2:4].isdigit()) or c.startswith("eye_lmk_"):
             return True
     return False
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class FrameTiming:
+    """How rows are timed when a file has no ``timestamp`` column (an image sequence).
+
+    ``fps``: frames per second, in (0, 1000]; row times come from the ``frame`` column
+    (frame *n* at ``(n - 1) / fps``, or ``n / fps`` when the file's frames start at 0).
+    ``time_column``: the name of a column holding each row's time in seconds (it is used
+    even when the file has a ``timestamp`` column). At most one of the two; with neither,
+    a file must have ``timestamp``. Errors name ``fps`` / ``time_column``.
+    """
+
+    fps: float | None = None
+    time_column: str | None = None
+
+    def __post_init__(self) -> None:
+        f = self.fps
+        if f is not None and (isinstance(f, bool) or not isinstance(f, (int, float))
+                              or not (math.isfinite(f) and 0.0 < f <= MAX_FPS)):
+            raise InputError(f"expected frames per second in (0, {MAX_FPS:g}], got {f!r}", field="fps")
+        c = self.time_column
+        if c is not None and (not isinstance(c, str) or not c.strip() or c != c.strip()):
+            raise InputError(f"expected a column name without surrounding spaces, got {c!r}", field="time_column")
+        if f is not None and c is not None:
+            raise InputError("give a frame rate or a frame-time column, not both", field="time_column")
 
 
 @dataclass(frozen=True)
@@ -129,29 +173,25 @@ class OpenFaceFrames:
         return tuple(GazeSample(t, ax, ay, rx, ry, rz, c, s) for t, ax, ay, rx, ry, rz, c, s in cols)
 
 
-def read_openface_csv(path: Path, *, face_id: int | None = None) -> tuple[GazeSample, ...]:
+def read_openface_csv(
+    path: Path, *, face_id: int | None = None, timing: FrameTiming | None = None
+) -> tuple[GazeSample, ...]:
     """Read an OpenFace 1.x or 2.x CSV file into gaze samples of one face, in file order."""
-    return read_openface_frames(path, face_id=face_id).samples()
+    return read_openface_frames(path, face_id=face_id, timing=timing).samples()
 
 
-def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceFrames:
+def read_openface_frames(
+    path: Path, *, face_id: int | None = None, timing: FrameTiming | None = None
+) -> OpenFaceFrames:
     """Read an OpenFace 1.x or 2.x CSV file into column arrays of one face.
 
-    Raises :class:`InputError` (field ``FILE:LINE:COLUMN``) on a missing file or column,
-    a short row, a non-numeric or out-of-range value, an unknown ``face_id``, or
-    timestamps that go backwards within the chosen face.
+    ``timing`` times a file without ``timestamp`` (see :class:`FrameTiming`). Raises
+    :class:`InputError` (field ``FILE:LINE:COLUMN``) on a missing file or column, a short
+    row, a non-numeric or out-of-range value, an unknown ``face_id``, or times that go
+    backwards within the chosen face.
     """
-    name = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise InputError("no such file", field=name) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read as UTF-8 text: {exc}", field=name) from None
-    all_lines = text.splitlines()
-    if not all_lines or not all_lines[0].strip():
-        raise InputError("empty file: expected an OpenFace header line", field=f"{name}:1")
-    header = [h.strip() for h in all_lines[0].split(",")]
+    timing = timing or FrameTiming()
+    name, header, numbered = read_header_and_rows(path, "an OpenFace header line")
     index = {h: i for i, h in enumerate(header)}
 
     def need(col: str) -> int:
@@ -159,7 +199,25 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
             raise InputError(f"missing column {col!r} (is this an OpenFace CSV?)", field=f"{name}:1:{col}")
         return index[col]
 
-    wanted: dict[str, int] = {c: need(c) for c in ("timestamp", "confidence", "success")}
+    if timing.time_column is not None:
+        time_col = timing.time_column
+    elif "timestamp" in index or timing.fps is None:
+        time_col = "timestamp"
+        if "timestamp" not in index:
+            raise InputError(
+                "missing column 'timestamp' (an image sequence without it needs its frame rate or a frame-time "
+                "column: helpcue score --fps/--time-column, recording.json gaze_fps/gaze_time_column)",
+                field=f"{name}:1:timestamp",
+            )
+    else:
+        time_col = "frame"
+        if "frame" not in index:
+            raise InputError("missing column 'frame': a frame rate times rows by their frame numbers",
+                             field=f"{name}:1:frame")
+    wanted: dict[str, int] = {c: need(c) for c in (time_col, "confidence")}
+    if "success" in index:
+        wanted["success"] = index["success"]
+    face_col = "face_id" if "face_id" in index else "face"
     has_angles = "gaze_angle_x" in index and "gaze_angle_y" in index
     if has_angles:
         wanted["gaze_angle_x"] = index["gaze_angle_x"]
@@ -172,68 +230,30 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
             )
         for c in _GAZE_VECTOR_COLUMNS:
             wanted[c] = need(c)
-    for c in (*_POSE_COLUMNS, "face_id"):
+    for c in (*_POSE_COLUMNS, face_col):
         if c in index:
             wanted[c] = index[c]
     if not all(c in index for c in _POSE_COLUMNS):
         logger.debug("%s has no head-pose columns; pose reads as 0", name)
 
-    numbered = [(i + 1, ln) for i, ln in enumerate(all_lines[1:], start=1) if ln.strip()]
-    n = len(numbered)
-    lines = np.fromiter((i for i, _ in numbered), dtype=np.int64, count=n)
-    max_col = max(wanted.values())
-    used = sorted(set(wanted.values()))
-    position = {j: k for k, j in enumerate(used)}
-    table = _fast_table([ln for _, ln in numbered], used)
-    rows: list[list[str]] = []
-    if table is None:
-        rows = [ln.split(",", max_col + 1) for _, ln in numbered]
-        for (lineno, _), parts in zip(numbered, rows, strict=True):
-            if len(parts) <= max_col:
-                missing = next(c for c, i in sorted(wanted.items(), key=lambda kv: kv[1]) if i >= len(parts))
-                raise InputError(
-                    f"row has {len(parts)} values, header has {len(header)}", field=f"{name}:{lineno}:{missing}"
-                )
+    table = NumericColumns(name, header, numbered, wanted)
+    n, lines, column = table.n, table.lines, table.column
 
-    def column(col: str, must: npt.NDArray[np.bool_] | None = None) -> FloatArray:
-        """All n values of a column; unparsable cells raise where ``must`` (or always), else read 0."""
-        j = wanted[col]
-        if table is not None:
-            values: FloatArray = table[:, position[j]]
-            return values
-        strings = [p[j] for p in rows]
-        try:
-            return np.fromiter(map(float, strings), dtype=np.float64, count=n)
-        except ValueError:
-            out = np.zeros(n, dtype=np.float64)
-            for k, s in enumerate(strings):
-                try:
-                    out[k] = float(s)
-                except ValueError:
-                    if must is None or must[k]:
-                        raise InputError(
-                            f"expected a number, got {s.strip()!r}", field=f"{name}:{lines[k]}:{col}"
-                        ) from None
-            return out
-
-    success_raw = column("success")
-    bad = ~np.isin(success_raw, (0.0, 1.0))
-    if bad.any():
-        k = int(np.argmax(bad))
-        raise InputError(f"expected 0 or 1, got {_num(success_raw[k])}", field=f"{name}:{lines[k]}:success")
-    success_all = success_raw == 1.0
-
-    if "face_id" in wanted:
-        faces = column("face_id")
-        bad = (faces != np.floor(faces)) | (faces < 0)
+    if "success" in wanted:
+        success_raw = column("success")
+        bad = ~np.isin(success_raw, (0.0, 1.0))
         if bad.any():
             k = int(np.argmax(bad))
-            raise InputError(
-                f"expected a non-negative integer, got {_num(faces[k])}", field=f"{name}:{lines[k]}:face_id"
-            )
-        face_ids = faces.astype(np.int64)
+            raise InputError(f"expected 0 or 1, got {shown_number(success_raw[k])}", field=f"{name}:{lines[k]}:success")
+        success_all = success_raw == 1.0
+    else:  # OpenFace's own rule (module docstring); NaN is not above it
+        success_all = column("confidence") > DERIVED_SUCCESS_MIN_CONFIDENCE
+
+    if face_col in table:
+        face_ids = whole_numbers(column(face_col), face_col, name, lines)
     else:
         face_ids = np.zeros(n, dtype=np.int64)
+    frames = whole_numbers(column("frame"), "frame", name, lines) if time_col == "frame" else None
     chosen = _choose_face(face_ids, success_all, face_id, name)
     keep = face_ids == chosen
     must = success_all & keep  # garbage is tolerated in failed rows and in other faces' rows
@@ -241,17 +261,23 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
     success = success_all[keep]
     m = int(keep.sum())
 
-    t_s = column("timestamp", keep)[keep]
-    _check_range(t_s, 0.0, MAX_TIME_S, "timestamp", name, lines, None)
+    if frames is not None and timing.fps is not None:
+        first = 0 if frames.size and frames.min() == 0 else 1  # one clock for every face
+        times = frames[keep].astype(np.float64)
+        t_s = (times - first) / float(timing.fps)
+    else:
+        t_s = times = column(time_col, keep)[keep]
+    check_range(t_s, 0.0, MAX_TIME_S, time_col, name, lines, None)
     back = np.flatnonzero(np.diff(t_s) < 0.0)
     if back.size:
         k = int(back[0]) + 1
         raise InputError(
-            f"timestamp goes backwards ({_num(t_s[k - 1])} then {_num(t_s[k])}) within face {chosen}",
-            field=f"{name}:{lines[k]}:timestamp",
+            f"{time_col} goes backwards ({shown_number(times[k - 1])} then {shown_number(times[k])}) "
+            f"within face {chosen}",
+            field=f"{name}:{lines[k]}:{time_col}",
         )
     confidence = column("confidence", must)[keep]
-    _check_range(confidence, 0.0, 1.0, "confidence", name, lines, success)
+    check_range(confidence, 0.0, 1.0, "confidence", name, lines, success)
     confidence = np.where(success, confidence, np.clip(np.nan_to_num(confidence, nan=0.0), 0.0, 1.0))
 
     if has_angles:
@@ -265,7 +291,7 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
             ay = np.arctan2(gy, -gz)
     pose = [column(c, must)[keep] if c in wanted else np.zeros(m) for c in _POSE_COLUMNS]
     for col, arr in (("gaze_angle_x", ax), ("gaze_angle_y", ay), *zip(_POSE_COLUMNS, pose, strict=True)):
-        _check_range(arr, -math.pi, math.pi, col, name, lines, success)
+        check_range(arr, -math.pi, math.pi, col, name, lines, success)
     zero = np.zeros(m)
     ax, ay = np.where(success, ax, zero), np.where(success, ay, zero)
     pose = [np.where(success, p, zero) for p in pose]
@@ -284,36 +310,6 @@ def read_openface_frames(path: Path, *, face_id: int | None = None) -> OpenFaceF
     )
 
 
-def _num(value: float) -> str:
-    """A number as a user reads it in an error message: ``1.671``, ``1e+30``, ``inf``, ``nan``.
-
-    ``repr`` of a numpy scalar is ``np.float64(1.671)``; the shortest exact Python form is
-    what the file held.
-    """
-    return repr(float(value))
-
-
-def _fast_table(lines: list[str], columns: list[int]) -> FloatArray | None:
-    """The used ``columns`` of all rows, parsed by numpy's C reader in one call.
-
-    Returns None (the caller then parses column by column, with precise errors) when a
-    row is short or a used cell does not parse (e.g. garbage in a failed frame).
-    """
-    if not lines:
-        return None
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            table: FloatArray = np.loadtxt(
-                lines, delimiter=",", usecols=columns, dtype=np.float64, comments=None, ndmin=2
-            )
-    except (ValueError, IndexError, UserWarning):
-        return None
-    if table.shape != (len(lines), len(columns)):
-        return None
-    return table
-
-
 def _choose_face(face_ids: npt.NDArray[np.int64], success: npt.NDArray[np.bool_], wanted: int | None, name: str) -> int:
     present = np.unique(face_ids)
     if wanted is not None:
@@ -327,27 +323,6 @@ def _choose_face(face_ids: npt.NDArray[np.int64], success: npt.NDArray[np.bool_]
     if present.size > 1:
         logger.info("%s holds faces %s; using face %d (most successful frames)", name, present.tolist(), best)
     return best
-
-
-def _check_range(
-    values: FloatArray,
-    low: float,
-    high: float,
-    col: str,
-    name: str,
-    lines: npt.NDArray[np.int64],
-    only: npt.NDArray[np.bool_] | None,
-) -> None:
-    """Raise on the first non-finite value or value outside [low, high] (among ``only`` rows)."""
-    with np.errstate(invalid="ignore"):
-        bad = ~np.isfinite(values) | (values < low) | (values > high)
-    if only is not None:
-        bad &= only
-    if bad.any():
-        k = int(np.argmax(bad))
-        raise InputError(
-            f"expected a finite value in [{low:g}, {high:g}], got {_num(values[k])}", field=f"{name}:{lines[k]}:{col}"
-        )
 
 
 def write_openface_csv(samples: Iterable[GazeSample], path: Path) -> None:

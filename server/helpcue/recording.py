@@ -2,8 +2,9 @@
 
 A recording folder (documented for users in ``docs/recordings.md``) holds::
 
-    recording.json     {"name": ..., "duration_s": ..., "face_id": ..., "metadata": {...}}  (optional)
-    gaze.csv           OpenFace 1.x/2.x CSV (any OpenFace output, or our 2.x subset)       (required)
+    recording.json     {"name": ..., "duration_s": ..., "face_id": ..., "gaze_fps": ...,
+                        "metadata": {...}}                                                  (optional)
+    gaze.csv           OpenFace 1.x/2.x CSV (any OpenFace output, image sequences too)      (required)
     transcript.csv     start_s,end_s,text        what the user said                         (optional)
     robot_speech.csv   start_s,end_s             when the robot spoke                       (optional)
     labels.csv         start_s,end_s,level       need level per span (Flow, 0, 1, 2, 3)     (optional)
@@ -33,7 +34,7 @@ import numpy.typing as npt
 
 from helpcue.errors import InputError
 from helpcue.inputs import MAX_TIME_S, GazeSample, RobotSpeech, Utterance
-from helpcue.openface import read_openface_csv, write_openface_csv
+from helpcue.openface import FrameTiming, read_openface_csv, write_openface_csv
 
 __all__ = [
     "LEVELS",
@@ -305,29 +306,45 @@ def write_robot_speech_csv(speech: Iterable[RobotSpeech], path: Path) -> None:
 # ---------------------------------------------------------------------------- folders
 
 
-def read_recording_dir(path: Path) -> Recording:
+def _read_meta(folder: Path) -> dict[str, Any]:
+    meta_path = folder / META_FILE
+    if not meta_path.exists():
+        return {}
+    try:
+        loaded = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"cannot read JSON: {exc}", field=str(meta_path)) from None
+    if not isinstance(loaded, dict):
+        raise InputError("expected a JSON object", field=str(meta_path))
+    return loaded
+
+
+def _gaze_timing(meta: Mapping[str, Any], meta_path: Path, default: FrameTiming | None) -> FrameTiming | None:
+    """``recording.json``'s ``gaze_fps`` / ``gaze_time_column``, else ``default``."""
+    if "gaze_fps" not in meta and "gaze_time_column" not in meta:
+        return default
+    try:
+        return FrameTiming(fps=meta.get("gaze_fps"), time_column=meta.get("gaze_time_column"))
+    except InputError as exc:
+        raise InputError(exc.detail, field=f"{meta_path}:gaze_{exc.field}") from None
+
+
+def read_recording_dir(path: Path, *, timing: FrameTiming | None = None) -> Recording:
     """Read a recording folder (see the module docstring and ``docs/recordings.md``).
 
     Without ``recording.json`` (or without its keys) the name is the folder's name and
-    the duration is the latest time found in any file.
+    the duration is the latest time found in any file. ``timing`` times a ``gaze.csv``
+    without timestamps when ``recording.json`` has no ``gaze_fps`` / ``gaze_time_column``.
     """
     folder = Path(path)
     if not folder.is_dir():
         raise InputError("expected a recording folder", field=str(folder))
-    meta: dict[str, Any] = {}
     meta_path = folder / META_FILE
-    if meta_path.exists():
-        try:
-            loaded = json.loads(meta_path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(f"cannot read JSON: {exc}", field=str(meta_path)) from None
-        if not isinstance(loaded, dict):
-            raise InputError("expected a JSON object", field=str(meta_path))
-        meta = loaded
+    meta = _read_meta(folder)
     face_id = meta.get("face_id")
     if face_id is not None and (isinstance(face_id, bool) or not isinstance(face_id, int)):
         raise InputError(f"expected an integer, got {face_id!r}", field=f"{meta_path}:face_id")
-    gaze = read_openface_csv(folder / GAZE_FILE, face_id=face_id)
+    gaze = read_openface_csv(folder / GAZE_FILE, face_id=face_id, timing=_gaze_timing(meta, meta_path, timing))
     utterances = read_transcript_csv(folder / TRANSCRIPT_FILE) if (folder / TRANSCRIPT_FILE).exists() else ()
     robot = read_robot_speech_csv(folder / ROBOT_SPEECH_FILE) if (folder / ROBOT_SPEECH_FILE).exists() else ()
     labels = read_labels_csv(folder / LABELS_FILE) if (folder / LABELS_FILE).exists() else ()

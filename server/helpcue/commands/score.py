@@ -70,6 +70,11 @@ def add_parser(sub: Any) -> None:
                           ("cy", "frame centre")):
         p.add_argument(f"--{axis}", type=float, default=None,
                        help=f"camera {axis} in pixels of video inputs (default: the {default})")
+    p.add_argument("--fps", type=float, default=None,
+                   help="frame rate of OpenFace CSVs without a timestamp column (image sequences): frame n is "
+                        "at (n - 1) / fps")
+    p.add_argument("--time-column", default=None, metavar="NAME",
+                   help="column of OpenFace CSVs holding each row's time in seconds (instead of timestamp)")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -103,6 +108,7 @@ def _options(args: argparse.Namespace) -> Any:
     Errors name the command-line flag (``--fx``, ``--asr-model-dir``, ...).
     """
     from helpcue.audio.asr import AsrOptions
+    from helpcue.openface import FrameTiming
     from helpcue.scoring.runner import ScoreOptions
     from helpcue.vision.config import CameraIntrinsics
 
@@ -119,11 +125,14 @@ def _options(args: argparse.Namespace) -> Any:
         raise ParameterError("the vosk backend needs a model folder", field="--asr-model-dir")
     flags = {"camera.fx_px": "--fx", "camera.fy_px": "--fy", "camera.cx_px": "--cx", "camera.cy_px": "--cy",
              "asr.backend": "--asr-backend", "asr.model_dir": "--asr-model-dir",
-             "score.max_video_fps": "--max-fps", "score.lateness_budget_s": "--lateness-budget"}
+             "score.max_video_fps": "--max-fps", "score.lateness_budget_s": "--lateness-budget",
+             "fps": "--fps", "time_column": "--time-column"}
     try:
         CameraIntrinsics(fx_px=args.fx, fy_px=args.fy, cx_px=args.cx, cy_px=args.cy)
         AsrOptions(backend=args.asr_backend, model_dir=args.asr_model_dir)
+        timing = FrameTiming(fps=args.fps, time_column=args.time_column)
         return ScoreOptions(
+            frame_timing=timing,
             max_video_fps=args.max_fps, lateness_budget_s=args.lateness_budget,
             vision_models_dir=args.vision_models_dir, asr_backend=args.asr_backend,
             asr_model_dir=args.asr_model_dir, camera_px=(args.fx, args.fy, args.cx, args.cy),

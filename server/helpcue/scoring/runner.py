@@ -33,6 +33,7 @@ import numpy as np
 from helpcue.engine import NeedEngine
 from helpcue.errors import InputError, ParameterError
 from helpcue.inputs import NeedEstimate, RobotSpeech, Utterance
+from helpcue.openface import FrameTiming
 from helpcue.recording import (
     LabelSpan,
     level_indices_at,
@@ -71,6 +72,8 @@ class ScoreOptions:
       recording uses its session's own).
     - ``vision_models_dir`` / ``asr_backend`` / ``asr_model_dir``: as ``helpcue serve``'s.
     - ``camera_px``: (fx, fy, cx, cy) of video files, ``None`` entries = the default guess.
+    - ``frame_timing``: how OpenFace CSVs without timestamps (image sequences) are timed,
+      for CSV inputs and recording folders whose ``recording.json`` does not say.
     """
 
     max_video_fps: float = 15.0
@@ -80,6 +83,7 @@ class ScoreOptions:
     asr_backend: str = "faster_whisper"
     asr_model_dir: str | None = None
     camera_px: tuple[float | None, float | None, float | None, float | None] = (None, None, None, None)
+    frame_timing: FrameTiming = field(default_factory=FrameTiming)
 
     def __post_init__(self) -> None:
         for name, lo, hi in (("max_video_fps", 0.0, 1000.0), ("audio_chunk_s", 0.01, 10.0),
@@ -210,7 +214,7 @@ def score_input(
         t0 = time.perf_counter()
         if spec.kind == "folder":
             assert spec.folder is not None
-            rec = read_recording_dir(spec.folder)
+            rec = read_recording_dir(spec.folder, timing=opts.frame_timing)
             gaze = GazeArrays.of(rec.gaze)
             counts["frames"] = len(gaze)
             counts["frames_with_face"] = int(gaze.face.sum())
@@ -221,7 +225,7 @@ def score_input(
             from helpcue.openface import read_openface_frames
 
             assert spec.openface is not None
-            of = read_openface_frames(spec.openface)
+            of = read_openface_frames(spec.openface, timing=opts.frame_timing)
             gaze = GazeArrays(of.t_s.astype(np.float64), np.where(of.success, of.gaze_angle_x, 0.0),
                               np.where(of.success, of.gaze_angle_y, 0.0), of.confidence.astype(np.float64),
                               of.success.astype(bool))
