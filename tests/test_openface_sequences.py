@@ -123,7 +123,7 @@ def test_frame_timing_is_checked() -> None:
     for kwargs, field in (({"fps": 0.0}, "fps"), ({"fps": float("nan")}, "fps"), ({"fps": 5000.0}, "fps"),
                           ({"time_column": " t"}, "time_column"), ({"fps": 30.0, "time_column": "t"}, "time_column")):
         with pytest.raises(InputError) as err:
-            FrameTiming(**kwargs)  # type: ignore[arg-type]
+            FrameTiming(**kwargs)
         assert err.value.field == field
 
 
