@@ -76,13 +76,16 @@ def test_a_truncated_wav_file_is_scored_with_a_warning(default_bundle_dir: Path,
     cut = tmp_path / "cut.wav"
     cut.write_bytes(data[: len(data) - (declared - kept) * width])  # the header still declares every frame
     out = tmp_path / "out"
-    assert main(["score", f"{OPENFACE_V1}+{cut}", "--out", str(out), "--no-plot"]) == 0
+    gaze = _stretched(tmp_path / "gaze.csv", 0.04)  # 100 rows over 3.96 s, the length of the intact file
+    assert main(["score", f"{gaze}+{cut}", "--out", str(out), "--no-plot"]) == 0
     want = f"cut.wav: truncated WAV file: read {kept / rate:.1f} s of the {declared / rate:.1f} s its header declares"
-    assert _summary(out, OPENFACE_V1.stem)["warnings"] == [want]
+    shorter = ("streams differ in length: audio ends at 1.3 s, gaze at 4.0 s (2.6 s later, tolerance 1 s): nothing "
+               "is heard after 1.3 s")
+    assert _summary(out, "gaze")["warnings"] == [want, shorter]
     assert f"  warning: {want}" in capsys.readouterr().out
     # the intact file: no warning
-    assert main(["score", f"{OPENFACE_V1}+{SPEECH_WAV}", "--out", str(tmp_path / "ok"), "--no-plot"]) == 0
-    assert _summary(tmp_path / "ok", OPENFACE_V1.stem)["warnings"] == []
+    assert main(["score", f"{gaze}+{SPEECH_WAV}", "--out", str(tmp_path / "ok"), "--no-plot"]) == 0
+    assert _summary(tmp_path / "ok", "gaze")["warnings"] == []
 
 
 @needs_ffmpeg

@@ -6,6 +6,7 @@ A recording folder (documented for users in ``docs/recordings.md``) holds::
                         "metadata": {...}}                                                  (optional)
     gaze.csv           OpenFace 1.x/2.x CSV (any OpenFace output, image sequences too)      (required)
     transcript.csv     start_s,end_s,text        what the user said                         (optional)
+    speech.wav         the user's audio, for VAD + ASR (helpcue.folder_audio)              (optional)
     robot_speech.csv   start_s,end_s             when the robot spoke                       (optional)
     labels.csv         start_s,end_s,level       need level per span (Flow, 0, 1, 2, 3)     (optional)
 
@@ -47,6 +48,7 @@ __all__ = [
     "parse_level",
     "read_labels_csv",
     "read_recording_dir",
+    "read_recording_meta",
     "read_robot_speech_csv",
     "read_transcript_csv",
     "write_labels_csv",
@@ -306,7 +308,8 @@ def write_robot_speech_csv(speech: Iterable[RobotSpeech], path: Path) -> None:
 # ---------------------------------------------------------------------------- folders
 
 
-def _read_meta(folder: Path) -> dict[str, Any]:
+def read_recording_meta(folder: Path) -> dict[str, Any]:
+    """A folder's ``recording.json`` as a dict (``{}`` when there is none)."""
     meta_path = folder / META_FILE
     if not meta_path.exists():
         return {}
@@ -340,7 +343,7 @@ def read_recording_dir(path: Path, *, timing: FrameTiming | None = None) -> Reco
     if not folder.is_dir():
         raise InputError("expected a recording folder", field=str(folder))
     meta_path = folder / META_FILE
-    meta = _read_meta(folder)
+    meta = read_recording_meta(folder)
     face_id = meta.get("face_id")
     if face_id is not None and (isinstance(face_id, bool) or not isinstance(face_id, int)):
         raise InputError(f"expected an integer, got {face_id!r}", field=f"{meta_path}:face_id")

@@ -1,10 +1,11 @@
 """``helpcue score INPUT... --out DIR``: need timelines, plots and scores of recordings.
 
 Each INPUT is one recording: a video (its own sound track, or ``clip.mp4+speech.wav``),
-an OpenFace CSV with a transcript or audio (``p07.csv+p07_transcript.csv``), an MCAP
-session recording made by the server (replayed, and checked against the estimates it
-recorded), or a recording folder (docs/recordings.md). CSV roles are read from their
-headers; a labels CSV may join a ``+`` group.
+an OpenFace CSV with a transcript or audio (``p07.csv+p07_transcript.csv``), an audio file
+alone (``talk.wav``), an MCAP session recording made by the server (replayed, and checked
+against the estimates it recorded), a recording folder (docs/recordings.md), or a ROS 1
+bag (``run.bag``) or ROS 2 bag folder (image and audio topics). CSV roles are read from
+their headers; a labels CSV may join a ``+`` group. ``--name`` names each recording.
 
 For each recording ``DIR/<name>/`` gets ``timeline.csv``, ``timeline.jsonl``,
 ``utterances.csv``, ``summary.json`` and ``timeline.png``; ``DIR/summary.json`` has all
@@ -30,6 +31,7 @@ from typing import Any
 
 from helpcue.audio.asr import BACKENDS
 from helpcue.errors import HelpcueError, ParameterError
+from helpcue.rosbag import SAMPLE_FORMATS
 
 logger = logging.getLogger(__name__)
 
@@ -45,6 +47,9 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="recording (path, or paths joined with +)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--name", action="append", default=[], dest="names", metavar="NAME",
+                   help="the name of each recording (its output folder), once per INPUT in order "
+                        "(default: the file or folder name)")
     p.add_argument("--labels", type=Path, action="append", default=[],
                    help="start_s,end_s,level CSV: once for one recording, once per recording in order, "
                         "or a folder of <name>.csv")
@@ -75,6 +80,20 @@ def add_parser(sub: Any) -> None:
                         "at (n - 1) / fps")
     p.add_argument("--time-column", default=None, metavar="NAME",
                    help="column of OpenFace CSVs holding each row's time in seconds (instead of timestamp)")
+    p.add_argument("--folder-speech", choices=("audio", "transcript"), default="audio",
+                   help="what a recording folder with both speech.wav and transcript.csv is scored from "
+                        "(default: %(default)s, through speech recognition, as the server would hear it)")
+    p.add_argument("--image-topic", default=None, metavar="TOPIC",
+                   help="ROS bags: the sensor_msgs/Image or CompressedImage topic (default: the only one)")
+    p.add_argument("--audio-topic", default=None, metavar="TOPIC",
+                   help="ROS bags: the audio_common_msgs AudioData, AudioDataStamped or AudioStamped topic "
+                        "(default: the only one)")
+    p.add_argument("--audio-format", default=None, choices=sorted(SAMPLE_FORMATS),
+                   help="ROS bags: sample format of AudioData when the bag has no AudioInfo topic")
+    p.add_argument("--audio-rate", type=int, default=None, metavar="HZ",
+                   help="ROS bags: sample rate of AudioData when the bag has no AudioInfo topic")
+    p.add_argument("--audio-channels", type=int, default=None, metavar="N",
+                   help="ROS bags: channel count of AudioData when the bag has no AudioInfo topic")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -109,7 +128,8 @@ def _options(args: argparse.Namespace) -> Any:
     """
     from helpcue.audio.asr import AsrOptions
     from helpcue.openface import FrameTiming
-    from helpcue.scoring.runner import ScoreOptions
+    from helpcue.rosbag import BagOptions
+    from helpcue.scoring.options import ScoreOptions
     from helpcue.vision.config import CameraIntrinsics
 
     if args.jobs < 1:
@@ -126,13 +146,17 @@ def _options(args: argparse.Namespace) -> Any:
     flags = {"camera.fx_px": "--fx", "camera.fy_px": "--fy", "camera.cx_px": "--cx", "camera.cy_px": "--cy",
              "asr.backend": "--asr-backend", "asr.model_dir": "--asr-model-dir",
              "score.max_video_fps": "--max-fps", "score.lateness_budget_s": "--lateness-budget",
-             "fps": "--fps", "time_column": "--time-column"}
+             "fps": "--fps", "time_column": "--time-column", "image_topic": "--image-topic",
+             "audio_topic": "--audio-topic", "audio_format": "--audio-format", "audio_rate_hz": "--audio-rate",
+             "audio_channels": "--audio-channels", "score.folder_speech": "--folder-speech"}
     try:
         CameraIntrinsics(fx_px=args.fx, fy_px=args.fy, cx_px=args.cx, cy_px=args.cy)
         AsrOptions(backend=args.asr_backend, model_dir=args.asr_model_dir)
         timing = FrameTiming(fps=args.fps, time_column=args.time_column)
+        bag = BagOptions(image_topic=args.image_topic, audio_topic=args.audio_topic, audio_format=args.audio_format,
+                         audio_rate_hz=args.audio_rate, audio_channels=args.audio_channels)
         return ScoreOptions(
-            frame_timing=timing,
+            frame_timing=timing, bag=bag, folder_speech=args.folder_speech,
             max_video_fps=args.max_fps, lateness_budget_s=args.lateness_budget,
             vision_models_dir=args.vision_models_dir, asr_backend=args.asr_backend,
             asr_model_dir=args.asr_model_dir, camera_px=(args.fx, args.fy, args.cx, args.cy),
@@ -181,7 +205,8 @@ def run(args: argparse.Namespace) -> int:
 
     options = _options(args)
     bundle = str(_bundle_folder(args.bundle, args.models_dir))
-    specs, bad_inputs = resolve_inputs(args.inputs, args.labels)
+    specs, bad_inputs = resolve_inputs(args.inputs, args.labels, args.names)
+    given = dict(zip(args.inputs, args.names, strict=False))
     out: Path = args.out
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -214,7 +239,7 @@ def run(args: argparse.Namespace) -> int:
                     bar.update(1)
     summaries, results, failures = [], [], []
     for text, bad in bad_inputs:
-        name = argument_name(text)
+        name = given.get(text) or argument_name(text)
         failures.append({"name": name, "inputs": {"argument": text}, "error": str(bad)})
         print(f"helpcue score: {name}: error: {bad}", file=sys.stderr)
     for spec in specs:

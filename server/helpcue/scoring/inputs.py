@@ -8,7 +8,13 @@ A recording is one of:
   ``start_s,end_s,text`` (and optionally a robot-speech CSV ``start_s,end_s``);
 * an **MCAP session recording** written by the server (:mod:`helpcue.recorder`),
   replayed in the order its inputs arrived;
-* a **recording folder** (``docs/recordings.md``: ``gaze.csv``, ``transcript.csv``, ...).
+* a **recording folder** (``docs/recordings.md``: ``gaze.csv``, ``transcript.csv``,
+  ``speech.wav``, ...);
+* a **ROS bag** (``run.bag``, ROS 1; or a ROS 2 bag folder, the one with
+  ``metadata.yaml``): an image topic through the vision stage, an audio topic through
+  VAD + speech recognition (:mod:`helpcue.rosbag`); a separate audio file or transcript
+  replaces the bag's audio;
+* an **audio file** alone (``talk.wav``): speech only, as a robot without a camera sends.
 
 On the command line one recording is one argument: a single path, or several paths joined
 with ``+`` (``clip.mp4+speech.wav``, ``p07.csv+p07_transcript.csv+p07_labels.csv``). The
@@ -27,11 +33,15 @@ from typing import Any
 from helpcue.errors import InputError
 from helpcue.openface import looks_like_openface
 
-__all__ = ["AUDIO_SUFFIXES", "VIDEO_SUFFIXES", "ScoreInput", "argument_name", "csv_role", "parse_input",
-           "resolve_inputs"]
+__all__ = ["AUDIO_SUFFIXES", "MAX_NAME_CHARS", "VIDEO_SUFFIXES", "ScoreInput", "argument_name", "check_name",
+           "csv_role", "parse_input", "resolve_inputs"]
 
 VIDEO_SUFFIXES = frozenset({".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm", ".mpg", ".mpeg"})
 AUDIO_SUFFIXES = frozenset({".wav", ".wave", ".flac", ".mp3", ".ogg", ".opus", ".m4a", ".aac"})
+#: Longest recording name (it names the recording's output folder).
+MAX_NAME_CHARS = 100
+#: What a recording is scored from, by :attr:`ScoreInput.kind`.
+_SOURCES = ("video", "openface", "mcap", "folder", "rosbag")
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -51,17 +61,18 @@ class ScoreInput:
     robot_speech: Path | None = None
     mcap: Path | None = None
     folder: Path | None = None
+    rosbag: Path | None = None
     labels: Path | None = None
     notes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.name:
             raise InputError("expected a non-empty name", field="input.name")
-        sources = [f for f in ("video", "openface", "mcap", "folder") if getattr(self, f) is not None]
-        if len(sources) != 1:
+        sources = [f for f in _SOURCES if getattr(self, f) is not None]
+        if len(sources) > 1 or (not sources and self.audio is None):
             raise InputError(
-                f"expected exactly one of a video, an OpenFace CSV, an MCAP recording or a recording folder, "
-                f"got {', '.join(sources) or 'none'}",
+                "expected exactly one of a video, an OpenFace CSV, an MCAP recording, a recording folder, a ROS bag "
+                f"or an audio file alone, got {', '.join(sources) or 'none'}",
                 field="input",
             )
         if self.audio is not None and self.transcript is not None:
@@ -74,15 +85,24 @@ class ScoreInput:
 
     @property
     def kind(self) -> str:
-        """``"video"``, ``"openface"``, ``"mcap"`` or ``"folder"``."""
-        for f in ("video", "openface", "mcap", "folder"):
-            if getattr(self, f) is not None:
-                return f
-        raise AssertionError("unreachable: checked in __post_init__")  # pragma: no cover
+        """``"video"``, ``"openface"``, ``"mcap"``, ``"folder"``, ``"rosbag"`` or ``"audio"`` (audio alone)."""
+        return next((f for f in _SOURCES if getattr(self, f) is not None), "audio")
 
     def paths(self) -> dict[str, str]:
         """The paths given, by role (for summaries)."""
         return {f.name: str(v) for f in fields(self) if isinstance(v := getattr(self, f.name), Path)}
+
+
+def check_name(name: str, field_name: str) -> str:
+    """``name`` if it can name a recording (and its output folder), else :class:`InputError`."""
+    if not isinstance(name, str) or not name.strip():
+        raise InputError("expected a non-empty name", field=field_name)
+    if len(name) > MAX_NAME_CHARS:
+        raise InputError(f"expected at most {MAX_NAME_CHARS} characters, got {len(name)}", field=field_name)
+    if name in (".", "..") or any(c in name for c in "/\\\0") or name != name.strip():
+        raise InputError(f"expected a folder name (no /, \\, surrounding spaces, . or ..), got {name!r}",
+                         field=field_name)
+    return name
 
 
 def csv_role(path: Path) -> str:
@@ -114,12 +134,14 @@ def csv_role(path: Path) -> str:
 
 def _role(path: Path) -> str:
     if path.is_dir():
-        return "folder"
+        return "rosbag" if (path / "metadata.yaml").is_file() else "folder"  # a ROS 2 bag is a folder
     if not path.is_file():
         raise InputError("no such file or folder", field=str(path))
     suffix = path.suffix.lower()
     if suffix == ".mcap":
         return "mcap"
+    if suffix == ".bag":
+        return "rosbag"
     if suffix in VIDEO_SUFFIXES:
         return "video"
     if suffix in AUDIO_SUFFIXES:
@@ -127,7 +149,7 @@ def _role(path: Path) -> str:
     if suffix in (".csv", ".tsv", ".txt"):
         return csv_role(path)
     raise InputError(
-        f"unknown kind of file {suffix or '(no suffix)'}: expected a video, audio, CSV, .mcap or a folder",
+        f"unknown kind of file {suffix or '(no suffix)'}: expected a video, audio, CSV, .mcap, .bag or a folder",
         field=str(path),
     )
 
@@ -139,11 +161,11 @@ def _split(text: str) -> list[str]:
 def argument_name(text: str) -> str:
     """The recording name an argument would get, even when it cannot be parsed (for
     reporting a bad argument under the same kind of name as the good ones): the stem
-    of its video, OpenFace-like CSV, .mcap or folder part, else of its first part."""
+    of its video, OpenFace-like CSV, .mcap, .bag or folder part, else of its first part."""
     parts = [p for p in _split(text) if p] or [text or "input"]
     for part in parts:
         p = Path(part)
-        if p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES | {".mcap"}:
+        if p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES | {".mcap", ".bag"}:
             return p.name if p.is_dir() else p.stem
     return Path(parts[0]).stem or parts[0]
 
@@ -160,9 +182,10 @@ def parse_input(text: str) -> ScoreInput:
         if role in found:
             raise InputError(f"two {role} files in one input: {found[role]} and {p}", field=text)
         found[role] = p
-    primary = next((found[r] for r in ("video", "openface", "mcap", "folder") if r in found), None)
+    primary = next((found[r] for r in (*_SOURCES, "audio") if r in found), None)
     if primary is None:
-        raise InputError("expected a video, an OpenFace CSV, an .mcap recording or a recording folder", field=text)
+        raise InputError("expected a video, an OpenFace CSV, an .mcap recording, a recording folder, a ROS bag or "
+                         "an audio file", field=text)
     name = primary.name if primary.is_dir() else primary.stem
     spec = ScoreInput(name=name, **found)
     if spec.video is not None and spec.audio is None and spec.transcript is None:
@@ -171,18 +194,30 @@ def parse_input(text: str) -> ScoreInput:
 
 
 def resolve_inputs(
-    texts: Sequence[str], labels: Sequence[Path] = ()
+    texts: Sequence[str], labels: Sequence[Path] = (), names: Sequence[str] = ()
 ) -> tuple[list[ScoreInput], list[tuple[str, InputError]]]:
     """Parse every argument; give each recording a unique name and its labels.
 
-    ``labels``: none; one CSV for a single recording; one CSV per argument (in order);
-    or one folder holding ``<name>.csv`` per recording. Labels inside a ``+`` group or a
-    recording folder's ``labels.csv`` are used when no ``labels`` are given for it.
+    ``names``: none (each recording is named after its video, OpenFace CSV, .mcap, bag,
+    folder or audio file; a repeated name gets ``-2``, ``-3``, ... in argument order), or
+    one per argument, in order, all different. ``labels``: none; one CSV for a single
+    recording; one CSV per argument (in order); or one folder holding ``<name>.csv`` per
+    recording. Labels inside a ``+`` group or a recording folder's ``labels.csv`` are used
+    when no ``labels`` are given for it.
 
     Returns the recordings and ``(argument, error)`` for each argument that does not
-    name one (the others are still scored). A ``labels`` list that does not fit the
-    arguments is an :class:`InputError` for the whole call.
+    name one (the others are still scored). A ``labels`` or ``names`` list that does not
+    fit the arguments is an :class:`InputError` for the whole call.
     """
+    if names:
+        if len(names) != len(texts):
+            raise InputError(f"got {len(names)} --name for {len(texts)} recordings: give one per recording, in order",
+                             field="--name")
+        for given in names:
+            check_name(given, "--name")
+        twice = sorted({g for g in names if list(names).count(g) > 1})
+        if twice:
+            raise InputError(f"the same name for two recordings: {', '.join(twice)}", field="--name")
     if labels and not (len(labels) == 1 and labels[0].is_dir()):
         if len(labels) != len(texts):
             raise InputError(
@@ -202,9 +237,11 @@ def resolve_inputs(
         except InputError as exc:
             failures.append((text, exc))
             continue
+        if names:
+            s = replace(s, name=names[i])
         n = seen.get(s.name, 0)
         seen[s.name] = n + 1
-        if n:
+        if n and not names:
             s = replace(s, name=f"{s.name}-{n + 1}")
         if labels and labels[0].is_dir():
             lab = labels[0] / f"{s.name}.csv"

@@ -35,7 +35,8 @@ from helpcue.errors import BackendError, HelpcueError, InputError
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.vision.config import CameraIntrinsics, VisionConfig
 
-__all__ = ["AudioChunk", "GazeArrays", "SpeechResult", "audio_chunks", "run_speech", "run_vision", "video_frames"]
+__all__ = ["AudioChunk", "FolderSpeech", "FrameRateLimit", "GazeArrays", "SpeechResult", "audio_chunks", "run_speech",
+           "run_vision", "transcribe_folder_audio", "video_frames"]
 
 logger = logging.getLogger(__name__)
 
@@ -90,27 +91,38 @@ class SpeechResult:
     seconds: float = 0.0
 
 
+class FrameRateLimit:
+    """The client's frame-rate rule: with ``max_fps`` > 0, a frame is kept when its time
+    reaches the previous kept frame's time + 1 / max_fps (call with each frame's time)."""
+
+    def __init__(self, max_fps: float) -> None:
+        self.step_s = 1.0 / max_fps if max_fps > 0 else 0.0
+        self.next_t = 0.0
+
+    def __call__(self, t: float) -> bool:
+        if t + 1e-9 < self.next_t:
+            return False
+        self.next_t = t + self.step_s
+        return True
+
+
 def video_frames(path: Path, max_fps: float, notes: list[str] | None = None) -> Iterator[tuple[float, np.ndarray]]:
     """Frames of a video with their times; ``max_fps`` > 0 keeps at most that many per
-    second with the client's rule (a frame is kept when its time reaches the previous
-    kept frame's time + 1 / max_fps).
+    second (:class:`FrameRateLimit`).
 
     When the file ends before the frame count its container declares (a truncated or
     damaged file), a note saying how much was decoded is appended to ``notes``.
     """
     from helpcue.vision.media import iter_media_frames
 
-    step = 1.0 / max_fps if max_fps > 0 else 0.0
-    next_t = 0.0
+    keep = FrameRateLimit(max_fps)
     decoded = 0
     last_t = 0.0
     for t, frame in iter_media_frames(path):
         decoded += 1
         last_t = t
-        if t + 1e-9 < next_t:
-            continue
-        next_t = t + step
-        yield t, frame
+        if keep(t):
+            yield t, frame
     if notes is not None:
         note = _truncation_note(path, decoded, last_t)
         if note:
@@ -218,7 +230,7 @@ def run_vision(
     return samples, rejected
 
 
-def _wav_chunks(path: Path, chunk_s: float, notes: list[str]) -> list[AudioChunk] | None:
+def _wav_chunks(path: Path, chunk_s: float, notes: list[str], start_s: float) -> list[AudioChunk] | None:
     try:
         with wave.open(str(path), "rb") as w:
             if w.getsampwidth() != 2 or w.getnchannels() not in (1, 2) or w.getcomptype() != "NONE":
@@ -234,7 +246,8 @@ def _wav_chunks(path: Path, chunk_s: float, notes: list[str]) -> list[AudioChunk
     if got < declared:
         notes.append(f"{path.name}: truncated WAV file: read {got / rate:.1f} s of the {declared / rate:.1f} s "
                      "its header declares")
-    return [AudioChunk(i // (2 * channels) / rate, rate, channels, data[i:i + step]) for i in range(0, len(data), step)]
+    return [AudioChunk(start_s + i // (2 * channels) / rate, rate, channels, data[i:i + step])
+            for i in range(0, len(data), step)]
 
 
 def _ffmpeg_reason(stderr: bytes, path: Path) -> str:
@@ -249,8 +262,10 @@ def _ffmpeg_reason(stderr: bytes, path: Path) -> str:
     return reason
 
 
-def audio_chunks(path: Path, chunk_s: float, notes: list[str] | None = None) -> list[AudioChunk]:
-    """The audio of ``path`` as a client would send it (see module docstring).
+def audio_chunks(path: Path, chunk_s: float, notes: list[str] | None = None, *, start_s: float = 0.0
+                 ) -> list[AudioChunk]:
+    """The audio of ``path`` as a client would send it (see module docstring), its first
+    sample at ``start_s``.
 
     Raises :class:`InputError` (field = the path) when the file is missing, empty,
     unreadable or has no audio, and :class:`BackendError` when a non-WAV file needs ffmpeg
@@ -265,7 +280,7 @@ def audio_chunks(path: Path, chunk_s: float, notes: list[str] | None = None) -> 
     if p.stat().st_size == 0:
         raise InputError("the file is empty (0 bytes)", field=str(p))
     if p.suffix.lower() in (".wav", ".wave"):
-        chunks = _wav_chunks(p, chunk_s, notes)
+        chunks = _wav_chunks(p, chunk_s, notes, start_s)
         if chunks is not None:
             if not chunks:
                 raise InputError("the WAV file has no audio frames", field=str(p))
@@ -284,7 +299,7 @@ def audio_chunks(path: Path, chunk_s: float, notes: list[str] | None = None) -> 
                      f"{_ffmpeg_reason(proc.stderr, p)}")
     data = proc.stdout[: len(proc.stdout) - len(proc.stdout) % 2]
     step = 2 * int(rate * chunk_s)
-    return [AudioChunk(i / 2 / rate, rate, 1, data[i:i + step]) for i in range(0, len(data), step)]
+    return [AudioChunk(start_s + i / 2 / rate, rate, 1, data[i:i + step]) for i in range(0, len(data), step)]
 
 
 def run_speech(chunks: Sequence[AudioChunk], stage: Any, *, finish: bool,
@@ -314,6 +329,40 @@ def run_speech(chunks: Sequence[AudioChunk], stage: Any, *, finish: bool,
         out.final = list(stage.finish())
     out.seconds = time.perf_counter() - t0
     return out
+
+
+@dataclass(frozen=True, slots=True)
+class FolderSpeech:
+    """A recording folder's audio as the server hears it: the file, the utterances the
+    server's VAD + speech recognition give for it (in order), and warnings (a file read
+    only in part, chunks the stage rejected)."""
+
+    path: Path
+    utterances: tuple[Utterance, ...]
+    warnings: tuple[str, ...]
+
+
+def transcribe_folder_audio(folder: Path, perception: Any = None, *, chunk_s: float = 0.1) -> FolderSpeech | None:
+    """The utterances of a recording folder's audio file (``speech.wav``, ...;
+    :mod:`helpcue.folder_audio`), or None when the folder has none.
+
+    The audio goes through the server's :class:`~helpcue.server.backends.AudioStage`
+    (``perception``: its :class:`~helpcue.server.backends.PerceptionOptions`, default the
+    server's) in ``chunk_s`` chunks from ``recording.json``'s ``audio_start_s``, exactly as
+    ``helpcue score`` feeds it, so training on these utterances trains on what the
+    server hears. Raises :class:`InputError` for an unreadable or empty file.
+    """
+    from helpcue.folder_audio import find_folder_audio
+    from helpcue.server.backends import AudioStage, PerceptionOptions
+
+    audio = find_folder_audio(Path(folder))
+    if audio is None:
+        return None
+    notes: list[str] = []
+    chunks = audio_chunks(audio.path, chunk_s, notes, start_s=audio.start_s)
+    speech = run_speech(chunks, AudioStage(perception or PerceptionOptions()), finish=True)
+    utterances = tuple(u for per in speech.per_chunk for u in per) + tuple(speech.final)
+    return FolderSpeech(audio.path, utterances, (*notes, *(f"audio chunk {i}: {e}" for i, e in speech.rejected)))
 
 
 class Background:

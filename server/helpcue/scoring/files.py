@@ -1,0 +1,205 @@
+"""Recordings given as files, turned into the stream a client would send and driven through a session.
+
+Every kind but the MCAP replay comes through here: a video, an OpenFace CSV, a recording
+folder, a ROS bag, or an audio file alone. Each gives a gaze stream (vision over frames,
+or samples read from a CSV; none for audio alone) and speech (audio through the server's
+``AudioStage``, or a transcript), plus robot speech and labels where it has them.
+
+Where the speech comes from, in order: a transcript or audio file in the argument's
+``+`` group; a video's own sound track; a recording folder's audio file (``speech.wav``)
+or its ``transcript.csv`` — with both, :attr:`ScoreOptions.folder_speech` picks (default
+the audio: what the server would hear) and the other is named in a warning; a bag's
+audio topic. Streams that end apart are checked and gaze that stops early continues as
+face-absent samples (:mod:`helpcue.scoring.stream_ends`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from helpcue.engine import NeedEngine
+from helpcue.errors import InputError
+from helpcue.folder_audio import find_folder_audio
+from helpcue.inputs import RobotSpeech, Utterance
+from helpcue.recording import LabelSpan, Recording, read_recording_dir, read_robot_speech_csv, read_transcript_csv
+from helpcue.rosbag import RosBag
+from helpcue.scoring.driver import Driver, Op, merged_ops
+from helpcue.scoring.inputs import ScoreInput
+from helpcue.scoring.options import ScoreOptions
+from helpcue.scoring.stages import (
+    AudioChunk,
+    Background,
+    FrameRateLimit,
+    GazeArrays,
+    SpeechResult,
+    audio_chunks,
+    run_speech,
+    run_vision,
+    video_frames,
+    vision_config,
+)
+from helpcue.scoring.stream_ends import StreamEnds, continue_gaze, stream_end_warnings
+
+__all__ = ["FileScore", "drive_files"]
+
+Progress = Callable[[str, int], Callable[[int], None]] | None
+
+
+@dataclass
+class FileScore:
+    """A driven session of one file recording, and what scoring it needs besides."""
+
+    driver: Driver
+    duration_s: float
+    labels: tuple[LabelSpan, ...]
+
+
+def perception_options(opts: ScoreOptions) -> Any:
+    """The server's perception options for ``opts`` (vision models, speech recogniser)."""
+    from helpcue.server.backends import PerceptionOptions
+
+    return PerceptionOptions(vision_models_dir=opts.vision_models_dir, asr_backend=opts.asr_backend,
+                             asr_model_dir=opts.asr_model_dir)
+
+
+def _audio_chunks(spec: ScoreInput, rec: Recording | None, bag: RosBag | None, opts: ScoreOptions,
+                  warnings: list[str]) -> tuple[list[AudioChunk] | None, tuple[Utterance, ...]]:
+    """The audio chunks to recognise (None: no audio) and the transcript utterances to use."""
+    if spec.audio is not None:
+        try:
+            chunks = audio_chunks(spec.audio, opts.audio_chunk_s, warnings)
+        except InputError as exc:
+            if spec.audio != spec.video:  # an audio file named explicitly must be readable
+                raise
+            warnings.append(f"no speech scored: {exc.detail}")
+            return None, ()
+        if bag is not None and bag.audio_topic is not None:
+            warnings.append(f"{spec.audio.name} is scored, not the bag's audio topic {bag.audio_topic}")
+        return chunks, ()
+    if spec.transcript is not None:
+        if bag is not None and bag.audio_topic is not None:
+            warnings.append(f"{spec.transcript.name} is scored, not the bag's audio topic {bag.audio_topic}")
+        return None, read_transcript_csv(spec.transcript)
+    if rec is not None and spec.folder is not None:
+        audio = find_folder_audio(spec.folder)
+        if audio is None:
+            return None, rec.utterances
+        if rec.utterances and opts.folder_speech == "transcript":
+            warnings.append(f"{audio.path.name} is not scored: the folder's transcript.csv is (folder speech: "
+                            "transcript)")
+            return None, rec.utterances
+        if rec.utterances:
+            warnings.append(f"transcript.csv is not scored: the folder's {audio.path.name} is, through speech "
+                            "recognition, as the server would hear it (--folder-speech transcript scores the "
+                            "transcript)")
+        return audio_chunks(audio.path, opts.audio_chunk_s, warnings, start_s=audio.start_s), ()
+    if bag is not None and bag.audio_topic is not None:
+        return [AudioChunk(*c) for c in bag.audio()], ()
+    return None, ()
+
+
+def _vision(frames: Any, opts: ScoreOptions, timings: dict[str, float], warnings: list[str],
+            counts: dict[str, int], progress: Progress) -> GazeArrays:
+    from helpcue.vision.pipeline import FaceGazePipeline
+
+    pipeline = FaceGazePipeline(vision_config(opts.camera_px, opts.vision_models_dir))
+    tick = progress("frames", 0) if progress else None
+    results, bad = run_vision(frames, lambda f, t: pipeline.process(f, t).to_sample(), timings, tick=tick)
+    warnings += [f"frame {i}: {err}" for i, err in bad[:20]]
+    samples = [x for x in results if x is not None]
+    counts["frames"] = len(samples)
+    return GazeArrays.of(samples)
+
+
+def _gaze(spec: ScoreInput, rec: Recording | None, bag: RosBag | None, opts: ScoreOptions,
+          timings: dict[str, float], warnings: list[str], counts: dict[str, int], progress: Progress) -> GazeArrays:
+    t0 = time.perf_counter()
+    if rec is not None:
+        gaze = GazeArrays.of(rec.gaze)
+    elif spec.openface is not None:
+        from helpcue.openface import read_openface_frames
+
+        of = read_openface_frames(spec.openface, timing=opts.frame_timing)
+        gaze = GazeArrays(of.t_s.astype(np.float64), np.where(of.success, of.gaze_angle_x, 0.0),
+                          np.where(of.success, of.gaze_angle_y, 0.0), of.confidence.astype(np.float64),
+                          of.success.astype(bool))
+    elif spec.video is not None:
+        return _vision(video_frames(spec.video, opts.max_video_fps, warnings), opts, timings, warnings, counts,
+                       progress)
+    elif bag is not None and bag.image_topic is not None:
+        return _vision(bag.frames(FrameRateLimit(opts.max_video_fps)), opts, timings, warnings, counts, progress)
+    else:
+        return GazeArrays.of(())
+    counts["frames"] = len(gaze)
+    timings["decode"] = time.perf_counter() - t0
+    return gaze
+
+
+def _audio_events(chunks: Sequence[AudioChunk], speech: SpeechResult) -> list[tuple[float, int, list[Op]]]:
+    events: list[tuple[float, int, list[Op]]] = []
+    for c, utts, end in zip(chunks, speech.per_chunk, speech.ends_s, strict=True):
+        ops: list[Op] = [("utterance", (u, "asr")) for u in utts]
+        if end is not None:
+            ops.append(("audio_mark", end))
+        events.append((c.capture_time_s, 1, ops))
+    return events
+
+
+def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timings: dict[str, float],
+                warnings: list[str], counts: dict[str, int], progress: Progress) -> FileScore:
+    """Drive a session over one file recording (module docstring); the estimates are fused
+    by the caller (``driver.fuse()``)."""
+    from helpcue.server.backends import AudioStage
+
+    rec = read_recording_dir(spec.folder, timing=opts.frame_timing) if spec.folder is not None else None
+    bag = RosBag(spec.rosbag, opts.bag) if spec.rosbag is not None else None
+    try:
+        t0 = time.perf_counter()
+        chunks, utterances = _audio_chunks(spec, rec, bag, opts, warnings)
+        speech_job: Background | None = None
+        if chunks:
+            timings["decode_audio"] = time.perf_counter() - t0
+            tick = progress("speech", 0) if progress else None
+            stage = AudioStage(perception_options(opts))
+            speech_job = Background(lambda: run_speech(chunks, stage, finish=True, tick=tick), "helpcue-score-asr")
+        gaze = _gaze(spec, rec, bag, opts, timings, warnings, counts, progress)
+    finally:
+        if bag is not None:
+            warnings += bag.notes
+            bag.close()
+    robot: tuple[RobotSpeech, ...] = rec.robot_speech if rec is not None else ()
+    if spec.robot_speech is not None:
+        robot = read_robot_speech_csv(spec.robot_speech)
+    events: list[tuple[float, int, list[Op]]] = [(u.end_s, 1, [("utterance", (u, "transcript"))]) for u in utterances]
+    events += [(r.end_s, 2, [("robot_speech", r)]) for r in robot]
+    final: list[Op] = []
+    audio_end: float | None = None
+    if speech_job is not None and chunks:
+        speech: SpeechResult = speech_job.result()
+        timings["asr"] = speech.seconds
+        events += _audio_events(chunks, speech)
+        final = [("utterance", (u, "asr")) for u in speech.final]
+        warnings += [f"audio chunk {i}: {e}" for i, e in speech.rejected]
+        last = chunks[-1]
+        audio_end = last.capture_time_s + len(last.pcm16) / (2 * last.channels * last.sample_rate_hz)
+    has_gaze = spec.kind in ("video", "openface", "folder") or (bag is not None and bag.image_topic is not None)
+    counts["frames_with_face"] = int(gaze.face.sum())
+    if has_gaze and counts["frames_with_face"] == 0:
+        warnings.append("no frame with a tracked face" + (" (the file has no rows)" if not len(gaze) else
+                                                          f" in {len(gaze)} frames: gaze is scored as absent"))
+    ends = StreamEnds(gaze_s=float(gaze.t_s[-1]) if len(gaze) else None, audio_s=audio_end,
+                      transcript_s=max((u.end_s for u in utterances), default=None),
+                      robot_speech_s=max((r.end_s for r in robot), default=None))
+    warnings += stream_end_warnings(ends, engine.params.gaze_analyzer.dropout_hold_s)
+    counts["gaze_samples"] = len(gaze)
+    gaze = continue_gaze(gaze, ends)
+    counts["face_absent_samples_added"] = len(gaze) - counts["gaze_samples"]
+    driver = Driver(engine.new_session(), opts.lateness_budget_s)
+    driver.apply(merged_ops(gaze, events) + final + [("finish", None)])
+    duration = max([rec.duration_s if rec is not None else 0.0, *(e for e in (ends.gaze_s, audio_end) if e)])
+    return FileScore(driver, duration, rec.labels if rec is not None else ())

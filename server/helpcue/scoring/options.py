@@ -1,0 +1,57 @@
+"""How ``helpcue score`` scores recordings: :class:`ScoreOptions`, checked once, passed down."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from helpcue.errors import ParameterError
+from helpcue.openface import FrameTiming
+from helpcue.rosbag import BagOptions
+
+__all__ = ["FOLDER_SPEECH", "ScoreOptions"]
+
+#: What a recording folder with both a transcript and an audio file is scored from.
+FOLDER_SPEECH = ("audio", "transcript")
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class ScoreOptions:
+    """How recordings are scored.
+
+    - ``max_video_fps``: at most this many frames per second go through vision (the
+      client's subsampling rule); 0 = every frame. Video files and bag image topics.
+    - ``audio_chunk_s``: audio files are fed in chunks of this length (the client's default).
+    - ``lateness_budget_s``: the server's default budget, used for file inputs (an MCAP
+      recording uses its session's own).
+    - ``vision_models_dir`` / ``asr_backend`` / ``asr_model_dir``: as ``helpcue serve``'s.
+    - ``camera_px``: (fx, fy, cx, cy) of video files and bag images, ``None`` entries =
+      the default guess.
+    - ``frame_timing``: how OpenFace CSVs without timestamps (image sequences) are timed,
+      for CSV inputs and recording folders whose ``recording.json`` does not say.
+    - ``folder_speech``: ``"audio"`` (default: what the server would hear) or
+      ``"transcript"``, for a recording folder that has both.
+    - ``bag``: the topics and audio format of ROS bags.
+    """
+
+    max_video_fps: float = 15.0
+    audio_chunk_s: float = 0.1
+    lateness_budget_s: float = 0.5
+    vision_models_dir: Path | None = None
+    asr_backend: str = "faster_whisper"
+    asr_model_dir: str | None = None
+    camera_px: tuple[float | None, float | None, float | None, float | None] = (None, None, None, None)
+    frame_timing: FrameTiming = field(default_factory=FrameTiming)
+    folder_speech: str = "audio"
+    bag: BagOptions = field(default_factory=BagOptions)
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("max_video_fps", 0.0, 1000.0), ("audio_chunk_s", 0.01, 10.0),
+                             ("lateness_budget_s", 0.0, 10.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and lo <= v <= hi):
+                raise ParameterError(f"expected a number in [{lo:g}, {hi:g}], got {v!r}", field=f"score.{name}")
+        if self.folder_speech not in FOLDER_SPEECH:
+            raise ParameterError(f"expected one of {', '.join(FOLDER_SPEECH)}, got {self.folder_speech!r}",
+                                 field="score.folder_speech")
