@@ -24,6 +24,7 @@ from server_testing import VIDEO
 
 rosbags = pytest.importorskip("rosbags", reason="needs the rosbags package (helpcue[ros]; scripts/setup installs it)")
 from rosbags.rosbag1 import Writer as Writer1  # noqa: E402
+from rosbags.rosbag2 import StoragePlugin  # noqa: E402
 from rosbags.rosbag2 import Writer as Writer2  # noqa: E402
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
 
@@ -213,6 +214,23 @@ def test_a_separate_wav_replaces_the_bags_audio(engine: NeedEngine, ros1_bag: Pa
     result = score_input(parse_input(f"{ros1_bag}+{media['wav']}"), engine)
     assert result.estimates == reference.estimates
     assert result.warnings == ["speech.wav is scored, not the bag's audio topic /audio/audio"]
+
+
+def test_a_ros2_bag_in_mcap_storage_by_folder_or_file(tmp_path: Path, media: dict[str, Any]) -> None:
+    path = tmp_path / "mcap-bag"
+    store = _store(ros1=False)
+    with Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/audio", "audio_common_msgs/msg/AudioData", typestore=store)
+        for ns, chunk in _audio_chunks(media["samples"][: 3 * CHUNK]):
+            msg = store.types["audio_common_msgs/msg/AudioData"](data=chunk.view(np.uint8))
+            w.write(conn, ns, store.serialize_cdr(msg, "audio_common_msgs/msg/AudioData"))
+    (file,) = path.glob("*.mcap")
+    options = BagOptions(audio_format="S16LE", audio_rate_hz=16000, audio_channels=1)
+    for given in (path, file):
+        spec = parse_input(str(given))
+        assert spec.kind == "rosbag" and spec.rosbag == given
+        with RosBag(given, options) as bag:
+            assert [c.capture_time_s for c in bag.audio()] == [0.0, 0.1, 0.2]
 
 
 def test_an_audio_stamped_bag_carries_its_own_format(tmp_path: Path, media: dict[str, Any]) -> None:

@@ -139,7 +139,7 @@ def _role(path: Path) -> str:
         raise InputError("no such file or folder", field=str(path))
     suffix = path.suffix.lower()
     if suffix == ".mcap":
-        return "mcap"
+        return "rosbag" if _mcap_profile(path) in ("ros1", "ros2") else "mcap"  # a ROS 2 bag's own file
     if suffix == ".bag":
         return "rosbag"
     if suffix in VIDEO_SUFFIXES:
@@ -152,6 +152,20 @@ def _role(path: Path) -> str:
         f"unknown kind of file {suffix or '(no suffix)'}: expected a video, audio, CSV, .mcap, .bag or a folder",
         field=str(path),
     )
+
+
+def _mcap_profile(path: Path) -> str:
+    """The ``profile`` of an MCAP file's header record (``ros2`` for a ROS 2 bag; ``""`` when
+    unset or unreadable): magic, opcode 0x01, u64 length, u32 string length, string."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(8 + 1 + 8 + 4 + 16)
+    except OSError:
+        return ""
+    if len(head) < 21 or head[:5] != b"\x89MCAP" or head[8] != 0x01:
+        return ""
+    n = int.from_bytes(head[17:21], "little")
+    return head[21:21 + n].decode("ascii", "replace") if n <= 16 else ""
 
 
 def _split(text: str) -> list[str]:
