@@ -48,8 +48,9 @@ _SOURCES = ("video", "openface", "mcap", "folder", "rosbag")
 class ScoreInput:
     """One recording to score (see module docstring); paths that are ``None`` are absent.
 
-    ``audio`` may be the video file itself (its sound track). ``labels`` is a
-    ``start_s,end_s,level`` CSV to score against. ``notes`` are warnings about the
+    Exactly one of ``video``, ``openface``, ``mcap``, ``folder`` and ``rosbag`` is set, or
+    none and ``audio`` (an audio file alone). ``audio`` may be the video file itself (its
+    sound track). ``labels`` is a ``start_s,end_s,level`` CSV to score against. ``notes`` are warnings about the
     arguments (e.g. no labels found for it) that go into the recording's summary.
     """
 
