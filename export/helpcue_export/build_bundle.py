@@ -87,13 +87,15 @@ _INPUT_FILES = (
 def default_engine_params() -> EngineParams:
     """Engine parameters of the default bundle (the paper's where it is exact).
 
-    The paper fixes the window (20) but not the fusion rate; labels are per second, and
-    at 1 Hz the window spans 20 s of behaviour. On simulated sessions 1 Hz beat 10 Hz
-    (2 s of context) clearly; see docs/training.md for the comparison.
+    The paper fixes the window (20) but not the fusion rate; labels are per second, so
+    the fusion runs at 1 Hz and its window spans 20 s of behaviour. The language
+    interpolation (linear decay over 30 s) and the fusion model were chosen by
+    ``helpcue_export.design_sweep`` on training participants only
+    (``reports/design_sweep.md``).
     """
     return EngineParams(
         gaze_analyzer=GazeAnalyzerParams(),
-        language=LanguageParams(interpolation="linear", horizon_s=15.0, neutral=0.0),
+        language=LanguageParams(interpolation="linear", horizon_s=30.0, neutral=0.0),
         fusion=FusionParams(rate_hz=1.0, window_len=20, threshold=0.5),
     )
 
@@ -233,7 +235,7 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
 
     # Stage 2: cross-validation, calibration, threshold, then the final model.
     w, neutral = params.fusion.window_len, params.language.neutral
-    fusion_entry, cv_report = _stage2(spec, params, ds1_train, base, tmp, notes)
+    fusion_entry, cv_report = _stage2(spec, params, ds1_train, sets.train_sources, base, tmp, notes)
     threshold = float(cv_report["threshold"])
     params = dataclasses.replace(params, fusion=dataclasses.replace(params.fusion, threshold=threshold))
     x_held = np.vstack([train_fusion.stack(v, w, neutral)[0] for v in ds1_held.values() if v] or
@@ -295,7 +297,7 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
     return final
 
 
-def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fusion.DS1],
+def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fusion.DS1], sources: Sequence[str],
             base: tuple[Path, dict[str, Any]] | None, tmp: Path,
             notes: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
     """The fusion component of the manifest and the cross-validation report (folds used,
@@ -321,7 +323,8 @@ def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fus
         return entry, {"kept_fusion": entry["kept_from"], "threshold": threshold, "budget": budget,
                        "threshold_chosen_on": f"{len(ds1_train)} training recordings (in-sample)", "report": report}
     cv = stage2.cross_validate(ds1_train, window_len=w, language_neutral=neutral, spec=spec.fusion, forest=spec.forest,
-                               target=spec.fusion_target, folds=spec.cv_folds, budget=budget, seed=spec.seed)
+                               target=spec.fusion_target, folds=spec.cv_folds, budget=budget, seed=spec.seed,
+                               sources=sources)
     logger.info("stage 2: %s (%s), out-of-fold F1 %s at threshold %.4f", spec.fusion.kind, cv.folds_note,
                 cv.report["fusion"]["f1"], cv.threshold)
     model = stage2.fit_final(ds1_train, window_len=w, language_neutral=neutral, spec=spec.fusion, forest=spec.forest,

@@ -9,8 +9,10 @@ and real-input sessions, :mod:`helpcue_export.real_input`), and participant-grou
 cross-validation gives out-of-fold P(need) for each of them. Calibration and the
 threshold for the false-alarm budget are fitted on those, and the candidate is scored at
 that threshold, beside language alone and always-help. The held-out participants are not
-touched. The choice: the best pooled out-of-fold F1; its false alarms are within the
-budget by construction. The table is written as JSON and markdown.
+touched. The choice: the best out-of-fold F1 of the fusion on the real-input training
+participants (the simulator proves mechanics, not usefulness); its false alarms are
+within the budget by construction. Beside it: language alone at 0.5, language alone with
+a threshold of its own chosen the same way, and always-help. Written as JSON and markdown.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from helpcue.params import EngineParams, LanguageParams
+from helpcue.params import LanguageParams
 from helpcue.recording import Recording, read_recording_dir
 from helpcue.text import TextClassifier
 
@@ -55,22 +57,6 @@ def training_recordings(seed: int) -> tuple[list[Recording], list[str]]:
     return sim + real, ["simulated"] * len(sim) + ["real_input"] * len(real)
 
 
-def _subset(report: dict[str, Any], ds1s: Sequence[train_fusion.DS1], sources: Sequence[str], want: str,
-            cv: stage2.CrossValidation, params: EngineParams) -> dict[str, Any]:
-    import numpy as np
-
-    keep = [i for i, s in enumerate(sources) if s == want]
-    sizes = [int(d.labelled.sum()) for d in ds1s]
-    starts = np.cumsum([0, *sizes])
-    rows = np.concatenate([np.arange(starts[i], starts[i + 1]) for i in keep]) if keep else np.zeros(0, int)
-    a, b = cv.calibration
-    from helpcue_export.fusion_models import platt
-
-    p = platt(cv.p_raw[rows], a, b)
-    return stage2.ds1_report([ds1s[i] for i in keep], p, cv.threshold, params.fusion.window_len,
-                             params.language.neutral)
-
-
 def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10) -> dict[str, Any]:
     from helpcue_export.build_bundle import default_engine_params
 
@@ -90,18 +76,21 @@ def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10) -> dict[s
                 cv = stage2.cross_validate(ds1s, window_len=params.fusion.window_len,
                                            language_neutral=lang.neutral, spec=FusionSpec(kind=kind),  # type: ignore[arg-type]
                                            forest=train_fusion.ForestSpec(), target="binary", folds=folds,
-                                           budget=budget, seed=seed)
+                                           budget=budget, seed=seed, sources=sources)
                 row: dict[str, Any] = {
                        "interpolation": interpolation, "horizon_s": horizon, "fusion": kind, "folds": cv.folds,
                        "threshold": cv.threshold, "calibration": list(cv.calibration), "all": cv.report,
-                       "simulated": _subset(cv.report, ds1s, sources, "simulated", cv, params),
-                       "real_input": _subset(cv.report, ds1s, sources, "real_input", cv, params)}
+                       "simulated": cv.report["by_source"]["simulated"],
+                       "real_input": cv.report["by_source"]["real_input"],
+                       "language_tuned": cv.report["language_tuned"]}
                 rows.append(row)
                 f = row["all"]["fusion"]
                 logger.info("%s %.0f s, %s: OOF F1 %.3f (language %.3f), FA %.3f (%.0f s)", interpolation, horizon,
                             kind, f["f1"] or 0.0, row["all"]["language_alone"]["f1"] or 0.0,
                             f["false_alarm_rate"] or 0.0, time.perf_counter() - t0)
-    best = max(rows, key=lambda r: (r["all"]["fusion"]["f1"] or 0.0))
+    # The choice: the best out-of-fold F1 of the fusion on the real-input training
+    # participants (the simulator proves mechanics, not usefulness).
+    best = max(rows, key=lambda r: (r["real_input"]["fusion"]["f1"] or 0.0))
     return {"seed": seed, "budget": budget, "folds": folds,
             "training": {"simulated": sources.count("simulated"), "real_input": sources.count("real_input")},
             "rows": rows, "chosen": {k: best[k] for k in ("interpolation", "horizon_s", "fusion")},
@@ -112,14 +101,18 @@ def markdown(result: dict[str, Any]) -> str:
     def f(v: Any) -> str:
         return "n/a" if v is None else f"{v:.3f}"
 
-    lines = ["| language | fusion | OOF F1 (all) | language alone | always help | false alarms | "
-             "F1 real-input | language alone real-input | F1 simulated |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["Out-of-fold, training participants only. Real-input columns: F1 of the fusion, of language "
+             "alone at 0.5, of language alone at its own threshold, of always-help; false alarms on calm ticks.",
+             "", "| language | fusion | threshold | real-input F1 | language 0.5 | language tuned | always-help | "
+             "false alarms | simulated F1 | simulated false alarms |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
-        a, ri, si = r["all"], r["real_input"], r["simulated"]
-        lines.append(f"| {r['interpolation']} {r['horizon_s']:g} s | {r['fusion']} | {f(a['fusion']['f1'])} | "
-                     f"{f(a['language_alone']['f1'])} | {f(a['always_help']['f1'])} | "
-                     f"{f(a['fusion']['false_alarm_rate'])} | {f(ri['fusion']['f1'])} | "
-                     f"{f(ri['language_alone']['f1'])} | {f(si['fusion']['f1'])} |")
+        ri, si, lt = r["real_input"], r["simulated"], r["language_tuned"]
+        lines.append(f"| {r['interpolation']} {r['horizon_s']:g} s | {r['fusion']} | {r['threshold']:.3f} | "
+                     f"{f(ri['fusion']['f1'])} | {f(ri['language_alone']['f1'])} | {f(lt['f1'])} | "
+                     f"{f(ri['always_help']['f1'])} | {f(ri['fusion']['false_alarm_rate'])} | "
+                     f"{f(si['fusion']['f1'])} | {f(si['fusion']['false_alarm_rate'])} |")
+    c = result["chosen"]
+    lines += ["", f"Chosen: {c['interpolation']} {c['horizon_s']:g} s, {c['fusion']}."]
     return "\n".join(lines) + "\n"
 
 

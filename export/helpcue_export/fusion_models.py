@@ -10,13 +10,15 @@
 **Calibration.** The raw output is recalibrated with Platt scaling,
 ``p = sigmoid(a · logit(p_raw) + b)`` with ``a > 0`` (monotone, so the constraint
 survives), fitted on out-of-fold predictions of participant-grouped cross-validation of
-the training participants — predictions for people the model had not seen.
+the training participants — predictions for people the model had not seen — of the
+real-input participants when there are any (``helpcue_export.stage2``).
 
-**Threshold.** The decision threshold is chosen for a false-alarm budget: the lowest
-threshold at which at most ``budget`` of the calm ticks (labelled not needing help) of
-the training participants' out-of-fold predictions are flagged. A robot that interrupts
-its user more than that is not one people keep using; every estimate carries the
-calibrated P(need), so a robot can choose its own.
+**Threshold.** The decision threshold is chosen for a false-alarm budget: among the
+thresholds that flag at most ``budget`` of the calm ticks (labelled not needing help) of
+the training participants' out-of-fold predictions, the one with the best F1 on the
+calibration participants (:func:`threshold_under_budget`). A robot that interrupts its
+user more than that is not one people keep using; every estimate carries the calibrated
+P(need), so a robot can choose its own.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-__all__ = ["FusionSpec", "export_fusion", "fit_fusion", "fit_platt", "platt", "raw_p_need", "threshold_for_budget"]
+__all__ = ["FusionSpec", "export_fusion", "fit_fusion", "fit_platt", "platt", "raw_p_need", "threshold_for_budget",
+           "threshold_under_budget"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -101,6 +104,24 @@ def threshold_for_budget(p: np.ndarray, calm: np.ndarray, budget: float) -> floa
     # Flag p >= t: at most `allowed` calm values may be >= t.
     t = pc[pc.size - allowed - 1] + 1e-4 if allowed < pc.size else 0.0
     return float(min(1.0, np.ceil(t * 1e4) / 1e4))
+
+
+def threshold_under_budget(p: np.ndarray, need: np.ndarray, calm: np.ndarray, budget: float,
+                           choose_on: np.ndarray) -> float:
+    """The threshold with the best F1 on the ``choose_on`` rows among those flagging at
+    most ``budget`` of the ``calm`` rows (ties: the higher threshold); never below the
+    budget's own :func:`threshold_for_budget`."""
+    from helpcue.scoring.metrics import prf
+
+    floor = threshold_for_budget(p, calm, budget)
+    grid = np.unique(np.concatenate([[floor], np.round(np.arange(0.01, 1.0, 0.005), 4)]))
+    grid = grid[grid >= floor]
+    best, best_f1 = floor, -1.0
+    for t in grid.tolist():
+        f1 = prf(need[choose_on], p[choose_on] >= t)["f1"]
+        if f1 >= best_f1 - 1e-12:
+            best, best_f1 = t, max(best_f1, f1)
+    return float(best)
 
 
 def _patch_skl2onnx() -> None:

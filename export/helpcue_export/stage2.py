@@ -45,9 +45,18 @@ def _calm(levels: np.ndarray) -> np.ndarray:
 
 
 def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: float, spec: FusionSpec,
-                   forest: ForestSpec, target: str, folds: int, budget: float, seed: int) -> CrossValidation:
-    """Grouped K-fold out-of-fold P(need), Platt calibration and threshold fitted on them,
-    and the report at that threshold (with baselines)."""
+                   forest: ForestSpec, target: str, folds: int, budget: float, seed: int,
+                   sources: Sequence[str] | None = None) -> CrossValidation:
+    """Grouped K-fold out-of-fold P(need), then calibration and threshold fitted on them.
+
+    The *calibration participants* are the real-input ones when ``sources`` names any
+    (``"real_input"``), else all: Platt scaling is fitted on their out-of-fold predictions,
+    and the threshold is the one with the best F1 on them among those that flag at most
+    ``budget`` of every training participant's calm ticks (ties: the higher threshold,
+    fewer interruptions). The simulator teaches the gaze models' mechanics; it is not
+    evidence of how often a real user is interrupted. The report (with baselines) is at
+    that threshold, pooled and per source.
+    """
     from sklearn.model_selection import GroupKFold
 
     x, levels, groups = stack(ds1s, window_len, language_neutral)
@@ -60,10 +69,30 @@ def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: fl
         model = fusion_models.fit_fusion(x[tr], y[tr], spec, seed + i, forest=forest,
                                          levels=levels[tr] if target == "levels" else None)
         oof[te] = fusion_models.raw_p_need(model, x[te], target)
-    a, b = fusion_models.fit_platt(oof, y)
+    src = np.asarray(list(sources) if sources is not None else ["training"] * len(ds1s))[groups]
+    cal = src == "real_input" if np.any(src == "real_input") else np.ones(len(y), dtype=bool)
+    a, b = fusion_models.fit_platt(oof[cal], y[cal])
     p = fusion_models.platt(oof, a, b)
-    threshold = fusion_models.threshold_for_budget(p, _calm(levels), budget)
+    threshold = fusion_models.threshold_under_budget(p, y.astype(bool), _calm(levels), budget, cal)
     report = ds1_report(ds1s, p, threshold, window_len, language_neutral)
+    report["calibration_participants"] = "real_input" if np.any(src == "real_input") else "all"
+    # The strongest language-only rival: the language component with a threshold of its
+    # own, chosen the same way (best F1 on the calibration participants within the budget).
+    lang = x[:, 3 * window_len - 1].astype(np.float64)
+    lt = fusion_models.threshold_under_budget(lang, y.astype(bool), _calm(levels), budget, cal)
+    report["language_tuned"] = {"threshold": lt, **labelled_report(
+        y[cal].astype(bool), lang[cal] >= lt, lang[cal], lang[cal] >= LANGUAGE_THRESHOLD,
+        np.zeros(int(cal.sum())), groups[cal], n_boot=0)["fusion"],
+        "fusion_on_same_participants": labelled_report(y[cal].astype(bool), p[cal] >= threshold, p[cal],
+                                                       lang[cal] >= LANGUAGE_THRESHOLD, np.zeros(int(cal.sum())),
+                                                       groups[cal], n_boot=0)["fusion"]}
+    if sources is not None:
+        report["by_source"] = {}
+        for name in sorted(set(sources)):
+            keep = [i for i, s in enumerate(sources) if s == name]
+            rows = np.isin(groups, keep)
+            report["by_source"][name] = ds1_report([ds1s[i] for i in keep], p[rows], threshold, window_len,
+                                                   language_neutral)
     return CrossValidation(k, note, oof, (a, b), threshold, report)
 
 

@@ -148,7 +148,7 @@ def labelled_report(need: npt.ArrayLike, decision: npt.ArrayLike, p_need: npt.Ar
         "delay": {"fusion": need_episode_delays(y, dec, t_s, g),
                   "language_alone": need_episode_delays(y, lang, t_s, g)},
     }
-    if np.unique(g).size >= 2 and y.any() and dec.any():
+    if n_boot and np.unique(g).size >= 2 and y.any() and dec.any():
         lo, hi = bootstrap_f1_ci(y, dec, g, n_boot=n_boot)
         report["fusion_f1_ci95"] = [lo, hi]
     return report
