@@ -43,6 +43,7 @@ def _params(window_len: int) -> EngineParams:
 def small_repository() -> Path:
     """A models folder with ``lab`` versions 1, 2 (window 20) and 3 (window 12)."""
     from helpcue_export.build_bundle import BuildSpec, build_bundle
+    from helpcue_export.fusion_models import FusionSpec
     from helpcue_export.text_models import TextModelSpec
     from helpcue_export.train_fusion import ForestSpec
 
@@ -51,7 +52,8 @@ def small_repository() -> Path:
     for version, seed, window in ((1, 0, 20), (2, 1, 20), (3, 2, 12)):
         build_bundle(BuildSpec(name=BUNDLE, version=version, seed=seed, text=TextModelSpec(kind="naive_bayes"),
                                engine=_params(window), forest=ForestSpec(n_estimators=10, n_jobs=1),
-                               n_train_participants=6, n_heldout_participants=3, cv_folds=3, text_report=False),
+                               n_train_participants=6, n_heldout_participants=3, cv_folds=3, text_report=False,
+                               real_input=False, fusion=FusionSpec(max_iter=30), force=True),
                      root)
     return root
 
@@ -60,6 +62,7 @@ def small_repository() -> Path:
 def two_bundle_repository() -> Path:
     """A models folder with ``default`` version 1 and ``lab`` version 1 (window 20, 4 Hz)."""
     from helpcue_export.build_bundle import BuildSpec, build_bundle
+    from helpcue_export.fusion_models import FusionSpec
     from helpcue_export.text_models import TextModelSpec
     from helpcue_export.train_fusion import ForestSpec
 
@@ -68,7 +71,8 @@ def two_bundle_repository() -> Path:
     for name, seed in (("default", 5), (BUNDLE, 0)):
         build_bundle(BuildSpec(name=name, version=1, seed=seed, text=TextModelSpec(kind="naive_bayes"),
                                engine=_params(20), forest=ForestSpec(n_estimators=10, n_jobs=1),
-                               n_train_participants=6, n_heldout_participants=3, cv_folds=3, text_report=False),
+                               n_train_participants=6, n_heldout_participants=3, cv_folds=3, text_report=False,
+                               real_input=False, fusion=FusionSpec(max_iter=30), force=True),
                      root)
     return root
 

@@ -43,11 +43,16 @@ def test_evaluate_prints_and_writes_the_paper_table(engine: NeedEngine, tmp_path
     assert "| Multimodal fusion |" in out.stdout and "0.77 / 0.81 / 0.79" in out.stdout
     report = json.loads((tmp_path / "evaluation.json").read_text())
     assert report["bundle"] == engine.name
-    table = report["heldout"]["table"]
+    table = report["heldout"]["simulated"]["table"]
     # the figures written equal those measured when the bundle was built
-    built = engine.ref.manifest["metrics"]["heldout"]["table"]
+    built = engine.ref.manifest["metrics"]["heldout"]["simulated"]["table"]
     for model in ("mutual_gaze", "confirmatory_gaze", "language", "fusion"):
         assert table[model]["f1"] == pytest.approx(built[model]["f1"], abs=1e-12)
+    real = report["real_input"]["all"]
+    for key in ("fusion", "language_alone", "always_help"):
+        assert real[key]["f1"] is not None and real[key]["false_alarm_rate"] is not None
+    assert real["mean_p_need"]["separation"] is not None and real["delay"]["fusion"]["episodes"] > 0
     md = (tmp_path / "evaluation.md").read_text()
-    assert md.startswith("## Need detection")
+    assert md.startswith("## Real-input sessions: real gaze, synthetic speech")
+    assert "## Simulated sessions" in md
     assert '| Baseline: always "needs help" |' in md and md in out.stdout  # the console shows the same table

@@ -14,9 +14,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from helpcue.recording import write_recording_dir
 from helpcue.server.config import ServerConfig
-from helpcue_export.simulate import simulate_participants
+from helpcue_export.training_sets import real_input_sessions
 from models_testing import session_ids, started, two_bundle_repository
 from server_testing import OPENFACE_V1, REPO, RunningServer
 
@@ -38,8 +37,9 @@ def test_the_readme_loop_for_a_bundle_named_lab(tmp_path: Path) -> None:
         "helpcue models rollback"]
     models = tmp_path / "models"
     shutil.copytree(two_bundle_repository() / "default", models / "default")  # what the server serves
-    for i, rec in enumerate(simulate_participants(4, seed=11, split="train"), 1):
-        write_recording_dir(rec, tmp_path / "rec" / f"p0{i}")
+    # A lab's labelled recordings: real-input sessions (real gaze, speech through our ASR).
+    for i, folder in enumerate(real_input_sessions("train")[:12], 1):
+        shutil.copytree(folder, tmp_path / "rec" / f"p{i:02d}")
     transcript = tmp_path / "p07_transcript.csv"
     transcript.write_text("start_s,end_s,text\n0.02,0.08,can you help me\n", encoding="utf-8")
     config = ServerConfig(port=0, metrics_port=None, models_dir=models, bundles=("default:1",),
@@ -52,7 +52,8 @@ def test_the_readme_loop_for_a_bundle_named_lab(tmp_path: Path) -> None:
             if argv[0] == "python":
                 argv = [sys.executable, *argv[1:], "--models-dir", str(models), "--text-model", "naive_bayes",
                         "--no-text-report"]
-                argv = [str(tmp_path / a) if a.startswith("rec/") else a for a in argv]
+                argv = [p for a in argv for p in ([str(f) for f in sorted(tmp_path.glob(a))] if a.startswith("rec/")
+                                                   else [a])]
             elif argv[:2] == ["helpcue", "models"]:
                 extra = ["--models-dir", str(models)] if "--local" in argv else ["--target", srv.target]
                 argv = [sys.executable, "-m", "helpcue.cli", *argv[1:], *extra]

@@ -157,7 +157,7 @@ def test_load_validates_warms_and_lists(server: RunningServer, repo: Path) -> No
     with ModelAdminClient(server.target) as admin, server.client() as client:
         resp = admin.validate(BUNDLE, 2)
         assert resp.valid and [c.name for c in resp.checks] == [
-            "manifest", "checksums", "onnx.text", "onnx.fusion", "golden.text", "golden.fusion", "warm_up"]
+            "manifest", "checksums", "onnx.text", "onnx.fusion", "golden.text", "golden.fusion", "evidence", "warm_up"]
         assert [v.bundle_version for v in admin.list()] == [1]  # validate loads nothing
         loaded = admin.load(BUNDLE, 2)
         assert not loaded.already_loaded and loaded.version.warm_time_s > 0
@@ -166,8 +166,9 @@ def test_load_validates_warms_and_lists(server: RunningServer, repo: Path) -> No
         assert set(versions) == {1, 2}
         assert versions[1].status == 2 and versions[2].status == 1  # DEFAULT, LOADED
         manifest = read_manifest_json(repo / BUNDLE / "2")
-        f1 = manifest["metrics"]["heldout"]["table"]["fusion"]["f1"]
-        assert versions[2].metrics["heldout.table.fusion.f1"] == pytest.approx(f1)
+        f1 = manifest["metrics"]["heldout"]["simulated"]["table"]["fusion"]["f1"]
+        assert versions[2].metrics["heldout.simulated.table.fusion.f1"] == pytest.approx(f1)
+        assert versions[2].metrics["headline.fusion_f1"] == pytest.approx(manifest["metrics"]["headline"]["fusion_f1"])
         assert versions[2].text_model_kind == "naive_bayes" and versions[2].window_len == 20
         # Loaded but not the default: new sessions still get 1; asking for 2 gets 2.
         out = list(client.session(m.session_config(bundle_name=BUNDLE), [m.gaze_sample(0.5, 0.0, 0.0)]))

@@ -265,7 +265,9 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
     # Held-out participants, once, through the deployed engine (ONNX); then the guard rails.
     engine = NeedEngine.load(tmp)
     held = {k: evaluate.evaluate_engine(engine, recs, seed=spec.seed) for k, recs in sets.heldout.items() if recs}
-    rails: dict[str, Any] = stage2.guard_rails(held, budget=spec.false_alarm_budget) if held else {
+    # The simulator proves mechanics, not usefulness: it gates only a bundle that has nothing else.
+    gated = {k: v for k, v in held.items() if k != "simulated"} or held
+    rails: dict[str, Any] = stage2.guard_rails(gated, budget=spec.false_alarm_budget) if gated else {
         "passed": True, "reasons": [], "warnings": ["no held-out recordings: the guard rails could not be checked"],
         "budget": spec.false_alarm_budget}
     for msg in rails["warnings"]:
