@@ -10,7 +10,8 @@ cross-validation gives out-of-fold P(need) for each of them. Calibration and the
 threshold for the false-alarm budget are fitted on those, and the candidate is scored at
 that threshold, beside language alone and always-help. The held-out participants are not
 touched. The choice: the best out-of-fold F1 of the fusion on the real-input training
-participants (the simulator proves mechanics, not usefulness); its false alarms are
+participants (the simulator proves mechanics, not usefulness), averaged over
+``repeats`` cross-validations that deal the participants to the folds in other orders; its false alarms are
 within the budget by construction. Beside it: language alone at 0.5, language alone with
 a threshold of its own chosen the same way, and always-help. Written as JSON and markdown.
 """
@@ -57,7 +58,7 @@ def training_recordings(seed: int) -> tuple[list[Recording], list[str]]:
     return sim + real, ["simulated"] * len(sim) + ["real_input"] * len(real)
 
 
-def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10) -> dict[str, Any]:
+def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10, repeats: int = 3) -> dict[str, Any]:
     from helpcue_export.build_bundle import default_engine_params
 
     t0 = time.perf_counter()
@@ -73,11 +74,15 @@ def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10) -> dict[s
             params = dataclasses.replace(base, language=lang)
             ds1s = [train_fusion.compute_ds1(r, params, text) for r in recs]
             for kind in FUSION_KINDS:
-                cv = stage2.cross_validate(ds1s, window_len=params.fusion.window_len,
-                                           language_neutral=lang.neutral, spec=FusionSpec(kind=kind),  # type: ignore[arg-type]
-                                           forest=train_fusion.ForestSpec(), target="binary", folds=folds,
-                                           budget=budget, seed=seed, sources=sources)
+                cvs = [stage2.cross_validate(ds1s, window_len=params.fusion.window_len,
+                                             language_neutral=lang.neutral, spec=FusionSpec(kind=kind),  # type: ignore[arg-type]
+                                             forest=train_fusion.ForestSpec(), target="binary", folds=folds,
+                                             budget=budget, seed=seed, sources=sources, repeat=r)
+                       for r in range(repeats)]
+                cv = cvs[0]
+                f1s = [c.report["by_source"]["real_input"]["fusion"]["f1"] or 0.0 for c in cvs]
                 row: dict[str, Any] = {
+                       "real_input_f1_repeats": f1s, "real_input_f1_mean": float(sum(f1s) / len(f1s)),
                        "interpolation": interpolation, "horizon_s": horizon, "fusion": kind, "folds": cv.folds,
                        "threshold": cv.threshold, "calibration": list(cv.calibration), "all": cv.report,
                        "simulated": cv.report["by_source"]["simulated"],
@@ -90,7 +95,7 @@ def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10) -> dict[s
                             f["false_alarm_rate"] or 0.0, time.perf_counter() - t0)
     # The choice: the best out-of-fold F1 of the fusion on the real-input training
     # participants (the simulator proves mechanics, not usefulness).
-    best = max(rows, key=lambda r: (r["real_input"]["fusion"]["f1"] or 0.0))
+    best = max(rows, key=lambda r: r["real_input_f1_mean"])
     return {"seed": seed, "budget": budget, "folds": folds,
             "training": {"simulated": sources.count("simulated"), "real_input": sources.count("real_input")},
             "rows": rows, "chosen": {k: best[k] for k in ("interpolation", "horizon_s", "fusion")},
@@ -103,12 +108,14 @@ def markdown(result: dict[str, Any]) -> str:
 
     lines = ["Out-of-fold, training participants only. Real-input columns: F1 of the fusion, of language "
              "alone at 0.5, of language alone at its own threshold, of always-help; false alarms on calm ticks.",
-             "", "| language | fusion | threshold | real-input F1 | language 0.5 | language tuned | always-help | "
-             "false alarms | simulated F1 | simulated false alarms |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "", "| language | fusion | threshold | real-input F1 (mean of repeats) | language 0.5 | language tuned | "
+             "always-help | false alarms | simulated F1 | simulated false alarms |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         ri, si, lt = r["real_input"], r["simulated"], r["language_tuned"]
         lines.append(f"| {r['interpolation']} {r['horizon_s']:g} s | {r['fusion']} | {r['threshold']:.3f} | "
-                     f"{f(ri['fusion']['f1'])} | {f(ri['language_alone']['f1'])} | {f(lt['f1'])} | "
+                     f"{f(ri['fusion']['f1'])} ({f(r['real_input_f1_mean'])}) | {f(ri['language_alone']['f1'])} | "
+                     f"{f(lt['f1'])} | "
                      f"{f(ri['always_help']['f1'])} | {f(ri['fusion']['false_alarm_rate'])} | "
                      f"{f(si['fusion']['f1'])} | {f(si['fusion']['false_alarm_rate'])} |")
     c = result["chosen"]

@@ -46,7 +46,7 @@ def _calm(levels: np.ndarray) -> np.ndarray:
 
 def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: float, spec: FusionSpec,
                    forest: ForestSpec, target: str, folds: int, budget: float, seed: int,
-                   sources: Sequence[str] | None = None) -> CrossValidation:
+                   sources: Sequence[str] | None = None, repeat: int = 0) -> CrossValidation:
     """Grouped K-fold out-of-fold P(need), then calibration and threshold fitted on them.
 
     The *calibration participants* are the real-input ones when ``sources`` names any
@@ -55,7 +55,8 @@ def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: fl
     ``budget`` of every training participant's calm ticks (ties: the higher threshold,
     fewer interruptions). The simulator teaches the gaze models' mechanics; it is not
     evidence of how often a real user is interrupted. The report (with baselines) is at
-    that threshold, pooled and per source.
+    that threshold, pooled and per source. ``repeat`` > 0 deals the participants to the
+    folds in another (seeded) order, for repeated cross-validation.
     """
     from sklearn.model_selection import GroupKFold
 
@@ -65,7 +66,8 @@ def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: fl
     k = min(folds, n_groups)
     note = f"{k} folds" if k == folds else f"{k} folds: only {n_groups} training participants (asked for {folds})"
     oof = np.zeros(len(y))
-    for i, (tr, te) in enumerate(GroupKFold(n_splits=k).split(x, y, groups)):
+    order = groups if repeat == 0 else np.random.default_rng(repeat).permutation(n_groups)[groups]
+    for i, (tr, te) in enumerate(GroupKFold(n_splits=k).split(x, y, order)):
         model = fusion_models.fit_fusion(x[tr], y[tr], spec, seed + i, forest=forest,
                                          levels=levels[tr] if target == "levels" else None)
         oof[te] = fusion_models.raw_p_need(model, x[te], target)
