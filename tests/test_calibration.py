@@ -11,8 +11,6 @@ get a Center (mutual gaze stays 0).
 from __future__ import annotations
 
 import json
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,11 +18,11 @@ from helpcue.inputs import GazeSample
 from helpcue.openface import read_openface_csv
 from helpcue.params import CalibrationParams, EngineParams
 from helpcue.session import SessionState, Tick
+from helpcue_export.shared_data import shared_data_dir
 
 TOLERANCE_RAD = 0.05
 BIAS_Y = 0.35
-SHARED = Path(os.environ.get("HELPCUE_SHARED_DIR", Path(__file__).resolve().parents[2] / "shared"))
-FACSVATAR = SHARED / "data" / "openface" / "FACSvatar_2people_60fps_p0_clean.csv"
+FACSVATAR = shared_data_dir() / "openface" / "FACSvatar_2people_60fps_p0_clean.csv"
 
 
 def track(segments: list[tuple[tuple[float, float], float]], *, seed: int = 0, rate_hz: float = 30.0,

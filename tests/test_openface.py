@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -17,11 +16,12 @@ from helpcue.openface import (
     read_openface_frames,
     write_openface_csv,
 )
+from helpcue_export.shared_data import shared_data_dir
 
 DATA = Path(__file__).parent / "data" / "openface"
 V1 = DATA / "pyfeat_OpenFace_Test_v1format.csv"
 V2_MULTI = DATA / "openface2_multi.csv"
-SHARED = Path(os.environ.get("HELPCUE_SHARED_DATA", "/work/shared/data")) / "openface"
+SHARED = shared_data_dir() / "openface"
 FACSVATAR = SHARED / "FACSvatar_2people_60fps_p0_clean.csv"
 _H = "timestamp, confidence, success, gaze_angle_x, gaze_angle_y\n"
 

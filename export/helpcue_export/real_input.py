@@ -34,7 +34,6 @@ import csv
 import hashlib
 import json
 import logging
-import os
 import shutil
 import subprocess
 import tempfile
@@ -48,6 +47,8 @@ import numpy as np
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.openface import read_openface_csv, write_openface_csv
 from helpcue.recording import LabelSpan, write_labels_csv, write_transcript_csv
+
+from helpcue_export.shared_data import shared_data_dir
 
 __all__ = [
     "NEED_HORIZON_S",
@@ -71,8 +72,8 @@ _RATE_HZ = 16_000
 
 
 def shared_dir() -> Path:
-    """The shared data folder: ``$HELPCUE_SHARED_DIR``, else ``../shared`` beside the repository."""
-    return Path(os.environ.get("HELPCUE_SHARED_DIR", REPO.parent / "shared"))
+    """The shared folder that holds ``data/`` (:mod:`helpcue_export.shared_data`)."""
+    return shared_data_dir().parent
 
 
 @dataclass(frozen=True)

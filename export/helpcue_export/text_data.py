@@ -36,7 +36,8 @@ text); within that source its label is the majority of its occurrences (a tie dr
 it), its split is ``train`` if any occurrence is in train (so held-out texts are new
 ones), and its group is the first such occurrence's.
 
-``python -m helpcue_export.text_data`` rebuilds the CSV from ``/work/shared/data/text``
+``python -m helpcue_export.text_data`` rebuilds the CSV from the shared ``data/text``
+(:func:`helpcue_export.shared_data.shared_data_dir`)
 (or ``--source DIR``); the build is deterministic (sorted rows).
 """
 
@@ -56,6 +57,8 @@ from typing import Literal
 
 from helpcue.text import normalize_text
 
+from helpcue_export.shared_data import shared_data_dir
+
 __all__ = [
     "DATA_DIR",
     "KINDS",
@@ -72,7 +75,7 @@ logger = logging.getLogger(__name__)
 
 #: The repo's ``data/text`` folder (this file is export/helpcue_export/text_data.py).
 DATA_DIR = Path(__file__).resolve().parents[2] / "data" / "text"
-DEFAULT_SOURCE_DIR = Path("/work/shared/data/text")
+DEFAULT_SOURCE_DIR = shared_data_dir() / "text"
 KINDS = ("help_request", "clarification", "uncertainty", "acknowledgement", "statement")
 SOURCES = ("lego", "msdc", "iglu")
 #: Writing batches of the Lego set kept out of training.
