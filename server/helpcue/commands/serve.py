@@ -32,6 +32,10 @@ _HELP = {
     "warm_up_perception": "load and run the speech recogniser and vision models once before serving "
                           "(default on; --no-warm-up-perception serves at once and loads them on first use)",
     "state_file": "keep loaded versions, defaults, history and canaries in this file across restarts",
+    "viewer": "stream sessions to a Rerun viewer: the web viewer at http://VIEWER_HOST:VIEWER_WEB_PORT, native "
+              "viewers with rerun --connect rerun+http://VIEWER_HOST:VIEWER_GRPC_PORT/proxy (docs/viewer.md)",
+    "viewer_sessions": "comma-separated session ids shown in the viewer (default: all)",
+    "viewer_rrd_dir": "also write each session shown in the viewer to DIR/<session_id>.rrd",
 }
 
 

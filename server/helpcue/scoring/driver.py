@@ -5,7 +5,10 @@ exactly as :class:`helpcue.server.batcher.SessionCore` does: after each op the s
 advances to its watermark (:func:`helpcue.session.watermark_s`: the newest gaze time, or
 the newest audio time when that is earlier and audio has not stalled, minus
 ``lateness_budget_s``); ``finish`` (the client's ``End``) advances to the newest input.
-Ticks are kept and fused in one call.
+Ticks are kept and fused in one call. A driver with a watch (:mod:`helpcue.observer`)
+tells it, after each op, the gaze, utterance or robot speech the op gave the engine and the
+Center calibration as of the newest tick (:func:`split_gaze_blocks` makes that once per
+fusion period).
 """
 
 from __future__ import annotations
@@ -20,10 +23,11 @@ import numpy as np
 from helpcue.engine import Session
 from helpcue.errors import HelpcueError
 from helpcue.inputs import GazeSample, NeedEstimate
+from helpcue.observer import SessionWatch
 from helpcue.scoring.stages import GazeArrays
 from helpcue.session import DEFAULT_AUDIO_STALL_S, Tick, watermark_s
 
-__all__ = ["Driver", "ScoredUtterance", "compare_estimates", "gaze_sample_of", "merged_ops"]
+__all__ = ["Driver", "ScoredUtterance", "compare_estimates", "gaze_sample_of", "merged_ops", "split_gaze_blocks"]
 
 Op = tuple[str, Any]
 
@@ -49,8 +53,9 @@ class Driver:
     """
 
     def __init__(self, session: Session, lateness_budget_s: float,
-                 audio_stall_s: float = DEFAULT_AUDIO_STALL_S) -> None:
+                 audio_stall_s: float = DEFAULT_AUDIO_STALL_S, *, watch: SessionWatch | None = None) -> None:
         self.session = session
+        self.watch = watch
         self.budget = lateness_budget_s
         self.audio_stall_s = audio_stall_s
         self.gaze_t: float | None = None
@@ -101,7 +106,26 @@ class Driver:
             if w is not None and (self.target is None or w > self.target):
                 self.ticks.extend(state.collect(w))
                 self.target = w
+            if self.watch is not None:
+                self._tell_watch(self.watch, kind, payload)
         self.engine_s += time.perf_counter() - t0 - (self.text_s - text0)
+
+    def _tell_watch(self, watch: SessionWatch, kind: str, payload: Any) -> None:
+        if kind == "gaze":
+            watch.gaze(payload)
+        elif kind == "gaze_block":
+            t, x, y, c, face = (a.tolist() for a in payload)
+            for i in range(len(t)):
+                watch.gaze(GazeSample(t_s=t[i], gaze_angle_x=x[i], gaze_angle_y=y[i], confidence=c[i],
+                                      face=bool(face[i])))
+        elif kind == "utterance":
+            u = self.utterances[-1]
+            watch.utterance(payload[0], u.p_help, u.source)
+        elif kind == "robot_speech":
+            watch.robot_speech(payload)
+        state = self.session.state
+        if state.last_tick_s is not None:
+            watch.center(state.last_tick_s, state.analyzer.offset_x, state.analyzer.offset_y)
 
     def fuse(self) -> list[NeedEstimate]:
         return self.session.engine.estimates([self.ticks])[0]
@@ -121,6 +145,23 @@ def merged_ops(gaze: GazeArrays, events: Sequence[tuple[float, int, list[Op]]]) 
         out.extend(ops)
     if pos < len(gaze):
         out.append(("gaze_block", gaze.block(pos, len(gaze))))
+    return out
+
+
+def split_gaze_blocks(ops: Sequence[Op], period_s: float) -> list[Op]:
+    """``ops`` with each ``gaze_block`` cut where its times cross a multiple of ``period_s``
+    (the same samples, in the same order; the originating-time rule makes the estimates
+    identical, and a watch hears from the driver once per period)."""
+    out: list[Op] = []
+    for kind, payload in ops:
+        if kind != "gaze_block" or len(payload[0]) < 2:
+            out.append((kind, payload))
+            continue
+        t = payload[0]
+        slot = np.floor(t / period_s)
+        cuts = np.flatnonzero(np.diff(slot)) + 1
+        for a, b in zip([0, *cuts.tolist()], [*cuts.tolist(), len(t)], strict=True):
+            out.append(("gaze_block", tuple(col[a:b] for col in payload)))
     return out
 
 

@@ -23,6 +23,7 @@ from typing import Any
 from helpcue.engine import NeedEngine
 from helpcue.errors import HelpcueError, InputError
 from helpcue.inputs import RobotSpeech, Utterance
+from helpcue.observer import SessionWatch
 from helpcue.recorder import RecordedSession, input_time_s, read_session_recording
 from helpcue.scoring.driver import Driver, Op, gaze_sample_of
 from helpcue.scoring.inputs import ScoreInput
@@ -67,9 +68,12 @@ def replay_ops(
     warnings: list[str],
     counts: dict[str, int],
     progress: Callable[[str, int], Callable[[int], None]] | None = None,
+    *,
+    watch: SessionWatch | None = None,
 ) -> tuple[Driver, RecordedSession, float]:
     """Drive a session through the recording's inputs; returns the driver (ticks not yet
-    fused), the recording, and its duration (newest input time)."""
+    fused), the recording, and its duration (newest input time). ``watch`` sees the frames
+    and the driver's inputs (:mod:`helpcue.observer`)."""
     from helpcue.server.backends import AudioStage, FrameInput, FrameStage
 
     assert spec.mcap is not None
@@ -108,7 +112,7 @@ def replay_ops(
             center_offset_x_rad=cfg.calibration.center_offset_x_rad,
             center_offset_y_rad=cfg.calibration.center_offset_y_rad,
         )
-    driver = Driver(session, budget, stall)
+    driver = Driver(session, budget, stall, watch=watch)
     ended = any(kind == "end" for _s, kind, _m in rec.inputs)
     inputs = rec.inputs
     if ended:
@@ -127,7 +131,8 @@ def replay_ops(
     samples: list[Any] = []
     if frames:
         c = cfg.camera
-        fstage = FrameStage(perception, (c.fx_px or None, c.fy_px or None, c.cx_px or None, c.cy_px or None))
+        fstage = FrameStage(perception, (c.fx_px or None, c.fy_px or None, c.cx_px or None, c.cy_px or None),
+                            watch=watch)
         tick = progress("frames", len(frames)) if progress else None
         samples, bad = run_vision(((f.capture_time_s, f) for f in frames), lambda f, _t: fstage.process(f)[0],
                                   timings, tick=tick)

@@ -16,6 +16,11 @@ arrays; all ticks of the recording go through fusion in one call; decode, vision
 speech recognition run on separate threads. Utterances are scored one text-model call
 each, as the server scores them: a batched MiniLM call pads texts and changes P(help) in
 the 7th digit, which would break the equality.
+
+With an observer (:mod:`helpcue.observer`) the recording is watched as a live session
+is: frames and what vision saw on them (from the vision stage), the engine's inputs and
+Center calibration (from the :class:`~helpcue.scoring.driver.Driver`), then the estimates.
+The estimates are the same with or without it.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ import numpy as np
 from helpcue.engine import NeedEngine
 from helpcue.errors import InputError, ParameterError
 from helpcue.inputs import NeedEstimate, RobotSpeech, Utterance
+from helpcue.observer import SessionInfo, SessionObserver, SessionWatch
 from helpcue.recording import (
     LabelSpan,
     level_indices_at,
@@ -41,7 +47,7 @@ from helpcue.recording import (
     read_robot_speech_csv,
     read_transcript_csv,
 )
-from helpcue.scoring.driver import Driver, Op, ScoredUtterance, compare_estimates, merged_ops
+from helpcue.scoring.driver import Driver, Op, ScoredUtterance, compare_estimates, merged_ops, split_gaze_blocks
 from helpcue.scoring.inputs import ScoreInput
 from helpcue.scoring.replay import recorded_machine, replay_ops
 from helpcue.scoring.stages import (
@@ -176,11 +182,29 @@ def score_input(
     options: ScoreOptions | None = None,
     *,
     progress: Callable[[str, int], Callable[[int], None]] | None = None,
+    observer: SessionObserver | None = None,
 ) -> ScoreResult:
-    """Score one recording. ``progress(label, total)`` may return a per-item tick callback.
+    """Score one recording. ``progress(label, total)`` may return a per-item tick callback;
+    ``observer`` watches it (module docstring).
 
     Raises :class:`~helpcue.errors.HelpcueError` for a recording that cannot be scored.
     """
+    watch = None if observer is None else observer.watch(SessionInfo.of(spec.name, engine, spec.kind))
+    try:
+        result = _score(spec, engine, options, progress, watch)
+    finally:
+        if watch is not None:
+            watch.close()
+    return result
+
+
+def _score(
+    spec: ScoreInput,
+    engine: NeedEngine,
+    options: ScoreOptions | None,
+    progress: Callable[[str, int], Callable[[int], None]] | None,
+    watch: SessionWatch | None,
+) -> ScoreResult:
     opts = options or ScoreOptions()
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -194,12 +218,12 @@ def score_input(
     machine: dict[str, Any] | None = None
     if spec.kind == "mcap":
         driver, recording, duration = replay_ops(spec, engine, opts.lateness_budget_s, _perception(opts), timings,
-                                                 warnings, counts, progress)
+                                                 warnings, counts, progress, watch=watch)
         recorded = recording.estimates
         machine = recorded_machine(recording)
     else:
         session = engine.new_session()
-        driver = Driver(session, opts.lateness_budget_s)
+        driver = Driver(session, opts.lateness_budget_s, watch=watch)
         events: list[tuple[float, int, list[Op]]] = []
         utterances: tuple[Utterance, ...] = ()
         robot: tuple[RobotSpeech, ...] = ()
@@ -234,8 +258,14 @@ def score_input(
             assert spec.video is not None
             pipeline = FaceGazePipeline(vision_config(opts.camera_px, opts.vision_models_dir))
             tick = progress("frames", 0) if progress else None
-            results, bad = run_vision(video_frames(spec.video, opts.max_video_fps, warnings),
-                                      lambda f, t: pipeline.process(f, t).to_sample(), timings, tick=tick)
+
+            def see(frame: Any, t: float) -> Any:
+                fg = pipeline.process(frame, t)
+                if watch is not None:
+                    watch.frame(frame, None, fg)
+                return fg.to_sample()
+
+            results, bad = run_vision(video_frames(spec.video, opts.max_video_fps, warnings), see, timings, tick=tick)
             warnings += [f"frame {i}: {err}" for i, err in bad[:20]]
             samples = [x for x in results if x is not None]
             gaze = GazeArrays.of(samples)
@@ -262,6 +292,8 @@ def score_input(
             warnings.append("no frame with a tracked face" + (" (the file has no rows)" if not len(gaze) else
                                                               f" in {len(gaze)} frames: gaze is scored as absent"))
         ops = merged_ops(gaze, events) + final + [("finish", None)]
+        if watch is not None:
+            ops = split_gaze_blocks(ops, 1.0 / engine.params.fusion.rate_hz)
         driver.apply(ops)
         counts["gaze_samples"] = len(gaze)
         if len(gaze):
@@ -271,6 +303,8 @@ def score_input(
     t0 = time.perf_counter()
     estimates = driver.fuse()
     timings["fusion"] = time.perf_counter() - t0
+    if watch is not None:
+        watch.estimates(estimates)
     warnings[:0] = list(spec.notes)
     warnings += label_warnings(labels, duration, estimates)
     timings["text"] = driver.text_s

@@ -12,6 +12,10 @@ cannot be bound is an :class:`OSError` "cannot listen on HOST:PORT: address in u
 Drain (:meth:`HelpcueServer.drain`): health goes NOT_SERVING, new calls get UNAVAILABLE,
 every open session is ended cleanly with its last estimates within ``drain_grace_s``,
 then the gRPC server stops.
+
+With ``config.viewer`` the server is also an observer's host (:mod:`helpcue.observer`): a
+:class:`helpcue.viewer.live.LiveViewer` watches the sessions it is told to, started
+before the server reports SERVING and stopped after the last session closed.
 """
 
 from __future__ import annotations
@@ -87,10 +91,19 @@ class HelpcueServer:
         self.perception_pool = ThreadPoolExecutor(config.perception_threads, thread_name_prefix="helpcue-vision")
         self.asr_pool = ThreadPoolExecutor(config.asr_threads, thread_name_prefix="helpcue-asr")
         self.perception = PerceptionOptions()
+        self.viewer: Any = None
+        if config.viewer:
+            from helpcue.viewer.live import LiveViewer, ViewerOptions
+
+            self.viewer = LiveViewer(ViewerOptions(
+                host=config.viewer_host, grpc_port=config.viewer_grpc_port, web_port=config.viewer_web_port,
+                sessions=config.viewer_sessions, max_fps=config.viewer_max_fps,
+                max_gaze_hz=config.viewer_max_gaze_hz, server_memory_limit_mb=config.viewer_memory_limit_mb,
+                rrd_dir=config.viewer_rrd_dir))
         self.registry = SessionRegistry(
             config, models.engines, metrics=self.metrics, engine_pool=self.engine_pool,
             perception_pool=self.perception_pool, asr_pool=self.asr_pool, perception=self.perception,
-            default_of=lambda name: models.resolve(name, 0, ""),
+            default_of=lambda name: models.resolve(name, 0, ""), observer=self.viewer,
         )
         self.servicer = NeedServicer(config, self.registry, self.metrics, models)
         self.admin = ModelAdminServicer(models, self.registry, self.metrics)
@@ -148,6 +161,8 @@ class HelpcueServer:
         if self.config.warm_up_perception:
             for problem in await loop.run_in_executor(self.perception_pool, warm_up_perception, self.perception):
                 logger.warning("perception not available: %s", problem)
+        if self.viewer is not None:
+            await loop.run_in_executor(None, self.viewer.start)
         self.registry.start()
         if self.config.metrics_port is not None:
             self.metrics_port = self.metrics.serve_http(self.config.metrics_host, self.config.metrics_port)
@@ -156,6 +171,7 @@ class HelpcueServer:
                                       "bundles": [f"{n}:{v}" for n, v in self.engines],
                                       "warm_up_s": round(time.monotonic() - t0, 3),
                                       "tls": self.config.tls_cert_file is not None,
+                                      "viewer": self.viewer.web_url if self.viewer is not None else None,
                                       "tokens": self.config.tokens_file is not None})
 
     async def drain(self) -> None:
@@ -173,6 +189,8 @@ class HelpcueServer:
         self._stopped.set()
         await self.grpc.stop(grace_s)
         await self.registry.stop()
+        if self.viewer is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self.viewer.stop)
         self.metrics.close()
         for pool in (self.engine_pool, self.perception_pool, self.asr_pool):
             pool.shutdown(wait=False, cancel_futures=True)

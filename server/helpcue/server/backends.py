@@ -7,7 +7,8 @@ the server's bounded perception and ASR pools, one at a time per session, in inp
 
 Decoding and model errors are :class:`~helpcue.errors.InputError` naming the proto field
 (``video_frame.data``, ``audio_chunk.sample_rate_hz``, ...); a missing model or package
-is a :class:`~helpcue.errors.BackendError` (UNIMPLEMENTED in-band).
+is a :class:`~helpcue.errors.BackendError` (UNIMPLEMENTED in-band). A frame stage with a
+watch (:mod:`helpcue.observer`) shows it each decoded frame and what vision saw on it.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any, ClassVar
 
 from helpcue.errors import BackendError, HelpcueError, InputError
 from helpcue.inputs import GazeSample, Utterance
+from helpcue.observer import SessionWatch
 from helpcue.server.events import FrameGazeEvent
 
 __all__ = ["AudioStage", "FrameInput", "FrameStage", "PerceptionOptions", "warm_up_perception"]
@@ -78,10 +80,12 @@ class FrameStage:
         "frame": "video_frame.data",
     }
 
-    def __init__(self, options: PerceptionOptions, camera: tuple[float | None, ...]) -> None:
+    def __init__(self, options: PerceptionOptions, camera: tuple[float | None, ...], *,
+                 watch: SessionWatch | None = None) -> None:
         self._options = options
         self._camera = camera
         self._pipeline: Any = None
+        self._watch = watch
 
     def _load(self) -> Any:
         try:
@@ -125,6 +129,8 @@ class FrameStage:
             fg = self._pipeline.process(image, frame.capture_time_s)
         except InputError as exc:
             raise _rename(exc, "video_frame", self._FIELDS) from None
+        if self._watch is not None:
+            self._watch.frame(image, frame.data if kind == "jpeg" else None, fg)
         sample = fg.to_sample()
         event = FrameGazeEvent(
             fg.t_s, fg.face, fg.gaze_angle_x, fg.gaze_angle_y, fg.pose_rx, fg.pose_ry, fg.pose_rz, fg.confidence

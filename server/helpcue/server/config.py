@@ -84,6 +84,21 @@ class ServerConfig:
     insecure: bool = False
     # -- logs
     log_format: Literal["text", "json"] = "text"
+    # -- viewer (docs/viewer.md; needs the viewer extra)
+    #: Stream sessions to a Rerun viewer: the web viewer and a gRPC port for native viewers.
+    viewer: bool = False
+    viewer_host: str = "127.0.0.1"
+    viewer_grpc_port: int = 9876
+    viewer_web_port: int = 9090
+    #: Session ids shown in the viewer; empty: every session.
+    viewer_sessions: tuple[str, ...] = ()
+    #: Frames per second (of originating time) of each session shown; gaze samples likewise.
+    viewer_max_fps: float = 5.0
+    viewer_max_gaze_hz: float = 10.0
+    #: Data the viewer keeps for viewers that connect late (oldest dropped first).
+    viewer_memory_limit_mb: int = 512
+    #: Also write each shown session to ``<dir>/<session_id>.rrd``.
+    viewer_rrd_dir: Path | None = None
 
     def __post_init__(self) -> None:
         _int_range(self, "port", 0, 65535)
@@ -106,6 +121,17 @@ class ServerConfig:
         _float_range(self, "drain_grace_s", 0.0, 3600.0)
         _float_range(self, "batch_window_ms", 0.0, 100.0)
         _float_range(self, "max_input_gap_s", 1.0, 7 * 24 * 3600.0)
+        _int_range(self, "viewer_grpc_port", 0, 65535)
+        _int_range(self, "viewer_web_port", 0, 65535)
+        _int_range(self, "viewer_memory_limit_mb", 16, 1_000_000)
+        _float_range(self, "viewer_max_fps", 0.1, 120.0)
+        _float_range(self, "viewer_max_gaze_hz", 0.1, 1000.0)
+        if self.viewer and self.viewer_grpc_port and self.viewer_grpc_port == self.viewer_web_port:
+            raise ParameterError("the viewer's gRPC and web ports must differ", field="viewer_web_port")
+        if self.viewer and self.viewer_host not in _LOOPBACK and not self.insecure:
+            raise ParameterError(
+                f"the viewer shows every session it streams to whoever reaches {self.viewer_host!r}, without "
+                "TLS or tokens: bind it to loopback, or say --insecure", field="viewer_host")
         if not self.bundles:
             raise ParameterError("expected at least one bundle", field="bundles")
         for spec in self.bundles:

@@ -2,7 +2,9 @@
 
 A :class:`LiveSession` is created by :class:`~helpcue.server.sessions.SessionRegistry`
 (which owns the lifecycle: limits, idle timeout, resume, drain) and read by the servicer,
-which writes its output queue to the client.
+which writes its output queue to the client. A watched session (:mod:`helpcue.observer`)
+tells its watch the gaze and robot speech it hands to the engine and the estimates and
+transcripts it delivers, with the Center calibration after each delivery.
 """
 
 from __future__ import annotations
@@ -14,8 +16,9 @@ from typing import Any
 
 from helpcue.engine import NeedEngine
 from helpcue.errors import LimitError
+from helpcue.observer import SessionWatch
 from helpcue.server.batcher import Batcher, ClientGaze, Op, SessionCore
-from helpcue.server.events import EndedEvent, Event, FatalEvent, RejectedEvent
+from helpcue.server.events import EndedEvent, EstimateEvent, Event, FatalEvent, RejectedEvent, TranscriptEvent
 from helpcue.server.queues import InputQueue
 from helpcue.session import DEFAULT_AUDIO_STALL_S
 
@@ -78,6 +81,8 @@ class LiveSession:
     _batcher: Batcher | None = None
     _max_out: int = 4096
     tasks: list[asyncio.Task[Any]] = field(default_factory=list)
+    #: The session's watch (:mod:`helpcue.observer`), None when it is not watched.
+    watch: SessionWatch | None = None
 
     def take_ops(self) -> list[Op]:
         ops, self._ops = self._ops, []
@@ -90,9 +95,14 @@ class LiveSession:
             await self._ops_room.wait()
         self._ops.append(op)
         if op.kind == "gaze":
-            t = (op.payload.sample if isinstance(op.payload, ClientGaze) else op.payload).t_s
+            sample = op.payload.sample if isinstance(op.payload, ClientGaze) else op.payload
+            t = sample.t_s
             if self.newest_gaze_s is None or t > self.newest_gaze_s:
                 self.newest_gaze_s = t
+            if self.watch is not None:
+                self.watch.gaze(sample)
+        elif op.kind == "robot_speech" and self.watch is not None:
+            self.watch.robot_speech(op.payload)
         assert self._batcher is not None
         self._batcher.notify(self)
 
@@ -110,8 +120,22 @@ class LiveSession:
     def deliver(self, events: list[Event]) -> None:
         for e in events:
             self.emit(e)
+        if self.watch is not None and not self.closed:
+            self._tell_watch(self.watch, events)
         if self.core.finished and not self.closed:
             self.emit(EndedEvent("server_draining" if self.ending else "client_end"))
+
+    def _tell_watch(self, watch: SessionWatch, events: list[Event]) -> None:
+        """The estimates and transcripts of one delivery, then the Center calibration as of
+        the newest estimate (read between engine batches, so it is the state the batch left)."""
+        estimates = [e.estimate for e in events if isinstance(e, EstimateEvent)]
+        for e in events:
+            if isinstance(e, TranscriptEvent):
+                watch.utterance(e.utterance, e.p_help, "asr" if e.server_asr else "client")
+        if estimates:
+            watch.estimates(estimates)
+            analyzer = self.core.session.state.analyzer
+            watch.center(estimates[-1].t_s, analyzer.offset_x, analyzer.offset_y)
 
     def fail(self, exc: BaseException) -> None:
         """End the session with the status of ``exc`` (the servicer aborts the call)."""

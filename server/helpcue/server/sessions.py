@@ -25,6 +25,10 @@ Lifecycle and limits (all in :class:`~helpcue.server.config.ServerConfig`):
   resume by token continues on that version whatever the default is now (unless the
   config names another version: INVALID_ARGUMENT). A session whose version was
   force-unloaded while it was detached migrates to the bundle's default as it resumes.
+
+Watching (:mod:`helpcue.observer`): with an observer, each session opened (or resumed) is
+offered to it; a session it watches passes its frames (from the perception pool), gaze,
+estimates and transcripts to the watch, which is closed when the session is.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from typing import Any
 
 from helpcue.engine import NeedEngine, Session
 from helpcue.errors import HelpcueError, InputError, LimitError, OrderError, ProtocolError
+from helpcue.observer import SessionInfo, SessionObserver
 from helpcue.server.backends import AudioStage, FrameInput, FrameStage, PerceptionOptions
 from helpcue.server.batcher import Batcher, ClientGaze, MigrateTarget, Op, SessionCore
 from helpcue.server.config import ServerConfig
@@ -87,8 +92,11 @@ class SessionRegistry:
         asr_pool: ThreadPoolExecutor,
         perception: PerceptionOptions,
         default_of: Callable[[str], NeedEngine] | None = None,
+        observer: SessionObserver | None = None,
     ) -> None:
         self.config = config
+        #: Offered every session as it opens (None: no session is watched).
+        self.observer = observer
         #: The loaded versions (the model registry's dict, shared).
         self.engines = engines
         #: The default engine of a bundle name (for sessions whose version was unloaded).
@@ -192,6 +200,8 @@ class SessionRegistry:
         )
         live._batcher = self.batcher
         live._max_out = cfg.max_output_queue
+        if self.observer is not None:
+            live.watch = self.observer.watch(SessionInfo.of(sid, engine))
         self.active[sid] = live
         self.metrics.active_sessions.set(len(self.active))
         self.update_version_gauges()
@@ -213,6 +223,8 @@ class SessionRegistry:
         live.closed = True
         for task in live.tasks:
             task.cancel()
+        if live.watch is not None:
+            live.watch.close()
         live._ops_room.set()
         if self.active.get(live.id) is live:
             del self.active[live.id]
@@ -290,7 +302,7 @@ class SessionRegistry:
                             raise OrderError(f"video frames and gaze samples must be in time order: {t} < "
                                              f"previous {live.newest_gaze_s}", field="video_frame.capture_time_s")
                         if frames is None:
-                            frames = FrameStage(self.perception, live.options.camera)
+                            frames = FrameStage(self.perception, live.options.camera, watch=live.watch)
                         t0 = time.monotonic()
                         sample, fg = await loop.run_in_executor(self.perception_pool, frames.process, item.payload)
                         self.metrics.child("stage_seconds", "frame").observe(time.monotonic() - t0)

@@ -1,0 +1,104 @@
+"""The viewer's logger process: watched sessions' data from the server → Rerun.
+
+Started by :class:`helpcue.viewer.live.LiveViewer` as
+``python -m helpcue.viewer.logger_process --grpc-url URL [--rrd-dir DIR]``. It reads
+messages from standard input (:func:`helpcue.viewer.live.write_message`: a 4-byte length,
+then a pickled list of items from its parent, the server) and calls the
+:class:`~helpcue.viewer.session_log.SessionLog` method each item names. Each session's
+recording goes to the viewer server at ``URL`` and, with ``--rrd-dir``, to
+``DIR/<session_id>.rrd`` (``.1.rrd``, ... when a resumed session opens it again). At the
+end of input every open recording is closed (its file gets its footer) and the process
+exits. A failing item is logged and skipped: one session's bad data cannot stop the others.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import pickle
+import struct
+import sys
+from pathlib import Path
+from typing import IO, Any
+
+from helpcue.observer import SessionInfo
+from helpcue.viewer.session_log import SessionLog
+
+__all__ = ["main", "read_messages", "rrd_path"]
+
+logger = logging.getLogger("helpcue.viewer.logger_process")
+
+
+def rrd_path(folder: Path, session_id: str) -> Path:
+    """A new file ``folder/<session_id>.rrd`` (``.1.rrd``, ... if taken; unsafe characters as ``_``)."""
+    base = "".join(c if c.isalnum() or c in "._-" else "_" for c in session_id) or "session"
+    folder.mkdir(parents=True, exist_ok=True)
+    for n in range(10_000):
+        path = folder / (f"{base}.rrd" if n == 0 else f"{base}.{n}.rrd")
+        try:
+            path.open("xb").close()
+            return path
+        except FileExistsError:
+            continue
+    raise OSError(f"no free file name for session {session_id!r} in {folder}")
+
+
+def read_messages(stream: IO[bytes]) -> Any:
+    """The lists of items on ``stream``, until it ends."""
+    while True:
+        head = stream.read(4)
+        if len(head) < 4:
+            return
+        (n,) = struct.unpack(">I", head)
+        data = stream.read(n)
+        if len(data) < n:
+            return
+        yield pickle.loads(data)  # the parent server's own data on a private pipe
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m helpcue.viewer.logger_process")
+    parser.add_argument("--grpc-url", required=True)
+    parser.add_argument("--rrd-dir", type=Path, default=None)
+    parser.add_argument("--max-fps", type=float, default=5.0)
+    parser.add_argument("--max-gaze-hz", type=float, default=10.0)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    import rerun as rr
+
+    logs: dict[str, SessionLog] = {}
+    failures = 0
+    for items in read_messages(sys.stdin.buffer):
+        for sid, method, call_args in items:
+            try:
+                if method == "open":
+                    info: SessionInfo = call_args[0]
+                    old = logs.pop(info.session_id, None)
+                    if old is not None:
+                        old.close()
+                    sinks: list[Any] = [rr.GrpcSink(args.grpc_url)]
+                    if args.rrd_dir is not None:
+                        sinks.append(rr.FileSink(str(rrd_path(args.rrd_dir, info.session_id))))
+                    logs[info.session_id] = SessionLog(info, sinks, max_fps=args.max_fps,
+                                                       max_gaze_hz=args.max_gaze_hz)
+                    continue
+                log = logs.get(sid)
+                if log is None:
+                    continue
+                if method == "close":
+                    del logs[sid]
+                    log.close()
+                    continue
+                getattr(log, method)(*call_args)
+            except Exception:
+                failures += 1
+                if failures <= 20:
+                    logger.exception("viewer: %s of session %s failed", method, sid)
+    for log in logs.values():
+        log.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
