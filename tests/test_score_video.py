@@ -5,7 +5,6 @@ recording of that session replayed."""
 from __future__ import annotations
 
 import shutil
-import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from helpcue.scoring import ScoreOptions, parse_input, score_input
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as cpb
 from helpcue_client.sources import merge, video_audio
+from media_testing import speech_media
 from server_testing import VIDEO, RunningServer, estimates_of, run_session, same
 
 pytestmark = [
@@ -32,28 +32,11 @@ SPEECH = [(2.0, "where does this piece go"), (8.0, "can you help me with this pl
 FPS = 10.0
 
 
-def _run(cmd: list[str]) -> None:
-    subprocess.run(cmd, check=True, capture_output=True)
-
-
 @pytest.fixture(scope="module")
 def media(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """speech.wav (16 kHz mono, three sentences at SPEECH times) and clip.mp4 (the sample
     video with that speech as its sound track)."""
-    d = tmp_path_factory.mktemp("media")
-    parts = []
-    for i, (_t, text) in enumerate(SPEECH):
-        _run(["espeak-ng", "-w", str(d / f"s{i}.wav"), text])
-        parts.append(d / f"s{i}.wav")
-    delays = "".join(f"[{i}]aresample=16000,adelay={int(t * 1000)}[a{i}];" for i, (t, _s) in enumerate(SPEECH))
-    mix = "".join(f"[a{i}]" for i in range(len(SPEECH)))
-    _run(["ffmpeg", "-y", "-v", "error", *[a for p in parts for a in ("-i", str(p))],
-          "-f", "lavfi", "-i", "anullsrc=r=16000:cl=mono", "-filter_complex",
-          f"{delays}[{len(SPEECH)}]{mix}amix=inputs={len(SPEECH) + 1}:normalize=0,atrim=0:19.5",
-          "-ar", "16000", "-ac", "1", "-c:a", "pcm_s16le", str(d / "speech.wav")])
-    _run(["ffmpeg", "-y", "-v", "error", "-i", str(VIDEO), "-i", str(d / "speech.wav"), "-map", "0:v", "-map",
-          "1:a", "-c:v", "copy", "-c:a", "aac", "-shortest", str(d / "clip.mp4")])
-    return {"wav": d / "speech.wav", "clip": d / "clip.mp4"}
+    return speech_media(tmp_path_factory.mktemp("media"), SPEECH)
 
 
 @pytest.fixture(scope="module")

@@ -25,6 +25,7 @@ COMMANDS: tuple[str, ...] = (
     "gaze",
     "serve",
     "score",
+    "view",
     "models",
 )
 
@@ -39,6 +40,7 @@ examples:
   helpcue serve --port 50051                    serve live sessions (gRPC)
   helpcue score p07.mp4 --out results           need timeline and scores of a video
   helpcue score p07.csv+p07_transcript.csv --labels p07_labels.csv --out results
+  helpcue view session.mcap                     a recorded session in the Rerun viewer
   helpcue gaze clip.mp4 > gaze.jsonl            gaze angles per frame
   helpcue transcribe speech.wav                 timed utterances of an audio file
   echo "can you help me" | helpcue classify-text

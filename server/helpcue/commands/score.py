@@ -14,7 +14,9 @@ exit status is 1 when any failed. Problems that do not stop scoring (a video wit
 sound track, a file read only in part, no tracked face, labels outside the recording) are
 warnings in the recording's summary.json and on the console. A bad option is one usage
 error before any recording is read (exit status 2). Undefined scores print as n/a (null
-in JSON). See docs/scoring.md.
+in JSON). ``--rrd`` also writes ``DIR/<name>/<name>.rrd`` (the recording in the Rerun
+viewer's layout, docs/viewer.md); ``--view`` writes them and shows them in the web viewer
+on loopback until Ctrl-C. See docs/scoring.md.
 """
 
 from __future__ import annotations
@@ -72,6 +74,10 @@ def add_parser(sub: Any) -> None:
                        help=f"camera {axis} in pixels of video inputs (default: the {default})")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--rrd", action="store_true",
+                   help="also write DIR/<name>/<name>.rrd for the Rerun viewer (needs the viewer extra)")
+    p.add_argument("--view", action="store_true",
+                   help="write the .rrd files and show them in the web viewer until Ctrl-C (docs/viewer.md)")
     p.set_defaults(func=run)
 
 
@@ -91,7 +97,7 @@ def _bundle_folder(bundle: str, models_dir: Path | None) -> Path:
     return folder
 
 
-def _load_engine(bundle: str, models_dir: Path | None) -> Any:
+def load_engine(bundle: str, models_dir: Path | None) -> Any:
     from helpcue.engine import NeedEngine
 
     return NeedEngine.load(_bundle_folder(bundle, models_dir))
@@ -132,14 +138,24 @@ def _options(args: argparse.Namespace) -> Any:
         raise ParameterError(exc.detail, field=flags.get(exc.field, exc.field)) from None
 
 
+def _observer(out: Path, rrd: bool) -> Any:
+    """The Rerun observer writing ``out/<name>/<name>.rrd`` (None without ``--rrd``)."""
+    if not rrd:
+        return None
+    from helpcue.viewer.offline import RrdObserver
+
+    return RrdObserver(path_for=lambda name: out / name / f"{name}.rrd")
+
+
 def _init_worker(bundle: str, models_dir: Path | None, verbose: int) -> None:
     global _ENGINE
     logging.basicConfig(level=logging.WARNING - 10 * min(verbose, 2), stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    _ENGINE = _load_engine(bundle, models_dir)
+    _ENGINE = load_engine(bundle, models_dir)
 
 
-def _score_one(spec: Any, options: Any, out: Path, plot: bool, bars: bool) -> tuple[Any, Any, str | None]:
+def _score_one(spec: Any, options: Any, out: Path, plot: bool, bars: bool,
+               rrd: bool = False) -> tuple[Any, Any, str | None]:
     """(summary, result, error) of one recording; never raises for a bad recording."""
     from helpcue.scoring.outputs import write_recording
     from helpcue.scoring.runner import score_input
@@ -153,7 +169,7 @@ def _score_one(spec: Any, options: Any, out: Path, plot: bool, bars: bool) -> tu
             return bar.update
 
     try:
-        result = score_input(spec, _ENGINE, options, progress=progress)
+        result = score_input(spec, _ENGINE, options, progress=progress, observer=_observer(out, rrd))
         summary = write_recording(result, out / spec.name, plot=plot)
         return summary, result, None
     except HelpcueError as exc:
@@ -171,6 +187,11 @@ def run(args: argparse.Namespace) -> int:
     from helpcue.scoring.outputs import score_text, write_run_summary
 
     options = _options(args)
+    rrd = args.rrd or args.view
+    if rrd:
+        from helpcue.viewer.rerun_app import require_rerun
+
+        require_rerun(field="--view" if args.view else "--rrd")
     bundle = str(_bundle_folder(args.bundle, args.models_dir))
     specs, bad_inputs = resolve_inputs(args.inputs, args.labels)
     out: Path = args.out
@@ -187,15 +208,15 @@ def run(args: argparse.Namespace) -> int:
         if jobs == 0:
             pass
         elif jobs == 1:
-            _ENGINE = _load_engine(bundle, args.models_dir)
+            _ENGINE = load_engine(bundle, args.models_dir)
             for spec in specs:
-                done[spec.name] = _score_one(spec, options, out, not args.no_plot, show)
+                done[spec.name] = _score_one(spec, options, out, not args.no_plot, show, rrd)
                 bar.update(1)
         else:
             ctx = get_context("spawn")  # onnxruntime and threads do not survive fork
             with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
                                      initargs=(bundle, args.models_dir, args.verbose)) as pool:
-                futures = {pool.submit(_score_one, s, options, out, not args.no_plot, False): s for s in specs}
+                futures = {pool.submit(_score_one, s, options, out, not args.no_plot, False, rrd): s for s in specs}
                 for fut in as_completed(futures):
                     spec = futures[fut]
                     try:
@@ -238,4 +259,8 @@ def run(args: argparse.Namespace) -> int:
               f"F1 {score_text(pooled['f1'])}"
               + (f" (95 % CI {ci[0]:.3f}-{ci[1]:.3f})" if ci else ""))
     print(f"{len(summaries)} scored, {len(failures)} failed; results in {out}")
+    if args.view and summaries:
+        from helpcue.viewer.offline import open_recordings
+
+        open_recordings([out / s["name"] / f"{s['name']}.rrd" for s in summaries])
     return 1 if failures else 0

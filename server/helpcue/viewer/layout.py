@@ -102,7 +102,7 @@ SERIES: dict[str, tuple[list[str], list[tuple[int, int, int]]]] = {
     NEED: (["P(need)", "threshold", "needs help"], [P_NEED_COLOR, (150, 150, 150), (214, 39, 40)]),
     COMPONENTS: ([m.replace("_", " ") for m in MODALITIES], _COMPONENT_COLORS),
     ATTRIBUTION: ([m.replace("_", " ") for m in MODALITIES], _COMPONENT_COLORS),
-    LEVELS: ([f"level {n}" for n in LEVEL_NAMES],
+    LEVELS: (["Flow" if n == "flow" else f"level {n}" for n in LEVEL_NAMES],
              [(120, 120, 120), (44, 160, 44), (188, 189, 34), (255, 127, 14), (214, 39, 40)]),
     GAZE_ANGLES: (["gaze x (rad)", "gaze y (rad)"], [(31, 119, 180), (23, 190, 207)]),
     GAZE_CENTER: (["Center x (rad)", "Center y (rad)"], [(140, 86, 75), (227, 119, 194)]),

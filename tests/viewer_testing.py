@@ -1,0 +1,60 @@
+"""Reading Rerun recordings back through Rerun's own API, for the viewer tests."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from helpcue.viewer.layout import TIMELINE
+
+
+@dataclass
+class RrdContents:
+    """One recording of an ``.rrd`` file: its ids, the timelines of its temporal data, and
+    per entity the rows ``(originating time s, {component column: value})`` in time order
+    (static rows have time None)."""
+
+    application_id: str
+    recording_id: str
+    timelines: set[str] = field(default_factory=set)
+    rows: dict[str, list[tuple[float | None, dict[str, Any]]]] = field(default_factory=lambda: defaultdict(list))
+
+    def temporal(self, entity: str, column: str) -> list[tuple[float, Any]]:
+        """(time, value) of ``entity``'s non-static rows that hold ``column``, in time order."""
+        out = [(t, cols[column]) for t, cols in self.rows.get(entity, []) if t is not None and
+               cols.get(column) is not None]
+        return sorted(out, key=lambda x: x[0])
+
+    @property
+    def entities(self) -> set[str]:
+        return {e for e, rows in self.rows.items() if any(t is not None for t, _c in rows)}
+
+
+def read_rrd(path: Path, *, skip: tuple[str, ...] = ("EncodedImage:blob",)) -> RrdContents:
+    """Every chunk of the file's one recording (columns in ``skip`` are marked present, not read)."""
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    (store,) = reader.recordings()
+    out = RrdContents(store.application_id, store.recording_id)
+    for chunk in reader.stream():
+        entity = chunk.entity_path.lstrip("/")
+        batch = chunk.to_record_batch()
+        names = [n for n in batch.schema.names if not n.startswith("rerun.controls")]
+        out.timelines |= set(chunk.timeline_names)
+        n = batch.num_rows
+        times: list[float | None] = [None] * n
+        if TIMELINE in names:
+            ns = batch.column(TIMELINE).cast(pa.int64()).to_pylist()
+            times = [None if v is None else v / 1e9 for v in ns]
+        columns = {}
+        for name in names:
+            if name in chunk.timeline_names:
+                continue
+            columns[name] = [True] * n if name in skip else batch.column(name).to_pylist()
+        for i in range(n):
+            out.rows[entity].append((times[i], {k: v[i] for k, v in columns.items()}))
+    return out
