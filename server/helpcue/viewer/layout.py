@@ -93,6 +93,9 @@ ENTITIES: tuple[str, ...] = (
     DECISION, COMPONENTS, LEVELS, ATTRIBUTION, STATUS, USER_SPEECH, ROBOT_SPEECH,
 )
 
+#: The part of gaze-angle space the gaze map shows (rad; y > 0 down, as on the image).
+GAZE_MAP_X_RAD = (-0.8, 0.8)
+GAZE_MAP_Y_RAD = (-0.6, 0.9)
 #: Colour of the P(need) line (RGB), distinctive so that a screenshot shows it was drawn.
 P_NEED_COLOR = (230, 0, 230)
 _COMPONENT_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44)]
@@ -118,7 +121,8 @@ def blueprint() -> Any:
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial2DView(origin=CAMERA, name="camera: mesh and gaze"),
-                rrb.Spatial2DView(origin=GAZE_MAP, name="gaze angles and Center (rad)"),
+                rrb.Spatial2DView(origin=GAZE_MAP, name="gaze angles and Center (rad)",
+                                  visual_bounds=rrb.VisualBounds2D(x_range=GAZE_MAP_X_RAD, y_range=GAZE_MAP_Y_RAD)),
                 row_shares=[3, 2],
             ),
             rrb.Vertical(

@@ -63,6 +63,7 @@ class SessionLog:
         rec = rr.RecordingStream(layout.APPLICATION_ID, recording_id=info.session_id, send_properties=True)
         rec.set_log_time_enabled(False)
         rec.set_sinks(*sinks)
+        rec.send_recording_name(f"{info.session_id} ({info.source})")
         rec.send_blueprint(layout.blueprint(), make_active=True, make_default=True)
         self.rec = rec
         self._next_frame_s = -math.inf
@@ -72,11 +73,9 @@ class SessionLog:
         self._center: tuple[float, float] | None = None
         self._camera_size: tuple[int, int] | None = None
         self.frames_logged = 0
+        self._about = f"session **{info.session_id}** · bundle {info.bundle} v{info.bundle_version}"
         for path, (names, colors) in layout.SERIES.items():
             rec.log(path, rr.SeriesLines(names=names, colors=colors), static=True)
-        rec.log(layout.STATUS, rr.TextDocument(f"session **{info.session_id}** on bundle {info.bundle} "
-                                          f"v{info.bundle_version} (threshold {info.threshold:.2f})",
-                                          media_type="text/markdown"), static=True)
 
     # ------------------------------------------------------------ helpers
     def _at(self, t_s: float) -> None:
@@ -94,8 +93,8 @@ class SessionLog:
         self._at(sample.t_s)
         if sample.face:
             self.rec.log(layout.GAZE_ANGLES, rr.Scalars([sample.gaze_angle_x, sample.gaze_angle_y]))
-            self.rec.log(layout.GAZE_MAP_POINT, rr.Points2D([[sample.gaze_angle_x, sample.gaze_angle_y]], radii=0.01,
-                                                       colors=[(31, 119, 180)]))
+            self.rec.log(layout.GAZE_MAP_POINT, rr.Points2D([[sample.gaze_angle_x, sample.gaze_angle_y]], radii=0.02,
+                                                            colors=[(31, 119, 180)]))
         else:
             self.rec.log(layout.GAZE_MAP_POINT, rr.Clear(recursive=False))
 
@@ -142,7 +141,7 @@ class SessionLog:
                 self._state(layout.DIRECTION, e.gaze_direction)
             said = e.last_utterance.replace("\n", " ")
             rec.log(layout.STATUS, rr.TextDocument(
-                f"### {'needs help' if e.needs_help else 'fine'}\n\n"
+                f"### {'needs help' if e.needs_help else 'fine'}\n\n{self._about}\n\n"
                 f"P(need) **{e.p_need:.2f}** ({'≥' if e.needs_help else '<'} threshold {threshold:.2f}) at "
                 f"{e.t_s:.1f} s\n\ngaze **{e.gaze_direction}** · mutual {e.mutual_gaze:.2f} · confirmatory "
                 f"{e.confirmatory_gaze:.2f} · language {e.language:.2f}\n\nlast heard: "
