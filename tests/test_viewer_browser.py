@@ -42,16 +42,21 @@ pytestmark = [
 ]
 
 
+def decoded(png: bytes) -> np.ndarray:
+    image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    assert image is not None, "the screenshot is not an image"
+    return image
+
+
 def p_need_pixels(png: bytes) -> int:
     """Pixels of the P(need) line's colour in a screenshot."""
-    image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1].astype(int)
+    image = decoded(png)[:, :, ::-1].astype(int)
     return int((np.abs(image - np.array(P_NEED_COLOR)).max(axis=2) <= 30).sum())
 
 
 def colours(png: bytes) -> int:
     """Distinct colours (a photo has thousands, the viewer's own interface a few hundred)."""
-    image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    return len(np.unique(image.reshape(-1, 3) // 4, axis=0))
+    return len(np.unique(decoded(png).reshape(-1, 3) // 4, axis=0))
 
 
 class AttachedSession:

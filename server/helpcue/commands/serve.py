@@ -70,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
     overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(ServerConfig)
                  if getattr(args, f.name, None) is not None}
     config = ServerConfig.from_sources(file=args.config, env=os.environ, overrides=overrides)
+    if config.viewer:  # before the models load: a missing viewer is one message, at once
+        from helpcue.viewer.rerun_app import require_rerun
+
+        require_rerun()
     level = logging.getLogger().getEffectiveLevel()
     configure_logging(min(level, logging.INFO), config.log_format)
     from helpcue.server.app import serve
