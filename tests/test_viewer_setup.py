@@ -75,9 +75,9 @@ def test_viewer_settings_are_checked() -> None:
     with pytest.raises(ParameterError) as exc:
         ServerConfig(viewer=True, viewer_grpc_port=9000, viewer_web_port=9000)
     assert exc.value.field == "viewer_web_port"
-    for name, bad in (("viewer_max_fps", 0.0), ("viewer_memory_limit_mb", 1), ("viewer_web_port", 70000)):
+    for name, bad in (("viewer_max_fps", "0"), ("viewer_memory_limit_mb", "1"), ("viewer_web_port", "70000")):
         with pytest.raises(ParameterError) as exc:
-            ServerConfig(**{name: bad})
+            ServerConfig.from_sources(overrides={name: bad})
         assert exc.value.field == name
     cfg = ServerConfig.from_sources(env={"HELPCUE_VIEWER": "1", "HELPCUE_VIEWER_SESSIONS": "robot-1, robot-2"})
     assert cfg.viewer and cfg.viewer_sessions == ("robot-1", "robot-2")
