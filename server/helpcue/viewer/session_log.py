@@ -8,7 +8,9 @@ command's own process for ``helpcue view`` and ``helpcue score --view``. It is n
 thread-safe: one caller thread per session log.
 
 Frames are kept at most ``max_fps`` per second of originating time, gaze samples at most
-``max_gaze_hz``; estimates, transcripts and robot speech are all kept.
+``max_gaze_hz`` (sent in columns of :data:`GAZE_BATCH_S` of originating time, which costs a
+tenth of one call per sample; the gaze-map point at most :data:`GAZE_MAP_HZ`); estimates,
+transcripts and robot speech are all kept.
 """
 
 from __future__ import annotations
@@ -31,6 +33,10 @@ __all__ = ["SessionLog", "ellipse_points"]
 
 #: Length of the drawn gaze arrow on the camera image (px per unit gaze vector).
 ARROW_PX = 120.0
+#: Gaze angles are sent once this much originating time has gathered (s).
+GAZE_BATCH_S = 1.0
+#: The gaze-map point (the newest gaze) is drawn at most this often (per second of originating time).
+GAZE_MAP_HZ = 2.0
 _JPEG_QUALITY = 80
 
 
@@ -68,6 +74,8 @@ class SessionLog:
         self.rec = rec
         self._next_frame_s = -math.inf
         self._next_gaze_s = -math.inf
+        self._next_map_s = -math.inf
+        self._gaze_rows: list[tuple[float, float, float]] = []
         self._direction: str | None = None
         self._decision: bool | None = None
         self._center: tuple[float, float] | None = None
@@ -85,18 +93,32 @@ class SessionLog:
         self.rec.log(path, self._rr.StateChange(state=state))
 
     # ------------------------------------------------------------ SessionWatch
+    def _send_gaze(self) -> None:
+        rows, self._gaze_rows = self._gaze_rows, []
+        if rows:
+            a = np.array(rows)
+            self.rec.send_columns(layout.GAZE_ANGLES,
+                                  indexes=[self._rr.TimeColumn(layout.TIMELINE, duration=a[:, 0])],
+                                  columns=self._rr.Scalars.columns(scalars=a[:, 1:]))
+
     def gaze(self, sample: GazeSample) -> None:
-        if sample.t_s < self._next_gaze_s:
+        t = sample.t_s
+        if t < self._next_gaze_s:
             return
-        self._next_gaze_s = sample.t_s + 1.0 / self.max_gaze_hz
-        rr = self._rr
-        self._at(sample.t_s)
+        self._next_gaze_s = t + 1.0 / self.max_gaze_hz
         if sample.face:
-            self.rec.log(layout.GAZE_ANGLES, rr.Scalars([sample.gaze_angle_x, sample.gaze_angle_y]))
-            self.rec.log(layout.GAZE_MAP_POINT, rr.Points2D([[sample.gaze_angle_x, sample.gaze_angle_y]], radii=0.02,
-                                                            colors=[(31, 119, 180)]))
-        else:
-            self.rec.log(layout.GAZE_MAP_POINT, rr.Clear(recursive=False))
+            self._gaze_rows.append((t, sample.gaze_angle_x, sample.gaze_angle_y))
+            if t - self._gaze_rows[0][0] >= GAZE_BATCH_S:
+                self._send_gaze()
+        if t >= self._next_map_s:
+            self._next_map_s = t + 1.0 / GAZE_MAP_HZ
+            rr = self._rr
+            self._at(t)
+            if sample.face:
+                self.rec.log(layout.GAZE_MAP_POINT, rr.Points2D([[sample.gaze_angle_x, sample.gaze_angle_y]],
+                                                                radii=0.02, colors=[(31, 119, 180)]))
+            else:
+                self.rec.log(layout.GAZE_MAP_POINT, rr.Clear(recursive=False))
 
     def frame(self, image_bgr: np.ndarray | None, jpeg: bytes | None, gaze: FrameGaze) -> None:
         if gaze.t_s < self._next_frame_s:
@@ -172,6 +194,7 @@ class SessionLog:
             f"robot speaks {speech.start_s:.2f}–{speech.end_s:.2f} s", level="DEBUG"))
 
     def close(self) -> None:
-        """Flush and close the sinks (an ``.rrd`` file gets its footer)."""
+        """Send what is gathered, flush and close the sinks (an ``.rrd`` file gets its footer)."""
+        self._send_gaze()
         self.rec.flush()
         self.rec.disconnect()
