@@ -102,10 +102,14 @@ def run_once(viewer: bool, duration: float) -> dict[str, Any]:
                 "server_cpu_s_per_s": (load.cpu_s(proc.pid) - c0) / duration,
                 "viewer_processes_cpu_s_per_s": sum(per_kid.values()),
                 "viewer_process_cpu_s_per_s": per_kid,
-                "estimates": r["estimates"], "frames_dropped": r["frames_dropped"], "errors": sorted(set(r["errors"])),
+                "estimates": r["estimates"], "frames_sent": r["sent"] if kind == "video" else 0,
+                "frames_dropped": r["frames_dropped"], "errors": sorted(set(r["errors"])),
                 "sessions_ended": r["ended"], "p99_server_latency_ms": 1000 * load.pct(r["server_latency_s"], 99),
                 "load_average_1min": [load_before, os.getloadavg()[0]],
             }
+            if kind == "video":  # frames dropped under load differ between runs: CPU per frame processed
+                done = max(1, r["sent"] - r["frames_dropped"])
+                result[label]["server_cpu_ms_per_frame_processed"] = 1000 * (load.cpu_s(proc.pid) - c0) / done
             print(json.dumps({"viewer": viewer, label: result[label]}), flush=True)
         result["estimates_check"] = deterministic_estimates(target)
         return result
@@ -136,11 +140,18 @@ def main() -> int:
             "target_ratio": 1.10,
         }
         summary[name]["holds"] = summary[name]["ratio_of_means"] <= 1.10
+        if name == "video_10":
+            per_off = [r[name]["server_cpu_ms_per_frame_processed"] for r in runs if not r["viewer"]]
+            per_on = [r[name]["server_cpu_ms_per_frame_processed"] for r in runs if r["viewer"]]
+            summary[name]["server_cpu_ms_per_frame_processed_off"] = per_off
+            summary[name]["server_cpu_ms_per_frame_processed_on"] = per_on
+            summary[name]["per_frame_ratio_of_means"] = (sum(per_on) / len(per_on)) / (sum(per_off) / len(per_off))
     checks = [r["estimates_check"] for r in runs]
     summary["estimates_identical_off_and_on"] = all(c == checks[0] for c in checks)
     summary["estimates_checked"] = {k: len(v) for k, v in checks[0].items()}
     doc = {
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
+                    "note": "2 shared cores; other jobs ran on the machine (see load_average_1min per run)"},
         "duration_s": args.duration, "rounds": args.rounds, "summary": summary,
         "runs": [{k: v for k, v in r.items() if k != "estimates_check"} for r in runs],
     }

@@ -32,7 +32,9 @@ CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swi
 SCREENSHOT = REPO / "docs" / "viewer.png"
 SESSION = "robot-7"
 #: The wasm viewer takes about 20 s to start in software; it has this long to show the recording.
-RENDER_TIMEOUT_S = 120.0
+RENDER_TIMEOUT_S = 180.0
+#: One software-rendered frame of the page may take this long on a loaded machine (ms).
+SCREENSHOT_TIMEOUT_MS = 90_000
 
 pytestmark = [
     pytest.mark.slow,
@@ -103,7 +105,7 @@ def test_the_web_viewer_shows_a_live_session(default_bundle_dir: object, tmp_pat
             with tempfile.TemporaryDirectory() as profile, sync_playwright() as pw:
                 context = pw.chromium.launch_persistent_context(
                     profile, executable_path=str(CHROMIUM), args=CHROMIUM_ARGS, headless=True,
-                    viewport={"width": 1600, "height": 1000})
+                    viewport={"width": 1440, "height": 900})
                 page = context.new_page()
                 errors: list[str] = []
                 page.on("pageerror", lambda exc: errors.append(str(exc)))
@@ -113,11 +115,11 @@ def test_the_web_viewer_shows_a_live_session(default_bundle_dir: object, tmp_pat
                 deadline = time.monotonic() + RENDER_TIMEOUT_S
                 while time.monotonic() < deadline:
                     page.wait_for_timeout(3000)
-                    png = page.screenshot()
+                    png = page.screenshot(timeout=SCREENSHOT_TIMEOUT_MS)
                     seen = p_need_pixels(png)
                     if seen >= 150 and colours(png) >= 2000 and session.estimates >= 15:
                         page.wait_for_timeout(3000)  # let the last views settle
-                        png = page.screenshot()
+                        png = page.screenshot(timeout=SCREENSHOT_TIMEOUT_MS)
                         break
                 title = page.title()
                 context.close()

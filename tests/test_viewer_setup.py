@@ -67,6 +67,52 @@ def test_the_server_runs_without_the_viewer(default_bundle_dir: object) -> None:
     assert done.returncode == 0 and done.stdout.strip() == "True", done.stderr
 
 
+def test_a_viewer_port_in_use_is_one_clear_message(default_bundle_dir: object) -> None:
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        done = subprocess.run([sys.executable, "-m", "helpcue.cli", "serve", "--port", "0", "--metrics-port", "off",
+                               "--no-warm-up-perception", "--viewer", "--viewer-web-port", str(port),
+                               "--viewer-grpc-port", str(free_port())],
+                              cwd=REPO, capture_output=True, text=True, timeout=300, check=False)
+    assert done.returncode == 2, done.stderr
+    assert "helpcue serve: error: cannot start the viewer on 127.0.0.1 (gRPC" in done.stderr
+    assert f"web {port}" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_the_viewer_processes_end_with_a_killed_server(tmp_path: Path, default_bundle_dir: object) -> None:
+    import signal
+    import socket
+    import time
+
+    web = free_port()
+    ports = tmp_path / "ports"
+    proc = subprocess.Popen([sys.executable, "-m", "helpcue.cli", "serve", "--port", "0", "--metrics-port", "off",
+                             "--no-warm-up-perception", "--port-file", str(ports), "--viewer", "--viewer-web-port",
+                             str(web), "--viewer-grpc-port", str(free_port())], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while not ports.exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.1)
+        assert ports.exists(), "the server did not start"
+        socket.create_connection(("127.0.0.1", web), timeout=5).close()  # the web viewer listens
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", web), timeout=1).close()
+        except OSError:
+            return  # the logger saw its pipe close and stopped the viewer server
+        time.sleep(0.2)
+    raise AssertionError(f"the viewer still listens on {web} after the server was killed")
+
+
 def test_viewer_settings_are_checked() -> None:
     with pytest.raises(ParameterError) as exc:
         ServerConfig(viewer=True, viewer_host="0.0.0.0")

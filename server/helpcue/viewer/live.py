@@ -7,7 +7,8 @@ imports Rerun: a watch only thins the data out (frames to ``max_fps``, gaze to
 thread sends the queue, pickled in batches, to the *logger process*
 (:mod:`helpcue.viewer.logger_process`, a child process), which turns it into Rerun data
 (:class:`~helpcue.viewer.session_log.SessionLog`) and sends it to the *viewer server*
-(``rerun --serve-web``, :class:`~helpcue.viewer.rerun_app.RerunServer`, another child)
+(``rerun --serve-web``, :class:`~helpcue.viewer.rerun_app.RerunServer`, the logger's own
+child, so that both end when the server's pipe closes, even if the server was killed)
 and, with ``rrd_dir``, into one ``.rrd`` file per session.
 
 Limits: at most :data:`MAX_QUEUED` items wait for the writer thread, of which at most
@@ -20,6 +21,7 @@ sessions nothing but what the viewer shows. The viewer server keeps at most
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import math
 import pickle
@@ -37,7 +39,7 @@ import numpy as np
 
 from helpcue.inputs import GazeSample, NeedEstimate, RobotSpeech, Utterance
 from helpcue.observer import SessionInfo
-from helpcue.viewer.rerun_app import RerunServer, require_rerun
+from helpcue.viewer.rerun_app import free_port, require_rerun
 
 if TYPE_CHECKING:
     from helpcue.vision.pipeline import FrameGaze
@@ -86,6 +88,16 @@ class ViewerOptions:
     rrd_dir: Path | None = None
 
 
+def _first_line(proc: subprocess.Popen[bytes], timeout_s: float) -> str:
+    """The first line ``proc`` writes to its standard output ('' if none within ``timeout_s``)."""
+    out: list[bytes] = []
+    reader = threading.Thread(target=lambda: out.append(proc.stdout.readline() if proc.stdout else b""),
+                              daemon=True)
+    reader.start()
+    reader.join(timeout_s)
+    return out[0].decode("utf-8", "replace").strip() if out else ""
+
+
 class _Watch:
     """One watched live session: thins frames and gaze out, queues the rest (module docstring)."""
 
@@ -129,7 +141,9 @@ class LiveViewer:
     def __init__(self, options: ViewerOptions) -> None:
         require_rerun()
         self.options = options
-        self.server: RerunServer | None = None
+        #: The viewer's addresses once started.
+        self.web_url: str | None = None
+        self.grpc_url: str | None = None
         self._logger: subprocess.Popen[bytes] | None = None
         self._queue: queue.Queue[Item | None] = queue.Queue(MAX_QUEUED)
         self._lock = threading.Lock()
@@ -139,24 +153,27 @@ class LiveViewer:
         self.dropped = 0
         self.sent = 0
 
-    @property
-    def web_url(self) -> str | None:
-        return None if self.server is None else self.server.web_url
-
     # ------------------------------------------------------------ life cycle
-    def start(self) -> None:
-        """Start the viewer server, the logger process and the writer thread."""
+    def start(self, timeout_s: float = 60.0) -> None:
+        """Start the logger process (which starts the viewer server) and the writer thread;
+        OSError when the viewer cannot listen."""
         o = self.options
-        self.server = RerunServer.start(host=o.host, grpc_port=o.grpc_port, web_port=o.web_port,
-                                        server_memory_limit_mb=o.server_memory_limit_mb)
-        cmd = [sys.executable, "-m", "helpcue.viewer.logger_process", "--grpc-url", self.server.grpc_url,
-               "--max-fps", repr(o.max_fps), "--max-gaze-hz", repr(o.max_gaze_hz)]
+        cmd = [sys.executable, "-m", "helpcue.viewer.logger_process", "--host", o.host,
+               "--grpc-port", str(o.grpc_port or free_port(o.host)), "--web-port", str(o.web_port or free_port(o.host)),
+               "--memory-limit-mb", str(o.server_memory_limit_mb), "--max-fps", repr(o.max_fps),
+               "--max-gaze-hz", repr(o.max_gaze_hz)]
         if o.rrd_dir is not None:
             cmd += ["--rrd-dir", str(o.rrd_dir)]
-        self._logger = subprocess.Popen(cmd, stdin=subprocess.PIPE)
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        self._logger = proc
+        said = _first_line(proc, timeout_s)
+        if not said.startswith("ready "):
+            self.stop()
+            raise OSError(errno.EIO, said.removeprefix("error ") or f"the viewer did not start within {timeout_s:g} s")
+        _ready, self.grpc_url, self.web_url = said.split()
         self._thread = threading.Thread(target=self._write, name="helpcue-viewer-writer", daemon=True)
         self._thread.start()
-        logger.info("viewer started", extra={"web_url": self.server.web_url, "grpc_url": self.server.grpc_url,
+        logger.info("viewer started", extra={"web_url": self.web_url, "grpc_url": self.grpc_url,
                                              "sessions": list(o.sessions) or "all"})
 
     def stop(self, timeout_s: float = 10.0) -> None:
@@ -175,10 +192,9 @@ class LiveViewer:
                 logger.warning("viewer logger did not finish within %g s; killed", timeout_s)
                 self._logger.kill()
                 self._logger.wait()
+            if self._logger.stdout is not None:
+                self._logger.stdout.close()
             self._logger = None
-        if self.server is not None:
-            self.server.stop()
-            self.server = None
 
     # ------------------------------------------------------------ observer
     def watch(self, info: SessionInfo) -> _Watch | None:

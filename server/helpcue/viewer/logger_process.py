@@ -1,14 +1,17 @@
 """The viewer's logger process: watched sessions' data from the server → Rerun.
 
-Started by :class:`helpcue.viewer.live.LiveViewer` as
-``python -m helpcue.viewer.logger_process --grpc-url URL [--rrd-dir DIR]``. It reads
-messages from standard input (:func:`helpcue.viewer.live.write_message`: a 4-byte length,
-then a pickled list of items from its parent, the server) and calls the
+Started by :class:`helpcue.viewer.live.LiveViewer` as ``python -m
+helpcue.viewer.logger_process --host H --grpc-port G --web-port W [--rrd-dir DIR] ...``. It
+starts the viewer server (:class:`~helpcue.viewer.rerun_app.RerunServer`, its own child),
+says ``ready GRPC_URL WEB_URL`` (or ``error MESSAGE``, then exits 2) on one line of standard
+output, then reads messages from standard input (:func:`helpcue.viewer.live.write_message`:
+a 4-byte length, then a pickled list of items from its parent, the server) and calls the
 :class:`~helpcue.viewer.session_log.SessionLog` method each item names. Each session's
-recording goes to the viewer server at ``URL`` and, with ``--rrd-dir``, to
-``DIR/<session_id>.rrd`` (``.1.rrd``, ... when a resumed session opens it again). At the
-end of input every open recording is closed (its file gets its footer) and the process
-exits. A failing item is logged and skipped: one session's bad data cannot stop the others.
+recording goes to the viewer server and, with ``--rrd-dir``, to ``DIR/<session_id>.rrd``
+(``.1.rrd``, ... when a resumed session opens it again). At the end of input — the server
+stopped, or died — every open recording is closed (its file gets its footer), the viewer
+server is stopped and the process exits. A failing item is logged and skipped: one
+session's bad data cannot stop the others.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from helpcue.observer import SessionInfo
+from helpcue.viewer.rerun_app import RerunServer
 from helpcue.viewer.session_log import SessionLog
 
 __all__ = ["main", "read_messages", "rrd_path"]
@@ -58,7 +62,10 @@ def read_messages(stream: IO[bytes]) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m helpcue.viewer.logger_process")
-    parser.add_argument("--grpc-url", required=True)
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--grpc-port", type=int, required=True)
+    parser.add_argument("--web-port", type=int, required=True)
+    parser.add_argument("--memory-limit-mb", type=int, default=512)
     parser.add_argument("--rrd-dir", type=Path, default=None)
     parser.add_argument("--max-fps", type=float, default=5.0)
     parser.add_argument("--max-gaze-hz", type=float, default=10.0)
@@ -67,6 +74,21 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     import rerun as rr
 
+    try:
+        server = RerunServer.start(host=args.host, grpc_port=args.grpc_port, web_port=args.web_port,
+                                   server_memory_limit_mb=args.memory_limit_mb)
+    except OSError as exc:
+        print(f"error {exc}", flush=True)
+        return 2
+    print(f"ready {server.grpc_url} {server.web_url}", flush=True)
+    try:
+        _log_all(args, rr, server.grpc_url)
+    finally:
+        server.stop()
+    return 0
+
+
+def _log_all(args: argparse.Namespace, rr: Any, grpc_url: str) -> None:
     logs: dict[str, SessionLog] = {}
     failures = 0
     for items in read_messages(sys.stdin.buffer):
@@ -77,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
                     old = logs.pop(info.session_id, None)
                     if old is not None:
                         old.close()
-                    sinks: list[Any] = [rr.GrpcSink(args.grpc_url)]
+                    sinks: list[Any] = [rr.GrpcSink(grpc_url)]
                     if args.rrd_dir is not None:
                         sinks.append(rr.FileSink(str(rrd_path(args.rrd_dir, info.session_id))))
                     logs[info.session_id] = SessionLog(info, sinks, max_fps=args.max_fps,
@@ -97,7 +119,6 @@ def main(argv: list[str] | None = None) -> int:
                     logger.exception("viewer: %s of session %s failed", method, sid)
     for log in logs.values():
         log.close()
-    return 0
 
 
 if __name__ == "__main__":
