@@ -90,7 +90,7 @@ def _with_metadata(src: Path, dst: Path, name: str, changes: dict[str, str]) -> 
                 channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
                                                                schemas.get(channel.schema_id, 0), channel.metadata)
             writer.add_message(channels[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
-        writer.finish()
+        writer.finish()  # type: ignore[no-untyped-call]  # mcap's Writer.finish has no annotations
 
 
 def test_replay_on_another_machine_says_so(server: RunningServer, engine: NeedEngine, tmp_path: Path) -> None:

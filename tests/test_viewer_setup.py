@@ -80,7 +80,7 @@ def test_a_viewer_port_in_use_is_one_clear_message(default_bundle_dir: object) -
                               cwd=REPO, capture_output=True, text=True, timeout=300, check=False)
     assert done.returncode == 2, done.stderr
     assert "helpcue serve: error: cannot start the viewer on 127.0.0.1 (gRPC" in done.stderr
-    assert f"web {port}" in done.stderr and "Traceback" not in done.stderr
+    assert f"web port {port}: address in use" in done.stderr and "Traceback" not in done.stderr
 
 
 def test_the_viewer_processes_end_with_a_killed_server(tmp_path: Path, default_bundle_dir: object) -> None:

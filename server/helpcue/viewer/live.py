@@ -214,12 +214,13 @@ class LiveViewer:
         try:
             self._queue.put_nowait(item)
         except queue.Full:
-            if frame:
-                with self._lock:
+            with self._lock:
+                if frame:
                     self._frames_queued -= 1
-            self._drop()
+                self._drop()
 
     def _drop(self) -> None:
+        """Count one dropped item (the caller holds the lock)."""
         self.dropped += 1
         if self.dropped % DROP_LOG_EVERY == 1:
             logger.warning("viewer falls behind: %d item(s) dropped so far (sessions are not affected)", self.dropped)
@@ -253,9 +254,10 @@ class LiveViewer:
                     write_message(out, batch)
                     self.sent += len(batch)
             except (OSError, ValueError):  # the logger process is gone: keep draining, show nothing
-                if proc.poll() is not None and self.dropped == 0:
-                    logger.error("viewer logger exited with status %s; the viewer shows no more", proc.returncode)
-                self.dropped += len(batch)
+                with self._lock:
+                    if self.dropped == 0:
+                        logger.error("viewer logger exited (status %s); the viewer shows no more", proc.poll())
+                    self.dropped += len(batch)
             finally:
                 if frames:
                     with self._lock:

@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         server = RerunServer.start(host=args.host, grpc_port=args.grpc_port, web_port=args.web_port,
                                    server_memory_limit_mb=args.memory_limit_mb)
     except OSError as exc:
-        print(f"error {exc}", flush=True)
+        print(f"error {exc.strerror or exc}", flush=True)
         return 2
     print(f"ready {server.grpc_url} {server.web_url}", flush=True)
     try:

@@ -15,6 +15,7 @@ imports ``rerun`` only after it.
 
 from __future__ import annotations
 
+import errno
 import importlib.util
 import logging
 import os
@@ -62,6 +63,16 @@ def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
         s.bind((host.strip("[]"), 0))
         return int(s.getsockname()[1])
+
+
+def port_problem(host: str, port: int) -> str | None:
+    """Why ``host:port`` cannot be listened on now (None: it can)."""
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET) as s:
+            s.bind((host.strip("[]"), port))
+    except OSError as exc:
+        return "address in use" if exc.errno == errno.EADDRINUSE else str(exc.strerror or exc)
+    return None
 
 
 def _url_host(host: str) -> str:
@@ -120,6 +131,12 @@ class RerunServer:
         (``.rrd``) the server holds their recordings from the start."""
         grpc_port = grpc_port or free_port(host)
         web_port = web_port or free_port(host)
+        for what, port in (("gRPC", grpc_port), ("web", web_port)):
+            # checked first: a port another program listens on would answer the readiness probe below
+            problem = port_problem(host, port)
+            if problem is not None:
+                raise OSError(errno.EADDRINUSE, f"cannot start the viewer on {host} (gRPC {grpc_port}, web "
+                                                f"{web_port}): {what} port {port}: {problem}")
         cmd = [str(rerun_executable()), "--serve-web", "--bind", host.strip("[]"), "--port", str(grpc_port),
                "--web-viewer-port", str(web_port), "--server-memory-limit", f"{server_memory_limit_mb}MiB",
                *[str(f) for f in files]]
@@ -130,6 +147,9 @@ class RerunServer:
         try:
             _wait_listening(host, grpc_port, proc, timeout_s)
             _wait_listening(host, web_port, proc, timeout_s)
+            time.sleep(0.2)
+            if proc.poll() is not None:
+                raise OSError(f"the rerun viewer server exited with status {proc.returncode}")
         except OSError:
             said = server.stop().strip()
             raise OSError(f"cannot start the viewer on {host} (gRPC {grpc_port}, web {web_port}): "
