@@ -113,6 +113,30 @@ def test_the_viewer_processes_end_with_a_killed_server(tmp_path: Path, default_b
     raise AssertionError(f"the viewer still listens on {web} after the server was killed")
 
 
+def test_score_view_serves_the_web_viewer_until_interrupted(tmp_path: Path, default_bundle_dir: object) -> None:
+    import signal
+    import urllib.request
+
+    proc = subprocess.Popen([sys.executable, "-m", "helpcue.cli", "score", str(OPENFACE_V1), "--out", str(tmp_path),
+                             "--no-plot", "--no-progress", "--view"], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        line = ""
+        for line in proc.stdout:
+            if line.startswith("viewer: "):
+                break
+        assert line.startswith("viewer: http://127.0.0.1:"), line
+        url = line.split()[1]
+        with urllib.request.urlopen(url, timeout=30) as page:
+            assert page.status == 200 and b"<html" in page.read(4096).lower()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert (tmp_path / OPENFACE_V1.stem / f"{OPENFACE_V1.stem}.rrd").is_file()
+
+
 def test_viewer_settings_are_checked() -> None:
     with pytest.raises(ParameterError) as exc:
         ServerConfig(viewer=True, viewer_host="0.0.0.0")

@@ -262,5 +262,6 @@ def run(args: argparse.Namespace) -> int:
     if args.view and summaries:
         from helpcue.viewer.offline import open_recordings
 
-        open_recordings([out / s["name"] / f"{s['name']}.rrd" for s in summaries])
+        open_recordings([out / s["name"] / f"{s['name']}.rrd" for s in summaries],
+                        announce=lambda text: print(text, flush=True))
     return 1 if failures else 0

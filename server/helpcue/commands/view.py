@@ -65,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
             return 0
         from helpcue.viewer.offline import open_recordings
 
-        open_recordings(files, host=args.host, web_port=args.web_port, grpc_port=args.grpc_port, native=args.native)
+        open_recordings(files, host=args.host, web_port=args.web_port, grpc_port=args.grpc_port, native=args.native,
+                        announce=lambda text: print(text, flush=True))
     return 0
 
 

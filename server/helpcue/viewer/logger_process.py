@@ -90,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def _log_all(args: argparse.Namespace, rr: Any, grpc_url: str) -> None:
     logs: dict[str, SessionLog] = {}
+    # The layout goes with the first session: a viewer keeps it per application id. Files
+    # get their own copy each.
+    layout_sent = False
     failures = 0
     for items in read_messages(sys.stdin.buffer):
         for sid, method, call_args in items:
@@ -103,7 +106,9 @@ def _log_all(args: argparse.Namespace, rr: Any, grpc_url: str) -> None:
                     if args.rrd_dir is not None:
                         sinks.append(rr.FileSink(str(rrd_path(args.rrd_dir, info.session_id))))
                     logs[info.session_id] = SessionLog(info, sinks, max_fps=args.max_fps,
-                                                       max_gaze_hz=args.max_gaze_hz)
+                                                       max_gaze_hz=args.max_gaze_hz,
+                                                       blueprint=args.rrd_dir is not None or not layout_sent)
+                    layout_sent = True
                     continue
                 log = logs.get(sid)
                 if log is None:

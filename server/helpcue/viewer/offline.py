@@ -146,7 +146,7 @@ def log_scored_folder(folder: Path, observer: RrdObserver, *, vision_models_dir:
 
 
 def open_recordings(files: Sequence[Path], *, host: str = "127.0.0.1", web_port: int = 0, grpc_port: int = 0,
-                    native: bool = False, announce: Callable[[str], None] = print) -> None:
+                    native: bool = False, announce: Callable[[str], None]) -> None:
     """Show ``files`` until interrupted: the web viewer on ``host`` (its address announced),
     or the native viewer (``native``; needs a display)."""
     if native:

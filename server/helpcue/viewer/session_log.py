@@ -36,7 +36,7 @@ ARROW_PX = 120.0
 #: Gaze angles are sent once this much originating time has gathered (s).
 GAZE_BATCH_S = 1.0
 #: The gaze-map point (the newest gaze) is drawn at most this often (per second of originating time).
-GAZE_MAP_HZ = 2.0
+GAZE_MAP_HZ = 1.0
 _JPEG_QUALITY = 80
 
 
@@ -59,7 +59,9 @@ class SessionLog:
     """The recording of one session (see module docstring)."""
 
     def __init__(self, info: SessionInfo, sinks: Sequence[Any], *, max_fps: float = 5.0,
-                 max_gaze_hz: float = 10.0) -> None:
+                 max_gaze_hz: float = 10.0, blueprint: bool = True) -> None:
+        """``blueprint``: send the layout with this recording (16 ms of CPU; a live viewer
+        needs it once per application, which the logger process sends, a file each time)."""
         import rerun as rr
 
         self.info = info
@@ -70,7 +72,8 @@ class SessionLog:
         rec.set_log_time_enabled(False)
         rec.set_sinks(*sinks)
         rec.send_recording_name(f"{info.session_id} ({info.source})")
-        rec.send_blueprint(layout.blueprint(), make_active=True, make_default=True)
+        if blueprint:
+            rec.send_blueprint(layout.blueprint(), make_active=True, make_default=True)
         self.rec = rec
         self._next_frame_s = -math.inf
         self._next_gaze_s = -math.inf
@@ -84,6 +87,7 @@ class SessionLog:
         self._about = f"session **{info.session_id}** · bundle {info.bundle} v{info.bundle_version}"
         for path, (names, colors) in layout.SERIES.items():
             rec.log(path, rr.SeriesLines(names=names, colors=colors), static=True)
+        rec.log(layout.GAZE_MAP_POINT, rr.Points2D.from_fields(radii=0.02, colors=[(31, 119, 180)]), static=True)
 
     # ------------------------------------------------------------ helpers
     def _at(self, t_s: float) -> None:
@@ -115,8 +119,8 @@ class SessionLog:
             rr = self._rr
             self._at(t)
             if sample.face:
-                self.rec.log(layout.GAZE_MAP_POINT, rr.Points2D([[sample.gaze_angle_x, sample.gaze_angle_y]],
-                                                                radii=0.02, colors=[(31, 119, 180)]))
+                self.rec.log(layout.GAZE_MAP_POINT,
+                             rr.Points2D.from_fields(positions=[[sample.gaze_angle_x, sample.gaze_angle_y]]))
             else:
                 self.rec.log(layout.GAZE_MAP_POINT, rr.Clear(recursive=False))
 
