@@ -15,7 +15,9 @@ exit status is 1 when any failed. Problems that do not stop scoring (a video wit
 sound track, a file read only in part, no tracked face, labels outside the recording) are
 warnings in the recording's summary.json and on the console. A bad option is one usage
 error before any recording is read (exit status 2). Undefined scores print as n/a (null
-in JSON). See docs/scoring.md.
+in JSON). ``--rrd`` also writes ``DIR/<name>/<name>.rrd`` (the recording in the Rerun
+viewer's layout, docs/viewer.md); ``--view`` writes them and shows them in the web viewer
+on loopback until Ctrl-C. See docs/scoring.md.
 
 The bundle: ``--bundle`` (default: ``default``, its highest version), or the version a
 running server gives new sessions (``--from-server HOST:PORT``); the first line printed
@@ -113,6 +115,10 @@ def add_parser(sub: Any) -> None:
                    help="ROS bags: channel count of AudioData when the bag has no AudioInfo topic")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--rrd", action="store_true",
+                   help="also write DIR/<name>/<name>.rrd for the Rerun viewer (needs the viewer extra)")
+    p.add_argument("--view", action="store_true",
+                   help="write the .rrd files and show them in the web viewer until Ctrl-C (docs/viewer.md)")
     p.set_defaults(func=run)
 
 
@@ -132,7 +138,7 @@ def _bundle_folder(bundle: str, models_dir: Path | None) -> Path:
     return folder
 
 
-def _load_engine(bundle: str, models_dir: Path | None) -> Any:
+def load_engine(bundle: str, models_dir: Path | None) -> Any:
     from helpcue.engine import NeedEngine
 
     return NeedEngine.load(_bundle_folder(bundle, models_dir))
@@ -236,14 +242,24 @@ def _with_centers(specs: list[Any], centers: list[str], n_inputs: int) -> list[A
     return [dataclasses.replace(s, center=parsed[i]) for i, s in enumerate(specs)]
 
 
+def _observer(out: Path, rrd: bool) -> Any:
+    """The Rerun observer writing ``out/<name>/<name>.rrd`` (None without ``--rrd``)."""
+    if not rrd:
+        return None
+    from helpcue.viewer.offline import RrdObserver
+
+    return RrdObserver(path_for=lambda name: out / name / f"{name}.rrd")
+
+
 def _init_worker(bundle: str, models_dir: Path | None, verbose: int) -> None:
     global _ENGINE
     logging.basicConfig(level=logging.WARNING - 10 * min(verbose, 2), stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    _ENGINE = _load_engine(bundle, models_dir)
+    _ENGINE = load_engine(bundle, models_dir)
 
 
-def _score_one(spec: Any, options: Any, out: Path, plot: bool, bars: bool) -> tuple[Any, Any, str | None]:
+def _score_one(spec: Any, options: Any, out: Path, plot: bool, bars: bool,
+               rrd: bool = False) -> tuple[Any, Any, str | None]:
     """(summary, result, error) of one recording; never raises for a bad recording."""
     from helpcue.scoring.outputs import write_recording
     from helpcue.scoring.runner import score_input
@@ -257,7 +273,7 @@ def _score_one(spec: Any, options: Any, out: Path, plot: bool, bars: bool) -> tu
             return bar.update
 
     try:
-        result = score_input(spec, _ENGINE, options, progress=progress)
+        result = score_input(spec, _ENGINE, options, progress=progress, observer=_observer(out, rrd))
         summary = write_recording(result, out / spec.name, plot=plot)
         return summary, result, None
     except HelpcueError as exc:
@@ -275,6 +291,11 @@ def run(args: argparse.Namespace) -> int:
     from helpcue.scoring.outputs import score_text, write_run_summary
 
     _options(args)  # every flag checked before the bundle is looked for (or a server asked)
+    rrd = args.rrd or args.view
+    if rrd:
+        from helpcue.viewer.rerun_app import require_rerun
+
+        require_rerun(field="--view" if args.view else "--rrd")
     folder, how, given_bundle = _choose_bundle(args)
     options = _options(args, how, given_bundle)
     bundle = str(folder)
@@ -301,15 +322,15 @@ def run(args: argparse.Namespace) -> int:
         if jobs == 0:
             pass
         elif jobs == 1:
-            _ENGINE = _load_engine(bundle, args.models_dir)
+            _ENGINE = load_engine(bundle, args.models_dir)
             for spec in specs:
-                done[spec.name] = _score_one(spec, options, out, not args.no_plot, show)
+                done[spec.name] = _score_one(spec, options, out, not args.no_plot, show, rrd)
                 bar.update(1)
         else:
             ctx = get_context("spawn")  # onnxruntime and threads do not survive fork
             with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
                                      initargs=(bundle, args.models_dir, args.verbose)) as pool:
-                futures = {pool.submit(_score_one, s, options, out, not args.no_plot, False): s for s in specs}
+                futures = {pool.submit(_score_one, s, options, out, not args.no_plot, False, rrd): s for s in specs}
                 for fut in as_completed(futures):
                     spec = futures[fut]
                     try:
@@ -354,4 +375,9 @@ def run(args: argparse.Namespace) -> int:
               f"F1 {score_text(pooled['f1'])}"
               + (f" (95 % CI {ci[0]:.3f}-{ci[1]:.3f})" if ci else "") + f"; {_vs_baselines(pooled)}")
     print(f"{len(summaries)} scored, {len(failures)} failed; results in {out}")
+    if args.view and summaries:
+        from helpcue.viewer.offline import open_recordings
+
+        open_recordings([out / s["name"] / f"{s['name']}.rrd" for s in summaries],
+                        announce=lambda text: print(text, flush=True))
     return 1 if failures else 0

@@ -27,9 +27,10 @@ from helpcue.engine import NeedEngine
 from helpcue.errors import InputError
 from helpcue.folder_audio import find_folder_audio
 from helpcue.inputs import RobotSpeech, Utterance
+from helpcue.observer import SessionWatch
 from helpcue.recording import LabelSpan, Recording, read_recording_dir, read_robot_speech_csv, read_transcript_csv
 from helpcue.rosbag import RosBag
-from helpcue.scoring.driver import Driver, Op, merged_ops
+from helpcue.scoring.driver import Driver, Op, merged_ops, split_gaze_blocks
 from helpcue.scoring.inputs import ScoreInput
 from helpcue.scoring.options import ScoreOptions
 from helpcue.scoring.stages import (
@@ -105,12 +106,19 @@ def _audio_chunks(spec: ScoreInput, rec: Recording | None, bag: RosBag | None, o
 
 
 def _vision(frames: Any, opts: ScoreOptions, timings: dict[str, float], warnings: list[str],
-            counts: dict[str, int], progress: Progress) -> GazeArrays:
+            counts: dict[str, int], progress: Progress, watch: SessionWatch | None) -> GazeArrays:
     from helpcue.vision.pipeline import FaceGazePipeline
 
     pipeline = FaceGazePipeline(vision_config(opts.camera_px, opts.vision_models_dir))
     tick = progress("frames", 0) if progress else None
-    results, bad = run_vision(frames, lambda f, t: pipeline.process(f, t).to_sample(), timings, tick=tick)
+
+    def see(frame: Any, t: float) -> Any:
+        fg = pipeline.process(frame, t)
+        if watch is not None:
+            watch.frame(frame, None, fg)
+        return fg.to_sample()
+
+    results, bad = run_vision(frames, see, timings, tick=tick)
     warnings += [f"frame {i}: {err}" for i, err in bad[:20]]
     samples = [x for x in results if x is not None]
     counts["frames"] = len(samples)
@@ -118,7 +126,8 @@ def _vision(frames: Any, opts: ScoreOptions, timings: dict[str, float], warnings
 
 
 def _gaze(spec: ScoreInput, rec: Recording | None, bag: RosBag | None, opts: ScoreOptions,
-          timings: dict[str, float], warnings: list[str], counts: dict[str, int], progress: Progress) -> GazeArrays:
+          timings: dict[str, float], warnings: list[str], counts: dict[str, int], progress: Progress,
+          watch: SessionWatch | None) -> GazeArrays:
     t0 = time.perf_counter()
     if rec is not None:
         gaze = GazeArrays.of(rec.gaze)
@@ -131,9 +140,10 @@ def _gaze(spec: ScoreInput, rec: Recording | None, bag: RosBag | None, opts: Sco
                           of.success.astype(bool))
     elif spec.video is not None:
         return _vision(video_frames(spec.video, opts.max_video_fps, warnings), opts, timings, warnings, counts,
-                       progress)
+                       progress, watch)
     elif bag is not None and bag.image_topic is not None:
-        return _vision(bag.frames(FrameRateLimit(opts.max_video_fps)), opts, timings, warnings, counts, progress)
+        return _vision(bag.frames(FrameRateLimit(opts.max_video_fps)), opts, timings, warnings, counts, progress,
+                       watch)
     else:
         return GazeArrays.of(())
     counts["frames"] = len(gaze)
@@ -152,9 +162,12 @@ def _audio_events(chunks: Sequence[AudioChunk], speech: SpeechResult) -> list[tu
 
 
 def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timings: dict[str, float],
-                warnings: list[str], counts: dict[str, int], progress: Progress) -> FileScore:
+                warnings: list[str], counts: dict[str, int], progress: Progress, *,
+                watch: SessionWatch | None = None) -> FileScore:
     """Drive a session over one file recording (module docstring); the estimates are fused
-    by the caller (``driver.fuse()``)."""
+    by the caller (``driver.fuse()``). ``watch`` sees the frames and the driver's inputs
+    (:mod:`helpcue.observer`); the gaze then goes in blocks of one fusion period, which
+    changes nothing the engine computes."""
     from helpcue.server.backends import AudioStage
 
     rec = read_recording_dir(spec.folder, timing=opts.frame_timing) if spec.folder is not None else None
@@ -168,7 +181,7 @@ def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timing
             tick = progress("speech", 0) if progress else None
             stage = AudioStage(perception_options(opts))
             speech_job = Background(lambda: run_speech(chunks, stage, finish=True, tick=tick), "helpcue-score-asr")
-        gaze = _gaze(spec, rec, bag, opts, timings, warnings, counts, progress)
+        gaze = _gaze(spec, rec, bag, opts, timings, warnings, counts, progress, watch)
     finally:
         if bag is not None:
             warnings += bag.notes
@@ -203,7 +216,10 @@ def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timing
     center = spec.center or (rec.center if rec is not None else CenterSetting())
     ga = engine.params.gaze_analyzer
     driver = Driver(engine.new_session(**center.session_kwargs(ga.robot_x_rad, ga.robot_y_rad)),
-                    opts.lateness_budget_s)
-    driver.apply(merged_ops(gaze, events) + final + [("finish", None)])
+                    opts.lateness_budget_s, watch=watch)
+    ops = merged_ops(gaze, events) + final + [("finish", None)]
+    if watch is not None:
+        ops = split_gaze_blocks(ops, 1.0 / engine.params.fusion.rate_hz)
+    driver.apply(ops)
     duration = max([rec.duration_s if rec is not None else 0.0, *(e for e in (ends.gaze_s, audio_end) if e)])
     return FileScore(driver, duration, rec.labels if rec is not None else ())

@@ -30,6 +30,7 @@ import numpy as np
 
 from helpcue.engine import NeedEngine
 from helpcue.inputs import NeedEstimate
+from helpcue.observer import SessionInfo, SessionObserver, SessionWatch
 from helpcue.recording import LabelSpan, level_indices_at, read_labels_csv
 from helpcue.scoring.driver import ScoredUtterance, compare_estimates
 from helpcue.scoring.files import drive_files, perception_options
@@ -91,11 +92,28 @@ def score_input(
     options: ScoreOptions | None = None,
     *,
     progress: Callable[[str, int], Callable[[int], None]] | None = None,
+    observer: SessionObserver | None = None,
 ) -> ScoreResult:
-    """Score one recording. ``progress(label, total)`` may return a per-item tick callback.
+    """Score one recording. ``progress(label, total)`` may return a per-item tick callback;
+    ``observer`` watches it as a live session is watched (:mod:`helpcue.observer`).
 
     Raises :class:`~helpcue.errors.HelpcueError` for a recording that cannot be scored.
     """
+    watch = None if observer is None else observer.watch(SessionInfo.of(spec.name, engine, spec.kind))
+    try:
+        return _score(spec, engine, options, progress, watch)
+    finally:
+        if watch is not None:
+            watch.close()
+
+
+def _score(
+    spec: ScoreInput,
+    engine: NeedEngine,
+    options: ScoreOptions | None,
+    progress: Callable[[str, int], Callable[[int], None]] | None,
+    watch: SessionWatch | None,
+) -> ScoreResult:
     opts = options or ScoreOptions()
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -114,17 +132,19 @@ def score_input(
                                     allow_other_bundle=opts.allow_other_bundle, models_dir=opts.models_dir)
         source = why or source
         driver, duration = replay_ops(recording, engine, opts.lateness_budget_s, perception_options(opts), timings,
-                                      warnings, counts, progress)
+                                      warnings, counts, progress, watch=watch)
         recorded = recording.estimates
         machine = recorded_machine(recording)
     else:
-        files = drive_files(spec, engine, opts, timings, warnings, counts, progress)
+        files = drive_files(spec, engine, opts, timings, warnings, counts, progress, watch=watch)
         driver, duration, labels = files.driver, files.duration_s, files.labels
     if spec.labels is not None:
         labels = read_labels_csv(spec.labels)
     t0 = time.perf_counter()
     estimates = driver.fuse()
     timings["fusion"] = time.perf_counter() - t0
+    if watch is not None:
+        watch.estimates(estimates)
     warnings[:0] = list(spec.notes)
     warnings += label_warnings(labels, duration, estimates)
     timings["text"] = driver.text_s
