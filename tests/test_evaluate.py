@@ -1,53 +1,89 @@
-"""The evaluation table: rendered from the default bundle's measured figures, and the
-README's copy of it kept equal to what ``helpcue evaluate`` prints."""
+"""The evaluation: its tables show every F1 beside its baselines, the README quotes the
+saved result of ``helpcue evaluate`` (reports/evaluation.json) exactly, and that saved
+result is what the current default bundle gives."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
+import pytest
 from helpcue.engine import NeedEngine
-from helpcue_export.evaluate import PAPER_TABLE, render_markdown
+from helpcue_export.evaluate import baseline_table, evaluate_engine, paper_table, render_markdown
+from helpcue_export.real_input import load_track
+from helpcue_export.training_sets import heldout_sets
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+REPO = Path(__file__).resolve().parents[1]
+README = REPO / "README.md"
+SAVED = REPO / "reports" / "evaluation.json"
 BASELINE = 'Baseline: always "needs help"'
 
 
-def _report(engine: NeedEngine) -> dict[str, Any]:
-    """The report ``helpcue evaluate`` writes, from the held-out figures measured at build time."""
-    metrics = engine.ref.manifest["metrics"]
-    return {
-        "rate_hz": engine.params.fusion.rate_hz,
-        "heldout": metrics["heldout"],
-        "fusion_cv": metrics.get("fusion_cv", {}),
-        "paper": PAPER_TABLE,
-    }
-
-
-def _table_rows(markdown: str) -> dict[str, list[str]]:
-    """The need-detection table's rows by model: precision, recall, F1 (CI) (paper column dropped)."""
+def _rows(markdown: str) -> dict[str, list[str]]:
+    """Table rows by their first cell (header and rule lines dropped)."""
     rows: dict[str, list[str]] = {}
     for line in markdown.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) == 5 and cells[0] != "model" and not cells[0].startswith("---"):
-            rows[cells[0]] = cells[1:4]
+        if line.startswith("|") and cells[0] not in ("model", "gaze track") and not cells[0].startswith("---"):
+            rows[cells[0]] = cells[1:]
     return rows
 
 
-def test_table_has_the_always_help_baseline(engine: NeedEngine) -> None:
-    report = _report(engine)
-    base = report["heldout"]["table"]["always_help"]
-    rows = _table_rows(render_markdown(report).split("###")[0])
-    assert list(rows) == ["Mutual gaze", "Confirmatory gaze", "Language", "Multimodal fusion", BASELINE]
-    lo, hi = base["f1_ci95"]
-    assert rows[BASELINE] == [f"{base['precision']:.2f}", "1.00", f"{base['f1']:.2f} ({lo:.2f}–{hi:.2f})"]
-    line = next(ln for ln in render_markdown(report).splitlines() if ln.startswith(f"| {BASELINE} |"))
-    assert line.endswith("| — |")  # the paper has no baseline figure
+def _readme_evaluation() -> str:
+    return README.read_text(encoding="utf-8").split("## Evaluation", 1)[1].split("\n## ", 1)[0]
 
 
-def test_readme_table_equals_the_printed_table(engine: NeedEngine) -> None:
-    """Every measured number in README's evaluation table is what the bundle's evaluation prints."""
-    printed = _table_rows(render_markdown(_report(engine)).split("###")[0])
-    section = README.read_text(encoding="utf-8").split("## Evaluation", 1)[1].split("\n## ", 1)[0]
-    readme = _table_rows(section.split("What this says", 1)[0])
-    assert readme == printed
+@pytest.fixture(scope="module")
+def saved() -> dict[str, Any]:
+    report: dict[str, Any] = json.loads(SAVED.read_text(encoding="utf-8"))
+    return report
+
+
+def test_every_table_has_its_baselines(saved: dict[str, Any]) -> None:
+    md = render_markdown(saved)
+    real = md.split("## Simulated sessions")[0]
+    assert list(_rows(real))[:3] == ["Multimodal fusion", "Language alone (P(help) ≥ 0.5)", BASELINE]
+    sim = md.split("## Simulated sessions")[1]
+    assert {"Mutual gaze", "Confirmatory gaze", "Language", "Multimodal fusion", BASELINE} <= set(_rows(sim))
+    line = next(ln for ln in sim.splitlines() if ln.startswith(f"| {BASELINE} |") and ln.endswith("| — |"))
+    assert line  # the paper has no baseline figure
+    assert "0.77 / 0.81 / 0.79" in sim  # the paper's fusion row beside ours
+
+
+def test_readme_quotes_the_saved_evaluation(saved: dict[str, Any]) -> None:
+    """Every measured number in the README's evaluation tables is in reports/evaluation.json."""
+    section = _readme_evaluation()
+    readme_real = _rows(section.split("### Simulated sessions")[0])
+    saved_real = _rows("\n".join(baseline_table(saved["real_input"]["all"])))
+    for name, cells in saved_real.items():
+        assert readme_real[name] == cells, name
+    readme_sim = _rows(section.split("### Simulated sessions")[1].split("What this says")[0])
+    saved_sim = _rows("\n".join(paper_table(saved["heldout"]["simulated"], saved["rate_hz"])))
+    for name in ("Mutual gaze", "Confirmatory gaze", "Language", "Multimodal fusion", BASELINE):
+        assert readme_sim[name] == saved_sim[name], name
+
+
+def test_the_saved_evaluation_is_the_current_default_bundle(saved: dict[str, Any], engine: NeedEngine) -> None:
+    """Re-run the simulated held-out set now: the saved figures are this bundle's."""
+    assert (saved["bundle"], saved["version"]) == (engine.name, engine.version)
+    sets = heldout_sets(dict(engine.ref.manifest))
+    now = evaluate_engine(engine, sets["simulated"], seed=0)
+    for model in ("mutual_gaze", "confirmatory_gaze", "language", "fusion", "always_help"):
+        assert now["table"][model]["f1"] == pytest.approx(saved["heldout"]["simulated"]["table"][model]["f1"],
+                                                          abs=1e-12), model
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(load_track("facsvatar_p0") is None, reason="the FACSvatar track (LGPL, not vendored) lives in "
+                    "../shared/data only; without it the real-input set is not the saved one")
+def test_the_saved_real_input_figures_are_reproduced(saved: dict[str, Any], engine: NeedEngine) -> None:
+    from helpcue_export.evaluate import real_input_report
+
+    now = real_input_report(engine)
+    assert now is not None
+    for key in ("fusion", "language_alone", "always_help"):
+        assert now["all"][key]["f1"] == pytest.approx(saved["real_input"]["all"][key]["f1"], abs=1e-12)
+        assert now["all"][key]["false_alarm_rate"] == pytest.approx(
+            saved["real_input"]["all"][key]["false_alarm_rate"], abs=1e-12)
+    assert now["center"]["found"] == saved["real_input"]["center"]["found"]

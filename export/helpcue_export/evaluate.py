@@ -20,7 +20,7 @@ from helpcue.scoring.metrics import labelled_report
 
 from helpcue_export.metrics import bootstrap_f1_ci, prf
 
-__all__ = ["PAPER_TABLE", "baseline_table", "evaluate_engine", "render_markdown", "run_recording"]
+__all__ = ["PAPER_TABLE", "baseline_table", "evaluate_engine", "paper_table", "render_markdown", "run_recording"]
 
 #: The paper's Table 1 (precision, recall, F1), for side-by-side reporting.
 PAPER_TABLE: dict[str, tuple[float, float, float]] = {
@@ -130,7 +130,7 @@ def baseline_table(rep: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _paper_table(held: dict[str, Any], rate_hz: Any) -> list[str]:
+def paper_table(held: dict[str, Any], rate_hz: Any) -> list[str]:
     lines = [f"{held.get('recordings', '?')} recordings, {held.get('ticks', '?')} ticks at {rate_hz} Hz, "
              f"{100 * held.get('share_needs_help', 0):.0f} % labelled needs help; fusion threshold "
              f"{held.get('threshold', '?')}.", "",
@@ -176,7 +176,7 @@ def render_markdown(report: dict[str, Any]) -> str:
     sim = report.get("heldout", {}).get("simulated")
     if sim:
         lines += ["## Simulated sessions (held-out simulated participants; mechanics, not usefulness)", ""]
-        lines += [*_paper_table(sim, report.get("rate_hz", "?")), "", *baseline_table(sim), ""]
+        lines += [*paper_table(sim, report.get("rate_hz", "?")), "", *baseline_table(sim), ""]
     rec = report.get("recordings") or report.get("heldout", {}).get("recordings")
     if rec:
         lines += ["## Recordings", "", *baseline_table(rec), ""]
