@@ -50,8 +50,7 @@ def test_the_readme_loop_for_a_bundle_named_lab(tmp_path: Path) -> None:
     try:
         def run(argv: list[str]) -> subprocess.CompletedProcess[str]:
             if argv[0] == "python":
-                argv = [sys.executable, *argv[1:], "--models-dir", str(models), "--text-model", "naive_bayes",
-                        "--no-text-report"]
+                argv = [sys.executable, *argv[1:], "--models-dir", str(models), "--no-text-report"]
                 argv = [p for a in argv for p in ([str(f) for f in sorted(tmp_path.glob(a))] if a.startswith("rec/")
                                                    else [a])]
             elif argv[:2] == ["helpcue", "models"]:

@@ -81,7 +81,7 @@ def test_node_gives_the_python_clients_estimates(server: RunningServer, tmp_path
         assert DIRECTIONS[j["gaze_direction"]] == p["gaze_direction"]
         assert j["attribution"] == p["attribution"] and j["last_utterance"] == p["last_utterance"]
         levels = {"flow": "flow", "level_0": "0", "level_1": "1", "level_2": "2", "level_3": "3"}
-        assert {levels[k]: v for k, v in j["levels"].items()} == p["levels"]
+        assert {levels[k]: v for k, v in (j["levels"] or {}).items()} == p["levels"]  # null: no levels
         assert (j["bundle_name"], j["bundle_version"]) == (p["bundle"], p["bundle_version"]) == (BUNDLE, 1)
     assert {DIRECTIONS[e["gaze_direction"]] for e in js_est} >= {"Down", "Center"}
     assert any(e["language"] > 0 for e in js_est)

@@ -87,7 +87,7 @@ def still_serving(server: RunningServer, engine: NeedEngine) -> None:
 def test_a_sealed_snapshot_resumes(server: RunningServer, engine: NeedEngine, keys: SnapshotKeys) -> None:
     data = real_snapshot(server, "good")
     assert data.startswith(b"HCS1")
-    assert json.loads(unseal(data, keys))["format"] == 1
+    assert json.loads(unseal(data, keys))["format"] == 2
     code, _ = resume(server, data, GAZE[92:])
     assert code == grpc.StatusCode.OK
 

@@ -51,9 +51,13 @@ def decoded(png: bytes) -> np.ndarray:
 
 
 def p_need_pixels(png: bytes) -> int:
-    """Pixels of the P(need) line's colour in a screenshot."""
-    image = decoded(png)[:, :, ::-1].astype(int)
-    return int((np.abs(image - np.array(P_NEED_COLOR)).max(axis=2) <= 30).sum())
+    """Pixels of the P(need) line's hue in a screenshot: magenta (red and blue well above
+    green), which counts the anti-aliased edges of the 1-pixel line too. The legend's
+    swatch alone is a few dozen."""
+    rgb = decoded(png)[:, :, ::-1].astype(int)
+    assert P_NEED_COLOR[1] == 0 and min(P_NEED_COLOR[0], P_NEED_COLOR[2]) > 200  # the hue this tests for
+    r, g, b = rgb[:, :, 0], rgb[:, :, 1], rgb[:, :, 2]
+    return int(((r - g > 80) & (b - g > 80)).sum())
 
 
 def colours(png: bytes) -> int:

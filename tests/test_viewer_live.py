@@ -84,14 +84,15 @@ def check_estimates(rec: RrdContents, estimates: list[pb.NeedEstimate], threshol
     assert attr == [[getattr(e.attribution, k) for k in MODALITIES] for e in estimates]
     levels = [v for _t, v in rec.temporal(layout.LEVELS, "Scalars:scalars")]
     assert levels == [[getattr(e.levels, "flow" if n == "flow" else f"level_{n}") for n in LEVEL_NAMES]
-                      for e in estimates]
+                      for e in estimates if e.HasField("levels")]
 
 
 def test_the_live_recording_holds_what_the_server_sent(live: LiveRun, engine: NeedEngine) -> None:
     rec = live.rrd
     assert (rec.application_id, rec.recording_id) == (layout.APPLICATION_ID, SESSION)
     assert rec.timelines == {layout.TIMELINE}  # originating time only: no wall-clock log_time
-    assert set(layout.ENTITIES) <= rec.entities
+    # Every entity, but the levels only for a bundle whose fusion gives them.
+    assert set(layout.ENTITIES) - ({layout.LEVELS} if engine.fusion.target == "binary" else set()) <= rec.entities
     estimates = estimates_of(live.outputs)
     assert len(estimates) >= 15
     check_estimates(rec, estimates, engine.params.fusion.threshold)
