@@ -21,7 +21,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import statistics
 import time
 from pathlib import Path
@@ -32,6 +31,7 @@ from helpcue.engine import NeedEngine
 from helpcue.inputs import GazeSample
 from helpcue_export import train_fusion
 from helpcue_export.simulate import simulate_participants
+from provenance import load_average, provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -124,15 +124,12 @@ def main() -> int:
         "fusion_rate_hz": args.rate_hz,
         "window_len": engine.params.fusion.window_len,
         "fusion_target": engine.fusion.target,
-        "machine": {
-            "python": platform.python_version(),
-            "cpu": platform.processor() or platform.machine(),
-            "cores_used": 1,
-        },
+        "machine": {**provenance(), "cores_used": 1},
         "throughput": engine_throughput(fast, args.seconds),
         "fusion_cost": fusion_cost(engine, bundle_dir, args.repeats),
         "target_gaze_samples_per_s": 50_000,
     }
+    result["load_average_end"] = load_average()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     tp = result["throughput"]

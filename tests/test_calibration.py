@@ -149,3 +149,13 @@ def test_center_is_found_on_a_real_openface_track() -> None:
     c = ticks[-1].center
     assert c is not None and 0.15 < c[1] < 0.45  # OpenFace's vertical bias, not 0
     assert sum(t.gaze_direction == "Center" for t in found) > 0.5 * len(found)
+
+
+def test_center_never_jumps_down_to_the_task() -> None:
+    """Found on the robot, then minutes at a task close enough to lie in the region: the
+    robot's cluster falls below its share, the task's grows, and Center stays put."""
+    robot, task = (0.0, 0.0), (0.0, 0.45)
+    ticks = run(track([(robot, 5.0), (task, 150.0), (robot, 2.0), (task, 30.0)]))
+    found = [t for t in ticks if t.center is not None]
+    assert found and found[0].t_s <= 6.0
+    assert all(abs(t.center[1] - robot[1]) < TOLERANCE_RAD for t in found if t.center is not None)

@@ -19,14 +19,17 @@ The estimator (:class:`CenterCalibrator`), in the order it runs:
    time is the grid time within ``cluster_radius_rad`` of its peak, its place the
    time-weighted centroid of those cells.
 3. **Acceptance.** A cluster qualifies when it holds at least ``min_cluster_s`` and at
-   least ``min_cluster_share`` of all face time. Of the qualifying clusters the *upper*
+   least ``min_cluster_share`` of the time spent in the region. Of the qualifying clusters the *upper*
    one (smallest ``y``) is the robot: in the paper's layout the robot stands in front of
    the user and the task lies on the table below it. A user who only ever looks at the
    task or away has no qualifying cluster in the region, so no Center is found and mutual
    gaze stays 0 — the estimator never makes the task the robot, as long as the task lies
    more than ``region_down_rad`` below the robot's nominal position in this user's angles.
-4. **Hysteresis.** A found Center moves only when the new one is more than
-   ``move_threshold_rad`` away.
+4. **Hysteresis.** A found Center follows a drift of more than ``move_threshold_rad``
+   (up to two cluster radii); it jumps to another place only upward (a place above it
+   that now qualifies: what was taken for the robot before the user first looked up at
+   it was the task), never down toward the task. The estimate is redone only when new
+   gaze fell in the region.
 
 Until a Center is found the Gaze Analyzer reports no ``Center`` at all. Everything is a
 deterministic function of the samples' values and originating times (never of arrival
@@ -38,6 +41,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
@@ -92,8 +96,8 @@ _MAX_CELL_S = 7 * 24 * 3600.0
 class CenterCalibrator:
     """Finds the robot's place in one user's gaze angles (see module docstring)."""
 
-    __slots__ = ("_grid", "_last_t", "_next_update_t", "center", "found_at_s", "nx", "ny", "params", "robot",
-                 "total_s", "x0", "y0")
+    __slots__ = ("_cx", "_cy", "_dirty", "_grid", "_kernels", "_last_t", "_neighbours", "_next_update_t", "center",
+                 "found_at_s", "nx", "ny", "params", "robot", "total_s", "x0", "y0")
 
     def __init__(self, params: CalibrationParams, robot_x_rad: float, robot_y_rad: float) -> None:
         self.params = params
@@ -104,7 +108,10 @@ class CenterCalibrator:
         self.x0 = robot_x_rad - params.region_x_rad
         self.y0 = robot_y_rad - params.region_up_rad
         self._grid = np.zeros((self.ny, self.nx), dtype=np.float64)
+        self._cx, self._cy, self._kernels, self._neighbours = _cell_geometry(self.ny, self.nx, self.x0, self.y0, b,
+                                                                              params.cluster_radius_rad)
         self.total_s = 0.0
+        self._dirty = False
         self._last_t: float | None = None
         self._next_update_t: float | None = None
         #: The robot's place (x, y) in gaze angles once found, else None.
@@ -123,6 +130,7 @@ class CenterCalibrator:
         i = math.floor((y - self.y0) / p.bin_rad)
         if 0 <= i < self.ny and 0 <= j < self.nx and w > 0.0:
             self._grid[i, j] = min(self._grid[i, j] + w, _MAX_CELL_S)
+            self._dirty = True
         if self._next_update_t is None:
             self._next_update_t = t + p.update_period_s
         elif t >= self._next_update_t:
@@ -130,36 +138,42 @@ class CenterCalibrator:
             self._update(t)
 
     def _update(self, t: float) -> None:
-        p = self.params
-        g = self._grid
-        if self.total_s <= 0.0 or not g.any():
+        # The result depends on the grid only: unchanged since the last update, so is it.
+        if not self._dirty:
             return
-        padded = np.pad(g, 1)
-        smooth = np.zeros_like(g)
-        for di in range(3):
-            for dj in range(3):
-                smooth += padded[di:di + self.ny, dj:dj + self.nx]
-        peaks = np.argwhere((smooth > 0) & (smooth >= _neighbour_max(smooth)))
-        ys = self.y0 + (np.arange(self.ny) + 0.5) * p.bin_rad
-        xs = self.x0 + (np.arange(self.nx) + 0.5) * p.bin_rad
-        yy, xx = np.meshgrid(ys, xs, indexing="ij")
-        clusters: list[tuple[float, float, float]] = []  # (mass, x, y)
-        for i, j in peaks.tolist():
-            near = (yy - ys[i]) ** 2 + (xx - xs[j]) ** 2 <= p.cluster_radius_rad ** 2
-            mass = float(g[near].sum())
-            if mass >= p.min_cluster_s and mass >= p.min_cluster_share * self.total_s:
-                clusters.append((mass, float((g[near] * xx[near]).sum() / mass),
-                                 float((g[near] * yy[near]).sum() / mass)))
+        self._dirty = False
+        p = self.params
+        g = self._grid.reshape(-1)
+        region_s = float(g.sum())
+        if region_s <= 0.0:
+            return
+        # One product gives, for every cell, the 3 x 3 smoothed time (for the peaks), and
+        # the time within cluster_radius_rad with its x and y moments (for the centroids).
+        box, disk = self._kernels
+        cols = np.zeros((3, g.size + 1))  # one extra zero column: the index of "outside the grid"
+        cols[0, :-1], cols[1, :-1], cols[2, :-1] = g, g * self._cx, g * self._cy
+        smooth = cols[0, box].sum(axis=0)
+        mass, sum_x, sum_y = (row[disk].sum(axis=0) for row in cols)
+        ring = np.append(smooth, -np.inf)[self._neighbours].max(axis=0)
+        ok = ((smooth > 0) & (smooth >= ring) & (mass >= p.min_cluster_s)
+              & (mass >= p.min_cluster_share * region_s))
+        clusters = sorted(((float(mass[k]), float(sum_x[k] / mass[k]), float(sum_y[k] / mass[k]))
+                           for k in np.flatnonzero(ok).tolist()), key=lambda c: (-c[0], c[2], c[1]))
         # One cluster per fixation place: a peak within two radii of a heavier one is part of it.
         kept: list[tuple[float, float, float]] = []
-        for mass, cx, cy in sorted(clusters, key=lambda c: (-c[0], c[2], c[1])):
+        for m, cx, cy in clusters:
             if all(math.hypot(cx - kx, cy - ky) > 2 * p.cluster_radius_rad for _m, kx, ky in kept):
-                kept.append((mass, cx, cy))
+                kept.append((m, cx, cy))
         best = min(((cx, cy) for _m, cx, cy in kept), key=lambda c: (c[1], c[0]), default=None)
         if best is None:
             return
         cur = self.center
-        if cur is None or math.hypot(best[0] - cur[0], best[1] - cur[1]) > p.move_threshold_rad:
+        moved = math.hypot(best[0] - cur[0], best[1] - cur[1]) if cur is not None else math.inf
+        # Found: set. Then it follows a drift of more than move_threshold_rad, and jumps
+        # only up, to a place above it (the robot stands above the task: what was taken
+        # for the robot before the user first looked up at it was the task), never down.
+        drift = p.move_threshold_rad < moved <= 2 * p.cluster_radius_rad
+        if cur is None or drift or (moved > 2 * p.cluster_radius_rad and best[1] < cur[1]):
             self.center = best
             self.found_at_s = t
 
@@ -186,6 +200,7 @@ class CenterCalibrator:
             c._grid.flat[check_integer(k, f"{name}.index", 0, size - 1)] = check_number(
                 v, f"{name}.seconds", 0.0, _MAX_CELL_S)
         c.total_s = state.real("total_s", 0.0, _MAX_CELL_S)
+        c._dirty = True  # recomputing an unchanged grid changes nothing
         c._last_t = state.number("last_t", 0.0, max_time_s, optional=True)
         c._next_update_t = state.number("next_update_t", 0.0, max_time_s + params.update_period_s, optional=True)
         rows = state.data.get("center")
@@ -200,14 +215,31 @@ class CenterCalibrator:
         return c
 
 
-def _neighbour_max(a: np.ndarray) -> np.ndarray:
-    """Each cell's largest 8-neighbour (edges padded with -inf)."""
-    padded = np.pad(a, 1, constant_values=-np.inf)
-    ny, nx = a.shape
-    out: np.ndarray = np.full(a.shape, -np.inf)
-    for di in range(3):
-        for dj in range(3):
-            if di == 1 and dj == 1:
-                continue
-            out = np.maximum(out, padded[di:di + ny, dj:dj + nx])
-    return out
+@lru_cache(maxsize=16)
+def _cell_geometry(ny: int, nx: int, x0: float, y0: float, bin_rad: float, radius_rad: float
+                   ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """Cell centres (x, y per cell), and per cell the indices of the cells of its 3 x 3 box
+    and of its disk of ``radius_rad`` (both with itself) and of its 8 neighbours, as
+    (k, n) arrays where ``n`` (one past the last cell) stands for "outside the grid".
+    Shared, read-only."""
+    n = ny * nx
+    iy, ix = np.divmod(np.arange(n), nx)
+    cx = x0 + (ix + 0.5) * bin_rad
+    cy = y0 + (iy + 0.5) * bin_rad
+
+    def offsets(keep: Any) -> np.ndarray:
+        reach = max(1, int(radius_rad / bin_rad) + 1)
+        rows = []
+        for di in range(-reach, reach + 1):
+            for dj in range(-reach, reach + 1):
+                if keep(di, dj):
+                    inside = (iy + di >= 0) & (iy + di < ny) & (ix + dj >= 0) & (ix + dj < nx)
+                    rows.append(np.where(inside, (iy + di) * nx + ix + dj, n))
+        return np.stack(rows)
+
+    box = offsets(lambda di, dj: abs(di) <= 1 and abs(dj) <= 1)
+    disk = offsets(lambda di, dj: (di * bin_rad) ** 2 + (dj * bin_rad) ** 2 <= radius_rad ** 2)
+    ring = offsets(lambda di, dj: abs(di) <= 1 and abs(dj) <= 1 and (di, dj) != (0, 0))
+    for a in (cx, cy, box, disk, ring):
+        a.setflags(write=False)
+    return cx, cy, (box, disk), ring
