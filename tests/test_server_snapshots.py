@@ -9,6 +9,7 @@ the server still serves another session.
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
 from collections.abc import Iterator
@@ -48,8 +49,13 @@ def keys(keys_file: Path) -> SnapshotKeys:
 GAZE = [m.gaze_sample(i / 30, 0.02, 0.45 if (i // 70) % 2 == 0 else 0.01) for i in range(240)]
 
 
-def real_snapshot(server: RunningServer, sid: str) -> bytes:
-    """The sealed snapshot of a live session 3 s in."""
+_ids = itertools.count()
+
+
+def real_snapshot(server: RunningServer, name: str) -> bytes:
+    """The sealed snapshot of a live session 3 s in (each call its own session id: the
+    session stays detached, and its id reserved, after the stream is closed)."""
+    sid = f"{name}-{next(_ids)}"
     with server.client() as c:
         stream = c.session(m.session_config(session_id=sid, lateness_budget_s=0.0), iter(GAZE[:92]), send_end=False)
         started = next(stream).started

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import re
 from collections.abc import Mapping
@@ -48,6 +49,16 @@ __all__ = [
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = 1
+#: Bounds of a manifest, checked before any of its values is used (a bundle loaded by
+#: path comes from whoever can write that folder): its size, its nesting, every number
+#: (integers within ±2**53, floats finite), the version (it travels as a uint32 and an
+#: int32), the file list.
+MAX_MANIFEST_BYTES = 16 * 1024 * 1024
+MAX_MANIFEST_DEPTH = 32
+MAX_VERSION = 2**31 - 1
+MAX_MANIFEST_FILES = 1000
+_MAX_JSON_INT = 2**53
+_SHA256 = re.compile(r"^[0-9a-f]{64}$")
 #: What a bundle name may be: it names a folder directly under the models root, so no
 #: separators, no leading dot, no ``..``, at most 64 characters.
 BUNDLE_NAME_RULE = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
@@ -121,15 +132,22 @@ def read_manifest(path: Path, *, verify: bool = True) -> BundleRef:
     """Read and check the manifest of the bundle folder ``path``."""
     mpath = path / MANIFEST
     try:
-        manifest = json.loads(mpath.read_text(encoding="utf-8"))
+        with mpath.open("rb") as f:
+            raw = f.read(MAX_MANIFEST_BYTES + 1)
+        if len(raw) > MAX_MANIFEST_BYTES:
+            raise BundleError(f"manifest larger than {MAX_MANIFEST_BYTES} bytes", field="manifest")
+        manifest = json.loads(raw.decode("utf-8"), parse_constant=_no_constant)
     except FileNotFoundError:
         raise BundleError(f"no manifest: {mpath}", field="manifest") from None
     except OSError as exc:
         raise BundleError(f"cannot read {mpath}: {exc.strerror or exc}", field="manifest") from None
+    except RecursionError:
+        raise BundleError("manifest is not valid JSON: nested too deeply", field="manifest") from None
     except (ValueError, UnicodeDecodeError) as exc:
         raise BundleError(f"manifest is not valid JSON: {exc}", field="manifest") from None
     if not isinstance(manifest, dict):
         raise BundleError("manifest must be a JSON object", field="manifest")
+    _check_values(manifest)
     unknown = sorted(set(manifest) - _TOP_KEYS)
     if unknown:
         raise ParameterError(f"unknown manifest key; expected {sorted(_TOP_KEYS)}", field=unknown[0])
@@ -144,11 +162,17 @@ def read_manifest(path: Path, *, verify: bool = True) -> BundleRef:
         check_bundle_name(manifest["name"], field="manifest.name")
     except InputError as exc:
         raise BundleError(exc.detail, field="manifest.name") from None
-    if not isinstance(manifest["version"], int) or isinstance(manifest["version"], bool) or manifest["version"] < 1:
-        raise BundleError(f"expected a positive integer, got {manifest['version']!r}", field="manifest.version")
+    version = manifest["version"]
+    if not isinstance(version, int) or isinstance(version, bool) or not 1 <= version <= MAX_VERSION:
+        raise BundleError(f"expected an integer in [1, {MAX_VERSION}], got {version!r}", field="manifest.version")
     files = manifest["files"]
-    if not isinstance(files, dict) or not files:
-        raise BundleError("expected an object of file name → sha256", field="manifest.files")
+    if not isinstance(files, dict) or not files or len(files) > MAX_MANIFEST_FILES:
+        raise BundleError(f"expected an object of 1 to {MAX_MANIFEST_FILES} file name → sha256",
+                          field="manifest.files")
+    for fname, digest in files.items():
+        if len(fname) > 255 or not isinstance(digest, str) or not _SHA256.match(digest):
+            raise BundleError("expected a file name of at most 255 characters and a sha256 of 64 hex digits",
+                              field=f"manifest.files.{fname[:80]}")
     if verify:
         for fname, digest in files.items():
             fpath = path / fname
@@ -162,8 +186,44 @@ def read_manifest(path: Path, *, verify: bool = True) -> BundleRef:
                     f"checksum mismatch for {fname}: manifest {digest}, file {actual}",
                     field=f"manifest.files.{fname}",
                 )
-    components = manifest["components"]
-    if not isinstance(components, dict) or "text" not in components or "fusion" not in components:
-        raise BundleError("expected 'text' and 'fusion' components", field="manifest.components")
+    _check_components(manifest["components"])
     params = EngineParams.from_dict(manifest["engine"])
     return BundleRef(str(manifest["name"]), int(manifest["version"]), path, manifest, params)
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number a manifest may hold")
+
+
+def _check_values(manifest: dict[str, Any]) -> None:
+    """Nesting and numbers of the whole manifest within the bounds above."""
+    stack: list[tuple[Any, str, int]] = [(manifest, "manifest", 0)]
+    while stack:
+        node, where, depth = stack.pop()
+        if depth > MAX_MANIFEST_DEPTH:
+            raise BundleError(f"nested more than {MAX_MANIFEST_DEPTH} levels deep", field=where[:200])
+        if isinstance(node, dict):
+            stack.extend((v, f"{where}.{k}", depth + 1) for k, v in node.items())
+        elif isinstance(node, list):
+            stack.extend((v, f"{where}[{i}]", depth + 1) for i, v in enumerate(node))
+        elif isinstance(node, int) and not isinstance(node, bool) and abs(node) > _MAX_JSON_INT:
+            raise BundleError(f"expected an integer within ±2**53, got one of {len(str(node))} digits",
+                              field=where[:200])
+        elif isinstance(node, float) and not math.isfinite(node):  # 1e999 reads as inf
+            raise BundleError(f"expected a finite number, got {node}", field=where[:200])
+
+
+def _check_components(components: Any) -> None:
+    """The shape of ``components`` that loading the models relies on."""
+    where = "manifest.components"
+    if not isinstance(components, dict) or not all(isinstance(components.get(k), dict) for k in ("text", "fusion")):
+        raise BundleError("expected 'text' and 'fusion' components, each an object", field=where)
+    fusion = components["fusion"]
+    classes = fusion.get("classes", [])
+    if not isinstance(classes, list) or not 1 <= len(classes) <= 16 \
+            or not all(isinstance(c, int) and not isinstance(c, bool) for c in classes):
+        raise BundleError("expected a list of 1 to 16 integer class labels", field=f"{where}.fusion.classes")
+    for name, key in (("fusion", "file"), ("fusion", "target"), ("text", "kind")):
+        value = components[name].get(key, "")
+        if not isinstance(value, str):
+            raise BundleError(f"expected a string, got {type(value).__name__}", field=f"{where}.{name}.{key}")

@@ -27,22 +27,25 @@ the client's stream (0 = the config): the arrival order, which a replay follows.
 exact originating times are the proto's own double fields; ``log_time`` is for display.
 
 :class:`SessionRecorder` writes on a background thread (the caller, e.g. the server's
-event loop, only enqueues) and never raises into the session: a write failure is logged
-and the recording stops. :func:`read_session_recording` reads a file back for a replay
-(``helpcue score FILE.mcap``).
+event loop, only enqueues) and never raises into the session. A folder that cannot be
+written is an :class:`OSError` when the recorder is made (its header is written at once,
+so a full disk is found then, and no file is left behind); a write that fails later
+stops the recording: it is logged as a warning (the reason, no traceback), ``on_stop``
+is told why, and at :meth:`SessionRecorder.close` the file is kept if it reads back
+(cut short, see :func:`read_session_recording`) and removed if it does not.
+:func:`read_session_recording` reads a file back for a replay (``helpcue score FILE.mcap``).
 """
 
 from __future__ import annotations
 
-import importlib
-import io
+import contextlib
 import json
 import logging
 import math
 import queue
-import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,6 +53,7 @@ from typing import Any
 from google.protobuf.message import DecodeError, Message
 
 from helpcue.errors import InputError
+from helpcue.mcap_cut import read_cut_off
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.threads import machine_fingerprint
 
@@ -128,7 +132,8 @@ class SessionRecorder:
     """
 
     def __init__(
-        self, folder: Path, session_id: str, config: pb.SessionConfig, *, chunk_size_bytes: int = 256 * 1024
+        self, folder: Path, session_id: str, config: pb.SessionConfig, *, chunk_size_bytes: int = 256 * 1024,
+        on_stop: Callable[[str], None] | None = None,
     ) -> None:
         from mcap_protobuf.writer import Writer
 
@@ -146,11 +151,18 @@ class SessionRecorder:
             raise InputError(f"no free file name for session {session_id!r} in {folder}", field="record_dir")
         self.path = path
         self.session_id = session_id
-        self._writer = Writer(self._file, chunk_size=chunk_size_bytes)
-        self._writer.add_metadata("helpcue", {
-            "format": FORMAT, "session_id": session_id, "created_unix_ns": str(time.time_ns()),
-            "machine": json.dumps(machine_fingerprint(), sort_keys=True),
-        })
+        #: Told why, from the writer thread, when the recording stops early.
+        self.on_stop = on_stop
+        try:
+            self._writer = Writer(self._file, chunk_size=chunk_size_bytes)
+            self._writer.add_metadata("helpcue", {
+                "format": FORMAT, "session_id": session_id, "created_unix_ns": str(time.time_ns()),
+                "machine": json.dumps(machine_fingerprint(), sort_keys=True),
+            })
+            self._file.flush()  # a full disk or a vanished folder shows here, not mid-session
+        except OSError:
+            self._remove()
+            raise
         self._queue: queue.SimpleQueue[tuple[str, Message, int, int, int] | None] = queue.SimpleQueue()
         self._index = 0
         self._out_seq = 0
@@ -199,6 +211,18 @@ class SessionRecorder:
         self._queue.put(None)
         self._thread.join()
 
+    def discard(self) -> None:
+        """Close and delete the file (the session it was for did not start)."""
+        self._failed = True
+        self.close()
+        self._remove()
+
+    def _remove(self) -> None:
+        with contextlib.suppress(OSError):
+            self._file.close()
+        with contextlib.suppress(OSError):
+            self.path.unlink()
+
     def __enter__(self) -> SessionRecorder:
         return self
 
@@ -212,6 +236,7 @@ class SessionRecorder:
 
     # -- the writer thread ---------------------------------------------------------------
     def _run(self) -> None:
+        stopped = False
         try:
             while True:
                 item = self._queue.get()
@@ -222,15 +247,42 @@ class SessionRecorder:
                 topic, message, log_ns, pub_ns, seq = item
                 try:
                     self._writer.write_message(topic, message, log_time=log_ns, publish_time=pub_ns, sequence=seq)
+                except OSError as exc:  # the folder, not our code: a warning, no traceback
+                    self._failed = stopped = True
+                    self._stop(f"recording {self.path} stopped: {exc.strerror or exc}; the session goes on "
+                               "unrecorded")
                 except Exception:
-                    self._failed = True
+                    self._failed = stopped = True
                     logger.exception("recording %s failed; the session goes on unrecorded", self.path)
         finally:
             try:
                 self._writer.finish()  # type: ignore[no-untyped-call]
+                self._file.close()
+            except OSError as exc:
+                if not stopped:
+                    stopped = True
+                    self._stop(f"recording {self.path} cannot be finished: {exc.strerror or exc}")
+                with contextlib.suppress(OSError):
+                    self._file.close()
             except Exception:
                 logger.exception("cannot finish recording %s", self.path)
-            self._file.close()
+                self._file.close()
+            if stopped:
+                self._keep_if_readable()
+
+    def _stop(self, reason: str) -> None:
+        logger.warning("%s", reason)
+        if self.on_stop is not None:
+            self.on_stop(reason)
+
+    def _keep_if_readable(self) -> None:
+        """After a failure: keep what reads back, remove a file that does not."""
+        try:
+            read_session_recording(self.path)
+        except InputError as exc:
+            logger.warning("recording %s removed: %s", self.path, exc.detail)
+            with contextlib.suppress(OSError):
+                self.path.unlink()
 
 
 # ---------------------------------------------------------------------------- replay side
@@ -294,7 +346,7 @@ def read_session_recording(path: Path) -> RecordedSession:
             truncated = True
             f.seek(0)
             data = f.read()
-            records = _read_cut_off(data, name)
+            records = read_cut_off(data, name)
             if not records:
                 raise InputError(
                     f"the file is cut off after {len(data)} bytes, before its first complete block of "
@@ -333,69 +385,3 @@ def read_session_recording(path: Path) -> RecordedSession:
     estimates.sort(key=lambda e: e.time_s)
     sid = metadata.get("session_id") or config.session_id or (started.session_id if started else "") or p.stem
     return RecordedSession(p, sid, config, started, inputs, estimates, transcripts, ended, truncated, metadata)
-
-
-_MAGIC = b"\x89MCAP0\r\n"
-_CHANNEL, _MESSAGE, _CHUNK = 0x04, 0x05, 0x06  # MCAP record opcodes
-
-
-def _read_cut_off(data: bytes, name: str) -> list[tuple[str, int, bytes]]:
-    """``(topic, sequence, data)`` of the messages in an MCAP file without a usable end.
-
-    Walks the records in file order and stops at the first one that is cut off. A cut
-    chunk is decompressed as far as its data goes (zstd decodes whole blocks, about
-    128 KB of messages each) and its complete records are read.
-    """
-    from mcap.data_stream import ReadDataStream
-    from mcap.records import Channel
-    from mcap.records import Message as McapMessage
-
-    if not data.startswith(_MAGIC):
-        raise InputError("not a readable MCAP file (it does not start with the MCAP magic bytes)", field=name)
-    topics: dict[int, str] = {}
-    out: list[tuple[str, int, bytes]] = []
-
-    def walk(buf: bytes, pos: int, top: bool) -> None:
-        while pos + 9 <= len(buf):
-            opcode, length = buf[pos], struct.unpack_from("<Q", buf, pos + 1)[0]
-            body = buf[pos + 9 : pos + 9 + length]
-            if opcode == _CHUNK and top:
-                walk(_chunk_records(body), 0, False)
-            elif len(body) == length and opcode == _CHANNEL:
-                channel = Channel.read(ReadDataStream(io.BytesIO(body)))
-                topics[channel.id] = channel.topic
-            elif len(body) == length and opcode == _MESSAGE:
-                msg = McapMessage.read(ReadDataStream(io.BytesIO(body)), length)
-                if msg.channel_id in topics:
-                    out.append((topics[msg.channel_id], msg.sequence, msg.data))
-            if len(body) < length:
-                return
-            pos += 9 + length
-
-    walk(data, len(_MAGIC), True)
-    return out
-
-
-def _chunk_records(body: bytes) -> bytes:
-    """The (possibly partial) records of an MCAP chunk record's content, decompressed."""
-    head = 8 + 8 + 8 + 4  # start and end time, uncompressed size and CRC
-    if len(body) < head + 4:
-        return b""
-    n = struct.unpack_from("<I", body, head)[0]
-    compression = body[head + 4 : head + 4 + n].decode("utf-8", "replace")
-    start = head + 4 + n + 8
-    if len(body) < start:
-        return b""
-    length = struct.unpack_from("<Q", body, start - 8)[0]
-    compressed = body[start : start + length]
-    try:
-        if compression == "zstd":
-            zstd: Any = importlib.import_module("zstandard")
-            return bytes(zstd.ZstdDecompressor().decompressobj().decompress(compressed))
-        if compression == "lz4":
-            lz4: Any = importlib.import_module("lz4.frame")
-            return bytes(lz4.LZ4FrameDecompressor().decompress(compressed))
-    except Exception as exc:  # a damaged or missing decompressor: the chunk is lost, earlier ones are kept
-        logger.info("cannot decompress a %s chunk (%s)", compression, exc)
-        return b""
-    return compressed

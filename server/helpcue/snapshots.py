@@ -255,7 +255,11 @@ def check_number(value: Any, name: str, lo: float, hi: float, *, optional: bool 
         return None
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(f"expected a number, got {_show(value)}", field=name)
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # a JSON integer beyond the largest double
+        raise InputError(f"expected a number in [{lo:g}, {hi:g}], got an integer of {len(str(value))} digits",
+                         field=name) from None
     if not (math.isfinite(v) and lo <= v <= hi):
         raise InputError(f"expected a number in [{lo:g}, {hi:g}], got {v:g}", field=name)
     return v

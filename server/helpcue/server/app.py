@@ -38,7 +38,7 @@ from helpcue.server.backends import PerceptionOptions, warm_up_perception
 from helpcue.server.config import ServerConfig
 from helpcue.server.metrics import Metrics
 from helpcue.server.registry import ModelRegistry
-from helpcue.server.security import AuthInterceptor, load_tokens, server_credentials
+from helpcue.server.security import AuthInterceptor, exposure_warnings, load_tokens, server_credentials
 from helpcue.server.servicer import NeedServicer
 from helpcue.server.sessions import SessionRegistry
 from helpcue.snapshots import SnapshotKeys
@@ -67,6 +67,17 @@ def bind_problem(host: str, port: int) -> tuple[str, int]:
             return "address in use", errno.EADDRINUSE
         return str(exc.strerror or exc), exc.errno or errno.EINVAL
     return "gRPC could not bind it", errno.EINVAL
+
+
+#: Calls beyond the sessions and the streams waiting for their config that the server
+#: takes at once (health checks, admin calls, ScoreUtterance, GetSessionState).
+OTHER_CALLS = 64
+
+
+def max_concurrent_rpcs(config: ServerConfig) -> int:
+    """gRPC's limit of calls in progress: every session, every stream waiting for its
+    config, and :data:`OTHER_CALLS` more, so health and admin calls always find room."""
+    return config.max_sessions + config.max_unconfigured_streams + OTHER_CALLS
 
 
 def load_models(config: ServerConfig) -> ModelRegistry:
@@ -114,9 +125,11 @@ class HelpcueServer:
             ("grpc.http2.min_ping_interval_without_data_ms", 5_000),
             ("grpc.keepalive_permit_without_calls", 1),
             ("grpc.so_reuseport", 0),
+            ("grpc.server_handshake_timeout_ms", round(config.handshake_timeout_s * 1000)),
+            ("grpc.max_connection_idle_ms", round(config.max_connection_idle_s * 1000)),
         ]
         self.grpc = grpc.aio.server(interceptors=interceptors, options=opts,
-                                    maximum_concurrent_rpcs=config.max_sessions + 64)
+                                    maximum_concurrent_rpcs=max_concurrent_rpcs(config))
         helpcue_pb2_grpc.add_NeedServiceServicer_to_server(self.servicer, self.grpc)  # type: ignore[no-untyped-call]
         model_admin_pb2_grpc.add_ModelAdminServicer_to_server(self.admin, self.grpc)  # type: ignore[no-untyped-call]
         self.health = health.aio.HealthServicer()
@@ -158,6 +171,8 @@ class HelpcueServer:
         if self.config.metrics_port is not None:
             self.metrics_port = self.metrics.serve_http(self.config.metrics_host, self.config.metrics_port)
         await self._set_health(health_pb2.HealthCheckResponse.SERVING)
+        for warning in exposure_warnings(self.config):
+            logger.warning("%s", warning)
         logger.info("serving", extra={"address": f"{self.config.host}:{self.port}", "metrics_port": self.metrics_port,
                                       "bundles": [f"{n}:{v}" for n, v in self.engines],
                                       "warm_up_s": round(time.monotonic() - t0, 3),

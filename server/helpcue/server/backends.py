@@ -122,6 +122,13 @@ class FrameStage:
                     image = decode_raw_frame(frame.data, frame.width_px, frame.height_px, "bgr")
                 else:
                     image = decode_raw_frame(frame.data, frame.width_px, frame.height_px, "gray")
+        except InputError as exc:
+            raise _rename(exc, "video_frame", self._FIELDS) from None
+        try:
+            self._pipeline.config.camera.check_frame(image.shape[1], image.shape[0])
+        except InputError as exc:
+            raise InputError(exc.detail, field=f"config.{exc.field}") from None
+        try:
             fg = self._pipeline.process(image, frame.capture_time_s)
         except InputError as exc:
             raise _rename(exc, "video_frame", self._FIELDS) from None

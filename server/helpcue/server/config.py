@@ -62,6 +62,14 @@ class ServerConfig:
     max_output_queue: int = 4096
     idle_timeout_s: float = 30.0
     first_message_timeout_s: float = 10.0
+    #: Streams that may wait for their SessionConfig at once (beyond: RESOURCE_EXHAUSTED), so
+    #: that streams that never send one cannot fill gRPC's concurrent-call limit.
+    max_unconfigured_streams: int = 64
+    #: A connection must finish its TLS / HTTP/2 handshake within this time (a socket that
+    #: connects and sends nothing is closed).
+    handshake_timeout_s: float = 10.0
+    #: A connection with no call for this long is closed (clients reconnect when they need to).
+    max_connection_idle_s: float = 300.0
     lateness_budget_s: float = 0.5
     max_lateness_budget_s: float = 10.0
     max_estimate_decimation: int = 100
@@ -100,11 +108,14 @@ class ServerConfig:
         _int_range(self, "max_queued_inputs", 8, 1_000_000)
         _int_range(self, "max_output_queue", 16, 1_000_000)
         _int_range(self, "max_estimate_decimation", 1, 10_000)
+        _int_range(self, "max_unconfigured_streams", 1, 100_000)
         _int_range(self, "perception_threads", 1, 256)
         _int_range(self, "asr_threads", 1, 256)
         _float_range(self, "max_audio_queue_s", 0.1, 3600.0)
         _float_range(self, "idle_timeout_s", 0.1, 86400.0)
         _float_range(self, "first_message_timeout_s", 0.1, 3600.0)
+        _float_range(self, "handshake_timeout_s", 0.1, 3600.0)
+        _float_range(self, "max_connection_idle_s", 1.0, 7 * 24 * 3600.0)
         _float_range(self, "max_lateness_budget_s", 0.0, 600.0)
         _float_range(self, "lateness_budget_s", 0.0, self.max_lateness_budget_s)
         _float_range(self, "drain_grace_s", 0.0, 3600.0)

@@ -67,6 +67,8 @@ class LiveSession:
     busy: bool = False  # the processor holds an input (perception running, or ops waiting for room)
     clock_offset_s: float | None = None  # monotonic − originating time, fixed at the first timed input
     rejected: int = 0
+    #: Messages of the stream read so far after the config (1 = the first input).
+    messages_read: int = 0
     frames_dropped: int = 0
     #: Estimates handed to gRPC on this stream (made ones a client never read are not counted).
     estimates_sent: int = 0

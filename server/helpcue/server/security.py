@@ -12,7 +12,11 @@
   method's scope → PERMISSION_DENIED. The health and reflection services need no token
   (load balancers probe them); every other method needs one.
 * **Binding**: loopback needs nothing; any other address needs TLS and tokens, or an
-  explicit ``--insecure`` (checked in :class:`~helpcue.server.config.ServerConfig`).
+  explicit ``--insecure`` (checked in :class:`~helpcue.server.config.ServerConfig`);
+  :func:`exposure_warnings` says what a start exposes (logged as warnings): an
+  ``--insecure`` bind, a bind of every interface, a metrics endpoint off loopback.
+* **One token per call**: a call with more than one ``authorization`` header is
+  UNAUTHENTICATED (which one counts would depend on the proxies in between).
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import hashlib
 import hmac
 import logging
 import stat
-from collections.abc import Awaitable, Callable, Mapping
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,6 +39,7 @@ __all__ = [
     "SCOPES",
     "AuthInterceptor",
     "TokenTable",
+    "exposure_warnings",
     "load_tokens",
     "required_scope",
     "server_credentials",
@@ -106,6 +111,26 @@ def load_tokens(path: Path) -> TokenTable:
     return TokenTable(tokens)
 
 
+_ALL_INTERFACES = ("0.0.0.0", "::", "[::]", "")
+
+
+def exposure_warnings(config: ServerConfig) -> list[str]:
+    """What the configured binds expose that an operator should know (see module docstring)."""
+    out = []
+    if config.host in _ALL_INTERFACES:
+        out.append(f"listening on every network interface ({config.host or '*'}:{config.port})")
+    missing = [name for name, unset in (("TLS", config.tls_cert_file is None), ("tokens", config.tokens_file is None))
+               if unset]
+    if config.insecure and missing and not config.is_loopback:
+        what = "read the traffic" if missing == ["TLS"] else "open sessions and manage models"
+        out.append(f"--insecure: {config.host} is served without {' and '.join(missing)}: anyone who can reach "
+                   f"it can {what}")
+    if config.metrics_port is not None and config.metrics_host not in ("127.0.0.1", "::1", "localhost", "[::1]"):
+        every = " (every interface)" if config.metrics_host in _ALL_INTERFACES else ""
+        out.append(f"metrics endpoint on {config.metrics_host}{every}: plain HTTP without authentication")
+    return out
+
+
 def required_scope(method: str) -> str | None:
     """The scope a full method name needs; None for the open (health, reflection) ones."""
     if method.startswith(_OPEN_PREFIXES):
@@ -175,8 +200,11 @@ class AuthInterceptor(grpc.aio.ServerInterceptor):
         handler = await continuation(handler_call_details)
         if scope is None or handler is None:
             return handler
-        metadata: Mapping[str, Any] = dict(handler_call_details.invocation_metadata or ())
-        auth = metadata.get("authorization", "")
+        values = [v for k, v in (handler_call_details.invocation_metadata or ()) if k == "authorization"]
+        if len(values) > 1:  # which one counts would be the proxies' guess: refuse
+            return self._denied(handler, method, grpc.StatusCode.UNAUTHENTICATED,
+                                f"{len(values)} 'authorization' headers; send exactly one 'Bearer TOKEN'")
+        auth: Any = values[0] if values else ""
         if isinstance(auth, bytes):
             auth = auth.decode("latin-1")
         kind, _, token = str(auth).partition(" ")

@@ -16,12 +16,14 @@ import asyncio
 import logging
 import time
 from collections.abc import AsyncIterable, AsyncIterator
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import grpc
+from google.protobuf.message import DecodeError
 
 from helpcue.engine import NeedEngine
-from helpcue.errors import HelpcueError, InputError, LimitError, ProtocolError
+from helpcue.errors import BackendError, HelpcueError, InputError, LimitError, ProtocolError
 from helpcue.inputs import Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
@@ -35,6 +37,7 @@ from helpcue.server.events import (
     FatalEvent,
     MigratedEvent,
     RejectedEvent,
+    WarningEvent,
 )
 from helpcue.server.live import LiveSession
 from helpcue.server.metrics import Metrics
@@ -65,6 +68,24 @@ else:
 _HALF_CLOSE_GRACE_S = 0.05
 
 
+def open_recorder(folder: Path, session_id: str, config: pb.SessionConfig) -> SessionRecorder:
+    """The recorder of a session that asked to be recorded; a folder that cannot be written
+    (read-only, not a folder, disk full) refuses the session with UNIMPLEMENTED on
+    ``config.record``, and leaves no file behind."""
+    try:
+        return SessionRecorder(folder, session_id, config)
+    except OSError as exc:
+        raise BackendError(f"this server cannot record now: record_dir {folder}: {exc.strerror or exc}",
+                           field="config.record") from None
+
+
+def _not_a_message(index: int, exc: DecodeError, field: str) -> InputError:
+    """A message of the stream that does not parse as a ClientMessage (garbage bytes, a
+    string field that is not UTF-8, ...)."""
+    return InputError(f"message {index} of the stream is not a valid helpcue.v1.ClientMessage ({exc}; string "
+                      "fields must be UTF-8)", field=field)
+
+
 class NeedServicer(pb_grpc.NeedServiceServicer):
     def __init__(self, config: ServerConfig, registry: SessionRegistry, metrics: Metrics,
                  models: ModelRegistry) -> None:
@@ -73,6 +94,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         self.metrics = metrics
         self.models = models
         self.engines = models.engines
+        #: Streams waiting for their first message now.
+        self._unconfigured = 0
 
     # ------------------------------------------------------------ helpers
     def engine(self, name: str, version: int, field: str) -> NeedEngine:
@@ -104,7 +127,47 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         return event_message(ev)
 
     # ------------------------------------------------------------ Session
+    async def _first_message(self, requests: AsyncIterator[pb.ClientMessage]) -> pb.ClientMessage:
+        """The stream's SessionConfig, within ``first_message_timeout_s``; at most
+        ``max_unconfigured_streams`` streams wait for theirs at once, so that streams that
+        never send one cannot take the slots health checks and admin calls need."""
+        limit = self.config.max_unconfigured_streams
+        if self._unconfigured >= limit:
+            raise LimitError(f"already {limit} streams are waiting for their SessionConfig; send the config "
+                             "as the first message", field="max_unconfigured_streams")
+        self._unconfigured += 1
+        try:
+            first = await asyncio.wait_for(anext(requests), self.config.first_message_timeout_s)
+        except StopAsyncIteration:
+            raise ProtocolError("the stream ended before its SessionConfig", field="config") from None
+        except TimeoutError:
+            raise LimitError(f"no SessionConfig within {self.config.first_message_timeout_s:g} s",
+                             field="first_message_timeout_s") from None
+        except DecodeError as exc:
+            raise _not_a_message(1, exc, "config") from None
+        finally:
+            self._unconfigured -= 1
+        if first.WhichOneof("kind") != "config":
+            raise ProtocolError(f"the first message must be a SessionConfig, got {first.WhichOneof('kind')}",
+                                field="config")
+        return first
+
     async def _read(
+        self,
+        requests: AsyncIterator[pb.ClientMessage],
+        live: LiveSession,
+        context: Context,
+        recorder: SessionRecorder | None,
+    ) -> None:
+        try:
+            await self._read_inputs(requests, live, context, recorder)
+        except DecodeError as exc:
+            live.fail(_not_a_message(live.messages_read + 1, exc, "message"))
+        except Exception as exc:  # the reader must not die silently: the call ends with a status
+            if not (context.cancelled() or context.done()):
+                live.fail(exc)
+
+    async def _read_inputs(
         self,
         requests: AsyncIterator[pb.ClientMessage],
         live: LiveSession,
@@ -116,6 +179,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         ended = False
         async for msg in requests:
             index += 1
+            live.messages_read = index
             kind = msg.WhichOneof("kind")
             if recorder is not None and kind in INPUT_KINDS:
                 # Every input as sent, rejected ones too: a replay rejects them the same way.
@@ -177,26 +241,35 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         try:
             if self.registry.draining:
                 raise DrainingError("the server is shutting down; connect to another instance")
-            try:
-                first = await asyncio.wait_for(anext(requests), self.config.first_message_timeout_s)
-            except StopAsyncIteration:
-                raise ProtocolError("the stream ended before its SessionConfig", field="config") from None
-            except TimeoutError:
-                raise LimitError(f"no SessionConfig within {self.config.first_message_timeout_s:g} s",
-                                 field="first_message_timeout_s") from None
-            if first.WhichOneof("kind") != "config":
-                raise ProtocolError(f"the first message must be a SessionConfig, got {first.WhichOneof('kind')}",
-                                    field="config")
+            first = await self._first_message(requests)
             options = session_options(first.config, self.config, self.models)
-            live = await self.registry.open(options)
+            recorder = None
+            if first.config.record and self.config.record_dir is not None:
+                recorder = await asyncio.get_running_loop().run_in_executor(
+                    None, open_recorder, self.config.record_dir, options.session_id, first.config)
+            try:
+                live = await self.registry.open(options)
+            except BaseException:
+                if recorder is not None:
+                    await asyncio.get_running_loop().run_in_executor(None, recorder.discard)
+                raise
             self.models.count_session(live.core.engine, "resumed" if live.resumed else options.assignment)
         except HelpcueError as exc:
             exc2 = InputError(exc.detail, field=client_field(exc.field)) if type(exc) is InputError else exc
             await self._fail(context, exc2)
             return
-        recorder = None
-        if first.config.record and self.config.record_dir is not None:
-            recorder = SessionRecorder(self.config.record_dir, live.id, first.config)
+        except grpc.aio.AbortError:
+            raise
+        except Exception as exc:  # our bug: INTERNAL, logged with its traceback (never UNKNOWN)
+            await self._fail(context, exc)
+            return
+        if recorder is not None:
+            loop = asyncio.get_running_loop()
+
+            def recording_stopped(reason: str) -> None:  # called on the recorder's thread
+                loop.call_soon_threadsafe(live.emit, WarningEvent("recording_stopped", reason, 0.0, 1))
+
+            recorder.on_stop = recording_stopped
         reader = asyncio.get_running_loop().create_task(
             self._read(requests, live, context, recorder), name=f"helpcue-read-{live.id}"
         )

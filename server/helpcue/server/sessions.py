@@ -138,11 +138,7 @@ class SessionRegistry:
         if self.draining:
             raise DrainingError("the server is shutting down; connect to another instance")
         sid = options.session_id or secrets.token_hex(8)
-        if sid in self.active:
-            raise ProtocolError(f"session {sid!r} is already attached to another stream", field="config.session_id")
-        if len(self.active) >= self.config.max_sessions:
-            raise LimitError(f"the server holds its maximum of {self.config.max_sessions} sessions",
-                             field="max_sessions")
+        self._check_free(sid, options)
         engine = options.engine
         resumed, after = False, 0.0
         session: Session
@@ -169,11 +165,7 @@ class SessionRegistry:
                 center_offset_x_rad=options.center_offset_x_rad,
                 center_offset_y_rad=options.center_offset_y_rad,
             )
-        if sid in self.active:  # raced while awaiting
-            raise ProtocolError(f"session {sid!r} is already attached to another stream", field="config.session_id")
-        if len(self.active) >= self.config.max_sessions:
-            raise LimitError(f"the server holds its maximum of {self.config.max_sessions} sessions",
-                             field="max_sessions")
+        self._check_free(sid, options)  # again: another stream may have taken it while this one awaited
         core = SessionCore(
             session,
             lateness_budget_s=options.lateness_budget_s,
@@ -211,6 +203,19 @@ class SessionRegistry:
                                              "bundle_version": engine.version})
         return live
 
+    def _check_free(self, sid: str, options: SessionOptions) -> None:
+        """A session may be opened as ``sid`` now: not attached, not detached (a detached
+        session's resumable state is changed only with its token), and room left."""
+        if sid in self.active:
+            raise ProtocolError(f"session {sid!r} is already attached to another stream", field="config.session_id")
+        if not options.resume_token and sid in self.resumable:
+            raise ProtocolError(f"session {sid!r} is detached and kept for a resume for up to "
+                                f"{self.config.idle_timeout_s:g} s: resume it with its resume_token, or use "
+                                "another id", field="config.session_id")
+        if len(self.active) >= self.config.max_sessions:
+            raise LimitError(f"the server holds its maximum of {self.config.max_sessions} sessions",
+                             field="max_sessions")
+
     def close(self, live: LiveSession, *, outcome: str, resumable: bool) -> None:
         """Free ``live`` now; keep its snapshot for a resume when ``resumable``."""
         if live.closed:
@@ -218,6 +223,10 @@ class SessionRegistry:
         live.closed = True
         for task in live.tasks:
             task.cancel()
+        # A cancelled task keeps its CancelledError, whose traceback holds the task's frame,
+        # which holds ``live``: without this the cycle (and whatever the frames hold) lives
+        # until a full garbage collection, rare in a serving process (app.settle_gc).
+        live.tasks.clear()
         live._ops_room.set()
         if self.active.get(live.id) is live:
             del self.active[live.id]
@@ -331,6 +340,10 @@ class SessionRegistry:
             raise
         except Exception as exc:
             live.fail(exc)
+        finally:
+            # A cancel's traceback keeps this frame: let go of the vision models (several
+            # MB of onnxruntime sessions) and the recogniser stream now.
+            frames = audio = item = None
 
     async def submit(self, live: LiveSession, item: Item) -> None:
         """Queue one input of an attached session (called by the servicer's reader)."""

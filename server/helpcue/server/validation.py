@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import math
 import time
+import traceback
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +35,7 @@ from helpcue.bundle import BundleRef, read_manifest
 from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, HelpcueError
 from helpcue.fusion import FusionModel
-from helpcue.inputs import GazeSample, Utterance
+from helpcue.inputs import MAX_TEXT_CHARS, GazeSample, Utterance
 from helpcue.text import TextClassifier
 
 __all__ = ["Check", "LoadedVersion", "files_digest", "load_version", "warm_up"]
@@ -88,7 +88,23 @@ def warm_up(engine: NeedEngine) -> None:
 def load_version(
     path: Path, *, name: str | None = None, version: int | None = None, warm: bool = True
 ) -> LoadedVersion:
-    """Validate and load the bundle folder ``path`` (see module docstring)."""
+    """Validate and load the bundle folder ``path`` (see module docstring).
+
+    A load that fails frees its models before the error leaves: the locals of every frame
+    its traceback holds are cleared, so the (often 100 MB) ONNX sessions do not live on
+    until the garbage collector finds the traceback's reference cycle."""
+    try:
+        return _load_version(path, name=name, version=version, warm=warm)
+    except BaseException as exc:
+        traceback.clear_frames(exc.__traceback__)
+        cause = exc.__cause__
+        while cause is not None:  # e.g. the warm-up's own error
+            traceback.clear_frames(cause.__traceback__)
+            cause = cause.__cause__
+        raise
+
+
+def _load_version(path: Path, *, name: str | None, version: int | None, warm: bool) -> LoadedVersion:
     t0 = time.perf_counter()
     checks: list[Check] = []
     if not path.is_dir():
@@ -189,13 +205,18 @@ def _check_fusion_io(fusion: FusionModel, ref: BundleRef) -> Check:
     return Check("onnx.fusion", f"input [N, {n_features}], {prob.name!r} [N, {len(classes)}] ({fusion.target})")
 
 
+#: Most golden texts and windows a manifest may carry (each is run at every load).
+MAX_GOLDEN_ITEMS = 256
+
+
 def _numbers(value: Any, field: str, *, n: int | None = None) -> list[float]:
+    """A list of ``n`` numbers in [0, 1] (window values and probabilities alike)."""
     if not isinstance(value, list) or (n is not None and len(value) != n):
         raise BundleError(f"expected a list of {n if n is not None else 'some'} numbers", field=field)
     out = []
     for v in value:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise BundleError(f"expected finite numbers, got {v!r}", field=field)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+            raise BundleError(f"expected numbers in [0, 1], got {v!r}", field=field)
         out.append(float(v))
     return out
 
@@ -209,12 +230,14 @@ def _check_golden(engine: NeedEngine, golden: Any) -> list[Check]:
         raise BundleError(f"expected a tolerance in (0, {MAX_GOLDEN_TOLERANCE}], got {tol!r}",
                           field="golden.tolerance")
     texts = golden.get("texts")
-    if not isinstance(texts, list) or not texts or not all(isinstance(t, str) for t in texts):
-        raise BundleError("expected a non-empty list of texts", field="golden.texts")
+    if not isinstance(texts, list) or not 0 < len(texts) <= MAX_GOLDEN_ITEMS \
+            or not all(isinstance(t, str) and len(t) <= MAX_TEXT_CHARS for t in texts):
+        raise BundleError(f"expected a list of 1 to {MAX_GOLDEN_ITEMS} texts of at most {MAX_TEXT_CHARS} "
+                          "characters", field="golden.texts")
     want_text = _numbers(golden.get("text_p_help"), "golden.text_p_help", n=len(texts))
     windows = golden.get("fusion_windows")
-    if not isinstance(windows, list) or not windows:
-        raise BundleError("expected a non-empty list of windows", field="golden.fusion_windows")
+    if not isinstance(windows, list) or not 0 < len(windows) <= MAX_GOLDEN_ITEMS:
+        raise BundleError(f"expected a list of 1 to {MAX_GOLDEN_ITEMS} windows", field="golden.fusion_windows")
     rows = [_numbers(w, "golden.fusion_windows", n=engine.fusion.n_features) for w in windows]
     want_fusion = _numbers(golden.get("fusion_p_need"), "golden.fusion_p_need", n=len(rows))
     got_text = engine.score_texts(texts).tolist()

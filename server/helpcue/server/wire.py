@@ -25,6 +25,7 @@ from helpcue.server.live import SessionOptions
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
 from helpcue.session import DEFAULT_AUDIO_STALL_S, MAX_AUDIO_STALL_S
+from helpcue.vision.config import MAX_FOCAL_PX, MAX_PRINCIPAL_PX
 
 __all__ = ["END_REASONS", "client_field", "estimate_message", "event_message", "gaze_item", "input_item",
            "session_options"]
@@ -53,7 +54,7 @@ _DIRECTIONS = {
 _OUTPUTS = {pb.OUTPUT_KIND_NEED_ESTIMATE: "estimate", pb.OUTPUT_KIND_TRANSCRIPT: "transcript",
             pb.OUTPUT_KIND_FRAME_GAZE: "frame_gaze"}
 _WARNINGS = {"frames_dropped": pb.WARNING_KIND_FRAMES_DROPPED, "late_utterance": pb.WARNING_KIND_LATE_UTTERANCE,
-             "audio_stalled": pb.WARNING_KIND_AUDIO_STALLED}
+             "audio_stalled": pb.WARNING_KIND_AUDIO_STALLED, "recording_stopped": pb.WARNING_KIND_RECORDING_STOPPED}
 #: How the encoded images begin (a frame whose bytes do not is rejected before decoding).
 END_REASONS = {"client_end": pb.END_REASON_CLIENT_END, "server_draining": pb.END_REASON_SERVER_DRAINING}
 _MODES = {"restored": pb.MIGRATION_MODE_STATE_RESTORED, "fresh": pb.MIGRATION_MODE_FRESH_WINDOW,
@@ -99,8 +100,10 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
     camera: list[float | None] = []
     for name in ("fx_px", "fy_px", "cx_px", "cy_px"):
         v = getattr(c.camera, name)
-        if not (math.isfinite(v) and v >= 0.0):
-            raise InputError(f"expected positive pixels (0 = unset), got {v}", field=f"config.camera.{name}")
+        lo, hi = (1.0, MAX_FOCAL_PX) if name[0] == "f" else (0.0, MAX_PRINCIPAL_PX)
+        if not (v == 0.0 or lo <= v <= hi):  # NaN fails both
+            raise InputError(f"expected pixels in [{lo:g}, {hi:g}] (0 = unset), got {v:g}",
+                             field=f"config.camera.{name}")
         camera.append(v or None)
     for name in ("center_offset_x_rad", "center_offset_y_rad"):
         v = getattr(c.calibration, name)

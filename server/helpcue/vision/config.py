@@ -5,16 +5,24 @@ Everything is a frozen keyword-only dataclass built once by the caller and passe
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
-from helpcue.errors import ParameterError
+from helpcue.errors import InputError, ParameterError
 
-__all__ = ["CameraIntrinsics", "VisionConfig", "default_models_dir"]
+__all__ = ["MAX_FOCAL_PER_SIDE", "MAX_FOCAL_PX", "MAX_PRINCIPAL_PX", "CameraIntrinsics", "VisionConfig",
+           "default_models_dir"]
+
+#: Largest focal length accepted (px); the smallest is 1 px.
+MAX_FOCAL_PX = 100_000.0
+#: Largest principal point coordinate (px): the largest frame side (helpcue.vision.decode).
+MAX_PRINCIPAL_PX = 8192.0
+#: Largest focal length per pixel of a frame's longer side (a field of view of 3.6°):
+#: longer ones leave the face's points too close together for the pose solver.
+MAX_FOCAL_PER_SIDE = 16.0
 
 _REPO_ROOT = Path(__file__).resolve().parents[3]
 
@@ -42,8 +50,20 @@ class CameraIntrinsics:
     def __post_init__(self) -> None:
         for name in ("fx_px", "fy_px", "cx_px", "cy_px"):
             v = getattr(self, name)
-            if v is not None and (not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0):
-                raise ParameterError(f"expected a positive number of pixels, got {v!r}", field=f"camera.{name}")
+            lo, hi = (1.0, MAX_FOCAL_PX) if name[0] == "f" else (0.0, MAX_PRINCIPAL_PX)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi):
+                raise ParameterError(f"expected pixels in [{lo:g}, {hi:g}], got {v!r}", field=f"camera.{name}")
+
+    def check_frame(self, width_px: int, height_px: int) -> None:
+        """InputError (``camera.fx_px`` / ``camera.fy_px``) when a focal length is more than
+        :data:`MAX_FOCAL_PER_SIDE` times the frame's longer side."""
+        side = max(width_px, height_px)
+        for name in ("fx_px", "fy_px"):
+            v = getattr(self, name)
+            if v is not None and v > MAX_FOCAL_PER_SIDE * side:
+                raise InputError(f"a focal length of {v:g} px is more than {MAX_FOCAL_PER_SIDE:g} times the "
+                                 f"frame's longer side ({side} px): intrinsics of another camera or frame size?",
+                                 field=f"camera.{name}")
 
     def matrix(self, width_px: int, height_px: int) -> np.ndarray:
         """The 3×3 camera matrix for a frame of the given size."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from helpcue.errors import InputError
@@ -130,7 +131,11 @@ class FaceGazePipeline:
         else:
             assert self.iris is not None  # mesh + iris models
             iris_px = np.stack([e.iris_centre for e in self.iris.run(frame, mesh.points)])
-        pose = self.head_pose.solve(mesh.points, k)
+        try:
+            pose = self.head_pose.solve(mesh.points, k)
+        except cv2.error:  # the solver asserts on degenerate points (a face a few pixels wide)
+            self.reset()
+            return FrameGaze(t_s=t, face=False, confidence=0.0, detected=tr.detected)
         g, ax, ay = gaze_angles(self.eyes.gaze_vectors(pose, iris_px, k))
         o_a, o_b = eye_openness(mesh.points)
         if not all(math.isfinite(v) for v in (ax, ay, pose.pitch_rad, pose.yaw_rad, pose.roll_rad)):

@@ -35,6 +35,7 @@ class WarningKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     WARNING_KIND_FRAMES_DROPPED: _ClassVar[WarningKind]
     WARNING_KIND_LATE_UTTERANCE: _ClassVar[WarningKind]
     WARNING_KIND_AUDIO_STALLED: _ClassVar[WarningKind]
+    WARNING_KIND_RECORDING_STOPPED: _ClassVar[WarningKind]
 
 class GazeDirection(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -84,6 +85,7 @@ WARNING_KIND_UNSPECIFIED: WarningKind
 WARNING_KIND_FRAMES_DROPPED: WarningKind
 WARNING_KIND_LATE_UTTERANCE: WarningKind
 WARNING_KIND_AUDIO_STALLED: WarningKind
+WARNING_KIND_RECORDING_STOPPED: WarningKind
 GAZE_DIRECTION_UNSPECIFIED: GazeDirection
 GAZE_DIRECTION_NO_FACE: GazeDirection
 GAZE_DIRECTION_UP: GazeDirection
