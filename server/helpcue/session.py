@@ -269,6 +269,11 @@ class SessionState:
         return max(times) if times else None
 
     @property
+    def pending_utterances(self) -> int:
+        """Utterances held ahead of the gaze stream (ended after the last tick)."""
+        return len(self._lang)
+
+    @property
     def last_tick_s(self) -> float | None:
         return self._last_tick_t
 

@@ -22,7 +22,8 @@ from helpcue.errors import BackendError, HelpcueError, InputError
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.server.events import FrameGazeEvent
 
-__all__ = ["AudioStage", "FrameInput", "FrameStage", "PerceptionOptions", "warm_up_perception"]
+__all__ = ["ASR_SLICE_S", "AudioStage", "FrameInput", "FrameStage", "PerceptionOptions", "audio_slices",
+           "warm_up_perception"]
 
 logger = logging.getLogger(__name__)
 
@@ -139,6 +140,25 @@ class FrameStage:
         return sample, event
 
 
+#: Audio the server gives the speech recogniser at a time (s): a longer chunk is fed in
+#: slices of this length, each its own turn on the ASR threads (the utterances are the
+#: same as for the whole chunk: the recogniser's stream does not depend on how it is cut).
+ASR_SLICE_S = 1.0
+
+
+def audio_slices(capture_time_s: float, sample_rate_hz: int, channels: int, pcm16: bytes,
+                 slice_s: float = ASR_SLICE_S) -> list[tuple[float, int, int, bytes]]:
+    """An audio chunk as :meth:`AudioStage.feed` arguments of at most ``slice_s`` each, in
+    whole frames, each with the time of its first frame. A chunk :meth:`AudioStage.feed`
+    will refuse (a bad format) is one slice, refused as a whole."""
+    frame = 2 * channels
+    rate = sample_rate_hz
+    step = max(1, int(rate * slice_s)) * frame
+    if channels not in (1, 2) or rate <= 0 or len(pcm16) <= step or len(pcm16) % frame:
+        return [(capture_time_s, sample_rate_hz, channels, pcm16)]
+    return [(capture_time_s + i / frame / rate, rate, channels, pcm16[i:i + step]) for i in range(0, len(pcm16), step)]
+
+
 class AudioStage:
     """A session's speech recogniser stream: PCM16 chunks in, utterances out."""
 
@@ -195,8 +215,13 @@ class AudioStage:
             out: list[Utterance] = self._transcriber.feed(pcm16, capture_time_s)
         except InputError as exc:
             raise _rename(exc, "audio_chunk", names) from None
-        self.audio_end_s = capture_time_s + len(pcm16) / (2 * channels * sample_rate_hz)
+        self.end_chunk(capture_time_s, sample_rate_hz, channels, pcm16)
         return out
+
+    def end_chunk(self, capture_time_s: float, sample_rate_hz: int, channels: int, pcm16: bytes) -> None:
+        """The chunk has been fed (whole, or in :func:`audio_slices`): audio is processed up
+        to its end (the same number either way)."""
+        self.audio_end_s = capture_time_s + len(pcm16) / (2 * channels * sample_rate_hz)
 
     def finish(self) -> list[Utterance]:
         if self._transcriber is None:

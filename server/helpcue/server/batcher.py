@@ -28,6 +28,15 @@ The engine thread is a single worker, so a session's engine state is only ever t
 by one thread; snapshots run on the same worker, and so do migrations (a ``migrate`` op
 moves the session to another version at its place in the op stream, see
 :mod:`helpcue.server.migration`): each tick is fused by the version that made it.
+
+Fair share of the engine thread. In one batch a session applies at most ``max_ops`` ops
+and collects at most ``max_ticks`` ticks (:class:`BatchLimits`); the rest waits for the
+next batch, in order: ticks still due from an op are collected before the next op is
+applied, so what each tick sees is unchanged and estimates are the same, only later.
+A session that jumps 599 s ahead, or floods utterances, thus costs the others at most
+its share of one batch. Utterances come to the engine already scored
+(:class:`UtteranceScore`, by the text model of the version they will meet, off this
+thread), so an op is a few microseconds and a tick ~50 (collect and fusion).
 """
 
 from __future__ import annotations
@@ -58,16 +67,17 @@ from helpcue.server.migration import migrate_session
 from helpcue.server.status import code_number, status_for
 from helpcue.session import DEFAULT_AUDIO_STALL_S, Tick, audio_stalled, watermark_s
 
-__all__ = ["Batcher", "ClientGaze", "MigrateTarget", "Op", "SessionCore", "run_batch"]
+__all__ = ["BatchLimits", "Batcher", "ClientGaze", "MigrateTarget", "Op", "SessionCore", "UtteranceScore", "run_batch"]
 
 logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
 class Op:
-    """One input for the engine: ``gaze``, ``utterance``, ``asr_utterance``,
-    ``robot_speech``, ``audio_mark`` (audio processed up to a time), ``migrate``
-    (a :class:`MigrateTarget`) or ``finish``."""
+    """One input for the engine: ``gaze``, ``utterance``, ``asr_utterance`` (an
+    :class:`UtteranceScore`), ``robot_speech``, ``audio_mark`` (audio processed up to a
+    time), ``migrate`` (a :class:`MigrateTarget`), ``rejected`` (a RejectedEvent of an
+    input refused before the engine) or ``finish``."""
 
     kind: str
     payload: Any
@@ -86,6 +96,26 @@ class ClientGaze:
     sample: GazeSample
     input_kind: str
     field: str
+
+
+@dataclass(frozen=True, slots=True)
+class UtteranceScore:
+    """Payload of an ``utterance`` / ``asr_utterance`` op: the utterance, its P(help), and
+    the engine (version) whose text model gave it. Applied to a session on another
+    version (a migration came between), it is scored again by that version's model."""
+
+    utterance: Utterance
+    p_help: float
+    engine: NeedEngine
+
+
+@dataclass(frozen=True, slots=True)
+class BatchLimits:
+    """What one session may do in one engine batch (``ServerConfig.max_session_ops_per_batch``
+    and ``max_session_ticks_per_batch``)."""
+
+    max_ops: int = 128
+    max_ticks: int = 100
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,6 +162,16 @@ class SessionCore:
         self.finished = False
         self.audio_stalled = False
         self.audio_stalls = 0
+        #: Ticks still due from an op when the batch's tick budget ran out: collect up to
+        #: this time (for the op that arrived then; True: it was ``finish``) first.
+        self._backlog: tuple[float, float, bool] | None = None
+        #: Utterances the engine holds ahead of the gaze stream (after the last batch).
+        self.pending_utterances = 0
+
+    @property
+    def backlogged(self) -> bool:
+        """Ticks are still due from an op applied in an earlier batch."""
+        return self._backlog is not None
 
     def watermark(self) -> float | None:
         return watermark_s(self.gaze_t, self.audio_t, lateness_budget_s=self.lateness_budget_s,
@@ -154,14 +194,24 @@ class SessionCore:
             self.audio_stalls,
         )
 
-    def apply(self, ops: Sequence[Op]) -> list[Event | TickItem]:
-        """Apply ``ops`` in order, collecting ticks as the watermark moves (see module doc).
+    def apply(self, ops: Sequence[Op], limits: BatchLimits = BatchLimits()) -> tuple[list[Event | TickItem], int]:
+        """Apply ``ops`` in order, collecting ticks as the watermark moves (see module doc),
+        within ``limits``: the ticks still due when they run out are collected first next
+        time, before any op.
 
         Returns what the ops made, in their order: events (transcripts, warnings,
-        rejections, a migration at the boundary it makes) and the ticks that fell due."""
+        rejections, a migration at the boundary it makes) and the ticks that fell due;
+        and how many of ``ops`` were applied (the caller keeps the rest for later)."""
         items: list[Event | TickItem] = []
+        budget = self._collect_backlog(items, limits.max_ticks)
+        done = 0
+        if self._backlog is not None:
+            return items, done
         session, state = self.session, self.session.state
         for op in ops:
+            if done >= limits.max_ops:
+                break
+            done += 1
             kind = op.kind
             input_kind = op.input_kind or kind
             try:
@@ -181,11 +231,15 @@ class SessionCore:
                         raise
                     self.gaze_t = sample.t_s
                 elif kind in ("utterance", "asr_utterance"):
-                    utt: Utterance = op.payload
+                    scored: UtteranceScore = op.payload
+                    utt = scored.utterance
                     known = [x for x in (self.gaze_t, self.audio_t) if x is not None]
                     self._check_gap(utt.end_s, max(known) if known else None, "utterance.end_s")
                     late_before = state.late_utterances
-                    p = session.push_utterance(utt)
+                    p = scored.p_help
+                    if scored.engine is not self.engine:  # scored before a migration
+                        p = float(self.engine.score_texts([utt.text])[0])
+                    state.push_language(utt, p)
                     if self.want_transcripts:
                         items.append(TranscriptEvent(utt, p, kind == "asr_utterance"))
                     if state.late_utterances > late_before:
@@ -208,11 +262,18 @@ class SessionCore:
                 elif kind == "migrate":
                     items.append(self._migrate(op.payload))
                     session, state = self.session, self.session.state
+                elif kind == "rejected":  # refused before the engine (perception, limits): in its place
+                    items.append(op.payload)
+                    continue
                 elif kind == "finish":
                     last = state.last_input_s
-                    if last is not None:
-                        items.extend((t, op.arrival_s, self.engine) for t in state.collect(last))
-                    self.finished = True
+                    if last is None:
+                        self.finished = True
+                        continue
+                    self._backlog = (last, op.arrival_s, True)
+                    budget = self._collect_backlog(items, budget)
+                    if self._backlog is not None:
+                        break
                     continue
                 else:  # pragma: no cover - ops are made by our own code
                     raise AssertionError(f"unknown op {kind!r}")
@@ -226,9 +287,34 @@ class SessionCore:
                     items.append(warning)
             w = self.watermark()
             if w is not None and (self.target_s is None or w > self.target_s):
-                items.extend((t, op.arrival_s, self.engine) for t in state.collect(w))
-                self.target_s = w
-        return items
+                self._backlog = (w, op.arrival_s, False)
+                budget = self._collect_backlog(items, budget)
+                if self._backlog is not None:
+                    break
+        self.pending_utterances = self.session.state.pending_utterances
+        return items, done
+
+    def _collect_backlog(self, items: list[Event | TickItem], budget: int) -> int:
+        """Collect at most ``budget`` of the ticks still due (the backlog); returns the
+        budget left. The backlog is done when no tick up to its time is left: the target
+        moves there (or, after ``finish``, the session is finished)."""
+        if self._backlog is None:
+            return budget
+        until, arrival, finish = self._backlog
+        state = self.session.state
+        if budget > 0:
+            # Ticks fall at k / rate: collecting up to the budget-th next one takes at most `budget`.
+            limit = min(until, (round(state.next_tick_s() * self.rate_hz) + budget - 1) / self.rate_hz)
+            ticks = state.collect(limit)
+            items.extend((t, arrival, self.engine) for t in ticks)
+            budget -= len(ticks)
+        if state.next_tick_s() > until + 1e-9:  # nothing up to `until` left (collect's own rule)
+            self._backlog = None
+            if finish:
+                self.finished = True
+            else:
+                self.target_s = until
+        return budget
 
     def _migrate(self, target: MigrateTarget) -> MigratedEvent:
         old = self.engine
@@ -262,22 +348,27 @@ class SessionCore:
         return self.want_estimates and round(tick.t_s * rate) % self.decimation == 0
 
 
-def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]]) -> list[list[Event]]:
-    """Apply each session's ops, then one fusion call per engine (loaded bundle version)
-    for all kept ticks. Each session's outputs come out in the order its ops made them:
-    an estimate where its tick fell due, among the transcripts, warnings and rejections."""
+def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]],
+              limits: BatchLimits = BatchLimits()) -> list[tuple[list[Event], int]]:
+    """Apply each session's ops (within ``limits``), then one fusion call per engine
+    (loaded bundle version) for all kept ticks. Each session's outputs come out in the
+    order its ops made them: an estimate where its tick fell due, among the transcripts,
+    warnings and rejections; with them, how many of its ops were applied."""
     # Slots in each session's output; those of estimates filled after the fusion calls.
     rows: list[list[Event | None]] = []
+    applied: list[int] = []
     by_engine: dict[int, tuple[NeedEngine, list[tuple[int, int, float]], list[Tick]]] = {}
     for i, (core, ops) in enumerate(work):
         row: list[Event | None] = []
         rows.append(row)
         try:
-            items = core.apply(ops)
+            items, done = core.apply(ops, limits)
         except Exception as exc:  # one session's bug must not take the others down
             logger.exception("session engine step failed")
             row.append(FatalEvent(exc))
+            applied.append(len(ops))
             continue
+        applied.append(done)
         for item in items:
             if not isinstance(item, tuple):
                 row.append(item)
@@ -293,24 +384,26 @@ def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]]) -> list[list[Eve
         (estimates,) = engine.estimates([group_ticks])
         for (i, pos, arrival), est in zip(places, estimates, strict=True):
             rows[i][pos] = EstimateEvent(est, arrival)
-    out: list[list[Event]] = []
-    for (core, _ops), row in zip(work, rows, strict=True):
+    out: list[tuple[list[Event], int]] = []
+    for (core, _ops), row, done in zip(work, rows, applied, strict=True):
         events: list[Event] = []
         for ev in row:
             assert ev is not None  # every slot was filled above
             events.append(ev)
             if isinstance(ev, EstimateEvent):
                 core.last_estimate_s = ev.estimate.t_s
-        out.append(events)
+        out.append((events, done))
     return out
 
 
 class Batcher:
     """Schedules :func:`run_batch` on the single engine thread (see module docstring)."""
 
-    def __init__(self, pool: ThreadPoolExecutor, metrics: Metrics, *, window_s: float = 0.0) -> None:
+    def __init__(self, pool: ThreadPoolExecutor, metrics: Metrics, *, window_s: float = 0.0,
+                 limits: BatchLimits = BatchLimits()) -> None:
         self._pool = pool
         self._window_s = window_s
+        self._limits = limits
         self._metrics = metrics
         self._due: dict[int, Any] = {}
         self._wake = asyncio.Event()
@@ -350,11 +443,13 @@ class Batcher:
                 continue
             t0 = time.monotonic()
             try:
-                results = await loop.run_in_executor(self._pool, run_batch, work)
+                results = await loop.run_in_executor(self._pool, run_batch, work, self._limits)
             except Exception as exc:  # pragma: no cover - run_batch catches per session
                 logger.exception("engine batch failed")
-                results = [[FatalEvent(exc)] for _ in work]
+                results = [([FatalEvent(exc)], len(ops)) for _core, ops in work]
             self._metrics.child("stage_seconds", "engine_batch").observe(time.monotonic() - t0)
             self._metrics.batch_sessions.observe(len(work))
-            for live, events in zip(lives, results, strict=True):
-                live.deliver(events)
+            for live, (core, ops), (events, done) in zip(lives, work, results, strict=True):
+                live.deliver(events, ops[done:])
+                if (done < len(ops) or core.backlogged) and not live.closed:
+                    self.notify(live)  # the rest in the next batch

@@ -75,6 +75,16 @@ class ServerConfig:
     max_estimate_decimation: int = 100
     #: Largest jump of an input's time past its stream's previous input (or the session start).
     max_input_gap_s: float = 600.0
+    #: Longest audio chunk (s of audio); a longer one is rejected in-band (RESOURCE_EXHAUSTED).
+    max_audio_chunk_s: float = 10.0
+    #: What one session may do in one engine batch; the rest waits for the next batch
+    #: (same estimates, later), so one session cannot hold the engine thread for the others.
+    max_session_ops_per_batch: int = 128
+    max_session_ticks_per_batch: int = 100
+    #: ScoreUtterance and GetSessionState calls in progress at once, in all and per client
+    #: (peer address); one more is RESOURCE_EXHAUSTED.
+    max_unary_calls: int = 16
+    max_unary_calls_per_client: int = 4
     #: Wait this long after the first due session before a fusion call, to batch more sessions.
     batch_window_ms: float = 2.0
     #: Load the speech recogniser and vision models before reporting SERVING.
@@ -82,6 +92,8 @@ class ServerConfig:
     # -- threads
     perception_threads: int = dataclasses.field(default_factory=_default_threads)
     asr_threads: int = 1
+    #: Threads that score utterances with the text model (sessions' and ScoreUtterance's).
+    text_threads: int = 1
     # -- shutdown
     drain_grace_s: float = 10.0
     # -- security
@@ -111,7 +123,13 @@ class ServerConfig:
         _int_range(self, "max_unconfigured_streams", 1, 100_000)
         _int_range(self, "perception_threads", 1, 256)
         _int_range(self, "asr_threads", 1, 256)
+        _int_range(self, "text_threads", 1, 256)
+        _int_range(self, "max_session_ops_per_batch", 1, 100_000)
+        _int_range(self, "max_session_ticks_per_batch", 1, 100_000)
+        _int_range(self, "max_unary_calls", 1, 100_000)
+        _int_range(self, "max_unary_calls_per_client", 1, self.max_unary_calls)
         _float_range(self, "max_audio_queue_s", 0.1, 3600.0)
+        _float_range(self, "max_audio_chunk_s", 0.01, self.max_audio_queue_s)
         _float_range(self, "idle_timeout_s", 0.1, 86400.0)
         _float_range(self, "first_message_timeout_s", 0.1, 3600.0)
         _float_range(self, "handshake_timeout_s", 0.1, 3600.0)

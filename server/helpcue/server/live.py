@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -79,12 +80,29 @@ class LiveSession:
     _ops_room: asyncio.Event = field(default_factory=asyncio.Event)
     _batcher: Batcher | None = None
     _max_out: int = 4096
+    #: The version the op stream will be on after the ops queued so far (a queued
+    #: ``migrate`` changes it): the text model that scores the next utterance.
+    _scoring_engine: NeedEngine | None = None
     tasks: list[asyncio.Task[Any]] = field(default_factory=list)
+
+    @property
+    def working(self) -> bool:
+        """The server still has work of this session: an input in perception or queued,
+        ops for the engine, ticks still due (the client is not idle while it waits)."""
+        return self.busy or bool(len(self.queue)) or bool(self._ops) or self.core.backlogged
+
+    @property
+    def scoring_engine(self) -> NeedEngine:
+        return self._scoring_engine or self.core.engine
 
     def take_ops(self) -> list[Op]:
         ops, self._ops = self._ops, []
         self._ops_room.set()
         return ops
+
+    def ops_waiting(self, kind: str) -> int:
+        """Ops of ``kind`` waiting for the engine."""
+        return sum(1 for op in self._ops if op.kind == kind)
 
     async def add_op(self, op: Op) -> None:
         while len(self._ops) >= MAX_PENDING_OPS and not self.closed:
@@ -95,6 +113,8 @@ class LiveSession:
             t = (op.payload.sample if isinstance(op.payload, ClientGaze) else op.payload).t_s
             if self.newest_gaze_s is None or t > self.newest_gaze_s:
                 self.newest_gaze_s = t
+        elif op.kind == "migrate":
+            self._scoring_engine = op.payload.engine
         assert self._batcher is not None
         self._batcher.notify(self)
 
@@ -109,7 +129,10 @@ class LiveSession:
             self.rejected += 1
         self.out.put_nowait(event)
 
-    def deliver(self, events: list[Event]) -> None:
+    def deliver(self, events: list[Event], leftover: Sequence[Op] = ()) -> None:
+        """The outputs of a batch, and the ops it had no room for (first in line next time)."""
+        if leftover:
+            self._ops[:0] = leftover
         for e in events:
             self.emit(e)
         if self.core.finished and not self.closed:

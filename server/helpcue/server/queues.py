@@ -24,7 +24,7 @@ the client down. The queue lives on the event loop; it is not thread-safe.
 from __future__ import annotations
 
 import asyncio
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -54,6 +54,7 @@ class InputQueue:
         self.max_audio_s = max_audio_s
         self._items: deque[Item] = deque()
         self._frames = 0
+        self._kinds: Counter[str] = Counter()
         self._audio_s = 0.0
         self._cond = asyncio.Condition()
         self._closed = False
@@ -61,6 +62,10 @@ class InputQueue:
 
     def __len__(self) -> int:
         return len(self._items)
+
+    def count(self, kind: str) -> int:
+        """Items of ``kind`` queued."""
+        return self._kinds[kind]
 
     @property
     def audio_queued_s(self) -> float:
@@ -84,6 +89,7 @@ class InputQueue:
             if self._closed:
                 return dropped
             self._items.append(item)
+            self._kinds[item.kind] += 1
             if item.kind == "video_frame":
                 self._frames += 1
             self._audio_s += item.audio_s
@@ -105,6 +111,7 @@ class InputQueue:
             if queued.kind == "video_frame":
                 del self._items[i]
                 self._frames -= 1
+                self._kinds["video_frame"] -= 1
                 return
 
     async def get(self) -> Item | None:
@@ -114,6 +121,7 @@ class InputQueue:
             if not self._items:
                 return None
             item = self._items.popleft()
+            self._kinds[item.kind] -= 1
             if item.kind == "video_frame":
                 self._frames -= 1
             self._audio_s = max(0.0, self._audio_s - item.audio_s)

@@ -13,9 +13,10 @@ engine op (:mod:`helpcue.server.migration`).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
-from collections.abc import AsyncIterable, AsyncIterator
+from collections.abc import AsyncIterable, AsyncIterator, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -68,6 +69,15 @@ else:
 _HALF_CLOSE_GRACE_S = 0.05
 
 
+def peer_address(peer: str) -> str:
+    """A call's client as its address without the port (``ipv4:10.0.0.7``); a peer gRPC
+    gives another way (``unix:...``) as it is."""
+    kind, _, rest = peer.partition(":")
+    if kind in ("ipv4", "ipv6") and ":" in rest:
+        return f"{kind}:{rest.rsplit(':', 1)[0]}"
+    return peer
+
+
 def open_recorder(folder: Path, session_id: str, config: pb.SessionConfig) -> SessionRecorder:
     """The recorder of a session that asked to be recorded; a folder that cannot be written
     (read-only, not a folder, disk full) refuses the session with UNIMPLEMENTED on
@@ -96,6 +106,9 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         self.engines = models.engines
         #: Streams waiting for their first message now.
         self._unconfigured = 0
+        #: ScoreUtterance / GetSessionState calls in progress, in all and by peer address.
+        self._unary = 0
+        self._unary_by: dict[str, int] = {}
 
     # ------------------------------------------------------------ helpers
     def engine(self, name: str, version: int, field: str) -> NeedEngine:
@@ -221,7 +234,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                     await reg.submit(live, item)
                 continue
             try:
-                item = input_item(msg, index)
+                item = input_item(msg, index, max_audio_chunk_s=self.config.max_audio_chunk_s)
             except HelpcueError as exc:
                 live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind or "", index))
                 continue
@@ -322,6 +335,28 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 await asyncio.get_running_loop().run_in_executor(None, recorder.close)
 
     # ------------------------------------------------------------ unary calls
+    @contextlib.contextmanager
+    def _unary_slot(self, context: Context) -> Iterator[str]:
+        """Room for one more ScoreUtterance / GetSessionState call: at most
+        ``max_unary_calls`` in progress, ``max_unary_calls_per_client`` of one peer address
+        (LimitError otherwise); yields the client's key for the fair text threads."""
+        client = peer_address(context.peer())
+        if self._unary >= self.config.max_unary_calls:
+            raise LimitError(f"already {self.config.max_unary_calls} ScoreUtterance/GetSessionState calls in "
+                             "progress; retry shortly", field="max_unary_calls")
+        if self._unary_by.get(client, 0) >= self.config.max_unary_calls_per_client:
+            raise LimitError(f"already {self.config.max_unary_calls_per_client} ScoreUtterance/GetSessionState "
+                             "calls in progress from this client; wait for them", field="max_unary_calls_per_client")
+        self._unary += 1
+        self._unary_by[client] = self._unary_by.get(client, 0) + 1
+        try:
+            yield f"client {client}"
+        finally:
+            self._unary -= 1
+            self._unary_by[client] -= 1
+            if not self._unary_by[client]:
+                del self._unary_by[client]
+
     async def ScoreUtterance(  # noqa: N802
         self, request: pb.ScoreUtteranceRequest, context: Context
     ) -> pb.ScoreUtteranceResponse:
@@ -333,8 +368,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 Utterance(0.0, 0.0, request.text)
             except InputError as exc:
                 raise InputError(exc.detail, field="text") from None
-            loop = asyncio.get_running_loop()
-            p = await loop.run_in_executor(self.registry.engine_pool, engine.score_texts, [request.text])
+            with self._unary_slot(context) as client:
+                p = await self.registry.text.run(client, engine.score_texts, [request.text])
         except HelpcueError as exc:
             await self._fail(context, exc)
         return pb.ScoreUtteranceResponse(p_help=float(p[0]), bundle_name=engine.name, bundle_version=engine.version)
@@ -343,12 +378,13 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         self, request: pb.GetSessionStateRequest, context: Context
     ) -> pb.GetSessionStateResponse:
         try:
-            try:
-                st = await self.registry.state(request.session_id, request.resume_token)
-            except InputError:
-                # The token is the capability; the same answer whether or not the id exists.
-                raise InputError(f"no session {request.session_id!r} with this resume token",
-                                 field="resume_token") from None
+            with self._unary_slot(context):
+                try:
+                    st = await self.registry.state(request.session_id, request.resume_token)
+                except InputError:
+                    # The token is the capability; the same answer whether or not the id exists.
+                    raise InputError(f"no session {request.session_id!r} with this resume token",
+                                     field="resume_token") from None
         except HelpcueError as exc:
             await self._fail(context, exc)
         engine: NeedEngine = st["engine"]

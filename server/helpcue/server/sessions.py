@@ -42,22 +42,25 @@ from typing import Any
 
 from helpcue.engine import NeedEngine, Session
 from helpcue.errors import HelpcueError, InputError, LimitError, OrderError, ProtocolError
-from helpcue.server.backends import AudioStage, FrameInput, FrameStage, PerceptionOptions
-from helpcue.server.batcher import Batcher, ClientGaze, MigrateTarget, Op, SessionCore
+from helpcue.inputs import Utterance
+from helpcue.server.backends import AudioStage, FrameInput, FrameStage, PerceptionOptions, audio_slices
+from helpcue.server.batcher import Batcher, BatchLimits, ClientGaze, MigrateTarget, Op, SessionCore, UtteranceScore
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import RejectedEvent, WarningEvent
+from helpcue.server.fair_pool import FairPool
 from helpcue.server.live import LiveSession, SessionOptions
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import InputQueue, Item
 from helpcue.server.status import DrainingError, code_number, status_for
+from helpcue.session import MAX_AUDIO_STALL_S, MAX_PENDING_UTTERANCES
 from helpcue.snapshots import SnapshotKeys, seal, unseal
 
 __all__ = ["SessionRegistry"]
 
 logger = logging.getLogger(__name__)
 
-#: Inputs that need no perception stage.
-_LIGHT = frozenset({"gaze", "utterance", "robot_speech"})
+#: Inputs that go to the engine as they are (utterances are scored on the text threads first).
+_LIGHT = frozenset({"gaze", "robot_speech"})
 
 
 def _input_kind(item: Item) -> str:
@@ -87,6 +90,7 @@ class SessionRegistry:
         perception_pool: ThreadPoolExecutor,
         asr_pool: ThreadPoolExecutor,
         perception: PerceptionOptions,
+        text_pool: ThreadPoolExecutor,
         default_of: Callable[[str], NeedEngine] | None = None,
         snapshot_keys: SnapshotKeys | None = None,
     ) -> None:
@@ -102,7 +106,12 @@ class SessionRegistry:
         self.perception_pool = perception_pool
         self.asr_pool = asr_pool
         self.perception = perception
-        self.batcher = Batcher(engine_pool, metrics, window_s=config.batch_window_ms / 1000.0)
+        #: The pools' threads shared by used time between sessions (and ScoreUtterance clients).
+        self.vision = FairPool(perception_pool, config.perception_threads)
+        self.asr = FairPool(asr_pool, config.asr_threads)
+        self.text = FairPool(text_pool, config.text_threads)
+        limits = BatchLimits(max_ops=config.max_session_ops_per_batch, max_ticks=config.max_session_ticks_per_batch)
+        self.batcher = Batcher(engine_pool, metrics, window_s=config.batch_window_ms / 1000.0, limits=limits)
         self.active: dict[str, LiveSession] = {}
         self.resumable: OrderedDict[str, _Detached] = OrderedDict()
         self.draining = False
@@ -125,7 +134,7 @@ class SessionRegistry:
             await asyncio.sleep(min(1.0, self.config.idle_timeout_s / 4))
             now = time.monotonic()
             for live in list(self.active.values()):
-                if now - live.last_input_s > self.config.idle_timeout_s and not live.ending:
+                if now - live.last_input_s > self.config.idle_timeout_s and not live.ending and not live.working:
                     live.fail(LimitError(f"no input for {self.config.idle_timeout_s:g} s", field="idle_timeout_s"))
             for sid, det in list(self.resumable.items()):
                 if det.expires_s < now:
@@ -228,6 +237,8 @@ class SessionRegistry:
         # until a full garbage collection, rare in a serving process (app.settle_gc).
         live.tasks.clear()
         live._ops_room.set()
+        for pool in (self.vision, self.asr, self.text):
+            pool.forget(live.id)
         if self.active.get(live.id) is live:
             del self.active[live.id]
         self.metrics.active_sessions.set(len(self.active))
@@ -267,7 +278,11 @@ class SessionRegistry:
             self.metrics.version_active_sessions.labels(key[0], str(key[1])).set(counts.get(key, (0, 0))[0])
 
     def _restore(self, engine: NeedEngine, data: bytes) -> Session:
-        return engine.restore_session(data, max_lead_s=self.config.max_input_gap_s)
+        # A snapshot taken while ticks were still due from an op (the batch's tick budget)
+        # has its newest input up to an input gap, plus the budget and the audio stall
+        # the watermark lags by, past its next tick.
+        lead = self.config.max_input_gap_s + self.config.max_lateness_budget_s + MAX_AUDIO_STALL_S + 1.0
+        return engine.restore_session(data, max_lead_s=lead)
 
     async def _in_engine(self, fn: Callable[..., Any], *args: Any) -> Any:
         return await asyncio.get_running_loop().run_in_executor(self.engine_pool, fn, *args)
@@ -290,7 +305,6 @@ class SessionRegistry:
     # ------------------------------------------------------------ processing
     async def _process(self, live: LiveSession) -> None:
         """Run the session's inputs in order: perception in the pools, ops to the batcher."""
-        loop = asyncio.get_running_loop()
         frames: FrameStage | None = None
         audio: AudioStage | None = None
         try:
@@ -309,7 +323,7 @@ class SessionRegistry:
                         if frames is None:
                             frames = FrameStage(self.perception, live.options.camera)
                         t0 = time.monotonic()
-                        sample, fg = await loop.run_in_executor(self.perception_pool, frames.process, item.payload)
+                        sample, fg = await self.vision.run(live.id, frames.process, item.payload)
                         self.metrics.child("stage_seconds", "frame").observe(time.monotonic() - t0)
                         if "frame_gaze" in live.options.outputs:
                             live.emit(fg)
@@ -318,22 +332,34 @@ class SessionRegistry:
                         if audio is None:
                             audio = AudioStage(self.perception)
                         t0 = time.monotonic()
-                        utts = await loop.run_in_executor(self.asr_pool, audio.feed, *item.payload)
+                        utts = []
+                        for piece in audio_slices(*item.payload):  # each its own turn on the ASR threads
+                            utts += await self.asr.run(live.id, audio.feed, *piece)
+                        audio.end_chunk(*item.payload)
                         self.metrics.child("stage_seconds", "audio").observe(time.monotonic() - t0)
                         for u in utts:
-                            await live.add_op(Op("asr_utterance", u, item.arrival_s, item.index, item.kind))
+                            await self._add_utterance(live, "asr_utterance", u, item)
                         await live.add_op(Op("audio_mark", audio.audio_end_s, item.arrival_s, item.index, item.kind))
+                    elif item.kind == "utterance":
+                        # Late ones count too: every utterance not yet consumed by a tick.
+                        if live.ops_waiting("utterance") + live.core.pending_utterances >= MAX_PENDING_UTTERANCES:
+                            raise LimitError(f"already {MAX_PENDING_UTTERANCES} utterances ahead of the gaze stream "
+                                             "or waiting for the engine; send the gaze samples up to them first",
+                                             field="utterance.end_s")
+                        await self._add_utterance(live, "utterance", item.payload, item)
                     elif item.kind == "end":
                         if audio is not None:
-                            for u in await loop.run_in_executor(self.asr_pool, audio.finish):
-                                await live.add_op(Op("asr_utterance", u, item.arrival_s, item.index, "audio_chunk"))
+                            for u in await self.asr.run(live.id, audio.finish):
+                                await self._add_utterance(live, "asr_utterance", u, item, "audio_chunk")
                         await live.add_op(Op("finish", None, item.arrival_s, item.index, "end"))
                         return
                     else:
                         await live.add_op(Op(item.kind, item.payload, item.arrival_s, item.index, item.kind))
                 except HelpcueError as exc:  # counted in helpcue_inputs_rejected_total when sent
-                    live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, item.kind,
-                                            item.index))
+                    # Through the engine ops, so that it comes out in the order of the inputs.
+                    rejected = RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, item.kind,
+                                             item.index)
+                    await live.add_op(Op("rejected", rejected, item.arrival_s, item.index, item.kind))
                 finally:
                     live.busy = False
         except asyncio.CancelledError:
@@ -344,6 +370,15 @@ class SessionRegistry:
             # A cancel's traceback keeps this frame: let go of the vision models (several
             # MB of onnxruntime sessions) and the recogniser stream now.
             frames = audio = item = None
+
+    async def _add_utterance(self, live: LiveSession, kind: str, utt: Utterance, item: Item,
+                             input_kind: str = "") -> None:
+        """Score ``utt`` on the text threads (by the text model of the version the op
+        stream will be on), then queue it for the engine."""
+        engine = live.scoring_engine
+        p = await self.text.run(live.id, engine.score_texts, [utt.text])
+        await live.add_op(Op(kind, UtteranceScore(utt, float(p[0]), engine), item.arrival_s, item.index,
+                             input_kind or item.kind))
 
     async def submit(self, live: LiveSession, item: Item) -> None:
         """Queue one input of an attached session (called by the servicer's reader)."""

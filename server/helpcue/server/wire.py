@@ -14,7 +14,7 @@ import secrets
 import time
 
 from helpcue.audio.pcm import check_format
-from helpcue.errors import BackendError, InputError, ProtocolError
+from helpcue.errors import BackendError, InputError, LimitError, ProtocolError
 from helpcue.inputs import MAX_TIME_S, GazeSample, NeedEstimate, RobotSpeech, Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.server.backends import FrameInput
@@ -150,8 +150,9 @@ def gaze_item(g: pb.GazeSample, index: int, now: float, *, input_kind: str = "ga
     return Item("gaze", ClientGaze(sample, input_kind, field), now, index)
 
 
-def input_item(msg: pb.ClientMessage, index: int) -> Item:
-    """One input message as a queue item (engine types validate the values)."""
+def input_item(msg: pb.ClientMessage, index: int, *, max_audio_chunk_s: float = 10.0) -> Item:
+    """One input message as a queue item (engine types validate the values); an audio
+    chunk longer than ``max_audio_chunk_s`` is a LimitError on ``audio_chunk.pcm16``."""
     kind = msg.WhichOneof("kind")
     now = time.monotonic()
     try:
@@ -180,6 +181,10 @@ def input_item(msg: pb.ClientMessage, index: int) -> Item:
             except InputError as exc:
                 raise InputError(exc.detail, field=f"audio_chunk.{exc.field}") from None
             seconds = len(a.pcm16) / (2.0 * a.channels * a.sample_rate_hz)
+            if seconds > max_audio_chunk_s:
+                raise LimitError(f"a chunk of {seconds:.2f} s of audio; at most max_audio_chunk_s="
+                                 f"{max_audio_chunk_s:g} s per chunk (send audio as it is captured, in short chunks)",
+                                 field="audio_chunk.pcm16")
             payload4 = (a.capture_time_s, a.sample_rate_hz, a.channels, a.pcm16)
             return Item("audio_chunk", payload4, now, index, audio_s=seconds)
     except InputError as exc:
