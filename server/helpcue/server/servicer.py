@@ -16,6 +16,7 @@ import asyncio
 import contextlib
 import logging
 import time
+from collections import OrderedDict
 from collections.abc import AsyncIterable, AsyncIterator, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -85,7 +86,8 @@ def open_recorder(folder: Path, session_id: str, config: pb.SessionConfig) -> Se
     try:
         return SessionRecorder(folder, session_id, config)
     except OSError as exc:
-        raise BackendError(f"this server cannot record now: record_dir {folder}: {exc.strerror or exc}",
+        why = "not a folder" if folder.exists() and not folder.is_dir() else exc.strerror or str(exc)
+        raise BackendError(f"this server cannot record now: record_dir {folder}: {why}",
                            field="config.record") from None
 
 
@@ -104,8 +106,9 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         self.metrics = metrics
         self.models = models
         self.engines = models.engines
-        #: Streams waiting for their first message now.
-        self._unconfigured = 0
+        #: Streams waiting for their first message now (oldest first), each with the event
+        #: that ends its wait when newer streams need its place.
+        self._unconfigured: OrderedDict[object, asyncio.Event] = OrderedDict()
         #: ScoreUtterance / GetSessionState calls in progress, in all and by peer address.
         self._unary = 0
         self._unary_by: dict[str, int] = {}
@@ -141,25 +144,41 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
 
     # ------------------------------------------------------------ Session
     async def _first_message(self, requests: AsyncIterator[pb.ClientMessage]) -> pb.ClientMessage:
-        """The stream's SessionConfig, within ``first_message_timeout_s``; at most
-        ``max_unconfigured_streams`` streams wait for theirs at once, so that streams that
-        never send one cannot take the slots health checks and admin calls need."""
+        """The stream's SessionConfig, within ``first_message_timeout_s``.
+
+        At most ``max_unconfigured_streams`` streams wait for theirs at once, so that
+        streams that never send one cannot take the slots of gRPC's concurrent-call limit
+        that health checks, admin calls and real sessions need: a new stream beyond that
+        ends the one that has waited longest (RESOURCE_EXHAUSTED), and gets its chance;
+        a client sends its config right away, so only a flood of streams faster than
+        that can end one."""
         limit = self.config.max_unconfigured_streams
-        if self._unconfigured >= limit:
-            raise LimitError(f"already {limit} streams are waiting for their SessionConfig; send the config "
-                             "as the first message", field="max_unconfigured_streams")
-        self._unconfigured += 1
+        while len(self._unconfigured) >= limit:
+            _stream, evict = self._unconfigured.popitem(last=False)
+            evict.set()
+        me, evicted = object(), asyncio.Event()
+        self._unconfigured[me] = evicted
+        read = asyncio.ensure_future(anext(requests))
+        shed = asyncio.ensure_future(evicted.wait())
         try:
-            first = await asyncio.wait_for(anext(requests), self.config.first_message_timeout_s)
+            await asyncio.wait((read, shed), timeout=self.config.first_message_timeout_s,
+                               return_when=asyncio.FIRST_COMPLETED)
+            if not read.done():
+                if evicted.is_set():
+                    raise LimitError(f"more than {limit} streams were waiting for their SessionConfig, this one "
+                                     "the longest; send the config as the first message",
+                                     field="max_unconfigured_streams")
+                raise LimitError(f"no SessionConfig within {self.config.first_message_timeout_s:g} s",
+                                 field="first_message_timeout_s")
+            first = read.result()
         except StopAsyncIteration:
             raise ProtocolError("the stream ended before its SessionConfig", field="config") from None
-        except TimeoutError:
-            raise LimitError(f"no SessionConfig within {self.config.first_message_timeout_s:g} s",
-                             field="first_message_timeout_s") from None
         except DecodeError as exc:
             raise _not_a_message(1, exc, "config") from None
         finally:
-            self._unconfigured -= 1
+            self._unconfigured.pop(me, None)
+            for task in (read, shed):
+                task.cancel()
         if first.WhichOneof("kind") != "config":
             raise ProtocolError(f"the first message must be a SessionConfig, got {first.WhichOneof('kind')}",
                                 field="config")

@@ -15,10 +15,14 @@ import numpy as np
 
 from helpcue.errors import InputError
 
-__all__ = ["MAX_SIDE_PX", "PixelFormat", "decode_image_bytes", "decode_raw_frame"]
+__all__ = ["MAX_FRAME_PIXELS", "MAX_SIDE_PX", "PixelFormat", "decode_image_bytes", "decode_raw_frame"]
 
 #: Largest accepted frame side in pixels.
 MAX_SIDE_PX = 8192
+#: Most pixels of one frame (a 4K UHD frame, 3840 x 2160): a decoded frame is at most
+#: 25 MB of BGR, and the decoder's own buffer (up to 8 bytes a pixel, a 16-bit RGBA PNG)
+#: at most 66 MB; a small file that declares more is refused from its header.
+MAX_FRAME_PIXELS = 3840 * 2160
 PixelFormat = Literal["bgr", "rgb", "gray", "i420", "nv12"]
 
 _JPEG_SOI = b"\xff\xd8\xff"
@@ -35,9 +39,9 @@ def decode_image_bytes(data: bytes, *, field: str = "frame.data") -> np.ndarray:
 
     Truncated files (no JPEG end-of-image marker after the last scan, no PNG ``IEND``
     chunk), other formats and undecodable bytes are rejected; so are images with a side
-    over :data:`MAX_SIDE_PX`, from the size in their header before any pixel is decoded
-    (a small file can declare a huge picture). Bytes after a JPEG's end-of-image marker
-    are ignored.
+    over :data:`MAX_SIDE_PX` or more than :data:`MAX_FRAME_PIXELS` pixels, from the size
+    in their header before any pixel is decoded (a small file can declare a huge
+    picture). Bytes after a JPEG's end-of-image marker are ignored.
     """
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise InputError(f"expected bytes, got {type(data).__name__}", field=field)
@@ -63,6 +67,9 @@ def decode_image_bytes(data: bytes, *, field: str = "frame.data") -> np.ndarray:
 def _check_size(w: int, h: int, field: str) -> None:
     if h > MAX_SIDE_PX or w > MAX_SIDE_PX:
         raise InputError(f"expected sides of at most {MAX_SIDE_PX} px, got {w}x{h}", field=field)
+    if w * h > MAX_FRAME_PIXELS:
+        raise InputError(f"expected at most {MAX_FRAME_PIXELS} pixels (3840x2160), got {w}x{h} = {w * h}",
+                         field=field)
 
 
 def _check_jpeg(raw: bytes, field: str) -> None:
@@ -159,6 +166,9 @@ def decode_raw_frame(data: bytes, width: int, height: int, pixel_format: PixelFo
     """
     w = _check_side(width, "frame.width")
     h = _check_side(height, "frame.height")
+    if w * h > MAX_FRAME_PIXELS:
+        raise InputError(f"expected at most {MAX_FRAME_PIXELS} pixels (3840x2160), got {w}x{h} = {w * h}",
+                         field="frame.width")
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise InputError(f"expected bytes, got {type(data).__name__}", field="frame.data")
     buf = np.frombuffer(bytes(data), dtype=np.uint8)
