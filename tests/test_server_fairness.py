@@ -174,10 +174,10 @@ def test_unary_calls_are_bounded_per_client(default_bundle_dir: object) -> None:
             t.start()
         for t in threads:
             t.join(60)
-        refused = [r for r in results if isinstance(r, grpc.RpcError)]
+        refused = [r for r in results if isinstance(r, grpc.Call)]
         assert len(results) == 3 and 1 <= len(refused) <= 2
-        assert all(r.code() == C.RESOURCE_EXHAUSTED for r in refused)  # type: ignore[attr-defined]
-        assert all("max_unary_calls_per_client: already 1" in r.details() for r in refused)  # type: ignore[attr-defined]
+        assert all(r.code() == C.RESOURCE_EXHAUSTED for r in refused)
+        assert all("max_unary_calls_per_client: already 1" in (r.details() or "") for r in refused)
         assert c.score_utterance("where does this go") > 0  # and the next one is served
 
 

@@ -94,10 +94,10 @@ def test_a_detached_session_id_is_not_taken_without_its_token(server: RunningSer
         squat.close()
         assert code == C.FAILED_PRECONDITION
         assert details.startswith("config.session_id: session 'victim' is detached and kept for a resume"), details
-        out = run_session(c, m.session_config(session_id="victim", resume_token=token, lateness_budget_s=0.0),
-                          GAZE[90:])
-    assert out[0].started.resumed
-    assert [e.time_s for e in estimates_of(out)][-1] == 4.0
+        resumed = run_session(c, m.session_config(session_id="victim", resume_token=token, lateness_budget_s=0.0),
+                              GAZE[90:])
+    assert resumed[0].started.resumed
+    assert [e.time_s for e in estimates_of(resumed)][-1] == 4.0
 
 
 @pytest.mark.parametrize(("camera", "field", "expected"), [
@@ -109,9 +109,10 @@ def test_a_detached_session_id_is_not_taken_without_its_token(server: RunningSer
 ])
 def test_camera_intrinsics_out_of_range_are_refused_at_config_time(server: RunningServer, camera: tuple[float, ...],
                                                                    field: str, expected: str) -> None:
+    fx, fy, cx, cy = camera
     """fx = 1e9 or 1e-308 used to be accepted; the first face frame then ended INTERNAL."""
     with server.client() as c:
-        code, details = status_of(lambda: run_session(c, m.session_config(camera_px=camera), GAZE[:3]))
+        code, details = status_of(lambda: run_session(c, m.session_config(camera_px=(fx, fy, cx, cy)), GAZE[:3]))
     assert code == C.INVALID_ARGUMENT
     assert details.startswith(f"{field}: expected pixels in {expected}"), details
 
@@ -154,10 +155,13 @@ def test_two_authorization_headers_are_unauthenticated(tmp_path: Path, default_b
                                        request_serializer=pb.ScoreUtteranceRequest.SerializeToString,
                                        response_deserializer=pb.ScoreUtteranceResponse.FromString)
             request = pb.ScoreUtteranceRequest(text="where does this go")
-            assert stub(request, metadata=[("authorization", f"Bearer {good}")], timeout=10).p_help > 0
-            for twice in ([("authorization", "Bearer nope-nope-nope-nope"), ("authorization", f"Bearer {good}")],
-                          [("authorization", f"Bearer {good}"), ("authorization", f"Bearer {other}")]):
-                code, details = status_of(lambda t=twice: stub(request, metadata=t, timeout=10))  # type: ignore[misc]
+            assert stub(request, metadata=(("authorization", f"Bearer {good}"),), timeout=10).p_help > 0
+            def twice(first: str, second: str) -> None:
+                stub(request, metadata=(("authorization", first), ("authorization", second)), timeout=10)
+
+            for first, second in (("Bearer nope-nope-nope-nope", f"Bearer {good}"),
+                                  (f"Bearer {good}", f"Bearer {other}")):
+                code, details = status_of(lambda a=first, b=second: twice(a, b))
                 assert code == C.UNAUTHENTICATED and "2 'authorization' headers" in details
 
 

@@ -65,7 +65,7 @@ def client_messages(draw: st.DrawFn) -> pb.ClientMessage:
         c.camera.cx_px, c.camera.cy_px = draw(doubles), draw(doubles)
         c.calibration.center_offset_x_rad = draw(doubles)
         c.calibration.center_offset_y_rad = draw(doubles)
-        c.outputs.extend(draw(st.lists(st.integers(0, 2**31 - 1), max_size=3)))
+        c.outputs.extend(draw(st.lists(st.integers(0, 2**31 - 1), max_size=3)))  # type: ignore[arg-type]
         c.estimate_decimation = draw(uint32s)
         c.queue_policy = draw(st.integers(0, 5))  # type: ignore[assignment]
         c.resume_token = draw(st.one_of(st.just(""), texts))
@@ -78,7 +78,8 @@ def client_messages(draw: st.DrawFn) -> pb.ClientMessage:
     elif kind == "gaze_samples":
         msg.gaze_samples.samples.extend(gaze_of(draw) for _ in range(draw(st.integers(0, 4))))
     elif kind == "video_frame":
-        msg.video_frame.CopyFrom(pb.VideoFrame(capture_time_s=draw(doubles), encoding=draw(st.integers(0, 6)),
+        msg.video_frame.CopyFrom(pb.VideoFrame(capture_time_s=draw(doubles),
+                                               encoding=draw(st.integers(0, 6)),  # type: ignore[arg-type]
                                                data=draw(blobs), width_px=draw(uint32s), height_px=draw(uint32s)))
     elif kind == "audio_chunk":
         msg.audio_chunk.CopyFrom(pb.AudioChunk(capture_time_s=draw(doubles), sample_rate_hz=draw(uint32s),

@@ -62,13 +62,13 @@ def recorded(session_id: str) -> pb.ClientMessage:
 def refused_then_served(record_dir: Path, why: str) -> None:
     """With room for one session: the recorded one is refused, naming ``why``, and the next
     session (not recorded) is served, so the refused one was not left open."""
-    with RunningServer(record_dir=record_dir, max_sessions=1, metrics_port=None, warm_up_perception=False) as s:
-        with s.client() as c:
-            code, details = status_of(lambda: run_session(c, recorded("rec"), GAZE[:30]))
-            assert code == C.UNIMPLEMENTED, details
-            assert details.startswith(f"config.record: this server cannot record now: record_dir {record_dir}: {why}")
-            assert s.active() == 0
-            assert len(estimates_of(run_session(c, m.session_config(lateness_budget_s=0.0), GAZE))) == 4
+    with RunningServer(record_dir=record_dir, max_sessions=1, metrics_port=None, warm_up_perception=False) as s, \
+            s.client() as c:
+        code, details = status_of(lambda: run_session(c, recorded("rec"), GAZE[:30]))
+        assert code == C.UNIMPLEMENTED, details
+        assert details.startswith(f"config.record: this server cannot record now: record_dir {record_dir}: {why}")
+        assert s.active() == 0
+        assert len(estimates_of(run_session(c, m.session_config(lateness_budget_s=0.0), GAZE))) == 4
 
 
 def test_a_record_dir_that_is_a_file(tmp_path: Path, errors: pytest.LogCaptureFixture,

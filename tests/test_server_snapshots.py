@@ -129,6 +129,7 @@ def _mutated(payload: dict[str, Any], path: tuple[Any, ...], value: Any) -> dict
 
 @pytest.mark.parametrize(("path", "value", "field"), [
     (("last_gaze_t",), 1e300, "last_gaze_t"),
+    (("last_gaze_t",), 10**400, "last_gaze_t"),  # an integer beyond a double: OverflowError, once UNKNOWN
     (("k_next",), -10**15, "k_next"),
     (("k_next",), 10**15, "k_next"),
     (("lang",), [[1e300, 0.5, "help"]], "lang[0].end_s"),

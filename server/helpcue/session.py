@@ -70,7 +70,7 @@ DEFAULT_AUDIO_STALL_S = 2.0
 #: Largest ``audio_stall_s`` a session may ask for.
 MAX_AUDIO_STALL_S = 60.0
 #: How far past its next tick (s) a restored snapshot's times may lie, unless the
-#: caller says otherwise (the server: its ``max_input_gap_s``).
+#: caller says otherwise (the server: its ``max_input_gap_s`` and the lags above it).
 MAX_SNAPSHOT_LEAD_S = 600.0
 #: Most gaze samples a snapshot may hold ahead of its next tick (a live session holds
 #: those within the lateness budget and audio stall: ~70 s at most).
@@ -371,8 +371,9 @@ class SessionState:
         ``snapshot.lang[2].end_s``): types, the engine's limits on counts and text, and
         consistency with the session clock — ``k_next`` follows from the last tick, and no
         time lies more than ``max_lead_s`` past the next tick (the server passes its
-        ``max_input_gap_s``), so a restored session never has more ticks to emit at once
-        than a live input could cause."""
+        ``max_input_gap_s`` plus the lateness budget and audio stall its ticks may lag
+        by), so a restored session never has more ticks to emit than a live input
+        could cause."""
         f = Fields(cls.read_snapshot(data), "snapshot")
         start = check_time(f.real("start_s", 0.0, MAX_TIME_S), "snapshot.start_s")
         s = cls(params, start_s=start)

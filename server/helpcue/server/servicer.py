@@ -347,6 +347,11 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                     if kind == "estimate":
                         live.estimates_sent += 1
                     yield msg
+        except grpc.aio.AbortError:
+            raise
+        except Exception as exc:  # our bug: INTERNAL, logged with its traceback (never UNKNOWN)
+            outcome = "error"
+            await self._fail(context, exc)
         finally:
             self.registry.close(live, outcome=outcome, resumable=resumable)
             if recorder is not None:
@@ -391,6 +396,10 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 p = await self.registry.text.run(client, engine.score_texts, [request.text])
         except HelpcueError as exc:
             await self._fail(context, exc)
+        except grpc.aio.AbortError:
+            raise
+        except Exception as exc:  # our bug: INTERNAL, logged with its traceback (never UNKNOWN)
+            await self._fail(context, exc)
         return pb.ScoreUtteranceResponse(p_help=float(p[0]), bundle_name=engine.name, bundle_version=engine.version)
 
     async def GetSessionState(  # noqa: N802
@@ -405,6 +414,10 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                     raise InputError(f"no session {request.session_id!r} with this resume token",
                                      field="resume_token") from None
         except HelpcueError as exc:
+            await self._fail(context, exc)
+        except grpc.aio.AbortError:
+            raise
+        except Exception as exc:  # our bug: INTERNAL, logged with its traceback (never UNKNOWN)
             await self._fail(context, exc)
         engine: NeedEngine = st["engine"]
         return pb.GetSessionStateResponse(
