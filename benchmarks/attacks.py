@@ -20,8 +20,8 @@ that makes an estimate due to receiving the estimate (and the server's own
   server ends them;
 * ``png_bombs``: one session sends PNG frames of 8192 x 8192 pixels (71 KB each) at 30 fps.
 
-Then memory: the server's resident memory after 200 cancelled video sessions (4 JPEG
-frames each, cancelled with frames in the pipeline) and after 50 failed loads of a
+Then memory: the server's resident memory after 200 cancelled video sessions (JPEG
+frames at 30 fps, cancelled after 0.5 s with frames in the pipeline) and after 50 failed loads of a
 bundle whose golden check fails after its models are loaded, each against the memory
 after a warm-up of the same.
 
@@ -298,22 +298,28 @@ def run_attack(kind: str, target: str, duration_s: float) -> dict[str, Any]:
 
 # ---------------------------------------------------------------- memory
 def cancelled_video_sessions(target: str, pid: int, n: int) -> dict[str, Any]:
+    """``n`` sessions that stream JPEG frames at 30 fps (with ``frame_gaze`` outputs) and are
+    cancelled after 0.5 s, frames still in the pipeline; resident memory before and after."""
     import cv2
     from helpcue_client import Client
     from helpcue_client import messages as m
 
     cap = cv2.VideoCapture(str(VIDEO))
-    frames = [cv2.imencode(".jpg", cap.read()[1])[1].tobytes() for _ in range(4)]
+    frames = [cv2.imencode(".jpg", cap.read()[1])[1].tobytes() for _ in range(30)]
 
     def one(i: int, c: Client) -> None:
         def inputs() -> Any:
+            t0 = time.monotonic()
             for k, jpg in enumerate(frames):
-                yield m.video_frame(k / 15, jpg)
-            time.sleep(0.2)
+                time.sleep(max(0.0, t0 + k / 30 - time.monotonic()))
+                yield m.video_frame(k / 30, jpg)
+            time.sleep(5.0)
 
-        stream = c.session(m.session_config(session_id=f"bench-video-{i}"), inputs(), send_end=False)
-        for k, _out in enumerate(stream):
-            if k >= 2:
+        stream = c.session(m.session_config(session_id=f"bench-video-{i}", outputs=["estimate", "frame_gaze"]),
+                           inputs(), send_end=False)
+        t0 = time.monotonic()
+        for _out in stream:
+            if time.monotonic() - t0 > 0.5:
                 break
         stream.close()
 

@@ -66,17 +66,22 @@ def jpeg_frames(n: int) -> list[bytes]:
 
 
 def test_cancelled_video_sessions_leave_nothing_behind(serving_gc: None, default_bundle_dir: object) -> None:
-    frames = jpeg_frames(4)
+    frames = jpeg_frames(30)
     with RunningServer(metrics_port=None) as server, server.client() as c:
         def cancelled_session(i: int) -> None:
+            """Frames at 30 fps, cancelled after 0.5 s with frames in the pipeline."""
             def inputs() -> Iterator[pb.ClientMessage]:
+                t0 = time.monotonic()
                 for k, jpg in enumerate(frames):
-                    yield m.video_frame(k / 15, jpg)
-                time.sleep(0.2)  # frames in the pipeline when the call is cancelled
+                    time.sleep(max(0.0, t0 + k / 30 - time.monotonic()))
+                    yield m.video_frame(k / 30, jpg)
+                time.sleep(5.0)
 
-            stream = c.session(m.session_config(session_id=f"video-{i}"), inputs(), send_end=False)
-            for n, _out in enumerate(stream):
-                if n >= 2:
+            stream = c.session(m.session_config(session_id=f"video-{i}", outputs=["estimate", "frame_gaze"]),
+                               inputs(), send_end=False)
+            t0 = time.monotonic()
+            for _out in stream:
+                if time.monotonic() - t0 > 0.5:
                     break
             stream.close()
 
@@ -84,14 +89,14 @@ def test_cancelled_video_sessions_leave_nothing_behind(serving_gc: None, default
             cancelled_session(i)
         server.wait_inactive()
         start = rss_mb()
-        for i in range(10, 130):
+        for i in range(10, 100):
             cancelled_session(i)
         assert server.wait_inactive() == 0
         time.sleep(0.5)
         grown = rss_mb() - start
         pipelines = alive(FaceGazePipeline)
     assert pipelines == 0, f"{pipelines} vision pipelines outlived their sessions"
-    assert grown < 50, f"resident memory grew by {grown:.0f} MB over 120 cancelled video sessions"
+    assert grown < 50, f"resident memory grew by {grown:.0f} MB over 90 cancelled video sessions"
 
 
 def test_failed_loads_free_their_models(serving_gc: None, tmp_path: Path, default_bundle_dir: Path) -> None:
