@@ -1,11 +1,11 @@
 """A victim session's estimate latency while an attacker floods the server, and the
 server's memory over sessions and loads that end badly.
 
-The server is a ``helpcue serve`` process (default bundle, fusion at 1 Hz). The victim is
-one session in this process that streams gaze samples at 30 Hz in real time with a
-lateness budget of 0; its latency is measured at the client, from sending the sample
-that makes an estimate due to receiving the estimate (and the server's own
-``server_latency_s``). The attacker runs in another process, one class at a time:
+The server is a ``helpcue serve`` process (default bundle, fusion at 1 Hz). The victims
+are sessions in this process (``--victims``, default 4, started over one second) that
+stream gaze samples at 30 Hz in real time with a lateness budget of 0; latency is
+measured at the client, from sending the sample that makes an estimate due to receiving
+the estimate (and the server's own ``server_latency_s``), over all victims' estimates. The attacker runs in another process, one class at a time:
 
 * ``late_utterances``: one session sends utterances of 128 tokens that end before its
   last estimate (late), as fast as the server takes them;
@@ -94,7 +94,7 @@ def summary_ms(values: list[float]) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------- the victims
-async def victim(target: str, duration_s: float, *, with_audio: bool = False) -> dict[str, Any]:
+async def victim(target: str, duration_s: float, *, with_audio: bool = False, delay_s: float = 0.0) -> dict[str, Any]:
     from helpcue_client import messages as m
     from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
 
@@ -104,6 +104,7 @@ async def victim(target: str, duration_s: float, *, with_audio: bool = False) ->
     n = int(duration_s * 30)
 
     async def requests() -> Any:
+        await asyncio.sleep(delay_s)
         yield m.session_config(lateness_budget_s=0.5 if with_audio else 0.0, outputs=["estimate"])
         t0 = loop.time()
         for i in range(n):
@@ -264,7 +265,15 @@ def attacker(kind: str, target: str, stop_at: float, report: Any) -> None:
     report.put(counts)
 
 
-def run_attack(kind: str, target: str, duration_s: float) -> dict[str, Any]:
+def merged(results: list[dict[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {"latency_s": [], "server_latency_s": [], "estimates": 0, "errors": []}
+    for r in results:
+        for key in out:
+            out[key] += r[key]
+    return out
+
+
+def run_attack(kind: str, target: str, duration_s: float, victims: int) -> dict[str, Any]:
     load0 = os.getloadavg()[0]
     ctx = mp.get_context("spawn")
     report = ctx.Queue()
@@ -275,13 +284,15 @@ def run_attack(kind: str, target: str, duration_s: float) -> dict[str, Any]:
         proc.start()
         time.sleep(2.0)  # the attack is under way
 
-    async def victims() -> list[dict[str, Any]]:
-        jobs = [victim(target, duration_s)]
+    async def run_victims() -> list[dict[str, Any]]:
+        # Gaze-only victims started over one fusion period (their ticks fall in different batches).
+        jobs = [victim(target, duration_s, delay_s=k / victims) for k in range(victims)]
         if kind in ("none", "audio_flood"):
             jobs.append(victim(target, duration_s, with_audio=True))
-        return list(await asyncio.gather(*jobs))
+        done = list(await asyncio.gather(*jobs))
+        return [merged(done[:victims]), *done[victims:]]
 
-    measured = asyncio.run(victims())
+    measured = asyncio.run(run_victims())
     attack: dict[str, Any] = {}
     if proc is not None:
         proc.join(120)
@@ -395,6 +406,7 @@ def commit() -> dict[str, Any]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration-s", type=float, default=20.0, help="victim streaming time per attack")
+    parser.add_argument("--victims", type=int, default=4, help="gaze-only victim sessions per attack")
     parser.add_argument("--parts", default=",".join(("none", *ATTACKS, "video_memory", "load_memory")),
                         help="what to run, comma-separated")
     parser.add_argument("--video-sessions", type=int, default=200)
@@ -404,7 +416,7 @@ def main() -> int:
     parts = args.parts.split(",")
     result: dict[str, Any] = {
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.processor()},
-        "versions": versions(), **commit(), "duration_s": args.duration_s,
+        "versions": versions(), **commit(), "duration_s": args.duration_s, "victims": args.victims,
         "load_average_start": [round(x, 2) for x in os.getloadavg()], "target_victim_p99_ms": 100,
         "target_memory_growth_mb": 50,
     }
@@ -416,7 +428,7 @@ def main() -> int:
         result["server_rss_at_start_mb"] = round(rss_mb(proc.pid), 1)
         for kind in parts:
             if kind in ("none", *ATTACKS):
-                result[kind] = run_attack(kind, target, args.duration_s)
+                result[kind] = run_attack(kind, target, args.duration_s, args.victims)
             elif kind == "video_memory":
                 load0 = os.getloadavg()[0]
                 result[kind] = cancelled_video_sessions(target, proc.pid, args.video_sessions)

@@ -7,17 +7,21 @@ events to proto messages). This module reads a session's stream, writes its outp
 counts what it sends, and maps errors to statuses through :mod:`helpcue.server.status`. Which version a new
 session gets (default, canary, or the one it names) is the model registry's rule
 (:meth:`~helpcue.server.registry.ModelRegistry.assign`); a ``migrate`` message becomes an
-engine op (:mod:`helpcue.server.migration`).
+engine op (:mod:`helpcue.server.migration`); the room a call needs first (streams waiting
+for their config, unary calls per client) is :mod:`helpcue.server.admission`.
+
+Nothing a client sends ends a call UNKNOWN: a message that does not parse is
+INVALID_ARGUMENT at once (the first: ``config``; a later one: ``message``), a reader
+that fails ends the call with its status, and an error outside helpcue's tree is
+INTERNAL (our bug, logged with its traceback).
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import time
-from collections import OrderedDict
-from collections.abc import AsyncIterable, AsyncIterator, Iterator
+from collections.abc import AsyncIterable, AsyncIterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,11 +29,12 @@ import grpc
 from google.protobuf.message import DecodeError
 
 from helpcue.engine import NeedEngine
-from helpcue.errors import BackendError, HelpcueError, InputError, LimitError, ProtocolError
+from helpcue.errors import BackendError, HelpcueError, InputError, ProtocolError
 from helpcue.inputs import Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
 from helpcue.recorder import INPUT_KINDS, OUTPUT_KINDS, SessionRecorder
+from helpcue.server.admission import ConfigWaits, UnaryCalls
 from helpcue.server.batcher import MigrateTarget
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import (
@@ -70,15 +75,6 @@ else:
 _HALF_CLOSE_GRACE_S = 0.05
 
 
-def peer_address(peer: str) -> str:
-    """A call's client as its address without the port (``ipv4:10.0.0.7``); a peer gRPC
-    gives another way (``unix:...``) as it is."""
-    kind, _, rest = peer.partition(":")
-    if kind in ("ipv4", "ipv6") and ":" in rest:
-        return f"{kind}:{rest.rsplit(':', 1)[0]}"
-    return peer
-
-
 def open_recorder(folder: Path, session_id: str, config: pb.SessionConfig) -> SessionRecorder:
     """The recorder of a session that asked to be recorded; a folder that cannot be written
     (read-only, not a folder, disk full) refuses the session with UNIMPLEMENTED on
@@ -106,12 +102,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         self.metrics = metrics
         self.models = models
         self.engines = models.engines
-        #: Streams waiting for their first message now (oldest first), each with the event
-        #: that ends its wait when newer streams need its place.
-        self._unconfigured: OrderedDict[object, asyncio.Event] = OrderedDict()
-        #: ScoreUtterance / GetSessionState calls in progress, in all and by peer address.
-        self._unary = 0
-        self._unary_by: dict[str, int] = {}
+        self._config_waits = ConfigWaits(config.max_unconfigured_streams, config.first_message_timeout_s)
+        self._unary = UnaryCalls(config.max_unary_calls, config.max_unary_calls_per_client)
 
     # ------------------------------------------------------------ helpers
     def engine(self, name: str, version: int, field: str) -> NeedEngine:
@@ -144,41 +136,11 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
 
     # ------------------------------------------------------------ Session
     async def _first_message(self, requests: AsyncIterator[pb.ClientMessage]) -> pb.ClientMessage:
-        """The stream's SessionConfig, within ``first_message_timeout_s``.
-
-        At most ``max_unconfigured_streams`` streams wait for theirs at once, so that
-        streams that never send one cannot take the slots of gRPC's concurrent-call limit
-        that health checks, admin calls and real sessions need: a new stream beyond that
-        ends the one that has waited longest (RESOURCE_EXHAUSTED), and gets its chance;
-        a client sends its config right away, so only a flood of streams faster than
-        that can end one."""
-        limit = self.config.max_unconfigured_streams
-        while len(self._unconfigured) >= limit:
-            _stream, evict = self._unconfigured.popitem(last=False)
-            evict.set()
-        me, evicted = object(), asyncio.Event()
-        self._unconfigured[me] = evicted
-        read = asyncio.ensure_future(anext(requests))
-        shed = asyncio.ensure_future(evicted.wait())
+        """The stream's SessionConfig (within the limits of :class:`ConfigWaits`)."""
         try:
-            await asyncio.wait((read, shed), timeout=self.config.first_message_timeout_s,
-                               return_when=asyncio.FIRST_COMPLETED)
-            if not read.done():
-                if evicted.is_set():
-                    raise LimitError(f"more than {limit} streams were waiting for their SessionConfig, this one "
-                                     "the longest; send the config as the first message",
-                                     field="max_unconfigured_streams")
-                raise LimitError(f"no SessionConfig within {self.config.first_message_timeout_s:g} s",
-                                 field="first_message_timeout_s")
-            first = read.result()
-        except StopAsyncIteration:
-            raise ProtocolError("the stream ended before its SessionConfig", field="config") from None
+            first = await self._config_waits.first(requests)
         except DecodeError as exc:
             raise _not_a_message(1, exc, "config") from None
-        finally:
-            self._unconfigured.pop(me, None)
-            for task in (read, shed):
-                task.cancel()
         if first.WhichOneof("kind") != "config":
             raise ProtocolError(f"the first message must be a SessionConfig, got {first.WhichOneof('kind')}",
                                 field="config")
@@ -359,28 +321,6 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 await asyncio.get_running_loop().run_in_executor(None, recorder.close)
 
     # ------------------------------------------------------------ unary calls
-    @contextlib.contextmanager
-    def _unary_slot(self, context: Context) -> Iterator[str]:
-        """Room for one more ScoreUtterance / GetSessionState call: at most
-        ``max_unary_calls`` in progress, ``max_unary_calls_per_client`` of one peer address
-        (LimitError otherwise); yields the client's key for the fair text threads."""
-        client = peer_address(context.peer())
-        if self._unary >= self.config.max_unary_calls:
-            raise LimitError(f"already {self.config.max_unary_calls} ScoreUtterance/GetSessionState calls in "
-                             "progress; retry shortly", field="max_unary_calls")
-        if self._unary_by.get(client, 0) >= self.config.max_unary_calls_per_client:
-            raise LimitError(f"already {self.config.max_unary_calls_per_client} ScoreUtterance/GetSessionState "
-                             "calls in progress from this client; wait for them", field="max_unary_calls_per_client")
-        self._unary += 1
-        self._unary_by[client] = self._unary_by.get(client, 0) + 1
-        try:
-            yield f"client {client}"
-        finally:
-            self._unary -= 1
-            self._unary_by[client] -= 1
-            if not self._unary_by[client]:
-                del self._unary_by[client]
-
     async def ScoreUtterance(  # noqa: N802
         self, request: pb.ScoreUtteranceRequest, context: Context
     ) -> pb.ScoreUtteranceResponse:
@@ -392,7 +332,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 Utterance(0.0, 0.0, request.text)
             except InputError as exc:
                 raise InputError(exc.detail, field="text") from None
-            with self._unary_slot(context) as client:
+            with self._unary.slot(context.peer()) as client:
                 p = await self.registry.text.run(client, engine.score_texts, [request.text])
         except HelpcueError as exc:
             await self._fail(context, exc)
@@ -406,7 +346,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         self, request: pb.GetSessionStateRequest, context: Context
     ) -> pb.GetSessionStateResponse:
         try:
-            with self._unary_slot(context):
+            with self._unary.slot(context.peer()):
                 try:
                     st = await self.registry.state(request.session_id, request.resume_token)
                 except InputError:
