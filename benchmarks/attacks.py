@@ -5,7 +5,8 @@ The server is a ``helpcue serve`` process (default bundle, fusion at 1 Hz). The 
 are sessions in this process (``--victims``, default 4, started over one second) that
 stream gaze samples at 30 Hz in real time with a lateness budget of 0; latency is
 measured at the client, from sending the sample that makes an estimate due to receiving
-the estimate (and the server's own ``server_latency_s``), over all victims' estimates. The attacker runs in another process, one class at a time:
+the estimate (and the server's own ``server_latency_s``), over all victims' estimates.
+The attacker runs in another process, one class at a time:
 
 * ``late_utterances``: one session sends utterances of 128 tokens that end before its
   last estimate (late), as fast as the server takes them;
