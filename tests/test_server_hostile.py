@@ -39,7 +39,8 @@ def serving(server: RunningServer) -> bool:
 def test_streams_without_a_config_have_a_limit_of_their_own(default_bundle_dir: object) -> None:
     """80 streams that never send a config used to fill gRPC's concurrent-call limit
     (max_sessions + 64): health, admin and new sessions all failed with 0 sessions open.
-    Now only 8 wait at once (each new one ends the oldest), and a real session gets in."""
+    Now only 8 wait at once (each new one ends the oldest on the connection with the most),
+    and a real session gets in."""
     with RunningServer(max_sessions=4, max_unconfigured_streams=8, first_message_timeout_s=60.0,
                        metrics_port=None, warm_up_perception=False) as server:
         stop = threading.Event()
@@ -61,11 +62,15 @@ def test_streams_without_a_config_have_a_limit_of_their_own(default_bundle_dir: 
             assert all(c.details().startswith("max_unconfigured_streams: more than 8 streams were waiting")
                        for c in refused)
             assert serving(server)
+            # A real session on its own connection, while the flood keeps opening streams
+            # on its connection: the flood ends its own streams, not the session.
+            flood = [session(silent(), timeout=60) for _ in range(20)]
+            assert serving(server)
             with ModelAdminClient(server.target) as admin:
                 assert [v.bundle_version for v in admin.list()] == [1]
             with server.client() as c:
                 assert len(estimates_of(run_session(c, m.session_config(lateness_budget_s=0.0), GAZE))) == 5
-            for c in calls:
+            for c in calls + flood:
                 c.cancel()
             stop.set()
 

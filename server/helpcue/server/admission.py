@@ -4,9 +4,11 @@ config, and the unary calls of each client.
 * :class:`ConfigWaits`: at most ``max_unconfigured_streams`` streams wait for their
   ``SessionConfig`` at once, so that streams that never send one cannot take the slots of
   gRPC's concurrent-call limit that health checks, admin calls and real sessions need. A
-  new stream beyond that ends the one that has waited longest (RESOURCE_EXHAUSTED) and
-  gets its chance: a client sends its config right away, so only a flood of new streams
-  faster than that can end a real one.
+  new stream beyond that ends a waiting one (RESOURCE_EXHAUSTED) and gets its chance: the
+  one that has waited longest on the connection with the most streams waiting. A client
+  sends its config right away, on a connection of its own, so a flood of streams that
+  never send one ends its own streams first; only a flood spread over as many
+  connections, and faster than a config arrives, can end a real one.
 * :class:`UnaryCalls`: at most ``max_unary_calls`` ScoreUtterance / GetSessionState calls
   in progress, ``max_unary_calls_per_client`` from one peer address.
 
@@ -43,22 +45,39 @@ class ConfigWaits:
     def __init__(self, limit: int, timeout_s: float) -> None:
         self.limit = limit
         self.timeout_s = timeout_s
-        #: Oldest first, each with the event that ends its wait when a newer stream needs its place.
-        self._waiting: OrderedDict[object, asyncio.Event] = OrderedDict()
+        #: By connection (gRPC's peer: address and port), in arrival order: each stream's
+        #: number and the event that ends its wait when a newer stream needs its place.
+        self._waiting: dict[str, OrderedDict[int, asyncio.Event]] = {}
+        self._count = 0
+        self._next = 0
 
     def __len__(self) -> int:
-        return len(self._waiting)
+        return self._count
 
-    async def first(self, requests: AsyncIterator[T]) -> T:
+    def _evict(self) -> None:
+        """End the oldest waiting stream of the connection with the most of them (of
+        connections with as many, the one whose oldest stream came first)."""
+        peer = max(self._waiting, key=lambda p: (len(self._waiting[p]), -next(iter(self._waiting[p]))))
+        _n, evict = self._waiting[peer].popitem(last=False)
+        self._forget(peer)
+        evict.set()
+
+    def _forget(self, peer: str) -> None:
+        self._count -= 1
+        if not self._waiting[peer]:
+            del self._waiting[peer]
+
+    async def first(self, requests: AsyncIterator[T], peer: str = "") -> T:
         """The stream's first message, within ``timeout_s``; LimitError naming
         ``first_message_timeout_s`` or ``max_unconfigured_streams`` otherwise, ProtocolError
         when the stream ends first. Other errors of the stream (a message that does not
-        parse) come out as they are."""
-        while len(self._waiting) >= self.limit:
-            _stream, evict = self._waiting.popitem(last=False)
-            evict.set()
-        me, evicted = object(), asyncio.Event()
-        self._waiting[me] = evicted
+        parse) come out as they are. ``peer`` is the call's connection."""
+        while self._count >= self.limit:
+            self._evict()
+        me, evicted = self._next, asyncio.Event()
+        self._next += 1
+        self._waiting.setdefault(peer, OrderedDict())[me] = evicted
+        self._count += 1
         read = asyncio.ensure_future(anext(requests))
         shed = asyncio.ensure_future(evicted.wait())
         try:
@@ -66,14 +85,16 @@ class ConfigWaits:
             if not read.done():
                 if evicted.is_set():
                     raise LimitError(f"more than {self.limit} streams were waiting for their SessionConfig, this "
-                                     "one the longest; send the config as the first message",
-                                     field="max_unconfigured_streams")
+                                     "one the longest on the connection with the most; send the config as the "
+                                     "first message", field="max_unconfigured_streams")
                 raise LimitError(f"no SessionConfig within {self.timeout_s:g} s", field="first_message_timeout_s")
             return read.result()
         except StopAsyncIteration:
             raise ProtocolError("the stream ended before its SessionConfig", field="config") from None
         finally:
-            self._waiting.pop(me, None)
+            streams = self._waiting.get(peer)
+            if streams is not None and streams.pop(me, None) is not None:
+                self._forget(peer)
             for task in (read, shed):
                 task.cancel()
 

@@ -135,10 +135,10 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         return event_message(ev)
 
     # ------------------------------------------------------------ Session
-    async def _first_message(self, requests: AsyncIterator[pb.ClientMessage]) -> pb.ClientMessage:
+    async def _first_message(self, requests: AsyncIterator[pb.ClientMessage], context: Context) -> pb.ClientMessage:
         """The stream's SessionConfig (within the limits of :class:`ConfigWaits`)."""
         try:
-            first = await self._config_waits.first(requests)
+            first = await self._config_waits.first(requests, context.peer())
         except DecodeError as exc:
             raise _not_a_message(1, exc, "config") from None
         if first.WhichOneof("kind") != "config":
@@ -235,7 +235,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         try:
             if self.registry.draining:
                 raise DrainingError("the server is shutting down; connect to another instance")
-            first = await self._first_message(requests)
+            first = await self._first_message(requests, context)
             options = session_options(first.config, self.config, self.models)
             recorder = None
             if first.config.record and self.config.record_dir is not None:
