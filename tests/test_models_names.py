@@ -100,19 +100,21 @@ def test_a_bad_folder_path_is_invalid_argument(server: RunningServer) -> None:
             assert code == grpc.StatusCode.INVALID_ARGUMENT and details.startswith("source.path: cannot use")
 
 
-def test_an_unexpected_error_is_internal_and_counted(server: RunningServer, tmp_path: Path) -> None:
-    # A manifest whose fusion classes are a number, not a list: the fusion loader fails
-    # with a TypeError, an exception outside helpcue's error tree.
+def test_a_manifest_value_of_the_wrong_shape_is_refused_and_counted(server: RunningServer, tmp_path: Path) -> None:
+    # A manifest whose fusion classes are a number, not a list: the fusion loader used to
+    # fail with a TypeError, outside helpcue's error tree (INTERNAL); the manifest's shape
+    # is checked first now (tests/test_models_manifest_bounds.py has the other bounds).
     folder = copy_version(small_repository() / BUNDLE / "2", tmp_path, 5)
     manifest = read_manifest_json(folder)
     manifest["components"]["fusion"]["classes"] = 3
     write_manifest(folder, manifest)
-    before = errors_total(server, "INTERNAL")
+    before = errors_total(server, "FAILED_PRECONDITION")
     with ModelAdminClient(server.target) as admin:
         code, details = status_of(lambda: admin.load(path=str(folder)))
-        assert code == grpc.StatusCode.INTERNAL and details.startswith("internal error (")
+        assert code == grpc.StatusCode.FAILED_PRECONDITION
+        assert details.startswith("manifest.components.fusion.classes: expected a list of 1 to 16 integer class labels")
         assert [v.bundle_version for v in admin.list()] == [1]
-    assert errors_total(server, "INTERNAL") == before + 1
+    assert errors_total(server, "FAILED_PRECONDITION") == before + 1
 
 
 def test_cli_refuses_a_bad_name(server: RunningServer, repo: Path) -> None:
