@@ -50,9 +50,14 @@ class CameraIntrinsics:
     def __post_init__(self) -> None:
         for name in ("fx_px", "fy_px", "cx_px", "cy_px"):
             v = getattr(self, name)
-            lo, hi = (1.0, MAX_FOCAL_PX) if name[0] == "f" else (0.0, MAX_PRINCIPAL_PX)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi):
-                raise ParameterError(f"expected pixels in [{lo:g}, {hi:g}], got {v!r}", field=f"camera.{name}")
+            focal = name[0] == "f"
+            hi = MAX_FOCAL_PX if focal else MAX_PRINCIPAL_PX
+            if v is None:
+                continue
+            low_ok = isinstance(v, (int, float)) and (v >= 1.0 if focal else v > 0.0)
+            if isinstance(v, bool) or not low_ok or not v <= hi:
+                where = f"[1, {hi:g}]" if focal else f"(0, {hi:g}]"
+                raise ParameterError(f"expected pixels in {where}, got {v!r}", field=f"camera.{name}")
 
     def check_frame(self, width_px: int, height_px: int) -> None:
         """InputError (``camera.fx_px`` / ``camera.fy_px``) when a focal length is more than
