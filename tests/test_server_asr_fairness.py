@@ -3,9 +3,11 @@ recogniser on real speech (``tests/data/speech/whisper_jfk.flac``).
 
 An audio chunk is at most ``max_audio_chunk_s`` (10 s); the server feeds it to the
 recogniser in 1 s slices, each its own turn on the ASR thread, least-used session first.
-The slices give the same utterances as the whole chunk. A LIVE real-time session with
-audio keeps getting estimates, and is not ended for its audio queue, while another floods
-BACKPRESSURE speech (it used to be ended RESOURCE_EXHAUSTED after 10 s with no estimate);
+Speech is found (VAD) on threads apart from those that recognise it. The slices, and the
+two steps, give the same utterances as the whole chunk in one step. A LIVE real-time
+session with audio keeps getting estimates, and is not ended for its audio queue, while
+another floods BACKPRESSURE speech without pause (it used to be ended RESOURCE_EXHAUSTED
+after 10 s with no estimate);
 and the flooding session is not ended by the idle timeout while the server still works
 on its audio (it used to be).
 """
@@ -94,19 +96,31 @@ def test_a_live_session_keeps_its_estimates_while_another_floods_speech(default_
         thread = threading.Thread(target=victim, daemon=True)
         thread.start()
         time.sleep(1.0)
-        flood_done: list[float] = []
+        stop = threading.Event()
+        transcripts: list[pb.Transcript] = []
+
+        def speech_until_stopped() -> Iterator[pb.ClientMessage]:
+            k = 0
+            while not stop.is_set():
+                yield m.audio_chunk(10.0 * k, speech)
+                k += 1
 
         def flood() -> None:
-            run_session(ac, m.session_config(lateness_budget_s=0.5, backpressure=True),
-                        [m.audio_chunk(10.0 * k, speech) for k in range(4)])
-            flood_done.append(time.monotonic())
+            outputs = ac.session(m.session_config(lateness_budget_s=0.5, backpressure=True), speech_until_stopped())
+            for out in outputs:
+                if out.HasField("transcript"):
+                    transcripts.append(out.transcript)
+                if stop.is_set():
+                    break
+            outputs.close()
 
         flooder = threading.Thread(target=flood, daemon=True)
         flooder.start()
         thread.join(120)
-        flooder.join(180)
+        stop.set()
+        flooder.join(120)
     assert not errors, [e.details() if isinstance(e, grpc.Call) else e for e in errors]
     ests = estimates_of(victim_out)
     assert victim_out[-1].ended.reason == pb.END_REASON_CLIENT_END
     assert [e.time_s for e in ests] == [float(k) for k in range(12)]
-    assert flood_done, "the flood did not end"
+    assert len(transcripts) >= 3  # the flood was recognised meanwhile

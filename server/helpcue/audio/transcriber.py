@@ -11,6 +11,14 @@ the recogniser while the segment is still open, so :meth:`StreamingTranscriber.p
 has text before the segment ends and the final text costs little once it does. With
 faster-whisper the segment is transcribed when the VAD closes it.
 
+With ``defer_recognition=True`` the transcriber only finds the speech (resampling, VAD,
+and a streaming recogniser's ``accept``): :meth:`StreamingTranscriber.feed` returns no
+utterance and keeps the closed segments; :meth:`StreamingTranscriber.recognize` then
+turns them into utterances (the costly step, a faster-whisper call per segment). The
+utterances are the same, in the same order: a server runs the two steps on different
+threads, so that finding no speech in a chunk never waits for another stream's
+recognition.
+
 Time: a chunk's ``start_s`` is the originating time of its first frame. Chunks that
 follow on without a gap (within the VAD's ``max_clock_jitter_ms``) may omit it. A later
 start than expected is a gap: the open segment closes at the gap. An earlier one is an
@@ -54,8 +62,12 @@ class StreamingTranscriber:
         vad_options: VadOptions | None = None,
         hotwords: Sequence[str] = (),
         partials: bool = True,
+        defer_recognition: bool = False,
     ) -> None:
         self.recognizer = recognizer
+        self._defer = defer_recognition
+        #: Closed segments waiting for :meth:`recognize`, each with its streaming recogniser (if any).
+        self._ready: list[tuple[SpeechSegment, RecognizerStream | None]] = []
         self._pcm = PcmStream(sample_rate_hz=sample_rate_hz, channels=channels)
         self._vad = StreamingVad(vad_options)
         self._jitter_s = self._vad.options.max_clock_jitter_ms / 1000.0
@@ -88,6 +100,21 @@ class StreamingTranscriber:
         """End of stream: close the open segment and return what is left."""
         out = self._close_run()
         self._run_start_s = None
+        return out
+
+    @property
+    def pending(self) -> bool:
+        """Segments are waiting for :meth:`recognize` (``defer_recognition`` only)."""
+        return bool(self._ready)
+
+    def recognize(self) -> list[Utterance]:
+        """The utterances of the segments closed so far (``defer_recognition``), in order."""
+        ready, self._ready = self._ready, []
+        out: list[Utterance] = []
+        for seg, stream in ready:
+            text = stream.finish() if stream is not None else self.recognizer.transcribe(seg.audio,
+                                                                                         hotwords=self._hotwords)
+            out.extend(self._utterance(seg, text))
         return out
 
     def partial(self) -> str:
@@ -137,19 +164,26 @@ class StreamingTranscriber:
     def _handle(self, segments: list[SpeechSegment]) -> list[Utterance]:
         out: list[Utterance] = []
         for seg in segments:
+            stream: RecognizerStream | None = None
             if self._stream is not None and self._stream_start == seg.start_index:
+                stream = self._stream
                 end_index = seg.start_index + seg.audio.size
                 if self._stream_fed < end_index:
-                    self._stream.accept(seg.audio[max(0, self._stream_fed - seg.start_index):])
-                text = self._stream.finish()
+                    stream.accept(seg.audio[max(0, self._stream_fed - seg.start_index):])
                 self._drop_stream()
-            else:
-                text = self.recognizer.transcribe(seg.audio, hotwords=self._hotwords)
-            text = " ".join(text.split())[:MAX_TEXT_CHARS]
-            logger.debug("segment %.2f-%.2f s: %r", seg.start_s, seg.end_s, text)
-            if text:
-                out.append(Utterance(seg.start_s, seg.end_s, text))
+            if self._defer:
+                self._ready.append((seg, stream))
+                continue
+            text = stream.finish() if stream is not None else self.recognizer.transcribe(seg.audio,
+                                                                                         hotwords=self._hotwords)
+            out.extend(self._utterance(seg, text))
         return out
+
+    @staticmethod
+    def _utterance(seg: SpeechSegment, text: str) -> list[Utterance]:
+        text = " ".join(text.split())[:MAX_TEXT_CHARS]
+        logger.debug("segment %.2f-%.2f s: %r", seg.start_s, seg.end_s, text)
+        return [Utterance(seg.start_s, seg.end_s, text)] if text else []
 
     def _update_stream(self) -> None:
         if not self._vad.speech_active:

@@ -98,6 +98,7 @@ class HelpcueServer:
         self.engine_pool = ThreadPoolExecutor(1, thread_name_prefix="helpcue-engine")
         self.perception_pool = ThreadPoolExecutor(config.perception_threads, thread_name_prefix="helpcue-vision")
         self.asr_pool = ThreadPoolExecutor(config.asr_threads, thread_name_prefix="helpcue-asr")
+        self.vad_pool = ThreadPoolExecutor(config.vad_threads, thread_name_prefix="helpcue-vad")
         self.text_pool = ThreadPoolExecutor(config.text_threads, thread_name_prefix="helpcue-text")
         self.perception = PerceptionOptions()
         if config.snapshot_keys_file is not None:
@@ -107,7 +108,8 @@ class HelpcueServer:
             logger.info("no snapshot_keys_file: snapshots from GetSessionState resume on this process only")
         self.registry = SessionRegistry(
             config, models.engines, metrics=self.metrics, engine_pool=self.engine_pool,
-            perception_pool=self.perception_pool, asr_pool=self.asr_pool, text_pool=self.text_pool,
+            perception_pool=self.perception_pool, asr_pool=self.asr_pool, vad_pool=self.vad_pool,
+            text_pool=self.text_pool,
             perception=self.perception,
             default_of=lambda name: models.resolve(name, 0, ""), snapshot_keys=snapshot_keys,
         )
@@ -197,7 +199,7 @@ class HelpcueServer:
         await self.grpc.stop(grace_s)
         await self.registry.stop()
         self.metrics.close()
-        for pool in (self.engine_pool, self.perception_pool, self.asr_pool, self.text_pool):
+        for pool in (self.engine_pool, self.perception_pool, self.asr_pool, self.vad_pool, self.text_pool):
             pool.shutdown(wait=False, cancel_futures=True)
         self.models.close()
         logger.info("stopped")

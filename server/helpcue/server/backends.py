@@ -140,8 +140,8 @@ class FrameStage:
         return sample, event
 
 
-#: Audio the server gives the speech recogniser at a time (s): a longer chunk is fed in
-#: slices of this length, each its own turn on the ASR threads (the utterances are the
+#: Audio the server gives the speech detector at a time (s): a longer chunk is fed in
+#: slices of this length, each its own turn on the VAD threads (the utterances are the
 #: same as for the whole chunk: the recogniser's stream does not depend on how it is cut).
 ASR_SLICE_S = 1.0
 
@@ -165,8 +165,12 @@ class AudioStage:
     _recognizers: ClassVar[dict[tuple[str, str | None], Any]] = {}
     _lock = threading.Lock()
 
-    def __init__(self, options: PerceptionOptions) -> None:
+    def __init__(self, options: PerceptionOptions, *, defer_recognition: bool = False) -> None:
+        """``defer_recognition``: :meth:`feed` and :meth:`finish` only find the speech, and
+        :meth:`recognize` turns it into utterances (the same ones; see
+        :class:`~helpcue.audio.transcriber.StreamingTranscriber`)."""
         self._options = options
+        self._defer = defer_recognition
         self._transcriber: Any = None
         self._format: tuple[int, int] | None = None
         self.audio_end_s: float | None = None
@@ -201,7 +205,8 @@ class AudioStage:
             check_format(sample_rate_hz, channels)
             if self._format is None:
                 self._transcriber = StreamingTranscriber(
-                    self._recognizer(), sample_rate_hz=sample_rate_hz, channels=channels
+                    self._recognizer(), sample_rate_hz=sample_rate_hz, channels=channels,
+                    defer_recognition=self._defer,
                 )
                 self._format = (sample_rate_hz, channels)
             elif self._format != (sample_rate_hz, channels):
@@ -227,6 +232,16 @@ class AudioStage:
         if self._transcriber is None:
             return []
         out: list[Utterance] = self._transcriber.finish()
+        return out
+
+    @property
+    def pending(self) -> bool:
+        """Speech found and not yet recognised (``defer_recognition``)."""
+        return self._transcriber is not None and bool(self._transcriber.pending)
+
+    def recognize(self) -> list[Utterance]:
+        """The utterances of the speech found so far (``defer_recognition``), in order."""
+        out: list[Utterance] = [] if self._transcriber is None else self._transcriber.recognize()
         return out
 
 

@@ -92,6 +92,9 @@ class ServerConfig:
     # -- threads
     perception_threads: int = dataclasses.field(default_factory=_default_threads)
     asr_threads: int = 1
+    #: Threads that find the speech in audio (resampling, voice activity) before the ASR
+    #: threads recognise it, so that audio with no speech never waits for a recognition.
+    vad_threads: int = 1
     #: Threads that score utterances with the text model (sessions' and ScoreUtterance's).
     text_threads: int = 1
     # -- shutdown
@@ -124,6 +127,7 @@ class ServerConfig:
         _int_range(self, "perception_threads", 1, 256)
         _int_range(self, "asr_threads", 1, 256)
         _int_range(self, "text_threads", 1, 256)
+        _int_range(self, "vad_threads", 1, 256)
         _int_range(self, "max_session_ops_per_batch", 1, 100_000)
         _int_range(self, "max_session_ticks_per_batch", 1, 100_000)
         _int_range(self, "max_unary_calls", 1, 100_000)

@@ -89,6 +89,7 @@ class SessionRegistry:
         engine_pool: ThreadPoolExecutor,
         perception_pool: ThreadPoolExecutor,
         asr_pool: ThreadPoolExecutor,
+        vad_pool: ThreadPoolExecutor,
         perception: PerceptionOptions,
         text_pool: ThreadPoolExecutor,
         default_of: Callable[[str], NeedEngine] | None = None,
@@ -108,6 +109,7 @@ class SessionRegistry:
         self.perception = perception
         #: The pools' threads shared by used time between sessions (and ScoreUtterance clients).
         self.vision = FairPool(perception_pool, config.perception_threads)
+        self.vad = FairPool(vad_pool, config.vad_threads)
         self.asr = FairPool(asr_pool, config.asr_threads)
         self.text = FairPool(text_pool, config.text_threads)
         limits = BatchLimits(max_ops=config.max_session_ops_per_batch, max_ticks=config.max_session_ticks_per_batch)
@@ -237,7 +239,7 @@ class SessionRegistry:
         # until a full garbage collection, rare in a serving process (app.settle_gc).
         live.tasks.clear()
         live._ops_room.set()
-        for pool in (self.vision, self.asr, self.text):
+        for pool in (self.vision, self.vad, self.asr, self.text):
             pool.forget(live.id)
         if self.active.get(live.id) is live:
             del self.active[live.id]
@@ -330,11 +332,13 @@ class SessionRegistry:
                         await live.add_op(Op("gaze", sample, item.arrival_s, item.index, item.kind))
                     elif item.kind == "audio_chunk":
                         if audio is None:
-                            audio = AudioStage(self.perception)
+                            audio = AudioStage(self.perception, defer_recognition=True)
                         t0 = time.monotonic()
                         utts = []
-                        for piece in audio_slices(*item.payload):  # each its own turn on the ASR threads
-                            utts += await self.asr.run(live.id, audio.feed, *piece)
+                        for piece in audio_slices(*item.payload):  # each its own turn
+                            utts += await self.vad.run(live.id, audio.feed, *piece)
+                            if audio.pending:  # speech found: recognise it (the costly part)
+                                utts += await self.asr.run(live.id, audio.recognize)
                         audio.end_chunk(*item.payload)
                         self.metrics.child("stage_seconds", "audio").observe(time.monotonic() - t0)
                         for u in utts:
@@ -349,7 +353,10 @@ class SessionRegistry:
                         await self._add_utterance(live, "utterance", item.payload, item)
                     elif item.kind == "end":
                         if audio is not None:
-                            for u in await self.asr.run(live.id, audio.finish):
+                            last = await self.vad.run(live.id, audio.finish)
+                            if audio.pending:
+                                last += await self.asr.run(live.id, audio.recognize)
+                            for u in last:
                                 await self._add_utterance(live, "asr_utterance", u, item, "audio_chunk")
                         await live.add_op(Op("finish", None, item.arrival_s, item.index, "end"))
                         return
