@@ -42,7 +42,7 @@ from helpcue.server.config import ServerConfig
 from helpcue.server.metrics import Metrics
 from helpcue.server.reflection import enable_reflection
 from helpcue.server.registry import ModelRegistry
-from helpcue.server.security import AuthInterceptor, load_tokens, server_credentials
+from helpcue.server.security import AuthInterceptor, exposure_warnings, load_tokens, server_credentials
 from helpcue.server.servicer import NeedServicer
 from helpcue.server.sessions import SessionRegistry
 from helpcue.snapshots import SnapshotKeys
@@ -73,6 +73,17 @@ def bind_problem(host: str, port: int) -> tuple[str, int]:
     return "gRPC could not bind it", errno.EINVAL
 
 
+#: Calls beyond the sessions and the streams waiting for their config that the server
+#: takes at once (health checks, admin calls, ScoreUtterance, GetSessionState).
+OTHER_CALLS = 64
+
+
+def max_concurrent_rpcs(config: ServerConfig) -> int:
+    """gRPC's limit of calls in progress: every session, every stream waiting for its
+    config, and :data:`OTHER_CALLS` more, so health and admin calls always find room."""
+    return config.max_sessions + config.max_unconfigured_streams + OTHER_CALLS
+
+
 def load_models(config: ServerConfig) -> ModelRegistry:
     """Every bundle of ``config.bundles``, loaded, validated and warmed up (blocking;
     BundleError if one cannot be)."""
@@ -91,6 +102,8 @@ class HelpcueServer:
         self.engine_pool = ThreadPoolExecutor(1, thread_name_prefix="helpcue-engine")
         self.perception_pool = ThreadPoolExecutor(config.perception_threads, thread_name_prefix="helpcue-vision")
         self.asr_pool = ThreadPoolExecutor(config.asr_threads, thread_name_prefix="helpcue-asr")
+        self.vad_pool = ThreadPoolExecutor(config.vad_threads, thread_name_prefix="helpcue-vad")
+        self.text_pool = ThreadPoolExecutor(config.text_threads, thread_name_prefix="helpcue-text")
         self.perception = PerceptionOptions()
         if config.snapshot_keys_file is not None:
             snapshot_keys = SnapshotKeys.from_file(config.snapshot_keys_file)
@@ -108,7 +121,9 @@ class HelpcueServer:
                 rrd_dir=config.viewer_rrd_dir))
         self.registry = SessionRegistry(
             config, models.engines, metrics=self.metrics, engine_pool=self.engine_pool,
-            perception_pool=self.perception_pool, asr_pool=self.asr_pool, perception=self.perception,
+            perception_pool=self.perception_pool, asr_pool=self.asr_pool, vad_pool=self.vad_pool,
+            text_pool=self.text_pool,
+            perception=self.perception,
             default_of=lambda name: models.resolve(name, 0, ""), snapshot_keys=snapshot_keys, observer=self.viewer,
         )
         self.servicer = NeedServicer(config, self.registry, self.metrics, models)
@@ -127,9 +142,11 @@ class HelpcueServer:
             ("grpc.http2.min_ping_interval_without_data_ms", 5_000),
             ("grpc.keepalive_permit_without_calls", 1),
             ("grpc.so_reuseport", 0),
+            ("grpc.server_handshake_timeout_ms", round(config.handshake_timeout_s * 1000)),
+            ("grpc.max_connection_idle_ms", round(config.max_connection_idle_s * 1000)),
         ]
         self.grpc = grpc.aio.server(interceptors=interceptors, options=opts,
-                                    maximum_concurrent_rpcs=config.max_sessions + 64)
+                                    maximum_concurrent_rpcs=max_concurrent_rpcs(config))
         helpcue_pb2_grpc.add_NeedServiceServicer_to_server(self.servicer, self.grpc)  # type: ignore[no-untyped-call]
         model_admin_pb2_grpc.add_ModelAdminServicer_to_server(self.admin, self.grpc)  # type: ignore[no-untyped-call]
         self.health = health.aio.HealthServicer()
@@ -170,6 +187,8 @@ class HelpcueServer:
         if self.config.metrics_port is not None:
             self.metrics_port = self.metrics.serve_http(self.config.metrics_host, self.config.metrics_port)
         await self._set_health(health_pb2.HealthCheckResponse.SERVING)
+        for warning in exposure_warnings(self.config):
+            logger.warning("%s", warning)
         logger.info("serving", extra={"address": f"{self.config.host}:{self.port}", "metrics_port": self.metrics_port,
                                       "bundles": [f"{n}:{v}" for n, v in self.engines],
                                       "warm_up_s": round(time.monotonic() - t0, 3),
@@ -195,7 +214,7 @@ class HelpcueServer:
         if self.viewer is not None:
             await asyncio.get_running_loop().run_in_executor(None, self.viewer.stop)
         self.metrics.close()
-        for pool in (self.engine_pool, self.perception_pool, self.asr_pool):
+        for pool in (self.engine_pool, self.perception_pool, self.asr_pool, self.vad_pool, self.text_pool):
             pool.shutdown(wait=False, cancel_futures=True)
         self.models.close()
         logger.info("stopped")

@@ -24,7 +24,8 @@ from helpcue.inputs import GazeSample, Utterance
 from helpcue.observer import SessionWatch
 from helpcue.server.events import FrameGazeEvent
 
-__all__ = ["AudioStage", "FrameInput", "FrameStage", "PerceptionOptions", "warm_up_perception"]
+__all__ = ["ASR_SLICE_S", "AudioStage", "FrameInput", "FrameStage", "PerceptionOptions", "audio_slices",
+           "warm_up_perception"]
 
 logger = logging.getLogger(__name__)
 
@@ -126,6 +127,13 @@ class FrameStage:
                     image = decode_raw_frame(frame.data, frame.width_px, frame.height_px, "bgr")
                 else:
                     image = decode_raw_frame(frame.data, frame.width_px, frame.height_px, "gray")
+        except InputError as exc:
+            raise _rename(exc, "video_frame", self._FIELDS) from None
+        try:
+            self._pipeline.config.camera.check_frame(image.shape[1], image.shape[0])
+        except InputError as exc:
+            raise InputError(exc.detail, field=f"config.{exc.field}") from None
+        try:
             fg = self._pipeline.process(image, frame.capture_time_s)
         except InputError as exc:
             raise _rename(exc, "video_frame", self._FIELDS) from None
@@ -138,14 +146,37 @@ class FrameStage:
         return sample, event
 
 
+#: Audio the server gives the speech detector at a time (s): a longer chunk is fed in
+#: slices of this length, each its own turn on the VAD threads (the utterances are the
+#: same as for the whole chunk: the recogniser's stream does not depend on how it is cut).
+ASR_SLICE_S = 1.0
+
+
+def audio_slices(capture_time_s: float, sample_rate_hz: int, channels: int, pcm16: bytes,
+                 slice_s: float = ASR_SLICE_S) -> list[tuple[float, int, int, bytes]]:
+    """An audio chunk as :meth:`AudioStage.feed` arguments of at most ``slice_s`` each, in
+    whole frames, each with the time of its first frame. A chunk :meth:`AudioStage.feed`
+    will refuse (a bad format) is one slice, refused as a whole."""
+    frame = 2 * channels
+    rate = sample_rate_hz
+    step = max(1, int(rate * slice_s)) * frame
+    if channels not in (1, 2) or rate <= 0 or len(pcm16) <= step or len(pcm16) % frame:
+        return [(capture_time_s, sample_rate_hz, channels, pcm16)]
+    return [(capture_time_s + i / frame / rate, rate, channels, pcm16[i:i + step]) for i in range(0, len(pcm16), step)]
+
+
 class AudioStage:
     """A session's speech recogniser stream: PCM16 chunks in, utterances out."""
 
     _recognizers: ClassVar[dict[tuple[str, str | None], Any]] = {}
     _lock = threading.Lock()
 
-    def __init__(self, options: PerceptionOptions) -> None:
+    def __init__(self, options: PerceptionOptions, *, defer_recognition: bool = False) -> None:
+        """``defer_recognition``: :meth:`feed` and :meth:`finish` only find the speech, and
+        :meth:`recognize` turns it into utterances (the same ones; see
+        :class:`~helpcue.audio.transcriber.StreamingTranscriber`)."""
         self._options = options
+        self._defer = defer_recognition
         self._transcriber: Any = None
         self._format: tuple[int, int] | None = None
         self.audio_end_s: float | None = None
@@ -180,7 +211,8 @@ class AudioStage:
             check_format(sample_rate_hz, channels)
             if self._format is None:
                 self._transcriber = StreamingTranscriber(
-                    self._recognizer(), sample_rate_hz=sample_rate_hz, channels=channels
+                    self._recognizer(), sample_rate_hz=sample_rate_hz, channels=channels,
+                    defer_recognition=self._defer,
                 )
                 self._format = (sample_rate_hz, channels)
             elif self._format != (sample_rate_hz, channels):
@@ -194,13 +226,28 @@ class AudioStage:
             out: list[Utterance] = self._transcriber.feed(pcm16, capture_time_s)
         except InputError as exc:
             raise _rename(exc, "audio_chunk", names) from None
-        self.audio_end_s = capture_time_s + len(pcm16) / (2 * channels * sample_rate_hz)
+        self.end_chunk(capture_time_s, sample_rate_hz, channels, pcm16)
         return out
+
+    def end_chunk(self, capture_time_s: float, sample_rate_hz: int, channels: int, pcm16: bytes) -> None:
+        """The chunk has been fed (whole, or in :func:`audio_slices`): audio is processed up
+        to its end (the same number either way)."""
+        self.audio_end_s = capture_time_s + len(pcm16) / (2 * channels * sample_rate_hz)
 
     def finish(self) -> list[Utterance]:
         if self._transcriber is None:
             return []
         out: list[Utterance] = self._transcriber.finish()
+        return out
+
+    @property
+    def pending(self) -> bool:
+        """Speech found and not yet recognised (``defer_recognition``)."""
+        return self._transcriber is not None and bool(self._transcriber.pending)
+
+    def recognize(self) -> list[Utterance]:
+        """The utterances of the speech found so far (``defer_recognition``), in order."""
+        out: list[Utterance] = [] if self._transcriber is None else self._transcriber.recognize()
         return out
 
 

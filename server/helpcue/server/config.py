@@ -62,6 +62,14 @@ class ServerConfig:
     max_output_queue: int = 4096
     idle_timeout_s: float = 30.0
     first_message_timeout_s: float = 10.0
+    #: Streams that may wait for their SessionConfig at once (beyond: RESOURCE_EXHAUSTED), so
+    #: that streams that never send one cannot fill gRPC's concurrent-call limit.
+    max_unconfigured_streams: int = 64
+    #: A connection must finish its TLS / HTTP/2 handshake within this time (a socket that
+    #: connects and sends nothing is closed).
+    handshake_timeout_s: float = 10.0
+    #: A connection with no call for this long is closed (clients reconnect when they need to).
+    max_connection_idle_s: float = 300.0
     lateness_budget_s: float = 0.5
     max_lateness_budget_s: float = 10.0
     max_estimate_decimation: int = 100
@@ -70,6 +78,16 @@ class ServerConfig:
     #: Input messages rejected in-band in a row after which the session ends with the last
     #: rejection's status (INVALID_ARGUMENT for bad input); 0: never.
     max_consecutive_rejections: int = 100
+    #: Longest audio chunk (s of audio); a longer one is rejected in-band (RESOURCE_EXHAUSTED).
+    max_audio_chunk_s: float = 10.0
+    #: What one session may do in one engine batch; the rest waits for the next batch
+    #: (same estimates, later), so one session cannot hold the engine thread for the others.
+    max_session_ops_per_batch: int = 128
+    max_session_ticks_per_batch: int = 100
+    #: ScoreUtterance and GetSessionState calls in progress at once, in all and per client
+    #: (peer address); one more is RESOURCE_EXHAUSTED.
+    max_unary_calls: int = 16
+    max_unary_calls_per_client: int = 4
     #: Wait this long after the first due session before a fusion call, to batch more sessions.
     batch_window_ms: float = 2.0
     #: Load the speech recogniser and vision models before reporting SERVING.
@@ -77,6 +95,11 @@ class ServerConfig:
     # -- threads
     perception_threads: int = dataclasses.field(default_factory=_default_threads)
     asr_threads: int = 1
+    #: Threads that find the speech in audio (resampling, voice activity) before the ASR
+    #: threads recognise it, so that audio with no speech never waits for a recognition.
+    vad_threads: int = 1
+    #: Threads that score utterances with the text model (sessions' and ScoreUtterance's).
+    text_threads: int = 1
     # -- shutdown
     drain_grace_s: float = 10.0
     # -- security
@@ -119,11 +142,21 @@ class ServerConfig:
         _int_range(self, "max_output_queue", 16, 1_000_000)
         _int_range(self, "max_estimate_decimation", 1, 10_000)
         _int_range(self, "max_consecutive_rejections", 0, 1_000_000)
+        _int_range(self, "max_unconfigured_streams", 1, 100_000)
         _int_range(self, "perception_threads", 1, 256)
         _int_range(self, "asr_threads", 1, 256)
+        _int_range(self, "text_threads", 1, 256)
+        _int_range(self, "vad_threads", 1, 256)
+        _int_range(self, "max_session_ops_per_batch", 1, 100_000)
+        _int_range(self, "max_session_ticks_per_batch", 1, 100_000)
+        _int_range(self, "max_unary_calls", 1, 100_000)
+        _int_range(self, "max_unary_calls_per_client", 1, self.max_unary_calls)
         _float_range(self, "max_audio_queue_s", 0.1, 3600.0)
+        _float_range(self, "max_audio_chunk_s", 0.01, self.max_audio_queue_s)
         _float_range(self, "idle_timeout_s", 0.1, 86400.0)
         _float_range(self, "first_message_timeout_s", 0.1, 3600.0)
+        _float_range(self, "handshake_timeout_s", 0.1, 3600.0)
+        _float_range(self, "max_connection_idle_s", 1.0, 7 * 24 * 3600.0)
         _float_range(self, "max_lateness_budget_s", 0.0, 600.0)
         _float_range(self, "lateness_budget_s", 0.0, self.max_lateness_budget_s)
         _float_range(self, "drain_grace_s", 0.0, 3600.0)

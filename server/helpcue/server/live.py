@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -83,6 +84,8 @@ class LiveSession:
     busy: bool = False  # the processor holds an input (perception running, or ops waiting for room)
     clock_offset_s: float | None = None  # monotonic − originating time, fixed at the first timed input
     rejected: int = 0
+    #: Messages of the stream read so far after the config (1 = the first input).
+    messages_read: int = 0
     frames_dropped: int = 0
     #: Estimates handed to gRPC on this stream (made ones a client never read are not counted).
     estimates_sent: int = 0
@@ -97,14 +100,31 @@ class LiveSession:
     _max_rejections: int = 100
     _rejected_run: int = 0
     _last_rejected_index: int = -1
+    #: The version the op stream will be on after the ops queued so far (a queued
+    #: ``migrate`` changes it): the text model that scores the next utterance.
+    _scoring_engine: NeedEngine | None = None
     tasks: list[asyncio.Task[Any]] = field(default_factory=list)
     #: The session's watch (:mod:`helpcue.observer`), None when it is not watched.
     watch: SessionWatch | None = None
+
+    @property
+    def working(self) -> bool:
+        """The server still has work of this session: an input in perception or queued,
+        ops for the engine, ticks still due (the client is not idle while it waits)."""
+        return self.busy or bool(len(self.queue)) or bool(self._ops) or self.core.backlogged
+
+    @property
+    def scoring_engine(self) -> NeedEngine:
+        return self._scoring_engine or self.core.engine
 
     def take_ops(self) -> list[Op]:
         ops, self._ops = self._ops, []
         self._ops_room.set()
         return ops
+
+    def ops_waiting(self, kind: str) -> int:
+        """Ops of ``kind`` waiting for the engine."""
+        return sum(1 for op in self._ops if op.kind == kind)
 
     async def add_op(self, op: Op) -> None:
         while len(self._ops) >= MAX_PENDING_OPS and not self.closed:
@@ -120,6 +140,8 @@ class LiveSession:
                 self.watch.gaze(sample)
         elif op.kind == "robot_speech" and self.watch is not None:
             self.watch.robot_speech(op.payload)
+        elif op.kind == "migrate":
+            self._scoring_engine = op.payload.engine
         assert self._batcher is not None
         self._batcher.notify(self)
 
@@ -147,7 +169,10 @@ class LiveSession:
         if self._max_rejections and self._rejected_run >= self._max_rejections:
             self.fail(rejection_run_error(self._rejected_run, event))
 
-    def deliver(self, events: list[Event]) -> None:
+    def deliver(self, events: list[Event], leftover: Sequence[Op] = ()) -> None:
+        """The outputs of a batch, and the ops it had no room for (first in line next time)."""
+        if leftover:
+            self._ops[:0] = leftover
         for e in events:
             self.emit(e)
         if self.watch is not None and not self.closed:

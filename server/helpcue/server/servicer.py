@@ -7,7 +7,13 @@ events to proto messages). This module reads a session's stream, writes its outp
 counts what it sends, and maps errors to statuses through :mod:`helpcue.server.status`. Which version a new
 session gets (default, canary, or the one it names) is the model registry's rule
 (:meth:`~helpcue.server.registry.ModelRegistry.assign`); a ``migrate`` message becomes an
-engine op (:mod:`helpcue.server.migration`).
+engine op (:mod:`helpcue.server.migration`); the room a call needs first (streams waiting
+for their config, unary calls per client) is :mod:`helpcue.server.admission`.
+
+Nothing a client sends ends a call UNKNOWN: a message that does not parse is
+INVALID_ARGUMENT at once (the first: ``config``; a later one: ``message``), a reader
+that fails ends the call with its status, and an error outside helpcue's tree is
+INTERNAL (our bug, logged with its traceback).
 """
 
 from __future__ import annotations
@@ -16,16 +22,19 @@ import asyncio
 import logging
 import time
 from collections.abc import AsyncIterable, AsyncIterator
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import grpc
+from google.protobuf.message import DecodeError
 
 from helpcue.engine import NeedEngine
-from helpcue.errors import HelpcueError, InputError, LimitError, ProtocolError
+from helpcue.errors import BackendError, HelpcueError, InputError, ProtocolError
 from helpcue.inputs import Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
 from helpcue.recorder import INPUT_KINDS, OUTPUT_KINDS, SessionRecorder
+from helpcue.server.admission import ConfigWaits, UnaryCalls
 from helpcue.server.batcher import MigrateTarget
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import (
@@ -35,6 +44,7 @@ from helpcue.server.events import (
     FatalEvent,
     MigratedEvent,
     RejectedEvent,
+    WarningEvent,
 )
 from helpcue.server.live import LiveSession
 from helpcue.server.metrics import Metrics
@@ -65,6 +75,25 @@ else:
 _HALF_CLOSE_GRACE_S = 0.05
 
 
+def open_recorder(folder: Path, session_id: str, config: pb.SessionConfig) -> SessionRecorder:
+    """The recorder of a session that asked to be recorded; a folder that cannot be written
+    (read-only, not a folder, disk full) refuses the session with UNIMPLEMENTED on
+    ``config.record``, and leaves no file behind."""
+    try:
+        return SessionRecorder(folder, session_id, config)
+    except OSError as exc:
+        why = "not a folder" if folder.exists() and not folder.is_dir() else exc.strerror or str(exc)
+        raise BackendError(f"this server cannot record now: record_dir {folder}: {why}",
+                           field="config.record") from None
+
+
+def _not_a_message(index: int, exc: DecodeError, field: str) -> InputError:
+    """A message of the stream that does not parse as a ClientMessage (garbage bytes, a
+    string field that is not UTF-8, ...)."""
+    return InputError(f"message {index} of the stream is not a valid helpcue.v1.ClientMessage ({exc}; string "
+                      "fields must be UTF-8)", field=field)
+
+
 class NeedServicer(pb_grpc.NeedServiceServicer):
     def __init__(self, config: ServerConfig, registry: SessionRegistry, metrics: Metrics,
                  models: ModelRegistry) -> None:
@@ -73,6 +102,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         self.metrics = metrics
         self.models = models
         self.engines = models.engines
+        self._config_waits = ConfigWaits(config.max_unconfigured_streams, config.first_message_timeout_s)
+        self._unary = UnaryCalls(config.max_unary_calls, config.max_unary_calls_per_client)
 
     # ------------------------------------------------------------ helpers
     def engine(self, name: str, version: int, field: str) -> NeedEngine:
@@ -104,7 +135,33 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         return event_message(ev)
 
     # ------------------------------------------------------------ Session
+    async def _first_message(self, requests: AsyncIterator[pb.ClientMessage], context: Context) -> pb.ClientMessage:
+        """The stream's SessionConfig (within the limits of :class:`ConfigWaits`)."""
+        try:
+            first = await self._config_waits.first(requests, context.peer())
+        except DecodeError as exc:
+            raise _not_a_message(1, exc, "config") from None
+        if first.WhichOneof("kind") != "config":
+            raise ProtocolError(f"the first message must be a SessionConfig, got {first.WhichOneof('kind')}",
+                                field="config")
+        return first
+
     async def _read(
+        self,
+        requests: AsyncIterator[pb.ClientMessage],
+        live: LiveSession,
+        context: Context,
+        recorder: SessionRecorder | None,
+    ) -> None:
+        try:
+            await self._read_inputs(requests, live, context, recorder)
+        except DecodeError as exc:
+            live.fail(_not_a_message(live.messages_read + 1, exc, "message"))
+        except Exception as exc:  # the reader must not die silently: the call ends with a status
+            if not (context.cancelled() or context.done()):
+                live.fail(exc)
+
+    async def _read_inputs(
         self,
         requests: AsyncIterator[pb.ClientMessage],
         live: LiveSession,
@@ -116,6 +173,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         ended = False
         async for msg in requests:
             index += 1
+            live.messages_read = index
             kind = msg.WhichOneof("kind")
             if recorder is not None and kind in INPUT_KINDS:
                 # Every input as sent, rejected ones too: a replay rejects them the same way.
@@ -157,7 +215,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                     await reg.submit(live, item)
                 continue
             try:
-                item = input_item(msg, index)
+                item = input_item(msg, index, max_audio_chunk_s=self.config.max_audio_chunk_s)
             except HelpcueError as exc:
                 live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind or "", index))
                 continue
@@ -177,26 +235,35 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         try:
             if self.registry.draining:
                 raise DrainingError("the server is shutting down; connect to another instance")
-            try:
-                first = await asyncio.wait_for(anext(requests), self.config.first_message_timeout_s)
-            except StopAsyncIteration:
-                raise ProtocolError("the stream ended before its SessionConfig", field="config") from None
-            except TimeoutError:
-                raise LimitError(f"no SessionConfig within {self.config.first_message_timeout_s:g} s",
-                                 field="first_message_timeout_s") from None
-            if first.WhichOneof("kind") != "config":
-                raise ProtocolError(f"the first message must be a SessionConfig, got {first.WhichOneof('kind')}",
-                                    field="config")
+            first = await self._first_message(requests, context)
             options = session_options(first.config, self.config, self.models)
-            live = await self.registry.open(options)
+            recorder = None
+            if first.config.record and self.config.record_dir is not None:
+                recorder = await asyncio.get_running_loop().run_in_executor(
+                    None, open_recorder, self.config.record_dir, options.session_id, first.config)
+            try:
+                live = await self.registry.open(options)
+            except BaseException:
+                if recorder is not None:
+                    await asyncio.get_running_loop().run_in_executor(None, recorder.discard)
+                raise
             self.models.count_session(live.core.engine, "resumed" if live.resumed else options.assignment)
         except HelpcueError as exc:
             exc2 = InputError(exc.detail, field=client_field(exc.field)) if type(exc) is InputError else exc
             await self._fail(context, exc2)
             return
-        recorder = None
-        if first.config.record and self.config.record_dir is not None:
-            recorder = SessionRecorder(self.config.record_dir, live.id, first.config)
+        except grpc.aio.AbortError:
+            raise
+        except Exception as exc:  # our bug: INTERNAL, logged with its traceback (never UNKNOWN)
+            await self._fail(context, exc)
+            return
+        if recorder is not None:
+            loop = asyncio.get_running_loop()
+
+            def recording_stopped(reason: str) -> None:  # called on the recorder's thread
+                loop.call_soon_threadsafe(live.emit, WarningEvent("recording_stopped", reason, 0.0, 1))
+
+            recorder.on_stop = recording_stopped
         reader = asyncio.get_running_loop().create_task(
             self._read(requests, live, context, recorder), name=f"helpcue-read-{live.id}"
         )
@@ -242,6 +309,11 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                     if kind == "estimate":
                         live.estimates_sent += 1
                     yield msg
+        except grpc.aio.AbortError:
+            raise
+        except Exception as exc:  # our bug: INTERNAL, logged with its traceback (never UNKNOWN)
+            outcome = "error"
+            await self._fail(context, exc)
         finally:
             self.registry.close(live, outcome=outcome, resumable=resumable)
             if recorder is not None:
@@ -260,9 +332,13 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 Utterance(0.0, 0.0, request.text)
             except InputError as exc:
                 raise InputError(exc.detail, field="text") from None
-            loop = asyncio.get_running_loop()
-            p = await loop.run_in_executor(self.registry.engine_pool, engine.score_texts, [request.text])
+            with self._unary.slot(context.peer()) as client:
+                p = await self.registry.text.run(client, engine.score_texts, [request.text])
         except HelpcueError as exc:
+            await self._fail(context, exc)
+        except grpc.aio.AbortError:
+            raise
+        except Exception as exc:  # our bug: INTERNAL, logged with its traceback (never UNKNOWN)
             await self._fail(context, exc)
         return pb.ScoreUtteranceResponse(p_help=float(p[0]), bundle_name=engine.name, bundle_version=engine.version)
 
@@ -270,13 +346,18 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         self, request: pb.GetSessionStateRequest, context: Context
     ) -> pb.GetSessionStateResponse:
         try:
-            try:
-                st = await self.registry.state(request.session_id, request.resume_token)
-            except InputError:
-                # The token is the capability; the same answer whether or not the id exists.
-                raise InputError(f"no session {request.session_id!r} with this resume token",
-                                 field="resume_token") from None
+            with self._unary.slot(context.peer()):
+                try:
+                    st = await self.registry.state(request.session_id, request.resume_token)
+                except InputError:
+                    # The token is the capability; the same answer whether or not the id exists.
+                    raise InputError(f"no session {request.session_id!r} with this resume token",
+                                     field="resume_token") from None
         except HelpcueError as exc:
+            await self._fail(context, exc)
+        except grpc.aio.AbortError:
+            raise
+        except Exception as exc:  # our bug: INTERNAL, logged with its traceback (never UNKNOWN)
             await self._fail(context, exc)
         engine: NeedEngine = st["engine"]
         return pb.GetSessionStateResponse(

@@ -15,7 +15,7 @@ import time
 from typing import Literal
 
 from helpcue.audio.pcm import check_format
-from helpcue.errors import BackendError, InputError, ProtocolError
+from helpcue.errors import BackendError, InputError, LimitError, ProtocolError
 from helpcue.inputs import MAX_TIME_S, GazeSample, NeedEstimate, RobotSpeech, Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.server.backends import FrameInput
@@ -26,6 +26,7 @@ from helpcue.server.live import SessionOptions
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
 from helpcue.session import DEFAULT_AUDIO_STALL_S, MAX_AUDIO_STALL_S
+from helpcue.vision.config import MAX_FOCAL_PX, MAX_PRINCIPAL_PX
 
 __all__ = ["END_REASONS", "client_field", "estimate_message", "event_message", "gaze_item", "input_item",
            "session_options"]
@@ -58,7 +59,7 @@ _CENTER_SOURCES = {"fixed": pb.CENTER_SOURCE_FIXED, "auto": pb.CENTER_SOURCE_AUT
 _OUTPUTS = {pb.OUTPUT_KIND_NEED_ESTIMATE: "estimate", pb.OUTPUT_KIND_TRANSCRIPT: "transcript",
             pb.OUTPUT_KIND_FRAME_GAZE: "frame_gaze"}
 _WARNINGS = {"frames_dropped": pb.WARNING_KIND_FRAMES_DROPPED, "late_utterance": pb.WARNING_KIND_LATE_UTTERANCE,
-             "audio_stalled": pb.WARNING_KIND_AUDIO_STALLED}
+             "audio_stalled": pb.WARNING_KIND_AUDIO_STALLED, "recording_stopped": pb.WARNING_KIND_RECORDING_STOPPED}
 #: How the encoded images begin (a frame whose bytes do not is rejected before decoding).
 END_REASONS = {"client_end": pb.END_REASON_CLIENT_END, "server_draining": pb.END_REASON_SERVER_DRAINING}
 _MODES = {"restored": pb.MIGRATION_MODE_STATE_RESTORED, "fresh": pb.MIGRATION_MODE_FRESH_WINDOW,
@@ -104,8 +105,10 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
     camera: list[float | None] = []
     for name in ("fx_px", "fy_px", "cx_px", "cy_px"):
         v = getattr(c.camera, name)
-        if not (math.isfinite(v) and v >= 0.0):
-            raise InputError(f"expected positive pixels (0 = unset), got {v}", field=f"config.camera.{name}")
+        lo, hi = (1.0, MAX_FOCAL_PX) if name[0] == "f" else (0.0, MAX_PRINCIPAL_PX)
+        if not (v == 0.0 or lo <= v <= hi):  # NaN fails both
+            raise InputError(f"expected pixels in [{lo:g}, {hi:g}] (0 = unset), got {v:g}",
+                             field=f"config.camera.{name}")
         camera.append(v or None)
     for name in ("center_offset_x_rad", "center_offset_y_rad"):
         v = getattr(c.calibration, name)
@@ -155,8 +158,9 @@ def gaze_item(g: pb.GazeSample, index: int, now: float, *, input_kind: str = "ga
     return Item("gaze", ClientGaze(sample, input_kind, field), now, index)
 
 
-def input_item(msg: pb.ClientMessage, index: int) -> Item:
-    """One input message as a queue item (engine types validate the values)."""
+def input_item(msg: pb.ClientMessage, index: int, *, max_audio_chunk_s: float = 10.0) -> Item:
+    """One input message as a queue item (engine types validate the values); an audio
+    chunk longer than ``max_audio_chunk_s`` is a LimitError on ``audio_chunk.pcm16``."""
     kind = msg.WhichOneof("kind")
     now = time.monotonic()
     try:
@@ -185,6 +189,10 @@ def input_item(msg: pb.ClientMessage, index: int) -> Item:
             except InputError as exc:
                 raise InputError(exc.detail, field=f"audio_chunk.{exc.field}") from None
             seconds = len(a.pcm16) / (2.0 * a.channels * a.sample_rate_hz)
+            if seconds > max_audio_chunk_s:
+                raise LimitError(f"a chunk of {seconds:.2f} s of audio; at most max_audio_chunk_s="
+                                 f"{max_audio_chunk_s:g} s per chunk (send audio as it is captured, in short chunks)",
+                                 field="audio_chunk.pcm16")
             payload4 = (a.capture_time_s, a.sample_rate_hz, a.channels, a.pcm16)
             return Item("audio_chunk", payload4, now, index, audio_s=seconds)
     except InputError as exc:
