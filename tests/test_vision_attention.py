@@ -97,7 +97,7 @@ def test_unknown_landmark_model_is_refused() -> None:
     assert err.value.field == "vision.landmark_model"
 
 
-@pytest.mark.skipif(not MP_PYTHON.exists(), reason="needs mediapipe's venv (.cache/venv-mediapipe; scripts/setup makes it)")
+@pytest.mark.skipif(not MP_PYTHON.exists(), reason="needs .cache/venv-mediapipe (scripts/setup makes it)")
 def test_478_points_match_mediapipe_on_the_same_crops(pipeline: FaceGazePipeline, tmp_path: Path) -> None:
     mesh = pipeline.tracker.mesh
     assert isinstance(mesh, AttentionFaceMesh)
