@@ -113,6 +113,24 @@ def test_gaze_jumps_do_not_hold_the_engine(server: RunningServer, engine: NeedEn
     same(estimates_of(outputs), kept)
 
 
+def test_a_backlog_with_no_op_behind_it_is_still_collected(server: RunningServer, engine: NeedEngine) -> None:
+    """An utterance ending 599.9 s in, then End: the 600 ticks are more than one batch's
+    share, and no later op comes to wake the session. The stream used to stop after the
+    first batch's ticks and hang until the client's deadline (found by the raw fuzz)."""
+    inputs = [m.utterance(0.0, 599.9, "00000000")]
+    out: list[pb.ServerMessage] = []
+    with server.client() as c:
+        done = threading.Thread(target=lambda: out.extend(run_session(c, m.session_config(lateness_budget_s=0.0),
+                                                                      inputs)), daemon=True)
+        done.start()
+        done.join(20.0)
+        assert not done.is_alive(), f"the session stopped after {len(estimates_of(out))} estimates"
+    assert out[-1].HasField("ended")
+    got = estimates_of(out)
+    assert len(got) == 600
+    same(got, offline_estimates(engine, inputs))
+
+
 def test_late_utterances_do_not_hold_the_engine(server: RunningServer, engine: NeedEngine) -> None:
     """Each utterance ends before the last estimate (late), so none counted toward the
     1000 pending ones, and each took ~0.1 s of the engine thread to score."""

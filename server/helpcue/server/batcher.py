@@ -436,7 +436,8 @@ class Batcher:
             lives, work = [], []
             for live in due:
                 ops = live.take_ops()
-                if ops and not live.closed:
+                # A backlogged session has ticks due even when no op is waiting.
+                if (ops or live.core.backlogged) and not live.closed:
                     lives.append(live)
                     work.append((live.core, ops))
             if not work:
