@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpcue.audio.asr import AsrOptions, Recognizer, _verify_dir, create_recognizer, default_whisper_model_dir
+from helpcue.audio.asr import AsrOptions, Recognizer, create_recognizer
+from helpcue.audio.whisper import default_whisper_model_dir, verify_model_dir
 from helpcue.audio.pcm import decode_file, pcm16_to_float, resample
 from helpcue.audio.scoring import corpus_wer, normalize_transcript, word_error_rate
 from helpcue.audio.transcriber import StreamingTranscriber, transcribe_file
@@ -87,8 +88,8 @@ def test_real_speech_wer(whisper: Recognizer) -> None:
 def test_synthetic_help_requests_wer(whisper: Recognizer, tmp_path: Path) -> None:
     """Through the whole chain (VAD then ASR), as a session's audio would go."""
 
-    def text_of(x: np.ndarray, hotwords: tuple[str, ...] = ()) -> str:
-        t = StreamingTranscriber(whisper, hotwords=hotwords, partials=False)
+    def text_of(x: np.ndarray, vocabulary: tuple[str, ...] = ()) -> str:
+        t = StreamingTranscriber(whisper, vocabulary=vocabulary, partials=False)
         return " ".join(u.text for u in t.feed_samples(x, 0.0) + t.finish())
 
     plain, hinted = [], []
@@ -114,10 +115,13 @@ def test_bad_audio_is_an_input_error(whisper: Recognizer, audio: np.ndarray) -> 
     assert e.value.field == "audio"
 
 
-def test_hotwords_must_be_a_sequence_of_words(whisper: Recognizer) -> None:
+def test_vocabulary_must_be_a_sequence_of_words(whisper: Recognizer) -> None:
     with pytest.raises(InputError) as e:
-        whisper.transcribe(np.zeros(1600, np.float32), hotwords="piece block")
-    assert e.value.field == "hotwords"
+        whisper.transcribe(np.zeros(1600, np.float32), vocabulary="piece block")
+    assert e.value.field == "vocabulary"
+    with pytest.raises(InputError) as e:
+        whisper.transcribe(np.zeros(1600, np.float32), vocabulary=["piece", "block;", "wheel"])
+    assert e.value.field == "vocabulary[1]"
 
 
 def test_whisper_has_no_partials(whisper: Recognizer) -> None:
@@ -127,20 +131,22 @@ def test_whisper_has_no_partials(whisper: Recognizer) -> None:
 
 def test_model_hash_is_checked(tmp_path: Path) -> None:
     src = default_whisper_model_dir()
-    _verify_dir(str(src))
+    verify_model_dir(str(src))
     for f in src.iterdir():
         if f.is_file():
             (tmp_path / f.name).symlink_to(f)
     (tmp_path / "config.json").unlink()
     (tmp_path / "config.json").write_text((src / "config.json").read_text() + " ")
     with pytest.raises(BackendError, match="sha256"):
-        _verify_dir(str(tmp_path))
+        verify_model_dir(str(tmp_path))
 
 
 @pytest.mark.parametrize(
     ("kwargs", "field"),
     [({"backend": "deepspeech"}, "asr.backend"), ({"cpu_threads": 0}, "asr.cpu_threads"),
      ({"beam_size": 99}, "asr.beam_size"), ({"compute_type": "fp8"}, "asr.compute_type"),
+     ({"window_s": 0.5}, "asr.window_s"), ({"window_s": 31}, "asr.window_s"),
+     ({"max_prompt_tokens": 201}, "asr.max_prompt_tokens"),
      ({"backend": "pocketsphinx", "model_dir": "/x"}, "asr.model_dir")],
 )
 def test_bad_options(kwargs: dict[str, object], field: str) -> None:
@@ -180,10 +186,19 @@ def test_vosk_streams_partials_and_finals(ko_model_dir: str) -> None:
 
 
 def test_vosk_grammar_restricts_the_vocabulary(ko_model_dir: str) -> None:
-    rec = create_recognizer(AsrOptions(backend="vosk", model_dir=ko_model_dir))
-    text = rec.transcribe(decode_file(SPEECH / "vosk_test.wav"), hotwords=["원", "제로"])
+    rec = create_recognizer(AsrOptions(backend="vosk", model_dir=ko_model_dir, vosk_grammar=True))
+    assert rec.uses_vocabulary
+    text = rec.transcribe(decode_file(SPEECH / "vosk_test.wav"), vocabulary=["원", "제로"])
     assert text
     assert set(text.split()) <= {"원", "제로", "[unk]"}
+
+
+def test_vosk_without_grammar_does_not_restrict(ko_model_dir: str) -> None:
+    """A task vocabulary must not shrink what vosk can hear unless a grammar is asked for."""
+    rec = create_recognizer(AsrOptions(backend="vosk", model_dir=ko_model_dir))
+    assert not rec.uses_vocabulary
+    x = decode_file(SPEECH / "vosk_test.wav")
+    assert rec.transcribe(x, vocabulary=["원", "제로"]) == rec.transcribe(x)
 
 
 # ---------------------------------------------------------------- pocketsphinx

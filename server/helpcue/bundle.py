@@ -9,7 +9,8 @@ A bundle folder holds ONNX files and ``manifest.json``::
       "files": {"text.onnx": "<sha256>", "fusion.onnx": "<sha256>", ...},
       "components": {
         "text":   {"kind": "naive_bayes" | "minilm", "files": {...}, "options": {...}, "neutral_p": ...},
-        "fusion": {"file": "fusion.onnx", "target": "binary" | "levels", "classes": [...]}
+        "fusion": {"file": "fusion.onnx", "target": "binary" | "levels", "classes": [...]},
+        "vocabulary": {"entries": ["brick", "wheel", ...], "source": "..."}    # optional
       },
       "engine":   {"gaze_analyzer": {...}, "gaze_models": {...}, "language": {...}, "fusion": {...}},
       "training": {...},   # seeds, data hashes, how it was made
@@ -18,6 +19,9 @@ A bundle folder holds ONNX files and ``manifest.json``::
 
 :func:`read_manifest` checks the structure and every file's sha256; a mismatch, a
 missing file or an unknown parameter is a :class:`BundleError` naming what is wrong.
+The task vocabulary (:mod:`helpcue.vocabulary`) is checked by the same rules and bounds
+as every vocabulary (at most :data:`~helpcue.vocabulary.MAX_BUNDLE_ENTRIES` entries); a
+bundle without one has an empty vocabulary.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from typing import Any
 
 from helpcue.errors import BundleError, InputError, ParameterError
 from helpcue.params import EngineParams
+from helpcue.vocabulary import MAX_BUNDLE_ENTRIES, NO_VOCABULARY, Vocabulary
 
 __all__ = [
     "BUNDLE_NAME_RULE",
@@ -80,6 +85,8 @@ class BundleRef:
     path: Path
     manifest: Mapping[str, Any]
     params: EngineParams
+    #: The task vocabulary the bundle's speech recognition expects.
+    vocabulary: Vocabulary = NO_VOCABULARY
 
 
 def check_bundle_name(name: str, *, field: str = "bundle_name") -> str:
@@ -166,4 +173,18 @@ def read_manifest(path: Path, *, verify: bool = True) -> BundleRef:
     if not isinstance(components, dict) or "text" not in components or "fusion" not in components:
         raise BundleError("expected 'text' and 'fusion' components", field="manifest.components")
     params = EngineParams.from_dict(manifest["engine"])
-    return BundleRef(str(manifest["name"]), int(manifest["version"]), path, manifest, params)
+    return BundleRef(str(manifest["name"]), int(manifest["version"]), path, manifest, params,
+                     _vocabulary(components.get("vocabulary")))
+
+
+def _vocabulary(entry: object) -> Vocabulary:
+    """The manifest's ``components.vocabulary`` (absent: empty), checked."""
+    field = "manifest.components.vocabulary"
+    if entry is None:
+        return Vocabulary()
+    if not isinstance(entry, dict) or not isinstance(entry.get("entries"), list):
+        raise BundleError('expected {"entries": [word or phrase, ...], ...}', field=field)
+    try:
+        return Vocabulary.of(entry["entries"], field=f"{field}.entries", max_entries=MAX_BUNDLE_ENTRIES)
+    except InputError as exc:
+        raise BundleError(exc.detail, field=exc.field) from None

@@ -30,6 +30,7 @@ from helpcue.fusion import LEVEL_NAMES, MODALITIES, FusionModel
 from helpcue.inputs import GazeSample, NeedEstimate, RobotSpeech, Utterance
 from helpcue.session import MAX_SNAPSHOT_LEAD_S, SessionState, Tick
 from helpcue.text import TextClassifier
+from helpcue.vocabulary import Vocabulary
 
 __all__ = ["NeedEngine", "Session"]
 
@@ -50,6 +51,11 @@ class NeedEngine:
     @property
     def version(self) -> int:
         return self.ref.version
+
+    @property
+    def vocabulary(self) -> Vocabulary:
+        """The bundle's task vocabulary (for the speech recogniser; :mod:`helpcue.vocabulary`)."""
+        return self.ref.vocabulary
 
     @classmethod
     def load(

@@ -22,6 +22,9 @@ start at 1000.02 s), so a recording's clock may start anywhere. ``--utterances``
 ``start_s<TAB>end_s<TAB>text`` lines (``.tsv``) or the ``start_s,end_s,text`` CSV with a
 header that ``helpcue score`` and recording folders use (``.csv``; other names: by the first
 line). ``--record`` asks the server to record the session (it needs ``--record-dir``).
+``--vocabulary FILE`` sends task words for the server's speech recognition (UTF-8, one word
+or phrase a line, ``#`` comments; the format of ``helpcue score --vocabulary`` and of a
+recording folder's ``vocabulary.txt``).
 
 Exit status: 0 done; 1 the server refused the call, or rejected every input; 2 a local
 problem (a file that cannot be read, a source that is not what it claims), reported as
@@ -97,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--center-offset", type=_pair, default=(0.0, 0.0), metavar="X,Y",
                    help="Center's offset from the bundle's robot position (rad; the default bundle's robot is at "
                         "0,0, so this is where Center is in gaze angles)")
+    s.add_argument("--vocabulary", type=Path, metavar="FILE",
+                   help="task words for the server's speech recognition: one word or phrase a line (at most 50)")
     s.add_argument("--out", type=Path, help="write JSON lines here instead of stdout")
     s.add_argument("--all", action="store_true", help="write every server message, not only estimates")
     s.add_argument("--no-resume", action="store_true", help="do not reconnect when the stream breaks")
@@ -204,12 +209,14 @@ def _stream(args: argparse.Namespace) -> int:
     first = next(stream, None)
     inputs = _Counted(stream if first is None else itertools.chain([first], stream))
     outputs = ["estimate", "transcript"] + (["frame_gaze"] if args.all and args.openface is None else [])
+    vocabulary = sources.vocabulary_file(args.vocabulary) if args.vocabulary is not None else []
     config = m.session_config(session_id=args.session_id, bundle_name=args.bundle,
                               bundle_version=args.bundle_version, outputs=outputs,
                               estimate_decimation=args.decimation, lateness_budget_s=args.lateness_budget_s,
                               backpressure=args.fast, start_s=_start_s(args, first), record=args.record,
                               audio_stall_s=args.audio_stall_s, calibration=args.calibration or "",
-                              center_offset_x_rad=args.center_offset[0], center_offset_y_rad=args.center_offset[1])
+                              center_offset_x_rad=args.center_offset[0], center_offset_y_rad=args.center_offset[1],
+                              vocabulary=vocabulary)
     rejected = 0
     out = args.out.open("w", encoding="utf-8") if args.out else sys.stdout
     try:

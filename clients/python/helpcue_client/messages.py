@@ -50,6 +50,7 @@ def session_config(
     start_s: float | None = None,
     record: bool = False,
     audio_stall_s: float | None = None,
+    vocabulary: Sequence[str] = (),
 ) -> pb.ClientMessage:
     """The first message of a session (``outputs`` from "estimate", "transcript", "frame_gaze").
 
@@ -61,7 +62,9 @@ def session_config(
     the audio may lag the gaze before estimates stop waiting for it (unset: the server's
     2 s; 0: never wait for audio). ``calibration``: how Center is found — ``"auto"`` (from
     the user's gaze), ``"fixed"`` (the bundle's robot position plus the offsets), or ``""``
-    (the server's rule: fixed when an offset is non-zero, else automatic).
+    (the server's rule: fixed when an offset is non-zero, else automatic). ``vocabulary``:
+    task words for the server's speech recognition, added before the bundle's (at most 50;
+    the server checks them and names a bad one, ``config.vocabulary[i]``).
     """
     modes = {"": pb.CALIBRATION_MODE_UNSPECIFIED, "auto": pb.CALIBRATION_MODE_AUTO,
              "fixed": pb.CALIBRATION_MODE_FIXED}
@@ -79,6 +82,7 @@ def session_config(
         resume_token=resume_token,
         resume_snapshot=resume_snapshot,
         record=record,
+        vocabulary=list(vocabulary),
     )
     if lateness_budget_s is not None:
         cfg.lateness_budget_s = lateness_budget_s

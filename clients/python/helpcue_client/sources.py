@@ -13,6 +13,8 @@
   ``video``) and its sound track (the ``ffmpeg`` program).
 * :func:`microphone_audio` — live microphone chunks (extra ``live``).
 * :func:`merge` — several time-ordered message streams as one, ordered by input time.
+* :func:`vocabulary_file` — task words for ``SessionConfig.vocabulary``: UTF-8, one word or
+  phrase a line, blank lines and ``#`` lines skipped (the server checks the entries).
 
 Files are opened and checked when the function is called, not when its first message is
 read: a missing file, a file that is not a 16-bit PCM WAV, or a video OpenCV cannot open
@@ -35,7 +37,23 @@ from helpcue_client.messages import audio_chunk, gaze_sample, input_time, uttera
 from helpcue_client.proto import helpcue_pb2 as pb
 
 __all__ = ["merge", "microphone_audio", "openface_gaze", "utterances_csv", "utterances_file", "utterances_tsv",
-           "video_audio", "video_frames", "wav_audio"]
+           "video_audio", "video_frames", "vocabulary_file", "wav_audio"]
+
+#: Largest vocabulary file read (the server's limit on a vocabulary file too).
+MAX_VOCABULARY_FILE_BYTES = 16 * 1024
+
+
+def vocabulary_file(path: Path) -> list[str]:
+    """The entries of a vocabulary file (module docstring), in order."""
+    p = Path(path)
+    size = p.stat().st_size
+    if size > MAX_VOCABULARY_FILE_BYTES:
+        raise ValueError(f"{p}: vocabulary file of {size} bytes; at most {MAX_VOCABULARY_FILE_BYTES}")
+    try:
+        text = p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    return [s for s in (line.strip() for line in text.splitlines()) if s and not s.startswith("#")]
 
 
 def _float(row: dict[str, str], name: str, where: str) -> float:

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from helpcue.audio.asr import Recognizer, RecognizerStream, create_recognizer
+from helpcue.audio.asr import Recognizer, RecognizerStream, check_vocabulary, create_recognizer
 from helpcue.audio.pcm import TARGET_RATE_HZ, PcmStream, decode_file
 from helpcue.audio.vad import SpeechSegment, StreamingVad, VadOptions
 from helpcue.errors import InputError, OrderError
@@ -52,14 +52,14 @@ class StreamingTranscriber:
         sample_rate_hz: int = TARGET_RATE_HZ,
         channels: int = 1,
         vad_options: VadOptions | None = None,
-        hotwords: Sequence[str] = (),
+        vocabulary: Sequence[str] = (),
         partials: bool = True,
     ) -> None:
         self.recognizer = recognizer
         self._pcm = PcmStream(sample_rate_hz=sample_rate_hz, channels=channels)
         self._vad = StreamingVad(vad_options)
         self._jitter_s = self._vad.options.max_clock_jitter_ms / 1000.0
-        self._hotwords = tuple(hotwords)
+        self._vocabulary = check_vocabulary(vocabulary)
         self._partials = partials and recognizer.supports_streaming
         self._run_start_s: float | None = None
         self._stream: RecognizerStream | None = None
@@ -144,7 +144,7 @@ class StreamingTranscriber:
                 text = self._stream.finish()
                 self._drop_stream()
             else:
-                text = self.recognizer.transcribe(seg.audio, hotwords=self._hotwords)
+                text = self.recognizer.transcribe(seg.audio, vocabulary=self._vocabulary)
             text = " ".join(text.split())[:MAX_TEXT_CHARS]
             logger.debug("segment %.2f-%.2f s: %r", seg.start_s, seg.end_s, text)
             if text:
@@ -157,7 +157,7 @@ class StreamingTranscriber:
             return
         start = self._vad.active_start_index
         if self._stream is None or self._stream_start != start:
-            self._stream = self.recognizer.stream(hotwords=self._hotwords)
+            self._stream = self.recognizer.stream(vocabulary=self._vocabulary)
             self._stream_start = start
             self._stream_fed = start
         now = self._vad.samples_seen
@@ -176,14 +176,14 @@ def transcribe_file(
     *,
     recognizer: Recognizer | None = None,
     vad_options: VadOptions | None = None,
-    hotwords: Sequence[str] = (),
+    vocabulary: Sequence[str] = (),
 ) -> list[Utterance]:
     """Utterances in an audio or video file, times in seconds from the file's start."""
     if Path(path).is_dir():
         raise InputError(f"{path} is a directory, expected an audio or video file", field="path")
     audio = decode_file(path)
     t = StreamingTranscriber(recognizer or create_recognizer(), vad_options=vad_options,
-                             hotwords=hotwords, partials=False)
+                             vocabulary=vocabulary, partials=False)
     out: list[Utterance] = []
     step = int(_FILE_CHUNK_S * TARGET_RATE_HZ)
     for i in range(0, audio.size, step):

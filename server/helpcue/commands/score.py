@@ -100,6 +100,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--folder-speech", choices=("audio", "transcript"), default="audio",
                    help="what a recording folder with both speech.wav and transcript.csv is scored from "
                         "(default: %(default)s, through speech recognition, as the server would hear it)")
+    p.add_argument("--vocabulary", type=Path, default=None, metavar="FILE",
+                   help="task words for speech recognition, one word or phrase a line (at most 50), added to "
+                        "each recording folder's vocabulary.txt and the bundle's vocabulary (docs/perception.md)")
     p.add_argument("--image-topic", default=None, metavar="TOPIC",
                    help="ROS bags: the sensor_msgs/Image or CompressedImage topic (default: the only one)")
     p.add_argument("--audio-topic", default=None, metavar="TOPIC",
@@ -174,6 +177,7 @@ def _options(args: argparse.Namespace, bundle_source: str = "", bundle_given: bo
     from helpcue.rosbag import BagOptions
     from helpcue.scoring.options import ScoreOptions
     from helpcue.vision.config import CameraIntrinsics
+    from helpcue.vocabulary import Vocabulary, read_vocabulary_file
 
     if args.jobs < 1:
         raise ParameterError(f"expected at least 1, got {args.jobs}", field="--jobs")
@@ -198,8 +202,9 @@ def _options(args: argparse.Namespace, bundle_source: str = "", bundle_given: bo
         timing = FrameTiming(fps=args.fps, time_column=args.time_column)
         bag = BagOptions(image_topic=args.image_topic, audio_topic=args.audio_topic, audio_format=args.audio_format,
                          audio_rate_hz=args.audio_rate, audio_channels=args.audio_channels)
+        vocabulary = read_vocabulary_file(args.vocabulary) if args.vocabulary is not None else Vocabulary()
         return ScoreOptions(
-            frame_timing=timing, bag=bag, folder_speech=args.folder_speech,
+            frame_timing=timing, bag=bag, folder_speech=args.folder_speech, vocabulary=vocabulary,
             max_video_fps=args.max_fps, lateness_budget_s=args.lateness_budget,
             vision_models_dir=args.vision_models_dir, asr_backend=args.asr_backend,
             asr_model_dir=args.asr_model_dir, camera_px=(args.fx, args.fy, args.cx, args.cy),

@@ -45,8 +45,9 @@ from helpcue.scoring.stages import (
     vision_config,
 )
 from helpcue.scoring.stream_ends import StreamEnds, continue_gaze, stream_end_warnings
+from helpcue.vocabulary import MAX_SESSION_ENTRIES, VOCABULARY_FILE, Vocabulary, read_vocabulary_file
 
-__all__ = ["FileScore", "drive_files"]
+__all__ = ["FileScore", "drive_files", "recording_vocabulary"]
 
 Progress = Callable[[str, int], Callable[[int], None]] | None
 
@@ -66,6 +67,20 @@ def perception_options(opts: ScoreOptions) -> Any:
 
     return PerceptionOptions(vision_models_dir=opts.vision_models_dir, asr_backend=opts.asr_backend,
                              asr_model_dir=opts.asr_model_dir)
+
+
+def recording_vocabulary(spec: ScoreInput, opts: ScoreOptions) -> Vocabulary:
+    """The session words of one recording: its folder's ``vocabulary.txt``, then
+    ``--vocabulary``'s (together at most :data:`~helpcue.vocabulary.MAX_SESSION_ENTRIES`)."""
+    if spec.folder is None or not (spec.folder / VOCABULARY_FILE).is_file():
+        return opts.vocabulary
+    own = read_vocabulary_file(spec.folder / VOCABULARY_FILE)
+    words = own.merged(opts.vocabulary)
+    if len(words) > MAX_SESSION_ENTRIES:
+        raise InputError(f"{len(own)} words of {VOCABULARY_FILE} and {len(opts.vocabulary)} of --vocabulary make "
+                         f"{len(words)} distinct entries; at most {MAX_SESSION_ENTRIES}",
+                         field=str(spec.folder / VOCABULARY_FILE))
+    return words
 
 
 def _audio_chunks(spec: ScoreInput, rec: Recording | None, bag: RosBag | None, opts: ScoreOptions,
@@ -166,7 +181,7 @@ def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timing
         if chunks:
             timings["decode_audio"] = time.perf_counter() - t0
             tick = progress("speech", 0) if progress else None
-            stage = AudioStage(perception_options(opts))
+            stage = AudioStage(perception_options(opts), recording_vocabulary(spec, opts).merged(engine.vocabulary))
             speech_job = Background(lambda: run_speech(chunks, stage, finish=True, tick=tick), "helpcue-score-asr")
         gaze = _gaze(spec, rec, bag, opts, timings, warnings, counts, progress)
     finally:

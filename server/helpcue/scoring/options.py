@@ -9,6 +9,7 @@ from pathlib import Path
 from helpcue.errors import ParameterError
 from helpcue.openface import FrameTiming
 from helpcue.rosbag import BagOptions
+from helpcue.vocabulary import Vocabulary
 
 __all__ = ["FOLDER_SPEECH", "ScoreOptions"]
 
@@ -30,6 +31,9 @@ class ScoreOptions:
       the default guess.
     - ``frame_timing``: how OpenFace CSVs without timestamps (image sequences) are timed,
       for CSV inputs and recording folders whose ``recording.json`` does not say.
+    - ``vocabulary``: task words for the speech recogniser (``--vocabulary FILE``), added
+      to each recording's own (a folder's ``vocabulary.txt``), before the bundle's
+      (:mod:`helpcue.vocabulary`).
     - ``folder_speech``: ``"audio"`` (default: what the server would hear) or
       ``"transcript"``, for a recording folder that has both.
     - ``bag``: the topics and audio format of ROS bags.
@@ -50,6 +54,7 @@ class ScoreOptions:
     camera_px: tuple[float | None, float | None, float | None, float | None] = (None, None, None, None)
     frame_timing: FrameTiming = field(default_factory=FrameTiming)
     folder_speech: str = "audio"
+    vocabulary: Vocabulary = field(default_factory=Vocabulary)
     bag: BagOptions = field(default_factory=BagOptions)
     bundle_source: str = ""
     bundle_given: bool = False

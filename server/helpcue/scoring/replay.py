@@ -40,6 +40,7 @@ from helpcue.scoring.stages import AudioChunk, Background, run_speech, run_visio
 from helpcue.session import DEFAULT_AUDIO_STALL_S
 from helpcue.snapshots import open_unchecked
 from helpcue.threads import machine_fingerprint, same_kernels
+from helpcue.vocabulary import MAX_SESSION_ENTRIES, Vocabulary
 
 __all__ = ["describe_machine", "recorded_bundle", "recorded_machine", "replay_engine", "replay_ops"]
 
@@ -182,7 +183,9 @@ def replay_ops(
               for _s, kind, m in inputs if kind == "audio_chunk"]
     speech_job: Background | None = None
     if chunks:
-        stage = AudioStage(perception)
+        # The recorded config's words, then the replaying bundle's, as the server merges them.
+        words = Vocabulary.of(cfg.vocabulary, field=f"{where}:config.vocabulary", max_entries=MAX_SESSION_ENTRIES)
+        stage = AudioStage(perception, words.merged(engine.vocabulary))
         tick = progress("speech", len(chunks)) if progress else None
         speech_job = Background(lambda: run_speech(chunks, stage, finish=ended, tick=tick), "helpcue-replay-asr")
     frames = [FrameInput(m.capture_time_s, m.encoding, bytes(m.data), m.width_px, m.height_px)

@@ -34,6 +34,7 @@ import numpy.typing as npt
 from helpcue.errors import BackendError, HelpcueError, InputError
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.vision.config import CameraIntrinsics, VisionConfig
+from helpcue.vocabulary import NO_VOCABULARY, VOCABULARY_FILE, Vocabulary, read_vocabulary_file
 
 __all__ = ["AudioChunk", "FolderSpeech", "FrameRateLimit", "GazeArrays", "SpeechResult", "audio_chunks", "run_speech",
            "run_vision", "transcribe_folder_audio", "video_frames"]
@@ -342,15 +343,18 @@ class FolderSpeech:
     warnings: tuple[str, ...]
 
 
-def transcribe_folder_audio(folder: Path, perception: Any = None, *, chunk_s: float = 0.1) -> FolderSpeech | None:
+def transcribe_folder_audio(folder: Path, perception: Any = None, *, vocabulary: Vocabulary = NO_VOCABULARY,
+                            chunk_s: float = 0.1) -> FolderSpeech | None:
     """The utterances of a recording folder's audio file (``speech.wav``, ...;
     :mod:`helpcue.folder_audio`), or None when the folder has none.
 
     The audio goes through the server's :class:`~helpcue.server.backends.AudioStage`
     (``perception``: its :class:`~helpcue.server.backends.PerceptionOptions`, default the
     server's) in ``chunk_s`` chunks from ``recording.json``'s ``audio_start_s``, exactly as
-    ``helpcue score`` feeds it, so training on these utterances trains on what the
-    server hears. Raises :class:`InputError` for an unreadable or empty file.
+    ``helpcue score`` feeds it, with the folder's own ``vocabulary.txt`` (if any) and then
+    ``vocabulary`` (the bundle's) as the task vocabulary, so training on these utterances
+    trains on what the server hears. Raises :class:`InputError` for an unreadable or
+    empty file or a bad vocabulary file.
     """
     from helpcue.folder_audio import find_folder_audio
     from helpcue.server.backends import AudioStage, PerceptionOptions
@@ -358,9 +362,11 @@ def transcribe_folder_audio(folder: Path, perception: Any = None, *, chunk_s: fl
     audio = find_folder_audio(Path(folder))
     if audio is None:
         return None
+    own = Path(folder) / VOCABULARY_FILE
+    words = read_vocabulary_file(own).merged(vocabulary) if own.is_file() else vocabulary
     notes: list[str] = []
     chunks = audio_chunks(audio.path, chunk_s, notes, start_s=audio.start_s)
-    speech = run_speech(chunks, AudioStage(perception or PerceptionOptions()), finish=True)
+    speech = run_speech(chunks, AudioStage(perception or PerceptionOptions(), words), finish=True)
     utterances = tuple(u for per in speech.per_chunk for u in per) + tuple(speech.final)
     return FolderSpeech(audio.path, utterances, (*notes, *(f"audio chunk {i}: {e}" for i, e in speech.rejected)))
 

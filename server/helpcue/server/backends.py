@@ -21,6 +21,7 @@ from typing import Any, ClassVar
 from helpcue.errors import BackendError, HelpcueError, InputError
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.server.events import FrameGazeEvent
+from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
 
 __all__ = ["AudioStage", "FrameInput", "FrameStage", "PerceptionOptions", "warm_up_perception"]
 
@@ -133,13 +134,16 @@ class FrameStage:
 
 
 class AudioStage:
-    """A session's speech recogniser stream: PCM16 chunks in, utterances out."""
+    """A session's speech recogniser stream: PCM16 chunks in, utterances out, recognised
+    with the session's task vocabulary (:mod:`helpcue.vocabulary`: its own words, then
+    its bundle's)."""
 
     _recognizers: ClassVar[dict[tuple[str, str | None], Any]] = {}
     _lock = threading.Lock()
 
-    def __init__(self, options: PerceptionOptions) -> None:
+    def __init__(self, options: PerceptionOptions, vocabulary: Vocabulary = NO_VOCABULARY) -> None:
         self._options = options
+        self.vocabulary = vocabulary
         self._transcriber: Any = None
         self._format: tuple[int, int] | None = None
         self.audio_end_s: float | None = None
@@ -174,7 +178,8 @@ class AudioStage:
             check_format(sample_rate_hz, channels)
             if self._format is None:
                 self._transcriber = StreamingTranscriber(
-                    self._recognizer(), sample_rate_hz=sample_rate_hz, channels=channels
+                    self._recognizer(), sample_rate_hz=sample_rate_hz, channels=channels,
+                    vocabulary=self.vocabulary.entries,
                 )
                 self._format = (sample_rate_hz, channels)
             elif self._format != (sample_rate_hz, channels):

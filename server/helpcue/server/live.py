@@ -18,6 +18,7 @@ from helpcue.server.batcher import Batcher, ClientGaze, Op, SessionCore
 from helpcue.server.events import EndedEvent, Event, FatalEvent, RejectedEvent
 from helpcue.server.queues import InputQueue
 from helpcue.session import DEFAULT_AUDIO_STALL_S
+from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
 
 __all__ = ["MAX_PENDING_OPS", "LiveSession", "SessionOptions", "rejection_run_error"]
 
@@ -54,6 +55,8 @@ class SessionOptions:
     audio_stall_s: float = DEFAULT_AUDIO_STALL_S
     lossless: bool = False
     camera: tuple[float | None, float | None, float | None, float | None] = (None, None, None, None)
+    #: The speech recogniser's task vocabulary: the config's words, then the bundle's.
+    vocabulary: Vocabulary = NO_VOCABULARY
     resume_token: str = ""
     resume_snapshot: bytes = b""
     #: The config named a version (not 0): a resume must be of that version.

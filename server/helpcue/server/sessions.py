@@ -309,7 +309,7 @@ class SessionRegistry:
                         await live.add_op(Op("gaze", sample, item.arrival_s, item.index, item.kind))
                     elif item.kind == "audio_chunk":
                         if audio is None:
-                            audio = AudioStage(self.perception)
+                            audio = AudioStage(self.perception, live.options.vocabulary)
                         t0 = time.monotonic()
                         utts = await loop.run_in_executor(self.asr_pool, audio.feed, *item.payload)
                         self.metrics.child("stage_seconds", "audio").observe(time.monotonic() - t0)

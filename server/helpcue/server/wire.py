@@ -26,6 +26,7 @@ from helpcue.server.live import SessionOptions
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
 from helpcue.session import DEFAULT_AUDIO_STALL_S, MAX_AUDIO_STALL_S
+from helpcue.vocabulary import MAX_SESSION_ENTRIES, Vocabulary
 
 __all__ = ["END_REASONS", "client_field", "estimate_message", "event_message", "gaze_item", "input_item",
            "session_options"]
@@ -116,6 +117,7 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
     start_s = c.start_s if c.HasField("start_s") else 0.0
     if not (math.isfinite(start_s) and 0.0 <= start_s <= MAX_TIME_S):
         raise InputError(f"expected seconds in [0, {MAX_TIME_S:.0f}], got {start_s}", field="config.start_s")
+    words = Vocabulary.of(c.vocabulary, field="config.vocabulary", max_entries=MAX_SESSION_ENTRIES)
     stall = c.audio_stall_s if c.HasField("audio_stall_s") else DEFAULT_AUDIO_STALL_S
     if not (math.isfinite(stall) and 0.0 <= stall <= MAX_AUDIO_STALL_S):
         raise InputError(f"expected seconds in [0, {MAX_AUDIO_STALL_S:g}], got {stall}", field="config.audio_stall_s")
@@ -134,6 +136,7 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
         audio_stall_s=stall,
         lossless=c.queue_policy == pb.QUEUE_POLICY_BACKPRESSURE,
         camera=(camera[0], camera[1], camera[2], camera[3]),
+        vocabulary=words.merged(engine.vocabulary),
         resume_token=c.resume_token,
         resume_snapshot=bytes(c.resume_snapshot),
     )

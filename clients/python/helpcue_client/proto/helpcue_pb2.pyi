@@ -149,7 +149,7 @@ class ClientMessage(_message.Message):
     def __init__(self, config: _Optional[_Union[SessionConfig, _Mapping]] = ..., video_frame: _Optional[_Union[VideoFrame, _Mapping]] = ..., gaze_sample: _Optional[_Union[GazeSample, _Mapping]] = ..., audio_chunk: _Optional[_Union[AudioChunk, _Mapping]] = ..., utterance: _Optional[_Union[Utterance, _Mapping]] = ..., robot_speech: _Optional[_Union[RobotSpeech, _Mapping]] = ..., end: _Optional[_Union[End, _Mapping]] = ..., gaze_samples: _Optional[_Union[GazeSamples, _Mapping]] = ..., migrate: _Optional[_Union[Migrate, _Mapping]] = ...) -> None: ...
 
 class SessionConfig(_message.Message):
-    __slots__ = ("session_id", "bundle_name", "bundle_version", "camera", "calibration", "outputs", "estimate_decimation", "record", "resume_token", "resume_snapshot", "lateness_budget_s", "queue_policy", "start_s", "audio_stall_s")
+    __slots__ = ("session_id", "bundle_name", "bundle_version", "camera", "calibration", "outputs", "estimate_decimation", "record", "resume_token", "resume_snapshot", "lateness_budget_s", "queue_policy", "start_s", "audio_stall_s", "vocabulary")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
     BUNDLE_VERSION_FIELD_NUMBER: _ClassVar[int]
@@ -164,6 +164,7 @@ class SessionConfig(_message.Message):
     QUEUE_POLICY_FIELD_NUMBER: _ClassVar[int]
     START_S_FIELD_NUMBER: _ClassVar[int]
     AUDIO_STALL_S_FIELD_NUMBER: _ClassVar[int]
+    VOCABULARY_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     bundle_name: str
     bundle_version: int
@@ -178,7 +179,8 @@ class SessionConfig(_message.Message):
     queue_policy: QueuePolicy
     start_s: float
     audio_stall_s: float
-    def __init__(self, session_id: _Optional[str] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., camera: _Optional[_Union[CameraIntrinsics, _Mapping]] = ..., calibration: _Optional[_Union[Calibration, _Mapping]] = ..., outputs: _Optional[_Iterable[_Union[OutputKind, str]]] = ..., estimate_decimation: _Optional[int] = ..., record: _Optional[bool] = ..., resume_token: _Optional[str] = ..., resume_snapshot: _Optional[bytes] = ..., lateness_budget_s: _Optional[float] = ..., queue_policy: _Optional[_Union[QueuePolicy, str]] = ..., start_s: _Optional[float] = ..., audio_stall_s: _Optional[float] = ...) -> None: ...
+    vocabulary: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, session_id: _Optional[str] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., camera: _Optional[_Union[CameraIntrinsics, _Mapping]] = ..., calibration: _Optional[_Union[Calibration, _Mapping]] = ..., outputs: _Optional[_Iterable[_Union[OutputKind, str]]] = ..., estimate_decimation: _Optional[int] = ..., record: _Optional[bool] = ..., resume_token: _Optional[str] = ..., resume_snapshot: _Optional[bytes] = ..., lateness_budget_s: _Optional[float] = ..., queue_policy: _Optional[_Union[QueuePolicy, str]] = ..., start_s: _Optional[float] = ..., audio_stall_s: _Optional[float] = ..., vocabulary: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class CameraIntrinsics(_message.Message):
     __slots__ = ("fx_px", "fy_px", "cx_px", "cy_px")
