@@ -38,14 +38,16 @@ from typing import Any, Literal
 import numpy as np
 from helpcue.bundle import MANIFEST, MANIFEST_FORMAT, default_models_dir, file_sha256, read_manifest, resolve_bundle
 from helpcue.engine import NeedEngine
-from helpcue.errors import BundleError, HelpcueError, ParameterError
+from helpcue.errors import BundleError, HelpcueError, InputError, ParameterError
 from helpcue.fusion import FusionModel
 from helpcue.params import EngineParams, FusionParams, GazeAnalyzerParams, LanguageParams
 from helpcue.recording import Recording
 from helpcue.text import TextClassifier
+from helpcue.vocabulary import MAX_BUNDLE_ENTRIES, Vocabulary, check_entries, read_vocabulary_file
 
 from helpcue_export import evaluate, fusion_models, stage2, train_fusion
 from helpcue_export.fusion_models import FusionSpec
+from helpcue_export.task_vocabulary import load_task_vocabulary
 from helpcue_export.text_models import TextModelSpec, train_and_export_text_model
 from helpcue_export.training_sets import heldout_sets, select_sets
 
@@ -57,7 +59,9 @@ REPO = Path(__file__).resolve().parents[2]
 #: Sources whose content decides whether the default bundle is up to date.
 _INPUT_FILES = (
     "data/text/utterances.csv",
+    "data/text/task_vocabulary.txt",
     "export/helpcue_export/build_bundle.py",
+    "export/helpcue_export/training_sets.py",
     "export/helpcue_export/train_fusion.py",
     "export/helpcue_export/fusion_models.py",
     "export/helpcue_export/stage2.py",
@@ -81,6 +85,9 @@ _INPUT_FILES = (
     "server/helpcue/interpolation.py",
     "server/helpcue/params.py",
     "server/helpcue/text.py",
+    "server/helpcue/vocabulary.py",
+    "server/helpcue/audio/asr.py",
+    "server/helpcue/audio/whisper.py",
 )
 
 
@@ -129,6 +136,8 @@ class BuildSpec:
     force: bool = False
     base_bundle: str = "default"
     text_report: bool = True
+    vocabulary: tuple[str, ...] | None = None
+    folder_speech: Literal["audio", "transcript"] = "audio"
 
     def __post_init__(self) -> None:
         if not 0.0 < self.false_alarm_budget < 1.0:
@@ -138,6 +147,13 @@ class BuildSpec:
             raise ParameterError("a five-level fusion needs the forest (--fusion-model forest)", field="fusion_target")
         if self.cv_folds < 2:
             raise ParameterError(f"expected at least 2 folds, got {self.cv_folds}", field="cv_folds")
+        if self.folder_speech not in ("audio", "transcript"):
+            raise ParameterError(f"expected audio or transcript, got {self.folder_speech!r}", field="folder_speech")
+        if self.vocabulary is not None:
+            try:
+                check_entries(self.vocabulary, field="vocabulary", max_entries=MAX_BUNDLE_ENTRIES)
+            except InputError as exc:
+                raise ParameterError(exc.detail, field=exc.field) from None
 
 
 class BuildRefusedError(BundleError):
@@ -202,10 +218,17 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
     text = TextClassifier.load(tmp, text_entry)
     logger.info("stage 1: %s text model trained (%.1f s)", text_entry["kind"], time.perf_counter() - t0)
 
-    # The sessions, and whether they can train a fusion model of their own.
+    # The task vocabulary, then the sessions (a folder's audio heard with it), and whether
+    # they can train a fusion model of their own.
+    if spec.vocabulary is not None:
+        vocabulary, vocabulary_source = Vocabulary(spec.vocabulary), "given (--vocabulary)"
+    else:
+        vocabulary = load_task_vocabulary()
+        vocabulary_source = "data/text/task_vocabulary.txt (from the train split: helpcue_export.task_vocabulary)"
     sets = select_sets(recordings=spec.recordings, heldout_share=spec.heldout_share, seed=spec.seed,
                        n_train=spec.n_train_participants, n_heldout=spec.n_heldout_participants,
-                       real_input=spec.real_input and not spec.recordings)
+                       real_input=spec.real_input and not spec.recordings, folder_speech=spec.folder_speech,
+                       vocabulary=vocabulary)
     params = spec.engine
     base = None
     if spec.recordings and len(sets.train) < stage2.MIN_FUSION_PARTICIPANTS:
@@ -247,7 +270,8 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
         "name": spec.name,
         "version": version,
         "files": {f: file_sha256(tmp / f) for f in sorted(files)},
-        "components": {"text": text_entry, "fusion": fusion_entry},
+        "components": {"text": text_entry, "fusion": fusion_entry,
+                       "vocabulary": {"entries": list(vocabulary.entries), "source": vocabulary_source}},
         "engine": params.to_dict(),
         "training": {
             "seed": spec.seed,
@@ -431,6 +455,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--no-real-input", action="store_true", help="train on simulated sessions only")
     ap.add_argument("--recordings", type=Path, nargs="*", default=(), help="labelled recording folders")
     ap.add_argument("--no-text-report", action="store_true", help="skip the text-model CV report (~1 min)")
+    ap.add_argument("--vocabulary", type=Path, default=None, metavar="FILE",
+                    help="the bundle's task vocabulary, one word or phrase a line, at most 100 (default: "
+                         "data/text/task_vocabulary.txt)")
+    ap.add_argument("--folder-speech", choices=("audio", "transcript"), default="audio",
+                    help="what a recording folder with audio and transcript.csv trains on (default: %(default)s, "
+                         "through the server's speech recognition)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     engine = default_engine_params()
@@ -439,6 +469,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             engine.gaze_analyzer, robot_x_rad=args.robot_position[0], robot_y_rad=args.robot_position[1]))
     engine = dataclasses.replace(engine, calibration=dataclasses.replace(engine.calibration, mode=args.calibration))
     try:
+        vocabulary = (read_vocabulary_file(args.vocabulary, max_entries=MAX_BUNDLE_ENTRIES).entries
+                      if args.vocabulary is not None else None)
         spec = BuildSpec(
             name=args.name,
             version=args.version,
@@ -454,6 +486,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             real_input=not args.no_real_input,
             recordings=tuple(args.recordings),
             text_report=not args.no_text_report,
+            vocabulary=vocabulary,
+            folder_speech=args.folder_speech,
         )
         print(build_bundle(spec, args.models_dir))
     except HelpcueError as exc:

@@ -64,6 +64,7 @@ __all__ = [
     "build_utterances",
     "count_table",
     "load_utterances",
+    "load_written",
     "utterances_sha256",
     "write_utterances",
 ]
@@ -277,3 +278,18 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+#: The written help-talk set (``data/text/help_talk.csv``): everyday tasks other than building.
+WRITTEN_PATH = DATA_DIR / "help_talk.csv"
+
+
+def load_written(path: Path = WRITTEN_PATH) -> list[LabelledUtterance]:
+    """The written help-talk set as training rows: source ``written``, group = its writing
+    batch, texts normalised like every other row (``docs/text_model.md``)."""
+    with path.open(encoding="utf-8", newline="") as f:
+        reader = csv.DictReader(f)
+        if tuple(reader.fieldnames or ()) != ("text", "label", "kind", "batch"):
+            raise ValueError(f"{path}: expected columns text,label,kind,batch, got {reader.fieldnames}")
+        return [LabelledUtterance(text=normalize_text(r["text"]), label=int(r["label"]), source="written",
+                                  group=f"written-{r['batch']}", split="train", kind=r["kind"]) for r in reader]

@@ -15,11 +15,18 @@ The token pattern keeps apostrophes inside tokens, so "can't" is one token that 
 negation vocabulary matches, and it is RE2-compatible, so onnxruntime's Tokenizer splits
 exactly as scikit-learn does.
 
-Class balance: the labelled set has more help-seeking texts than others (the IGLU
-questions are all positive), while real sessions have far fewer. Training weights
-each class to the same total (``class_weight="balanced"``), so the model's prior is
-0.5 and the threshold 0.5 means "more like help than not"; without it the prior alone
-pushes unknown words toward help.
+Training data and weights (:class:`TextModelSpec`): the ``train`` split of the labelled
+set, plus (``written_data``, the default) the written help-talk set
+(``data/text/help_talk.csv``: help-seeking and not in everyday tasks other than
+building). The labelled set has more help-seeking texts than others (the IGLU questions
+are all positive), while real sessions have far fewer. ``weighting="source_balanced"``
+(the default) gives every source (MSDC, IGLU, Lego, written) the same total weight,
+split equally between the classes it has, so no one corpus's style — MSDC's terse
+context-bound fragments, IGLU's long questions — decides what help sounds like; this is
+what carries best to a corpus left out (``helpcue_export.text_transfer``).
+``"class_balanced"`` weights each class to the same total over all rows, as the models
+did before. Either way the prior is 0.5 and the threshold 0.5 means "more like help than
+not".
 
 ``train_and_export_text_model`` is the entry point the bundle builder calls; the
 stronger MiniLM variant lives in :mod:`helpcue_export.text_minilm`.
@@ -42,7 +49,7 @@ from sklearn.naive_bayes import MultinomialNB
 from sklearn.pipeline import FeatureUnion, Pipeline
 from sklearn.utils.class_weight import compute_sample_weight
 
-from helpcue_export.text_data import LabelledUtterance, load_utterances, utterances_sha256
+from helpcue_export.text_data import LabelledUtterance, load_utterances, load_written, utterances_sha256
 
 __all__ = [
     "NB_ALPHA",
@@ -52,6 +59,7 @@ __all__ = [
     "build_nb_pipeline",
     "export_nb_onnx",
     "fit_nb",
+    "source_balanced_weights",
     "train_and_export_text_model",
 ]
 
@@ -67,16 +75,22 @@ MODEL_FILE = "text.onnx"
 @dataclass(frozen=True, kw_only=True)
 class TextModelSpec:
     """Which text model to train. ``question_words``/``negations`` switch the two
-    aggregate count features (Naive Bayes only); ``seed`` fixes any randomness."""
+    aggregate count features (Naive Bayes only); ``written_data`` adds the written
+    help-talk set; ``weighting`` is ``"source_balanced"`` or ``"class_balanced"`` (module
+    docstring); ``seed`` fixes any randomness."""
 
     kind: Literal["naive_bayes", "minilm"] = "naive_bayes"
     question_words: bool = True
     negations: bool = True
+    written_data: bool = True
+    weighting: Literal["source_balanced", "class_balanced"] = "source_balanced"
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.kind not in ("naive_bayes", "minilm"):
             raise ValueError(f"kind: expected 'naive_bayes' or 'minilm', got {self.kind!r}")
+        if self.weighting not in ("source_balanced", "class_balanced"):
+            raise ValueError(f"weighting: expected 'source_balanced' or 'class_balanced', got {self.weighting!r}")
 
 
 class SumColumns(BaseEstimator, TransformerMixin):  # type: ignore[misc]
@@ -132,13 +146,14 @@ def build_nb_pipeline(*, question_words: bool = True, negations: bool = True) ->
 
 
 def fit_nb(texts: Sequence[str], labels: Sequence[int], *, question_words: bool = True,
-           negations: bool = True) -> Pipeline:
-    """Fit the Naive Bayes pipeline with class-balanced sample weights."""
+           negations: bool = True, sample_weight: npt.NDArray[np.float64] | None = None) -> Pipeline:
+    """Fit the Naive Bayes pipeline with ``sample_weight`` (default: class-balanced)."""
     y = np.asarray(labels, dtype=np.int64)
     if set(np.unique(y).tolist()) != {0, 1}:
         raise ValueError("labels: both classes 0 and 1 are needed to train")
     pipe = build_nb_pipeline(question_words=question_words, negations=negations)
-    pipe.fit(list(texts), y, nb__sample_weight=compute_sample_weight("balanced", y))
+    weights = compute_sample_weight("balanced", y) if sample_weight is None else sample_weight
+    pipe.fit(list(texts), y, nb__sample_weight=weights)
     return pipe
 
 
@@ -159,10 +174,26 @@ def export_nb_onnx(pipe: Pipeline, path: Path) -> None:
     path.write_bytes(onx.SerializeToString())
 
 
-def _train_rows(utterances: Sequence[LabelledUtterance] | None) -> list[LabelledUtterance]:
+def source_balanced_weights(rows: Sequence[LabelledUtterance]) -> npt.NDArray[np.float64]:
+    """Sample weights giving every source the same total, split equally between the
+    classes present in it (mean weight 1)."""
+    cells: dict[tuple[str, int], int] = {}
+    for r in rows:
+        cells[(r.source, r.label)] = cells.get((r.source, r.label), 0) + 1
+    sources = {s for s, _ in cells}
+    per_source = {s: sum(1 for (s2, _l) in cells if s2 == s) for s in sources}
+    w = np.array([1.0 / (len(sources) * per_source[r.source] * cells[(r.source, r.label)]) for r in rows])
+    return np.asarray(w * len(rows), dtype=np.float64)
+
+
+def _train_rows(spec: TextModelSpec, utterances: Sequence[LabelledUtterance] | None) -> list[LabelledUtterance]:
     if utterances is not None:
         return list(utterances)
-    return [u for u in load_utterances() if u.split == "train"]
+    rows = [u for u in load_utterances() if u.split == "train"]
+    if spec.written_data:
+        seen = {r.text for r in rows}
+        rows += [w for w in load_written() if w.text not in seen]
+    return rows
 
 
 def train_and_export_text_model(spec: TextModelSpec, out_dir: Path,
@@ -181,21 +212,24 @@ def train_and_export_text_model(spec: TextModelSpec, out_dir: Path,
     """
     from helpcue.text import TextClassifier
 
-    rows = _train_rows(utterances)
+    rows = _train_rows(spec, utterances)
     out_dir.mkdir(parents=True, exist_ok=True)
     texts = [r.text for r in rows]
     labels = [r.label for r in rows]
+    weights = source_balanced_weights(rows) if spec.weighting == "source_balanced" else None
     if spec.kind == "naive_bayes":
-        pipe = fit_nb(texts, labels, question_words=spec.question_words, negations=spec.negations)
+        pipe = fit_nb(texts, labels, question_words=spec.question_words, negations=spec.negations,
+                      sample_weight=weights)
         export_nb_onnx(pipe, out_dir / MODEL_FILE)
         files = {"model": MODEL_FILE}
         options: dict[str, Any] = {**asdict(spec), "alpha": NB_ALPHA, "token_pattern": TOKEN_PATTERN,
-                                   "class_weight": "balanced", "opset": ONNX_OPSET}
+                                   "opset": ONNX_OPSET}
     else:
         from helpcue_export.text_minilm import train_and_export_minilm
 
-        files, options = train_and_export_minilm(texts, labels, out_dir, seed=spec.seed)
-        options = {"kind": spec.kind, "seed": spec.seed, **options}
+        files, options = train_and_export_minilm(texts, labels, out_dir, seed=spec.seed, sample_weight=weights)
+        options = {"kind": spec.kind, "seed": spec.seed, "written_data": spec.written_data,
+                   "weighting": spec.weighting, **options}
     entry: dict[str, Any] = {"kind": spec.kind, "files": files, "options": options, "neutral_p": 0.0,
                              "train_data_sha256": utterances_sha256(rows)}
     clf = TextClassifier.load(out_dir, {**entry, "neutral_p": 0.5})

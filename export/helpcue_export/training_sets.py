@@ -12,20 +12,32 @@ Without a lab's recordings the default sets are (``docs/training.md``):
   FACSvatar track (never trained on) where ``../shared`` is present.
 
 With ``--recordings`` the lab's folders are split by recording: ``heldout_share`` of them
-(at least one when there are two or more) held out, the rest trained on.
+(at least one when there are two or more) held out, the rest trained on. A folder with
+audio (``speech.wav``, ...) is heard as the server would hear it: its audio through the
+server's voice activity detection and speech recognition, with the bundle's task
+vocabulary (:func:`read_training_recording`), unless ``folder_speech="transcript"`` and
+it has a ``transcript.csv``. The manifest says, per recording, where its utterances came
+from (``utterances_from``: ``asr``, ``transcript`` or ``none``).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from helpcue.folder_audio import find_folder_audio
 from helpcue.recording import Recording, read_recording_dir
+from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
 
-__all__ = ["REAL_INPUT", "TrainingSets", "heldout_sets", "real_input_sessions", "select_sets"]
+__all__ = ["REAL_INPUT", "TrainingSets", "heldout_sets", "read_training_recording", "real_input_sessions",
+           "select_sets"]
+
+logger = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -58,11 +70,33 @@ class TrainingSets:
     manifest: dict[str, Any]
 
 
+def read_training_recording(folder: Path, *, folder_speech: str = "audio",
+                            vocabulary: Vocabulary = NO_VOCABULARY) -> tuple[Recording, str]:
+    """A lab's recording folder as training sees it, and where its utterances came from:
+    ``"asr"`` (its audio through the server's speech stage with ``vocabulary``, then the
+    folder's ``vocabulary.txt`` words first), ``"transcript"`` (``transcript.csv``) or
+    ``"none"``. With both audio and a transcript, ``folder_speech`` picks (``"audio"``:
+    what the server would hear; ``"transcript"``: the clean transcript)."""
+    from helpcue.scoring.stages import transcribe_folder_audio
+
+    rec = read_recording_dir(folder)
+    if find_folder_audio(folder) is None or (folder_speech == "transcript" and rec.utterances):
+        return rec, "transcript" if rec.utterances else "none"
+    heard = transcribe_folder_audio(folder, vocabulary=vocabulary)
+    assert heard is not None  # the folder has audio (checked above)
+    for w in heard.warnings:
+        logger.warning("%s: %s", folder, w)
+    return dataclasses.replace(rec, utterances=tuple(sorted(heard.utterances, key=lambda u: u.end_s))), "asr"
+
+
 def select_sets(*, recordings: Sequence[Path], heldout_share: float, seed: int, n_train: int, n_heldout: int,
-                real_input: bool) -> TrainingSets:
+                real_input: bool, folder_speech: str = "audio", vocabulary: Vocabulary = NO_VOCABULARY) -> TrainingSets:
     """The sets of a build (see module docstring)."""
     if recordings:
-        pairs = sorted(((read_recording_dir(p), p) for p in recordings), key=lambda rp: rp[0].name)
+        read = [(read_training_recording(p, folder_speech=folder_speech, vocabulary=vocabulary), p)
+                for p in recordings]
+        heard_from = {rec.name: how for (rec, how), _p in read}
+        pairs = sorted(((rec, p) for (rec, _how), p in read), key=lambda rp: rp[0].name)
         order = np.random.default_rng(seed).permutation(len(pairs))
         n_held = max(1, round(heldout_share * len(pairs))) if len(pairs) > 1 else 0
         held_pairs = [pairs[i] for i in sorted(order[:n_held].tolist())]
@@ -72,6 +106,8 @@ def select_sets(*, recordings: Sequence[Path], heldout_share: float, seed: int, 
             "train": [r.name for r, _ in train_pairs],
             "heldout": [r.name for r, _ in held_pairs],
             "heldout_paths": [str(p.resolve()) for _, p in held_pairs],
+            "folder_speech": folder_speech,
+            "utterances_from": {name: heard_from[name] for name in sorted(heard_from)},
         }
         return TrainingSets([r for r, _ in train_pairs], ["recordings"] * len(train_pairs),
                             {"recordings": [r for r, _ in held_pairs]}, source)
@@ -107,7 +143,11 @@ def heldout_sets(manifest: dict[str, Any]) -> dict[str, list[Recording]]:
     """Regenerate (or re-read) the held-out sets a bundle was evaluated on."""
     src = manifest["training"]["sessions"]
     if src["kind"] == "recordings":
-        return {"recordings": [read_recording_dir(Path(p)) for p in src["heldout_paths"]]}
+        entries = manifest["components"].get("vocabulary", {}).get("entries", [])
+        vocabulary = Vocabulary(tuple(entries))
+        how = str(src.get("folder_speech", "transcript"))
+        return {"recordings": [read_training_recording(Path(p), folder_speech=how, vocabulary=vocabulary)[0]
+                               for p in src["heldout_paths"]]}
     from helpcue_export.simulate import simulate_participants
 
     h = src["heldout"]

@@ -83,11 +83,11 @@ class AsrOptions:
     beam_size: int = 1
     #: Shortest encoder window (s, faster_whisper): utterances are padded with silence to
     #: at least this; 30 = Whisper's own window (:mod:`helpcue.audio.whisper`).
-    window_s: float = 10.0
+    window_s: float = 15.0
     #: Decode again with the 30 s window when a shorter one gave a loop or a doubtful text.
     fallback_to_full_window: bool = True
     #: Most prompt tokens the vocabulary may take (faster_whisper); 0: vocabulary unused.
-    max_prompt_tokens: int = 96
+    max_prompt_tokens: int = 48
     #: vosk: restrict recognition to the vocabulary (a grammar); off: vosk ignores it.
     vosk_grammar: bool = False
     #: Check the default model's files against their pinned sha256.

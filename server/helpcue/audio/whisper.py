@@ -8,30 +8,34 @@ faster-whisper's own ``transcribe`` pads every utterance to Whisper's 30 s windo
 2 s request costs the encoder as much as 30 s of speech. Here one utterance is decoded
 directly with the CTranslate2 model, faster-whisper's feature extractor and tokenizer:
 
-``window_s`` (encoder window)
+``window_s`` (encoder window, default 15 s)
     The log-mel features are padded with silence to the utterance's length plus 1 s,
     rounded up to whole seconds, and to at least ``window_s`` (at most 30 s, Whisper's
     window; longer audio is cut into 30 s pieces). The encoder's cost grows with the
-    window (about 0.12 s at 10 s against 0.9 s at 30 s here, one core): this is the
-    setting that buys the speed. What it trades: Whisper was trained on 30 s windows, and
-    below about 8 s tiny.en loses track of where the speech ends and repeats itself
-    ("where does it go where does it go"). ``window_s=30`` is faster-whisper's behaviour.
+    window (about 0.12 s at 10 s against 0.9 s at 30 s on one busy core here): this is
+    the setting that buys the speed. What it trades: Whisper was trained on 30 s windows;
+    below about 8 s tiny.en loses track of where the speech ends and repeats itself, and
+    with a vocabulary prompt it needs about 15 s (at 10 s the prompt made it worse, not
+    better; ``benchmarks/asr.py`` measures each). ``window_s=30`` is faster-whisper's
+    behaviour.
 ``fallback_to_full_window``
-    A text that looks like such a loop (zlib compression ratio above 2.4, faster-whisper's
-    own test) or that the model itself doubts (mean log-probability below -1) is decoded
-    again with the 30 s window, and the second text is kept. This costs a full-window
-    decode for those utterances only, and is deterministic (faster-whisper's own fallback
-    samples at higher temperatures, which is not).
-``beam_size``
+    A text that looks like a loop (three or more words said twice in a row, or a zlib
+    compression ratio above 2.4, faster-whisper's own test) or that the model itself
+    doubts (mean log-probability below -1) is decoded again with the 30 s window, and the
+    second text is kept. This costs a full-window decode for those utterances only, and
+    is deterministic (faster-whisper's own fallback samples at higher temperatures,
+    which is not).
+``beam_size`` (default 1)
     Beam search width; 1 is greedy decoding. Wider beams cost decoder time (small next to
-    the encoder for tiny.en) and change a word here and there, not the error rate overall
-    (``benchmarks/asr.py`` measures both).
-vocabulary (``max_prompt_tokens``)
+    the encoder for tiny.en) and change a word here and there.
+vocabulary (``max_prompt_tokens``, default 48)
     The task vocabulary (session words first, then the bundle's) goes into Whisper's
     "previous text" prompt as a comma-separated list, as faster-whisper's ``hotwords``
-    does: it makes those words likelier without restricting what can be recognised.
-    Only the entries that fit in ``max_prompt_tokens`` tokens are used, in order; a longer
-    prompt costs decoder time on every utterance and gives a silent stretch more to
+    does: it makes those words likelier without restricting what can be recognised, and
+    it is how a word the model has never seen ("gizmotron") gets spelt right. Only the
+    entries that fit in ``max_prompt_tokens`` tokens are used, in order (about 25 words);
+    a longer prompt costs decoder time on every utterance, pulls speech that is not task
+    talk toward task words (the real clips' WER rises with it), and gives more to
     hallucinate from.
 
 Without text timestamps (``<|notimestamps|>``), at most 10 + 8 tokens per second of audio
@@ -43,6 +47,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import zlib
 from collections.abc import Sequence
 from functools import lru_cache
@@ -56,7 +61,8 @@ from helpcue.audio.asr import SAMPLE_RATE_HZ, AsrOptions, Recognizer, check_audi
 from helpcue.bundle import file_sha256
 from helpcue.errors import BackendError
 
-__all__ = ["TINY_EN_SHA256", "FasterWhisperRecognizer", "default_whisper_model_dir", "verify_model_dir"]
+__all__ = ["TINY_EN_SHA256", "FasterWhisperRecognizer", "default_whisper_model_dir", "looks_like_a_loop",
+           "verify_model_dir"]
 
 logger = logging.getLogger(__name__)
 
@@ -110,6 +116,15 @@ def _load_whisper(path: str, cpu_threads: int, compute_type: str) -> Any:
 def _compression_ratio(text: str) -> float:
     b = text.encode("utf-8")
     return len(b) / len(zlib.compress(b)) if b else 0.0
+
+
+def looks_like_a_loop(text: str) -> bool:
+    """A decoding loop: a run of three or more words said twice in a row ("where does it
+    go where does it go"), or text that compresses like one (ratio above 2.4)."""
+    if _compression_ratio(text) > _LOOP_COMPRESSION_RATIO:
+        return True
+    w = re.findall(r"[\w']+", text.lower())
+    return any(w[i:i + n] == w[i + n:i + 2 * n] for n in range(3, len(w) // 2 + 1) for i in range(len(w) - 2 * n + 1))
 
 
 class FasterWhisperRecognizer(Recognizer):
@@ -197,7 +212,7 @@ class FasterWhisperRecognizer(Recognizer):
                                               _FRAMES_PER_S))
         text, logprob, no_speech = self._decode(features, frames, x.size, prompt)
         if (self._options.fallback_to_full_window and frames < _FULL_WINDOW_FRAMES and text
-                and (_compression_ratio(text) > _LOOP_COMPRESSION_RATIO or logprob < _DOUBT_LOGPROB)):
+                and (looks_like_a_loop(text) or logprob < _DOUBT_LOGPROB)):
             logger.debug("%.1f s window gave %r (log-prob %.2f): decoding again with 30 s", frames / 100, text,
                          logprob)
             text, logprob, no_speech = self._decode(features, _FULL_WINDOW_FRAMES, x.size, prompt)
