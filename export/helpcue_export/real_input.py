@@ -15,7 +15,8 @@ speech on real gaze**. Each session is a recording folder (``docs/recordings.md`
   for evaluation) spoken by espeak-ng with a seeded voice and rate per session, over a
   faint seeded noise floor;
 * ``transcript.csv`` — what the server hears: ``speech.wav`` through the server's own
-  voice-activity detection and speech recognition (:func:`transcribe_like_the_server`);
+  voice-activity detection and speech recognition, with the default bundle's task
+  vocabulary (``data/text/task_vocabulary.txt``; :func:`transcribe_like_the_server`);
 * ``script.csv`` — what was said, when, and its label (for reference);
 * ``labels.csv`` — a help request (label 1) means *needs help* (level 3) from its start
   until the next utterance starts or :data:`NEED_HORIZON_S` after it ends, whichever is
@@ -202,13 +203,15 @@ def _write_wav(path: Path, x: np.ndarray) -> None:
 
 def transcribe_like_the_server(wav: Path) -> list[Utterance]:
     """The utterances the server would hear in ``wav``: its audio in 0.1 s chunks through
-    the server's own speech stage (voice activity, then speech recognition), as
-    ``helpcue score`` feeds a recording's audio."""
+    the server's own speech stage (voice activity, then speech recognition with the
+    default bundle's task vocabulary), as ``helpcue score`` feeds a recording's audio."""
     from helpcue.scoring.stages import audio_chunks, run_speech
     from helpcue.server.backends import AudioStage, PerceptionOptions
 
+    from helpcue_export.task_vocabulary import load_task_vocabulary
+
     chunks = audio_chunks(wav, 0.1)
-    speech = run_speech(chunks, AudioStage(PerceptionOptions()), finish=True)
+    speech = run_speech(chunks, AudioStage(PerceptionOptions(), load_task_vocabulary()), finish=True)
     out = [u for per in speech.per_chunk for u in per] + list(speech.final)
     return sorted(out, key=lambda u: u.end_s)
 
@@ -302,7 +305,9 @@ def build_sessions(out: Path, *, split: str, tracks: Sequence[str], per_track: i
 def cached_sessions(cache: Path, *, split: str, tracks: Sequence[str], per_track: int, seed: int) -> list[Path]:
     """:func:`build_sessions` into ``cache/<key>/``, reused while its inputs are unchanged."""
     h = hashlib.sha256()
-    for rel in ("export/helpcue_export/real_input.py", "data/text/utterances.csv"):
+    for rel in ("export/helpcue_export/real_input.py", "data/text/utterances.csv", "data/text/task_vocabulary.txt",
+                "server/helpcue/audio/asr.py", "server/helpcue/audio/whisper.py", "server/helpcue/audio/vad.py",
+                "server/helpcue/audio/transcriber.py"):
         h.update((REPO / rel).read_bytes())
     h.update(json.dumps([split, list(tracks), per_track, seed]).encode())
     h.update(subprocess.run(["espeak-ng", "--version"], capture_output=True, text=True).stdout.encode())
