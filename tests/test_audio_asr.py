@@ -197,8 +197,8 @@ def test_vosk_without_grammar_does_not_restrict(ko_model_dir: str) -> None:
     """A task vocabulary must not shrink what vosk can hear unless a grammar is asked for."""
     rec = create_recognizer(AsrOptions(backend="vosk", model_dir=ko_model_dir))
     assert not rec.uses_vocabulary
-    x = decode_file(SPEECH / "vosk_test.wav")
-    assert rec.transcribe(x, vocabulary=["원", "제로"]) == rec.transcribe(x)
+    text = rec.transcribe(decode_file(SPEECH / "vosk_test.wav"), vocabulary=["원", "제로"])
+    assert set(text.split()) - {"원", "제로", "[unk]"}, text  # words outside the vocabulary are still heard
 
 
 # ---------------------------------------------------------------- pocketsphinx

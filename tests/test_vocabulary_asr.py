@@ -17,6 +17,7 @@ from helpcue.recording import LabelSpan, write_labels_csv
 from helpcue.scoring import ScoreOptions, parse_input, score_input
 from helpcue.vocabulary import Vocabulary
 from helpcue_client import messages as m
+from helpcue_client.cli import main as client_main
 from helpcue_client.sources import wav_audio
 from helpcue_export.build_bundle import BuildSpec, build_bundle
 from helpcue_export.text_models import TextModelSpec
@@ -68,6 +69,18 @@ def test_a_sessions_vocabulary_reaches_the_recogniser(server: RunningServer, cli
     plain = transcripts([])
     assert plain and not _heard(plain), plain  # the word is not in the default decoding
     assert _heard(transcripts([WORD, "axle"])), "the session's word was not used"
+
+
+def test_the_client_sends_a_vocabulary_file(server: RunningServer, clip: Path, tmp_path: Path) -> None:
+    words = tmp_path / "words.txt"
+    words.write_text(f"# this task's parts\n{WORD}\n", encoding="utf-8")
+    out = tmp_path / "out.jsonl"
+    args = ["stream", "--target", server.target, "--audio", str(clip), "--fast", "--all", "--out", str(out)]
+    assert client_main([*args, "--vocabulary", str(words)]) == 0
+    texts = [json.loads(line)["transcript"]["text"] for line in out.read_text().splitlines() if '"transcript"' in line]
+    assert _heard(texts), texts
+    words.write_text("brick\naxle;pin\n", encoding="utf-8")
+    assert client_main([*args, "--vocabulary", str(words)]) == 1  # the server refuses the config
 
 
 def test_scoring_uses_the_folders_and_the_command_lines_vocabulary(engine: NeedEngine, clip: Path,

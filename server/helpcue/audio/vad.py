@@ -72,7 +72,7 @@ class VadOptions:
     #: Speech shorter than this (before padding) is dropped.
     min_speech_duration_ms: int = 250
     #: Silence this long ends a segment; also the least delay before a segment is emitted.
-    min_silence_duration_ms: int = 500
+    min_silence_duration_ms: int = 300
     #: Added on each side of a segment (clipped at the previous segment and the run edges).
     speech_pad_ms: int = 200
     #: Longer speech is split (at its last pause if it has one).

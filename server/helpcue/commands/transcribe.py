@@ -37,7 +37,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--word", action="append", default=[], metavar="WORD",
                    help="a vocabulary word or phrase (repeatable)")
     p.add_argument("--vad-threshold", type=float, default=0.5, help="speech probability threshold")
-    p.add_argument("--min-silence-ms", type=int, default=500, help="silence that ends an utterance")
+    p.add_argument("--min-silence-ms", type=int, default=300, help="silence that ends an utterance (ms)")
     p.add_argument("--cpu-threads", type=int, default=1, help="threads for the recogniser")
     p.set_defaults(func=run)
 
