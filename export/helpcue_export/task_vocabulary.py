@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import re
 import sys
 from collections.abc import Sequence
@@ -68,23 +69,25 @@ cool easy hard ready works work wrong supposed repeat fits alright starting chec
 COMMON_WORDS = frozenset(_COMMON_WORDS_TEXT.split())
 
 
+def _rank(counts: collections.Counter[str], word: str) -> tuple[int, str]:
+    return -counts[word], word
+
+
 def derive_vocabulary(rows: Sequence[LabelledUtterance], size: int = SIZE) -> list[str]:
     """The vocabulary the rule in the module docstring gives for ``rows`` (train split only)."""
     per_source: dict[str, collections.Counter[str]] = collections.defaultdict(collections.Counter)
-    n_texts: collections.Counter[str] = collections.Counter()
     overall: collections.Counter[str] = collections.Counter()
     for r in rows:
         if r.split != "train":
             continue
-        words = set(_TOKEN.findall(r.text))
-        per_source[r.source].update(words)
-        n_texts[r.source] += 1
-        overall.update(words)
+        in_text = set(_TOKEN.findall(r.text))
+        per_source[r.source].update(in_text)
+        overall.update(in_text)
     ranked: dict[str, list[str]] = {}
     for source, counts in per_source.items():
-        ok = [w for w, n in counts.items()
+        ok = [w for w in counts
               if overall[w] >= MIN_TEXTS and len(w.replace("'", "")) >= MIN_LETTERS and w not in COMMON_WORDS]
-        ranked[source] = sorted(ok, key=lambda w, c=counts: (-c[w], w))
+        ranked[source] = sorted(ok, key=functools.partial(_rank, counts))
     out: list[str] = []
     taken: set[str] = set()
     turns = [ranked[s] for s in SOURCE_ORDER if s in ranked]
