@@ -50,8 +50,10 @@ def test_the_readme_loop_for_a_bundle_named_lab(tmp_path: Path) -> None:
     try:
         def run(argv: list[str]) -> subprocess.CompletedProcess[str]:
             if argv[0] == "python":
+                # The folders' transcript.csv is already what the server's speech stage heard in
+                # their speech.wav (real_input); training from it keeps this loop within minutes.
                 argv = [sys.executable, *argv[1:], "--models-dir", str(models), "--text-model", "naive_bayes",
-                        "--no-text-report"]
+                        "--no-text-report", "--folder-speech", "transcript"]
                 argv = [p for a in argv for p in ([str(f) for f in sorted(tmp_path.glob(a))] if a.startswith("rec/")
                                                    else [a])]
             elif argv[:2] == ["helpcue", "models"]:

@@ -110,7 +110,7 @@ def test_a_folders_speech_wav_is_heard_as_the_server_hears_it(engine: NeedEngine
     group = score_input(parse_input(f"{folder / 'gaze.csv'}+{folder / 'speech.wav'}"), engine)
     assert scored.estimates == group.estimates and scored.utterances == group.utterances
     # the seam for training gives the same utterances
-    heard = transcribe_folder_audio(folder)
+    heard = transcribe_folder_audio(folder, vocabulary=engine.vocabulary)  # the bundle's, as scoring uses
     assert heard is not None and heard.path == folder / "speech.wav" and heard.warnings == ()
     assert [(u.start_s, u.end_s, u.text) for u in heard.utterances] == \
         [(u.start_s, u.end_s, u.text) for u in scored.utterances]

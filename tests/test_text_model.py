@@ -27,10 +27,14 @@ def utterances() -> list[LabelledUtterance]:
     return load_utterances()
 
 
+#: Naive Bayes on the corpora alone with class-balanced weights: what fit_nb fits by default.
+CORPORA_CLASS_BALANCED = TextModelSpec(written_data=False, weighting="class_balanced")
+
+
 @pytest.fixture(scope="session")
 def nb_bundle(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
     out = tmp_path_factory.mktemp("nb")
-    return out, train_and_export_text_model(TextModelSpec(), out)
+    return out, train_and_export_text_model(CORPORA_CLASS_BALANCED, out)
 
 
 def _features(texts: list[str]) -> np.ndarray:
@@ -69,7 +73,7 @@ def test_onnx_aggregate_counts_match_sklearn(tmp_path: Path) -> None:
     labels = [1] * (len(NEGATIONS) + len(QUESTION_WORDS)) + [0] * 6
     rows = [LabelledUtterance(text=t, label=y, source="t", group="g", split="train", kind="statement")
             for t, y in zip(texts, labels, strict=True)]
-    entry = train_and_export_text_model(TextModelSpec(), tmp_path, rows)
+    entry = train_and_export_text_model(CORPORA_CLASS_BALANCED, tmp_path, rows)
     clf = TextClassifier.load(tmp_path, entry)
     probe = ["i can't", "it isn't", "what now", "why me", "can t", "i can"]
     pipe = fit_nb(texts, labels)
@@ -148,7 +152,7 @@ def test_minilm_onnx_equals_torch_and_encoder_equals_reference(
 
     torch.set_num_threads(1)
     train = [u for u in utterances if u.split == "train"][::6]
-    entry = train_and_export_text_model(TextModelSpec(kind="minilm"), tmp_path, train)
+    entry = train_and_export_text_model(TextModelSpec(kind="minilm", weighting="class_balanced"), tmp_path, train)
     assert entry["files"] == {"model": "text.onnx", "tokenizer": "tokenizer.json"}
     clf = TextClassifier.load(tmp_path, entry)
 

@@ -75,7 +75,9 @@ def test_the_client_sends_a_vocabulary_file(server: RunningServer, clip: Path, t
     words = tmp_path / "words.txt"
     words.write_text(f"# this task's parts\n{WORD}\n", encoding="utf-8")
     out = tmp_path / "out.jsonl"
-    args = ["stream", "--target", server.target, "--audio", str(clip), "--fast", "--all", "--out", str(out)]
+    gaze = openface_over(tmp_path / "gaze.csv", LENGTH_S)
+    args = ["stream", "--target", server.target, "--openface", str(gaze), "--audio", str(clip), "--fast", "--all",
+            "--out", str(out)]
     assert client_main([*args, "--vocabulary", str(words)]) == 0
     texts = [json.loads(line)["transcript"]["text"] for line in out.read_text().splitlines() if '"transcript"' in line]
     assert _heard(texts), texts

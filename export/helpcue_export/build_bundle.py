@@ -437,6 +437,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--text-model", choices=("naive_bayes", "minilm"), default="minilm")
     ap.add_argument("--no-question-words", action="store_true")
     ap.add_argument("--no-negations", action="store_true")
+    ap.add_argument("--text-weighting", choices=("source_balanced", "class_balanced"), default="source_balanced",
+                    help="text model training weights: every source the same (default) or every class the same")
+    ap.add_argument("--no-written-data", action="store_true",
+                    help="train the text model on the corpora alone, without data/text/help_talk.csv")
     ap.add_argument("--fusion-model", choices=("monotone_gbt", "forest"), default="monotone_gbt",
                     help="monotone gradient-boosted trees (default) or the paper's random forest")
     ap.add_argument("--fusion-target", choices=("binary", "levels"), default="binary",
@@ -476,7 +480,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             version=args.version,
             seed=args.seed,
             text=TextModelSpec(kind=args.text_model, question_words=not args.no_question_words,
-                               negations=not args.no_negations, seed=args.seed),
+                               negations=not args.no_negations, written_data=not args.no_written_data,
+                               weighting=args.text_weighting, seed=args.seed),
             engine=engine,
             fusion=FusionSpec(kind=args.fusion_model),
             fusion_target=args.fusion_target,
