@@ -179,6 +179,6 @@ def test_minilm_onnx_equals_torch_and_encoder_equals_reference(
 def test_nb_export_is_byte_identical_when_repeated(nb_bundle: tuple[Path, dict[str, Any]],
                                                    tmp_path: Path) -> None:
     out, entry = nb_bundle
-    again = train_and_export_text_model(TextModelSpec(), tmp_path)
+    again = train_and_export_text_model(CORPORA_CLASS_BALANCED, tmp_path)
     assert again == entry
     assert (tmp_path / "text.onnx").read_bytes() == (out / "text.onnx").read_bytes()
