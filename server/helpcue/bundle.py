@@ -9,7 +9,8 @@ A bundle folder holds ONNX files and ``manifest.json``::
       "files": {"text.onnx": "<sha256>", "fusion.onnx": "<sha256>", ...},
       "components": {
         "text":   {"kind": "naive_bayes" | "minilm", "files": {...}, "options": {...}, "neutral_p": ...},
-        "fusion": {"file": "fusion.onnx", "target": "binary" | "levels", "classes": [...]}
+        "fusion": {"file": "fusion.onnx", "target": "binary" | "levels", "classes": [...]},
+        "vocabulary": {"entries": ["brick", "wheel", ...], "source": "..."}    # optional
       },
       "engine":   {"gaze_analyzer": {...}, "gaze_models": {...}, "language": {...}, "fusion": {...}},
       "training": {...},   # seeds, data hashes, how it was made
@@ -18,6 +19,9 @@ A bundle folder holds ONNX files and ``manifest.json``::
 
 :func:`read_manifest` checks the structure and every file's sha256; a mismatch, a
 missing file or an unknown parameter is a :class:`BundleError` naming what is wrong.
+The task vocabulary (:mod:`helpcue.vocabulary`) is checked by the same rules and bounds
+as every vocabulary (at most :data:`~helpcue.vocabulary.MAX_BUNDLE_ENTRIES` entries); a
+bundle without one has an empty vocabulary.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from typing import Any
 
 from helpcue.errors import BundleError, InputError, ParameterError
 from helpcue.params import EngineParams
+from helpcue.vocabulary import MAX_BUNDLE_ENTRIES, NO_VOCABULARY, Vocabulary
 
 __all__ = [
     "BUNDLE_NAME_RULE",
@@ -91,6 +96,8 @@ class BundleRef:
     path: Path
     manifest: Mapping[str, Any]
     params: EngineParams
+    #: The task vocabulary the bundle's speech recognition expects.
+    vocabulary: Vocabulary = NO_VOCABULARY
 
 
 def check_bundle_name(name: str, *, field: str = "bundle_name") -> str:
@@ -188,7 +195,8 @@ def read_manifest(path: Path, *, verify: bool = True) -> BundleRef:
                 )
     _check_components(manifest["components"])
     params = EngineParams.from_dict(manifest["engine"])
-    return BundleRef(str(manifest["name"]), int(manifest["version"]), path, manifest, params)
+    return BundleRef(str(manifest["name"]), int(manifest["version"]), path, manifest, params,
+                     _vocabulary(manifest["components"].get("vocabulary")))
 
 
 def _no_constant(name: str) -> Any:
@@ -227,3 +235,16 @@ def _check_components(components: Any) -> None:
         value = components[name].get(key, "")
         if not isinstance(value, str):
             raise BundleError(f"expected a string, got {type(value).__name__}", field=f"{where}.{name}.{key}")
+
+
+def _vocabulary(entry: object) -> Vocabulary:
+    """The manifest's ``components.vocabulary`` (absent: empty), checked."""
+    field = "manifest.components.vocabulary"
+    if entry is None:
+        return Vocabulary()
+    if not isinstance(entry, dict) or not isinstance(entry.get("entries"), list):
+        raise BundleError('expected {"entries": [word or phrase, ...], ...}', field=field)
+    try:
+        return Vocabulary.of(entry["entries"], field=f"{field}.entries", max_entries=MAX_BUNDLE_ENTRIES)
+    except InputError as exc:
+        raise BundleError(exc.detail, field=exc.field) from None

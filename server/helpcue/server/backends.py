@@ -23,6 +23,7 @@ from helpcue.errors import BackendError, HelpcueError, InputError
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.observer import SessionWatch
 from helpcue.server.events import FrameGazeEvent
+from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
 
 __all__ = ["ASR_SLICE_S", "AudioStage", "FrameInput", "FrameStage", "PerceptionOptions", "audio_slices",
            "warm_up_perception"]
@@ -166,16 +167,21 @@ def audio_slices(capture_time_s: float, sample_rate_hz: int, channels: int, pcm1
 
 
 class AudioStage:
-    """A session's speech recogniser stream: PCM16 chunks in, utterances out."""
+    """A session's speech recogniser stream: PCM16 chunks in, utterances out, recognised
+    with the session's task vocabulary (:mod:`helpcue.vocabulary`: its own words, then
+    its bundle's)."""
 
     _recognizers: ClassVar[dict[tuple[str, str | None], Any]] = {}
     _lock = threading.Lock()
 
-    def __init__(self, options: PerceptionOptions, *, defer_recognition: bool = False) -> None:
-        """``defer_recognition``: :meth:`feed` and :meth:`finish` only find the speech, and
+    def __init__(self, options: PerceptionOptions, vocabulary: Vocabulary = NO_VOCABULARY, *,
+                 defer_recognition: bool = False) -> None:
+        """``vocabulary``: the session's task words (passed to the recogniser).
+        ``defer_recognition``: :meth:`feed` and :meth:`finish` only find the speech, and
         :meth:`recognize` turns it into utterances (the same ones; see
         :class:`~helpcue.audio.transcriber.StreamingTranscriber`)."""
         self._options = options
+        self.vocabulary = vocabulary
         self._defer = defer_recognition
         self._transcriber: Any = None
         self._format: tuple[int, int] | None = None
@@ -213,6 +219,7 @@ class AudioStage:
                 self._transcriber = StreamingTranscriber(
                     self._recognizer(), sample_rate_hz=sample_rate_hz, channels=channels,
                     defer_recognition=self._defer,
+                    vocabulary=self.vocabulary.entries,
                 )
                 self._format = (sample_rate_hz, channels)
             elif self._format != (sample_rate_hz, channels):

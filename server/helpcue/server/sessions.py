@@ -346,7 +346,7 @@ class SessionRegistry:
                         await live.add_op(Op("gaze", sample, item.arrival_s, item.index, item.kind))
                     elif item.kind == "audio_chunk":
                         if audio is None:
-                            audio = AudioStage(self.perception, defer_recognition=True)
+                            audio = AudioStage(self.perception, live.options.vocabulary, defer_recognition=True)
                         t0 = time.monotonic()
                         utts = []
                         for piece in audio_slices(*item.payload):  # each its own turn
