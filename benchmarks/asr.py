@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import subprocess
 import tempfile
 import time
@@ -58,6 +57,7 @@ from helpcue.audio.scoring import corpus_wer  # noqa: E402
 from helpcue.audio.transcriber import StreamingTranscriber  # noqa: E402
 from helpcue.audio.vad import StreamingVad, VadOptions  # noqa: E402
 from helpcue.vocabulary import MAX_BUNDLE_ENTRIES, read_vocabulary_file  # noqa: E402
+from provenance import load_average, provenance  # noqa: E402
 
 SPEECH = ROOT / "tests" / "data" / "speech"
 REFERENCES: dict[str, str] = json.loads((SPEECH / "transcripts.json").read_text())
@@ -201,8 +201,7 @@ def main() -> int:
     }
     vad = VadOptions()
     result: dict[str, Any] = {
-        "machine": {"python": platform.python_version(), "cpu_affinity": sorted(os.sched_getaffinity(0)),
-                    "loadavg_at_start": [round(v, 2) for v in os.getloadavg()]},
+        "machine": {**provenance(), "cores_used": 1},
         "vad": {"min_silence_duration_ms": vad.min_silence_duration_ms, "speech_pad_ms": vad.speech_pad_ms},
         "session_audio_s": round(session.size / 16000, 1), "chunk_s": CHUNK_S, "vocabulary_entries": len(VOCABULARY),
         "synthetic": "espeak-ng " + subprocess.run(["espeak-ng", "--version"], capture_output=True,
@@ -238,7 +237,7 @@ def main() -> int:
         print(f"{label:45s} RTF(cpu) {row['rtf_cpu']:.3f}  WER real {row['wer_real_vocabulary']:.3f}  task "
               f"{row['wer_synthetic_task_speech']:.3f} / vocabulary {row['wer_synthetic_task_speech_vocabulary']:.3f}",
               flush=True)
-    result["machine"]["loadavg_at_end"] = [round(v, 2) for v in os.getloadavg()]
+    result["machine"]["load_average_end"] = load_average()
 
     out = ROOT / "benchmarks" / "results" / "asr.json"
     out.parent.mkdir(parents=True, exist_ok=True)

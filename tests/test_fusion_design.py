@@ -12,7 +12,8 @@ import pytest
 from helpcue.engine import NeedEngine
 from helpcue.fusion import FusionModel
 from helpcue.recording import LabelSpan, Recording, write_recording_dir
-from helpcue_export import fusion_models
+from helpcue.scoring.metrics import bootstrap_f1_difference_ci
+from helpcue_export import fusion_models, stage2
 from helpcue_export.build_bundle import BuildRefusedError, BuildSpec, build_bundle
 from helpcue_export.fusion_models import FusionSpec
 from helpcue_export.simulate import simulate_participants
@@ -68,6 +69,62 @@ def test_onnx_equals_scikit_learn_within_1e_5(tmp_path: Path) -> None:
     onnx = FusionModel.load(tmp_path, entry, window_len=20, language_neutral=0.0)
     want = fusion_models.platt(fusion_models.raw_p_need(model, x, "binary"), a, b)
     assert np.max(np.abs(onnx.predict(x).p_need - want)) < 1e-5
+
+
+def test_a_language_only_fusion_does_not_read_the_gaze(tmp_path: Path) -> None:
+    """Trained with the gaze columns held at 0, no tree splits on them: the exported model's
+    P(need) is the same whatever gaze it is given, and still rises with language."""
+    rng = np.random.default_rng(3)
+    x = rng.random((3000, 60)).astype(np.float32)
+    y = (x[:, 59] + 0.6 * x[:, 0] + 0.3 * rng.random(3000) > 1.0).astype(int)  # gaze (column 0) informative
+    model = fusion_models.fit_fusion(stage2.inputs_of(x, "language"), y, FusionSpec(max_iter=60), seed=0)
+    fusion_models.export_fusion(model, 60, tmp_path / "fusion.onnx")
+    entry = {"file": "fusion.onnx", "target": "binary", "classes": [0, 1], "calibration": {"kind": "platt", "a": 1.0,
+                                                                                         "b": 0.0}}
+    onnx = FusionModel.load(tmp_path, entry, window_len=20, language_neutral=0.0)
+    other_gaze = x.copy()
+    gaze = np.arange(60) % 3 != 2
+    other_gaze[:, gaze] = rng.random((3000, int(gaze.sum())))
+    assert np.array_equal(onnx.predict(x).p_need, onnx.predict(other_gaze).p_need)
+    more_language = x.copy()
+    more_language[:, 59] = np.minimum(1.0, x[:, 59] + 0.3)
+    assert np.all(onnx.predict(more_language).p_need >= onnx.predict(x).p_need)
+    both = fusion_models.fit_fusion(x, y, FusionSpec(max_iter=60), seed=0)  # the gaze inputs: read
+    assert not np.array_equal(fusion_models.raw_p_need(both, x, "binary"),
+                              fusion_models.raw_p_need(both, other_gaze, "binary"))
+    with pytest.raises(ValueError, match="fusion inputs"):
+        stage2.inputs_of(x, "gaze")
+
+
+def test_the_paired_f1_difference_interval() -> None:
+    rng = np.random.default_rng(4)
+    y = rng.random(2000) < 0.3
+    groups = np.repeat(np.arange(10), 200)
+    noisy = y ^ (rng.random(2000) < 0.2)
+    assert bootstrap_f1_difference_ci(y, noisy, noisy, groups, n_boot=200) == (0.0, 0.0)
+    lo, hi = bootstrap_f1_difference_ci(y, y, noisy, groups, n_boot=200)
+    assert 0.0 < lo <= hi  # perfect beats noisy on every resample
+    lo, hi = bootstrap_f1_difference_ci(y, noisy, y, groups, n_boot=200)
+    assert lo <= hi < 0.0
+
+
+def _held(fusion: float, language: float, ci: tuple[float, float] | None) -> dict[str, object]:
+    rep: dict[str, object] = {"fusion": {"f1": fusion, "false_alarm_rate": 0.05}, "language_alone": {"f1": language},
+                              "always_help": {"f1": 0.25}, "recordings": 10}
+    if ci is not None:
+        rep["fusion_minus_language_f1_ci95"] = list(ci)
+    return rep
+
+
+def test_guard_rails_refuse_a_fusion_worse_than_language_beyond_chance() -> None:
+    rails = stage2.guard_rails({"real_input": _held(0.44, 0.59, (-0.25, -0.08))}, budget=0.1)
+    assert not rails["passed"] and "worse than language alone" in rails["reasons"][0]
+    rails = stage2.guard_rails({"real_input": _held(0.52, 0.59, (-0.23, 0.02))}, budget=0.1)
+    assert rails["passed"] and "within chance over 10 held-out participants" in rails["warnings"][0]
+    rails = stage2.guard_rails({"real_input": _held(0.52, 0.59, None)}, budget=0.1)  # no interval: strict
+    assert not rails["passed"]
+    rails = stage2.guard_rails({"real_input": _held(0.24, 0.20, (0.01, 0.08))}, budget=0.1)
+    assert not rails["passed"] and "always 'needs help'" in rails["reasons"][0]
 
 
 def test_threshold_meets_the_budget_on_its_training_data() -> None:

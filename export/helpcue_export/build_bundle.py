@@ -115,7 +115,12 @@ class BuildSpec:
     participants' calm ticks (out of fold). ``force``: write the bundle even when a guard
     rail refuses it (the manifest records why). ``base_bundle``: the bundle (NAME,
     NAME:VERSION or a folder) whose fusion a lab with fewer than
-    ``MIN_FUSION_PARTICIPANTS`` training recordings keeps.
+    ``MIN_FUSION_PARTICIPANTS`` training recordings keeps. ``fusion_inputs``: what the
+    fusion reads (``stage2.FUSION_INPUTS``); ``"auto"`` cross-validates both on the training
+    participants and keeps the gaze inputs unless the language-only model's out-of-fold F1
+    on the calibration participants is higher. The default keeps the gaze: the default
+    bundle's real-input participants pair real gaze with scripted speech and labels, so
+    their gaze says nothing about their need by construction and cannot judge it.
     """
 
     name: str = "default"
@@ -126,6 +131,7 @@ class BuildSpec:
     fusion: FusionSpec = field(default_factory=FusionSpec)
     forest: train_fusion.ForestSpec = field(default_factory=train_fusion.ForestSpec)
     fusion_target: Literal["binary", "levels"] = "binary"
+    fusion_inputs: Literal["auto", "gaze_and_language", "language"] = "gaze_and_language"
     n_train_participants: int = 21
     n_heldout_participants: int = 21
     real_input: bool = True
@@ -145,6 +151,9 @@ class BuildSpec:
                                  field="false_alarm_budget")
         if self.fusion_target == "levels" and self.fusion.kind != "forest":
             raise ParameterError("a five-level fusion needs the forest (--fusion-model forest)", field="fusion_target")
+        if self.fusion_inputs not in ("auto", *stage2.FUSION_INPUTS):
+            raise ParameterError(f"expected auto or one of {stage2.FUSION_INPUTS}, got {self.fusion_inputs!r}",
+                                 field="fusion_inputs")
         if self.cv_folds < 2:
             raise ParameterError(f"expected at least 2 folds, got {self.cv_folds}", field="cv_folds")
         if self.folder_speech not in ("audio", "transcript"):
@@ -348,21 +357,32 @@ def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fus
         report = stage2.ds1_report(ds1_train, p, threshold, w, neutral) if len(x) else {}
         return entry, {"kept_fusion": entry["kept_from"], "threshold": threshold, "budget": budget,
                        "threshold_chosen_on": f"{len(ds1_train)} training recordings (in-sample)", "report": report}
-    cv = stage2.cross_validate(ds1_train, window_len=w, language_neutral=neutral, spec=spec.fusion, forest=spec.forest,
-                               target=spec.fusion_target, folds=spec.cv_folds, budget=budget, seed=spec.seed,
-                               sources=sources)
-    logger.info("stage 2: %s (%s), out-of-fold F1 %s at threshold %.4f", spec.fusion.kind, cv.folds_note,
-                cv.report["fusion"]["f1"], cv.threshold)
+    choices = ["gaze_and_language", "language"] if spec.fusion_inputs == "auto" else [spec.fusion_inputs]
+    cvs = {inputs: stage2.cross_validate(ds1_train, window_len=w, language_neutral=neutral, spec=spec.fusion,
+                                         forest=spec.forest, target=spec.fusion_target, folds=spec.cv_folds,
+                                         budget=budget, seed=spec.seed, sources=sources, inputs=inputs)
+           for inputs in choices}
+    scores = {inputs: stage2.calibration_f1(c) for inputs, c in cvs.items()}
+    inputs = max(choices, key=lambda k: (scores[k], k == "gaze_and_language"))  # a tie keeps the gaze
+    cv = cvs[inputs]
+    if len(choices) > 1:
+        notes.append(f"fusion inputs: {inputs} (out-of-fold F1 on the calibration participants: "
+                     + ", ".join(f"{k} {v:.3f}" for k, v in scores.items()) + ")")
+        logger.info("stage 2: %s", notes[-1])
+    logger.info("stage 2: %s (%s, %s), out-of-fold F1 %s at threshold %.4f", spec.fusion.kind, inputs,
+                cv.folds_note, cv.report["fusion"]["f1"], cv.threshold)
     model = stage2.fit_final(ds1_train, window_len=w, language_neutral=neutral, spec=spec.fusion, forest=spec.forest,
-                             target=spec.fusion_target, seed=spec.seed)
+                             target=spec.fusion_target, seed=spec.seed, inputs=inputs)
     fusion_models.export_fusion(model, 3 * w, tmp / "fusion.onnx")
     a, b = cv.calibration
-    entry = {"file": "fusion.onnx", "model": spec.fusion.kind, "target": spec.fusion_target,
+    entry = {"file": "fusion.onnx", "model": spec.fusion.kind, "target": spec.fusion_target, "inputs": inputs,
              "classes": [int(c) for c in model.classes_.tolist()], "n_features": 3 * w,
              "calibration": {"kind": "platt", "a": a, "b": b}}
     report = {"folds": cv.folds, "folds_note": cv.folds_note, "threshold": cv.threshold, "budget": budget,
               "threshold_chosen_on": f"out-of-fold predictions of {len(ds1_train)} training participants",
-              "calibration": {"a": a, "b": b}, "report": cv.report}
+              "calibration": {"a": a, "b": b}, "report": cv.report, "inputs": inputs,
+              "inputs_compared": {k: {"calibration_f1": scores[k], "threshold": c.threshold,
+                                      "report": c.report["fusion"]} for k, c in cvs.items()}}
     return entry, report
 
 
@@ -443,6 +463,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="train the text model on the corpora alone, without data/text/help_talk.csv")
     ap.add_argument("--fusion-model", choices=("monotone_gbt", "forest"), default="monotone_gbt",
                     help="monotone gradient-boosted trees (default) or the paper's random forest")
+    ap.add_argument("--fusion-inputs", choices=("auto", "gaze_and_language", "language"),
+                    default="gaze_and_language",
+                    help="what the fusion reads; auto: both cross-validated on the training participants, "
+                    "language only when it scores higher out of fold (for recordings whose gaze and labels "
+                    "come from the same people)")
     ap.add_argument("--fusion-target", choices=("binary", "levels"), default="binary",
                     help="levels: the forest on the five levels (estimates then carry the level distribution)")
     ap.add_argument("--false-alarm-budget", type=float, default=0.10,
@@ -485,6 +510,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             engine=engine,
             fusion=FusionSpec(kind=args.fusion_model),
             fusion_target=args.fusion_target,
+            fusion_inputs=args.fusion_inputs,
             false_alarm_budget=args.false_alarm_budget,
             force=args.force,
             base_bundle=args.base_bundle,

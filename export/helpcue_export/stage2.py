@@ -20,12 +20,29 @@ from helpcue_export import fusion_models
 from helpcue_export.fusion_models import FusionSpec
 from helpcue_export.train_fusion import DS1, ForestSpec, help_target, stack
 
-__all__ = ["MIN_FUSION_PARTICIPANTS", "CrossValidation", "cross_validate", "ds1_report", "fit_final", "guard_rails"]
+__all__ = ["FUSION_INPUTS", "MIN_FUSION_PARTICIPANTS", "CrossValidation", "calibration_f1", "cross_validate",
+           "ds1_report", "fit_final", "guard_rails", "inputs_of"]
 
 #: Fewer training participants than this cannot train a fusion model worth shipping.
 MIN_FUSION_PARTICIPANTS = 8
 #: Language alone says "needs help" at this P(help) (the paper's reading of a component).
 LANGUAGE_THRESHOLD = 0.5
+#: What a fusion model may read: every component of its window, or the language component
+#: alone (the gaze columns are held at 0 in training, so no tree splits on them and P(need)
+#: does not change with gaze; the model keeps the same inputs and ONNX graph shape).
+FUSION_INPUTS = ("gaze_and_language", "language")
+
+
+def inputs_of(x: np.ndarray, inputs: str) -> np.ndarray:
+    """``x`` (windows of [mutual, confirmatory, language] per step) as a model with
+    ``inputs`` is trained on: for ``"language"`` a copy with the gaze columns at 0."""
+    if inputs not in FUSION_INPUTS:
+        raise ValueError(f"fusion inputs must be one of {FUSION_INPUTS}, got {inputs!r}")
+    if inputs == "gaze_and_language":
+        return x
+    out = np.array(x, copy=True)
+    out[:, np.arange(out.shape[1]) % 3 != 2] = 0.0
+    return out
 
 
 @dataclass(frozen=True)
@@ -46,7 +63,8 @@ def _calm(levels: np.ndarray) -> np.ndarray:
 
 def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: float, spec: FusionSpec,
                    forest: ForestSpec, target: str, folds: int, budget: float, seed: int,
-                   sources: Sequence[str] | None = None, repeat: int = 0) -> CrossValidation:
+                   sources: Sequence[str] | None = None, repeat: int = 0,
+                   inputs: str = "gaze_and_language") -> CrossValidation:
     """Grouped K-fold out-of-fold P(need), then calibration and threshold fitted on them.
 
     The *calibration participants* are the real-input ones when ``sources`` names any
@@ -56,11 +74,13 @@ def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: fl
     fewer interruptions). The simulator teaches the gaze models' mechanics; it is not
     evidence of how often a real user is interrupted. The report (with baselines) is at
     that threshold, pooled and per source. ``repeat`` > 0 deals the participants to the
-    folds in another (seeded) order, for repeated cross-validation.
+    folds in another (seeded) order, for repeated cross-validation. ``inputs``: what the
+    model reads (:data:`FUSION_INPUTS`, :func:`inputs_of`).
     """
     from sklearn.model_selection import GroupKFold
 
     x, levels, groups = stack(ds1s, window_len, language_neutral)
+    x = inputs_of(x, inputs)
     y = help_target(levels)
     n_groups = len(np.unique(groups))
     k = min(folds, n_groups)
@@ -99,11 +119,21 @@ def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: fl
 
 
 def fit_final(ds1s: Sequence[DS1], *, window_len: int, language_neutral: float, spec: FusionSpec,
-              forest: ForestSpec, target: str, seed: int) -> Any:
+              forest: ForestSpec, target: str, seed: int, inputs: str = "gaze_and_language") -> Any:
     """The model on every training row."""
     x, levels, _groups = stack(ds1s, window_len, language_neutral)
+    x = inputs_of(x, inputs)
     return fusion_models.fit_fusion(x, help_target(levels), spec, seed, forest=forest,
                                     levels=levels if target == "levels" else None)
+
+
+def calibration_f1(cv: CrossValidation) -> float:
+    """Out-of-fold F1 on the calibration participants (the real-input ones when there are
+    any, else all): what the choice between fusion inputs is made on."""
+    rep = cv.report.get("by_source", {}).get("real_input") if cv.report["calibration_participants"] == "real_input" \
+        else None
+    f1 = (rep or cv.report)["fusion"]["f1"]
+    return float(f1) if f1 is not None else 0.0
 
 
 def ds1_report(ds1s: Sequence[DS1], p_need: np.ndarray, threshold: float, window_len: int,
@@ -124,9 +154,14 @@ def level_names(levels: np.ndarray) -> list[str]:
 def guard_rails(heldout: dict[str, dict[str, Any]], *, budget: float, min_gain_over_always: float = 0.0
                 ) -> dict[str, Any]:
     """Whether a bundle may be written, from its held-out reports (:func:`ds1_report` or
-    ``evaluate_engine`` results, one per held-out set): its fusion must not be worse than
-    language alone and must beat always-help (by more than ``min_gain_over_always``) on
-    every set; a false-alarm rate over ``budget`` is a warning."""
+    ``evaluate_engine`` results, one per held-out set): on every set its fusion must beat
+    always-help (by more than ``min_gain_over_always``) and must not be worse than
+    language alone. "Worse" is judged on the paired 95 % interval over held-out
+    participants of F1(fusion) − F1(language alone) when the report has one: an interval
+    wholly below 0 refuses the bundle; a lower F1 whose interval reaches 0 (a difference
+    the held-out participants cannot tell from chance) is a warning, recorded in the
+    manifest. Without an interval any lower F1 refuses. A false-alarm rate over ``budget``
+    is a warning."""
     reasons: list[str] = []
     warnings: list[str] = []
     for name, rep in heldout.items():
@@ -137,7 +172,14 @@ def guard_rails(heldout: dict[str, dict[str, Any]], *, budget: float, min_gain_o
             reasons.append(f"{name}: the fusion's F1 is undefined (it never says 'needs help', or no tick needs help)")
             continue
         if lang is not None and f < lang:
-            reasons.append(f"{name}: fusion F1 {f:.3f} is worse than language alone ({lang:.3f})")
+            ci = rep.get("fusion_minus_language_f1_ci95")
+            if ci is None or ci[1] < 0:
+                where = "" if ci is None else f"; paired 95 % interval of the difference [{ci[0]:+.3f}, {ci[1]:+.3f}]"
+                reasons.append(f"{name}: fusion F1 {f:.3f} is worse than language alone ({lang:.3f}{where})")
+            else:
+                warnings.append(f"{name}: fusion F1 {f:.3f} is below language alone ({lang:.3f}), within chance over "
+                                f"{rep.get('recordings', '?')} held-out participants (paired 95 % interval of the "
+                                f"difference [{ci[0]:+.3f}, {ci[1]:+.3f}])")
         if always is not None and f <= always + min_gain_over_always:
             reasons.append(f"{name}: fusion F1 {f:.3f} is no better than always 'needs help' ({always:.3f})")
         fa = rep["fusion"]["false_alarm_rate"]

@@ -12,7 +12,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["best_threshold", "bootstrap_f1_ci", "labelled_report", "need_episode_delays", "prf", "prf_defined"]
+__all__ = ["best_threshold", "bootstrap_f1_ci", "bootstrap_f1_difference_ci", "labelled_report", "need_episode_delays",
+           "prf", "prf_defined"]
 
 
 def prf(y_true: npt.ArrayLike, y_pred: npt.ArrayLike) -> dict[str, float]:
@@ -76,6 +77,28 @@ def bootstrap_f1_ci(
     return float(lo), float(hi)
 
 
+def bootstrap_f1_difference_ci(
+    y_true: npt.ArrayLike, pred_a: npt.ArrayLike, pred_b: npt.ArrayLike, groups: npt.ArrayLike, *,
+    n_boot: int = 1000, seed: int = 0,
+) -> tuple[float, float]:
+    """95 % interval of F1(``pred_a``) − F1(``pred_b``) on the same ticks, resampling whole
+    groups (participants) with replacement: paired, so what the two share cancels."""
+    t = np.asarray(y_true, dtype=bool)
+    a = np.asarray(pred_a, dtype=bool)
+    b = np.asarray(pred_b, dtype=bool)
+    g = np.asarray(groups)
+    rng = np.random.default_rng(seed)
+    ids = np.unique(g)
+    index = {k: np.flatnonzero(g == k) for k in ids.tolist()}
+    diffs = []
+    for _ in range(n_boot):
+        pick = rng.choice(ids, size=len(ids), replace=True)
+        rows = np.concatenate([index[k] for k in pick.tolist()])
+        diffs.append(prf(t[rows], a[rows])["f1"] - prf(t[rows], b[rows])["f1"])
+    lo, hi = np.percentile(diffs, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
 def need_episode_delays(need: npt.ArrayLike, decision: npt.ArrayLike, t_s: npt.ArrayLike,
                         groups: npt.ArrayLike) -> dict[str, float | int | None]:
     """How long after a need begins the decision first says "needs help".
@@ -119,8 +142,9 @@ def labelled_report(need: npt.ArrayLike, decision: npt.ArrayLike, p_need: npt.Ar
     the delays and the interval. Returns ``fusion``, ``language_alone`` and
     ``always_help`` (precision, recall, F1 and ``false_alarm_rate``: the share of calm
     ticks flagged), ``mean_p_need`` in need and calm time and their ``separation``,
-    ``delay`` (:func:`need_episode_delays`) for fusion and language alone, and a 95 %
-    interval of the fusion F1 over recordings when there are two or more.
+    ``delay`` (:func:`need_episode_delays`) for fusion and language alone, and, when there
+    are two or more recordings, 95 % intervals over recordings of the fusion F1 and of its
+    difference from language alone's (paired: :func:`bootstrap_f1_difference_ci`).
     """
     y = np.asarray(need, dtype=bool)
     calm = ~y
@@ -151,4 +175,6 @@ def labelled_report(need: npt.ArrayLike, decision: npt.ArrayLike, p_need: npt.Ar
     if n_boot and np.unique(g).size >= 2 and y.any() and dec.any():
         lo, hi = bootstrap_f1_ci(y, dec, g, n_boot=n_boot)
         report["fusion_f1_ci95"] = [lo, hi]
+        lo, hi = bootstrap_f1_difference_ci(y, dec, lang, g, n_boot=n_boot)
+        report["fusion_minus_language_f1_ci95"] = [lo, hi]
     return report
