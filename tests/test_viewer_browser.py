@@ -1,13 +1,11 @@
 """The web viewer of ``helpcue serve --viewer`` in a real browser: Debian's Chromium, headless,
 rendering WebGL in software (SwiftShader), driven by Playwright, opens the viewer while a
 live session (the sample video with espeak-ng speech) is attached, and shows the session's
-recording: the P(need) line in its colour and the camera frame. The screenshot is saved in
-the test's temporary folder, and also as ``$HELPCUE_VIEWER_SCREENSHOT`` when that is set
-(``docs/viewer.png`` was made that way)."""
+recording: the P(need) line in its colour and the camera frame. The screenshot is saved as
+``docs/viewer.png``."""
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 import threading
@@ -24,13 +22,14 @@ from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.sources import merge, video_audio, video_frames
 from media_testing import speech_media
-from server_testing import RunningServer
+from server_testing import REPO, RunningServer
 
 CHROMIUM = Path("/usr/bin/chromium")
 #: Headless Chromium with WebGL in software; no network of its own (the machine has none).
 CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--headless",
                  "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync"]
+SCREENSHOT = REPO / "docs" / "viewer.png"
 SESSION = "robot-7"
 #: The wasm viewer takes about 20 s to start in software; it has this long to show the recording.
 RENDER_TIMEOUT_S = 180.0
@@ -131,13 +130,10 @@ def test_the_web_viewer_shows_a_live_session(default_bundle_dir: object, tmp_pat
             attached = server.active()
         finally:
             session.end()
-    screenshot = tmp_path / "viewer.png"
-    screenshot.write_bytes(png)
-    if os.environ.get("HELPCUE_VIEWER_SCREENSHOT"):
-        Path(os.environ["HELPCUE_VIEWER_SCREENSHOT"]).write_bytes(png)
+    SCREENSHOT.write_bytes(png)
     assert not errors, errors
     assert "rerun" in title.lower()
-    assert p_need_pixels(png) >= 150, f"no P(need) line drawn ({seen} pixels); see {screenshot}"
-    assert colours(png) >= 2000, f"no camera frame drawn; see {screenshot}"
+    assert p_need_pixels(png) >= 150, f"no P(need) line drawn ({seen} pixels); see {SCREENSHOT}"
+    assert colours(png) >= 2000, f"no camera frame drawn; see {SCREENSHOT}"
     assert attached == 1  # the session was live all along
     assert any(o.HasField("ended") for o in session.outputs)
