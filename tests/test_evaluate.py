@@ -87,3 +87,12 @@ def test_the_saved_real_input_figures_are_reproduced(saved: dict[str, Any], engi
         assert now["all"][key]["false_alarm_rate"] == pytest.approx(
             saved["real_input"]["all"][key]["false_alarm_rate"], abs=1e-12)
     assert now["center"]["found"] == saved["real_input"]["center"]["found"]
+
+
+def test_the_text_report_shows_its_baseline(engine: NeedEngine) -> None:
+    """The bundle's text-model table has the always-help row every F1 in it is read against."""
+    text = engine.ref.manifest["metrics"]["text"]
+    assert "| baseline: always help |" in text["markdown"]
+    held = text["report"]["baselines"]["always_help"]["heldout"]
+    share = held["n_pos"] / held["n"]
+    assert held["recall"] == 1.0 and held["f1"] == pytest.approx(2 * share / (1 + share))

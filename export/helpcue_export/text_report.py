@@ -184,6 +184,13 @@ def evaluate_text_models(seed: int = 0) -> dict[str, Any]:
                                        "share_above_threshold": float(np.mean(probes >= THRESHOLD))},
         }
         logger.info("%s evaluated in %.1f s", name, time.perf_counter() - t0)
+    # The trivial baseline every F1 above is read against: "always help-seeking".
+    def always(_train: Sequence[LabelledUtterance], test: Sequence[str]) -> npt.NDArray[np.float64]:
+        return np.ones(len(test))
+
+    held_out, _ = _heldout(train, held, always, seed)
+    report["baselines"] = {"always_help": {"cv": _cv(train, always, seed), "heldout": held_out,
+                                           "cross_task": _cross_task(rows, always)}}
     return report
 
 
@@ -199,6 +206,15 @@ def markdown_table(report: dict[str, Any]) -> str:
             f"| {name} | {cv['f1']['mean']:.3f} ± {cv['f1']['sd']:.3f} | {h['precision']:.3f} "
             f"| {h['recall']:.3f} | {h['f1']:.3f} [{lo:.3f}, {hi:.3f}] | {x['without_lego']['f1']:.3f} "
             f"| {x['without_msdc']['f1']:.3f} | {x['without_iglu']['recall']:.3f} | {a['mean']:.3f} / {a['max']:.3f} |"
+        )
+    for name, b in report.get("baselines", {}).items():
+        cv, h, x = b["cv"], b["heldout"], b["cross_task"]
+        lo, hi = h["ci95"]["f1"]
+        lines.append(
+            f"| baseline: {name.replace('_', ' ')} | {cv['f1']['mean']:.3f} ± {cv['f1']['sd']:.3f} "
+            f"| {h['precision']:.3f} "
+            f"| {h['recall']:.3f} | {h['f1']:.3f} [{lo:.3f}, {hi:.3f}] | {x['without_lego']['f1']:.3f} "
+            f"| {x['without_msdc']['f1']:.3f} | {x['without_iglu']['recall']:.3f} | 1.000 / 1.000 |"
         )
     return "\n".join(lines)
 
