@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any
 
 import grpc
+from provenance import load_average, provenance
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "attacks.json"
@@ -397,13 +398,6 @@ def versions() -> dict[str, str]:
     return out
 
 
-def commit() -> dict[str, Any]:
-    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
-    dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
-                                capture_output=True, text=True).stdout.strip())
-    return {"commit": head, "dirty": dirty}
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration-s", type=float, default=20.0, help="victim streaming time per attack")
@@ -416,9 +410,9 @@ def main() -> int:
     args = parser.parse_args()
     parts = args.parts.split(",")
     result: dict[str, Any] = {
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.processor()},
-        "versions": versions(), **commit(), "duration_s": args.duration_s, "victims": args.victims,
-        "load_average_start": [round(x, 2) for x in os.getloadavg()], "target_victim_p99_ms": 100,
+        "machine": {**provenance(), "platform": platform.platform()},
+        "versions": versions(), "duration_s": args.duration_s, "victims": args.victims,
+        "target_victim_p99_ms": 100,
         "target_memory_growth_mb": 50,
     }
     workdir = Path(tempfile.mkdtemp(prefix="helpcue-attacks-"))
@@ -447,7 +441,7 @@ def main() -> int:
         proc.terminate()
         proc.wait(30)
         shutil.rmtree(workdir, ignore_errors=True)
-    result["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    result["load_average_end"] = load_average()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}")

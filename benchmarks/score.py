@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import shutil
 import subprocess
 import tempfile
@@ -39,6 +37,7 @@ from helpcue.recording import write_recording_dir
 from helpcue.scoring import ScoreOptions, parse_input, score_input
 from helpcue.scoring.outputs import pooled_scores, write_recording
 from helpcue_export.simulate import simulate_participants
+from provenance import load_average, provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 VIDEO = ROOT / "tests" / "data" / "vision" / "pyfeat_WolfgangLanger_Pexels.mp4"
@@ -128,6 +127,8 @@ def video_audio(engine: NeedEngine, work: Path, repeats: int) -> dict[str, Any]:
         out[f"max_fps_{fps:g}" if fps else "every_frame"] = {
             "duration_s": round(r.duration_s, 2), "frames": r.counts["frames"], "wall_s": round(wall, 3),
             "x_real_time": round(r.duration_s / wall, 2), "cpu_s": round(cpu, 3),
+            "reported_run": f"the fastest of {repeats} runs",
+            "x_real_time_every_run": [round(r.duration_s / w, 2) for w, _, _ in runs],
             # what two otherwise idle cores would give if the threads shared them perfectly
             "x_real_time_two_idle_cores_bound": round(2 * r.duration_s / cpu, 2), "split_s": _split([r]),
             "utterances": [u.text for u in r.utterances],
@@ -142,19 +143,18 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "score.json")
     args = ap.parse_args()
     engine = NeedEngine.load()
-    load = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         (work / "of").mkdir()
         (work / "video").mkdir()
         result: dict[str, Any] = {
-            "machine": platform.machine(), "cpus": os.cpu_count(), "load_avg_1min_at_start": round(load[0], 2),
+            "machine": provenance(), "repeats": args.repeats,
             "bundle": f"{engine.name} v{engine.version}",
             "openface_transcript": openface_transcript(engine, args.participants, work / "of"),
         }
         if shutil.which("espeak-ng") and shutil.which("ffmpeg"):
             result["video_audio"] = video_audio(engine, work / "video", args.repeats)
-    result["load_avg_1min_at_end"] = round(os.getloadavg()[0], 2)
+    result["load_average_end"] = load_average()
     print(json.dumps(result, indent=2))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

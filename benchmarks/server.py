@@ -27,7 +27,6 @@ import json
 import math
 import multiprocessing as mp
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -36,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 import grpc
+from provenance import load_average, provenance
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "server.json"
@@ -271,8 +271,7 @@ def main() -> int:
     if args.levels:
         levels = [int(x) for x in args.levels.split(",")]
     parts = set(args.parts.split(","))
-    result: dict[str, Any] = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                                          "grpcio": grpc.__version__}, "duration_s": duration}
+    result: dict[str, Any] = {"machine": {**provenance(), "grpcio": grpc.__version__}, "duration_s": duration}
 
     proc, port = start_helpcue(max(levels) + 16)
     target = f"127.0.0.1:{port}"
@@ -298,7 +297,7 @@ def main() -> int:
     finally:
         proc.terminate()
         proc.wait(30)
-    result["load_average_after"] = os.getloadavg()
+    result["load_average_end"] = load_average()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}")

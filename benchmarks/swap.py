@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import grpc
+from provenance import load_average, provenance
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "swap.json"
@@ -206,6 +207,7 @@ def main() -> int:
     args = ap.parse_args()
     if args.quick:
         args.sessions, args.swaps, args.baseline_s, args.heavy_loads = 10, 10, 5.0, 1
+    machine = provenance()
     root = Path(tempfile.mkdtemp(prefix="helpcue-swap-"))
     t_build = time.monotonic()
     build_repository(root)
@@ -242,7 +244,8 @@ def main() -> int:
         for v, c in part["versions"].items():
             versions[v] = versions.get(v, 0) + c
     result = {
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "load_avg": os.getloadavg()},
+        "machine": {**machine, "platform": platform.platform()},
+        "load_average_end": load_average(),
         "setup": {"sessions": args.sessions, "gaze_hz": GAZE_HZ, "fusion_rate_hz": RATE_HZ, "swaps": args.swaps,
                   "processes": args.processes, "build_repository_s": round(build_s, 1)},
         "failed_streams": sum(p["failed"] for p in parts),

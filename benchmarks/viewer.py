@@ -32,6 +32,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from provenance import load_average, provenance
+
 import server as load  # benchmarks/server.py: its load workers and /proc readers
 
 REPO = Path(__file__).resolve().parents[1]
@@ -123,6 +125,7 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=15.0, help="seconds of load per run")
     parser.add_argument("--rounds", type=int, default=2, help="off/on pairs")
     args = parser.parse_args()
+    machine = provenance()
     runs = []
     for _ in range(args.rounds):
         for viewer in (False, True):
@@ -150,8 +153,9 @@ def main() -> int:
     summary["estimates_identical_off_and_on"] = all(c == checks[0] for c in checks)
     summary["estimates_checked"] = {k: len(v) for k, v in checks[0].items()}
     doc = {
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
-                    "note": "2 shared cores; other jobs ran on the machine (see load_average_1min per run)"},
+        "machine": {**machine, "platform": platform.platform(),
+                    "note": "other jobs may run on the machine (see load_average_1min per run)"},
+        "load_average_end": load_average(),
         "duration_s": args.duration, "rounds": args.rounds, "summary": summary,
         "runs": [{k: v for k, v in r.items() if k != "estimates_check"} for r in runs],
     }

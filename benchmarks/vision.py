@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -41,6 +40,7 @@ import cv2
 import numpy as np
 from helpcue.vision import FaceGazePipeline, VisionConfig, decode_image_bytes
 from helpcue_export.mediapipe_models import ensure_perception_models
+from provenance import load_average, provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 VIDEO = ROOT / "tests" / "data" / "vision" / "pyfeat_WolfgangLanger_Pexels.mp4"
@@ -179,8 +179,7 @@ def main() -> int:
     ensure_perception_models()
     frames = load_frames(args.frames)
     result: dict[str, object] = {"frames": len(frames), "size": "640x480", "core": CORE,
-                                 "machine": platform.processor() or platform.machine(),
-                                 "rounds": args.rounds, "loadavg_before": [round(v, 2) for v in os.getloadavg()]}
+                                 "machine": {**provenance(), "cores_used": 1}, "rounds": args.rounds}
     rounds: list[dict[str, list[float]]] = []
     pts: dict[str, list[np.ndarray | None]] = {}
     mp: dict[str, dict[str, object]] = {}
@@ -228,7 +227,7 @@ def main() -> int:
             pts["attention"], refine_pts, slice(0, 468))  # type: ignore[arg-type]
         result["attention_iris_agreement_vs_mediapipe_refine"] = landmark_agreement(
             pts["attention"], refine_pts, slice(468, 478))  # type: ignore[arg-type]
-    result["loadavg_after"] = [round(v, 2) for v in os.getloadavg()]
+    result["load_average_end"] = load_average()
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
