@@ -20,13 +20,11 @@ from helpcue.rosbag import BagOptions, RosBag
 from helpcue.scoring import ScoreOptions, parse_input, score_input
 from helpcue.vision.media import iter_media_frames
 from lab_media import needs_speech_tools, speech_wav
+from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Writer2
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from server_testing import VIDEO
-
-rosbags = pytest.importorskip("rosbags", reason="needs the rosbags package (helpcue[ros]; scripts/setup installs it)")
-from rosbags.rosbag1 import Writer as Writer1  # noqa: E402
-from rosbags.rosbag2 import StoragePlugin  # noqa: E402
-from rosbags.rosbag2 import Writer as Writer2  # noqa: E402
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E402
 
 pytestmark = needs_speech_tools
 

@@ -18,7 +18,8 @@ from helpcue_client import ConnectOptions
 from helpcue_client import messages as m
 from server_testing import RunningServer, estimates_of, health_stub, run_session, status_of
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl program")
+pytestmark = pytest.mark.skipif(shutil.which("openssl") is None,
+                                reason="needs the openssl program (scripts/setup installs it when run as root)")
 
 ROBOT = "robot-token-0123456789abcdef"
 ADMIN = "admin-token-0123456789abcdef"

@@ -108,7 +108,6 @@ def test_heldout_participants_only_say_heldout_sentences() -> None:
     assert not said_held & said_train
 
 
-@pytest.mark.skipif(not DEFAULT_UTTERANCES_CSV.exists(), reason=f"{DEFAULT_UTTERANCES_CSV} not built yet")
 def test_default_utterance_set_split_hygiene() -> None:
     held = simulate_participants(8, seed=5, split="heldout")
     train_texts = _texts(DEFAULT_UTTERANCES_CSV, "train")

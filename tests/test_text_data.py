@@ -98,7 +98,9 @@ def test_normalize_text(raw: str, want: str) -> None:
     assert normalize_text(raw) == want
 
 
-@pytest.mark.skipif(not DEFAULT_SOURCE_DIR.is_dir(), reason="shared corpora not on this machine")
+@pytest.mark.skipif(not DEFAULT_SOURCE_DIR.is_dir(),
+                    reason=f"the source corpora (not vendored: their licences) are not at {DEFAULT_SOURCE_DIR}; "
+                           "set HELPCUE_SHARED_DIR to the folder holding data/text")
 def test_rebuild_matches_committed_csv(tmp_path: Path) -> None:
     out = tmp_path / "utterances.csv"
     write_utterances(build_utterances(DEFAULT_SOURCE_DIR), out)

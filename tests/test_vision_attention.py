@@ -3,7 +3,7 @@
 - The converted model against mediapipe's own runtime on identical crops: mediapipe's
   ``InferenceCalculator`` (TFLite with its custom operators) + its
   ``TensorsToFaceLandmarksWithAttention`` subgraph run in the benchmark-only venv
-  (``.cache/venv-mediapipe``; skipped when absent) on the very crops our model gets.
+  (``.cache/venv-mediapipe``, which ``scripts/setup`` makes) on the very crops our model gets.
 - The pipeline with it: fixture directions, mirror symmetry, roll, tracking.
 
 Measured on the vendored clip: the
@@ -97,8 +97,8 @@ def test_unknown_landmark_model_is_refused() -> None:
     assert err.value.field == "vision.landmark_model"
 
 
-@pytest.mark.skipif(not MP_PYTHON.exists(), reason="needs .cache/venv-mediapipe (scripts/setup makes it)")
 def test_478_points_match_mediapipe_on_the_same_crops(pipeline: FaceGazePipeline, tmp_path: Path) -> None:
+    assert MP_PYTHON.exists(), f"{MP_PYTHON} missing: scripts/setup makes mediapipe's venv"
     mesh = pipeline.tracker.mesh
     assert isinstance(mesh, AttentionFaceMesh)
     crops = []

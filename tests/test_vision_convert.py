@@ -10,6 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+# The TFLite reference: the 'tflite-check' extra (ai-edge-litert), which scripts/setup installs.
+import ai_edge_litert.interpreter as litert
 import cv2
 import numpy as np
 import pytest
@@ -24,10 +26,6 @@ from helpcue_export.mediapipe_models import (
     MODELS,
     ensure_perception_models,
     extract_tflite,
-)
-
-litert = pytest.importorskip(
-    "ai_edge_litert.interpreter", reason="TFLite reference needs the 'tflite-check' extra (ai-edge-litert)"
 )
 
 DATA = Path(__file__).parent / "data" / "vision"
