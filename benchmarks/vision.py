@@ -11,8 +11,9 @@ counterpart of our mesh + iris (one attention mesh model with iris points);
 ``refine_landmarks=False`` is mesh only. Both of our landmark variants run in every round:
 ``helpcue_onnx`` is the configured default, ``helpcue_onnx_mesh_iris`` the plain mesh +
 iris model and ``helpcue_onnx_attention`` the converted attention mesh (mediapipe's
-refine model); their 478 points are compared with mediapipe's refined output. Results go
-to ``benchmarks/results/vision.json``.
+refine model); their 478 points are compared with mediapipe's refined output. Last, the
+mirror test of both variants: the correlation over frames of ``gaze_angle_x`` with minus
+its value on the mirrored frame. Results go to ``benchmarks/results/vision.json``.
 
 The machine may be shared, so the comparison runs in ``--rounds`` rounds (default 3),
 each measuring ours (tracking), ours (detector on every frame) and mediapipe back to
@@ -129,6 +130,25 @@ def run_detect_every_frame(frames: list[bytes]) -> tuple[list[float], list[float
     return times, cpu
 
 
+def mirror_consistency(frames: list[bytes], variant: str) -> dict[str, float]:
+    """Correlation over frames of ``gaze_angle_x`` with minus its value on the mirrored frame.
+
+    Mirroring a frame should negate horizontal gaze; 1 is perfectly mirror-consistent.
+    Both passes track from the first frame (a fresh pipeline each).
+    """
+    plain = FaceGazePipeline(VisionConfig(landmark_model=variant))  # type: ignore[arg-type]
+    mirrored = FaceGazePipeline(VisionConfig(landmark_model=variant))  # type: ignore[arg-type]
+    pairs = []
+    for k, b in enumerate(frames):
+        img = decode_image_bytes(b)
+        a = plain.process(img, k / 24.0)
+        m = mirrored.process(np.ascontiguousarray(img[:, ::-1]), k / 24.0)
+        if a.face and m.face:
+            pairs.append((a.gaze_angle_x, -m.gaze_angle_x))
+    x = np.array(pairs)
+    return {"frames_both": len(pairs), "gaze_x_correlation": round(float(np.corrcoef(x.T)[0, 1]), 3)}
+
+
 def ensure_mediapipe_venv() -> Path:
     py = MP_VENV / "bin" / "python"
     if not py.exists():
@@ -227,6 +247,8 @@ def main() -> int:
             pts["attention"], refine_pts, slice(0, 468))  # type: ignore[arg-type]
         result["attention_iris_agreement_vs_mediapipe_refine"] = landmark_agreement(
             pts["attention"], refine_pts, slice(468, 478))  # type: ignore[arg-type]
+    result["mirror_consistency"] = {key: mirror_consistency(frames, variant)
+                                    for key, variant in (("mesh_iris", "mesh+iris"), ("attention", "attention"))}
     result["load_average_end"] = load_average()
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=2) + "\n")

@@ -151,7 +151,7 @@ for _label, _name in (("NB words", "nb_words"), ("NB + question", "nb_question")
                       ("NB + both (paper)", "nb_both"), ("MiniLM + LR", "minilm")):
     _m = f"models.{_name}"
     _add("docs/text_model.md", _TM, dot3,
-         f"| {_label} | {{}} ± {{}} | {{}} ± {{}} | {{}} ± {{}} | {{}} [{{}}, {{}}] | {{}} [{{}}, {{}}] | {{}} [{{}}, {{}}] |",
+         f"| {_label} | " + " | ".join(["{} ± {}"] * 3 + ["{} [{}, {}]"] * 3) + " |",
          *(f"{_m}.cv.{k}.{s}" for k in ("precision", "recall", "f1") for s in ("mean", "sd")),
          *(f"{_m}.heldout.{k}" if i == 0 else f"{_m}.heldout.ci95.{k}.{i - 1}"
            for k in ("precision", "recall", "f1") for i in range(3)))
@@ -219,10 +219,29 @@ _add(_SD, _SIM, f2, "| average help: mean, sd | 0.32, 0.55 | {}, {} | {} ± {}, 
 _add(_SD, _SIM, minus2, "| average help: range | −0.49 … 2.24 | {} … {} | {} … {} (means) |",
      "seed_1.avg_help_min", "seed_1.avg_help_max", "cohorts.avg_help_min.mean", "cohorts.avg_help_max.mean")
 
+# ---------------------------------------------------------------- docs/perception.md: speech
+# benchmarks/asr.py → benchmarks/results/asr.json
+_ASR = "benchmarks/results/asr.json"
+_FW, _VK, _PS = "backends.faster_whisper", "backends.vosk", "backends.pocketsphinx"
+_add("docs/perception.md", _ASR, f2,
+     "| faster-whisper tiny.en | {} | {} / {} s | {} / {} s | {} real speech; {} espeak-ng speech "
+     "({} with hot words) |",
+     f"{_FW}.rtf_cpu", f"{_FW}.streaming.wall_delay_p50_s", f"{_FW}.streaming.wall_delay_p95_s",
+     f"{_FW}.streaming.delay_p50_s", f"{_FW}.streaming.delay_p95_s", (f"{_FW}.wer_real", pct1),
+     (f"{_FW}.wer_synthetic", pct1), (f"{_FW}.wer_synthetic_hotwords", pct1))
+_add("docs/perception.md", _ASR, f2, "| vosk (Korean model) | {} | {} / {} s | {} / {} s | speed only",
+     f"{_VK}.rtf_cpu", f"{_VK}.streaming.wall_delay_p50_s", f"{_VK}.streaming.wall_delay_p95_s",
+     f"{_VK}.streaming.delay_p50_s", f"{_VK}.streaming.delay_p95_s")
+_add("docs/perception.md", _ASR, f2, "| pocketsphinx | {} | {} / {} s | {} / {} s | {} real, {} synthetic |",
+     f"{_PS}.rtf_cpu", f"{_PS}.streaming.wall_delay_p50_s", f"{_PS}.streaming.wall_delay_p95_s",
+     f"{_PS}.streaming.delay_p50_s", f"{_PS}.streaming.delay_p95_s", (f"{_PS}.wer_real", pct0),
+     (f"{_PS}.wer_synthetic", pct0))
+
 # ---------------------------------------------------------------- what the scan reads and leaves
 #: Sections of each doc holding measurements; the scan reads these ("" = before the first ``##``).
 MEASURED_SECTIONS: dict[str, list[str]] = {
     "docs/simulator.md": ["", "## 6. How close it comes to the paper"],
+    "docs/perception.md": ["## Audio (`helpcue.audio`)"],
     "docs/text_model.md": ["## Results of the corpus-only models (before the written set and source weights)",
                            "## Recommendation"],
 }
@@ -238,6 +257,8 @@ NOT_MEASURED: list[tuple[str, str]] = [
 
 #: Results quoted although they do not record the machine, with the reason.
 NO_PROVENANCE: dict[str, str] = {
+    _ASR: "written by benchmarks/asr.py, which records the Python version, the core and the load average but "
+          "not the CPU model or the commit",
     _TM: "written by helpcue_export.text_report, a bundle input (editing it rebuilds the bundle); "
          "it records the data's sha256, the seed and the threshold",
 }

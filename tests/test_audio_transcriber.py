@@ -137,8 +137,9 @@ def test_cli_transcribe(clip: str, capsys: pytest.CaptureFixture[str]) -> None:
     assert rows and all(set(r) == {"start", "end", "text"} for r in rows)
     assert all(isinstance(r["start"], float) and r["start"] <= r["end"] for r in rows)  # type: ignore[operator]
     text = " ".join(str(r["text"]) for r in rows)
-    # measured: vosk_test 0 errors, whisper_jfk 2 of 22 ("so am I"), on every thread
-    # setting and pinned or not; the bound allows one word more.
+    # A regression golden: the bound is what was measured (vosk_test 0 errors, whisper_jfk
+    # 2 of 22, "so am I", on every thread setting and pinned or not) plus one word. The
+    # references are the clips' own transcripts (tests/data/speech), not our output.
     words = len(normalize_transcript(REFERENCES[clip]))
     bound = {"vosk_test.wav": 1, "whisper_jfk.flac": 3}[clip] / words
     assert word_error_rate(REFERENCES[clip], text) <= bound + 1e-9, text

@@ -9,8 +9,18 @@
 Measured on the vendored clip: the
 attention model's iris points are less mirror-consistent than the dedicated iris model
 run on a mirrored eye crop (gaze_angle_x plain vs. mirrored correlation 0.78 vs. 0.97);
-mediapipe's own refined output shows the same asymmetry. The thresholds below are the
-ones this variant meets; the default variant keeps the issue's 0.95.
+mediapipe's own refined output shows the same asymmetry.
+
+Regression goldens, from the code they check: the correlation thresholds below (0.93,
+0.7) sit just under what this variant measured when it was converted (0.955, 0.78); they
+catch a change, they do not show the variant is right (the default variant is held to
+0.95 in ``test_vision_video.py``). ``FIXTURES`` are the directions read off the
+pipeline's own overlay of each frame (``tests/data/vision/expected_directions.json``),
+so they are goldens of the pipeline too. The independent checks are the point-by-point
+match with mediapipe's runtime on the same crops (below), the mirrored frames (a
+reversal of the horizontal direction, which no golden fixes) and
+``test_vision_directions_mediapipe.py`` (mediapipe's own iris positions on the fixture
+frames).
 """
 
 from __future__ import annotations

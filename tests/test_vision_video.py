@@ -1,4 +1,13 @@
-"""The whole vision pipeline on the vendored video: mirror symmetry, roll, directions."""
+"""The whole vision pipeline on the vendored video: mirror symmetry, roll, directions.
+
+The mirror and roll checks hold the pipeline to geometry (a mirrored frame negates
+horizontal gaze and yaw, a rotated one shows in roll) with no measured value behind them.
+The fixture directions (``tests/data/vision/expected_directions.json``) are regression
+goldens: they were read off the pipeline's own overlay of each frame. Their mirrored
+counterparts are not (a mirrored frame must give the mirrored direction), and
+``test_vision_directions_mediapipe.py`` checks the frames' horizontal gaze against
+mediapipe's own iris positions.
+"""
 
 from __future__ import annotations
 
