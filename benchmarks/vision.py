@@ -12,8 +12,8 @@ counterpart of our mesh + iris (one attention mesh model with iris points);
 ``helpcue_onnx`` is the configured default, ``helpcue_onnx_mesh_iris`` the plain mesh +
 iris model and ``helpcue_onnx_attention`` the converted attention mesh (mediapipe's
 refine model); their 478 points are compared with mediapipe's refined output. Last, the
-mirror test of both variants: the correlation over frames of ``gaze_angle_x`` with minus
-its value on the mirrored frame. Results go to ``benchmarks/results/vision.json``.
+mirror test of both variants on the clip's own frames: the correlation over frames of
+``gaze_angle_x`` with minus its value on the mirrored frame. Results go to ``benchmarks/results/vision.json``.
 
 The machine may be shared, so the comparison runs in ``--rounds`` rounds (default 3),
 each measuring ours (tracking), ours (detector on every frame) and mediapipe back to
@@ -130,19 +130,21 @@ def run_detect_every_frame(frames: list[bytes]) -> tuple[list[float], list[float
     return times, cpu
 
 
-def mirror_consistency(frames: list[bytes], variant: str) -> dict[str, float]:
+def mirror_consistency(variant: str) -> dict[str, float]:
     """Correlation over frames of ``gaze_angle_x`` with minus its value on the mirrored frame.
 
-    Mirroring a frame should negate horizontal gaze; 1 is perfectly mirror-consistent.
-    Both passes track from the first frame (a fresh pipeline each).
+    Mirroring a frame should negate horizontal gaze; 1 is perfectly mirror-consistent. On
+    the clip's own frames (640×360, not the stretched 640×480 of the timing runs); both
+    passes track from the first frame (a fresh pipeline each).
     """
+    from helpcue.vision.media import iter_media_frames
+
     plain = FaceGazePipeline(VisionConfig(landmark_model=variant))  # type: ignore[arg-type]
     mirrored = FaceGazePipeline(VisionConfig(landmark_model=variant))  # type: ignore[arg-type]
     pairs = []
-    for k, b in enumerate(frames):
-        img = decode_image_bytes(b)
-        a = plain.process(img, k / 24.0)
-        m = mirrored.process(np.ascontiguousarray(img[:, ::-1]), k / 24.0)
+    for t, img in iter_media_frames(VIDEO):
+        a = plain.process(img, t)
+        m = mirrored.process(np.ascontiguousarray(img[:, ::-1]), t)
         if a.face and m.face:
             pairs.append((a.gaze_angle_x, -m.gaze_angle_x))
     x = np.array(pairs)
@@ -247,7 +249,7 @@ def main() -> int:
             pts["attention"], refine_pts, slice(0, 468))  # type: ignore[arg-type]
         result["attention_iris_agreement_vs_mediapipe_refine"] = landmark_agreement(
             pts["attention"], refine_pts, slice(468, 478))  # type: ignore[arg-type]
-    result["mirror_consistency"] = {key: mirror_consistency(frames, variant)
+    result["mirror_consistency"] = {key: mirror_consistency(variant)
                                     for key, variant in (("mesh_iris", "mesh+iris"), ("attention", "attention"))}
     result["load_average_end"] = load_average()
     OUT.parent.mkdir(parents=True, exist_ok=True)
