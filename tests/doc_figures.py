@@ -92,12 +92,23 @@ class Figure:
     keys: tuple[Item, ...]
     fmt: Format = f2
 
-    def text(self, data: Any) -> str:
+    def text(self, load: Callable[[str], Any]) -> str:
+        """The text as the doc must have it; ``load`` reads a saved result by its path.
+
+        A key ``"other/file.json#a.b"`` reads ``a.b`` of that file instead of ``source``.
+        """
         printed = []
         for item in self.keys:
             key, fmt = item if isinstance(item, tuple) else (item, self.fmt)
-            printed.append(fmt(lookup(data, key)))
+            if isinstance(key, str) and "#" in key:
+                other, path = key.split("#", 1)
+                printed.append(fmt(lookup(load(other), path)))
+            else:
+                printed.append(fmt(lookup(load(self.source), key)))
         return self.template.format(*printed)
+
+    def sources(self) -> set[str]:
+        return {self.source} | {k.split("#", 1)[0] for k in self.keys if isinstance(k, str) and "#" in k}
 
 
 def lookup(data: Any, key: Key) -> Any:
@@ -237,9 +248,115 @@ _add("docs/perception.md", _ASR, f2, "| pocketsphinx | {} | {} / {} s | {} / {} 
      f"{_PS}.streaming.delay_p50_s", f"{_PS}.streaming.delay_p95_s", (f"{_PS}.wer_real", pct0),
      (f"{_PS}.wer_synthetic", pct0))
 
+
+# ---------------------------------------------------------------- docs/server.md: under attack
+# benchmarks/attacks.py → benchmarks/results/attacks.json; attacks_before.json: the same script
+# against the server before its protections (commit dc7cbff)
+_ATT, _BEFORE = "benchmarks/results/attacks.json", "benchmarks/results/attacks_before.json"
+
+
+def lat(x: float) -> str:
+    """Milliseconds as the attack table prints them: one decimal below 100, else whole with
+    a space between thousands (30 739)."""
+    return f"{x:.1f}" if x < 100 else f"{x:,.0f}".replace(",", " ")
+
+
+def mb(x: float) -> str:
+    return f"{x:,.0f}".replace(",", " ") if x >= 100 else f"{x:.1f}"
+
+
+_ROWS = (("none", "none"), ("late utterances of 128 tokens, as fast as taken", "late_utterances"),
+         ("gaze jumps of 599 s to the one-week limit", "gaze_jumps"),
+         ("ScoreUtterance from 8 threads", "score_utterance"),
+         ("10 s chunks of speech, without pause (BACKPRESSURE)", "audio_flood"),
+         ("PNG frames of 8192 × 8192 pixels (71 KB) at 30 fps", "png_bombs"))
+for _label, _k in _ROWS:
+    _v = f"{_k}.victim"
+    _add("docs/server.md", _ATT, lat, f"| {_label} | {{}} / {{}} | {{}} / {{}} | {{}} |",
+         f"{_BEFORE}#{_v}.client_latency.p50_ms", f"{_BEFORE}#{_v}.client_latency.p99_ms",
+         f"{_v}.client_latency.p50_ms", f"{_v}.client_latency.p99_ms", f"{_v}.server_latency.p99_ms")
+
+_add("docs/server.md", _ATT, lat, "| … a LIVE victim with real-time audio (silence) and gaze | ended "
+     "RESOURCE_EXHAUSTED (`max_audio_queue_s`), 0 estimates | {} of {} estimates | {} |",
+     ("audio_flood.victim_with_audio.estimates", f0), ("duration_s", f0),
+     "audio_flood.victim_with_audio.server_latency.p99_ms")
+_add("docs/server.md", _ATT, lat, "| 300 streams that never send a config, reopened at once | every victim refused "
+     "(`Concurrent RPC limit exceeded!`) | {} / **{}** | {} |",
+     "unconfigured_streams.victim.client_latency.p50_ms", "unconfigured_streams.victim.client_latency.p99_ms",
+     "unconfigured_streams.victim.server_latency.p99_ms")
+_add("docs/server.md", _ATT, mb, "| 200 cancelled video sessions | +{} MB | +{} MB |",
+     f"{_BEFORE}#video_memory.grown_mb", "video_memory.grown_mb")
+_add("docs/server.md", _ATT, mb, "| 50 failed loads | +{} MB | +{} MB |",
+     f"{_BEFORE}#load_memory.grown_mb", "load_memory.grown_mb")
+_add("docs/server.md", _ATT, f0, "floods it for {} s while four victim sessions stream gaze",
+     lambda r: r["duration_s"] + 2)
+_add("docs/server.md", _ATT, f0, "over their {} estimates; p50 / p99 in\nms)", ("none.victim.estimates", f0))
+_add("docs/server.md", _ATT, f0, "(commit {}, one victim session, {} estimates)",
+     (f"{_BEFORE}#commit", lambda c: str(c)[:7]), f"{_BEFORE}#none.victim.estimates")
+_add("docs/server.md", _ATT, lat, "(about {} a second from\none process on the same two cores) the victims' p99 at the "
+     "client is {} ms, while the\nserver's own p99 from a message's arrival to its estimate is {} ms",
+     (lambda r: r["unconfigured_streams"]["attack"]["sent"] / (r["duration_s"] + 2), lambda x: f"{x:.0f}"),
+     "unconfigured_streams.victim.client_latency.p99_ms", "unconfigured_streams.victim.server_latency.p99_ms")
+
+
+# ---------------------------------------------------------------- docs/models.md
+# benchmarks/swap.py → benchmarks/results/swap.json
+_SWAP = "benchmarks/results/swap.json"
+_add("docs/models.md", _SWAP, f1, "| before the swaps | {} | {} ms | {} ms |",
+     ("latency_baseline.n", f0), "latency_baseline.p50_ms", "latency_baseline.p99_ms")
+_add("docs/models.md", _SWAP, f1, "| during the {} swaps | {} | {} ms | {} ms |",
+     ("setup.swaps", f0), ("latency_during_swaps.n", f0), "latency_during_swaps.p50_ms", "latency_during_swaps.p99_ms")
+_add("docs/models.md", _SWAP, f1, "| during MiniLM loads | {} | {} ms | {} ms |",
+     ("latency_during_heavy_loads.n", f0), "latency_during_heavy_loads.p50_ms", "latency_during_heavy_loads.p99_ms")
+_add("docs/models.md", _SWAP, f0, "{} sessions streaming\ngaze at {} Hz (fusion at {} Hz) for {} swaps",
+     "setup.sessions", "setup.gaze_hz", "setup.fusion_rate_hz", "setup.swaps")
+_add("docs/models.md", _SWAP, f0, "a probe session that got the new default ({} of {})",
+     "swaps.probes_on_new_default", "setup.swaps")
+_add("docs/models.md", _SWAP, f0, "then {} loads and unloads of the default MiniLM bundle", "heavy.loads")
+_add("docs/models.md", _SWAP, f0, "Failed streams {}, gaps in estimates {}, all {} estimates of the streaming "
+     "sessions from\nversion 1", "failed_streams", "estimate_gaps",
+     ("versions_seen_by_streaming_sessions.1", thousands))
+_add("docs/models.md", _SWAP, f2, "Load + warm-up: {} ms (p50) for a Naive Bayes bundle; {}–{} s to load and\n{}–{} ms "
+     "to warm up the MiniLM bundle", ("swaps.load_warm_ms_p50", f1), lambda r: min(r["heavy"]["load_s"]),
+     lambda r: max(r["heavy"]["load_s"]), (lambda r: min(r["heavy"]["warm_s"]), ms0),
+     (lambda r: max(r["heavy"]["warm_s"]), ms0))
+
+
+# ---------------------------------------------------------------- docs/scoring.md
+# benchmarks/score.py → benchmarks/results/score.json
+_SCORE = "benchmarks/results/score.json"
+_OF, _V15, _VALL = "openface_transcript", "video_audio.max_fps_15", "video_audio.every_frame"
+
+
+def runs(xs: list[float]) -> str:
+    return ", ".join(f"{x:.2f}" for x in xs)
+
+
+_add("docs/scoring.md", _SCORE, f2, "load average {} at the start and {} at the end of this run",
+     "machine.load_average.0", "load_average_end.0")
+_add("docs/scoring.md", _SCORE, f0, "| OpenFace CSV + transcript, {} simulated sessions ({} min) | {}× scoring alone "
+     "(target {}×); {}× with the timeline files; {}× with a PNG plot of each recording too ({} s a plot) |",
+     f"{_OF}.recordings", (lambda r: r["openface_transcript"]["recorded_s"] / 60, f0), f"{_OF}.x_real_time_scoring",
+     f"{_OF}.target_x", f"{_OF}.x_real_time_with_files", f"{_OF}.x_real_time_with_files_and_plots",
+     (f"{_OF}.plot_s_per_recording", f2))
+_add("docs/scoring.md", _SCORE, f2, "| video + audio, 640×360 at 24 fps, 15 frames/s through vision | {}× (target {}×; "
+     "the faster of {} runs: {}); CPU-bound on two idle cores: {}× |",
+     f"{_V15}.x_real_time", ("video_audio.target_x", f0), ("repeats", f0), (f"{_V15}.x_real_time_every_run", runs),
+     f"{_V15}.x_real_time_two_idle_cores_bound")
+_add("docs/scoring.md", _SCORE, f2,
+     "| the same, every frame | {}× (the faster of {} runs: {}); on two idle cores: {}× |",
+     f"{_VALL}.x_real_time", ("repeats", f0), (f"{_VALL}.x_real_time_every_run", runs),
+     f"{_VALL}.x_real_time_two_idle_cores_bound")
+
 # ---------------------------------------------------------------- what the scan reads and leaves
 #: Sections of each doc holding measurements; the scan reads these ("" = before the first ``##``).
 MEASURED_SECTIONS: dict[str, list[str]] = {
+    # README.md's "## Evaluation" is checked against reports/evaluation.json by test_evaluate.py.
+    "README.md": ["", "## The pipeline, one module per stage", "## Commands", "## Model versions", "## Documentation",
+                  "## Licence and data"],
+    "docs/calibration.md": ["## Checked"],
+    "docs/models.md": ["## Speed"],
+    "docs/scoring.md": ["## Speed"],
     "docs/simulator.md": ["", "## 6. How close it comes to the paper"],
     "docs/perception.md": ["## Audio (`helpcue.audio`)"],
     "docs/text_model.md": ["## Results of the corpus-only models (before the written set and source weights)",
@@ -249,6 +366,11 @@ MEASURED_SECTIONS: dict[str, list[str]] = {
 #: Text in those sections whose figures are not measurements: definitions, limits, targets,
 #: configuration, and the paper's own numbers.
 NOT_MEASURED: list[tuple[str, str]] = [
+    ("docs/models.md", "(90 MB)"),  # the size of the shipped file, not a benchmark
+    # the tests' hand-built tracks and the bounds they assert
+    ("docs/calibration.md", "+0.35 rad (camera on the robot's face, 0.12 rad above it, 0.15 rad below it)"),
+    ("docs/calibration.md", "Center found within 0.05 rad"),
+    ("docs/calibration.md", "within the first 10 s at a\n`y` between +0.15 and +0.45 rad (the test's bounds)"),
     ("docs/simulator.md", "gaze at 30 Hz"),  # the simulated camera rate (a parameter)
     ("docs/text_model.md", "held-out CI = 95 % bootstrap"),  # the interval's definition
     ("docs/text_model.md", "[95 % CI]"),
@@ -257,6 +379,8 @@ NOT_MEASURED: list[tuple[str, str]] = [
 
 #: Results quoted although they do not record the machine, with the reason.
 NO_PROVENANCE: dict[str, str] = {
+    _BEFORE: "the run of benchmarks/attacks.py against the server before its protections (commit dc7cbff), which "
+             "the current tree cannot repeat; it records the commit, versions, cores and load, not the CPU model",
     _ASR: "written by benchmarks/asr.py, which records the Python version, the core and the load average but "
           "not the CPU model or the commit",
     _TM: "written by helpcue_export.text_report, a bundle input (editing it rebuilds the bundle); "

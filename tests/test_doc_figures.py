@@ -87,7 +87,7 @@ def measured_numbers(text: str, spans: list[tuple[int, int]]) -> list[tuple[int,
 def covered(doc: str) -> list[tuple[int, int]]:
     text = doc_text(doc)
     spans = []
-    quoted = [f.text(saved(f.source)) for f in FIGURES if f.doc == doc]
+    quoted = [f.text(saved) for f in FIGURES if f.doc == doc]
     quoted += [t for d, t in NOT_MEASURED if d == doc]
     for q in quoted:
         spans += [(m.start(), m.end()) for m in re.finditer(re.escape(q), text)]
@@ -96,12 +96,12 @@ def covered(doc: str) -> list[tuple[int, int]]:
 
 @pytest.mark.parametrize("figure", FIGURES, ids=[f"{f.doc}:{f.template[:40]}" for f in FIGURES])
 def test_a_registered_figure_is_in_its_doc_as_its_saved_result_prints_it(figure: Figure) -> None:
-    assert figure.source.startswith(("benchmarks/results/", "reports/")), figure.source
-    text = figure.text(saved(figure.source))
+    assert all(s.startswith(("benchmarks/results/", "reports/")) for s in figure.sources()), figure.sources()
+    text = figure.text(saved)
     assert text in doc_text(figure.doc), f"{figure.doc} should say: {text}"
 
 
-@pytest.mark.parametrize("source", sorted({f.source for f in FIGURES} - set(NO_PROVENANCE)))
+@pytest.mark.parametrize("source", sorted(set().union(*(f.sources() for f in FIGURES)) - set(NO_PROVENANCE)))
 def test_every_quoted_result_records_how_it_was_measured(source: str) -> None:
     machine = saved(source)["machine"]
     for key in ("commit", "cpu_model", "cores", "load_average", "libraries", "time_utc"):
@@ -110,7 +110,7 @@ def test_every_quoted_result_records_how_it_was_measured(source: str) -> None:
 
 
 def test_results_quoted_without_provenance_are_few_and_say_why() -> None:
-    quoted = {f.source for f in FIGURES}
+    quoted: set[str] = set().union(*(f.sources() for f in FIGURES))
     assert set(NO_PROVENANCE) <= quoted
     assert all(len(reason) > 20 for reason in NO_PROVENANCE.values())
 
