@@ -65,6 +65,11 @@ def thousands(x: float) -> str:
     return f"{x:,.0f}"
 
 
+def runs(xs: list[float]) -> str:
+    """Values of several runs or rounds: "2.91, 1.60, 0.96"."""
+    return ", ".join(f"{x:.2f}" for x in xs)
+
+
 def ms(x: float) -> str:
     """Seconds → milliseconds, 1 decimal."""
     return f"{1000 * x:.1f}"
@@ -230,6 +235,33 @@ _add(_SD, _SIM, f2, "| average help: mean, sd | 0.32, 0.55 | {}, {} | {} ± {}, 
 _add(_SD, _SIM, minus2, "| average help: range | −0.49 … 2.24 | {} … {} | {} … {} (means) |",
      "seed_1.avg_help_min", "seed_1.avg_help_max", "cohorts.avg_help_min.mean", "cohorts.avg_help_max.mean")
 
+# ---------------------------------------------------------------- docs/perception.md: vision
+# benchmarks/vision.py → benchmarks/results/vision.json
+_VIS = "benchmarks/results/vision.json"
+_PD = "docs/perception.md"
+_add(_PD, _VIS, f3, "(`mirror_consistency`) the correlation is {} with the attention mesh against {} with\nmesh + iris",
+     "mirror_consistency.attention.gaze_x_correlation", "mirror_consistency.mesh_iris.gaze_x_correlation")
+_add(_PD, _VIS, f2, "load average: {} at the start, {} at the\nend of this run",
+     "machine.load_average.0", "load_average_end.0")
+for _label, _k, _r in (("helpcue, mesh + iris (default)", "helpcue_onnx", "ratio"),
+                       ("helpcue, attention mesh", "helpcue_onnx_attention", "ratio_attention")):
+    _add(_PD, _VIS, f2, f"| {_label} | {{}} | {{}} | {{}} ({{}}) | {{}} | {{}} ({{}}) |",
+         f"{_k}.median_ms", f"{_k}.p95_ms", f"{_r}_median_vs_mediapipe_refine",
+         (f"{_r}_median_vs_mediapipe_refine_per_round", runs), f"{_k}.cpu_median_ms",
+         f"{_r}_cpu_median_vs_mediapipe_refine", (f"{_r}_cpu_median_vs_mediapipe_refine_per_round", runs))
+for _label, _k, _last in (("helpcue, detector on every frame", "helpcue_onnx_detect_every_frame", "—"),
+                          ("MediaPipe, `refine_landmarks=True`", "mediapipe_refine", "1"),
+                          ("MediaPipe, mesh only", "mediapipe_mesh_only", "—")):
+    _add(_PD, _VIS, f2, f"| {_label} | {{}} | {{}} | {_last} | {{}} | {_last} |",
+         f"{_k}.median_ms", f"{_k}.p95_ms", f"{_k}.cpu_median_ms")
+_add(_PD, _VIS, f2, "In this run the default path's ratio is\n{} on the wall clock and {} on CPU time",
+     "ratio_median_vs_mediapipe_refine", "ratio_cpu_median_vs_mediapipe_refine")
+_add(_PD, _VIS, f2, "its rounds range from\n{} to {}",
+     lambda r: min(r["ratio_median_vs_mediapipe_refine_per_round"]),
+     lambda r: max(r["ratio_median_vs_mediapipe_refine_per_round"]))
+_add(_PD, _VIS, f2, "ran at {} (CPU time {})",
+     "ratio_attention_median_vs_mediapipe_refine", "ratio_attention_cpu_median_vs_mediapipe_refine")
+
 # ---------------------------------------------------------------- docs/perception.md: speech
 # benchmarks/asr.py → benchmarks/results/asr.json
 _ASR = "benchmarks/results/asr.json"
@@ -328,10 +360,6 @@ _SCORE = "benchmarks/results/score.json"
 _OF, _V15, _VALL = "openface_transcript", "video_audio.max_fps_15", "video_audio.every_frame"
 
 
-def runs(xs: list[float]) -> str:
-    return ", ".join(f"{x:.2f}" for x in xs)
-
-
 _add("docs/scoring.md", _SCORE, f2, "load average {} at the start and {} at the end of this run",
      "machine.load_average.0", "load_average_end.0")
 _add("docs/scoring.md", _SCORE, f0, "| OpenFace CSV + transcript, {} simulated sessions ({} min) | {}× scoring alone "
@@ -358,7 +386,7 @@ MEASURED_SECTIONS: dict[str, list[str]] = {
     "docs/models.md": ["## Speed"],
     "docs/scoring.md": ["## Speed"],
     "docs/simulator.md": ["", "## 6. How close it comes to the paper"],
-    "docs/perception.md": ["## Audio (`helpcue.audio`)"],
+    "docs/perception.md": ["## Vision (`helpcue.vision`)", "## Audio (`helpcue.audio`)"],
     "docs/text_model.md": ["## Results of the corpus-only models (before the written set and source weights)",
                            "## Recommendation"],
 }
@@ -366,6 +394,16 @@ MEASURED_SECTIONS: dict[str, list[str]] = {
 #: Text in those sections whose figures are not measurements: definitions, limits, targets,
 #: configuration, and the paper's own numbers.
 NOT_MEASURED: list[tuple[str, str]] = [
+    # sizes, limits and model arithmetic (properties of the models, not timings)
+    ("docs/perception.md", "192×192 crop"),
+    ("docs/perception.md", "64×64 crops"),
+    ("docs/perception.md", "A time within 1 ms of"),
+    ("docs/perception.md", "a side over 8192 px"),
+    ("docs/perception.md", "2 × 51"),
+    ("docs/perception.md", "640×480 JPEG frames"),
+    ("docs/perception.md", "a 1×1 depthwise"),
+    ("docs/perception.md", "within 0.2° of the converged fit"),  # test_vision_head_pose.py's bound
+    ("docs/perception.md", "The target is at most 1.5× MediaPipe refine"),
     ("docs/models.md", "(90 MB)"),  # the size of the shipped file, not a benchmark
     # the tests' hand-built tracks and the bounds they assert
     ("docs/calibration.md", "+0.35 rad (camera on the robot's face, 0.12 rad above it, 0.15 rad below it)"),
