@@ -334,6 +334,8 @@ _add("docs/server.md", _ATT, lat, "(about {} a second from\none process on the s
 # ---------------------------------------------------------------- docs/models.md
 # benchmarks/swap.py → benchmarks/results/swap.json
 _SWAP = "benchmarks/results/swap.json"
+_add("docs/models.md", _SWAP, f2, "load average {} at the start of this run and {}\nat the end",
+     "machine.load_average.0", "load_average_end.0")
 _add("docs/models.md", _SWAP, f1, "| before the swaps | {} | {} ms | {} ms |",
      ("latency_baseline.n", f0), "latency_baseline.p50_ms", "latency_baseline.p99_ms")
 _add("docs/models.md", _SWAP, f1, "| during the {} swaps | {} | {} ms | {} ms |",
