@@ -1,4 +1,4 @@
-"""The docs quote saved results: every registered figure (``tests/doc_figures.py``) is in
+"""The docs quote saved results: every registered figure (``tests/doc_figure_registry.py``) is in
 its doc as the saved result prints it, every result it comes from records how it was
 measured, and no measurement-like figure in the docs' measurement sections is left
 unregistered."""
@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from doc_figures import FIGURES, MEASURED_SECTIONS, NO_PROVENANCE, NOT_MEASURED, Figure
+from doc_figure_registry import FIGURES, MEASURED_SECTIONS, NO_PROVENANCE, NOT_MEASURED
+from doc_figures import Figure
 
 REPO = Path(__file__).resolve().parents[1]
 
