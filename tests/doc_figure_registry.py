@@ -23,7 +23,8 @@ MEASURED_SECTIONS: dict[str, list[str]] = {
     "docs/viewer.md": ["### What runs where, and what it costs"],
     "docs/simulator.md": ["", "## 6. How close it comes to the paper"],
     "docs/perception.md": ["## Vision (`helpcue.vision`)", "## Audio (`helpcue.audio`)"],
-    "docs/text_model.md": ["## Results of the corpus-only models (before the written set and source weights)",
+    "docs/text_model.md": ["## Models",
+                           "## Results of the corpus-only models (before the written set and source weights)",
                            "## Recommendation"],
 }
 
@@ -64,7 +65,9 @@ NOT_MEASURED: list[tuple[str, str]] = [
     ("docs/simulator.md", "gaze at 30 Hz"),  # the simulated camera rate (a parameter)
     ("docs/text_model.md", "held-out CI = 95 % bootstrap"),  # the interval's definition
     ("docs/text_model.md", "[95 % CI]"),
-    ("docs/text_model.md", "a 90 MB model"),  # the size of the shipped file, not a benchmark
+    ("docs/text_model.md", "a 90 MB model"),
+    ("docs/text_model.md", "13 kB."),  # file sizes
+    ("docs/text_model.md", "torch within 1e-5 (tested). 90 MB."),  # the size of the shipped file, not a benchmark
 ]
 
 #: Results quoted although they do not record the machine, with the reason.
