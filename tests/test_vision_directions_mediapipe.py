@@ -9,7 +9,8 @@ from the middle of its eye's corners, in eye widths, is compared with our
 ``gaze_angle_x``: on every frame with a sideways gaze both must put the gaze on the same
 side (one fixed sign relation, whatever the conventions), a mirrored frame must flip both,
 and the frame whose direction is straight up must be the one mediapipe finds least
-sideways.
+sideways. Both landmark variants are checked (``test_vision_video.py`` and
+``test_vision_attention.py`` hold the goldens of each).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from helpcue.vision import FaceGazePipeline
+from helpcue.vision import FaceGazePipeline, VisionConfig
 from helpcue_export.mediapipe_models import ensure_perception_models
 
 REPO = Path(__file__).resolve().parents[1]
@@ -79,10 +80,11 @@ def mediapipe_offsets(frames: dict[str, tuple[np.ndarray, Path]]) -> dict[str, f
     return dict(zip(frames, values, strict=True))
 
 
-@pytest.fixture(scope="module")
-def our_gaze_x(frames: dict[str, tuple[np.ndarray, Path]]) -> dict[str, float]:
+@pytest.fixture(scope="module", params=["mesh+iris", "attention"])
+def our_gaze_x(frames: dict[str, tuple[np.ndarray, Path]], request: pytest.FixtureRequest) -> dict[str, float]:
+    """``gaze_angle_x`` of both landmark variants (the default and the attention mesh)."""
     ensure_perception_models()
-    pipe = FaceGazePipeline()
+    pipe = FaceGazePipeline(VisionConfig(landmark_model=request.param))
     out = {}
     for name, (img, _) in frames.items():
         pipe.reset()
