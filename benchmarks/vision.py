@@ -11,8 +11,9 @@ counterpart of our mesh + iris (one attention mesh model with iris points);
 ``refine_landmarks=False`` is mesh only. Both of our landmark variants run in every round:
 ``helpcue_onnx`` is the configured default, ``helpcue_onnx_mesh_iris`` the plain mesh +
 iris model and ``helpcue_onnx_attention`` the converted attention mesh (mediapipe's
-refine model); their 478 points are compared with mediapipe's refined output. Results go
-to ``benchmarks/results/vision.json``.
+refine model); their 478 points are compared with mediapipe's refined output. Last, the
+mirror test of both variants on the clip's own frames: the correlation over frames of
+``gaze_angle_x`` with minus its value on the mirrored frame. Results go to ``benchmarks/results/vision.json``.
 
 The machine may be shared, so the comparison runs in ``--rounds`` rounds (default 3),
 each measuring ours (tracking), ours (detector on every frame) and mediapipe back to
@@ -30,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -41,6 +41,7 @@ import cv2
 import numpy as np
 from helpcue.vision import FaceGazePipeline, VisionConfig, decode_image_bytes
 from helpcue_export.mediapipe_models import ensure_perception_models
+from provenance import load_average, provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 VIDEO = ROOT / "tests" / "data" / "vision" / "pyfeat_WolfgangLanger_Pexels.mp4"
@@ -129,6 +130,27 @@ def run_detect_every_frame(frames: list[bytes]) -> tuple[list[float], list[float
     return times, cpu
 
 
+def mirror_consistency(variant: str) -> dict[str, float]:
+    """Correlation over frames of ``gaze_angle_x`` with minus its value on the mirrored frame.
+
+    Mirroring a frame should negate horizontal gaze; 1 is perfectly mirror-consistent. On
+    the clip's own frames (640×360, not the stretched 640×480 of the timing runs); both
+    passes track from the first frame (a fresh pipeline each).
+    """
+    from helpcue.vision.media import iter_media_frames
+
+    plain = FaceGazePipeline(VisionConfig(landmark_model=variant))  # type: ignore[arg-type]
+    mirrored = FaceGazePipeline(VisionConfig(landmark_model=variant))  # type: ignore[arg-type]
+    pairs = []
+    for t, img in iter_media_frames(VIDEO):
+        a = plain.process(img, t)
+        m = mirrored.process(np.ascontiguousarray(img[:, ::-1]), t)
+        if a.face and m.face:
+            pairs.append((a.gaze_angle_x, -m.gaze_angle_x))
+    x = np.array(pairs)
+    return {"frames_both": len(pairs), "gaze_x_correlation": round(float(np.corrcoef(x.T)[0, 1]), 3)}
+
+
 def ensure_mediapipe_venv() -> Path:
     py = MP_VENV / "bin" / "python"
     if not py.exists():
@@ -179,8 +201,7 @@ def main() -> int:
     ensure_perception_models()
     frames = load_frames(args.frames)
     result: dict[str, object] = {"frames": len(frames), "size": "640x480", "core": CORE,
-                                 "machine": platform.processor() or platform.machine(),
-                                 "rounds": args.rounds, "loadavg_before": [round(v, 2) for v in os.getloadavg()]}
+                                 "machine": {**provenance(), "cores_used": 1}, "rounds": args.rounds}
     rounds: list[dict[str, list[float]]] = []
     pts: dict[str, list[np.ndarray | None]] = {}
     mp: dict[str, dict[str, object]] = {}
@@ -228,7 +249,9 @@ def main() -> int:
             pts["attention"], refine_pts, slice(0, 468))  # type: ignore[arg-type]
         result["attention_iris_agreement_vs_mediapipe_refine"] = landmark_agreement(
             pts["attention"], refine_pts, slice(468, 478))  # type: ignore[arg-type]
-    result["loadavg_after"] = [round(v, 2) for v in os.getloadavg()]
+    result["mirror_consistency"] = {key: mirror_consistency(variant)
+                                    for key, variant in (("mesh_iris", "mesh+iris"), ("attention", "attention"))}
+    result["load_average_end"] = load_average()
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))

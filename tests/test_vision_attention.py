@@ -3,14 +3,24 @@
 - The converted model against mediapipe's own runtime on identical crops: mediapipe's
   ``InferenceCalculator`` (TFLite with its custom operators) + its
   ``TensorsToFaceLandmarksWithAttention`` subgraph run in the benchmark-only venv
-  (``.cache/venv-mediapipe``; skipped when absent) on the very crops our model gets.
+  (``.cache/venv-mediapipe``, which ``scripts/setup`` makes) on the very crops our model gets.
 - The pipeline with it: fixture directions, mirror symmetry, roll, tracking.
 
 Measured on the vendored clip: the
 attention model's iris points are less mirror-consistent than the dedicated iris model
 run on a mirrored eye crop (gaze_angle_x plain vs. mirrored correlation 0.78 vs. 0.97);
-mediapipe's own refined output shows the same asymmetry. The thresholds below are the
-ones this variant meets; the default variant keeps the issue's 0.95.
+mediapipe's own refined output shows the same asymmetry.
+
+Regression goldens, from the code they check: the correlation thresholds below (0.93,
+0.7) sit just under what this variant measured when it was converted (0.955, 0.78); they
+catch a change, they do not show the variant is right (the default variant is held to
+0.95 in ``test_vision_video.py``). ``FIXTURES`` are the directions read off the
+pipeline's own overlay of each frame (``tests/data/vision/expected_directions.json``),
+so they are goldens of the pipeline too. The independent checks are the point-by-point
+match with mediapipe's runtime on the same crops (below), the mirrored frames (a
+reversal of the horizontal direction, which no golden fixes) and
+``test_vision_directions_mediapipe.py`` (mediapipe's own iris positions on the fixture
+frames).
 """
 
 from __future__ import annotations
@@ -97,8 +107,8 @@ def test_unknown_landmark_model_is_refused() -> None:
     assert err.value.field == "vision.landmark_model"
 
 
-@pytest.mark.skipif(not MP_PYTHON.exists(), reason="needs .cache/venv-mediapipe (scripts/setup makes it)")
 def test_478_points_match_mediapipe_on_the_same_crops(pipeline: FaceGazePipeline, tmp_path: Path) -> None:
+    assert MP_PYTHON.exists(), f"{MP_PYTHON} missing: scripts/setup makes mediapipe's venv"
     mesh = pipeline.tracker.mesh
     assert isinstance(mesh, AttentionFaceMesh)
     crops = []
