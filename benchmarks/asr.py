@@ -237,7 +237,7 @@ def main() -> int:
         print(f"{label:45s} RTF(cpu) {row['rtf_cpu']:.3f}  WER real {row['wer_real_vocabulary']:.3f}  task "
               f"{row['wer_synthetic_task_speech']:.3f} / vocabulary {row['wer_synthetic_task_speech_vocabulary']:.3f}",
               flush=True)
-    result["machine"]["load_average_end"] = load_average()
+    result["load_average_end"] = load_average()
 
     out = ROOT / "benchmarks" / "results" / "asr.json"
     out.parent.mkdir(parents=True, exist_ok=True)

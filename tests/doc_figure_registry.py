@@ -75,9 +75,6 @@ NO_PROVENANCE: dict[str, str] = {
     "benchmarks/results/attacks_before.json":
         "the run of benchmarks/attacks.py against the server before its protections (commit dc7cbff), which the "
         "current tree cannot repeat; it records the commit, versions, cores and load, not the CPU model",
-    "benchmarks/results/asr.json":
-        "written by benchmarks/asr.py, which records the Python version, the core and the load average but not the "
-        "CPU model or the commit",
     "benchmarks/results/text_models.json":
         "written by helpcue_export.text_report, a bundle input (editing it rebuilds the bundle); it records the "
         "data's sha256, the seed and the threshold",

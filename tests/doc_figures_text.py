@@ -141,15 +141,38 @@ _add(_PD, _VIS, f2, "ran at {} (CPU time {})",
 _ASR = "benchmarks/results/asr.json"
 _FW, _VK, _PS = "backends.faster_whisper", "backends.vosk", "backends.pocketsphinx"
 _add("docs/perception.md", _ASR, f2,
-     "| faster-whisper tiny.en | {} | {} / {} s | {} / {} s | {} real speech; {} espeak-ng speech "
-     "({} with hot words) |",
+     "| faster-whisper tiny.en | {} | {} / {} s | {} / {} s | {} / {} | {} / {} |",
      f"{_FW}.rtf_cpu", f"{_FW}.streaming.wall_delay_p50_s", f"{_FW}.streaming.wall_delay_p95_s",
      f"{_FW}.streaming.delay_p50_s", f"{_FW}.streaming.delay_p95_s", (f"{_FW}.wer_real", pct1),
-     (f"{_FW}.wer_synthetic", pct1), (f"{_FW}.wer_synthetic_hotwords", pct1))
+     (f"{_FW}.wer_real_vocabulary", pct1), (f"{_FW}.wer_synthetic_task_speech", pct1),
+     (f"{_FW}.wer_synthetic_task_speech_vocabulary", pct1))
 _add("docs/perception.md", _ASR, f2, "| vosk (Korean model) | {} | {} / {} s | {} / {} s | speed only",
      f"{_VK}.rtf_cpu", f"{_VK}.streaming.wall_delay_p50_s", f"{_VK}.streaming.wall_delay_p95_s",
      f"{_VK}.streaming.delay_p50_s", f"{_VK}.streaming.delay_p95_s")
-_add("docs/perception.md", _ASR, f2, "| pocketsphinx | {} | {} / {} s | {} / {} s | {} real, {} synthetic |",
+_add("docs/perception.md", _ASR, f2, "| pocketsphinx | {} | {} / {} s | {} / {} s | {} / {} | {} / {} |",
      f"{_PS}.rtf_cpu", f"{_PS}.streaming.wall_delay_p50_s", f"{_PS}.streaming.wall_delay_p95_s",
      f"{_PS}.streaming.delay_p50_s", f"{_PS}.streaming.delay_p95_s", (f"{_PS}.wer_real", pct0),
-     (f"{_PS}.wer_synthetic", pct0))
+     (f"{_PS}.wer_real_vocabulary", pct0), (f"{_PS}.wer_synthetic_task_speech", pct0),
+     (f"{_PS}.wer_synthetic_task_speech_vocabulary", pct0))
+_add("docs/perception.md", _ASR, pct1, "WER on real speech ≤ 4 %\n(met without the vocabulary, {}; **not with it**, {}",
+     f"{_FW}.wer_real", f"{_FW}.wer_real_vocabulary")
+_add("docs/perception.md", _ASR, pct1, "the vocabulary ≤ 8 % (**not met**: {};",
+     f"{_FW}.wer_synthetic_task_speech_vocabulary")
+_add("docs/perception.md", _ASR, f2, "(met, {}; faster-whisper's own settings take {}, below)", f"{_FW}.rtf_cpu",
+     lambda d: d["faster_whisper_settings"]["faster-whisper's own: 30 s window, beam 5"]["rtf_cpu"])
+_add("docs/perception.md", _ASR, f2, "delay p95 ≤ 0.8 s (met,\n{} s on the wall clock)",
+     f"{_FW}.streaming.wall_delay_p95_s")
+_FWS = "faster_whisper_settings"
+for _label, _key in (("default: 15 s window, beam 1, full-window fallback", "default (15 s window, beam 1, fallback)"),
+                     ("faster-whisper's own: 30 s window, beam 5", "faster-whisper's own: 30 s window, beam 5"),
+                     ("30 s window, beam 1", "30 s window, beam 1"), ("10 s window, beam 1", "10 s window, beam 1"),
+                     ("15 s window, beam 5", "15 s window, beam 5"),
+                     ("15 s window, beam 1, no fallback", "15 s window, beam 1, no fallback")):
+    _add("docs/perception.md", _ASR, f2, f"| {_label} | {{}} | {{}} | {{}} |",
+         (lambda d, k=_key: d[_FWS][k]["rtf_cpu"], f2),
+         (lambda d, k=_key: d[_FWS][k]["wer_real_vocabulary"], pct1),
+         (lambda d, k=_key: d[_FWS][k]["wer_synthetic_task_speech_vocabulary"], pct1))
+_B5 = "15 s window, beam 5"
+_add("docs/perception.md", _ASR, pct1, "gains on task speech ({} at beam 5), but loses on the real\nclips without the "
+     "vocabulary ({} against {})", lambda d: d[_FWS][_B5]["wer_synthetic_task_speech_vocabulary"],
+     lambda d: d[_FWS][_B5]["wer_real"], f"{_FW}.wer_real")
