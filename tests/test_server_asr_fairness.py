@@ -46,7 +46,7 @@ def server(default_bundle_dir: object) -> Iterator[RunningServer]:
 
 def test_a_chunk_fed_in_slices_gives_the_utterances_of_the_whole_chunk(server: RunningServer, engine: NeedEngine,
                                                                        speech: bytes) -> None:
-    stage = AudioStage(PerceptionOptions())
+    stage = AudioStage(PerceptionOptions(), engine.vocabulary)  # the session's vocabulary: the bundle's
     want = stage.feed(0.0, 16000, 1, speech) + stage.finish()
     assert len(want) >= 3
     with server.client() as c:

@@ -34,7 +34,8 @@ def session_inputs() -> list[pb.ClientMessage]:
 
 def offline(engine: NeedEngine, inputs: list[pb.ClientMessage]) -> list[object]:
     pipeline = FaceGazePipeline()
-    transcriber = StreamingTranscriber(create_recognizer(), sample_rate_hz=16000, channels=1)
+    transcriber = StreamingTranscriber(create_recognizer(), sample_rate_hz=16000, channels=1,
+                                       vocabulary=engine.vocabulary.entries)  # the session's: the bundle's
     session = engine.new_session()
     for msg in inputs:
         if msg.HasField("video_frame"):
