@@ -116,7 +116,7 @@ def test_a_truncated_video_is_scored_with_a_warning(default_bundle_dir: Path, tm
 def test_a_complete_variable_rate_matroska_file_gets_no_truncation_warning(tmp_path: Path) -> None:
     """Matroska only estimates its frame count (duration x average rate): a complete
     variable-rate file decodes fewer frames than that, but they reach its end."""
-    from helpcue.scoring.stages import video_frames
+    from helpcue.perception.video import video_frames
 
     mkv = tmp_path / "vfr.mkv"
     subprocess.run(["ffmpeg", "-v", "error", "-y", "-i", str(DATA / "vision" / "pyfeat_vfr_320x180.mp4"), "-c", "copy",

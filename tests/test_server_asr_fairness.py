@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from helpcue.audio.pcm import decode_file
 from helpcue.engine import NeedEngine
-from helpcue.server.backends import AudioStage, PerceptionOptions
+from helpcue.perception import AudioStage, PerceptionOptions
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
 from server_testing import DATA, RunningServer, estimates_of, run_session

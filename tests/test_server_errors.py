@@ -9,8 +9,17 @@ from collections.abc import Iterator
 import grpc
 import pytest
 from helpcue.engine import NeedEngine
-from helpcue.errors import BackendError, BundleError, InputError, LimitError, OrderError, ProtocolError
-from helpcue.server.status import DrainingError, status_for
+from helpcue.errors import (
+    BackendError,
+    BundleError,
+    DrainingError,
+    InputError,
+    LimitError,
+    OrderError,
+    ParameterError,
+    ProtocolError,
+)
+from helpcue.server.status import status_for
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
 from server_testing import RunningServer, estimates_of, offline_estimates, run_session, same, status_of
@@ -41,8 +50,31 @@ def test_status_mapping_is_the_documented_one() -> None:
     assert status_for(ProtocolError("x")) == C.FAILED_PRECONDITION
     assert status_for(BackendError("x")) == C.UNIMPLEMENTED
     assert status_for(BundleError("x")) == C.FAILED_PRECONDITION
+    assert status_for(ParameterError("x")) == C.FAILED_PRECONDITION
     assert status_for(DrainingError("x")) == C.UNAVAILABLE
     assert status_for(RuntimeError("bug")) == C.INTERNAL
+
+
+def test_the_error_tree_is_the_one_drawn_in_errors_py() -> None:
+    """Each error's base is the one ``helpcue.errors``'s docstring draws: DrainingError
+    inside the tree, ParameterError a branch of its own (not a BundleError)."""
+    import helpcue.errors as errors
+
+    bases = {name: [b.__name__ for b in getattr(errors, name).__bases__] for name in errors.__all__}
+    assert bases == {"HelpcueError": ["Exception"], "InputError": ["HelpcueError", "ValueError"],
+                     "OrderError": ["InputError"], "BundleError": ["HelpcueError"],
+                     "ParameterError": ["HelpcueError", "ValueError"], "ProtocolError": ["HelpcueError"],
+                     "LimitError": ["HelpcueError"], "BackendError": ["HelpcueError"],
+                     "DrainingError": ["HelpcueError"]}
+    doc = errors.__doc__ or ""
+    for name in errors.__all__:
+        assert name in doc, name
+    # the modules the docstring names exist
+    import importlib
+    import re
+
+    for module in re.findall(r":mod:`([\w.]+)`", doc):
+        importlib.import_module(module)
 
 
 def test_first_message_must_be_a_config(server: RunningServer) -> None:

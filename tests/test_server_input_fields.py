@@ -127,7 +127,7 @@ def test_the_encoding_check_is_the_frame_stage_s(default_bundle_dir: object) -> 
     """The check lives in the perception stage that the server and the batch scorer's
     replay share, so a recorded session replays with the same rejection."""
     from helpcue.errors import InputError
-    from helpcue.server.backends import FrameInput, FrameStage, PerceptionOptions
+    from helpcue.perception import FrameInput, FrameStage, PerceptionOptions
 
     stage = FrameStage(PerceptionOptions(), (None, None, None, None))
     with pytest.raises(InputError) as info:

@@ -1,16 +1,18 @@
 """The one error hierarchy of helpcue.
 
 Every error helpcue raises on purpose derives from :class:`HelpcueError`; the server
-maps the tree to gRPC status codes in one place (``helpcue.status``)::
+maps the tree to gRPC status codes in one place (:mod:`helpcue.server.status`)::
 
     HelpcueError
     ├── InputError            bad client input: names the field and what was expected
     │   └── OrderError        an input's originating time goes backwards
     ├── BundleError           a model bundle is missing, corrupt or inconsistent
-    │   └── ParameterError    an unknown or out-of-range bundle/engine parameter
+    ├── ParameterError        an unknown or out-of-range parameter (of a bundle, the
+    │                         engine, the server's or a command's configuration)
     ├── ProtocolError         a well-formed input at the wrong moment (e.g. no config first)
     ├── LimitError            an explicit, documented limit was reached
-    └── BackendError          an optional backend (ASR engine, model folder) is unavailable
+    ├── BackendError          an optional backend (ASR engine, model folder) is unavailable
+    └── DrainingError         the server is shutting down: no new sessions or calls
 
 Errors carry a ``field`` (dotted path of the offending input field or parameter, or
 ``""``) so that the message a client sees says exactly what to fix.
@@ -21,6 +23,7 @@ from __future__ import annotations
 __all__ = [
     "BackendError",
     "BundleError",
+    "DrainingError",
     "HelpcueError",
     "InputError",
     "LimitError",
@@ -51,8 +54,10 @@ class BundleError(HelpcueError):
     """A model bundle cannot be loaded: missing file, checksum mismatch, bad shapes."""
 
 
-class ParameterError(BundleError, ValueError):
-    """An engine or bundle parameter is unknown, of the wrong type or out of range."""
+class ParameterError(HelpcueError, ValueError):
+    """A parameter (of a bundle, the engine, a configuration) is unknown, of the wrong
+    type or out of range. A bundle whose parameters are bad fails to load with it, as
+    with a :class:`BundleError`."""
 
 
 class ProtocolError(HelpcueError):
@@ -65,3 +70,7 @@ class LimitError(HelpcueError):
 
 class BackendError(HelpcueError):
     """An optional backend is not installed or not configured."""
+
+
+class DrainingError(HelpcueError):
+    """The server is draining (SIGTERM): no new sessions or calls."""

@@ -1,5 +1,10 @@
 """The one place that creates onnxruntime sessions: lazily imported, threads set explicitly.
 
+Its callers: the fusion forest (:mod:`helpcue.fusion`), the text models
+(:mod:`helpcue.text`), the speech detector (:mod:`helpcue.audio.vad`) and the face models
+(:mod:`helpcue.vision.runtime`). No other module imports onnxruntime (an import-linter
+contract in pyproject.toml, checked by tests/test_layers.py).
+
 Every session runs on the CPU with ``intra_op_threads`` and ``inter_op_threads`` given by
 the caller (default 1, never read from the machine) and sequential execution, so a
 model's output does not depend on the CPUs the process may use (see

@@ -161,7 +161,7 @@ def _validate_local(args: argparse.Namespace) -> int:
         folder = resolve_bundle(args.bundle, args.version or None, models_dir=args.models_dir)
     try:
         loaded = load_version(folder, name=args.bundle or None, version=args.version or None)
-    except BundleError as exc:
+    except (BundleError, ParameterError) as exc:
         print(f"invalid: {exc}")
         return 1
     for c in loaded.checks:

@@ -28,6 +28,8 @@ from helpcue.errors import InputError
 from helpcue.folder_audio import find_folder_audio
 from helpcue.inputs import RobotSpeech, Utterance
 from helpcue.observer import SessionWatch
+from helpcue.perception import AudioStage, PerceptionOptions
+from helpcue.perception.video import FrameRateLimit, video_frames, vision_config
 from helpcue.recording import LabelSpan, Recording, read_recording_dir, read_robot_speech_csv, read_transcript_csv
 from helpcue.rosbag import RosBag
 from helpcue.scoring.driver import Driver, Op, merged_ops, split_gaze_blocks
@@ -36,14 +38,11 @@ from helpcue.scoring.options import ScoreOptions
 from helpcue.scoring.stages import (
     AudioChunk,
     Background,
-    FrameRateLimit,
     GazeArrays,
     SpeechResult,
     audio_chunks,
     run_speech,
     run_vision,
-    video_frames,
-    vision_config,
 )
 from helpcue.scoring.stream_ends import StreamEnds, continue_gaze, stream_end_warnings
 from helpcue.vocabulary import MAX_SESSION_ENTRIES, VOCABULARY_FILE, Vocabulary, read_vocabulary_file
@@ -62,10 +61,8 @@ class FileScore:
     labels: tuple[LabelSpan, ...]
 
 
-def perception_options(opts: ScoreOptions) -> Any:
+def perception_options(opts: ScoreOptions) -> PerceptionOptions:
     """The server's perception options for ``opts`` (vision models, speech recogniser)."""
-    from helpcue.server.backends import PerceptionOptions
-
     return PerceptionOptions(vision_models_dir=opts.vision_models_dir, asr_backend=opts.asr_backend,
                              asr_model_dir=opts.asr_model_dir)
 
@@ -183,8 +180,6 @@ def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timing
     by the caller (``driver.fuse()``). ``watch`` sees the frames and the driver's inputs
     (:mod:`helpcue.observer`); the gaze then goes in blocks of one fusion period, which
     changes nothing the engine computes."""
-    from helpcue.server.backends import AudioStage
-
     rec = read_recording_dir(spec.folder, timing=opts.frame_timing) if spec.folder is not None else None
     bag = RosBag(spec.rosbag, opts.bag) if spec.rosbag is not None else None
     try:

@@ -225,7 +225,11 @@ def write_recording(result: ScoreResult, folder: Path, *, plot: bool = True) -> 
     if plot:
         from helpcue.scoring.plot import plot_timeline
 
-        plot_timeline(result, folder / "timeline.png")
+        scores = summary["scores"]
+        caption = "" if scores is None else (
+            f"vs labels: precision {score_text(scores['precision'], 2)}, recall {score_text(scores['recall'], 2)}, "
+            f"F1 {score_text(scores['f1'], 2)}")
+        plot_timeline(result, folder / "timeline.png", caption=caption)
     (folder / "summary.json").write_text(
         json.dumps(_clean(summary), indent=2, default=_json_default, allow_nan=False) + "\n", encoding="utf-8")
     return summary

@@ -58,8 +58,9 @@ def _short(text: str, n: int = 28) -> str:
     return text if len(text) <= n else text[: n - 1].rstrip() + "…"
 
 
-def plot_timeline(result: ScoreResult, path: Path, *, dpi: int = 110) -> None:
-    """Render ``result`` to ``path`` (PNG)."""
+def plot_timeline(result: ScoreResult, path: Path, *, caption: str = "", dpi: int = 110) -> None:
+    """Render ``result`` to ``path`` (PNG); ``caption`` (the scores against the labels,
+    :func:`~helpcue.scoring.outputs.write_recording`) goes under the title."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -90,12 +91,8 @@ def plot_timeline(result: ScoreResult, path: Path, *, dpi: int = 110) -> None:
     share = 100.0 * sum(e.needs_help for e in ests) / len(ests) if ests else 0.0
     title = (f"{result.name} — {end:.0f} s, {len(ests)} estimates, needs help {share:.0f} % of the time "
              f"(bundle {result.bundle} v{result.bundle_version})")
-    from helpcue.scoring.outputs import recording_scores, score_text
-
-    scores = recording_scores(result)
-    if scores is not None:
-        title += (f"\nvs labels: precision {score_text(scores['precision'], 2)}, "
-                  f"recall {score_text(scores['recall'], 2)}, F1 {score_text(scores['f1'], 2)}")
+    if caption:
+        title += f"\n{caption}"
     ax_p.set_title(title, fontsize=10, loc="left")
 
     # 2. components
@@ -162,6 +159,6 @@ def plot_timeline(result: ScoreResult, path: Path, *, dpi: int = 110) -> None:
         axes[-1].xaxis.set_major_formatter(FuncFormatter(lambda x, _pos: f"{int(x // 60)}:{int(x % 60):02d}"))
     for ax in axes:
         ax.grid(axis="x", color="#e0e0e0", lw=0.6)
-    fig.subplots_adjust(left=0.07, right=0.88, top=0.91 if scores is not None else 0.94, bottom=0.07)
+    fig.subplots_adjust(left=0.07, right=0.88, top=0.91 if caption else 0.94, bottom=0.07)
     fig.savefig(path, dpi=dpi)
     plt.close(fig)

@@ -1,8 +1,8 @@
 """Replay an MCAP session recording (:mod:`helpcue.recorder`) through the engine.
 
 The recorded inputs are applied in the order they arrived (their MCAP ``sequence``),
-through the server's own perception stages (:class:`helpcue.server.backends.FrameStage`
-for frames, :class:`~helpcue.server.backends.AudioStage` for audio) and the server's
+through the server's own perception stages (:class:`helpcue.perception.FrameStage`
+for frames, :class:`~helpcue.perception.AudioStage` for audio) and the server's
 watermark rule with the session's own lateness budget, start time, calibration and
 camera. The estimates come out identical to those the server sent, which
 :func:`helpcue.scoring.driver.compare_estimates` checks against the recorded ones.
@@ -31,9 +31,10 @@ from typing import Any, Literal
 
 from helpcue.bundle import default_models_dir, resolve_bundle
 from helpcue.engine import NeedEngine
-from helpcue.errors import BundleError, HelpcueError, InputError
+from helpcue.errors import BundleError, HelpcueError, InputError, ParameterError
 from helpcue.inputs import RobotSpeech, Utterance
 from helpcue.observer import SessionWatch
+from helpcue.perception import AudioStage, FrameInput, FrameStage, PerceptionOptions
 from helpcue.recorder import RecordedSession, input_time_s, read_session_recording
 from helpcue.scoring.driver import Driver, Op, gaze_sample_of
 from helpcue.scoring.inputs import ScoreInput
@@ -80,7 +81,7 @@ def replay_engine(rec: RecordedSession, engine: NeedEngine, *, given: bool, allo
                          f"recorded version, or add --allow-other-bundle to replay with {asked}", field=where)
     try:
         folder = resolve_bundle(name, version, models_dir=models_dir)
-    except (BundleError, InputError):
+    except (BundleError, ParameterError, InputError):
         if allow_other_bundle:
             return engine, "the default (the recorded version is not in the models folder)"
         raise InputError(f"recorded with bundle {name} v{version}, which is not in the models folder "
@@ -130,7 +131,7 @@ def replay_ops(
     rec: RecordedSession,
     engine: NeedEngine,
     lateness_budget_s: float,
-    perception: Any,
+    perception: PerceptionOptions,
     timings: dict[str, float],
     warnings: list[str],
     counts: dict[str, int],
@@ -141,8 +142,6 @@ def replay_ops(
     """Drive a session through the recording's inputs; returns the driver (ticks not yet
     fused) and the recording's duration (newest input time). ``watch`` sees the frames and
     the driver's inputs (:mod:`helpcue.observer`)."""
-    from helpcue.server.backends import AudioStage, FrameInput, FrameStage
-
     cfg = rec.config
     where = str(rec.path)
     if cfg.resume_token:

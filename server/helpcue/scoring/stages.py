@@ -2,8 +2,8 @@
 
 The stages are the server's own: frames go through the same
 :class:`~helpcue.vision.pipeline.FaceGazePipeline` (built as the server builds it, one
-thread), recorded frames through :class:`helpcue.server.backends.FrameStage`, audio
-chunks through :class:`helpcue.server.backends.AudioStage` (PCM → VAD → speech
+thread), recorded frames through :class:`helpcue.perception.FrameStage`, audio
+chunks through :class:`helpcue.perception.AudioStage` (PCM → VAD → speech
 recognition). What differs is scheduling: a decode thread feeds the vision loop, and
 the speech stage runs on its own thread while vision runs, so the two cores are busy.
 
@@ -23,7 +23,7 @@ import subprocess
 import threading
 import time
 import wave
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,11 +33,15 @@ import numpy.typing as npt
 
 from helpcue.errors import BackendError, HelpcueError, InputError
 from helpcue.inputs import GazeSample, Utterance
-from helpcue.vision.config import CameraIntrinsics, VisionConfig
+from helpcue.perception import AudioStage, PerceptionOptions
+
+# video_frames and vision_config are read from here by the export step's real-input
+# sessions (helpcue_export.real_input, an input of the default bundle's build).
+from helpcue.perception.video import video_frames, vision_config
 from helpcue.vocabulary import NO_VOCABULARY, VOCABULARY_FILE, Vocabulary, read_vocabulary_file
 
-__all__ = ["AudioChunk", "FolderSpeech", "FrameRateLimit", "GazeArrays", "SpeechResult", "audio_chunks", "run_speech",
-           "run_vision", "transcribe_folder_audio", "video_frames"]
+__all__ = ["AudioChunk", "FolderSpeech", "GazeArrays", "SpeechResult", "audio_chunks", "run_speech", "run_vision",
+           "transcribe_folder_audio", "video_frames", "vision_config"]
 
 logger = logging.getLogger(__name__)
 
@@ -90,77 +94,6 @@ class SpeechResult:
     final: list[Utterance] = field(default_factory=list)
     rejected: list[tuple[int, str]] = field(default_factory=list)
     seconds: float = 0.0
-
-
-class FrameRateLimit:
-    """The client's frame-rate rule: with ``max_fps`` > 0, a frame is kept when its time
-    reaches the previous kept frame's time + 1 / max_fps (call with each frame's time)."""
-
-    def __init__(self, max_fps: float) -> None:
-        self.step_s = 1.0 / max_fps if max_fps > 0 else 0.0
-        self.next_t = 0.0
-
-    def __call__(self, t: float) -> bool:
-        if t + 1e-9 < self.next_t:
-            return False
-        self.next_t = t + self.step_s
-        return True
-
-
-def video_frames(path: Path, max_fps: float, notes: list[str] | None = None) -> Iterator[tuple[float, np.ndarray]]:
-    """Frames of a video with their times; ``max_fps`` > 0 keeps at most that many per
-    second (:class:`FrameRateLimit`).
-
-    When the file ends before the frame count its container declares (a truncated or
-    damaged file), a note saying how much was decoded is appended to ``notes``.
-    """
-    from helpcue.vision.media import iter_media_frames
-
-    keep = FrameRateLimit(max_fps)
-    decoded = 0
-    last_t = 0.0
-    for t, frame in iter_media_frames(path):
-        decoded += 1
-        last_t = t
-        if keep(t):
-            yield t, frame
-    if notes is not None:
-        note = _truncation_note(path, decoded, last_t)
-        if note:
-            notes.append(note)
-
-
-def _truncation_note(path: Path, decoded: int, last_t: float) -> str | None:
-    """A note when fewer frames decoded than the container declares and they end early.
-
-    Both must fall short (tolerance: 2 frames or 2 %): Matroska and WebM only estimate
-    their frame count (duration × average rate), so a complete variable-rate file can
-    decode fewer frames than declared, but its frames still reach its end."""
-    import cv2
-
-    cap = cv2.VideoCapture(str(path))
-    try:
-        declared = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-    finally:
-        cap.release()
-    if declared <= 0 or fps <= 0 or declared - decoded <= max(2, 0.02 * declared):
-        return None
-    covered_s, duration_s = last_t + 1.0 / fps, declared / fps
-    if covered_s >= duration_s - max(2.0 / fps, 0.02 * duration_s):
-        return None
-    return (f"{path.name}: video decoded only in part: {decoded} of {declared} frames, "
-            f"{covered_s:.1f} s of {duration_s:.1f} s (truncated or damaged file?)")
-
-
-def vision_config(camera: tuple[float | None, float | None, float | None, float | None],
-                  models_dir: Path | None) -> VisionConfig:
-    """The vision options the server's frame stage uses for a session with ``camera``."""
-    kwargs: dict[str, Any] = {"camera": CameraIntrinsics(fx_px=camera[0], fy_px=camera[1], cx_px=camera[2],
-                                                         cy_px=camera[3])}
-    if models_dir is not None:
-        kwargs["models_dir"] = models_dir
-    return VisionConfig(**kwargs)
 
 
 def run_vision(
@@ -303,9 +236,9 @@ def audio_chunks(path: Path, chunk_s: float, notes: list[str] | None = None, *, 
     return [AudioChunk(start_s + i / 2 / rate, rate, 1, data[i:i + step]) for i in range(0, len(data), step)]
 
 
-def run_speech(chunks: Sequence[AudioChunk], stage: Any, *, finish: bool,
+def run_speech(chunks: Sequence[AudioChunk], stage: AudioStage, *, finish: bool,
                tick: Callable[[int], None] | None = None) -> SpeechResult:
-    """Feed ``chunks`` to an :class:`~helpcue.server.backends.AudioStage` in order.
+    """Feed ``chunks`` to an :class:`~helpcue.perception.AudioStage` in order.
 
     A chunk the stage rejects (bad format, time going backwards) is recorded in
     ``rejected`` and skipped, as the server skips it. ``finish``: flush at the end (the
@@ -317,7 +250,7 @@ def run_speech(chunks: Sequence[AudioChunk], stage: Any, *, finish: bool,
         try:
             utts = stage.feed(c.capture_time_s, c.sample_rate_hz, c.channels, c.pcm16)
             out.per_chunk.append(list(utts))
-            out.ends_s.append(float(stage.audio_end_s))
+            out.ends_s.append(stage.audio_end_s)
         except BackendError:
             raise
         except HelpcueError as exc:
@@ -343,13 +276,13 @@ class FolderSpeech:
     warnings: tuple[str, ...]
 
 
-def transcribe_folder_audio(folder: Path, perception: Any = None, *, vocabulary: Vocabulary = NO_VOCABULARY,
-                            chunk_s: float = 0.1) -> FolderSpeech | None:
+def transcribe_folder_audio(folder: Path, perception: PerceptionOptions | None = None, *,
+                            vocabulary: Vocabulary = NO_VOCABULARY, chunk_s: float = 0.1) -> FolderSpeech | None:
     """The utterances of a recording folder's audio file (``speech.wav``, ...;
     :mod:`helpcue.folder_audio`), or None when the folder has none.
 
-    The audio goes through the server's :class:`~helpcue.server.backends.AudioStage`
-    (``perception``: its :class:`~helpcue.server.backends.PerceptionOptions`, default the
+    The audio goes through the server's :class:`~helpcue.perception.AudioStage`
+    (``perception``: its :class:`~helpcue.perception.PerceptionOptions`, default the
     server's) in ``chunk_s`` chunks from ``recording.json``'s ``audio_start_s``, exactly as
     ``helpcue score`` feeds it, with the folder's own ``vocabulary.txt`` (if any) and then
     ``vocabulary`` (the bundle's) as the task vocabulary, so training on these utterances
@@ -357,7 +290,6 @@ def transcribe_folder_audio(folder: Path, perception: Any = None, *, vocabulary:
     empty file or a bad vocabulary file.
     """
     from helpcue.folder_audio import find_folder_audio
-    from helpcue.server.backends import AudioStage, PerceptionOptions
 
     audio = find_folder_audio(Path(folder))
     if audio is None:

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any, NoReturn
 import grpc
 
 from helpcue.bundle import check_bundle_name
-from helpcue.errors import BundleError, ProtocolError
+from helpcue.errors import BundleError, ParameterError, ProtocolError
 from helpcue.proto import model_admin_pb2 as apb
 from helpcue.proto import model_admin_pb2_grpc as apb_grpc
 from helpcue.server.batcher import MigrateTarget, Op
@@ -139,7 +139,7 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
         src = request.source
         try:
             loaded = await self.models.validate(src.bundle_name, src.bundle_version, src.path)
-        except BundleError as exc:
+        except (BundleError, ParameterError) as exc:
             return apb.ValidateResponse(valid=False, bundle_name=src.bundle_name, bundle_version=src.bundle_version,
                                         problem=str(exc))
         except Exception as exc:

@@ -35,9 +35,9 @@ from typing import Any
 import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 
+from helpcue.perception import PerceptionOptions, warm_up_perception
 from helpcue.proto import helpcue_pb2, helpcue_pb2_grpc, model_admin_pb2, model_admin_pb2_grpc
 from helpcue.server.admin import ModelAdminServicer
-from helpcue.server.backends import PerceptionOptions, warm_up_perception
 from helpcue.server.config import ServerConfig
 from helpcue.server.metrics import Metrics
 from helpcue.server.reflection import enable_reflection

@@ -48,7 +48,7 @@ import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from helpcue.engine import NeedEngine, Session
 from helpcue.errors import HelpcueError, InputError
@@ -67,7 +67,8 @@ from helpcue.server.migration import migrate_session
 from helpcue.server.status import code_number, status_for
 from helpcue.session import DEFAULT_AUDIO_STALL_S, Tick, audio_stalled, watermark_s
 
-__all__ = ["BatchLimits", "Batcher", "ClientGaze", "MigrateTarget", "Op", "SessionCore", "UtteranceScore", "run_batch"]
+__all__ = ["BatchLimits", "BatchedSession", "Batcher", "ClientGaze", "MigrateTarget", "Op", "SessionCore",
+           "UtteranceScore", "run_batch"]
 
 logger = logging.getLogger(__name__)
 
@@ -396,6 +397,24 @@ def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]],
     return out
 
 
+class BatchedSession(Protocol):
+    """What the batcher needs of a live session (:class:`~helpcue.server.live.LiveSession`)."""
+
+    @property
+    def core(self) -> SessionCore: ...
+
+    @property
+    def closed(self) -> bool: ...
+
+    def take_ops(self) -> list[Op]:
+        """The ops waiting for the engine, oldest first (the session forgets them)."""
+        ...
+
+    def deliver(self, events: list[Event], leftover: Sequence[Op] = ()) -> None:
+        """The events of a batch, and the ops it did not get to (they go first next time)."""
+        ...
+
+
 class Batcher:
     """Schedules :func:`run_batch` on the single engine thread (see module docstring)."""
 
@@ -405,7 +424,7 @@ class Batcher:
         self._window_s = window_s
         self._limits = limits
         self._metrics = metrics
-        self._due: dict[int, Any] = {}
+        self._due: dict[int, BatchedSession] = {}
         self._wake = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
 
@@ -419,8 +438,8 @@ class Batcher:
                 await self._task
             self._task = None
 
-    def notify(self, live: Any) -> None:
-        """``live`` (a :class:`~helpcue.server.sessions.LiveSession`) has ops pending."""
+    def notify(self, live: BatchedSession) -> None:
+        """``live`` (a :class:`~helpcue.server.live.LiveSession`) has ops pending."""
         self._due[id(live)] = live
         self._wake.set()
 

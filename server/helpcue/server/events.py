@@ -1,7 +1,8 @@
 """What a live session produces, before the servicer turns it into proto messages.
 
 Plain frozen dataclasses of engine values: the batch scheduler (in the engine thread)
-and the perception stage make them; :mod:`helpcue.server.servicer` translates them.
+and the perception stage (:class:`~helpcue.perception.FrameGazeEvent`) make them;
+:mod:`helpcue.server.servicer` translates them.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from helpcue.inputs import NeedEstimate, Utterance
+from helpcue.perception import FrameGazeEvent
 
 __all__ = [
     "EndedEvent",
@@ -51,18 +53,6 @@ class RejectedEvent:
     message: str
     input_kind: str
     message_index: int
-
-
-@dataclass(frozen=True, slots=True)
-class FrameGazeEvent:
-    capture_time_s: float
-    face_found: bool
-    gaze_angle_x_rad: float
-    gaze_angle_y_rad: float
-    pose_rx_rad: float
-    pose_ry_rad: float
-    pose_rz_rad: float
-    confidence: float
 
 
 @dataclass(frozen=True, slots=True)

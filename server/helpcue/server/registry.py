@@ -40,11 +40,12 @@ from pathlib import Path
 
 from helpcue.bundle import check_bundle_name, resolve_bundle
 from helpcue.engine import NeedEngine
-from helpcue.errors import BundleError, InputError, ProtocolError
+from helpcue.errors import BundleError, InputError, ParameterError, ProtocolError
 from helpcue.server import serving_state
 from helpcue.server.config import ServerConfig
 from helpcue.server.metrics import Metrics
 from helpcue.server.server_default import Canary, Key, ServerDefaultRules
+from helpcue.server.serving_state import BundleState, ServerState, ServingState
 from helpcue.server.validation import LoadedVersion, load_version
 
 __all__ = ["ASSIGNMENT_RULE", "Canary", "ModelRegistry", "VersionStats", "canary_bucket"]
@@ -100,7 +101,7 @@ class ModelRegistry(ServerDefaultRules):
             reg.defaults[name] = max(version, reg.defaults.get(name, 0))
         if config.state_file is not None:
             if config.state_file.exists():
-                serving_state.restore(reg, config.state_file)
+                reg.restore(config.state_file)
             reg.state_file = config.state_file
             reg.persist()
         return reg
@@ -111,9 +112,48 @@ class ModelRegistry(ServerDefaultRules):
         if self.state_file is None:
             return
         try:
-            serving_state.write_state(self.state_file, self)
+            serving_state.write_state(self.state_file, self.serving_state())
         except OSError as exc:
             logger.error("serving state not written", extra={"path": str(self.state_file), "error": str(exc)})
+
+    def serving_state(self) -> ServingState:
+        """What :attr:`state_file` keeps (:mod:`helpcue.server.serving_state`)."""
+        bundles = {}
+        for name in sorted({n for n, _ in self.versions}):
+            canary = self.canaries.get(name)
+            bundles[name] = BundleState(
+                loaded=tuple((v, self.versions[(name, v)].path.resolve()) for v in self.versions_of(name)),
+                default=self.defaults[name], history=tuple(self.history.get(name, [])),
+                canary=None if canary is None else (canary.version, canary.percent))
+        sc = self.server_canary
+        return ServingState(bundles, ServerState(self.default_bundle, tuple(self.server_history),
+                                                 None if sc is None else (sc.bundle, sc.version, sc.percent)))
+
+    def restore(self, path: Path) -> None:
+        """Load the versions the state file ``path`` records and set its defaults, histories
+        and canaries (blocking), through the registry's own setters."""
+        recorded = serving_state.read_state(path)
+        for name, state in recorded.bundles.items():
+            for version, folder in state.loaded:
+                if (name, version) in self.versions:
+                    continue
+                try:
+                    self.publish(load_version(folder, name=name, version=version))
+                except (BundleError, ParameterError) as exc:
+                    raise BundleError(f"serving state {path}: cannot restore {name!r} version {version} from "
+                                      f"{folder}: {exc}; fix it, or remove the file to start from --bundles",
+                                      field=serving_state.FIELD) from exc
+        for name, state in recorded.bundles.items():
+            self._set_default(name, state.default)
+            self.history[name] = list(state.history)
+            if state.canary is not None:
+                self.set_canary(name, state.canary[0], state.canary[1])
+        server = recorded.server
+        if server is not None:
+            self.default_bundle = server.default_bundle
+            self.server_history = list(server.history)
+            if server.canary is not None:
+                self.set_canary(server.canary[0], server.canary[1], server.canary[2], server_default=True)
 
     def attach_metrics(self, metrics: Metrics) -> None:
         self.metrics = metrics

@@ -29,7 +29,7 @@ import grpc
 from google.protobuf.message import DecodeError
 
 from helpcue.engine import NeedEngine
-from helpcue.errors import BackendError, HelpcueError, InputError, ProtocolError
+from helpcue.errors import BackendError, DrainingError, HelpcueError, InputError, ProtocolError
 from helpcue.inputs import Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
@@ -51,7 +51,7 @@ from helpcue.server.metrics import Metrics
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
 from helpcue.server.sessions import SessionRegistry
-from helpcue.server.status import DrainingError, abort, code_number, status_for
+from helpcue.server.status import abort, code_number, status_for
 from helpcue.server.wire import (
     END_REASONS,
     client_field,

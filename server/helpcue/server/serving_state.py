@@ -20,10 +20,11 @@ is read too: the server's default bundle is then the first of ``--bundles``.
 
 It is written to a temporary file and renamed into place, so a crash leaves the old or
 the new state, never half of one. At start the server loads ``--bundles`` as usual, then
-every version the file lists (from its recorded folder), then sets the recorded defaults,
-histories and canaries. A file that cannot be read, or a version that no longer loads, stops
-the start with an error naming the file and the version: the server does not quietly serve
-another version than the one promoted. Remove or edit the file to start without it.
+(:meth:`helpcue.server.registry.ModelRegistry.restore`) every version the file lists (from
+its recorded folder), then sets the recorded defaults, histories and canaries. A file that
+cannot be read, or a version that no longer loads, stops the start with an error naming the
+file and the version: the server does not quietly serve another version than the one
+promoted. Remove or edit the file to start without it.
 """
 
 from __future__ import annotations
@@ -33,15 +34,11 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from helpcue.errors import BundleError, ParameterError
+from helpcue.errors import ParameterError
 
-if TYPE_CHECKING:
-    from helpcue.server.registry import ModelRegistry
-
-__all__ = ["FORMAT", "BundleState", "ServerState", "ServingState", "read_state", "restore", "snapshot",
-           "write_state"]
+__all__ = ["FIELD", "FORMAT", "BundleState", "ServerState", "ServingState", "document", "read_state", "write_state"]
 
 FORMAT = 2
 #: Formats this version reads.
@@ -77,30 +74,30 @@ class ServingState:
     server: ServerState | None
 
 
-def snapshot(registry: ModelRegistry) -> dict[str, Any]:
-    """The registry's serving state as the JSON document described above."""
+def document(state: ServingState) -> dict[str, Any]:
+    """``state`` as the JSON document described above."""
     bundles: dict[str, Any] = {}
-    for name in sorted({n for n, _ in registry.versions}):
-        canary = registry.canaries.get(name)
+    for name, b in sorted(state.bundles.items()):
         bundles[name] = {
-            "loaded": [{"version": v, "path": str(registry.versions[(name, v)].path.resolve())}
-                       for v in registry.versions_of(name)],
-            "default": registry.defaults[name],
-            "history": list(registry.history.get(name, [])),
-            "canary": None if canary is None else {"version": canary.version, "percent": canary.percent},
+            "loaded": [{"version": v, "path": str(path)} for v, path in b.loaded],
+            "default": b.default,
+            "history": list(b.history),
+            "canary": None if b.canary is None else {"version": b.canary[0], "percent": b.canary[1]},
         }
-    sc = registry.server_canary
-    server = {
-        "default_bundle": registry.default_bundle,
-        "history": [{"bundle": b, "version": v} for b, v in registry.server_history],
-        "canary": None if sc is None else {"bundle": sc.bundle, "version": sc.version, "percent": sc.percent},
-    }
-    return {"format": FORMAT, "bundles": bundles, "server": server}
+    out: dict[str, Any] = {"format": FORMAT, "bundles": bundles}
+    if state.server is not None:
+        sc = state.server.canary
+        out["server"] = {
+            "default_bundle": state.server.default_bundle,
+            "history": [{"bundle": b, "version": v} for b, v in state.server.history],
+            "canary": None if sc is None else {"bundle": sc[0], "version": sc[1], "percent": sc[2]},
+        }
+    return out
 
 
-def write_state(path: Path, registry: ModelRegistry) -> None:
-    """Write :func:`snapshot` to ``path`` atomically (temporary file, fsync, rename)."""
-    data = json.dumps(snapshot(registry), indent=2, sort_keys=True) + "\n"
+def write_state(path: Path, state: ServingState) -> None:
+    """Write :func:`document` of ``state`` to ``path`` atomically (temporary file, fsync, rename)."""
+    data = json.dumps(document(state), indent=2, sort_keys=True) + "\n"
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "w", encoding="utf-8") as fh:
         fh.write(data)
@@ -205,32 +202,3 @@ def _read_server(path: Path, entry: object, bundles: dict[str, BundleState]) -> 
         if bundles[name].canary is not None:
             raise _bad(path, f"server.canary: the default bundle {name!r} has a canary of its own")
     return ServerState(name, hist, can)
-
-
-def restore(registry: ModelRegistry, path: Path) -> None:
-    """Load the versions ``path`` records and set its defaults, histories and canaries (blocking)."""
-    from helpcue.server.validation import load_version
-
-    recorded = read_state(path)
-    states = recorded.bundles
-    for name, state in states.items():
-        for version, folder in state.loaded:
-            if (name, version) in registry.versions:
-                continue
-            try:
-                registry.publish(load_version(folder, name=name, version=version))
-            except BundleError as exc:
-                raise BundleError(f"serving state {path}: cannot restore {name!r} version {version} from "
-                                  f"{folder}: {exc}; fix it, or remove the file to start from --bundles",
-                                  field=FIELD) from exc
-    for name, state in states.items():
-        registry.defaults[name] = state.default
-        registry.history[name] = list(state.history)
-        if state.canary is not None:
-            registry.set_canary(name, state.canary[0], state.canary[1])
-    server = recorded.server
-    if server is not None:
-        registry.default_bundle = server.default_bundle
-        registry.server_history = list(server.history)
-        if server.canary is not None:
-            registry.set_canary(server.canary[0], server.canary[1], server.canary[2], server_default=True)

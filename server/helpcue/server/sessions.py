@@ -45,10 +45,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from helpcue.engine import NeedEngine, Session
-from helpcue.errors import HelpcueError, InputError, LimitError, OrderError, ProtocolError
+from helpcue.errors import DrainingError, HelpcueError, InputError, LimitError, OrderError, ProtocolError
 from helpcue.inputs import Utterance
 from helpcue.observer import SessionInfo, SessionObserver
-from helpcue.server.backends import AudioStage, FrameInput, FrameStage, PerceptionOptions, audio_slices
+from helpcue.perception import AudioStage, FrameInput, FrameStage, PerceptionOptions, audio_slices
 from helpcue.server.batcher import Batcher, BatchLimits, ClientGaze, MigrateTarget, Op, SessionCore, UtteranceScore
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import RejectedEvent, WarningEvent
@@ -56,7 +56,7 @@ from helpcue.server.fair_pool import FairPool
 from helpcue.server.live import LiveSession, SessionOptions
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import InputQueue, Item
-from helpcue.server.status import DrainingError, code_number, status_for
+from helpcue.server.status import code_number, status_for
 from helpcue.session import MAX_AUDIO_STALL_S, MAX_PENDING_UTTERANCES
 from helpcue.snapshots import SnapshotKeys, seal, unseal
 

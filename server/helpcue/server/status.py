@@ -8,7 +8,8 @@ LimitError             RESOURCE_EXHAUSTED   a documented limit (sessions, queues
 ProtocolError          FAILED_PRECONDITION  a valid message at the wrong moment
 BackendError           UNIMPLEMENTED        an input kind this server has no backend for
 BundleError            FAILED_PRECONDITION  at run time; at start it fails the start
-DrainingError               UNAVAILABLE          the server is shutting down
+ParameterError         FAILED_PRECONDITION  as BundleError (a bundle's bad parameter)
+DrainingError          UNAVAILABLE          the server is shutting down
 anything else          INTERNAL             our bug: logged with its traceback
 =====================  ===================  ==========================================
 
@@ -24,15 +25,20 @@ from typing import NoReturn
 
 import grpc
 
-from helpcue.errors import BackendError, BundleError, HelpcueError, InputError, LimitError, ProtocolError
+from helpcue.errors import (
+    BackendError,
+    BundleError,
+    DrainingError,
+    HelpcueError,
+    InputError,
+    LimitError,
+    ParameterError,
+    ProtocolError,
+)
 
-__all__ = ["DrainingError", "abort", "code_number", "details_for", "status_for"]
+__all__ = ["abort", "code_number", "details_for", "status_for"]
 
 logger = logging.getLogger(__name__)
-
-
-class DrainingError(HelpcueError):
-    """The server is draining (SIGTERM): no new sessions or calls."""
 
 
 def status_for(exc: BaseException) -> grpc.StatusCode:
@@ -47,7 +53,7 @@ def status_for(exc: BaseException) -> grpc.StatusCode:
         return grpc.StatusCode.UNIMPLEMENTED
     if isinstance(exc, DrainingError):
         return grpc.StatusCode.UNAVAILABLE
-    if isinstance(exc, BundleError):
+    if isinstance(exc, (BundleError, ParameterError)):
         return grpc.StatusCode.FAILED_PRECONDITION
     return grpc.StatusCode.INTERNAL
 

@@ -17,11 +17,11 @@ from typing import Literal
 from helpcue.audio.pcm import check_format
 from helpcue.errors import BackendError, InputError, LimitError, ProtocolError
 from helpcue.inputs import MAX_TIME_S, GazeSample, NeedEstimate, RobotSpeech, Utterance
+from helpcue.perception import FrameGazeEvent, FrameInput
 from helpcue.proto import helpcue_pb2 as pb
-from helpcue.server.backends import FrameInput
 from helpcue.server.batcher import ClientGaze
 from helpcue.server.config import ServerConfig
-from helpcue.server.events import Event, FrameGazeEvent, MigratedEvent, RejectedEvent, TranscriptEvent, WarningEvent
+from helpcue.server.events import Event, MigratedEvent, RejectedEvent, TranscriptEvent, WarningEvent
 from helpcue.server.live import SessionOptions
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry

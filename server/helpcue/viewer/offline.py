@@ -127,7 +127,7 @@ def log_scored_folder(folder: Path, observer: RrdObserver, *, vision_models_dir:
     try:
         video = (summary.get("inputs") or {}).get("video")
         if video and Path(video).is_file():
-            from helpcue.scoring.stages import video_frames, vision_config
+            from helpcue.perception.video import video_frames, vision_config
             from helpcue.vision.pipeline import FaceGazePipeline
 
             pipeline = FaceGazePipeline(vision_config((None, None, None, None), vision_models_dir))
