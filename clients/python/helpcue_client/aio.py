@@ -18,23 +18,11 @@ from types import TracebackType
 
 import grpc
 
-from helpcue_client.client import RETRYABLE, ConnectOptions, channel_args
-from helpcue_client.messages import end, input_time
+from helpcue_client.client import ConnectOptions, channel_args
+from helpcue_client.messages import end
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
-
-#: The status grpc.aio gives a call when one of its writes fails because the stream is
-#: already closing (a dropped connection): the real status, UNAVAILABLE, is overwritten
-#: (grpc/grpc#36066). It is made on the client's side, never sent by a server.
-_LOCAL_WRITE_FAILURE = "Internal error from Core"
-
-
-def _broken_stream(exc: grpc.RpcError) -> bool:
-    """Whether ``exc`` means the stream broke (worth resuming), not that the server refused."""
-    if not isinstance(exc, grpc.aio.AioRpcError):
-        return False
-    code = exc.code()
-    return code in RETRYABLE or (code == grpc.StatusCode.INTERNAL and exc.details() == _LOCAL_WRITE_FAILURE)
+from helpcue_client.resume import STARTED_TIMEOUT_S, ResumeState
 
 __all__ = ["AsyncClient"]
 
@@ -107,15 +95,16 @@ class AsyncClient:
         backoff_s: float = 0.5,
     ) -> AsyncIterator[pb.ServerMessage]:
         """Like :meth:`session`, reconnecting with the resume token when the stream breaks
-        (UNAVAILABLE after ``SessionStarted``, or grpc.aio's own INTERNAL for a write on a
-        dropped connection), at most ``max_attempts`` streams in all.
+        (UNAVAILABLE after ``SessionStarted``, or grpc's own INTERNAL for a write on a
+        dropped connection), at most ``max_attempts`` streams in all (the rules:
+        :mod:`helpcue_client.resume`, the same for :class:`~helpcue_client.Client`).
 
         Every input is kept until the session ends; a resumed stream waits for its
         ``SessionStarted``, resends the inputs after ``resumed_after_time_s`` (the newest
         input the server still had), then goes on with ``inputs``. Estimates the server
         computed but could not deliver before the break are not sent again.
         """
-        sent: list[pb.ClientMessage] = []
+        resume = ResumeState(config, max_attempts=max_attempts, backoff_s=backoff_s)
         source = _aiter(inputs)
         lock = asyncio.Lock()
         done = False
@@ -124,13 +113,16 @@ class AsyncClient:
             nonlocal done
             after = None
             if resend_after is not None:  # a resume: wait for the server's resend point
-                after = await resend_after
+                try:
+                    after = await asyncio.wait_for(asyncio.shield(resend_after), STARTED_TIMEOUT_S)
+                except TimeoutError:
+                    return
                 if after is None:
                     return
             i = 0
             while True:
                 async with lock:  # a broken call's request task may still be pulling
-                    if i == len(sent):
+                    if i == len(resume.sent):
                         if done:
                             return
                         try:
@@ -138,40 +130,33 @@ class AsyncClient:
                         except StopAsyncIteration:
                             done = True
                             return
-                        sent.append(msg)
-                    msg = sent[i]
+                        resume.sent.append(msg)
+                    msg = resume.sent[i]
                 i += 1
-                if after is None or (input_time(msg) or 0.0) > after:
+                if resume.resend(msg, after):
                     yield msg
 
-        current = config
-        attempt = 0
         resend_after: asyncio.Future[float | None] | None = None
-        # Kept across attempts: a reconnect that fails before its SessionStarted is retried.
-        started: pb.SessionStarted | None = None
         while True:
             try:
-                async for out in self.session(current, stream(resend_after)):
+                async for out in self.session(resume.first_message(), stream(resend_after)):
                     if out.HasField("started"):
-                        started = out.started
+                        after = resume.on_started(out.started)
                         if resend_after is not None and not resend_after.done():
-                            resend_after.set_result(started.resumed_after_time_s)
-                        current = pb.ClientMessage()
-                        current.CopyFrom(config)
-                        current.config.session_id = started.session_id
-                        current.config.resume_token = started.resume_token
+                            resend_after.set_result(after)
                     yield out
                 return
             except grpc.RpcError as exc:
                 if resend_after is not None and not resend_after.done():
                     resend_after.set_result(None)  # release a request task still waiting
-                code = exc.code() if isinstance(exc, grpc.aio.AioRpcError) else None
-                attempt += 1
-                if not _broken_stream(exc) or started is None or attempt >= max_attempts:
+                code, details = ((exc.code(), exc.details()) if isinstance(exc, grpc.aio.AioRpcError)
+                                 else (None, None))
+                wait_s = resume.on_break(code, details)
+                if wait_s is None:
                     raise
-                logger.warning("stream broke (%s); resuming session %s (attempt %d)", code, started.session_id,
-                               attempt)
-                await asyncio.sleep(backoff_s * attempt)
+                logger.warning("stream broke (%s); resuming session %s (attempt %d)", code,
+                               resume.started.session_id if resume.started else "", resume.attempt)
+                await asyncio.sleep(wait_s)
                 resend_after = asyncio.get_running_loop().create_future()
 
     async def score_utterance(self, text: str, *, bundle_name: str = "", bundle_version: int = 0) -> float:

@@ -26,17 +26,14 @@ from types import TracebackType
 
 import grpc
 
-from helpcue_client.messages import end, input_time
+from helpcue_client.messages import end
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
+from helpcue_client.resume import STARTED_TIMEOUT_S, ResumeState
 
 __all__ = ["Client", "ConnectOptions", "channel_args"]
 
 logger = logging.getLogger(__name__)
-
-#: Status codes after which a resume is tried.
-RETRYABLE = (grpc.StatusCode.UNAVAILABLE,)
-
 
 @dataclass(frozen=True, kw_only=True)
 class ConnectOptions:
@@ -130,67 +127,60 @@ class Client:
         self, config: pb.ClientMessage, inputs: Iterable[pb.ClientMessage], *, max_attempts: int = 5,
         backoff_s: float = 0.5,
     ) -> Generator[pb.ServerMessage, None, None]:
-        """Like :meth:`session`, reconnecting with the resume token when the stream breaks.
+        """Like :meth:`session`, reconnecting with the resume token when the stream breaks,
+        at most ``max_attempts`` streams in all (the rules: :mod:`helpcue_client.resume`,
+        the same for :class:`~helpcue_client.AsyncClient`).
 
-        Every input is kept until the session ends; a resumed stream resends those after
-        ``SessionStarted.resumed_after_time_s`` (the newest input the server still had),
-        then goes on with ``inputs``. Estimates the server computed but could not deliver
-        before the break are not sent again.
+        Every input is kept until the session ends; a resumed stream waits for its
+        ``SessionStarted``, resends the inputs after ``resumed_after_time_s`` (the newest
+        input the server still had), then goes on with ``inputs``. Estimates the server
+        computed but could not deliver before the break are not sent again.
         """
-        sent: list[pb.ClientMessage] = []
+        resume = ResumeState(config, max_attempts=max_attempts, backoff_s=backoff_s)
         source = iter(inputs)
         lock = threading.Lock()
 
         def stream(gate: _Gate | None) -> Iterator[pb.ClientMessage]:
             after = None
             if gate is not None:  # a resume: wait for the server's resend point
-                gate.ready.wait(60.0)
+                gate.ready.wait(STARTED_TIMEOUT_S)
                 if gate.after is None:
                     return
                 after = gate.after
             i = 0
             while True:
                 with lock:  # the request thread of a broken call may still be pulling
-                    if i == len(sent):
+                    if i == len(resume.sent):
                         msg = next(source, None)
                         if msg is None:
                             return
-                        sent.append(msg)
-                    msg = sent[i]
+                        resume.sent.append(msg)
+                    msg = resume.sent[i]
                 i += 1
-                if after is None or (input_time(msg) or 0.0) > after:
+                if resume.resend(msg, after):
                     yield msg
 
-        current = config
-        attempt = 0
         gate: _Gate | None = None
-        # The session's last SessionStarted: kept across attempts, so that a reconnect that
-        # fails before its own SessionStarted (the server still away) is retried too.
-        started: pb.SessionStarted | None = None
         while True:
             try:
-                for out in self.session(current, stream(gate)):
+                for out in self.session(resume.first_message(), stream(gate)):
                     if out.HasField("started"):
-                        started = out.started
+                        after = resume.on_started(out.started)
                         if gate is not None:
-                            gate.after = started.resumed_after_time_s
+                            gate.after = after
                             gate.ready.set()
-                        current = pb.ClientMessage()
-                        current.CopyFrom(config)
-                        current.config.session_id = started.session_id
-                        current.config.resume_token = started.resume_token
                     yield out
                 return
             except grpc.RpcError as exc:
                 if gate is not None:
                     gate.ready.set()  # release a request thread still waiting
-                code = exc.code() if isinstance(exc, grpc.Call) else None
-                attempt += 1
-                if code not in RETRYABLE or started is None or attempt >= max_attempts:
+                code, details = (exc.code(), exc.details()) if isinstance(exc, grpc.Call) else (None, None)
+                wait_s = resume.on_break(code, details)
+                if wait_s is None:
                     raise
-                logger.warning("stream broke (%s); resuming session %s (attempt %d)", code, started.session_id,
-                               attempt)
-                time.sleep(backoff_s * attempt)
+                logger.warning("stream broke (%s); resuming session %s (attempt %d)", code,
+                               resume.started.session_id if resume.started else "", resume.attempt)
+                time.sleep(wait_s)
                 gate = _Gate()
 
     def score_utterance(self, text: str, *, bundle_name: str = "", bundle_version: int = 0) -> float:
