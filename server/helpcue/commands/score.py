@@ -180,6 +180,7 @@ def _options(args: argparse.Namespace, bundle_source: str = "", bundle_given: bo
     """
     from helpcue.audio.asr import AsrOptions
     from helpcue.openface import FrameTiming
+    from helpcue.perception import PerceptionOptions
     from helpcue.rosbag import BagOptions
     from helpcue.scoring.options import ScoreOptions
     from helpcue.vision.config import CameraIntrinsics
@@ -212,8 +213,9 @@ def _options(args: argparse.Namespace, bundle_source: str = "", bundle_given: bo
         return ScoreOptions(
             frame_timing=timing, bag=bag, folder_speech=args.folder_speech, vocabulary=vocabulary,
             max_video_fps=args.max_fps, lateness_budget_s=args.lateness_budget,
-            vision_models_dir=args.vision_models_dir, asr_backend=args.asr_backend,
-            asr_model_dir=args.asr_model_dir, camera_px=(args.fx, args.fy, args.cx, args.cy),
+            perception=PerceptionOptions(vision_models_dir=args.vision_models_dir, asr_backend=args.asr_backend,
+                                         asr_model_dir=args.asr_model_dir),
+            camera_px=(args.fx, args.fy, args.cx, args.cy),
             bundle_source=bundle_source, bundle_given=bundle_given, allow_other_bundle=args.allow_other_bundle,
             models_dir=args.models_dir,
         )

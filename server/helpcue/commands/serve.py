@@ -31,6 +31,10 @@ _HELP = {
     "insecure": "allow a non-loopback bind without TLS and tokens",
     "warm_up_perception": "load and run the speech recogniser and vision models once before serving "
                           "(default on; --no-warm-up-perception serves at once and loads them on first use)",
+    "vision_models_dir": "folder of the converted face models (default: perception/ of the models folder)",
+    "asr_backend": "speech recogniser for sessions' audio: faster_whisper (default), vosk (needs --asr-model-dir) "
+                   "or pocketsphinx",
+    "asr_model_dir": "the speech recogniser's model folder (default: the backend's own)",
     "state_file": "keep loaded versions, defaults, history and canaries in this file across restarts",
     "viewer": "stream sessions to a Rerun viewer: the web viewer at http://VIEWER_HOST:VIEWER_WEB_PORT, native "
               "viewers with rerun --connect rerun+http://VIEWER_HOST:VIEWER_GRPC_PORT/proxy (docs/viewer.md)",

@@ -83,12 +83,13 @@ def write_rrd_files(args: argparse.Namespace, folder: Path) -> list[Path]:
             raise ParameterError(f"{rec}: expected an MCAP session recording (.mcap) or a folder written by "
                                  "helpcue score (with timeline.jsonl)", field="RECORDING")
         from helpcue.commands.score import load_engine
+        from helpcue.perception import PerceptionOptions
         from helpcue.scoring import ScoreOptions, parse_input, score_input
 
         if engine is None:
             engine = load_engine(args.bundle, args.models_dir)
-        result = score_input(parse_input(str(rec)), engine, ScoreOptions(vision_models_dir=args.vision_models_dir),
-                             observer=observer)
+        opts = ScoreOptions(perception=PerceptionOptions(vision_models_dir=args.vision_models_dir))
+        result = score_input(parse_input(str(rec)), engine, opts, observer=observer)
         if result.replay is not None and not result.replay["identical"]:
             print(f"helpcue view: warning: {rec}: the replay's estimates differ from the recorded ones "
                   f"({result.replay['mismatches']} of {result.replay['recorded_estimates']})", file=sys.stderr)

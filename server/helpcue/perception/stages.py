@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
-from helpcue.errors import BackendError, HelpcueError, InputError
+from helpcue.errors import BackendError, HelpcueError, InputError, ParameterError
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.observer import SessionWatch
 from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
@@ -43,6 +43,15 @@ class PerceptionOptions:
     vision_models_dir: Path | None = None
     asr_backend: str = "faster_whisper"
     asr_model_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        """The recogniser's own checks (fields ``asr.backend``, ``asr.model_dir``), and vosk
+        needs a model folder (no English vosk model ships with a package)."""
+        from helpcue.audio.asr import AsrOptions
+
+        AsrOptions(backend=self.asr_backend, model_dir=self.asr_model_dir)
+        if self.asr_backend == "vosk" and self.asr_model_dir is None:
+            raise ParameterError("the vosk backend needs a model folder", field="asr.model_dir")
 
 
 @dataclass(frozen=True, slots=True)

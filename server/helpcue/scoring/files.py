@@ -28,7 +28,7 @@ from helpcue.errors import InputError
 from helpcue.folder_audio import find_folder_audio
 from helpcue.inputs import RobotSpeech, Utterance
 from helpcue.observer import SessionWatch
-from helpcue.perception import AudioStage, PerceptionOptions
+from helpcue.perception import AudioStage
 from helpcue.perception.video import FrameRateLimit, video_frames, vision_config
 from helpcue.recording import LabelSpan, Recording, read_recording_dir, read_robot_speech_csv, read_transcript_csv
 from helpcue.rosbag import RosBag
@@ -59,12 +59,6 @@ class FileScore:
     driver: Driver
     duration_s: float
     labels: tuple[LabelSpan, ...]
-
-
-def perception_options(opts: ScoreOptions) -> PerceptionOptions:
-    """The server's perception options for ``opts`` (vision models, speech recogniser)."""
-    return PerceptionOptions(vision_models_dir=opts.vision_models_dir, asr_backend=opts.asr_backend,
-                             asr_model_dir=opts.asr_model_dir)
 
 
 def recording_vocabulary(spec: ScoreInput, opts: ScoreOptions) -> Vocabulary:
@@ -121,7 +115,7 @@ def _vision(frames: Any, opts: ScoreOptions, timings: dict[str, float], warnings
             counts: dict[str, int], progress: Progress, watch: SessionWatch | None) -> GazeArrays:
     from helpcue.vision.pipeline import FaceGazePipeline
 
-    pipeline = FaceGazePipeline(vision_config(opts.camera_px, opts.vision_models_dir))
+    pipeline = FaceGazePipeline(vision_config(opts.camera_px, opts.perception.vision_models_dir))
     tick = progress("frames", 0) if progress else None
 
     def see(frame: Any, t: float) -> Any:
@@ -189,7 +183,7 @@ def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timing
         if chunks:
             timings["decode_audio"] = time.perf_counter() - t0
             tick = progress("speech", 0) if progress else None
-            stage = AudioStage(perception_options(opts), recording_vocabulary(spec, opts).merged(engine.vocabulary))
+            stage = AudioStage(opts.perception, recording_vocabulary(spec, opts).merged(engine.vocabulary))
             speech_job = Background(lambda: run_speech(chunks, stage, finish=True, tick=tick), "helpcue-score-asr")
         gaze = _gaze(spec, rec, bag, opts, timings, warnings, counts, progress, watch)
     finally:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from helpcue.errors import ParameterError
 from helpcue.openface import FrameTiming
+from helpcue.perception import PerceptionOptions
 from helpcue.rosbag import BagOptions
 from helpcue.vocabulary import Vocabulary
 
@@ -26,7 +27,8 @@ class ScoreOptions:
     - ``audio_chunk_s``: audio files are fed in chunks of this length (the client's default).
     - ``lateness_budget_s``: the server's default budget, used for file inputs (an MCAP
       recording uses its session's own).
-    - ``vision_models_dir`` / ``asr_backend`` / ``asr_model_dir``: as ``helpcue serve``'s.
+    - ``perception``: the vision models' folder and the speech recogniser, as
+      ``helpcue serve``'s (``ServerConfig.perception``).
     - ``camera_px``: (fx, fy, cx, cy) of video files and bag images, ``None`` entries =
       the default guess.
     - ``frame_timing``: how OpenFace CSVs without timestamps (image sequences) are timed,
@@ -48,9 +50,7 @@ class ScoreOptions:
     max_video_fps: float = 15.0
     audio_chunk_s: float = 0.1
     lateness_budget_s: float = 0.5
-    vision_models_dir: Path | None = None
-    asr_backend: str = "faster_whisper"
-    asr_model_dir: str | None = None
+    perception: PerceptionOptions = field(default_factory=PerceptionOptions)
     camera_px: tuple[float | None, float | None, float | None, float | None] = (None, None, None, None)
     frame_timing: FrameTiming = field(default_factory=FrameTiming)
     folder_speech: str = "audio"

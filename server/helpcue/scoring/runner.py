@@ -33,7 +33,7 @@ from helpcue.inputs import NeedEstimate
 from helpcue.observer import SessionInfo, SessionObserver, SessionWatch
 from helpcue.recording import LabelSpan, level_indices_at, read_labels_csv
 from helpcue.scoring.driver import ScoredUtterance, compare_estimates
-from helpcue.scoring.files import drive_files, perception_options
+from helpcue.scoring.files import drive_files
 from helpcue.scoring.inputs import ScoreInput
 from helpcue.scoring.options import ScoreOptions
 from helpcue.scoring.replay import read_recording, recorded_machine, replay_engine, replay_ops
@@ -131,7 +131,7 @@ def _score(
         engine, why = replay_engine(recording, engine, given=opts.bundle_given,
                                     allow_other_bundle=opts.allow_other_bundle, models_dir=opts.models_dir)
         source = why or source
-        driver, duration = replay_ops(recording, engine, opts.lateness_budget_s, perception_options(opts), timings,
+        driver, duration = replay_ops(recording, engine, opts.lateness_budget_s, opts.perception, timings,
                                       warnings, counts, progress, watch=watch)
         recorded = recording.estimates
         machine = recorded_machine(recording)

@@ -35,7 +35,7 @@ from typing import Any
 import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 
-from helpcue.perception import PerceptionOptions, warm_up_perception
+from helpcue.perception import warm_up_perception
 from helpcue.proto import helpcue_pb2, helpcue_pb2_grpc, model_admin_pb2, model_admin_pb2_grpc
 from helpcue.server.admin import ModelAdminServicer
 from helpcue.server.config import ServerConfig
@@ -104,7 +104,7 @@ class HelpcueServer:
         self.asr_pool = ThreadPoolExecutor(config.asr_threads, thread_name_prefix="helpcue-asr")
         self.vad_pool = ThreadPoolExecutor(config.vad_threads, thread_name_prefix="helpcue-vad")
         self.text_pool = ThreadPoolExecutor(config.text_threads, thread_name_prefix="helpcue-text")
-        self.perception = PerceptionOptions()
+        self.perception = config.perception
         if config.snapshot_keys_file is not None:
             snapshot_keys = SnapshotKeys.from_file(config.snapshot_keys_file)
         else:

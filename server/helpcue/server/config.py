@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 from helpcue.bundle import check_bundle_name
-from helpcue.errors import InputError, ParameterError
+from helpcue.errors import HelpcueError, InputError, ParameterError
+from helpcue.perception import PerceptionOptions
 
 __all__ = ["ENV_PREFIX", "ServerConfig"]
 
@@ -92,6 +93,14 @@ class ServerConfig:
     batch_window_ms: float = 2.0
     #: Load the speech recogniser and vision models before reporting SERVING.
     warm_up_perception: bool = True
+    # -- perception (:attr:`perception`; the same settings as ``helpcue score``'s)
+    #: Folder of the converted face models; None: ``perception/`` of the models folder.
+    vision_models_dir: Path | None = None
+    #: Speech recogniser of sessions that send audio: faster_whisper, vosk (needs
+    #: asr_model_dir) or pocketsphinx (docs/perception.md).
+    asr_backend: str = "faster_whisper"
+    #: The recogniser's model folder; None: the backend's own (faster_whisper: the pinned tiny.en).
+    asr_model_dir: Path | None = None
     # -- threads
     perception_threads: int = dataclasses.field(default_factory=_default_threads)
     asr_threads: int = 1
@@ -173,6 +182,11 @@ class ServerConfig:
             raise ParameterError(
                 f"the viewer shows every session it streams to whoever reaches {self.viewer_host!r}, without "
                 "TLS or tokens: bind it to loopback, or say --insecure", field="viewer_host")
+        try:
+            self.perception  # noqa: B018 - built to check it
+        except HelpcueError as exc:
+            names = {"asr.backend": "asr_backend", "asr.model_dir": "asr_model_dir"}
+            raise ParameterError(exc.detail, field=names.get(exc.field, exc.field)) from None
         if not self.bundles:
             raise ParameterError("expected at least one bundle", field="bundles")
         for spec in self.bundles:
@@ -189,6 +203,12 @@ class ServerConfig:
                 "(tokens_file), or an explicit --insecure",
                 field="host",
             )
+
+    @property
+    def perception(self) -> PerceptionOptions:
+        """The perception settings every session's frame and audio stages use."""
+        return PerceptionOptions(vision_models_dir=self.vision_models_dir, asr_backend=self.asr_backend,
+                                 asr_model_dir=None if self.asr_model_dir is None else str(self.asr_model_dir))
 
     @property
     def is_loopback(self) -> bool:
