@@ -22,6 +22,8 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 from helpcue.engine import NeedEngine
 from helpcue.inputs import GazeSample, NeedEstimate, RobotSpeech, Utterance
+from helpcue.proto import helpcue_pb2 as server_pb
+from helpcue.proto_inputs import gaze_sample_of
 from helpcue.server.app import HelpcueServer, create_server
 from helpcue.server.config import ServerConfig
 from helpcue_client import Client, ConnectOptions
@@ -135,11 +137,8 @@ def to_engine_inputs(messages: Iterable[pb.ClientMessage]) -> Iterator[GazeSampl
     for msg in messages:
         kind = msg.WhichOneof("kind")
         if kind == "gaze_sample":
-            g = msg.gaze_sample
-            yield GazeSample(t_s=g.capture_time_s, gaze_angle_x=g.gaze_angle_x_rad, gaze_angle_y=g.gaze_angle_y_rad,
-                             pose_rx=g.pose_rx_rad, pose_ry=g.pose_ry_rad, pose_rz=g.pose_rz_rad,
-                             confidence=g.confidence if g.HasField("confidence") else 1.0,
-                             face=g.success if g.HasField("success") else True)
+            # as the server reads it: the same bytes, parsed by the server's own proto module
+            yield gaze_sample_of(server_pb.GazeSample.FromString(msg.gaze_sample.SerializeToString()))
         elif kind == "utterance":
             yield Utterance(msg.utterance.start_s, msg.utterance.end_s, msg.utterance.text)
         elif kind == "robot_speech":

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from helpcue.audio.asr import AsrOptions, Recognizer, create_recognizer
 from helpcue.audio.pcm import decode_file, pcm16_to_float, resample
-from helpcue.audio.scoring import corpus_wer, normalize_transcript, word_error_rate
 from helpcue.audio.transcriber import StreamingTranscriber, transcribe_file
 from helpcue.audio.whisper import default_whisper_model_dir, verify_model_dir
+from helpcue.audio.word_error_rate import corpus_wer, normalize_transcript, word_error_rate
 from helpcue.errors import BackendError, InputError, ParameterError
 
 SPEECH = Path(__file__).parent / "data" / "speech"

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 from helpcue.audio.asr import AsrOptions, Recognizer, create_recognizer
-from helpcue.audio.scoring import normalize_transcript, word_error_rate
 from helpcue.audio.transcriber import StreamingTranscriber, transcribe_file
+from helpcue.audio.word_error_rate import normalize_transcript, word_error_rate
 from helpcue.cli import main
 from helpcue.errors import InputError, OrderError
 from helpcue.inputs import Utterance

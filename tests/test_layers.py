@@ -54,3 +54,20 @@ def test_an_import_against_the_layers_breaks_a_contract(tmp_path: Path, module: 
     assert done.returncode == 1, done.stdout + done.stderr
     # (an import up the layers also makes a cycle, so both contracts may break)
     assert f"{broken} BROKEN" in done.stdout, done.stdout
+
+
+def test_the_module_maps_name_every_module() -> None:
+    """``helpcue.server``'s docstring names each of its modules, and the README's module
+    table each module and package of ``helpcue`` (the generated ``proto`` aside)."""
+    import helpcue.server
+
+    package = REPO / "server" / "helpcue"
+    doc = helpcue.server.__doc__ or ""
+    missing = [p.stem for p in sorted((package / "server").glob("*.py"))
+               if p.stem != "__init__" and f"helpcue.server.{p.stem}`" not in doc]
+    assert not missing, f"not in server/__init__.py's module map: {missing}"
+    table = (REPO / "README.md").read_text(encoding="utf-8").split("| stage | module |", 1)[1].split("\n\n", 1)[0]
+    names = [p.stem for p in sorted(package.glob("*.py")) if p.stem != "__init__"]
+    names += [p.name for p in sorted(package.iterdir()) if (p / "__init__.py").is_file() and p.name != "proto"]
+    missing = [n for n in names if f"`helpcue.{n}`" not in table and f"`{n}.py`" not in table]
+    assert not missing, f"not in the README's module table: {missing}"

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import cv2
 import pytest
-from helpcue.audio.scoring import word_error_rate
+from helpcue.audio.word_error_rate import word_error_rate
 from helpcue.engine import NeedEngine
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.recorder import SessionRecorder

@@ -27,7 +27,8 @@ import grpc
 import pytest
 from helpcue.engine import NeedEngine
 from helpcue.inputs import GazeSample
-from helpcue.server.batcher import BatchLimits, ClientGaze, Op, SessionCore, UtteranceScore, run_batch
+from helpcue.server.batcher import run_batch
+from helpcue.server.session_core import BatchLimits, ClientGaze, Op, SessionCore, UtteranceScore
 from helpcue_client import Client
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb

@@ -35,6 +35,7 @@ import numpy.typing as npt
 
 from helpcue.calibration import CenterSetting
 from helpcue.errors import InputError
+from helpcue.fusion import LEVEL_NAMES
 from helpcue.inputs import MAX_TIME_S, GazeSample, RobotSpeech, Utterance
 from helpcue.openface import FrameTiming, read_openface_csv, write_openface_csv
 
@@ -58,8 +59,8 @@ __all__ = [
     "write_transcript_csv",
 ]
 
-#: The paper's five need levels, in increasing need.
-LEVELS: tuple[str, ...] = ("flow", "0", "1", "2", "3")
+#: The paper's five need levels, in increasing need (the fusion model's own list).
+LEVELS: tuple[str, ...] = LEVEL_NAMES
 #: Levels that count as "needs the robot's help" in the binary target.
 NEED_LEVELS: frozenset[str] = frozenset({"2", "3"})
 

@@ -4,7 +4,7 @@ The stages, each usable alone: :mod:`helpcue.audio.pcm` (16-bit PCM at common ra
 resampling to 16 kHz, file decode), :mod:`helpcue.audio.vad` (streaming silero VAD),
 :mod:`helpcue.audio.asr` (one recogniser interface, three offline backends) and
 :mod:`helpcue.audio.transcriber` (the chain, streaming or over a file).
-:mod:`helpcue.audio.scoring` has the WER and text normaliser the tests and benchmarks use.
+:mod:`helpcue.audio.word_error_rate` has the WER and text normaliser the tests and benchmarks use.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The engine side of scoring: the server's watermark rule applied to a stream of inputs.
 
 :class:`Driver` applies *ops* (the engine inputs a live session's processor produces)
-exactly as :class:`helpcue.server.batcher.SessionCore` does: after each op the session
+exactly as :class:`helpcue.server.session_core.SessionCore` does: after each op the session
 advances to its watermark (:func:`helpcue.session.watermark_s`: the newest gaze time, or
 the newest audio time when that is earlier and audio has not stalled, minus
 ``lateness_budget_s``); ``finish`` (the client's ``End``) advances to the newest input.
@@ -27,7 +27,7 @@ from helpcue.observer import SessionWatch
 from helpcue.scoring.stages import GazeArrays
 from helpcue.session import DEFAULT_AUDIO_STALL_S, Tick, watermark_s
 
-__all__ = ["Driver", "ScoredUtterance", "compare_estimates", "gaze_sample_of", "merged_ops", "split_gaze_blocks"]
+__all__ = ["Driver", "ScoredUtterance", "compare_estimates", "merged_ops", "split_gaze_blocks"]
 
 Op = tuple[str, Any]
 
@@ -194,13 +194,3 @@ def compare_estimates(recorded: Sequence[Any], reproduced: Sequence[NeedEstimate
         "first_mismatch_s": mismatches[0] if mismatches else None,
         "max_abs_p_need_diff": max_diff,
     }
-
-
-def gaze_sample_of(g: Any) -> GazeSample:
-    """A ``helpcue.v1.GazeSample`` as the servicer turns it into the engine's type."""
-    return GazeSample(
-        t_s=g.capture_time_s, gaze_angle_x=g.gaze_angle_x_rad, gaze_angle_y=g.gaze_angle_y_rad,
-        pose_rx=g.pose_rx_rad, pose_ry=g.pose_ry_rad, pose_rz=g.pose_rz_rad,
-        confidence=g.confidence if g.HasField("confidence") else 1.0,
-        face=g.success if g.HasField("success") else True,
-    )

@@ -35,8 +35,9 @@ from helpcue.errors import BundleError, HelpcueError, InputError, ParameterError
 from helpcue.inputs import RobotSpeech, Utterance
 from helpcue.observer import SessionWatch
 from helpcue.perception import AudioStage, FrameInput, FrameStage, PerceptionOptions
+from helpcue.proto_inputs import gaze_sample_of
 from helpcue.recorder import RecordedSession, input_time_s, read_session_recording
-from helpcue.scoring.driver import Driver, Op, gaze_sample_of
+from helpcue.scoring.driver import Driver, Op
 from helpcue.scoring.inputs import ScoreInput
 from helpcue.scoring.stages import AudioChunk, Background, run_speech, run_vision
 from helpcue.session import DEFAULT_AUDIO_STALL_S

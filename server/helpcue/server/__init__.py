@@ -1,14 +1,32 @@
 """The gRPC server: ``helpcue serve``.
 
-One concept per module: :mod:`~helpcue.server.config` (the frozen :class:`ServerConfig`),
-:mod:`~helpcue.server.app` (:func:`create_server`, :func:`serve`, drain),
-:mod:`~helpcue.server.servicer` (proto ↔ engine translation only),
-:mod:`~helpcue.server.sessions` (live sessions, the batching scheduler, resume),
-:mod:`~helpcue.server.queues` (per-session input queues and their policies),
-:mod:`~helpcue.server.backends` (perception backends for frames and audio),
-:mod:`~helpcue.server.status` (the one error → gRPC status mapping),
-:mod:`~helpcue.server.security` (TLS, bearer tokens, bind rules),
-:mod:`~helpcue.server.metrics` (Prometheus), :mod:`~helpcue.server.logs` (structured logs).
+One concept per module:
+
+- :mod:`~helpcue.server.config`: the frozen :class:`ServerConfig` (file, environment, flags);
+- :mod:`~helpcue.server.app`: :func:`create_server`, :func:`serve`, drain;
+- :mod:`~helpcue.server.servicer`: ``helpcue.v1.NeedService``, proto ↔ engine translation only;
+- :mod:`~helpcue.server.wire`: proto messages → engine inputs and session options, events → proto;
+- :mod:`~helpcue.server.admission`: room for a call (unconfigured streams, unary calls);
+- :mod:`~helpcue.server.sessions`: the live sessions' registry, idle timeout, resume, drain;
+- :mod:`~helpcue.server.processor`: each session's inputs through perception to engine ops;
+- :mod:`~helpcue.server.live`: one attached session: options, pending ops, outputs;
+- :mod:`~helpcue.server.queues`: per-session input queues and their policies;
+- :mod:`~helpcue.server.fair_pool`: blocking jobs of many sessions shared by used time;
+- :mod:`~helpcue.server.session_core`: a session's engine side: its ops, the originating-time rule;
+- :mod:`~helpcue.server.batcher`: the sessions' ops applied and fused in batches on the engine thread;
+- :mod:`~helpcue.server.migration`: moving a session to another bundle version between ticks;
+- :mod:`~helpcue.server.events`: what a session produces before it becomes proto;
+- :mod:`~helpcue.server.status`: the one error → gRPC status mapping;
+- :mod:`~helpcue.server.registry`: the model registry (loaded versions, defaults, canaries);
+- :mod:`~helpcue.server.server_default`: the server's default bundle and its canary;
+- :mod:`~helpcue.server.serving_state`: the registry's state file across restarts;
+- :mod:`~helpcue.server.validation`: load, check and warm up one bundle version;
+- :mod:`~helpcue.server.admin`: ``helpcue.v1.ModelAdmin``, the registry over gRPC;
+- :mod:`~helpcue.server.security`: TLS, bearer tokens, bind rules;
+- :mod:`~helpcue.server.reflection`: gRPC server reflection;
+- :mod:`~helpcue.server.metrics`: Prometheus; :mod:`~helpcue.server.logs`: structured logs;
+- :mod:`~helpcue.server.backends`: the perception stages' former home (they live in
+  :mod:`helpcue.perception`).
 """
 
 from __future__ import annotations

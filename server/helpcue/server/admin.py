@@ -24,9 +24,9 @@ from helpcue.bundle import check_bundle_name
 from helpcue.errors import BundleError, ParameterError, ProtocolError
 from helpcue.proto import model_admin_pb2 as apb
 from helpcue.proto import model_admin_pb2_grpc as apb_grpc
-from helpcue.server.batcher import MigrateTarget, Op
 from helpcue.server.metrics import Metrics
 from helpcue.server.registry import ASSIGNMENT_RULE, ModelRegistry
+from helpcue.server.session_core import MigrateTarget, Op
 from helpcue.server.sessions import SessionRegistry
 from helpcue.server.status import abort, status_for
 from helpcue.server.validation import Check

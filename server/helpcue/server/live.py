@@ -18,9 +18,10 @@ from typing import Any, Literal
 from helpcue.engine import NeedEngine
 from helpcue.errors import BackendError, HelpcueError, InputError, LimitError
 from helpcue.observer import SessionWatch
-from helpcue.server.batcher import Batcher, ClientGaze, Op, SessionCore
+from helpcue.server.batcher import Batcher
 from helpcue.server.events import EndedEvent, EstimateEvent, Event, FatalEvent, RejectedEvent, TranscriptEvent
 from helpcue.server.queues import InputQueue
+from helpcue.server.session_core import ClientGaze, Op, SessionCore
 from helpcue.session import DEFAULT_AUDIO_STALL_S
 from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
 

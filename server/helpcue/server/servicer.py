@@ -35,7 +35,6 @@ from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
 from helpcue.recorder import INPUT_KINDS, OUTPUT_KINDS, SessionRecorder
 from helpcue.server.admission import ConfigWaits, UnaryCalls
-from helpcue.server.batcher import MigrateTarget
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import (
     EndedEvent,
@@ -50,6 +49,7 @@ from helpcue.server.live import LiveSession
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
+from helpcue.server.session_core import MigrateTarget
 from helpcue.server.sessions import SessionRegistry
 from helpcue.server.status import abort, code_number, status_for
 from helpcue.server.wire import (

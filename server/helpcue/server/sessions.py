@@ -1,9 +1,10 @@
-"""Live sessions: the registry, per-session processing, idle timeout, resume, drain.
+"""Live sessions: the registry, idle timeout, resume, drain.
 
 A :class:`~helpcue.server.live.LiveSession` is one attached stream. Its inputs go through an
 :class:`~helpcue.server.queues.InputQueue` (policies there) to the session's *processor*
-task, which runs perception (frames, audio) in the bounded pools, one input at a time in
-arrival order, and hands engine ops to the :class:`~helpcue.server.batcher.Batcher`.
+task (:mod:`helpcue.server.processor`), which runs perception (frames, audio) in the
+bounded pools, one input at a time in arrival order, and hands engine ops to the
+:class:`~helpcue.server.batcher.Batcher`.
 Results come back as events on the session's output queue (at most
 ``max_output_queue``; a client that stops reading ends with RESOURCE_EXHAUSTED).
 
@@ -45,19 +46,18 @@ from dataclasses import dataclass
 from typing import Any
 
 from helpcue.engine import NeedEngine, Session
-from helpcue.errors import DrainingError, HelpcueError, InputError, LimitError, OrderError, ProtocolError
-from helpcue.inputs import Utterance
+from helpcue.errors import DrainingError, InputError, LimitError, ProtocolError
 from helpcue.observer import SessionInfo, SessionObserver
-from helpcue.perception import AudioStage, FrameInput, FrameStage, PerceptionOptions, audio_slices
-from helpcue.server.batcher import Batcher, BatchLimits, ClientGaze, MigrateTarget, Op, SessionCore, UtteranceScore
+from helpcue.perception import FrameInput, PerceptionOptions
+from helpcue.server.batcher import Batcher
 from helpcue.server.config import ServerConfig
-from helpcue.server.events import RejectedEvent, WarningEvent
-from helpcue.server.fair_pool import FairPool
+from helpcue.server.events import WarningEvent
 from helpcue.server.live import LiveSession, SessionOptions
 from helpcue.server.metrics import Metrics
+from helpcue.server.processor import SessionProcessor
 from helpcue.server.queues import InputQueue, Item
-from helpcue.server.status import code_number, status_for
-from helpcue.session import MAX_AUDIO_STALL_S, MAX_PENDING_UTTERANCES
+from helpcue.server.session_core import BatchLimits, ClientGaze, MigrateTarget, Op, SessionCore
+from helpcue.session import MAX_AUDIO_STALL_S
 from helpcue.snapshots import SnapshotKeys, seal, unseal
 
 __all__ = ["SessionRegistry"]
@@ -115,11 +115,12 @@ class SessionRegistry:
         self.perception_pool = perception_pool
         self.asr_pool = asr_pool
         self.perception = perception
-        #: The pools' threads shared by used time between sessions (and ScoreUtterance clients).
-        self.vision = FairPool(perception_pool, config.perception_threads)
-        self.vad = FairPool(vad_pool, config.vad_threads)
-        self.asr = FairPool(asr_pool, config.asr_threads)
-        self.text = FairPool(text_pool, config.text_threads)
+        #: Each session's inputs through perception to the engine ops (its pools shared by used time).
+        self.processor = SessionProcessor(config, perception=perception, metrics=metrics,
+                                          perception_pool=perception_pool, vad_pool=vad_pool, asr_pool=asr_pool,
+                                          text_pool=text_pool)
+        #: The text threads, shared with ScoreUtterance clients.
+        self.text = self.processor.text
         limits = BatchLimits(max_ops=config.max_session_ops_per_batch, max_ticks=config.max_session_ticks_per_batch)
         self.batcher = Batcher(engine_pool, metrics, window_s=config.batch_window_ms / 1000.0, limits=limits)
         self.active: dict[str, LiveSession] = {}
@@ -221,7 +222,8 @@ class SessionRegistry:
             await live.add_op(Op("migrate", MigrateTarget(
                 target, f"version {engine.version} was unloaded while the session was detached",
                 options.center_offset_x_rad, options.center_offset_y_rad), time.monotonic(), 0, "migrate"))
-        live.tasks.append(asyncio.get_running_loop().create_task(self._process(live), name=f"helpcue-session-{sid}"))
+        task = asyncio.get_running_loop().create_task(self.processor.run(live), name=f"helpcue-session-{sid}")
+        live.tasks.append(task)
         logger.info("session opened", extra={"session_id": sid, "resumed": resumed, "bundle": engine.name,
                                              "bundle_version": engine.version})
         return live
@@ -253,7 +255,7 @@ class SessionRegistry:
         # until a full garbage collection, rare in a serving process (app.settle_gc).
         live.tasks.clear()
         live._ops_room.set()
-        for pool in (self.vision, self.vad, self.asr, self.text):
+        for pool in (self.processor.vision, self.processor.vad, self.processor.asr, self.processor.text):
             pool.forget(live.id)
         if self.active.get(live.id) is live:
             del self.active[live.id]
@@ -319,88 +321,6 @@ class SessionRegistry:
         raise InputError(f"no session {session_id!r} with this resume token", field="session_id")
 
     # ------------------------------------------------------------ processing
-    async def _process(self, live: LiveSession) -> None:
-        """Run the session's inputs in order: perception in the pools, ops to the batcher."""
-        frames: FrameStage | None = None
-        audio: AudioStage | None = None
-        try:
-            while True:
-                item = await live.queue.get()
-                if item is None:
-                    return
-                live.busy = True
-                try:
-                    if item.kind == "video_frame":
-                        t = item.payload.capture_time_s
-                        if live.newest_gaze_s is not None and t < live.newest_gaze_s:
-                            # The engine would refuse its gaze sample: say so without decoding.
-                            raise OrderError(f"video frames and gaze samples must be in time order: {t} < "
-                                             f"previous {live.newest_gaze_s}", field="video_frame.capture_time_s")
-                        if frames is None:
-                            frames = FrameStage(self.perception, live.options.camera, watch=live.watch)
-                        t0 = time.monotonic()
-                        sample, fg = await self.vision.run(live.id, frames.process, item.payload)
-                        self.metrics.child("stage_seconds", "frame").observe(time.monotonic() - t0)
-                        if "frame_gaze" in live.options.outputs:
-                            live.emit(fg)
-                        await live.add_op(Op("gaze", sample, item.arrival_s, item.index, item.kind))
-                    elif item.kind == "audio_chunk":
-                        if audio is None:
-                            audio = AudioStage(self.perception, live.options.vocabulary, defer_recognition=True)
-                        t0 = time.monotonic()
-                        utts = []
-                        for piece in audio_slices(*item.payload):  # each its own turn
-                            utts += await self.vad.run(live.id, audio.feed, *piece)
-                            if audio.pending:  # speech found: recognise it (the costly part)
-                                utts += await self.asr.run(live.id, audio.recognize)
-                        audio.end_chunk(*item.payload)
-                        self.metrics.child("stage_seconds", "audio").observe(time.monotonic() - t0)
-                        for u in utts:
-                            await self._add_utterance(live, "asr_utterance", u, item)
-                        await live.add_op(Op("audio_mark", audio.audio_end_s, item.arrival_s, item.index, item.kind))
-                    elif item.kind == "utterance":
-                        # Late ones count too: every utterance not yet consumed by a tick.
-                        if live.ops_waiting("utterance") + live.core.pending_utterances >= MAX_PENDING_UTTERANCES:
-                            raise LimitError(f"already {MAX_PENDING_UTTERANCES} utterances ahead of the gaze stream "
-                                             "or waiting for the engine; send the gaze samples up to them first",
-                                             field="utterance.end_s")
-                        await self._add_utterance(live, "utterance", item.payload, item)
-                    elif item.kind == "end":
-                        if audio is not None:
-                            last = await self.vad.run(live.id, audio.finish)
-                            if audio.pending:
-                                last += await self.asr.run(live.id, audio.recognize)
-                            for u in last:
-                                await self._add_utterance(live, "asr_utterance", u, item, "audio_chunk")
-                        await live.add_op(Op("finish", None, item.arrival_s, item.index, "end"))
-                        return
-                    else:
-                        await live.add_op(Op(item.kind, item.payload, item.arrival_s, item.index, item.kind))
-                except HelpcueError as exc:  # counted in helpcue_inputs_rejected_total when sent
-                    # Through the engine ops, so that it comes out in the order of the inputs.
-                    rejected = RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, item.kind,
-                                             item.index)
-                    await live.add_op(Op("rejected", rejected, item.arrival_s, item.index, item.kind))
-                finally:
-                    live.busy = False
-        except asyncio.CancelledError:
-            raise
-        except Exception as exc:
-            live.fail(exc)
-        finally:
-            # A cancel's traceback keeps this frame: let go of the vision models (several
-            # MB of onnxruntime sessions) and the recogniser stream now.
-            frames = audio = item = None
-
-    async def _add_utterance(self, live: LiveSession, kind: str, utt: Utterance, item: Item,
-                             input_kind: str = "") -> None:
-        """Score ``utt`` on the text threads (by the text model of the version the op
-        stream will be on), then queue it for the engine."""
-        engine = live.scoring_engine
-        p = await self.text.run(live.id, engine.score_texts, [utt.text])
-        await live.add_op(Op(kind, UtteranceScore(utt, float(p[0]), engine), item.arrival_s, item.index,
-                             input_kind or item.kind))
-
     async def submit(self, live: LiveSession, item: Item) -> None:
         """Queue one input of an attached session (called by the servicer's reader)."""
         live.last_input_s = time.monotonic()

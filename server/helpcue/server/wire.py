@@ -16,15 +16,16 @@ from typing import Literal
 
 from helpcue.audio.pcm import check_format
 from helpcue.errors import BackendError, InputError, LimitError, ProtocolError
-from helpcue.inputs import MAX_TIME_S, GazeSample, NeedEstimate, RobotSpeech, Utterance
+from helpcue.inputs import MAX_TIME_S, NeedEstimate, RobotSpeech, Utterance
 from helpcue.perception import FrameGazeEvent, FrameInput
 from helpcue.proto import helpcue_pb2 as pb
-from helpcue.server.batcher import ClientGaze
+from helpcue.proto_inputs import gaze_sample_of
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import Event, MigratedEvent, RejectedEvent, TranscriptEvent, WarningEvent
 from helpcue.server.live import SessionOptions
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
+from helpcue.server.session_core import ClientGaze
 from helpcue.session import DEFAULT_AUDIO_STALL_S, MAX_AUDIO_STALL_S
 from helpcue.vision.config import MAX_FOCAL_PX, MAX_PRINCIPAL_PX
 from helpcue.vocabulary import MAX_SESSION_ENTRIES, Vocabulary
@@ -150,12 +151,7 @@ def gaze_item(g: pb.GazeSample, index: int, now: float, *, input_kind: str = "ga
     """One gaze sample as a queue item; errors name the proto fields under ``field`` (the
     sample's path in its ClientMessage: ``gaze_sample`` or ``gaze_samples.samples[k]``)."""
     try:
-        sample = GazeSample(
-            t_s=g.capture_time_s, gaze_angle_x=g.gaze_angle_x_rad, gaze_angle_y=g.gaze_angle_y_rad,
-            pose_rx=g.pose_rx_rad, pose_ry=g.pose_ry_rad, pose_rz=g.pose_rz_rad,
-            confidence=g.confidence if g.HasField("confidence") else 1.0,
-            face=g.success if g.HasField("success") else True,
-        )
+        sample = gaze_sample_of(g)
     except InputError as exc:
         raise InputError(exc.detail, field=client_field(exc.field).replace("gaze_sample", field, 1)) from None
     return Item("gaze", ClientGaze(sample, input_kind, field), now, index)

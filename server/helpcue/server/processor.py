@@ -1,0 +1,131 @@
+"""A live session's *processor*: its inputs in arrival order, perception in the bounded
+pools, engine ops to the batcher.
+
+One :class:`SessionProcessor` per server holds the pools' threads, shared between
+sessions by used time (:class:`~helpcue.server.fair_pool.FairPool`: vision, speech
+finding, speech recognition, text scoring); :meth:`SessionProcessor.run` is each
+session's task. A frame goes through the session's
+:class:`~helpcue.perception.FrameStage`, audio through its
+:class:`~helpcue.perception.AudioStage` in 1 s slices (found, then recognised), an
+utterance is scored by the text model of the version it will meet; each becomes an op
+(:class:`~helpcue.server.session_core.Op`) in the order of the inputs. An input refused
+here becomes a ``rejected`` op in its place.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+from helpcue.errors import HelpcueError, LimitError, OrderError
+from helpcue.inputs import Utterance
+from helpcue.perception import AudioStage, FrameStage, PerceptionOptions, audio_slices
+from helpcue.server.config import ServerConfig
+from helpcue.server.events import RejectedEvent
+from helpcue.server.fair_pool import FairPool
+from helpcue.server.live import LiveSession
+from helpcue.server.metrics import Metrics
+from helpcue.server.queues import Item
+from helpcue.server.session_core import Op, UtteranceScore
+from helpcue.server.status import code_number, status_for
+from helpcue.session import MAX_PENDING_UTTERANCES
+
+__all__ = ["SessionProcessor"]
+
+
+class SessionProcessor:
+    """Runs each live session's inputs (module docstring)."""
+
+    def __init__(self, config: ServerConfig, *, perception: PerceptionOptions, metrics: Metrics,
+                 perception_pool: ThreadPoolExecutor, vad_pool: ThreadPoolExecutor, asr_pool: ThreadPoolExecutor,
+                 text_pool: ThreadPoolExecutor) -> None:
+        self.perception = perception
+        self.metrics = metrics
+        #: The pools' threads shared by used time between sessions (and ScoreUtterance clients).
+        self.vision = FairPool(perception_pool, config.perception_threads)
+        self.vad = FairPool(vad_pool, config.vad_threads)
+        self.asr = FairPool(asr_pool, config.asr_threads)
+        self.text = FairPool(text_pool, config.text_threads)
+
+    async def run(self, live: LiveSession) -> None:
+        """Run the session's inputs in order: perception in the pools, ops to the batcher."""
+        frames: FrameStage | None = None
+        audio: AudioStage | None = None
+        try:
+            while True:
+                item = await live.queue.get()
+                if item is None:
+                    return
+                live.busy = True
+                try:
+                    if item.kind == "video_frame":
+                        t = item.payload.capture_time_s
+                        if live.newest_gaze_s is not None and t < live.newest_gaze_s:
+                            # The engine would refuse its gaze sample: say so without decoding.
+                            raise OrderError(f"video frames and gaze samples must be in time order: {t} < "
+                                             f"previous {live.newest_gaze_s}", field="video_frame.capture_time_s")
+                        if frames is None:
+                            frames = FrameStage(self.perception, live.options.camera, watch=live.watch)
+                        t0 = time.monotonic()
+                        sample, fg = await self.vision.run(live.id, frames.process, item.payload)
+                        self.metrics.child("stage_seconds", "frame").observe(time.monotonic() - t0)
+                        if "frame_gaze" in live.options.outputs:
+                            live.emit(fg)
+                        await live.add_op(Op("gaze", sample, item.arrival_s, item.index, item.kind))
+                    elif item.kind == "audio_chunk":
+                        if audio is None:
+                            audio = AudioStage(self.perception, live.options.vocabulary, defer_recognition=True)
+                        t0 = time.monotonic()
+                        utts = []
+                        for piece in audio_slices(*item.payload):  # each its own turn
+                            utts += await self.vad.run(live.id, audio.feed, *piece)
+                            if audio.pending:  # speech found: recognise it (the costly part)
+                                utts += await self.asr.run(live.id, audio.recognize)
+                        audio.end_chunk(*item.payload)
+                        self.metrics.child("stage_seconds", "audio").observe(time.monotonic() - t0)
+                        for u in utts:
+                            await self._add_utterance(live, "asr_utterance", u, item)
+                        await live.add_op(Op("audio_mark", audio.audio_end_s, item.arrival_s, item.index, item.kind))
+                    elif item.kind == "utterance":
+                        # Late ones count too: every utterance not yet consumed by a tick.
+                        if live.ops_waiting("utterance") + live.core.pending_utterances >= MAX_PENDING_UTTERANCES:
+                            raise LimitError(f"already {MAX_PENDING_UTTERANCES} utterances ahead of the gaze stream "
+                                             "or waiting for the engine; send the gaze samples up to them first",
+                                             field="utterance.end_s")
+                        await self._add_utterance(live, "utterance", item.payload, item)
+                    elif item.kind == "end":
+                        if audio is not None:
+                            last = await self.vad.run(live.id, audio.finish)
+                            if audio.pending:
+                                last += await self.asr.run(live.id, audio.recognize)
+                            for u in last:
+                                await self._add_utterance(live, "asr_utterance", u, item, "audio_chunk")
+                        await live.add_op(Op("finish", None, item.arrival_s, item.index, "end"))
+                        return
+                    else:
+                        await live.add_op(Op(item.kind, item.payload, item.arrival_s, item.index, item.kind))
+                except HelpcueError as exc:  # counted in helpcue_inputs_rejected_total when sent
+                    # Through the engine ops, so that it comes out in the order of the inputs.
+                    rejected = RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, item.kind,
+                                             item.index)
+                    await live.add_op(Op("rejected", rejected, item.arrival_s, item.index, item.kind))
+                finally:
+                    live.busy = False
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:
+            live.fail(exc)
+        finally:
+            # A cancel's traceback keeps this frame: let go of the vision models (several
+            # MB of onnxruntime sessions) and the recogniser stream now.
+            frames = audio = item = None
+
+    async def _add_utterance(self, live: LiveSession, kind: str, utt: Utterance, item: Item,
+                             input_kind: str = "") -> None:
+        """Score ``utt`` on the text threads (by the text model of the version the op
+        stream will be on), then queue it for the engine."""
+        engine = live.scoring_engine
+        p = await self.text.run(live.id, engine.score_texts, [utt.text])
+        await live.add_op(Op(kind, UtteranceScore(utt, float(p[0]), engine), item.arrival_s, item.index,
+                             input_kind or item.kind))
