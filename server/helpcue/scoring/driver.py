@@ -1,10 +1,10 @@
 """The engine side of scoring: the server's watermark rule applied to a stream of inputs.
 
 :class:`Driver` applies *ops* (the engine inputs a live session's processor produces)
-exactly as :class:`helpcue.server.session_core.SessionCore` does: after each op the session
-advances to its watermark (:func:`helpcue.session.watermark_s`: the newest gaze time, or
-the newest audio time when that is earlier and audio has not stalled, minus
-``lateness_budget_s``); ``finish`` (the client's ``End``) advances to the newest input.
+exactly as :class:`helpcue.server.session_core.SessionCore` does, with the same
+:class:`~helpcue.watermark.Watermark`: after each op the session advances to its
+watermark (the newest gaze time, or the newest audio time when that is earlier and audio
+has not stalled, minus ``lateness_budget_s``); ``finish`` (the client's ``End``) advances to the newest input.
 Ticks are kept and fused in one call. A driver with a watch (:mod:`helpcue.observer`)
 tells it, after each op, the gaze, utterance or robot speech the op gave the engine and the
 Center calibration as of the newest tick (:func:`split_gaze_blocks` makes that once per
@@ -25,7 +25,8 @@ from helpcue.errors import HelpcueError
 from helpcue.inputs import GazeSample, NeedEstimate
 from helpcue.observer import SessionWatch
 from helpcue.scoring.stages import GazeArrays
-from helpcue.session import DEFAULT_AUDIO_STALL_S, Tick, watermark_s
+from helpcue.session import DEFAULT_AUDIO_STALL_S, Tick
+from helpcue.watermark import Watermark
 
 __all__ = ["Driver", "ScoredUtterance", "compare_estimates", "merged_ops", "split_gaze_blocks"]
 
@@ -56,11 +57,8 @@ class Driver:
                  audio_stall_s: float = DEFAULT_AUDIO_STALL_S, *, watch: SessionWatch | None = None) -> None:
         self.session = session
         self.watch = watch
-        self.budget = lateness_budget_s
-        self.audio_stall_s = audio_stall_s
-        self.gaze_t: float | None = None
-        self.audio_t: float | None = None
-        self.target: float | None = None
+        #: The originating-time rule's state (:mod:`helpcue.watermark`), as a live session's.
+        self.watermark = Watermark(lateness_budget_s, audio_stall_s)
         self.ticks: list[Tick] = []
         self.utterances: list[ScoredUtterance] = []
         self.rejected: list[str] = []
@@ -75,12 +73,12 @@ class Driver:
             try:
                 if kind == "gaze":
                     self.session.push_gaze(payload)
-                    self.gaze_t = payload.t_s
+                    self.watermark.gaze_t = payload.t_s
                 elif kind == "gaze_block":
                     if len(payload[0]) == 0:
                         continue
                     self.session.push_gaze_arrays(*payload)
-                    self.gaze_t = float(payload[0][-1])
+                    self.watermark.gaze_t = float(payload[0][-1])
                 elif kind == "utterance":
                     utt, source = payload
                     t1 = time.perf_counter()
@@ -90,7 +88,7 @@ class Driver:
                 elif kind == "robot_speech":
                     self.session.push_robot_speech(payload)
                 elif kind == "audio_mark":
-                    self.audio_t = float(payload)
+                    self.watermark.audio_t = float(payload)
                 elif kind == "finish":
                     last = state.last_input_s
                     if last is not None:
@@ -101,11 +99,10 @@ class Driver:
             except HelpcueError as exc:
                 self.rejected.append(f"{kind}: {exc}")
                 continue
-            w = watermark_s(self.gaze_t, self.audio_t, lateness_budget_s=self.budget,
-                            audio_stall_s=self.audio_stall_s)
-            if w is not None and (self.target is None or w > self.target):
+            w = self.watermark.due_s()
+            if w is not None:
                 self.ticks.extend(state.collect(w))
-                self.target = w
+                self.watermark.reached(w)
             if self.watch is not None:
                 self._tell_watch(self.watch, kind, payload)
         self.engine_s += time.perf_counter() - t0 - (self.text_s - text0)

@@ -44,7 +44,8 @@ from helpcue.inputs import GazeSample, RobotSpeech, Utterance
 from helpcue.server.events import Event, MigratedEvent, RejectedEvent, TranscriptEvent, WarningEvent
 from helpcue.server.migration import migrate_session
 from helpcue.server.status import code_number, status_for
-from helpcue.session import DEFAULT_AUDIO_STALL_S, Tick, audio_stalled, watermark_s
+from helpcue.session import DEFAULT_AUDIO_STALL_S, Tick
+from helpcue.watermark import Watermark
 
 __all__ = ["BatchLimits", "ClientGaze", "MigrateTarget", "Op", "SessionCore", "TickItem", "UtteranceScore"]
 
@@ -124,17 +125,14 @@ class SessionCore:
         audio_stall_s: float = DEFAULT_AUDIO_STALL_S,
     ) -> None:
         self.session = session
-        self.audio_stall_s = audio_stall_s
         self.max_input_gap_s = max_input_gap_s
         self.engine: NeedEngine = session.engine
-        self.lateness_budget_s = lateness_budget_s
+        #: The originating-time rule's state (:mod:`helpcue.watermark`).
+        self.watermark = Watermark(lateness_budget_s, audio_stall_s, target_s=session.state.last_tick_s)
         self.decimation = max(1, decimation)
         self.want_estimates = want_estimates
         self.want_transcripts = want_transcripts
         self.rate_hz = session.engine.params.fusion.rate_hz
-        self.gaze_t: float | None = None
-        self.audio_t: float | None = None
-        self.target_s: float | None = session.state.last_tick_s
         self.last_estimate_s = session.state.last_tick_s or 0.0
         self.finished = False
         self.audio_stalled = False
@@ -150,24 +148,29 @@ class SessionCore:
         """Ticks are still due from an op applied in an earlier batch."""
         return self._backlog is not None
 
-    def watermark(self) -> float | None:
-        return watermark_s(self.gaze_t, self.audio_t, lateness_budget_s=self.lateness_budget_s,
-                           audio_stall_s=self.audio_stall_s)
+    @property
+    def lateness_budget_s(self) -> float:
+        return self.watermark.lateness_budget_s
+
+    @property
+    def audio_stall_s(self) -> float:
+        return self.watermark.audio_stall_s
 
     def _stall_warning(self) -> WarningEvent | None:
         """A warning when audio has just become stalled (once per stall)."""
-        stalled = audio_stalled(self.gaze_t, self.audio_t, self.audio_stall_s)
+        wm = self.watermark
+        stalled = wm.audio_stalled
         was, self.audio_stalled = self.audio_stalled, stalled
         if not stalled or was:
             return None
         self.audio_stalls += 1
-        assert self.audio_t is not None and self.gaze_t is not None
+        assert wm.audio_t is not None and wm.gaze_t is not None
         return WarningEvent(
             "audio_stalled",
-            f"no audio after {self.audio_t:.3f} s while the gaze is at {self.gaze_t:.3f} s (more than "
-            f"audio_stall_s={self.audio_stall_s:g} s behind): estimates no longer wait for audio; utterances "
+            f"no audio after {wm.audio_t:.3f} s while the gaze is at {wm.gaze_t:.3f} s (more than "
+            f"audio_stall_s={wm.audio_stall_s:g} s behind): estimates no longer wait for audio; utterances "
             "from audio sent later that ended before the last estimate count as late",
-            self.audio_t,
+            wm.audio_t,
             self.audio_stalls,
         )
 
@@ -199,18 +202,18 @@ class SessionCore:
                     else:
                         sample, where = payload, "video_frame" if input_kind == "video_frame" else "gaze_sample"
                     time_field = f"{where}.capture_time_s"
-                    self._check_gap(sample.t_s, self.gaze_t, time_field)
+                    self._check_gap(sample.t_s, self.watermark.gaze_t, time_field)
                     try:
                         session.push_gaze(sample)
                     except HelpcueError as exc:
                         if exc.field == "gaze.t_s":  # order and start_s: the sample's own time
                             raise type(exc)(exc.detail, field=time_field) from None
                         raise
-                    self.gaze_t = sample.t_s
+                    self.watermark.gaze_t = sample.t_s
                 elif kind in ("utterance", "asr_utterance"):
                     scored: UtteranceScore = op.payload
                     utt = scored.utterance
-                    known = [x for x in (self.gaze_t, self.audio_t) if x is not None]
+                    known = [x for x in (self.watermark.gaze_t, self.watermark.audio_t) if x is not None]
                     self._check_gap(utt.end_s, max(known) if known else None, "utterance.end_s")
                     late_before = state.late_utterances
                     p = scored.p_help
@@ -233,9 +236,9 @@ class SessionCore:
                     speech: RobotSpeech = op.payload
                     session.push_robot_speech(speech)
                 elif kind == "audio_mark":
-                    self._check_gap(float(op.payload), self.audio_t, "audio_chunk.capture_time_s",
+                    self._check_gap(float(op.payload), self.watermark.audio_t, "audio_chunk.capture_time_s",
                                     what="audio up to")
-                    self.audio_t = float(op.payload)
+                    self.watermark.audio_t = float(op.payload)
                 elif kind == "migrate":
                     items.append(self._migrate(op.payload))
                     session, state = self.session, self.session.state
@@ -258,12 +261,12 @@ class SessionCore:
                 code = code_number(status_for(exc))
                 items.append(RejectedEvent(code, exc.field, exc.detail, input_kind, op.index))
                 continue
-            if self.audio_t is not None:
+            if self.watermark.audio_t is not None:
                 warning = self._stall_warning()
                 if warning is not None:
                     items.append(warning)
-            w = self.watermark()
-            if w is not None and (self.target_s is None or w > self.target_s):
+            w = self.watermark.due_s()
+            if w is not None:
                 self._backlog = (w, op.arrival_s, False)
                 budget = self._collect_backlog(items, budget)
                 if self._backlog is not None:
@@ -290,7 +293,7 @@ class SessionCore:
             if finish:
                 self.finished = True
             else:
-                self.target_s = until
+                self.watermark.reached(until)
         return budget
 
     def _migrate(self, target: MigrateTarget) -> MigratedEvent:
