@@ -29,13 +29,12 @@ import grpc
 from google.protobuf.message import DecodeError
 
 from helpcue.engine import NeedEngine
-from helpcue.errors import BackendError, HelpcueError, InputError, ProtocolError
+from helpcue.errors import BackendError, DrainingError, HelpcueError, InputError, ProtocolError
 from helpcue.inputs import Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
 from helpcue.recorder import INPUT_KINDS, OUTPUT_KINDS, SessionRecorder
 from helpcue.server.admission import ConfigWaits, UnaryCalls
-from helpcue.server.batcher import MigrateTarget
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import (
     EndedEvent,
@@ -50,8 +49,9 @@ from helpcue.server.live import LiveSession
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
+from helpcue.server.session_core import MigrateTarget
 from helpcue.server.sessions import SessionRegistry
-from helpcue.server.status import DrainingError, abort, code_number, status_for
+from helpcue.server.status import abort, code_number, status_for
 from helpcue.server.wire import (
     END_REASONS,
     client_field,
