@@ -96,13 +96,13 @@ def default_engine_params() -> EngineParams:
 
     The paper fixes the window (20) but not the fusion rate; labels are per second, so
     the fusion runs at 1 Hz and its window spans 20 s of behaviour. The language
-    interpolation (the last utterance's P(help) held for 20 s) and the fusion model were chosen by
+    interpolation (the last utterance's P(help) ramped down to neutral over 30 s) and the fusion model were chosen by
     ``helpcue_export.design_sweep`` on training participants only
     (``reports/design_sweep.md``).
     """
     return EngineParams(
         gaze_analyzer=GazeAnalyzerParams(),
-        language=LanguageParams(interpolation="hold", horizon_s=20.0, neutral=0.0),
+        language=LanguageParams(interpolation="linear", horizon_s=30.0, neutral=0.0),
         fusion=FusionParams(rate_hz=1.0, window_len=20, threshold=0.5),
     )
 
