@@ -58,14 +58,14 @@ def test_a_chunk_fed_in_slices_gives_the_utterances_of_the_whole_chunk(server: R
     assert out[-1].ended.reason == pb.END_REASON_CLIENT_END
 
 
-def test_the_server_working_on_a_sessions_audio_is_not_idleness(server: RunningServer, speech: bytes) -> None:
-    """Three 10 s chunks of speech take the recogniser longer than the 3 s idle timeout
-    after the client has sent them all."""
-    t0 = time.monotonic()
-    with server.client() as c:
+def test_the_server_working_on_a_sessions_audio_is_not_idleness(default_bundle_dir: object, speech: bytes) -> None:
+    """Three 10 s chunks of speech take the recogniser longer than a 1 s idle timeout
+    after the client has sent them all (about 3 s of recognition on one idle core here)."""
+    with RunningServer(metrics_port=None, idle_timeout_s=1.0) as server, server.client() as c:
+        t0 = time.monotonic()
         out = run_session(c, m.session_config(lateness_budget_s=0.5, backpressure=True),
                           [m.audio_chunk(10.0 * k, speech) for k in range(3)])
-    assert time.monotonic() - t0 > 3.0  # the test means something only if the work outlasted the timeout
+    assert time.monotonic() - t0 > 1.0  # the test means something only if the work outlasted the timeout
     assert out[-1].ended.reason == pb.END_REASON_CLIENT_END
     assert sum(o.HasField("transcript") for o in out) >= 9
 

@@ -61,3 +61,33 @@ def test_a_server_started_with_another_recogniser_transcribes_with_it(engine: Ne
     texts = [t.text for t in got]
     assert texts != whisper
     assert all(t == t.lower() and not any(c in t for c in ",.?!") for t in texts), texts
+
+
+def test_pocketsphinx_sessions_do_not_share_a_decoder() -> None:
+    """pocketsphinx keeps one decoder with state from one utterance to the next (and one
+    stream at a time), so each session has its own: two sessions fed in turns, chunk by
+    chunk, hear what each hears alone. With one shared decoder, a session starting an
+    utterance ended the other's, and transcripts depended on the other session's audio."""
+    options = PerceptionOptions(asr_backend="pocketsphinx")
+    clips = [DATA / "speech" / "whisper_jfk.flac", DATA / "speech" / "arctic_a0024.wav"]
+    pcm = [(np.clip(decode_file(p), -1, 1) * 32767).astype("<i2").tobytes() for p in clips]
+
+    def alone(data: bytes) -> list[tuple[float, float, str]]:
+        stage = AudioStage(options)
+        out = []
+        for i in range(0, len(data), 3200):
+            out += stage.feed(i / 32000, 16000, 1, data[i:i + 3200])
+        return [(u.start_s, u.end_s, u.text) for u in out + stage.finish()]
+
+    want = [alone(d) for d in pcm]
+    assert all(want), want
+    stages = [AudioStage(options), AudioStage(options)]
+    got: list[list[tuple[float, float, str]]] = [[], []]
+    for i in range(0, max(map(len, pcm)), 3200):  # 0.1 s of each session in turn
+        for k in (0, 1):
+            if i < len(pcm[k]):
+                heard = stages[k].feed(i / 32000, 16000, 1, pcm[k][i:i + 3200])
+                got[k] += [(u.start_s, u.end_s, u.text) for u in heard]
+    for k in (0, 1):
+        got[k] += [(u.start_s, u.end_s, u.text) for u in stages[k].finish()]
+    assert got == want

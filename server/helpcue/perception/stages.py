@@ -199,6 +199,12 @@ class AudioStage:
 
     _recognizers: ClassVar[dict[tuple[str, str | None], Any]] = {}
     _lock = threading.Lock()
+    #: Backends whose recogniser holds decoding state from one utterance to the next
+    #: (pocketsphinx's one decoder, its cepstral mean adapted to what it heard, and one
+    #: stream at a time): each session gets its own, so that what a session is told
+    #: depends on its own audio only, and two sessions cannot end each other's streams.
+    #: faster-whisper and vosk models are shared (their state lives in each stream).
+    STATEFUL_BACKENDS: ClassVar[frozenset[str]] = frozenset({"pocketsphinx"})
 
     def __init__(self, options: PerceptionOptions, vocabulary: Vocabulary = NO_VOCABULARY, *,
                  defer_recognition: bool = False) -> None:
@@ -209,25 +215,32 @@ class AudioStage:
         self._options = options
         self.vocabulary = vocabulary
         self._defer = defer_recognition
+        self._own_recognizer: Any = None
         self._transcriber: Any = None
         self._format: tuple[int, int] | None = None
         self.audio_end_s: float | None = None
 
     def _recognizer(self) -> Any:
         key = (self._options.asr_backend, self._options.asr_model_dir)
+        if key[0] in self.STATEFUL_BACKENDS:
+            if self._own_recognizer is None:
+                self._own_recognizer = self._load(key)
+            return self._own_recognizer
         with self._lock:
             if key not in self._recognizers:
-                try:
-                    from helpcue.audio.asr import AsrOptions, create_recognizer
-
-                    self._recognizers[key] = create_recognizer(
-                        AsrOptions(backend=key[0], model_dir=key[1])
-                    )
-                except ImportError as exc:
-                    raise BackendError(f"speech recognition is not installed: {exc}", field="audio_chunk") from None
-                except HelpcueError as exc:
-                    raise BackendError(f"the speech recogniser cannot be loaded: {exc}", field="audio_chunk") from None
+                self._recognizers[key] = self._load(key)
             return self._recognizers[key]
+
+    @staticmethod
+    def _load(key: tuple[str, str | None]) -> Any:
+        try:
+            from helpcue.audio.asr import AsrOptions, create_recognizer
+
+            return create_recognizer(AsrOptions(backend=key[0], model_dir=key[1]))
+        except ImportError as exc:
+            raise BackendError(f"speech recognition is not installed: {exc}", field="audio_chunk") from None
+        except HelpcueError as exc:
+            raise BackendError(f"the speech recogniser cannot be loaded: {exc}", field="audio_chunk") from None
 
     def feed(self, capture_time_s: float, sample_rate_hz: int, channels: int, pcm16: bytes) -> list[Utterance]:
         from helpcue.audio.pcm import check_format
