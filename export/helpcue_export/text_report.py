@@ -170,12 +170,11 @@ def evaluate_text_models(seed: int = 0) -> dict[str, Any]:
         "data": {"counts": count_table(rows), "sha256": utterances_sha256(rows)},
         "threshold": THRESHOLD, "seed": seed, "models": {},
     }
-    for name in MODELS:
-        t0 = time.perf_counter()
-        predict = predictors[name]
+
+    def measures(predict: Predictor) -> dict[str, Any]:
         held_out, _ = _heldout(train, held, predict, seed)
         probes = predict(train, list(ACK_PROBES))
-        report["models"][name] = {
+        return {
             "cv": _cv(train, predict, seed),
             "heldout": held_out,
             "cross_task": _cross_task(rows, predict),
@@ -183,39 +182,35 @@ def evaluate_text_models(seed: int = 0) -> dict[str, Any]:
                                        "mean": float(probes.mean()), "max": float(probes.max()),
                                        "share_above_threshold": float(np.mean(probes >= THRESHOLD))},
         }
+
+    for name in MODELS:
+        t0 = time.perf_counter()
+        report["models"][name] = measures(predictors[name])
         logger.info("%s evaluated in %.1f s", name, time.perf_counter() - t0)
+
     # The trivial baseline every F1 above is read against: "always help-seeking".
     def always(_train: Sequence[LabelledUtterance], test: Sequence[str]) -> npt.NDArray[np.float64]:
         return np.ones(len(test))
 
-    held_out, _ = _heldout(train, held, always, seed)
-    report["baselines"] = {"always_help": {"cv": _cv(train, always, seed), "heldout": held_out,
-                                           "cross_task": _cross_task(rows, always)}}
+    report["baselines"] = {"always_help": measures(always)}
     return report
 
 
+def _row(name: str, m: dict[str, Any]) -> str:
+    cv, h, x, a = m["cv"], m["heldout"], m["cross_task"], m["acknowledgement_probes"]
+    lo, hi = h["ci95"]["f1"]
+    return (f"| {name} | {cv['f1']['mean']:.3f} ± {cv['f1']['sd']:.3f} | {h['precision']:.3f} "
+            f"| {h['recall']:.3f} | {h['f1']:.3f} [{lo:.3f}, {hi:.3f}] | {x['without_lego']['f1']:.3f} "
+            f"| {x['without_msdc']['f1']:.3f} | {x['without_iglu']['recall']:.3f} | {a['mean']:.3f} / {a['max']:.3f} |")
+
+
 def markdown_table(report: dict[str, Any]) -> str:
-    """The report's main numbers as a markdown table."""
+    """The report's main numbers as a markdown table, the baselines last."""
     lines = ["| model | CV F1 (mean ± sd) | held-out P | held-out R | held-out F1 [95 % CI] "
              "| Lego F1 (w/o Lego) | MSDC F1 (w/o MSDC) | IGLU R (w/o IGLU) | ack probes mean / max P |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for name, m in report["models"].items():
-        cv, h, x, a = m["cv"], m["heldout"], m["cross_task"], m["acknowledgement_probes"]
-        lo, hi = h["ci95"]["f1"]
-        lines.append(
-            f"| {name} | {cv['f1']['mean']:.3f} ± {cv['f1']['sd']:.3f} | {h['precision']:.3f} "
-            f"| {h['recall']:.3f} | {h['f1']:.3f} [{lo:.3f}, {hi:.3f}] | {x['without_lego']['f1']:.3f} "
-            f"| {x['without_msdc']['f1']:.3f} | {x['without_iglu']['recall']:.3f} | {a['mean']:.3f} / {a['max']:.3f} |"
-        )
-    for name, b in report.get("baselines", {}).items():
-        cv, h, x = b["cv"], b["heldout"], b["cross_task"]
-        lo, hi = h["ci95"]["f1"]
-        lines.append(
-            f"| baseline: {name.replace('_', ' ')} | {cv['f1']['mean']:.3f} ± {cv['f1']['sd']:.3f} "
-            f"| {h['precision']:.3f} "
-            f"| {h['recall']:.3f} | {h['f1']:.3f} [{lo:.3f}, {hi:.3f}] | {x['without_lego']['f1']:.3f} "
-            f"| {x['without_msdc']['f1']:.3f} | {x['without_iglu']['recall']:.3f} | 1.000 / 1.000 |"
-        )
+    lines += [_row(name, m) for name, m in report["models"].items()]
+    lines += [_row(f"baseline: {name.replace('_', ' ')}", m) for name, m in report.get("baselines", {}).items()]
     return "\n".join(lines)
 
 

@@ -6,7 +6,7 @@ Runtime code (the batch scorer uses it; training re-exports it from
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -58,21 +58,24 @@ def best_threshold(y_true: npt.ArrayLike, p: npt.ArrayLike, grid: Sequence[float
     return min(candidates, key=lambda th: abs(th - 0.5))
 
 
+def _group_resamples(groups: npt.ArrayLike, n_boot: int, seed: int) -> Iterator[np.ndarray]:
+    """Row indices of ``n_boot`` resamples of whole groups (participants) with replacement."""
+    g = np.asarray(groups)
+    rng = np.random.default_rng(seed)
+    ids = np.unique(g)
+    index = {k: np.flatnonzero(g == k) for k in ids.tolist()}
+    for _ in range(n_boot):
+        pick = rng.choice(ids, size=len(ids), replace=True)
+        yield np.concatenate([index[k] for k in pick.tolist()])
+
+
 def bootstrap_f1_ci(
     y_true: npt.ArrayLike, y_pred: npt.ArrayLike, groups: npt.ArrayLike, *, n_boot: int = 1000, seed: int = 0
 ) -> tuple[float, float]:
     """95 % interval of F1, resampling whole groups (participants) with replacement."""
     t = np.asarray(y_true, dtype=bool)
     p = np.asarray(y_pred, dtype=bool)
-    g = np.asarray(groups)
-    rng = np.random.default_rng(seed)
-    ids = np.unique(g)
-    index = {k: np.flatnonzero(g == k) for k in ids.tolist()}
-    f1s = []
-    for _ in range(n_boot):
-        pick = rng.choice(ids, size=len(ids), replace=True)
-        rows = np.concatenate([index[k] for k in pick.tolist()])
-        f1s.append(prf(t[rows], p[rows])["f1"])
+    f1s = [prf(t[rows], p[rows])["f1"] for rows in _group_resamples(groups, n_boot, seed)]
     lo, hi = np.percentile(f1s, [2.5, 97.5])
     return float(lo), float(hi)
 
@@ -86,15 +89,8 @@ def bootstrap_f1_difference_ci(
     t = np.asarray(y_true, dtype=bool)
     a = np.asarray(pred_a, dtype=bool)
     b = np.asarray(pred_b, dtype=bool)
-    g = np.asarray(groups)
-    rng = np.random.default_rng(seed)
-    ids = np.unique(g)
-    index = {k: np.flatnonzero(g == k) for k in ids.tolist()}
-    diffs = []
-    for _ in range(n_boot):
-        pick = rng.choice(ids, size=len(ids), replace=True)
-        rows = np.concatenate([index[k] for k in pick.tolist()])
-        diffs.append(prf(t[rows], a[rows])["f1"] - prf(t[rows], b[rows])["f1"])
+    diffs = [prf(t[rows], a[rows])["f1"] - prf(t[rows], b[rows])["f1"]
+             for rows in _group_resamples(groups, n_boot, seed)]
     lo, hi = np.percentile(diffs, [2.5, 97.5])
     return float(lo), float(hi)
 
