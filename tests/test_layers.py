@@ -34,7 +34,7 @@ def test_the_package_keeps_its_layer_contracts() -> None:
 
 @pytest.mark.parametrize(("module", "line", "broken"), [
     # scoring may not import the server (nor the server scoring)
-    ("scoring/driver.py", "import helpcue.server.config", "engine ← perception ← scoring / server ← commands"),
+    ("scoring/offline.py", "import helpcue.server.config", "engine ← perception ← scoring / server ← commands"),
     # the engine may not import perception
     ("session.py", "import helpcue.perception", "engine ← perception ← scoring / server ← commands"),
     # perception may not import the server

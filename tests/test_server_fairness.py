@@ -25,10 +25,12 @@ from typing import Any
 
 import grpc
 import pytest
+from helpcue.driver import BatchLimits
 from helpcue.engine import NeedEngine
 from helpcue.inputs import GazeSample
+from helpcue.ops import GazeOp, Op, Origin, UtteranceOp
 from helpcue.server.batcher import run_batch
-from helpcue.server.session_core import BatchLimits, ClientGaze, Op, SessionCore, UtteranceScore
+from helpcue.server.session_core import SessionCore
 from helpcue_client import Client
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
@@ -213,7 +215,7 @@ def test_an_audio_chunk_longer_than_the_limit_is_rejected(server: RunningServer)
 
 # ------------------------------------------------------------------ the engine side (pure)
 def ops_of(samples: list[GazeSample]) -> list[Op]:
-    return [Op("gaze", ClientGaze(s, "gaze_sample", "gaze_sample"), 0.0, i) for i, s in enumerate(samples)]
+    return [GazeOp(s, "gaze_sample", Origin(0.0, i, "gaze_sample")) for i, s in enumerate(samples)]
 
 
 def drain(core: SessionCore, ops: list[Op], limits: BatchLimits) -> tuple[list[Any], list[int], list[int]]:
@@ -248,13 +250,13 @@ def test_a_batch_carries_over_what_exceeds_its_limits(engine: NeedEngine) -> Non
 
 
 def test_utterances_scored_before_a_migration_are_scored_again(engine: NeedEngine) -> None:
-    """An UtteranceScore made by another version's text model is not trusted as it is."""
+    """A P(help) given by another version's text model is not trusted as it is."""
     from helpcue.inputs import Utterance
 
     core = SessionCore(engine.new_session(), lateness_budget_s=0.0, decimation=1, want_estimates=True,
                        want_transcripts=True)
     other = NeedEngine(engine.ref, engine.text, engine.fusion)  # same models, another engine object
     utt = Utterance(0.1, 0.5, "where does this piece go")
-    ((events, _),) = run_batch([(core, [Op("utterance", UtteranceScore(utt, 0.123, other), 0.0, 1)])])
+    ((events, _),) = run_batch([(core, [UtteranceOp(utt, "client", 0.123, other, Origin(0.0, 1, "utterance"))])])
     want = float(engine.score_texts([utt.text])[0])
     assert [e.p_help for e in events if hasattr(e, "p_help")] == [want]

@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 from helpcue.engine import NeedEngine
 from helpcue.errors import ParameterError
+from helpcue.inputs import Utterance
 from helpcue.observer import SessionInfo
+from helpcue.ops import FinishOp, GazeBlockOp, UtteranceOp
 from helpcue.scoring import parse_input, score_input
-from helpcue.scoring.driver import split_gaze_blocks
+from helpcue.scoring.offline import split_gaze_blocks
 from helpcue.server.config import ServerConfig
 from helpcue.viewer import layout
 from helpcue.viewer.live import MAX_QUEUED_FRAMES, LiveViewer, ViewerOptions
@@ -179,11 +181,12 @@ def test_the_viewer_queue_drops_frames_rather_than_grow(engine: NeedEngine) -> N
 def test_split_gaze_blocks_keeps_every_sample_in_order() -> None:
     t = np.arange(0.0, 3.0, 1 / 30)
     cols = (t, t * 0, t * 0, t * 0 + 1, t > -1)
-    out = split_gaze_blocks([("utterance", None), ("gaze_block", cols), ("finish", None)], 1.0)
-    blocks = [p for k, p in out if k == "gaze_block"]
-    assert [k for k, _p in out] == ["utterance", "gaze_block", "gaze_block", "gaze_block", "finish"]
-    assert np.array_equal(np.concatenate([b[0] for b in blocks]), t)
-    assert [float(b[0][0]) for b in blocks] == [0.0, pytest.approx(1.0), pytest.approx(2.0)]
+    utt = UtteranceOp(Utterance(0.0, 0.5, "hello"))
+    out = split_gaze_blocks([utt, GazeBlockOp(*cols), FinishOp()], 1.0)
+    blocks = [op for op in out if isinstance(op, GazeBlockOp)]
+    assert [type(op) for op in out] == [UtteranceOp, GazeBlockOp, GazeBlockOp, GazeBlockOp, FinishOp]
+    assert np.array_equal(np.concatenate([b.t_s for b in blocks]), t)
+    assert [float(b.t_s[0]) for b in blocks] == [0.0, pytest.approx(1.0), pytest.approx(2.0)]
 
 
 def test_watching_a_scored_recording_does_not_change_it(engine: NeedEngine, tmp_path: Path) -> None:

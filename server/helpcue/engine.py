@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -216,5 +216,7 @@ class Session:
         last = self.state.last_input_s
         return [] if last is None else self.advance(last)
 
-    def snapshot(self) -> bytes:
-        return self.state.snapshot(bundle=self.engine.name, bundle_version=self.engine.version)
+    def snapshot(self, **extra: Any) -> bytes:
+        """The session's state as JSON bytes, naming its bundle; ``extra`` is stored alongside
+        (the op-stream driver keeps its watermark there: :meth:`helpcue.driver.SessionDriver.snapshot`)."""
+        return self.state.snapshot(bundle=self.engine.name, bundle_version=self.engine.version, **extra)

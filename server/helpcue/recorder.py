@@ -15,9 +15,18 @@ server returned (schemas: ``protos/helpcue/v1/helpcue.proto``, embedded in the f
     /helpcue/input/utterance      helpcue.v1.Utterance
     /helpcue/input/robot_speech   helpcue.v1.RobotSpeech
     /helpcue/input/end            helpcue.v1.End
+    /helpcue/input/migrate        helpcue.v1.Migrate           a move to another version, as applied
     /helpcue/output/estimate      helpcue.v1.NeedEstimate
     /helpcue/output/transcript    helpcue.v1.Transcript        (also warning, input_rejected,
-    /helpcue/output/...                                          frame_gaze, ended)
+    /helpcue/output/...                                          frame_gaze, migrated, ended)
+
+Every op the server applies is in the file, so every session replays: the client's inputs
+as they arrived, and each move to another version (``Migrate``, asked by the client or
+made by the server when an operator unloaded the version) as the server applied it, with
+the version it moved to and the ``sequence`` of the newest client input applied before it
+(a replay applies it right after that input). A session resumed with a token is recorded
+with the snapshot it continued from in its config (``resume_snapshot``, the token left
+out), so its recording replays alone too.
 
 Times: a message's MCAP ``log_time`` is its *originating* time (capture time; the end of
 an utterance or robot speech; an estimate's tick) in nanoseconds of the session clock, so
@@ -58,6 +67,7 @@ from helpcue.proto import helpcue_pb2 as pb
 from helpcue.threads import machine_fingerprint
 
 __all__ = [
+    "APPLIED_KINDS",
     "FORMAT",
     "INPUT_KINDS",
     "OUTPUT_KINDS",
@@ -72,18 +82,20 @@ logger = logging.getLogger(__name__)
 
 #: Value of the ``format`` key of the file's ``helpcue`` metadata record.
 FORMAT = "helpcue.session.v1"
-#: ``ClientMessage`` fields recorded as inputs (the config has its own channel).
+#: ``ClientMessage`` fields recorded as inputs as they arrive (the config has its own channel).
 INPUT_KINDS: tuple[str, ...] = (
     "video_frame", "gaze_sample", "gaze_samples", "audio_chunk", "utterance", "robot_speech", "end",
 )
+#: Inputs recorded as the server applied them (:meth:`SessionRecorder.migration`).
+APPLIED_KINDS: tuple[str, ...] = ("migrate",)
 #: ``ServerMessage`` fields recorded as outputs.
 OUTPUT_KINDS: tuple[str, ...] = (
-    "started", "estimate", "transcript", "warning", "input_rejected", "frame_gaze", "ended",
+    "started", "estimate", "transcript", "warning", "input_rejected", "frame_gaze", "migrated", "ended",
 )
 _INPUT_TYPES: dict[str, type[Message]] = {
     "video_frame": pb.VideoFrame, "gaze_sample": pb.GazeSample, "gaze_samples": pb.GazeSamples,
     "audio_chunk": pb.AudioChunk,
-    "utterance": pb.Utterance, "robot_speech": pb.RobotSpeech, "end": pb.End,
+    "utterance": pb.Utterance, "robot_speech": pb.RobotSpeech, "end": pb.End, "migrate": pb.Migrate,
 }
 
 
@@ -91,7 +103,7 @@ def topic_for(kind: str) -> str:
     """The channel topic of an input or output kind (``"config"``, ``"gaze_sample"``, ``"estimate"``...)."""
     if kind in ("config", "started"):
         return f"/helpcue/{kind}"
-    if kind in INPUT_KINDS:
+    if kind in INPUT_KINDS or kind in APPLIED_KINDS:
         return f"/helpcue/input/{kind}"
     if kind in OUTPUT_KINDS:
         return f"/helpcue/output/{kind}"
@@ -126,7 +138,8 @@ class SessionRecorder:
     """Write one session to ``folder/<session_id>.mcap`` (``.1.mcap``, ... if taken).
 
     Call :meth:`input` for every client message after the config (in arrival order),
-    :meth:`output` for every server message, and :meth:`close` once at the end.
+    :meth:`migration` for every move to another version as it is applied, :meth:`output`
+    for every server message, and :meth:`close` once at the end.
     Messages are written in compressed chunks of about ``chunk_size_bytes``: if the
     process dies, what was in the last unfinished chunk is lost, the rest reads back.
     """
@@ -187,6 +200,11 @@ class SessionRecorder:
             seq = self._index
         t = input_time_s(kind, message) if capture_time_s is None else capture_time_s
         self._put(kind, message, t, seq)
+
+    def migration(self, bundle_version: int, *, after_index: int, boundary_time_s: float) -> None:
+        """A move to ``bundle_version`` as the server applied it: right after the client
+        input of index ``after_index`` (0: before any), at the tick ``boundary_time_s``."""
+        self._put("migrate", pb.Migrate(bundle_version=bundle_version), boundary_time_s, after_index)
 
     def output(self, message: pb.ServerMessage) -> None:
         """One server message (started, estimate, transcript, warning, ...)."""
@@ -296,7 +314,8 @@ class RecordedSession:
     session_id: str
     config: pb.SessionConfig
     started: pb.SessionStarted | None
-    #: ``(sequence, kind, message)`` of every input, sorted by sequence (arrival order).
+    #: ``(sequence, kind, message)`` of every input, sorted by sequence (arrival order; a
+    #: ``migrate`` after the input of its sequence).
     inputs: list[tuple[int, str, Any]]
     estimates: list[pb.NeedEstimate]
     transcripts: list[pb.Transcript]
@@ -311,7 +330,8 @@ _TYPES: dict[str, type[Message]] = {
     **{topic_for(k): t for k, t in _INPUT_TYPES.items()},
     "/helpcue/output/estimate": pb.NeedEstimate, "/helpcue/output/transcript": pb.Transcript,
     "/helpcue/output/warning": pb.Warning, "/helpcue/output/input_rejected": pb.InputRejected,
-    "/helpcue/output/frame_gaze": pb.FrameGaze, "/helpcue/output/ended": pb.SessionEnded,
+    "/helpcue/output/frame_gaze": pb.FrameGaze, "/helpcue/output/migrated": pb.SessionMigrated,
+    "/helpcue/output/ended": pb.SessionEnded,
 }
 
 
@@ -381,7 +401,7 @@ def read_session_recording(path: Path) -> RecordedSession:
             inputs.append((seq, topic.rsplit("/", 1)[1], msg))
     if config is None:
         raise InputError("no /helpcue/config channel: not a helpcue session recording", field=name)
-    inputs.sort(key=lambda x: x[0])
+    inputs.sort(key=lambda x: (x[0], x[1] == "migrate"))  # a move comes after the input it followed
     estimates.sort(key=lambda e: e.time_s)
     sid = metadata.get("session_id") or config.session_id or (started.session_id if started else "") or p.stem
     return RecordedSession(p, sid, config, started, inputs, estimates, transcripts, ended, truncated, metadata)

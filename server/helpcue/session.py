@@ -18,9 +18,9 @@ Time rules (the originating-time rule):
   ticks and counted in :attr:`SessionState.late_utterances`; online, the server's
   lateness budget makes this rare (see the server docs).
 
-How far a session is advanced while inputs keep coming is :func:`watermark_s`, the one
-function the live server (:mod:`helpcue.server.batcher`) and the batch scorer and replay
-(:mod:`helpcue.scoring.driver`) both call.
+How far a session is advanced while inputs keep coming is :func:`watermark_s`, which the
+one op-stream driver (:mod:`helpcue.driver`, run by the live server, the batch scorer and
+replay) calls.
 
 Before the window is full it is padded with neutral values (0 for the gaze models, the
 language neutral for language), so estimates start at the first tick.

@@ -1,6 +1,5 @@
-"""A session's watermark: the state of the originating-time rule, one type for the live
-server (:class:`helpcue.server.session_core.SessionCore`) and the offline driver
-(:class:`helpcue.scoring.driver.Driver`).
+"""A session's watermark: the state of the originating-time rule, held by the one op-stream
+driver (:class:`helpcue.driver.SessionDriver`) and kept in the session's snapshot.
 
 It holds the newest gaze time, the newest time audio has been processed to, and the time
 ticks have been collected up to (the *target*). The watermark itself is
@@ -11,14 +10,18 @@ ticks have been collected up to (the *target*). The watermark itself is
 (audio is live while it is at most ``audio_stall_s`` behind the gaze). After each input a
 session collects its ticks up to the watermark when it has moved past the target
 (:meth:`Watermark.due_s`), and the target then moves there (:meth:`Watermark.reached`).
-Pure state: no clock, no I/O.
+Pure state: no clock, no I/O. :meth:`Watermark.state` and :meth:`Watermark.restore`
+carry it through a snapshot, so a resumed session waits for its streams as it did
+before it was detached.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from helpcue.session import DEFAULT_AUDIO_STALL_S, audio_stalled, watermark_s
+from helpcue.snapshots import Fields
 
 __all__ = ["Watermark"]
 
@@ -54,3 +57,18 @@ class Watermark:
     def audio_stalled(self) -> bool:
         """Audio is more than ``audio_stall_s`` behind the gaze (the watermark follows the gaze alone)."""
         return audio_stalled(self.gaze_t, self.audio_t, self.audio_stall_s)
+
+    def state(self) -> dict[str, Any]:
+        """The stream times and the target, for a snapshot (the budget and stall are the
+        session's settings, given again on restore)."""
+        return {"gaze_t": self.gaze_t, "audio_t": self.audio_t, "target_s": self.target_s}
+
+    @classmethod
+    def restore(cls, f: Fields, *, lateness_budget_s: float, audio_stall_s: float, lo_s: float,
+                hi_s: float) -> Watermark:
+        """The watermark of :meth:`state` read from ``f``, each time checked to lie within
+        ``[lo_s, hi_s]`` (the session's start, and the most a restored time may lead its
+        next tick by): InputError naming the field otherwise."""
+        return cls(lateness_budget_s, audio_stall_s, gaze_t=f.number("gaze_t", lo_s, hi_s, optional=True),
+                   audio_t=f.number("audio_t", lo_s, hi_s, optional=True),
+                   target_s=f.number("target_s", lo_s, hi_s, optional=True))

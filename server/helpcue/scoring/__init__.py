@@ -4,8 +4,8 @@
 (how it is scored), :mod:`~helpcue.scoring.runner` (score one: :func:`score_input`),
 :mod:`~helpcue.scoring.files` (file recordings as the stream a client would send),
 :mod:`~helpcue.scoring.stream_ends` (streams that end apart),
-:mod:`~helpcue.scoring.driver` (the server's originating-time rule over a stream of
-inputs), :mod:`~helpcue.scoring.stages` (vision and speech on their own threads),
+:mod:`~helpcue.scoring.offline` (a recording's inputs through the server's own op-stream
+driver), :mod:`~helpcue.scoring.stages` (vision and speech on their own threads),
 :mod:`~helpcue.scoring.replay` (MCAP session recordings), :mod:`~helpcue.scoring.outputs`
 (timelines, summaries, scores),
 :mod:`~helpcue.scoring.plot` (the PNG), :mod:`~helpcue.scoring.metrics` (precision,

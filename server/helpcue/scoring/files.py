@@ -23,17 +23,19 @@ from typing import Any
 import numpy as np
 
 from helpcue.calibration import CenterSetting
+from helpcue.driver import SessionDriver
 from helpcue.engine import NeedEngine
 from helpcue.errors import InputError
 from helpcue.folder_audio import find_folder_audio
 from helpcue.inputs import RobotSpeech, Utterance
 from helpcue.observer import SessionWatch
+from helpcue.ops import AudioMarkOp, FinishOp, Op, RobotSpeechOp, UtteranceOp
 from helpcue.perception import AudioStage
 from helpcue.perception.video import FrameRateLimit, video_frames, vision_config
 from helpcue.recording import LabelSpan, Recording, read_recording_dir, read_robot_speech_csv, read_transcript_csv
 from helpcue.rosbag import RosBag
-from helpcue.scoring.driver import Driver, Op, merged_ops, split_gaze_blocks
 from helpcue.scoring.inputs import ScoreInput
+from helpcue.scoring.offline import OfflineRun, merged_ops, split_gaze_blocks
 from helpcue.scoring.options import ScoreOptions
 from helpcue.scoring.stages import (
     AudioChunk,
@@ -56,7 +58,7 @@ Progress = Callable[[str, int], Callable[[int], None]] | None
 class FileScore:
     """A driven session of one file recording, and what scoring it needs besides."""
 
-    driver: Driver
+    driver: OfflineRun
     duration_s: float
     labels: tuple[LabelSpan, ...]
 
@@ -160,9 +162,9 @@ def _gaze(spec: ScoreInput, rec: Recording | None, bag: RosBag | None, opts: Sco
 def _audio_events(chunks: Sequence[AudioChunk], speech: SpeechResult) -> list[tuple[float, int, list[Op]]]:
     events: list[tuple[float, int, list[Op]]] = []
     for c, utts, end in zip(chunks, speech.per_chunk, speech.ends_s, strict=True):
-        ops: list[Op] = [("utterance", (u, "asr")) for u in utts]
+        ops: list[Op] = [UtteranceOp(u, "asr") for u in utts]
         if end is not None:
-            ops.append(("audio_mark", end))
+            ops.append(AudioMarkOp(end))
         events.append((c.capture_time_s, 1, ops))
     return events
 
@@ -193,15 +195,15 @@ def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timing
     robot: tuple[RobotSpeech, ...] = rec.robot_speech if rec is not None else ()
     if spec.robot_speech is not None:
         robot = read_robot_speech_csv(spec.robot_speech)
-    events: list[tuple[float, int, list[Op]]] = [(u.end_s, 1, [("utterance", (u, "transcript"))]) for u in utterances]
-    events += [(r.end_s, 2, [("robot_speech", r)]) for r in robot]
+    events: list[tuple[float, int, list[Op]]] = [(u.end_s, 1, [UtteranceOp(u, "transcript")]) for u in utterances]
+    events += [(r.end_s, 2, [RobotSpeechOp(r)]) for r in robot]
     final: list[Op] = []
     audio_end: float | None = None
     if speech_job is not None and chunks:
         speech: SpeechResult = speech_job.result()
         timings["asr"] = speech.seconds
         events += _audio_events(chunks, speech)
-        final = [("utterance", (u, "asr")) for u in speech.final]
+        final = [UtteranceOp(u, "asr") for u in speech.final]
         warnings += [f"audio chunk {i}: {e}" for i, e in speech.rejected]
         last = chunks[-1]
         audio_end = last.capture_time_s + len(last.pcm16) / (2 * last.channels * last.sample_rate_hz)
@@ -219,9 +221,9 @@ def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timing
     counts["face_absent_samples_added"] = len(gaze) - counts["gaze_samples"]
     center = spec.center or (rec.center if rec is not None else CenterSetting())
     ga = engine.params.gaze_analyzer
-    driver = Driver(engine.new_session(**center.session_kwargs(ga.robot_x_rad, ga.robot_y_rad)),
-                    opts.lateness_budget_s, watch=watch)
-    ops = merged_ops(gaze, events) + final + [("finish", None)]
+    driver = OfflineRun(SessionDriver(engine.new_session(**center.session_kwargs(ga.robot_x_rad, ga.robot_y_rad)),
+                                      lateness_budget_s=opts.lateness_budget_s), watch=watch)
+    ops = merged_ops(gaze, events) + final + [FinishOp()]
     if watch is not None:
         ops = split_gaze_blocks(ops, 1.0 / engine.params.fusion.rate_hz)
     driver.apply(ops)

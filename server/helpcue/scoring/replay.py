@@ -7,9 +7,12 @@ watermark rule with the session's own lateness budget, start time, calibration a
 camera. The estimates come out identical to those the server sent, which
 :func:`helpcue.scoring.driver.compare_estimates` checks against the recorded ones.
 
-A session resumed with a token starts from state held in an earlier recording; it cannot
-be replayed alone (an error). One resumed from a snapshot carries the snapshot in its
-config and replays from it.
+A session resumed from a snapshot carries the snapshot in its config and replays from it,
+watermark and all (:meth:`helpcue.driver.SessionDriver.restore`); so does one resumed with
+a token, whose recording holds the snapshot the server resumed it from. (A recording made
+before the server wrote that snapshot cannot be replayed alone: an error says so.) A move
+to another version is replayed where the server applied it, with that version from the
+models folder.
 
 Which bundle version replays it (:func:`replay_engine`): the one the session ran on, as its
 ``SessionStarted`` records it, looked up in the models folder, so the replay reproduces
@@ -30,15 +33,17 @@ from pathlib import Path
 from typing import Any, Literal
 
 from helpcue.bundle import default_models_dir, resolve_bundle
+from helpcue.driver import SessionDriver
 from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, HelpcueError, InputError, ParameterError
 from helpcue.inputs import RobotSpeech, Utterance
 from helpcue.observer import SessionWatch
+from helpcue.ops import AudioMarkOp, FinishOp, GazeOp, MigrateOp, Op, RobotSpeechOp, UtteranceOp
 from helpcue.perception import AudioStage, FrameInput, FrameStage, PerceptionOptions
 from helpcue.proto_inputs import gaze_sample_of
 from helpcue.recorder import RecordedSession, input_time_s, read_session_recording
-from helpcue.scoring.driver import Driver, Op
 from helpcue.scoring.inputs import ScoreInput
+from helpcue.scoring.offline import OfflineRun
 from helpcue.scoring.stages import AudioChunk, Background, run_speech, run_vision
 from helpcue.session import DEFAULT_AUDIO_STALL_S
 from helpcue.snapshots import open_unchecked
@@ -58,6 +63,18 @@ def recorded_bundle(rec: RecordedSession) -> tuple[str, int] | None:
 @functools.lru_cache(maxsize=4)
 def _load(folder: Path) -> NeedEngine:
     return NeedEngine.load(folder)
+
+
+def _migration_engine(rec: RecordedSession, version: int, models_dir: Path | None) -> NeedEngine:
+    """The version a recorded move went to, from the models folder (InputError naming the file)."""
+    name = rec.started.bundle_name if rec.started is not None else ""
+    try:
+        folder = resolve_bundle(name, version, models_dir=models_dir)
+    except (BundleError, ParameterError, InputError):
+        raise InputError(f"the session moved to bundle {name} v{version}, which is not in the models folder "
+                         f"{models_dir or default_models_dir()}: copy that version there (or give --models-dir)",
+                         field=str(rec.path)) from None
+    return _load(folder.resolve())
 
 
 def replay_engine(rec: RecordedSession, engine: NeedEngine, *, given: bool, allow_other_bundle: bool,
@@ -139,15 +156,18 @@ def replay_ops(
     progress: Callable[[str, int], Callable[[int], None]] | None = None,
     *,
     watch: SessionWatch | None = None,
-) -> tuple[Driver, float]:
-    """Drive a session through the recording's inputs; returns the driver (ticks not yet
+    models_dir: Path | None = None,
+) -> tuple[OfflineRun, float]:
+    """Drive a session through the recording's inputs; returns the run (ticks not yet
     fused) and the recording's duration (newest input time). ``watch`` sees the frames and
-    the driver's inputs (:mod:`helpcue.observer`)."""
+    the driver's inputs (:mod:`helpcue.observer`); ``models_dir`` holds the versions the
+    session moved to."""
     cfg = rec.config
     where = str(rec.path)
-    if cfg.resume_token:
-        raise InputError("this session was resumed with a token: its state before the resume is in an earlier "
-                         "recording, so it cannot be replayed alone", field=where)
+    if cfg.resume_token and not cfg.resume_snapshot:
+        raise InputError("this session was resumed with a token and recorded without the snapshot it resumed "
+                         "from: its state before the resume is in an earlier recording, so it cannot be replayed "
+                         "alone", field=where)
     if rec.truncated:
         warnings.append("the recording has no footer (the server stopped before closing it); replayed as far as "
                         "it goes")
@@ -168,15 +188,16 @@ def replay_ops(
         warnings.append(f"recorded on another machine ({describe_machine(machine['recorded'])}), replayed on "
                         f"{describe_machine(machine['replayed'])}: estimates may differ in the last bits")
     if cfg.resume_snapshot:
-        session = engine.restore_session(open_unchecked(bytes(cfg.resume_snapshot)))
+        driver = SessionDriver.restore(engine, open_unchecked(bytes(cfg.resume_snapshot)), lateness_budget_s=budget,
+                                       audio_stall_s=stall)
     else:
-        session = engine.new_session(
+        driver = SessionDriver(engine.new_session(
             start_s=cfg.start_s if cfg.HasField("start_s") else 0.0,
             center_offset_x_rad=cfg.calibration.center_offset_x_rad,
             center_offset_y_rad=cfg.calibration.center_offset_y_rad,
             calibration=_CALIBRATION_MODES.get(cfg.calibration.mode),
-        )
-    driver = Driver(session, budget, stall, watch=watch)
+        ), lateness_budget_s=budget, audio_stall_s=stall)
+    run = OfflineRun(driver, watch=watch)
     ended = any(kind == "end" for _s, kind, _m in rec.inputs)
     inputs = rec.inputs
     if ended:
@@ -219,32 +240,38 @@ def replay_ops(
                 sample = samples[fi]
                 fi += 1
                 if sample is not None:
-                    ops.append(("gaze", sample))
+                    ops.append(GazeOp(sample, "video_frame"))
             elif kind == "gaze_sample":
-                ops.append(("gaze", gaze_sample_of(m)))
+                ops.append(GazeOp(gaze_sample_of(m)))
             elif kind == "gaze_samples":
-                ops += [("gaze", gaze_sample_of(g)) for g in m.samples]
+                ops += [GazeOp(gaze_sample_of(g), f"gaze_samples.samples[{k}]") for k, g in enumerate(m.samples)]
             elif kind == "audio_chunk":
                 assert speech is not None
-                ops += [("utterance", (u, "asr")) for u in speech.per_chunk[ai]]
+                ops += [UtteranceOp(u, "asr") for u in speech.per_chunk[ai]]
                 if speech.ends_s[ai] is not None:
-                    ops.append(("audio_mark", speech.ends_s[ai]))
+                    ops.append(AudioMarkOp(speech.ends_s[ai]))
                 ai += 1
             elif kind == "utterance":
-                ops.append(("utterance", (Utterance(m.start_s, m.end_s, m.text), "client")))
+                ops.append(UtteranceOp(Utterance(m.start_s, m.end_s, m.text), "client"))
             elif kind == "robot_speech":
-                ops.append(("robot_speech", RobotSpeech(m.start_s, m.end_s)))
+                ops.append(RobotSpeechOp(RobotSpeech(m.start_s, m.end_s)))
+            elif kind == "migrate":
+                cal = cfg.calibration
+                ops.append(MigrateOp(_migration_engine(rec, m.bundle_version, models_dir), "recorded",
+                                     cal.center_offset_x_rad, cal.center_offset_y_rad))
             elif kind == "end":
                 if speech is not None:
-                    ops += [("utterance", (u, "asr")) for u in speech.final]
-                ops.append(("finish", None))
+                    ops += [UtteranceOp(u, "asr") for u in speech.final]
+                ops.append(FinishOp())
         except HelpcueError as exc:
+            if kind == "migrate":  # not a refused input: the replay cannot follow the session
+                raise
             rejected += 1
             if rejected <= 20:
                 warnings.append(f"{kind}: {exc}")
     counts["inputs"] = len(inputs)
     counts["inputs_rejected_in_replay"] = rejected
-    counts["gaze_samples"] = sum(1 for k, _p in ops if k == "gaze")
-    driver.apply(ops)
-    duration = max((input_time_s(kind, m) for _s, kind, m in inputs), default=0.0)
-    return driver, duration
+    counts["gaze_samples"] = sum(1 for op in ops if isinstance(op, GazeOp))
+    run.apply(ops)
+    duration = max((input_time_s(kind, m) for _s, kind, m in inputs if kind != "migrate"), default=0.0)
+    return run, duration

@@ -32,9 +32,9 @@ from helpcue.engine import NeedEngine
 from helpcue.inputs import NeedEstimate
 from helpcue.observer import SessionInfo, SessionObserver, SessionWatch
 from helpcue.recording import LabelSpan, level_indices_at, read_labels_csv
-from helpcue.scoring.driver import ScoredUtterance, compare_estimates
 from helpcue.scoring.files import drive_files
 from helpcue.scoring.inputs import ScoreInput
+from helpcue.scoring.offline import ScoredUtterance, compare_estimates
 from helpcue.scoring.options import ScoreOptions
 from helpcue.scoring.replay import read_recording, recorded_machine, replay_engine, replay_ops
 
@@ -132,7 +132,7 @@ def _score(
                                     allow_other_bundle=opts.allow_other_bundle, models_dir=opts.models_dir)
         source = why or source
         driver, duration = replay_ops(recording, engine, opts.lateness_budget_s, opts.perception, timings,
-                                      warnings, counts, progress, watch=watch)
+                                      warnings, counts, progress, watch=watch, models_dir=opts.models_dir)
         recorded = recording.estimates
         machine = recorded_machine(recording)
     else:
@@ -157,6 +157,7 @@ def _score(
     counts["late_utterances"] = driver.session.state.late_utterances
     counts["inputs_rejected"] = len(driver.rejected)
     warnings += driver.rejected[:20]
+    warnings += driver.warnings[:20]
     engine_ = driver.session.engine
     return ScoreResult(
         name=spec.name, kind=spec.kind, paths=spec.paths(), estimates=estimates, utterances=driver.utterances,

@@ -12,9 +12,9 @@ One concept per module:
 - :mod:`~helpcue.server.live`: one attached session: options, pending ops, outputs;
 - :mod:`~helpcue.server.queues`: per-session input queues and their policies;
 - :mod:`~helpcue.server.fair_pool`: blocking jobs of many sessions shared by used time;
-- :mod:`~helpcue.server.session_core`: a session's engine side: its ops, the originating-time rule;
+- :mod:`~helpcue.server.session_core`: a session's engine side, the op-stream driver
+  (:mod:`helpcue.driver`) with the server's view of its outputs;
 - :mod:`~helpcue.server.batcher`: the sessions' ops applied and fused in batches on the engine thread;
-- :mod:`~helpcue.server.migration`: moving a session to another bundle version between ticks;
 - :mod:`~helpcue.server.events`: what a session produces before it becomes proto;
 - :mod:`~helpcue.server.status`: the one error → gRPC status mapping;
 - :mod:`~helpcue.server.registry`: the model registry (loaded versions, defaults, canaries);

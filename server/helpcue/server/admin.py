@@ -22,11 +22,12 @@ import grpc
 
 from helpcue.bundle import check_bundle_name
 from helpcue.errors import BundleError, ParameterError, ProtocolError
+from helpcue.ops import MigrateOp, Origin
 from helpcue.proto import model_admin_pb2 as apb
 from helpcue.proto import model_admin_pb2_grpc as apb_grpc
 from helpcue.server.metrics import Metrics
+from helpcue.server.queues import Item
 from helpcue.server.registry import ASSIGNMENT_RULE, ModelRegistry
-from helpcue.server.session_core import MigrateTarget, Op
 from helpcue.server.sessions import SessionRegistry
 from helpcue.server.status import abort, status_for
 from helpcue.server.validation import Check
@@ -184,9 +185,12 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
         moved = self.sessions.sessions_on(engine)
         for live in moved:
             opts = live.options
-            await live.add_op(Op("migrate", MigrateTarget(
-                target, f"version {version} was unloaded", opts.center_offset_x_rad, opts.center_offset_y_rad),
-                time.monotonic(), 0, "migrate"))
+            now = time.monotonic()
+            # Through the session's input queue: the move lands between two inputs, where a
+            # recording of the session places it.
+            await live.queue.put(Item("migrate", MigrateOp(
+                target, f"version {version} was unloaded", opts.center_offset_x_rad, opts.center_offset_y_rad,
+                Origin(now, 0, "migrate")), now, 0))
         self.sessions.update_version_gauges()
         return apb.UnloadResponse(sessions_migrated=len(moved))
 

@@ -2,7 +2,8 @@
 
 The :class:`Batcher` takes the pending ops of every session that has some, and in ONE
 call on the engine thread applies them session by session
-(:meth:`~helpcue.server.session_core.SessionCore.apply`, the originating-time rule), then
+(:meth:`~helpcue.server.session_core.SessionCore.apply_batch`: the op-stream driver,
+:mod:`helpcue.driver`), then
 fuses the ticks of all sessions of one loaded (bundle, version) in one fusion call
 (:meth:`NeedEngine.estimates`, the second half of :meth:`NeedEngine.advance_many`):
 sessions pinned to different versions of a bundle are fused by their own versions, side
@@ -12,7 +13,7 @@ one holds more sessions.
 
 The engine thread is a single worker, so a session's engine state is only ever touched
 by one thread; snapshots run on the same worker, and so do migrations. In one batch a
-session does at most its share (:class:`~helpcue.server.session_core.BatchLimits`).
+session does at most its share (:class:`~helpcue.driver.BatchLimits`).
 """
 
 from __future__ import annotations
@@ -25,10 +26,12 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Protocol
 
+from helpcue.driver import BatchLimits
 from helpcue.engine import NeedEngine
+from helpcue.ops import DueTick, Op
 from helpcue.server.events import EstimateEvent, Event, FatalEvent
 from helpcue.server.metrics import Metrics
-from helpcue.server.session_core import BatchLimits, Op, SessionCore
+from helpcue.server.session_core import SessionCore
 from helpcue.session import Tick
 
 __all__ = ["BatchedSession", "Batcher", "run_batch"]
@@ -50,7 +53,7 @@ def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]],
         row: list[Event | None] = []
         rows.append(row)
         try:
-            items, done = core.apply(ops, limits)
+            items, done = core.apply_batch(ops, limits)
         except Exception as exc:  # one session's bug must not take the others down
             logger.exception("session engine step failed")
             row.append(FatalEvent(exc))
@@ -58,15 +61,14 @@ def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]],
             continue
         applied.append(done)
         for item in items:
-            if not isinstance(item, tuple):
+            if not isinstance(item, DueTick):
                 row.append(item)
                 continue
-            tick, arrival, engine = item
-            if not core.keep(tick, engine):
+            if not core.keep(item.tick, item.engine):
                 continue
-            group = by_engine.setdefault(id(engine), (engine, [], []))
-            group[1].append((i, len(row), arrival))
-            group[2].append(tick)
+            group = by_engine.setdefault(id(item.engine), (item.engine, [], []))
+            group[1].append((i, len(row), item.arrival_s))
+            group[2].append(item.tick)
             row.append(None)
     for engine, places, group_ticks in by_engine.values():
         (estimates,) = engine.estimates([group_ticks])

@@ -1,15 +1,18 @@
 """What a live session produces, before the servicer turns it into proto messages.
 
-Plain frozen dataclasses of engine values: the batch scheduler (in the engine thread)
-and the perception stage (:class:`~helpcue.perception.FrameGazeEvent`) make them;
-:mod:`helpcue.server.servicer` translates them.
+Plain frozen dataclasses of engine values: the op-stream driver (:mod:`helpcue.ops`:
+transcripts, warnings, migrations), the batch scheduler (estimates, rejections with their
+status, on the engine thread) and the perception stage
+(:class:`~helpcue.perception.FrameGazeEvent`) make them; :mod:`helpcue.server.servicer`
+translates them.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from helpcue.inputs import NeedEstimate, Utterance
+from helpcue.inputs import NeedEstimate
+from helpcue.ops import MigratedEvent, TranscriptEvent, WarningEvent
 from helpcue.perception import FrameGazeEvent
 
 __all__ = [
@@ -32,42 +35,12 @@ class EstimateEvent:
 
 
 @dataclass(frozen=True, slots=True)
-class TranscriptEvent:
-    utterance: Utterance
-    p_help: float
-    server_asr: bool
-
-
-@dataclass(frozen=True, slots=True)
-class WarningEvent:
-    kind: str  # "frames_dropped" | "late_utterance"
-    message: str
-    time_s: float
-    count: int
-
-
-@dataclass(frozen=True, slots=True)
 class RejectedEvent:
     status_code: int
     field: str
     message: str
     input_kind: str
     message_index: int
-
-
-@dataclass(frozen=True, slots=True)
-class MigratedEvent:
-    """The session moved to another version between two ticks (see ``migration``)."""
-
-    from_bundle: str
-    from_version: int
-    bundle: str
-    version: int
-    mode: str  # "restored" | "fresh" | "unchanged"
-    boundary_time_s: float
-    reason: str
-    fusion_rate_hz: float
-    window_len: int
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,10 +18,11 @@ from typing import Any, Literal
 from helpcue.engine import NeedEngine
 from helpcue.errors import BackendError, HelpcueError, InputError, LimitError
 from helpcue.observer import SessionWatch
+from helpcue.ops import GazeOp, MigrateOp, Op, RobotSpeechOp, UtteranceOp
 from helpcue.server.batcher import Batcher
 from helpcue.server.events import EndedEvent, EstimateEvent, Event, FatalEvent, RejectedEvent, TranscriptEvent
 from helpcue.server.queues import InputQueue
-from helpcue.server.session_core import ClientGaze, Op, SessionCore
+from helpcue.server.session_core import SessionCore
 from helpcue.session import DEFAULT_AUDIO_STALL_S
 from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
 
@@ -82,6 +83,9 @@ class LiveSession:
     out: asyncio.Queue[Event]
     resumed: bool
     resumed_after_s: float
+    #: The snapshot a resumed session continued from (unsealed; empty for a new one): a
+    #: recording of the stream starts from it, so that it replays alone.
+    resumed_from: bytes = b""
     last_input_s: float = field(default_factory=time.monotonic)
     closed: bool = False
     ending: bool = False
@@ -126,26 +130,25 @@ class LiveSession:
         self._ops_room.set()
         return ops
 
-    def ops_waiting(self, kind: str) -> int:
-        """Ops of ``kind`` waiting for the engine."""
-        return sum(1 for op in self._ops if op.kind == kind)
+    def utterances_waiting(self) -> int:
+        """Utterance ops waiting for the engine."""
+        return sum(1 for op in self._ops if isinstance(op, UtteranceOp))
 
     async def add_op(self, op: Op) -> None:
         while len(self._ops) >= MAX_PENDING_OPS and not self.closed:
             self._ops_room.clear()
             await self._ops_room.wait()
         self._ops.append(op)
-        if op.kind == "gaze":
-            sample = op.payload.sample if isinstance(op.payload, ClientGaze) else op.payload
-            t = sample.t_s
+        if isinstance(op, GazeOp):
+            t = op.sample.t_s
             if self.newest_gaze_s is None or t > self.newest_gaze_s:
                 self.newest_gaze_s = t
             if self.watch is not None:
-                self.watch.gaze(sample)
-        elif op.kind == "robot_speech" and self.watch is not None:
-            self.watch.robot_speech(op.payload)
-        elif op.kind == "migrate":
-            self._scoring_engine = op.payload.engine
+                self.watch.gaze(op.sample)
+        elif isinstance(op, RobotSpeechOp) and self.watch is not None:
+            self.watch.robot_speech(op.speech)
+        elif isinstance(op, MigrateOp):
+            self._scoring_engine = op.engine
         assert self._batcher is not None
         self._batcher.notify(self)
 
@@ -190,7 +193,7 @@ class LiveSession:
         estimates = [e.estimate for e in events if isinstance(e, EstimateEvent)]
         for e in events:
             if isinstance(e, TranscriptEvent):
-                watch.utterance(e.utterance, e.p_help, "asr" if e.server_asr else "client")
+                watch.utterance(e.utterance, e.p_help, e.source)
         if estimates:
             watch.estimates(estimates)
             analyzer = self.core.session.state.analyzer

@@ -8,8 +8,8 @@ session's task. A frame goes through the session's
 :class:`~helpcue.perception.FrameStage`, audio through its
 :class:`~helpcue.perception.AudioStage` in 1 s slices (found, then recognised), an
 utterance is scored by the text model of the version it will meet; each becomes an op
-(:class:`~helpcue.server.session_core.Op`) in the order of the inputs. An input refused
-here becomes a ``rejected`` op in its place.
+(:mod:`helpcue.ops`) in the order of the inputs. An input refused here becomes a
+:class:`~helpcue.ops.RejectedOp` in its place.
 """
 
 from __future__ import annotations
@@ -20,15 +20,13 @@ from concurrent.futures import ThreadPoolExecutor
 
 from helpcue.errors import HelpcueError, LimitError, OrderError
 from helpcue.inputs import Utterance
+from helpcue.ops import AudioMarkOp, FinishOp, GazeOp, Origin, RejectedOp, UtteranceOp, UtteranceSource
 from helpcue.perception import AudioStage, FrameStage, PerceptionOptions, audio_slices
 from helpcue.server.config import ServerConfig
-from helpcue.server.events import RejectedEvent
 from helpcue.server.fair_pool import FairPool
 from helpcue.server.live import LiveSession
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import Item
-from helpcue.server.session_core import Op, UtteranceScore
-from helpcue.server.status import code_number, status_for
 from helpcue.session import MAX_PENDING_UTTERANCES
 
 __all__ = ["SessionProcessor"]
@@ -72,7 +70,7 @@ class SessionProcessor:
                         self.metrics.child("stage_seconds", "frame").observe(time.monotonic() - t0)
                         if "frame_gaze" in live.options.outputs:
                             live.emit(fg)
-                        await live.add_op(Op("gaze", sample, item.arrival_s, item.index, item.kind))
+                        await live.add_op(GazeOp(sample, "video_frame", _origin(item)))
                     elif item.kind == "audio_chunk":
                         if audio is None:
                             audio = AudioStage(self.perception, live.options.vocabulary, defer_recognition=True)
@@ -85,31 +83,30 @@ class SessionProcessor:
                         audio.end_chunk(*item.payload)
                         self.metrics.child("stage_seconds", "audio").observe(time.monotonic() - t0)
                         for u in utts:
-                            await self._add_utterance(live, "asr_utterance", u, item)
-                        await live.add_op(Op("audio_mark", audio.audio_end_s, item.arrival_s, item.index, item.kind))
+                            await self._add_utterance(live, "asr", u, item)
+                        if audio.audio_end_s is not None:  # set by end_chunk
+                            await live.add_op(AudioMarkOp(audio.audio_end_s, _origin(item)))
                     elif item.kind == "utterance":
                         # Late ones count too: every utterance not yet consumed by a tick.
-                        if live.ops_waiting("utterance") + live.core.pending_utterances >= MAX_PENDING_UTTERANCES:
+                        if live.utterances_waiting() + live.core.pending_utterances >= MAX_PENDING_UTTERANCES:
                             raise LimitError(f"already {MAX_PENDING_UTTERANCES} utterances ahead of the gaze stream "
                                              "or waiting for the engine; send the gaze samples up to them first",
                                              field="utterance.end_s")
-                        await self._add_utterance(live, "utterance", item.payload, item)
+                        await self._add_utterance(live, "client", item.payload, item)
                     elif item.kind == "end":
                         if audio is not None:
                             last = await self.vad.run(live.id, audio.finish)
                             if audio.pending:
                                 last += await self.asr.run(live.id, audio.recognize)
                             for u in last:
-                                await self._add_utterance(live, "asr_utterance", u, item, "audio_chunk")
-                        await live.add_op(Op("finish", None, item.arrival_s, item.index, "end"))
+                                await self._add_utterance(live, "asr", u, item, "audio_chunk")
+                        await live.add_op(FinishOp(_origin(item, "end")))
                         return
                     else:
-                        await live.add_op(Op(item.kind, item.payload, item.arrival_s, item.index, item.kind))
+                        await live.add_op(item.payload)  # robot speech and migrations come as their ops
                 except HelpcueError as exc:  # counted in helpcue_inputs_rejected_total when sent
                     # Through the engine ops, so that it comes out in the order of the inputs.
-                    rejected = RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, item.kind,
-                                             item.index)
-                    await live.add_op(Op("rejected", rejected, item.arrival_s, item.index, item.kind))
+                    await live.add_op(RejectedOp(exc, _origin(item)))
                 finally:
                     live.busy = False
         except asyncio.CancelledError:
@@ -121,11 +118,16 @@ class SessionProcessor:
             # MB of onnxruntime sessions) and the recogniser stream now.
             frames = audio = item = None
 
-    async def _add_utterance(self, live: LiveSession, kind: str, utt: Utterance, item: Item,
+    async def _add_utterance(self, live: LiveSession, source: UtteranceSource, utt: Utterance, item: Item,
                              input_kind: str = "") -> None:
         """Score ``utt`` on the text threads (by the text model of the version the op
         stream will be on), then queue it for the engine."""
         engine = live.scoring_engine
         p = await self.text.run(live.id, engine.score_texts, [utt.text])
-        await live.add_op(Op(kind, UtteranceScore(utt, float(p[0]), engine), item.arrival_s, item.index,
-                             input_kind or item.kind))
+        await live.add_op(UtteranceOp(utt, source, float(p[0]), engine, _origin(item, input_kind)))
+
+
+def _origin(item: Item, input_kind: str = "") -> Origin:
+    """The origin of the ops made from ``item`` (``input_kind``: the ClientMessage field, if
+    not the item's kind)."""
+    return Origin(item.arrival_s, item.index, input_kind or item.kind)

@@ -7,7 +7,7 @@ events to proto messages). This module reads a session's stream, writes its outp
 counts what it sends, and maps errors to statuses through :mod:`helpcue.server.status`. Which version a new
 session gets (default, canary, or the one it names) is the model registry's rule
 (:meth:`~helpcue.server.registry.ModelRegistry.assign`); a ``migrate`` message becomes an
-engine op (:mod:`helpcue.server.migration`); the room a call needs first (streams waiting
+engine op (:mod:`helpcue.migration`); the room a call needs first (streams waiting
 for their config, unary calls per client) is :mod:`helpcue.server.admission`.
 
 Nothing a client sends ends a call UNKNOWN: a message that does not parse is
@@ -31,6 +31,7 @@ from google.protobuf.message import DecodeError
 from helpcue.engine import NeedEngine
 from helpcue.errors import BackendError, DrainingError, HelpcueError, InputError, ProtocolError
 from helpcue.inputs import Utterance
+from helpcue.ops import MigrateOp, Origin
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
 from helpcue.recorder import INPUT_KINDS, OUTPUT_KINDS, SessionRecorder
@@ -49,7 +50,6 @@ from helpcue.server.live import LiveSession
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
-from helpcue.server.session_core import MigrateTarget
 from helpcue.server.sessions import SessionRegistry
 from helpcue.server.status import abort, code_number, status_for
 from helpcue.server.wire import (
@@ -73,6 +73,19 @@ else:
 
 #: How long a stream that ended without End is watched for a cancel before it counts as End.
 _HALF_CLOSE_GRACE_S = 0.05
+
+
+def recorded_config(config: pb.SessionConfig, live: LiveSession) -> pb.SessionConfig:
+    """The config a recording of ``live`` starts with: a session resumed with a token has
+    the snapshot it continued from in place of the token (the token is a credential), so
+    that the recording replays alone."""
+    if not config.resume_token:
+        return config
+    out = pb.SessionConfig()
+    out.CopyFrom(config)
+    out.resume_token = ""
+    out.resume_snapshot = live.resumed_from
+    return out
 
 
 def open_recorder(folder: Path, session_id: str, config: pb.SessionConfig) -> SessionRecorder:
@@ -200,9 +213,10 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                     live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, "migrate", index))
                     continue
                 opts = live.options
-                payload = MigrateTarget(target, "requested by the client", opts.center_offset_x_rad,
-                                        opts.center_offset_y_rad)
-                await reg.submit(live, Item("migrate", payload, time.monotonic(), index))
+                now = time.monotonic()
+                payload = MigrateOp(target, "requested by the client", opts.center_offset_x_rad,
+                                    opts.center_offset_y_rad, Origin(now, index, "migrate"))
+                await reg.submit(live, Item("migrate", payload, now, index))
                 continue
             if kind == "gaze_samples":
                 now = time.monotonic()
@@ -237,16 +251,15 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 raise DrainingError("the server is shutting down; connect to another instance")
             first = await self._first_message(requests, context)
             options = session_options(first.config, self.config, self.models)
+            live = await self.registry.open(options)
             recorder = None
             if first.config.record and self.config.record_dir is not None:
-                recorder = await asyncio.get_running_loop().run_in_executor(
-                    None, open_recorder, self.config.record_dir, options.session_id, first.config)
-            try:
-                live = await self.registry.open(options)
-            except BaseException:
-                if recorder is not None:
-                    await asyncio.get_running_loop().run_in_executor(None, recorder.discard)
-                raise
+                try:
+                    recorder = await asyncio.get_running_loop().run_in_executor(
+                        None, open_recorder, self.config.record_dir, live.id, recorded_config(first.config, live))
+                except BaseException:
+                    self.registry.close(live, outcome="error", resumable=live.resumed)
+                    raise
             self.models.count_session(live.core.engine, "resumed" if live.resumed else options.assignment)
         except HelpcueError as exc:
             exc2 = InputError(exc.detail, field=client_field(exc.field)) if type(exc) is InputError else exc
@@ -301,6 +314,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                         recorder.output(ended)
                     yield ended
                     return
+                if recorder is not None and isinstance(ev, MigratedEvent):
+                    recorder.migration(ev.version, after_index=ev.after_index, boundary_time_s=ev.boundary_time_s)
                 msg = self.to_proto(ev, live)
                 if msg is not None:
                     kind = msg.WhichOneof("kind")

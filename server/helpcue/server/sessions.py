@@ -45,9 +45,11 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
-from helpcue.engine import NeedEngine, Session
+from helpcue.driver import BatchLimits
+from helpcue.engine import NeedEngine
 from helpcue.errors import DrainingError, InputError, LimitError, ProtocolError
 from helpcue.observer import SessionInfo, SessionObserver
+from helpcue.ops import GazeOp, MigrateOp, Origin
 from helpcue.perception import FrameInput, PerceptionOptions
 from helpcue.server.batcher import Batcher
 from helpcue.server.config import ServerConfig
@@ -56,7 +58,7 @@ from helpcue.server.live import LiveSession, SessionOptions
 from helpcue.server.metrics import Metrics
 from helpcue.server.processor import SessionProcessor
 from helpcue.server.queues import InputQueue, Item
-from helpcue.server.session_core import BatchLimits, ClientGaze, MigrateTarget, Op, SessionCore
+from helpcue.server.session_core import SessionCore
 from helpcue.session import MAX_AUDIO_STALL_S
 from helpcue.snapshots import SnapshotKeys, seal, unseal
 
@@ -70,7 +72,7 @@ _LIGHT = frozenset({"gaze", "robot_speech"})
 
 def _input_kind(item: Item) -> str:
     """The ClientMessage field an input came in (the metrics' ``kind`` label)."""
-    return item.payload.input_kind if isinstance(item.payload, ClientGaze) else item.kind
+    return item.payload.origin.input_kind if isinstance(item.payload, GazeOp) else item.kind
 
 
 @dataclass
@@ -160,8 +162,13 @@ class SessionRegistry:
         sid = options.session_id or secrets.token_hex(8)
         self._check_free(sid, options)
         engine = options.engine
-        resumed, after = False, 0.0
-        session: Session
+        resumed = False
+        core_options: dict[str, Any] = {
+            "lateness_budget_s": options.lateness_budget_s, "audio_stall_s": options.audio_stall_s,
+            "decimation": options.decimation, "want_estimates": "estimate" in options.outputs,
+            "want_transcripts": "transcript" in options.outputs, "max_input_gap_s": self.config.max_input_gap_s,
+        }
+        core: SessionCore
         if options.resume_token:
             det = self.resumable.get(sid)
             if det is None or not secrets.compare_digest(det.token, options.resume_token):
@@ -173,29 +180,22 @@ class SessionRegistry:
             engine = det.engine  # pinned: the version it ran on, whatever the default is now
             del self.resumable[sid]
             data = await det.snapshot
-            session = await self._in_engine(self._restore, engine, data)
-            resumed, after = True, session.state.last_input_s or 0.0
+            core = await self._in_engine(self._restore, engine, data, core_options)
+            resumed = True
         elif options.resume_snapshot:
             data = unseal(options.resume_snapshot, self.snapshot_keys)
-            session = await self._in_engine(self._restore, engine, data)
-            resumed, after = True, session.state.last_input_s or 0.0
+            core = await self._in_engine(self._restore, engine, data, core_options)
+            resumed = True
         else:
-            session = engine.new_session(
+            data = b""
+            core = SessionCore(engine.new_session(
                 start_s=options.start_s,
                 center_offset_x_rad=options.center_offset_x_rad,
                 center_offset_y_rad=options.center_offset_y_rad,
                 calibration=options.calibration,
-            )
+            ), **core_options)
+        after = (core.session.state.last_input_s or 0.0) if resumed else 0.0
         self._check_free(sid, options)  # again: another stream may have taken it while this one awaited
-        core = SessionCore(
-            session,
-            lateness_budget_s=options.lateness_budget_s,
-            audio_stall_s=options.audio_stall_s,
-            decimation=options.decimation,
-            want_estimates="estimate" in options.outputs,
-            want_transcripts="transcript" in options.outputs,
-            max_input_gap_s=self.config.max_input_gap_s,
-        )
         cfg = self.config
         live = LiveSession(
             id=sid,
@@ -207,6 +207,7 @@ class SessionRegistry:
             out=asyncio.Queue(),
             resumed=resumed,
             resumed_after_s=after,
+            resumed_from=data,
         )
         live._batcher = self.batcher
         live._max_out = cfg.max_output_queue
@@ -219,9 +220,9 @@ class SessionRegistry:
         key = (engine.name, engine.version)
         if resumed and self.engines.get(key) is not engine and self.default_of is not None:
             target = self.default_of(engine.name)
-            await live.add_op(Op("migrate", MigrateTarget(
+            await live.add_op(MigrateOp(
                 target, f"version {engine.version} was unloaded while the session was detached",
-                options.center_offset_x_rad, options.center_offset_y_rad), time.monotonic(), 0, "migrate"))
+                options.center_offset_x_rad, options.center_offset_y_rad, Origin(time.monotonic(), 0, "migrate")))
         task = asyncio.get_running_loop().create_task(self.processor.run(live), name=f"helpcue-session-{sid}")
         live.tasks.append(task)
         logger.info("session opened", extra={"session_id": sid, "resumed": resumed, "bundle": engine.name,
@@ -264,7 +265,7 @@ class SessionRegistry:
         self.metrics.sessions.labels(outcome).inc()
         if resumable and self.config.max_resumable_sessions > 0 and not self.draining:
             loop = asyncio.get_running_loop()
-            snap = asyncio.wrap_future(self.engine_pool.submit(live.core.session.snapshot), loop=loop)
+            snap = asyncio.wrap_future(self.engine_pool.submit(live.core.snapshot), loop=loop)
             snap.add_done_callback(lambda f: f.exception())  # retrieved here if nobody resumes
             self.resumable[live.id] = _Detached(
                 live.token, live.core.engine, snap, time.monotonic() + self.config.idle_timeout_s,
@@ -295,12 +296,12 @@ class SessionRegistry:
         for key in set(counts) | set(self.engines):
             self.metrics.version_active_sessions.labels(key[0], str(key[1])).set(counts.get(key, (0, 0))[0])
 
-    def _restore(self, engine: NeedEngine, data: bytes) -> Session:
+    def _restore(self, engine: NeedEngine, data: bytes, core_options: dict[str, Any]) -> SessionCore:
         # A snapshot taken while ticks were still due from an op (the batch's tick budget)
         # has its newest input up to an input gap, plus the budget and the audio stall
         # the watermark lags by, past its next tick.
         lead = self.config.max_input_gap_s + self.config.max_lateness_budget_s + MAX_AUDIO_STALL_S + 1.0
-        return engine.restore_session(data, max_lead_s=lead)
+        return SessionCore.restore(engine, data, max_lead_s=lead, **core_options)
 
     async def _in_engine(self, fn: Callable[..., Any], *args: Any) -> Any:
         return await asyncio.get_running_loop().run_in_executor(self.engine_pool, fn, *args)
@@ -310,7 +311,7 @@ class SessionRegistry:
         """What ``GetSessionState`` returns (the token is the session's capability)."""
         live = self.active.get(session_id)
         if live is not None and secrets.compare_digest(live.token, token or "-"):
-            data = await self._in_engine(live.core.session.snapshot)
+            data = await self._in_engine(live.core.snapshot)
             engine = live.core.engine
             return {"attached": True, "engine": engine, "snapshot": seal(data, self.snapshot_keys),
                     "last": live.core.last_estimate_s, "left": 0.0}
@@ -327,7 +328,7 @@ class SessionRegistry:
         if item.kind in _LIGHT and not live.busy and not len(live.queue):
             # Nothing ahead of it: straight to the engine ops (same order, less hand-off).
             self.metrics.child("inputs", _input_kind(item)).inc()
-            await live.add_op(Op(item.kind, item.payload, item.arrival_s, item.index, item.kind))
+            await live.add_op(item.payload)  # gaze and robot speech come as their ops
             return
         try:
             dropped = await live.queue.put(item)

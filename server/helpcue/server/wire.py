@@ -17,6 +17,7 @@ from typing import Literal
 from helpcue.audio.pcm import check_format
 from helpcue.errors import BackendError, InputError, LimitError, ProtocolError
 from helpcue.inputs import MAX_TIME_S, NeedEstimate, RobotSpeech, Utterance
+from helpcue.ops import GazeOp, Origin, RobotSpeechOp
 from helpcue.perception import FrameGazeEvent, FrameInput
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto_inputs import gaze_sample_of
@@ -25,7 +26,6 @@ from helpcue.server.events import Event, MigratedEvent, RejectedEvent, Transcrip
 from helpcue.server.live import SessionOptions
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
-from helpcue.server.session_core import ClientGaze
 from helpcue.session import DEFAULT_AUDIO_STALL_S, MAX_AUDIO_STALL_S
 from helpcue.vision.config import MAX_FOCAL_PX, MAX_PRINCIPAL_PX
 from helpcue.vocabulary import MAX_SESSION_ENTRIES, Vocabulary
@@ -154,7 +154,7 @@ def gaze_item(g: pb.GazeSample, index: int, now: float, *, input_kind: str = "ga
         sample = gaze_sample_of(g)
     except InputError as exc:
         raise InputError(exc.detail, field=client_field(exc.field).replace("gaze_sample", field, 1)) from None
-    return Item("gaze", ClientGaze(sample, input_kind, field), now, index)
+    return Item("gaze", GazeOp(sample, field, Origin(now, index, input_kind)), now, index)
 
 
 def input_item(msg: pb.ClientMessage, index: int, *, max_audio_chunk_s: float = 10.0) -> Item:
@@ -170,7 +170,8 @@ def input_item(msg: pb.ClientMessage, index: int, *, max_audio_chunk_s: float = 
             return Item("utterance", Utterance(u.start_s, u.end_s, u.text), now, index)
         if kind == "robot_speech":
             r = msg.robot_speech
-            return Item("robot_speech", RobotSpeech(r.start_s, r.end_s), now, index)
+            return Item("robot_speech", RobotSpeechOp(RobotSpeech(r.start_s, r.end_s), Origin(now, index, kind)), now,
+                        index)
         if kind == "video_frame":
             f = msg.video_frame
             if not (math.isfinite(f.capture_time_s) and f.capture_time_s >= 0):

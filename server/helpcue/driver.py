@@ -1,0 +1,346 @@
+"""The one op-stream driver: a session's ops applied in order by the originating-time rule.
+
+The live server (:class:`helpcue.server.session_core.SessionCore`, on its engine thread),
+``helpcue score`` (:mod:`helpcue.scoring.offline`), the replay of an MCAP recording and
+the tests all apply a session's :mod:`ops <helpcue.ops>` through
+:meth:`SessionDriver.apply`: the same inputs give the same ticks, however they are run.
+
+The originating-time rule. After each op the session is advanced to its *watermark*
+(:class:`~helpcue.watermark.Watermark`)::
+
+    watermark = min(newest gaze time, newest audio time while audio is live) - lateness_budget_s
+
+where audio is live while it is at most ``audio_stall_s`` behind the gaze (no gaze and no
+audio yet: no watermark). When audio falls further behind (a muted microphone,
+push-to-talk, a lost device) the watermark follows the gaze alone, with one
+``audio_stalled`` warning per stall. Ticks are collected right after the op that moves
+the watermark, so what a tick sees depends only on the order and content of the inputs,
+never on when they arrived or how they were batched. An utterance that arrives before the
+gaze stream is ``lateness_budget_s`` past its end is on time; a later one is counted from
+the next tick on, with a ``late_utterance`` warning. :class:`~helpcue.ops.FinishOp`
+advances to the newest input of any stream, ignoring the budget.
+
+A :class:`~helpcue.ops.MigrateOp` moves the session to another version at its place in
+the op stream (:mod:`helpcue.migration`): each tick is fused by the version that made it
+(:class:`~helpcue.ops.DueTick` names it).
+
+Limits. An input more than ``max_input_gap_s`` past its stream's previous one (or the
+session start) is refused: it would make the engine emit every tick in between at once.
+In one call the driver applies at most ``limits.max_ops`` ops and collects at most
+``limits.max_ticks`` ticks (:class:`BatchLimits`); ticks still due when the budget runs out
+are collected first on the next call, before any op, so what each tick sees is unchanged,
+only later. The server gives each session such a share of each engine batch; offline
+callers pass :data:`UNLIMITED`.
+
+Snapshots. :meth:`SessionDriver.snapshot` is the session's snapshot with the driver's
+own state in it (the watermark, ticks still due, the stall state); :meth:`SessionDriver.restore`
+continues from it exactly, so a session that was detached, migrated or moved to another
+server continues as if it had not been.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Self
+
+from helpcue.engine import NeedEngine, Session
+from helpcue.errors import HelpcueError, InputError
+from helpcue.migration import migrate_session
+from helpcue.ops import (
+    AudioMarkOp,
+    DueTick,
+    FinishOp,
+    GazeBlockOp,
+    GazeOp,
+    MigratedEvent,
+    MigrateOp,
+    Op,
+    Output,
+    RefusedInput,
+    RejectedOp,
+    RobotSpeechOp,
+    TranscriptEvent,
+    UtteranceOp,
+    WarningEvent,
+)
+from helpcue.session import DEFAULT_AUDIO_STALL_S, MAX_SNAPSHOT_LEAD_S, SessionState
+from helpcue.snapshots import Fields
+from helpcue.watermark import Watermark
+
+__all__ = ["UNLIMITED", "BatchLimits", "SessionDriver"]
+
+
+@dataclass(frozen=True, slots=True)
+class BatchLimits:
+    """What one :meth:`SessionDriver.apply` call may do (the server:
+    ``ServerConfig.max_session_ops_per_batch`` and ``max_session_ticks_per_batch``)."""
+
+    max_ops: int = 128
+    max_ticks: int = 100
+
+
+#: No limit: apply every op and collect every tick due (offline).
+UNLIMITED = BatchLimits(max_ops=2**62, max_ticks=2**62)
+
+
+class SessionDriver:
+    """Apply a session's ops by the originating-time rule (module docstring)."""
+
+    def __init__(
+        self,
+        session: Session,
+        *,
+        lateness_budget_s: float,
+        audio_stall_s: float = DEFAULT_AUDIO_STALL_S,
+        max_input_gap_s: float = math.inf,
+    ) -> None:
+        self.session = session
+        self.engine: NeedEngine = session.engine
+        self.max_input_gap_s = max_input_gap_s
+        #: The originating-time rule's state (:mod:`helpcue.watermark`).
+        self.watermark = Watermark(lateness_budget_s, audio_stall_s, target_s=session.state.last_tick_s)
+        self.rate_hz = session.engine.params.fusion.rate_hz
+        self.finished = False
+        self.audio_stalled = False
+        self.audio_stalls = 0
+        #: Index of the newest client message whose op was applied (0: none yet).
+        self.last_index = 0
+        #: Seconds spent scoring utterances with the text model (those not scored before).
+        self.text_s = 0.0
+        #: Ticks still due from an op when the tick budget ran out: collect up to this
+        #: time (for the op that arrived then; True: it was a finish) first.
+        self._backlog: tuple[float, float, bool] | None = None
+
+    @property
+    def backlogged(self) -> bool:
+        """Ticks are still due from an op applied in an earlier call."""
+        return self._backlog is not None
+
+    @property
+    def lateness_budget_s(self) -> float:
+        return self.watermark.lateness_budget_s
+
+    @property
+    def audio_stall_s(self) -> float:
+        return self.watermark.audio_stall_s
+
+    # ------------------------------------------------------------------ apply
+    def apply(self, ops: Sequence[Op], limits: BatchLimits = UNLIMITED) -> tuple[list[Output], int]:
+        """Apply ``ops`` in order, collecting ticks as the watermark moves (module
+        docstring), within ``limits``.
+
+        Returns what the ops made, in their order (ticks due, transcripts, warnings,
+        refusals, a migration at the boundary it makes), and how many of ``ops`` were
+        applied: the caller keeps the rest for the next call."""
+        out: list[Output] = []
+        budget = self._collect_backlog(out, limits.max_ticks)
+        done = 0
+        if self._backlog is not None:
+            return out, done
+        for op in ops:
+            if done >= limits.max_ops:
+                break
+            done += 1
+            origin = op.origin
+            if origin.index > self.last_index:
+                self.last_index = origin.index
+            if isinstance(op, RejectedOp):  # refused before the engine: reported in its place
+                out.append(RefusedInput(op.error, origin.input_kind, origin.index))
+                continue
+            if isinstance(op, FinishOp):
+                last = self.session.state.last_input_s
+                if last is None:
+                    self.finished = True
+                    continue
+                self._backlog = (last, origin.arrival_s, True)
+                budget = self._collect_backlog(out, budget)
+                if self._backlog is not None:
+                    break
+                continue
+            try:
+                self._apply_one(op, out)
+            except HelpcueError as exc:
+                out.append(RefusedInput(exc, origin.input_kind or _KINDS[type(op)], origin.index))
+                continue
+            if self.watermark.audio_t is not None:
+                warning = self._stall_warning()
+                if warning is not None:
+                    out.append(warning)
+            w = self.watermark.due_s()
+            if w is not None:
+                self._backlog = (w, origin.arrival_s, False)
+                budget = self._collect_backlog(out, budget)
+                if self._backlog is not None:
+                    break
+        return out, done
+
+    def _apply_one(self, op: Op, out: list[Output]) -> None:
+        session, wm = self.session, self.watermark
+        if isinstance(op, GazeOp):
+            sample = op.sample
+            time_field = f"{op.field}.capture_time_s"
+            self._check_gap(sample.t_s, wm.gaze_t, time_field)
+            try:
+                session.push_gaze(sample)
+            except HelpcueError as exc:
+                if exc.field == "gaze.t_s":  # order and start_s: the sample's own time
+                    raise type(exc)(exc.detail, field=time_field) from None
+                raise
+            wm.gaze_t = sample.t_s
+        elif isinstance(op, GazeBlockOp):
+            if len(op) == 0:
+                return
+            if math.isfinite(self.max_input_gap_s):
+                t = op.t_s
+                self._check_gap(float(t[0]), wm.gaze_t, "gaze.t_s")
+                for a, b in zip(t[:-1].tolist(), t[1:].tolist(), strict=True):
+                    self._check_gap(b, a, "gaze.t_s")
+            session.push_gaze_arrays(*op.columns())
+            wm.gaze_t = float(op.t_s[-1])
+        elif isinstance(op, UtteranceOp):
+            self._push_utterance(op, out)
+        elif isinstance(op, RobotSpeechOp):
+            session.push_robot_speech(op.speech)
+        elif isinstance(op, AudioMarkOp):
+            self._check_gap(op.end_s, wm.audio_t, "audio_chunk.capture_time_s", what="audio up to")
+            wm.audio_t = float(op.end_s)
+        elif isinstance(op, MigrateOp):
+            out.append(self._migrate(op))
+        else:  # pragma: no cover - the union is closed
+            raise AssertionError(f"unknown op {op!r}")
+
+    def _push_utterance(self, op: UtteranceOp, out: list[Output]) -> None:
+        utt, state, wm = op.utterance, self.session.state, self.watermark
+        known = [x for x in (wm.gaze_t, wm.audio_t) if x is not None]
+        self._check_gap(utt.end_s, max(known) if known else None, "utterance.end_s")
+        late_before = state.late_utterances
+        p = op.p_help
+        if p is None or op.scored_by is not self.engine:  # not scored yet, or before a migration
+            t0 = time.perf_counter()
+            p = float(self.engine.score_texts([utt.text])[0])
+            self.text_s += time.perf_counter() - t0
+        state.push_language(utt, p)
+        out.append(TranscriptEvent(utt, p, op.source))
+        if state.late_utterances > late_before:
+            out.append(WarningEvent(
+                "late_utterance",
+                f"utterance ending at {utt.end_s:.3f} s arrived after the estimate at {state.last_tick_s:.3f} s; "
+                "it counts from the next estimate on",
+                utt.end_s,
+                state.late_utterances,
+            ))
+
+    def _stall_warning(self) -> WarningEvent | None:
+        """A warning when audio has just become stalled (once per stall)."""
+        wm = self.watermark
+        stalled = wm.audio_stalled
+        was, self.audio_stalled = self.audio_stalled, stalled
+        if not stalled or was:
+            return None
+        self.audio_stalls += 1
+        assert wm.audio_t is not None and wm.gaze_t is not None
+        return WarningEvent(
+            "audio_stalled",
+            f"no audio after {wm.audio_t:.3f} s while the gaze is at {wm.gaze_t:.3f} s (more than "
+            f"audio_stall_s={wm.audio_stall_s:g} s behind): estimates no longer wait for audio; utterances "
+            "from audio sent later that ended before the last estimate count as late",
+            wm.audio_t,
+            self.audio_stalls,
+        )
+
+    def _collect_backlog(self, out: list[Output], budget: int) -> int:
+        """Collect at most ``budget`` of the ticks still due (the backlog); returns the
+        budget left. The backlog is done when no tick up to its time is left: the target
+        moves there (or, after a finish, the session is finished)."""
+        if self._backlog is None:
+            return budget
+        until, arrival, finish = self._backlog
+        state = self.session.state
+        if budget > 0:
+            # Ticks fall at k / rate: collecting up to the budget-th next one takes at most `budget`.
+            limit = until if budget >= 2**61 else min(
+                until, (round(state.next_tick_s() * self.rate_hz) + budget - 1) / self.rate_hz)
+            ticks = state.collect(limit)
+            out.extend(DueTick(t, arrival, self.engine) for t in ticks)
+            budget -= len(ticks)
+        if state.next_tick_s() > until + 1e-9:  # nothing up to `until` left (collect's own rule)
+            self._backlog = None
+            if finish:
+                self.finished = True
+            else:
+                self.watermark.reached(until)
+        return budget
+
+    def _migrate(self, op: MigrateOp) -> MigratedEvent:
+        old = self.engine
+        boundary = self.session.state.last_tick_s
+        self.session, mode = migrate_session(
+            self.session, op.engine, center_offset_x_rad=op.center_offset_x_rad,
+            center_offset_y_rad=op.center_offset_y_rad,
+        )
+        self.engine = op.engine
+        self.rate_hz = op.engine.params.fusion.rate_hz
+        return MigratedEvent(old.name, old.version, self.engine.name, self.engine.version, mode, boundary or 0.0,
+                             op.reason, self.rate_hz, self.engine.params.fusion.window_len, self.last_index)
+
+    def _check_gap(self, t: float, previous: float | None, field: str, *, what: str = "time") -> None:
+        """Refuse a jump of more than ``max_input_gap_s`` past the stream's previous input (or
+        the session start). For audio ``t`` is the end of the chunk (``what`` says so)."""
+        ref = previous if previous is not None else self.session.state.start_s
+        if t - ref > self.max_input_gap_s:
+            raise InputError(
+                f"{what} {t:.3f} s is {t - ref:.0f} s after the previous input (or the session start at "
+                f"{self.session.state.start_s:g} s); at most max_input_gap_s={self.max_input_gap_s:g} s: set "
+                "SessionConfig.start_s to the time of the first input",
+                field=field,
+            )
+
+    # --------------------------------------------------------------- snapshot
+    def snapshot(self) -> bytes:
+        """The session's snapshot with the driver's state in it (module docstring).
+        Blocking: on the thread that applies the ops."""
+        backlog = self._backlog
+        return self.session.snapshot(driver={
+            "watermark": self.watermark.state(),
+            "due_s": None if backlog is None or backlog[2] else backlog[0],
+            "audio_stalled": self.audio_stalled,
+            "audio_stalls": self.audio_stalls,
+        })
+
+    @classmethod
+    def restore(cls, engine: NeedEngine, data: bytes, *, max_lead_s: float = MAX_SNAPSHOT_LEAD_S,
+                **options: Any) -> Self:
+        """A driver continued from :meth:`snapshot` bytes of ``engine``'s bundle, every value
+        checked first (InputError naming it, e.g. ``snapshot.extra.driver.watermark.gaze_t``);
+        ``options`` are the constructor's (``lateness_budget_s``...), the session's settings
+        now. A snapshot of a bare :class:`~helpcue.engine.Session` (no driver state)
+        continues with the watermark starting afresh at its last tick."""
+        session = engine.restore_session(data, max_lead_s=max_lead_s)
+        driver = cls(session, **options)
+        extra: dict[str, Any] = SessionState.read_snapshot(data).get("extra", {})
+        if "driver" not in extra:
+            return driver
+        f = Fields(extra, "snapshot.extra").child("driver")
+        state, wm = session.state, driver.watermark
+        lo, hi = state.start_s, state.next_tick_s() + max_lead_s
+        driver.watermark = Watermark.restore(f.child("watermark"), lateness_budget_s=wm.lateness_budget_s,
+                                             audio_stall_s=wm.audio_stall_s, lo_s=lo, hi_s=hi)
+        due = f.number("due_s", lo, hi, optional=True)
+        if due is not None:
+            driver._backlog = (due, time.monotonic(), False)
+        stalled = f.data.get("audio_stalled")
+        if not isinstance(stalled, bool):
+            raise InputError("expected true or false", field="snapshot.extra.driver.audio_stalled")
+        driver.audio_stalled = stalled
+        driver.audio_stalls = f.integer("audio_stalls", 0, 2**53)
+        return driver
+
+
+#: The ClientMessage field of each op kind, for a refusal of an op made offline.
+_KINDS: dict[type, str] = {
+    GazeOp: "gaze_sample", GazeBlockOp: "gaze_sample", UtteranceOp: "utterance", RobotSpeechOp: "robot_speech",
+    AudioMarkOp: "audio_chunk", MigrateOp: "migrate", RejectedOp: "", FinishOp: "end",
+}
