@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpcue.audio.asr import AsrOptions, Recognizer, create_recognizer
+from helpcue.audio.asr import BACKENDS, AsrOptions, Recognizer, create_recognizer, recognizer_class
 from helpcue.audio.pcm import decode_file, pcm16_to_float, resample
 from helpcue.audio.transcriber import StreamingTranscriber, transcribe_file
 from helpcue.audio.whisper import default_whisper_model_dir, verify_model_dir
@@ -153,6 +153,18 @@ def test_bad_options(kwargs: dict[str, object], field: str) -> None:
     with pytest.raises(ParameterError) as e:
         AsrOptions(**kwargs)  # type: ignore[arg-type]
     assert e.value.field == field
+
+
+def test_each_backend_says_whether_one_recogniser_may_serve_many_streams() -> None:
+    """faster-whisper and vosk decode every call or stream with state of its own, so one
+    recogniser serves every session; pocketsphinx's one decoder keeps state between
+    utterances, so it does not (its sessions: ``tests/test_server_perception_config.py``)."""
+    assert {b: recognizer_class(b).shareable for b in BACKENDS} == {
+        "faster_whisper": True, "vosk": True, "pocketsphinx": False}
+    assert [recognizer_class(b).name for b in BACKENDS] == list(BACKENDS)
+    with pytest.raises(ParameterError) as e:
+        recognizer_class("deepspeech")
+    assert e.value.field == "asr.backend"
 
 
 # ---------------------------------------------------------------- vosk

@@ -5,6 +5,13 @@
 ``stream(vocabulary=...)``, returning a :class:`RecognizerStream` that takes audio in
 pieces and reports ``partial()`` text before ``finish()``.
 
+``shareable`` says whether one recogniser may serve many streams of utterances at once
+(sessions, threads): True only when a call's text depends on its own audio and vocabulary
+alone and streams cannot end or disturb each other. A caller shares a shareable recogniser
+and builds one per stream of utterances otherwise (:func:`recognizer_class` tells which
+before building one). faster-whisper and vosk are shareable (their models are read-only;
+each call or stream decodes with state of its own); pocketsphinx is not.
+
 ``vocabulary`` is the task vocabulary (:mod:`helpcue.vocabulary`: the session's words,
 then the bundle's), entries checked by :func:`check_vocabulary`. What each backend does
 with it:
@@ -25,8 +32,10 @@ with it:
 ``pocketsphinx``
     The en-us model bundled in the ``pocketsphinx`` wheel. Streams with partials, but is
     far less accurate. Its n-gram search cannot be biased per utterance, so the vocabulary
-    is not used (logged once per recognizer). One decoder per recognizer: opening a stream
-    finishes the previous one.
+    is not used (logged once per recognizer). One decoder per recognizer, which keeps
+    state from one utterance to the next (its cepstral mean, adapted to what it heard)
+    and decodes one stream at a time: opening a stream finishes the previous one. So it
+    is not shareable: each stream of utterances needs a recogniser of its own.
 """
 
 from __future__ import annotations
@@ -35,7 +44,7 @@ import json
 import logging
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -54,6 +63,7 @@ __all__ = [
     "RecognizerStream",
     "check_vocabulary",
     "create_recognizer",
+    "recognizer_class",
 ]
 
 logger = logging.getLogger(__name__)
@@ -163,6 +173,15 @@ class Recognizer(ABC):
 
     name: ClassVar[str]
     supports_streaming: ClassVar[bool] = False
+    #: One instance may serve many streams at once: a call's text depends on its own audio
+    #: and vocabulary only, and streams do not end or disturb each other (module
+    #: docstring). False (the default, until a backend shows otherwise): one per stream.
+    shareable: ClassVar[bool] = False
+
+    @abstractmethod
+    def __init__(self, options: AsrOptions) -> None:
+        """Build the recogniser ``options`` describe (a missing package or model is a
+        :class:`~helpcue.errors.BackendError`)."""
 
     @property
     def uses_vocabulary(self) -> bool:
@@ -240,6 +259,8 @@ class VoskRecognizer(Recognizer):
 
     name = "vosk"
     supports_streaming = True
+    #: The model is read-only; each stream has a Kaldi recogniser of its own.
+    shareable = True
 
     def __init__(self, options: AsrOptions) -> None:
         if options.model_dir is None:
@@ -305,6 +326,8 @@ class PocketsphinxRecognizer(Recognizer):
 
     name = "pocketsphinx"
     supports_streaming = True
+    #: One decoder, with state from one utterance to the next, one stream at a time.
+    shareable = False
 
     def __init__(self, options: AsrOptions) -> None:
         try:
@@ -332,17 +355,27 @@ class PocketsphinxRecognizer(Recognizer):
         return s.finish()
 
 
-def create_recognizer(options: AsrOptions | None = None) -> Recognizer:
-    """Build the recognizer ``options`` describe (models are loaded once per process)."""
+def recognizer_class(backend: str) -> type[Recognizer]:
+    """The recogniser class of ``backend`` (one of :data:`BACKENDS`), for its class
+    attributes (``shareable``, ``supports_streaming``) before one is built. Imports no
+    backend package."""
     from helpcue.audio.whisper import FasterWhisperRecognizer
 
-    o = options or AsrOptions()
-    classes: dict[str, Callable[[AsrOptions], Recognizer]] = {
+    classes: dict[str, type[Recognizer]] = {
         "faster_whisper": FasterWhisperRecognizer,
         "vosk": VoskRecognizer,
         "pocketsphinx": PocketsphinxRecognizer,
     }
-    rec = classes[o.backend](o)
+    if backend not in classes:
+        raise ParameterError(f"unknown backend {backend!r}; expected one of {', '.join(BACKENDS)}",
+                             field="asr.backend")
+    return classes[backend]
+
+
+def create_recognizer(options: AsrOptions | None = None) -> Recognizer:
+    """Build the recognizer ``options`` describe (models are loaded once per process)."""
+    o = options or AsrOptions()
+    rec = recognizer_class(o.backend)(o)
     logger.debug("recognizer %s ready", rec.name)
     return rec
 

@@ -131,6 +131,9 @@ class FasterWhisperRecognizer(Recognizer):
     """Whisper (CTranslate2) on CPU, one utterance per call (module docstring)."""
 
     name = "faster_whisper"
+    #: The CTranslate2 model is read-only and queues concurrent calls; each call decodes
+    #: with state of its own (the prompt cache holds a pure function of the vocabulary).
+    shareable = True
 
     @property
     def uses_vocabulary(self) -> bool:

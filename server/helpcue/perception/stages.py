@@ -197,14 +197,12 @@ class AudioStage:
     with the session's task vocabulary (:mod:`helpcue.vocabulary`: its own words, then
     its bundle's)."""
 
+    #: The recognisers shared by all sessions, one per (backend, model folder), for the
+    #: backends whose recogniser says it is ``shareable``
+    #: (:class:`~helpcue.audio.asr.Recognizer`). A session of another backend builds its
+    #: own, so that what it is told depends on its own audio only.
     _recognizers: ClassVar[dict[tuple[str, str | None], Any]] = {}
     _lock = threading.Lock()
-    #: Backends whose recogniser holds decoding state from one utterance to the next
-    #: (pocketsphinx's one decoder, its cepstral mean adapted to what it heard, and one
-    #: stream at a time): each session gets its own, so that what a session is told
-    #: depends on its own audio only, and two sessions cannot end each other's streams.
-    #: faster-whisper and vosk models are shared (their state lives in each stream).
-    STATEFUL_BACKENDS: ClassVar[frozenset[str]] = frozenset({"pocketsphinx"})
 
     def __init__(self, options: PerceptionOptions, vocabulary: Vocabulary = NO_VOCABULARY, *,
                  defer_recognition: bool = False) -> None:
@@ -222,7 +220,7 @@ class AudioStage:
 
     def _recognizer(self) -> Any:
         key = (self._options.asr_backend, self._options.asr_model_dir)
-        if key[0] in self.STATEFUL_BACKENDS:
+        if not self._shareable(key[0]):
             if self._own_recognizer is None:
                 self._own_recognizer = self._load(key)
             return self._own_recognizer
@@ -230,6 +228,16 @@ class AudioStage:
             if key not in self._recognizers:
                 self._recognizers[key] = self._load(key)
             return self._recognizers[key]
+
+    @staticmethod
+    def _shareable(backend: str) -> bool:
+        """Whether ``backend``'s recogniser may serve every session (its ``shareable``)."""
+        try:
+            from helpcue.audio.asr import recognizer_class
+
+            return recognizer_class(backend).shareable
+        except ImportError as exc:
+            raise BackendError(f"speech recognition is not installed: {exc}", field="audio_chunk") from None
 
     @staticmethod
     def _load(key: tuple[str, str | None]) -> Any:
