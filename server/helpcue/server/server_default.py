@@ -17,17 +17,21 @@ version, history and canary, one track for the server as a whole:
   round; a promotion or rollback of the server's default ends it.
 
 This mixin holds the rules of that track; the registry holds the state and calls them.
+What the rules need of the registry they are mixed into is :class:`ServerDefaultHost`, the
+self-type of each rule (a protocol, checked by mypy where the registry calls them; nothing
+of it exists on the registry at run time).
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Protocol
 
 from helpcue.errors import ProtocolError
 from helpcue.server.metrics import Metrics
 
-__all__ = ["Canary", "Key", "ServerDefaultRules"]
+__all__ = ["Canary", "Key", "ServerDefaultHost", "ServerDefaultRules"]
 
 logger = logging.getLogger(__name__)
 
@@ -49,36 +53,53 @@ class Canary:
         return self.basis_points / 100.0
 
 
-class ServerDefaultRules:
-    """The server-default rules of :class:`~helpcue.server.registry.ModelRegistry`."""
+class ServerDefaultHost(Protocol):
+    """What :class:`ServerDefaultRules` use of the registry they are mixed into (their
+    ``self``): its state, three of its methods, and the rules that the rules call."""
 
+    #: The server's default bundle; ``defaults[default_bundle]`` is its version.
     default_bundle: str
+    #: Each bundle's default version.
     defaults: dict[str, int]
+    #: Each bundle's earlier defaults, oldest first.
     history: dict[str, list[int]]
+    #: Each bundle's own canary.
     canaries: dict[str, Canary]
+    #: Earlier server defaults (bundle, version), oldest first.
     server_history: list[Key]
     server_canary: Canary | None
     metrics: Metrics | None
 
     def _need_loaded(self, name: str, version: int) -> None:
-        raise NotImplementedError
+        """Raise :class:`~helpcue.errors.ProtocolError` unless ``name`` ``version`` is loaded."""
 
     def _set_default(self, name: str, version: int) -> None:
-        raise NotImplementedError
+        """Make ``version`` the default of ``name`` (the metrics follow)."""
 
     def persist(self) -> None:
-        raise NotImplementedError
+        """Write the serving state, if it is kept."""
 
-    def server_default(self) -> Key:
+    def server_default(self) -> Key: ...
+
+    def _set_server_canary(self, canary: Canary | None) -> None: ...
+
+    def _server_metrics(self) -> None: ...
+
+
+class ServerDefaultRules:
+    """The server-default rules of :class:`~helpcue.server.registry.ModelRegistry`
+    (``self`` is a :class:`ServerDefaultHost`)."""
+
+    def server_default(self: ServerDefaultHost) -> Key:
         """What a new session that names no bundle gets (the server canary aside)."""
         return self.default_bundle, self.defaults[self.default_bundle]
 
-    def server_canary_percent(self, key: Key) -> float:
+    def server_canary_percent(self: ServerDefaultHost, key: Key) -> float:
         """The share of sessions naming no bundle that ``key`` gets as the server canary (or 0)."""
         sc = self.server_canary
         return sc.percent if sc is not None and (sc.bundle, sc.version) == key else 0.0
 
-    def _rollback_server(self) -> tuple[Key, Key]:
+    def _rollback_server(self: ServerDefaultHost) -> tuple[Key, Key]:
         if not self.server_history:
             raise ProtocolError("the server has no earlier default to roll back to", field="server_default")
         to_name, to_version = self.server_history[-1]
@@ -100,7 +121,7 @@ class ServerDefaultRules:
                                                          "bundle": to_name, "bundle_version": to_version})
         return current, (to_name, to_version)
 
-    def _server_canary(self, name: str, version: int, percent: float) -> None:
+    def _server_canary(self: ServerDefaultHost, name: str, version: int, percent: float) -> None:
         old = self.server_canary
         if percent == 0.0:
             self._set_server_canary(None)
@@ -119,17 +140,17 @@ class ServerDefaultRules:
         logger.info("server canary set", extra={"bundle": name, "bundle_version": version, "percent": percent,
                                                 "replaces": None if old is None else f"{old.bundle}:{old.version}"})
 
-    def _end_server_canary_if_default(self) -> None:
+    def _end_server_canary_if_default(self: ServerDefaultHost) -> None:
         """After a bundle's default changed: a server canary that is now the server's
         default itself ends (and the metrics follow)."""
         sc = self.server_canary
         self._set_server_canary(None if sc is not None and (sc.bundle, sc.version) == self.server_default() else sc)
 
-    def _set_server_canary(self, canary: Canary | None) -> None:
+    def _set_server_canary(self: ServerDefaultHost, canary: Canary | None) -> None:
         self.server_canary = canary
         self._server_metrics()
 
-    def _server_metrics(self) -> None:
+    def _server_metrics(self: ServerDefaultHost) -> None:
         if self.metrics is None:
             return
         self.metrics.server_default.clear()
