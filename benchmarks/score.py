@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from helpcue.engine import NeedEngine
-from helpcue.recording import write_recording_dir
+from helpcue.recordings.folders import write_recording_dir
 from helpcue.scoring import ScoreOptions, parse_input, score_input
 from helpcue.scoring.outputs import pooled_scores, write_recording
 from helpcue_export.simulate import simulate_participants

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 from helpcue.engine import NeedEngine
-from helpcue.recording import write_recording_dir
+from helpcue.recordings.folders import write_recording_dir
 from helpcue_export.build_bundle import BuildSpec, build_bundle, heldout_recordings
 from helpcue_export.fusion_models import FusionSpec
 from helpcue_export.simulate import simulate_participants

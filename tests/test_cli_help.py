@@ -49,7 +49,7 @@ def test_a_command_keeps_its_raw_layout() -> None:
     ("rst", "plain"),
     [
         ("``helpcue gaze PATH``: gaze", "helpcue gaze PATH: gaze"),
-        ("see :func:`~helpcue.recorder.read_session_recording`", "see read_session_recording"),
+        ("see :func:`~helpcue.recordings.mcap.read_session_recording`", "see read_session_recording"),
         ("a :class:`helpcue.inputs.GazeSample` each", "a helpcue.inputs.GazeSample each"),
         ("the :py:func:`~a.b` call", "the b call"),
         ('``{"text": ..., "p_help": float}``', '{"text": ..., "p_help": float}'),

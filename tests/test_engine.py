@@ -14,7 +14,7 @@ from helpcue.bundle import read_manifest
 from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, InputError, OrderError, ParameterError
 from helpcue.inputs import GazeSample, NeedEstimate, RobotSpeech, Utterance
-from helpcue.recording import Recording
+from helpcue.recordings.folders import Recording
 from helpcue_export.simulate import simulate_participants
 
 

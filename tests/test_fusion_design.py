@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from helpcue.engine import NeedEngine
 from helpcue.fusion import FusionModel
-from helpcue.recording import LabelSpan, Recording, write_recording_dir
+from helpcue.recordings.folders import Recording, write_recording_dir
+from helpcue.recordings.labels import LabelSpan
 from helpcue.scoring.metrics import bootstrap_f1_difference_ci
 from helpcue_export import fusion_models, stage2
 from helpcue_export.build_bundle import BuildRefusedError, BuildSpec, build_bundle

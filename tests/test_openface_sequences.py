@@ -12,7 +12,7 @@ import pytest
 from helpcue.cli import main
 from helpcue.errors import InputError
 from helpcue.openface import DERIVED_SUCCESS_MIN_CONFIDENCE, FrameTiming, read_openface_frames
-from helpcue.recording import read_recording_dir
+from helpcue.recordings.folders import read_recording_dir
 
 DATA = Path(__file__).parent / "data" / "openface"
 V1 = DATA / "pyfeat_OpenFace_Test_v1format.csv"

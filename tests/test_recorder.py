@@ -11,7 +11,7 @@ from helpcue.cli import main
 from helpcue.engine import NeedEngine
 from helpcue.openface import read_openface_csv
 from helpcue.proto import helpcue_pb2 as pb
-from helpcue.recorder import SessionRecorder, read_session_recording, topic_for
+from helpcue.recordings.mcap import SessionRecorder, read_session_recording, topic_for
 from helpcue.scoring import parse_input, score_input
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as cpb

@@ -12,7 +12,7 @@ from helpcue.cli import main
 from helpcue.errors import InputError
 from helpcue.openface import read_openface_csv
 from helpcue.proto import helpcue_pb2 as pb
-from helpcue.recorder import RecordedSession, SessionRecorder, read_session_recording
+from helpcue.recordings.mcap import RecordedSession, SessionRecorder, read_session_recording
 from server_testing import OPENFACE_V1
 
 

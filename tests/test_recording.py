@@ -11,19 +11,21 @@ import numpy as np
 import pytest
 from helpcue.errors import InputError
 from helpcue.inputs import GazeSample, RobotSpeech, Utterance
-from helpcue.recording import (
+from helpcue.recordings.folders import (
+    Recording,
+    read_recording_dir,
+    read_robot_speech_csv,
+    read_transcript_csv,
+    write_recording_dir,
+)
+from helpcue.recordings.labels import (
     LEVELS,
     LabelSpan,
-    Recording,
     level_at,
     level_indices_at,
     levels_at,
     read_labels_csv,
-    read_recording_dir,
-    read_robot_speech_csv,
-    read_transcript_csv,
     write_labels_csv,
-    write_recording_dir,
 )
 
 OPENFACE_V1 = Path(__file__).parent / "data" / "openface" / "pyfeat_OpenFace_Test_v1format.csv"

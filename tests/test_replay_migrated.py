@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 from helpcue.engine import NeedEngine
-from helpcue.recorder import read_session_recording
+from helpcue.recordings.mcap import read_session_recording
 from helpcue.scoring import ScoreOptions, parse_input, score_input
 from helpcue_client import ModelAdminClient
 from helpcue_client import messages as m

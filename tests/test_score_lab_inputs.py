@@ -16,7 +16,7 @@ from helpcue.engine import NeedEngine
 from helpcue.errors import InputError
 from helpcue.gaze_analyzer import NO_FACE
 from helpcue.openface import read_openface_csv
-from helpcue.recording import write_transcript_csv
+from helpcue.recordings.folders import write_transcript_csv
 from helpcue.scoring import ScoreOptions, parse_input, score_input
 from helpcue.scoring.stages import GazeArrays, transcribe_folder_audio
 from helpcue.scoring.stream_ends import STREAM_END_TOLERANCE_S, StreamEnds, continue_gaze

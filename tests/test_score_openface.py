@@ -16,7 +16,8 @@ from helpcue.cli import main
 from helpcue.engine import NeedEngine
 from helpcue.inputs import NeedEstimate
 from helpcue.openface import read_openface_csv
-from helpcue.recording import NEED_LEVELS, LabelSpan, Recording, level_at, write_recording_dir
+from helpcue.recordings.folders import Recording, write_recording_dir
+from helpcue.recordings.labels import NEED_LEVELS, LabelSpan, level_at
 from helpcue.scoring import ScoreOptions, parse_input, score_input
 from helpcue.scoring.metrics import prf
 from helpcue.scoring.outputs import pooled_scores, recording_scores, write_recording

@@ -13,7 +13,7 @@ import pytest
 from helpcue.audio.word_error_rate import word_error_rate
 from helpcue.engine import NeedEngine
 from helpcue.proto import helpcue_pb2 as pb
-from helpcue.recorder import SessionRecorder
+from helpcue.recordings.mcap import SessionRecorder
 from helpcue.scoring import ScoreOptions, parse_input, score_input
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as cpb

@@ -23,7 +23,7 @@ from pathlib import Path
 import cv2
 import grpc
 import pytest
-from helpcue.recorder import read_session_recording
+from helpcue.recordings.mcap import read_session_recording
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
 from server_testing import VIDEO, RunningServer, estimates_of, run_session, status_of

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpcue.errors import InputError, ParameterError
-from helpcue.recording import LEVELS, Recording, level_indices_at, read_recording_dir
+from helpcue.recordings.folders import Recording, read_recording_dir
+from helpcue.recordings.labels import LEVELS, level_indices_at
 from helpcue_export.simulate import DEFAULT_UTTERANCES_CSV, SimulatorParams, main, simulate_participants, summarize
 
 FIXTURE = Path(__file__).parent / "data" / "sim_utterances.csv"

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from helpcue.cli import main
 from helpcue.engine import NeedEngine
-from helpcue.recording import LabelSpan, write_labels_csv
+from helpcue.recordings.labels import LabelSpan, write_labels_csv
 from helpcue.scoring import ScoreOptions, parse_input, score_input
 from helpcue.vocabulary import Vocabulary
 from helpcue_client import messages as m

@@ -41,7 +41,7 @@ from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, HelpcueError, InputError, ParameterError
 from helpcue.fusion import FusionModel
 from helpcue.params import EngineParams, FusionParams, GazeAnalyzerParams, LanguageParams
-from helpcue.recording import Recording
+from helpcue.recordings.folders import Recording
 from helpcue.text import TextClassifier
 from helpcue.vocabulary import MAX_BUNDLE_ENTRIES, Vocabulary, check_entries, read_vocabulary_file
 

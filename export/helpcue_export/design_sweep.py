@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from helpcue.params import LanguageParams
-from helpcue.recording import Recording, read_recording_dir
+from helpcue.recordings.folders import Recording, read_recording_dir
 from helpcue.text import TextClassifier
 
 from helpcue_export import stage2, train_fusion

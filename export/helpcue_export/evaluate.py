@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 from helpcue.engine import NeedEngine
-from helpcue.recording import LEVELS, NEED_LEVELS, Recording, level_indices_at
+from helpcue.recordings.folders import Recording
+from helpcue.recordings.labels import LEVELS, NEED_LEVELS, level_indices_at
 from helpcue.scoring.metrics import labelled_report
 
 from helpcue_export.metrics import bootstrap_f1_ci, prf
@@ -219,7 +220,7 @@ def real_input_report(engine: NeedEngine, *, seed: int = 0) -> dict[str, Any] | 
     the raw tracks. None when no session can be built here."""
     import json
 
-    from helpcue.recording import read_recording_dir
+    from helpcue.recordings.folders import read_recording_dir
 
     from helpcue_export.real_input import TRACKS, describe, load_track
     from helpcue_export.training_sets import real_input_sessions

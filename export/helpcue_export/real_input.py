@@ -47,7 +47,8 @@ from typing import Any
 import numpy as np
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.openface import read_openface_csv, write_openface_csv
-from helpcue.recording import LabelSpan, write_labels_csv, write_transcript_csv
+from helpcue.recordings.folders import write_transcript_csv
+from helpcue.recordings.labels import LabelSpan, write_labels_csv
 
 from helpcue_export.shared_data import shared_data_dir
 

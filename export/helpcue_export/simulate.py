@@ -39,7 +39,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from helpcue.inputs import GazeSample, RobotSpeech, Utterance
-from helpcue.recording import LEVELS, NEED_LEVELS, LabelSpan, Recording, write_recording_dir
+from helpcue.recordings.folders import Recording, write_recording_dir
+from helpcue.recordings.labels import LEVELS, NEED_LEVELS, LabelSpan
 
 from helpcue_export.simulate_gaze import simulate_gaze
 from helpcue_export.simulate_params import N_LEVELS, SimulatorParams

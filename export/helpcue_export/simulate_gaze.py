@@ -27,7 +27,7 @@ __all__ = ["GazeTrack", "simulate_gaze"]
 
 FloatArray = npt.NDArray[np.float64]
 ROBOT, TASK, PICTURE, POUCH, ELSEWHERE = range(N_TARGETS)  # indices into TARGETS
-#: Index of need level "2" in helpcue.recording.LEVELS (flow, 0, 1, 2, 3).
+#: Index of need level "2" in helpcue.recordings.labels.LEVELS (flow, 0, 1, 2, 3).
 _LEVEL_2 = 3
 
 

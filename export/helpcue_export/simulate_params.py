@@ -5,7 +5,7 @@ Robot to Process Social Cues to Detect when to Help a User", Evaluation section)
 our own assumption; ``docs/simulator.md`` lists which is which. Units are in the names
 (``_s`` seconds, ``_rad`` radians, ``_hz`` per second, ``_per_min`` per minute).
 
-Level-indexed tuples follow :data:`helpcue.recording.LEVELS` = (flow, 0, 1, 2, 3).
+Level-indexed tuples follow :data:`helpcue.recordings.labels.LEVELS` = (flow, 0, 1, 2, 3).
 Target-indexed tuples follow :data:`TARGETS` = (robot, task, picture, pouch, elsewhere).
 """
 

@@ -38,7 +38,7 @@ _FALLBACK: dict[str, tuple[str, ...]] = {
     "acknowledgement": ("statement",),
     "statement": ("acknowledgement", "uncertainty"),
 }
-_LEVEL_3 = 4  # index of level "3" in helpcue.recording.LEVELS
+_LEVEL_3 = 4  # index of level "3" in helpcue.recordings.labels.LEVELS
 
 
 @dataclass(frozen=True)

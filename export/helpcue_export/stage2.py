@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from helpcue.recording import LEVELS
+from helpcue.recordings.labels import LEVELS
 from helpcue.scoring.metrics import labelled_report
 
 from helpcue_export import fusion_models

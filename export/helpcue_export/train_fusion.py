@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 from helpcue.params import EngineParams
-from helpcue.recording import LEVELS, NEED_LEVELS, Recording, level_indices_at
+from helpcue.recordings.folders import Recording
+from helpcue.recordings.labels import LEVELS, NEED_LEVELS, level_indices_at
 from helpcue.session import SessionState
 from helpcue.text import TextClassifier
 

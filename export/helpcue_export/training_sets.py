@@ -30,8 +30,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from helpcue.folder_audio import find_folder_audio
-from helpcue.recording import Recording, read_recording_dir
+from helpcue.recordings.folder_audio import find_folder_audio
+from helpcue.recordings.folders import Recording, read_recording_dir
 from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
 
 __all__ = ["REAL_INPUT", "TrainingSets", "heldout_sets", "read_training_recording", "real_input_sessions",

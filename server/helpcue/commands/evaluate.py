@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_real_input:
         report["real_input"] = evaluate.real_input_report(engine, seed=seed)
     if args.recordings:
-        from helpcue.recording import read_recording_dir
+        from helpcue.recordings.folders import read_recording_dir
 
         report["recordings"] = evaluate.evaluate_engine(engine, [read_recording_dir(p) for p in args.recordings],
                                                         seed=seed)

@@ -26,13 +26,14 @@ from helpcue.calibration import CenterSetting
 from helpcue.driver import SessionDriver
 from helpcue.engine import NeedEngine
 from helpcue.errors import InputError
-from helpcue.folder_audio import find_folder_audio
 from helpcue.inputs import RobotSpeech, Utterance
 from helpcue.observer import SessionWatch
 from helpcue.ops import AudioMarkOp, FinishOp, Op, RobotSpeechOp, UtteranceOp
 from helpcue.perception import AudioStage
 from helpcue.perception.video import FrameRateLimit, video_frames, vision_config
-from helpcue.recording import LabelSpan, Recording, read_recording_dir, read_robot_speech_csv, read_transcript_csv
+from helpcue.recordings.folder_audio import find_folder_audio
+from helpcue.recordings.folders import Recording, read_recording_dir, read_robot_speech_csv, read_transcript_csv
+from helpcue.recordings.labels import LabelSpan
 from helpcue.rosbag import RosBag
 from helpcue.scoring.inputs import ScoreInput
 from helpcue.scoring.offline import OfflineRun, merged_ops, split_gaze_blocks

@@ -6,7 +6,7 @@ A recording is one of:
   frames go through the vision stage, audio through VAD + speech recognition;
 * an **OpenFace CSV** (1.x or 2.x) with an audio file, or with a transcript CSV
   ``start_s,end_s,text`` (and optionally a robot-speech CSV ``start_s,end_s``);
-* an **MCAP session recording** written by the server (:mod:`helpcue.recorder`),
+* an **MCAP session recording** written by the server (:mod:`helpcue.recordings.mcap`),
   replayed in the order its inputs arrived;
 * a **recording folder** (``docs/recordings.md``: ``gaze.csv``, ``transcript.csv``,
   ``speech.wav``, ...);

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from helpcue.fusion import LEVEL_NAMES, MODALITIES
-from helpcue.recording import LEVELS, NEED_LEVELS, level_indices_at
+from helpcue.recordings.labels import LEVELS, NEED_LEVELS, level_indices_at
 from helpcue.scoring.metrics import bootstrap_f1_ci, labelled_report, prf_defined
 from helpcue.scoring.runner import ScoreResult
 

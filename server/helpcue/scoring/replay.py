@@ -1,4 +1,4 @@
-"""Replay an MCAP session recording (:mod:`helpcue.recorder`) through the engine.
+"""Replay an MCAP session recording (:mod:`helpcue.recordings.mcap`) through the engine.
 
 The recorded inputs are applied in the order they arrived (their MCAP ``sequence``),
 through the server's own perception stages (:class:`helpcue.perception.FrameStage`
@@ -41,7 +41,7 @@ from helpcue.observer import SessionWatch
 from helpcue.ops import AudioMarkOp, FinishOp, GazeOp, MigrateOp, Op, RobotSpeechOp, UtteranceOp
 from helpcue.perception import AudioStage, FrameInput, FrameStage, PerceptionOptions
 from helpcue.proto_inputs import gaze_sample_of
-from helpcue.recorder import RecordedSession, input_time_s, read_session_recording
+from helpcue.recordings.mcap import RecordedSession, input_time_s, read_session_recording
 from helpcue.scoring.inputs import ScoreInput
 from helpcue.scoring.offline import OfflineRun
 from helpcue.scoring.stages import AudioChunk, Background, run_speech, run_vision

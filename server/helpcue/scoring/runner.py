@@ -31,7 +31,7 @@ import numpy as np
 from helpcue.engine import NeedEngine
 from helpcue.inputs import NeedEstimate
 from helpcue.observer import SessionInfo, SessionObserver, SessionWatch
-from helpcue.recording import LabelSpan, level_indices_at, read_labels_csv
+from helpcue.recordings.labels import LabelSpan, level_indices_at, read_labels_csv
 from helpcue.scoring.files import drive_files
 from helpcue.scoring.inputs import ScoreInput
 from helpcue.scoring.offline import ScoredUtterance, compare_estimates

@@ -279,7 +279,7 @@ class FolderSpeech:
 def transcribe_folder_audio(folder: Path, perception: PerceptionOptions | None = None, *,
                             vocabulary: Vocabulary = NO_VOCABULARY, chunk_s: float = 0.1) -> FolderSpeech | None:
     """The utterances of a recording folder's audio file (``speech.wav``, ...;
-    :mod:`helpcue.folder_audio`), or None when the folder has none.
+    :mod:`helpcue.recordings.folder_audio`), or None when the folder has none.
 
     The audio goes through the server's :class:`~helpcue.perception.AudioStage`
     (``perception``: its :class:`~helpcue.perception.PerceptionOptions`, default the
@@ -289,7 +289,7 @@ def transcribe_folder_audio(folder: Path, perception: PerceptionOptions | None =
     trains on what the server hears. Raises :class:`InputError` for an unreadable or
     empty file or a bad vocabulary file.
     """
-    from helpcue.folder_audio import find_folder_audio
+    from helpcue.recordings.folder_audio import find_folder_audio
 
     audio = find_folder_audio(Path(folder))
     if audio is None:

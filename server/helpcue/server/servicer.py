@@ -34,7 +34,7 @@ from helpcue.inputs import Utterance
 from helpcue.ops import MigrateOp, Origin
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
-from helpcue.recorder import INPUT_KINDS, OUTPUT_KINDS, SessionRecorder
+from helpcue.recordings.mcap import INPUT_KINDS, OUTPUT_KINDS, SessionRecorder
 from helpcue.server.admission import ConfigWaits, UnaryCalls
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import (

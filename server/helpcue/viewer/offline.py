@@ -3,7 +3,7 @@
 A recording becomes one ``.rrd`` file (one Rerun recording, id = the recording's name) with
 the entity tree of :mod:`helpcue.viewer.layout`:
 
-* an MCAP session recording (:mod:`helpcue.recorder`) is replayed by the batch scorer
+* an MCAP session recording (:mod:`helpcue.recordings.mcap`) is replayed by the batch scorer
   (:func:`helpcue.scoring.runner.score_input`) with an :class:`RrdObserver`: its frames
   through the server's vision stage (mesh and gaze drawn), its inputs through the engine,
   the estimates it reproduces (which the replay checks equal the recorded ones);

@@ -62,8 +62,8 @@ from typing import Any
 from google.protobuf.message import DecodeError, Message
 
 from helpcue.errors import InputError
-from helpcue.mcap_cut import read_cut_off
 from helpcue.proto import helpcue_pb2 as pb
+from helpcue.recordings.mcap_cut import read_cut_off
 from helpcue.threads import machine_fingerprint
 
 __all__ = [

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from helpcue.errors import InputError
 from helpcue.inputs import MAX_TIME_S
-from helpcue.recording import META_FILE, read_recording_meta
+from helpcue.recordings.folders import META_FILE, read_recording_meta
 
 __all__ = ["SPEECH_FILES", "FolderAudio", "find_folder_audio"]
 

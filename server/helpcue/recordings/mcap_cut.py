@@ -2,7 +2,7 @@
 
 A session recording whose process died, or whose disk filled, ends without its summary
 and footer; :func:`read_cut_off` walks its records in file order and keeps every message
-that is whole. :func:`helpcue.recorder.read_session_recording` falls back to it.
+that is whole. :func:`helpcue.recordings.mcap.read_session_recording` falls back to it.
 """
 
 from __future__ import annotations
