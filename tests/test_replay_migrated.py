@@ -17,7 +17,6 @@ after gaze that is past it but before the audio is. Checked:
 from __future__ import annotations
 
 import queue
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import replace
@@ -36,6 +35,8 @@ from server_testing import RunningServer, estimates_of, same
 #: 0.5 s of 16 kHz mono silence (the speech stage finds nothing in it; its chunks still
 #: move the audio time the watermark waits for).
 SILENCE = b"\0\0" * 8000
+#: A stream that has not ended by then has hung: the test fails rather than waits.
+CALL_TIMEOUT_S = 120.0
 
 
 def gaze_between(a_s: float, b_s: float) -> list[pb.ClientMessage]:
@@ -83,7 +84,7 @@ def resume(server: RunningServer, cfg: pb.ClientMessage, resent: list[pb.ClientM
             yield msg
 
     with server.client() as client:
-        call = client.stub.Session(sent())
+        call = client.stub.Session(sent(), timeout=CALL_TIMEOUT_S)
         requests.put(cfg)
         out = [next(call)]
         after = out[0].started.resumed_after_time_s
@@ -111,18 +112,16 @@ def run_until(server: RunningServer, cfg: pb.ClientMessage, inputs: list[pb.Clie
 
     out: list[pb.ServerMessage] = []
     with server.client() as client:
-        call = client.stub.Session(sent())
+        call = client.stub.Session(sent(), timeout=CALL_TIMEOUT_S)
         for msg in [cfg, *inputs]:
             requests.put(msg)
-        done = threading.Event()
         for reply in call:
             out.append(reply)
             if reply.HasField("estimate") and reply.estimate.time_s >= last_estimate_s - 1e-9:
-                done.set()
                 break
         call.cancel()
         requests.put(None)
-    assert done.is_set(), [o.WhichOneof("kind") for o in out]
+    assert out[-1].HasField("estimate") and out[-1].estimate.time_s >= last_estimate_s - 1e-9, kinds(out)
     deadline = time.monotonic() + 10
     while server.active() and time.monotonic() < deadline:
         time.sleep(0.01)
@@ -153,6 +152,8 @@ def kinds(outputs: object) -> list[str]:
 def test_a_migrated_and_resumed_session_gives_the_unbroken_sessions_estimates(sessions: dict[str, object]) -> None:
     first, second, straight = (sessions[k] for k in ("first", "second", "straight"))
     assert "migrated" in kinds(first) and "migrated" in kinds(straight)
+    moved = next(o.migrated for o in first if o.HasField("migrated"))  # type: ignore[attr-defined]
+    assert moved.mode == pb.MIGRATION_MODE_FRESH_WINDOW and (moved.from_bundle_version, moved.bundle_version) == (1, 3)
     assert second[0].started.resumed and second[0].started.bundle_version == 3  # type: ignore[index]
     assert not any(o.HasField("warning") for o in second)  # type: ignore[attr-defined]
     broken = estimates_of(first) + estimates_of(second)  # type: ignore[arg-type]
@@ -161,7 +162,8 @@ def test_a_migrated_and_resumed_session_gives_the_unbroken_sessions_estimates(se
     assert [(e.time_s, e.p_need, e.language, e.bundle_version) for e in broken] == \
         [(e.time_s, e.p_need, e.language, e.bundle_version) for e in unbroken]
     # The second utterance counted from its end (4.2 s) on: it was on time.
-    assert next(e for e in estimates_of(second) if e.time_s >= 4.25).last_utterance  # type: ignore[arg-type]
+    first_after = next(e for e in estimates_of(second) if e.time_s >= 4.25)  # type: ignore[arg-type]
+    assert first_after.last_utterance == "i am stuck what do i do now"
 
 
 def test_each_recording_replays_alone_to_what_its_stream_sent(sessions: dict[str, object]) -> None:
@@ -177,3 +179,72 @@ def test_each_recording_replays_alone_to_what_its_stream_sent(sessions: dict[str
         result = score_input(parse_input(str(path)), engine, ScoreOptions(models_dir=repo))
         assert result.replay is not None and result.replay["identical"], result.replay
         same(estimates_of(sent), result.estimates)  # type: ignore[arg-type]
+
+
+def test_a_session_moved_by_an_unload_replays(tmp_path: Path) -> None:
+    """An operator's forced unload moves a recorded session (sending gaze_samples messages)
+    at a place of the server's choosing; the recording holds it there, and replays."""
+    repo = small_repository()
+    with RunningServer(replace(repository_config(repo), record_dir=tmp_path, metrics_port=None)) as srv, \
+            ModelAdminClient(srv.target) as admin:
+        admin.load(BUNDLE, 2)
+        requests: queue.Queue[pb.ClientMessage | None] = queue.Queue()
+
+        def sent() -> Iterator[pb.ClientMessage]:
+            while (msg := requests.get()) is not None:
+                yield msg
+
+        batches = [m.gaze_samples(gaze_between(k / 2, (k + 1) / 2)) for k in range(12)]  # 0.5 s each
+        with srv.client() as client:
+            call = client.stub.Session(sent(), timeout=CALL_TIMEOUT_S)
+            requests.put(config("unloaded", record=True))
+            out = [next(call)]
+            for msg in batches[:6]:
+                requests.put(msg)
+            while not (out[-1].HasField("estimate") and out[-1].estimate.time_s >= 2.0):
+                out.append(next(call))
+            admin.set_default(BUNDLE, 2)
+            assert admin.unload(BUNDLE, 1, force=True).sessions_migrated == 1
+            for msg in [*batches[6:], m.end()]:
+                requests.put(msg)
+            requests.put(None)
+            out += list(call)
+    moved = [o.migrated for o in out if o.HasField("migrated")]
+    assert len(moved) == 1 and moved[0].bundle_version == 2 and "version 1 was unloaded" in moved[0].message
+    assert {e.bundle_version for e in estimates_of(out)} == {1, 2}
+    rec = read_session_recording(tmp_path / "unloaded.mcap")
+    assert [msg.bundle_version for _s, k, msg in rec.inputs if k == "migrate"] == [2]
+    result = score_input(parse_input(str(rec.path)), NeedEngine.load(repo / BUNDLE / "1"),
+                         ScoreOptions(models_dir=repo))
+    assert result.replay is not None and result.replay["identical"], result.replay
+    same(estimates_of(out), result.estimates)
+
+
+def test_a_session_detached_before_its_first_estimate_resumes(tmp_path: Path) -> None:
+    """Detached within its lateness budget of the start (its watermark still before the
+    session start), a session resumes and gives the unbroken session's estimates."""
+    with RunningServer(replace(repository_config(small_repository()), metrics_port=None)) as srv:
+        requests: queue.Queue[pb.ClientMessage | None] = queue.Queue()
+
+        def sent() -> Iterator[pb.ClientMessage]:  # a stream that stays open: a cut, not an end
+            while (msg := requests.get()) is not None:
+                yield msg
+
+        with srv.client() as client:
+            call = client.stub.Session(sent(), timeout=CALL_TIMEOUT_S)
+            for msg in (config("early"), gaze(0.0), gaze(1 / 30), gaze(2 / 30)):
+                requests.put(msg)
+            token = next(call).started.resume_token
+            time.sleep(0.3)  # the samples reach the engine (any that do not are sent again on resume)
+            call.cancel()
+            requests.put(None)
+        deadline = time.monotonic() + 10
+        while srv.active() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        rest = gaze_between(2 / 30, 3.0)
+        resumed = resume(srv, config("early", resume_token=token), [gaze(1 / 30), gaze(2 / 30)], rest)
+        with srv.client() as client:
+            straight = list(client.session(config("straight"), [gaze(0.0), gaze(1 / 30), gaze(2 / 30), *rest]))
+    assert resumed[0].started.resumed
+    assert [(e.time_s, e.p_need) for e in estimates_of(resumed)] == \
+        [(e.time_s, e.p_need) for e in estimates_of(straight)]

@@ -41,7 +41,6 @@ server continues as if it had not been.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Self
@@ -108,8 +107,6 @@ class SessionDriver:
         self.audio_stalls = 0
         #: Index of the newest client message whose op was applied (0: none yet).
         self.last_index = 0
-        #: Seconds spent scoring utterances with the text model (those not scored before).
-        self.text_s = 0.0
         #: Ticks still due from an op when the tick budget ran out: collect up to this
         #: time (for the op that arrived then; True: it was a finish) first.
         self._backlog: tuple[float, float, bool] | None = None
@@ -163,7 +160,7 @@ class SessionDriver:
             try:
                 self._apply_one(op, out)
             except HelpcueError as exc:
-                out.append(RefusedInput(exc, origin.input_kind or _KINDS[type(op)], origin.index))
+                out.append(RefusedInput(exc, origin.input_kind or _input_kind(op), origin.index))
                 continue
             if self.watermark.audio_t is not None:
                 warning = self._stall_warning()
@@ -219,9 +216,7 @@ class SessionDriver:
         late_before = state.late_utterances
         p = op.p_help
         if p is None or op.scored_by is not self.engine:  # not scored yet, or before a migration
-            t0 = time.perf_counter()
             p = float(self.engine.score_texts([utt.text])[0])
-            self.text_s += time.perf_counter() - t0
         state.push_language(utt, p)
         out.append(TranscriptEvent(utt, p, op.source))
         if state.late_utterances > late_before:
@@ -261,8 +256,7 @@ class SessionDriver:
         state = self.session.state
         if budget > 0:
             # Ticks fall at k / rate: collecting up to the budget-th next one takes at most `budget`.
-            limit = until if budget >= 2**61 else min(
-                until, (round(state.next_tick_s() * self.rate_hz) + budget - 1) / self.rate_hz)
+            limit = min(until, (round(state.next_tick_s() * self.rate_hz) + budget - 1) / self.rate_hz)
             ticks = state.collect(limit)
             out.extend(DueTick(t, arrival, self.engine) for t in ticks)
             budget -= len(ticks)
@@ -305,19 +299,22 @@ class SessionDriver:
         backlog = self._backlog
         return self.session.snapshot(driver={
             "watermark": self.watermark.state(),
-            "due_s": None if backlog is None or backlog[2] else backlog[0],
+            "due_s": None if backlog is None else backlog[0],
+            "due_finish": backlog is not None and backlog[2],
+            "finished": self.finished,
             "audio_stalled": self.audio_stalled,
             "audio_stalls": self.audio_stalls,
         })
 
     @classmethod
     def restore(cls, engine: NeedEngine, data: bytes, *, max_lead_s: float = MAX_SNAPSHOT_LEAD_S,
-                **options: Any) -> Self:
+                arrival_s: float = 0.0, **options: Any) -> Self:
         """A driver continued from :meth:`snapshot` bytes of ``engine``'s bundle, every value
-        checked first (InputError naming it, e.g. ``snapshot.extra.driver.watermark.gaze_t``);
+        checked first (InputError naming it, e.g. ``snapshot.extra.driver.watermark.audio_t``);
         ``options`` are the constructor's (``lateness_budget_s``...), the session's settings
-        now. A snapshot of a bare :class:`~helpcue.engine.Session` (no driver state)
-        continues with the watermark starting afresh at its last tick."""
+        now; ``arrival_s`` stamps the ticks that were still due. A snapshot of a bare
+        :class:`~helpcue.engine.Session` (no driver state) continues with the watermark
+        starting afresh at its last tick."""
         session = engine.restore_session(data, max_lead_s=max_lead_s)
         driver = cls(session, **options)
         extra: dict[str, Any] = SessionState.read_snapshot(data).get("extra", {})
@@ -325,22 +322,29 @@ class SessionDriver:
             return driver
         f = Fields(extra, "snapshot.extra").child("driver")
         state, wm = session.state, driver.watermark
-        lo, hi = state.start_s, state.next_tick_s() + max_lead_s
-        driver.watermark = Watermark.restore(f.child("watermark"), lateness_budget_s=wm.lateness_budget_s,
-                                             audio_stall_s=wm.audio_stall_s, lo_s=lo, hi_s=hi)
-        due = f.number("due_s", lo, hi, optional=True)
+        hi = state.next_tick_s() + max_lead_s
+        driver.watermark = Watermark.restore(f.child("watermark"), gaze_t=state.last_gaze_s,
+                                             lateness_budget_s=wm.lateness_budget_s, audio_stall_s=wm.audio_stall_s,
+                                             lo_s=state.start_s - max_lead_s, hi_s=hi)
+        due = f.number("due_s", state.start_s, hi, optional=True)
         if due is not None:
-            driver._backlog = (due, time.monotonic(), False)
-        stalled = f.data.get("audio_stalled")
-        if not isinstance(stalled, bool):
-            raise InputError("expected true or false", field="snapshot.extra.driver.audio_stalled")
-        driver.audio_stalled = stalled
+            driver._backlog = (due, arrival_s, f.boolean("due_finish"))
+        driver.finished = f.boolean("finished")
+        driver.audio_stalled = f.boolean("audio_stalled")
         driver.audio_stalls = f.integer("audio_stalls", 0, 2**53)
         return driver
 
 
-#: The ClientMessage field of each op kind, for a refusal of an op made offline.
+def _input_kind(op: Op) -> str:
+    """The ClientMessage field an op made offline stands for, for a refusal
+    (``gaze_samples.samples[3]`` → ``gaze_samples``)."""
+    if isinstance(op, GazeOp):
+        return op.field.split(".", 1)[0].split("[", 1)[0]
+    return _KINDS[type(op)]
+
+
+#: The ClientMessage field of each other op kind.
 _KINDS: dict[type, str] = {
-    GazeOp: "gaze_sample", GazeBlockOp: "gaze_sample", UtteranceOp: "utterance", RobotSpeechOp: "robot_speech",
-    AudioMarkOp: "audio_chunk", MigrateOp: "migrate", RejectedOp: "", FinishOp: "end",
+    GazeBlockOp: "gaze", UtteranceOp: "utterance", RobotSpeechOp: "robot_speech", AudioMarkOp: "audio_chunk",
+    MigrateOp: "migrate", RejectedOp: "", FinishOp: "end",
 }

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+from typing import Literal
 
 import numpy as np
 
@@ -50,7 +51,7 @@ def compatible(a: EngineParams, b: EngineParams) -> bool:
 
 def migrate_session(
     session: Session, target: NeedEngine, *, center_offset_x_rad: float = 0.0, center_offset_y_rad: float = 0.0
-) -> tuple[Session, str]:
+) -> tuple[Session, Literal["restored", "fresh", "unchanged"]]:
     """``session`` continued on ``target``, and how (``restored``, ``fresh``, ``unchanged``).
 
     Blocking (a snapshot, and re-scoring pending utterances): run it on the engine thread.

@@ -44,6 +44,7 @@ __all__ = [
     "GazeOp",
     "MigrateOp",
     "MigratedEvent",
+    "MigrationMode",
     "Op",
     "Origin",
     "Output",
@@ -54,7 +55,13 @@ __all__ = [
     "UtteranceOp",
     "UtteranceSource",
     "WarningEvent",
+    "WarningKind",
 ]
+
+#: What a warning is about (``helpcue.v1.WarningKind``).
+WarningKind = Literal["audio_stalled", "late_utterance", "frames_dropped", "recording_stopped"]
+#: How a session moved to another version (:mod:`helpcue.migration`).
+MigrationMode = Literal["restored", "fresh", "unchanged"]
 
 #: Where an utterance came from: the client sent it, the server's speech recogniser heard
 #: it, or a recording's transcript file holds it.
@@ -199,7 +206,7 @@ class TranscriptEvent:
 class WarningEvent:
     """Something the client should know that did not stop the session."""
 
-    kind: str  # "audio_stalled" | "late_utterance" | "frames_dropped" | "recording_stopped"
+    kind: WarningKind
     message: str
     time_s: float
     count: int
@@ -217,14 +224,14 @@ class RefusedInput:
 @dataclass(frozen=True, slots=True)
 class MigratedEvent:
     """The session moved to another version between two ticks (see :mod:`helpcue.migration`).
-    ``after_index`` is the index of the newest client message whose ops were applied
-    before the move (where a recording places it)."""
+    ``after_index`` is where a recording places the move: the index of the newest client
+    message applied before it (the client's own ``Migrate`` message, when it asked)."""
 
     from_bundle: str
     from_version: int
     bundle: str
     version: int
-    mode: str  # "restored" | "fresh" | "unchanged"
+    mode: MigrationMode
     boundary_time_s: float
     reason: str
     fusion_rate_hz: float

@@ -285,6 +285,11 @@ class SessionState:
         return max(times) if times else None
 
     @property
+    def last_gaze_s(self) -> float | None:
+        """The newest gaze sample's time (None: no gaze yet)."""
+        return self._last_gaze_t
+
+    @property
     def pending_utterances(self) -> int:
         """Utterances held ahead of the gaze stream (ended after the last tick)."""
         return len(self._lang)

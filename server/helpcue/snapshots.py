@@ -227,6 +227,12 @@ class Fields:
     def integer(self, key: str, lo: int, hi: int) -> int:
         return check_integer(self._get(key), f"{self.path}.{key}", lo, hi)
 
+    def boolean(self, key: str) -> bool:
+        value = self._get(key)
+        if not isinstance(value, bool):
+            raise InputError(f"expected true or false, got {_show(value)}", field=f"{self.path}.{key}")
+        return value
+
     def choice(self, key: str, allowed: frozenset[str] | tuple[str, ...], *, optional: bool = False) -> str | None:
         value = self._get(key)
         if value is None and optional:

@@ -59,16 +59,18 @@ class Watermark:
         return audio_stalled(self.gaze_t, self.audio_t, self.audio_stall_s)
 
     def state(self) -> dict[str, Any]:
-        """The stream times and the target, for a snapshot (the budget and stall are the
-        session's settings, given again on restore)."""
-        return {"gaze_t": self.gaze_t, "audio_t": self.audio_t, "target_s": self.target_s}
+        """The audio time and the target, for a snapshot (the gaze time is the session's
+        newest gaze; the budget and stall are the session's settings, given again on restore)."""
+        return {"audio_t": self.audio_t, "target_s": self.target_s}
 
     @classmethod
-    def restore(cls, f: Fields, *, lateness_budget_s: float, audio_stall_s: float, lo_s: float,
-                hi_s: float) -> Watermark:
-        """The watermark of :meth:`state` read from ``f``, each time checked to lie within
-        ``[lo_s, hi_s]`` (the session's start, and the most a restored time may lead its
-        next tick by): InputError naming the field otherwise."""
-        return cls(lateness_budget_s, audio_stall_s, gaze_t=f.number("gaze_t", lo_s, hi_s, optional=True),
-                   audio_t=f.number("audio_t", lo_s, hi_s, optional=True),
+    def restore(cls, f: Fields, *, gaze_t: float | None, lateness_budget_s: float, audio_stall_s: float,
+                lo_s: float, hi_s: float) -> Watermark:
+        """The watermark of :meth:`state` read from ``f``, with the session's newest gaze time
+        ``gaze_t``. The audio time must lie in ``[0, hi_s]`` and the target in ``[lo_s, hi_s]``
+        (``hi_s``: the most a restored time may lead the session's next tick by; ``lo_s``: as
+        far before the session start as the watermark can lag the gaze), else InputError
+        naming the field."""
+        return cls(lateness_budget_s, audio_stall_s, gaze_t=gaze_t,
+                   audio_t=f.number("audio_t", 0.0, hi_s, optional=True),
                    target_s=f.number("target_s", lo_s, hi_s, optional=True))

@@ -59,7 +59,7 @@ Progress = Callable[[str, int], Callable[[int], None]] | None
 class FileScore:
     """A driven session of one file recording, and what scoring it needs besides."""
 
-    driver: OfflineRun
+    run: OfflineRun
     duration_s: float
     labels: tuple[LabelSpan, ...]
 
@@ -174,7 +174,7 @@ def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timing
                 warnings: list[str], counts: dict[str, int], progress: Progress, *,
                 watch: SessionWatch | None = None) -> FileScore:
     """Drive a session over one file recording (module docstring); the estimates are fused
-    by the caller (``driver.fuse()``). ``watch`` sees the frames and the driver's inputs
+    by the caller (``run.fuse()``). ``watch`` sees the frames and the driver's inputs
     (:mod:`helpcue.observer`); the gaze then goes in blocks of one fusion period, which
     changes nothing the engine computes."""
     rec = read_recording_dir(spec.folder, timing=opts.frame_timing) if spec.folder is not None else None
@@ -222,11 +222,11 @@ def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timing
     counts["face_absent_samples_added"] = len(gaze) - counts["gaze_samples"]
     center = spec.center or (rec.center if rec is not None else CenterSetting())
     ga = engine.params.gaze_analyzer
-    driver = OfflineRun(SessionDriver(engine.new_session(**center.session_kwargs(ga.robot_x_rad, ga.robot_y_rad)),
+    run = OfflineRun(SessionDriver(engine.new_session(**center.session_kwargs(ga.robot_x_rad, ga.robot_y_rad)),
                                       lateness_budget_s=opts.lateness_budget_s), watch=watch)
     ops = merged_ops(gaze, events) + final + [FinishOp()]
     if watch is not None:
         ops = split_gaze_blocks(ops, 1.0 / engine.params.fusion.rate_hz)
-    driver.apply(ops)
+    run.apply(ops)
     duration = max([rec.duration_s if rec is not None else 0.0, *(e for e in (ends.gaze_s, audio_end) if e)])
-    return FileScore(driver, duration, rec.labels if rec is not None else ())
+    return FileScore(run, duration, rec.labels if rec is not None else ())

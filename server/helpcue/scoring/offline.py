@@ -32,6 +32,7 @@ from helpcue.ops import (
     RefusedInput,
     RobotSpeechOp,
     TranscriptEvent,
+    UtteranceOp,
     WarningEvent,
 )
 from helpcue.scoring.stages import GazeArrays
@@ -63,28 +64,44 @@ class OfflineRun:
         #: The driver's warnings (``late_utterance``, ``audio_stalled``), as lines.
         self.warnings: list[str] = []
         self.engine_s = 0.0
+        #: Seconds spent scoring utterances with the text model.
+        self.text_s = 0.0
 
     @property
     def session(self) -> Session:
         """The session as it is now (after any migration)."""
         return self.driver.session
 
-    @property
-    def text_s(self) -> float:
-        return self.driver.text_s
-
     def apply(self, ops: Sequence[Op]) -> None:
+        """Apply ``ops`` (all of them: no batch limits offline)."""
         t0 = time.perf_counter()
-        text0 = self.driver.text_s
+        text0 = self.text_s
         if self.watch is None:
-            self._take(self.driver.apply(ops)[0])
+            self._take(self._apply([self._scored(op) for op in ops]))
         else:
             for op in ops:
-                outputs = self.driver.apply([op])[0]
+                outputs = self._apply([self._scored(op)])
                 self._take(outputs)
                 if not any(isinstance(o, RefusedInput) for o in outputs):
                     self._tell_watch(self.watch, op, outputs)
-        self.engine_s += time.perf_counter() - t0 - (self.driver.text_s - text0)
+        self.engine_s += time.perf_counter() - t0 - (self.text_s - text0)
+
+    def _apply(self, ops: list[Op]) -> list[Output]:
+        outputs, done = self.driver.apply(ops)
+        assert done == len(ops) and not self.driver.backlogged  # UNLIMITED: nothing is left for later
+        return outputs
+
+    def _scored(self, op: Op) -> Op:
+        """An utterance scored by the text model of the version the session is on, one at a
+        time as the server scores it (the time it takes is ``text_s``); other ops as they are.
+        Scored here before a migration in the same call, the driver scores it again."""
+        if not isinstance(op, UtteranceOp) or op.p_help is not None:
+            return op
+        engine = self.driver.engine
+        t0 = time.perf_counter()
+        p = float(engine.score_texts([op.utterance.text])[0])
+        self.text_s += time.perf_counter() - t0
+        return UtteranceOp(op.utterance, op.source, p, engine, op.origin)
 
     def _take(self, outputs: list[Output]) -> None:
         for o in outputs:

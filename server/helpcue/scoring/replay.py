@@ -5,14 +5,15 @@ through the server's own perception stages (:class:`helpcue.perception.FrameStag
 for frames, :class:`~helpcue.perception.AudioStage` for audio) and the server's
 watermark rule with the session's own lateness budget, start time, calibration and
 camera. The estimates come out identical to those the server sent, which
-:func:`helpcue.scoring.driver.compare_estimates` checks against the recorded ones.
+:func:`helpcue.scoring.offline.compare_estimates` checks against the recorded ones.
 
 A session resumed from a snapshot carries the snapshot in its config and replays from it,
 watermark and all (:meth:`helpcue.driver.SessionDriver.restore`); so does one resumed with
 a token, whose recording holds the snapshot the server resumed it from. (A recording made
 before the server wrote that snapshot cannot be replayed alone: an error says so.) A move
 to another version is replayed where the server applied it, with that version from the
-models folder.
+models folder; a replay on another version than the recorded one (``allow_other_bundle``)
+stays on it and says that the recorded moves were not followed.
 
 Which bundle version replays it (:func:`replay_engine`): the one the session ran on, as its
 ``SessionStarted`` records it, looked up in the models folder, so the replay reproduces
@@ -36,7 +37,7 @@ from helpcue.bundle import default_models_dir, resolve_bundle
 from helpcue.driver import SessionDriver
 from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, HelpcueError, InputError, ParameterError
-from helpcue.inputs import RobotSpeech, Utterance
+from helpcue.inputs import MAX_TIME_S, RobotSpeech, Utterance
 from helpcue.observer import SessionWatch
 from helpcue.ops import AudioMarkOp, FinishOp, GazeOp, MigrateOp, Op, RobotSpeechOp, UtteranceOp
 from helpcue.perception import AudioStage, FrameInput, FrameStage, PerceptionOptions
@@ -65,9 +66,10 @@ def _load(folder: Path) -> NeedEngine:
     return NeedEngine.load(folder)
 
 
-def _migration_engine(rec: RecordedSession, version: int, models_dir: Path | None) -> NeedEngine:
-    """The version a recorded move went to, from the models folder (InputError naming the file)."""
-    name = rec.started.bundle_name if rec.started is not None else ""
+def _migration_engine(rec: RecordedSession, engine: NeedEngine, version: int, models_dir: Path | None) -> NeedEngine:
+    """The version of ``engine``'s bundle a recorded move went to, from the models folder
+    (InputError naming the file)."""
+    name = engine.name
     try:
         folder = resolve_bundle(name, version, models_dir=models_dir)
     except (BundleError, ParameterError, InputError):
@@ -188,8 +190,9 @@ def replay_ops(
         warnings.append(f"recorded on another machine ({describe_machine(machine['recorded'])}), replayed on "
                         f"{describe_machine(machine['replayed'])}: estimates may differ in the last bits")
     if cfg.resume_snapshot:
-        driver = SessionDriver.restore(engine, open_unchecked(bytes(cfg.resume_snapshot)), lateness_budget_s=budget,
-                                       audio_stall_s=stall)
+        # A file the user replays is trusted: its times are checked, but not held to a server's lead.
+        driver = SessionDriver.restore(engine, open_unchecked(bytes(cfg.resume_snapshot)), max_lead_s=MAX_TIME_S,
+                                       lateness_budget_s=budget, audio_stall_s=stall)
     else:
         driver = SessionDriver(engine.new_session(
             start_s=cfg.start_s if cfg.HasField("start_s") else 0.0,
@@ -233,7 +236,7 @@ def replay_ops(
 
     ops: list[Op] = []
     fi = ai = 0
-    rejected = 0
+    rejected = moves_skipped = 0
     for _seq, kind, m in inputs:
         try:
             if kind == "video_frame":
@@ -256,8 +259,11 @@ def replay_ops(
             elif kind == "robot_speech":
                 ops.append(RobotSpeechOp(RobotSpeech(m.start_s, m.end_s)))
             elif kind == "migrate":
+                if recorded_bundle(rec) not in (None, (engine.name, engine.version)):
+                    moves_skipped += 1  # replaying on another version: stay on it
+                    continue
                 cal = cfg.calibration
-                ops.append(MigrateOp(_migration_engine(rec, m.bundle_version, models_dir), "recorded",
+                ops.append(MigrateOp(_migration_engine(rec, engine, m.bundle_version, models_dir), "recorded",
                                      cal.center_offset_x_rad, cal.center_offset_y_rad))
             elif kind == "end":
                 if speech is not None:
@@ -269,6 +275,9 @@ def replay_ops(
             rejected += 1
             if rejected <= 20:
                 warnings.append(f"{kind}: {exc}")
+    if moves_skipped:
+        warnings.append(f"the session moved to another version {moves_skipped} time(s); replayed with "
+                        f"{engine.name} v{engine.version} throughout")
     counts["inputs"] = len(inputs)
     counts["inputs_rejected_in_replay"] = rejected
     counts["gaze_samples"] = sum(1 for op in ops if isinstance(op, GazeOp))

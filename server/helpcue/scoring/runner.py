@@ -131,36 +131,35 @@ def _score(
         engine, why = replay_engine(recording, engine, given=opts.bundle_given,
                                     allow_other_bundle=opts.allow_other_bundle, models_dir=opts.models_dir)
         source = why or source
-        driver, duration = replay_ops(recording, engine, opts.lateness_budget_s, opts.perception, timings,
+        run, duration = replay_ops(recording, engine, opts.lateness_budget_s, opts.perception, timings,
                                       warnings, counts, progress, watch=watch, models_dir=opts.models_dir)
         recorded = recording.estimates
         machine = recorded_machine(recording)
     else:
         files = drive_files(spec, engine, opts, timings, warnings, counts, progress, watch=watch)
-        driver, duration, labels = files.driver, files.duration_s, files.labels
+        run, duration, labels = files.run, files.duration_s, files.labels
     if spec.labels is not None:
         labels = read_labels_csv(spec.labels)
     t0 = time.perf_counter()
-    estimates = driver.fuse()
+    estimates = run.fuse()
     timings["fusion"] = time.perf_counter() - t0
     if watch is not None:
         watch.estimates(estimates)
     warnings[:0] = list(spec.notes)
     warnings += label_warnings(labels, duration, estimates)
-    timings["text"] = driver.text_s
-    timings["engine"] = driver.engine_s
+    timings["text"] = run.text_s
+    timings["engine"] = run.engine_s
     if recorded is not None:
         replay = {**compare_estimates(recorded, estimates), "machine": machine}
     timings["total"] = time.perf_counter() - t_start
     counts["estimates"] = len(estimates)
-    counts["utterances"] = len(driver.utterances)
-    counts["late_utterances"] = driver.session.state.late_utterances
-    counts["inputs_rejected"] = len(driver.rejected)
-    warnings += driver.rejected[:20]
-    warnings += driver.warnings[:20]
-    engine_ = driver.session.engine
+    counts["utterances"] = len(run.utterances)
+    counts["late_utterances"] = run.session.state.late_utterances
+    counts["inputs_rejected"] = len(run.rejected)
+    warnings += run.rejected[:20]
+    engine_ = run.session.engine
     return ScoreResult(
-        name=spec.name, kind=spec.kind, paths=spec.paths(), estimates=estimates, utterances=driver.utterances,
+        name=spec.name, kind=spec.kind, paths=spec.paths(), estimates=estimates, utterances=run.utterances,
         labels=labels, duration_s=duration, threshold=engine_.params.fusion.threshold, bundle=engine_.name,
         bundle_version=engine_.version, bundle_source=source, timings_s=timings, counts=counts, warnings=warnings,
         replay=replay,

@@ -184,6 +184,8 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
             await self._fail(context, exc)
         moved = self.sessions.sessions_on(engine)
         for live in moved:
+            if live.closed:
+                continue
             opts = live.options
             now = time.monotonic()
             # Through the session's input queue: the move lands between two inputs, where a

@@ -83,6 +83,8 @@ class LiveSession:
     out: asyncio.Queue[Event]
     resumed: bool
     resumed_after_s: float
+    #: The version the session was opened on (a resume: the one it ran on when detached).
+    opened_engine: NeedEngine
     #: The snapshot a resumed session continued from (unsealed; empty for a new one): a
     #: recording of the stream starts from it, so that it replays alone.
     resumed_from: bytes = b""
@@ -135,9 +137,26 @@ class LiveSession:
         return sum(1 for op in self._ops if isinstance(op, UtteranceOp))
 
     async def add_op(self, op: Op) -> None:
+        """Queue ``op`` for the engine, waiting while ``MAX_PENDING_OPS`` are waiting."""
         while len(self._ops) >= MAX_PENDING_OPS and not self.closed:
             self._ops_room.clear()
             await self._ops_room.wait()
+        self._append(op)
+        assert self._batcher is not None
+        self._batcher.notify(self)
+
+    def try_add_ops(self, ops: Sequence[Op]) -> bool:
+        """Queue all of ``ops`` at once, without waiting, if there is room for them (else
+        none, and False): the ops of one message then stand together in the op stream."""
+        if len(self._ops) + len(ops) > MAX_PENDING_OPS or self.closed:
+            return False
+        for op in ops:
+            self._append(op)
+        assert self._batcher is not None
+        self._batcher.notify(self)
+        return True
+
+    def _append(self, op: Op) -> None:
         self._ops.append(op)
         if isinstance(op, GazeOp):
             t = op.sample.t_s
@@ -149,8 +168,6 @@ class LiveSession:
             self.watch.robot_speech(op.speech)
         elif isinstance(op, MigrateOp):
             self._scoring_engine = op.engine
-        assert self._batcher is not None
-        self._batcher.notify(self)
 
     def emit(self, event: Event) -> None:
         if self.closed:

@@ -102,8 +102,11 @@ class SessionProcessor:
                                 await self._add_utterance(live, "asr", u, item, "audio_chunk")
                         await live.add_op(FinishOp(_origin(item, "end")))
                         return
+                    elif item.kind == "gaze_samples":
+                        for op in item.payload:  # one message's samples, together
+                            await live.add_op(op)
                     else:
-                        await live.add_op(item.payload)  # robot speech and migrations come as their ops
+                        await live.add_op(item.payload)  # gaze, robot speech and migrations come as their ops
                 except HelpcueError as exc:  # counted in helpcue_inputs_rejected_total when sent
                     # Through the engine ops, so that it comes out in the order of the inputs.
                     await live.add_op(RejectedOp(exc, _origin(item)))

@@ -98,6 +98,8 @@ class InputQueue:
         return dropped
 
     def _has_room(self, item: Item) -> bool:
+        if item.kind == "migrate" and item.index == 0:  # the server's own (an unload): never waits
+            return True
         if len(self._items) >= self.max_items:
             return False
         if item.kind == "video_frame":

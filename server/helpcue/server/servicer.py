@@ -46,7 +46,7 @@ from helpcue.server.events import (
     RejectedEvent,
     WarningEvent,
 )
-from helpcue.server.live import LiveSession
+from helpcue.server.live import LiveSession, SessionOptions
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
@@ -148,6 +148,26 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         return event_message(ev)
 
     # ------------------------------------------------------------ Session
+    async def _open_recorder(self, live: LiveSession, options: SessionOptions,
+                             config: pb.SessionConfig) -> SessionRecorder:
+        """The recorder of a session that asked to be recorded (opened after the session,
+        whose resume snapshot it starts from). When it cannot be opened the session is
+        closed again: a new one is gone, a resumed one is kept for a resume with the token
+        it came with."""
+        assert self.config.record_dir is not None
+        loop = asyncio.get_running_loop()
+        job = loop.run_in_executor(None, open_recorder, self.config.record_dir, live.id,
+                                   recorded_config(config, live))
+        try:
+            return await asyncio.shield(job)
+        except BaseException:
+            # Cancelled while opening: the file it makes is removed once it is made.
+            job.add_done_callback(lambda f: None if f.cancelled() or f.exception() else f.result().discard())
+            if options.resume_token:
+                live.token = options.resume_token
+            self.registry.close(live, outcome="error", resumable=live.resumed)
+            raise
+
     async def _first_message(self, requests: AsyncIterator[pb.ClientMessage], context: Context) -> pb.ClientMessage:
         """The stream's SessionConfig (within the limits of :class:`ConfigWaits`)."""
         try:
@@ -220,13 +240,15 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 continue
             if kind == "gaze_samples":
                 now = time.monotonic()
+                ops = []
                 for k, g in enumerate(msg.gaze_samples.samples):
                     try:
                         item = gaze_item(g, index, now, input_kind=kind, field=f"gaze_samples.samples[{k}]")
+                        ops.append(item.payload)
                     except InputError as exc:
                         live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind, index))
-                        continue
-                    await reg.submit(live, item)
+                if ops:  # one item: the message's samples stay together in the op stream
+                    await reg.submit(live, Item("gaze_samples", tuple(ops), now, index))
                 continue
             try:
                 item = input_item(msg, index, max_audio_chunk_s=self.config.max_audio_chunk_s)
@@ -254,13 +276,9 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             live = await self.registry.open(options)
             recorder = None
             if first.config.record and self.config.record_dir is not None:
-                try:
-                    recorder = await asyncio.get_running_loop().run_in_executor(
-                        None, open_recorder, self.config.record_dir, live.id, recorded_config(first.config, live))
-                except BaseException:
-                    self.registry.close(live, outcome="error", resumable=live.resumed)
-                    raise
-            self.models.count_session(live.core.engine, "resumed" if live.resumed else options.assignment)
+                recorder = await self._open_recorder(live, options, first.config)
+            live.resumed_from = b""  # recorded (or not to be): let it go
+            self.models.count_session(live.opened_engine, "resumed" if live.resumed else options.assignment)
         except HelpcueError as exc:
             exc2 = InputError(exc.detail, field=client_field(exc.field)) if type(exc) is InputError else exc
             await self._fail(context, exc2)
@@ -284,11 +302,14 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         outcome, resumable = "cancelled", True
         try:
             core = live.core
-            rate = core.rate_hz
+            # The version it opened on (a migration queued at a resume may already have run:
+            # it is announced in its place, after this).
+            engine = live.opened_engine
+            rate = engine.params.fusion.rate_hz
             started = pb.ServerMessage(started=pb.SessionStarted(
-                session_id=live.id, resume_token=live.token, bundle_name=core.engine.name,
-                bundle_version=core.engine.version, fusion_rate_hz=rate, estimate_rate_hz=rate / core.decimation,
-                window_len=core.engine.params.fusion.window_len, lateness_budget_s=core.lateness_budget_s,
+                session_id=live.id, resume_token=live.token, bundle_name=engine.name,
+                bundle_version=engine.version, fusion_rate_hz=rate, estimate_rate_hz=rate / core.decimation,
+                window_len=engine.params.fusion.window_len, lateness_budget_s=core.lateness_budget_s,
                 queue_policy=pb.QUEUE_POLICY_BACKPRESSURE if options.lossless else pb.QUEUE_POLICY_LIVE,
                 resumed=live.resumed, resumed_after_time_s=live.resumed_after_s,
                 max_frame_queue=self.config.max_frame_queue, max_audio_queue_s=self.config.max_audio_queue_s,

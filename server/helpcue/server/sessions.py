@@ -49,7 +49,7 @@ from helpcue.driver import BatchLimits
 from helpcue.engine import NeedEngine
 from helpcue.errors import DrainingError, InputError, LimitError, ProtocolError
 from helpcue.observer import SessionInfo, SessionObserver
-from helpcue.ops import GazeOp, MigrateOp, Origin
+from helpcue.ops import MigrateOp, Op, Origin
 from helpcue.perception import FrameInput, PerceptionOptions
 from helpcue.server.batcher import Batcher
 from helpcue.server.config import ServerConfig
@@ -67,12 +67,13 @@ __all__ = ["SessionRegistry"]
 logger = logging.getLogger(__name__)
 
 #: Inputs that go to the engine as they are (utterances are scored on the text threads first).
-_LIGHT = frozenset({"gaze", "robot_speech"})
+_LIGHT = frozenset({"gaze", "gaze_samples", "robot_speech"})
 
 
-def _input_kind(item: Item) -> str:
-    """The ClientMessage field an input came in (the metrics' ``kind`` label)."""
-    return item.payload.origin.input_kind if isinstance(item.payload, GazeOp) else item.kind
+def _ops_of(item: Item) -> list[Op]:
+    """The ops of an input that needs no perception (its payload: the op, or the ops of a
+    ``gaze_samples`` message)."""
+    return list(item.payload) if item.kind == "gaze_samples" else [item.payload]
 
 
 @dataclass
@@ -207,6 +208,7 @@ class SessionRegistry:
             out=asyncio.Queue(),
             resumed=resumed,
             resumed_after_s=after,
+            opened_engine=engine,
             resumed_from=data,
         )
         live._batcher = self.batcher
@@ -223,6 +225,8 @@ class SessionRegistry:
             await live.add_op(MigrateOp(
                 target, f"version {engine.version} was unloaded while the session was detached",
                 options.center_offset_x_rad, options.center_offset_y_rad, Origin(time.monotonic(), 0, "migrate")))
+        if core.backlogged:  # ticks still due when it was snapshotted: they need no input to come
+            self.batcher.notify(live)
         task = asyncio.get_running_loop().create_task(self.processor.run(live), name=f"helpcue-session-{sid}")
         live.tasks.append(task)
         logger.info("session opened", extra={"session_id": sid, "resumed": resumed, "bundle": engine.name,
@@ -301,7 +305,7 @@ class SessionRegistry:
         # has its newest input up to an input gap, plus the budget and the audio stall
         # the watermark lags by, past its next tick.
         lead = self.config.max_input_gap_s + self.config.max_lateness_budget_s + MAX_AUDIO_STALL_S + 1.0
-        return SessionCore.restore(engine, data, max_lead_s=lead, **core_options)
+        return SessionCore.restore(engine, data, max_lead_s=lead, arrival_s=time.monotonic(), **core_options)
 
     async def _in_engine(self, fn: Callable[..., Any], *args: Any) -> Any:
         return await asyncio.get_running_loop().run_in_executor(self.engine_pool, fn, *args)
@@ -325,17 +329,20 @@ class SessionRegistry:
     async def submit(self, live: LiveSession, item: Item) -> None:
         """Queue one input of an attached session (called by the servicer's reader)."""
         live.last_input_s = time.monotonic()
-        if item.kind in _LIGHT and not live.busy and not len(live.queue):
-            # Nothing ahead of it: straight to the engine ops (same order, less hand-off).
-            self.metrics.child("inputs", _input_kind(item)).inc()
-            await live.add_op(item.payload)  # gaze and robot speech come as their ops
+        # The ClientMessage field (a queue item "gaze" is one gaze_sample), per sample for gaze_samples.
+        label = "gaze_sample" if item.kind == "gaze" else item.kind
+        count = len(item.payload) if item.kind == "gaze_samples" else 1
+        # Nothing ahead of it, and room for all of its ops: straight to the engine ops (same
+        # order, less hand-off; a message's ops stay together).
+        if item.kind in _LIGHT and not live.busy and not len(live.queue) and live.try_add_ops(_ops_of(item)):
+            self.metrics.child("inputs", label).inc(count)
             return
         try:
             dropped = await live.queue.put(item)
         except LimitError as exc:
             live.fail(exc)
             return
-        self.metrics.child("inputs", _input_kind(item)).inc()
+        self.metrics.child("inputs", label).inc(count)
         if dropped:
             live.frames_dropped += dropped
             self.metrics.frames_dropped.inc(dropped)
