@@ -16,7 +16,9 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import queue
 import subprocess
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -128,3 +130,27 @@ def test_a_disk_that_fills_during_a_session_stops_its_recording(tmp_path: Path, 
         for path in folder.glob("*.mcap"):  # what is left reads back
             assert read_session_recording(path).session_id == "filling"
     assert any("recording" in r.getMessage() and "stopped" in r.getMessage() for r in errors.records)
+
+
+def test_a_resume_whose_recording_cannot_start_stays_resumable(tmp_path: Path, errors: pytest.LogCaptureFixture,
+                                                               default_bundle_dir: object) -> None:
+    """A resume by token that asks to be recorded where the server cannot record is refused,
+    and the session is still there for a resume with the same token."""
+    target = tmp_path / "recordings"
+    target.write_text("not a folder")
+    with RunningServer(record_dir=target, metrics_port=None, warm_up_perception=False) as s, s.client() as c:
+        requests: queue.Queue[pb.ClientMessage | None] = queue.Queue()
+        for msg in (m.session_config(session_id="kept", lateness_budget_s=0.0), *GAZE[:30]):
+            requests.put(msg)
+        call = c.stub.Session(iter(requests.get, None), timeout=60)  # stays open: a cut, not an end
+        token = next(call).started.resume_token
+        call.cancel()  # the session is kept for a resume
+        requests.put(None)
+        deadline = time.monotonic() + 10
+        while s.active() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        again = m.session_config(session_id="kept", lateness_budget_s=0.0, resume_token=token, record=True)
+        code, details = status_of(lambda: run_session(c, again, GAZE[30:]))
+        assert code == C.UNIMPLEMENTED and "this server cannot record now" in details, details
+        out = run_session(c, m.session_config(session_id="kept", lateness_budget_s=0.0, resume_token=token), GAZE[30:])
+        assert out[0].started.resumed and estimates_of(out)

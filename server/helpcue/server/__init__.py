@@ -10,6 +10,7 @@ One concept per module:
 - :mod:`~helpcue.server.sessions`: the live sessions' registry, idle timeout, resume, drain;
 - :mod:`~helpcue.server.processor`: each session's inputs through perception to engine ops;
 - :mod:`~helpcue.server.live`: one attached session: options, pending ops, outputs;
+- :mod:`~helpcue.server.record`: recording a session to MCAP (``SessionConfig.record``);
 - :mod:`~helpcue.server.queues`: per-session input queues and their policies;
 - :mod:`~helpcue.server.fair_pool`: blocking jobs of many sessions shared by used time;
 - :mod:`~helpcue.server.session_core`: a session's engine side, the op-stream driver

@@ -22,14 +22,13 @@ import asyncio
 import logging
 import time
 from collections.abc import AsyncIterable, AsyncIterator
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import grpc
 from google.protobuf.message import DecodeError
 
 from helpcue.engine import NeedEngine
-from helpcue.errors import BackendError, DrainingError, HelpcueError, InputError, ProtocolError
+from helpcue.errors import DrainingError, HelpcueError, InputError, ProtocolError
 from helpcue.inputs import Utterance
 from helpcue.ops import MigrateOp, Origin
 from helpcue.proto import helpcue_pb2 as pb
@@ -46,9 +45,10 @@ from helpcue.server.events import (
     RejectedEvent,
     WarningEvent,
 )
-from helpcue.server.live import LiveSession, SessionOptions
+from helpcue.server.live import LiveSession
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import Item
+from helpcue.server.record import open_session_recorder
 from helpcue.server.registry import ModelRegistry
 from helpcue.server.sessions import SessionRegistry
 from helpcue.server.status import abort, code_number, status_for
@@ -73,31 +73,6 @@ else:
 
 #: How long a stream that ended without End is watched for a cancel before it counts as End.
 _HALF_CLOSE_GRACE_S = 0.05
-
-
-def recorded_config(config: pb.SessionConfig, live: LiveSession) -> pb.SessionConfig:
-    """The config a recording of ``live`` starts with: a session resumed with a token has
-    the snapshot it continued from in place of the token (the token is a credential), so
-    that the recording replays alone."""
-    if not config.resume_token:
-        return config
-    out = pb.SessionConfig()
-    out.CopyFrom(config)
-    out.resume_token = ""
-    out.resume_snapshot = live.resumed_from
-    return out
-
-
-def open_recorder(folder: Path, session_id: str, config: pb.SessionConfig) -> SessionRecorder:
-    """The recorder of a session that asked to be recorded; a folder that cannot be written
-    (read-only, not a folder, disk full) refuses the session with UNIMPLEMENTED on
-    ``config.record``, and leaves no file behind."""
-    try:
-        return SessionRecorder(folder, session_id, config)
-    except OSError as exc:
-        why = "not a folder" if folder.exists() and not folder.is_dir() else exc.strerror or str(exc)
-        raise BackendError(f"this server cannot record now: record_dir {folder}: {why}",
-                           field="config.record") from None
 
 
 def _not_a_message(index: int, exc: DecodeError, field: str) -> InputError:
@@ -148,26 +123,6 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         return event_message(ev)
 
     # ------------------------------------------------------------ Session
-    async def _open_recorder(self, live: LiveSession, options: SessionOptions,
-                             config: pb.SessionConfig) -> SessionRecorder:
-        """The recorder of a session that asked to be recorded (opened after the session,
-        whose resume snapshot it starts from). When it cannot be opened the session is
-        closed again: a new one is gone, a resumed one is kept for a resume with the token
-        it came with."""
-        assert self.config.record_dir is not None
-        loop = asyncio.get_running_loop()
-        job = loop.run_in_executor(None, open_recorder, self.config.record_dir, live.id,
-                                   recorded_config(config, live))
-        try:
-            return await asyncio.shield(job)
-        except BaseException:
-            # Cancelled while opening: the file it makes is removed once it is made.
-            job.add_done_callback(lambda f: None if f.cancelled() or f.exception() else f.result().discard())
-            if options.resume_token:
-                live.token = options.resume_token
-            self.registry.close(live, outcome="error", resumable=live.resumed)
-            raise
-
     async def _first_message(self, requests: AsyncIterator[pb.ClientMessage], context: Context) -> pb.ClientMessage:
         """The stream's SessionConfig (within the limits of :class:`ConfigWaits`)."""
         try:
@@ -276,7 +231,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             live = await self.registry.open(options)
             recorder = None
             if first.config.record and self.config.record_dir is not None:
-                recorder = await self._open_recorder(live, options, first.config)
+                recorder = await open_session_recorder(self.registry, self.config.record_dir, live, options,
+                                                       first.config)
             live.resumed_from = b""  # recorded (or not to be): let it go
             self.models.count_session(live.opened_engine, "resumed" if live.resumed else options.assignment)
         except HelpcueError as exc:
