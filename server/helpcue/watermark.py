@@ -3,11 +3,7 @@ driver (:class:`helpcue.driver.SessionDriver`) and kept in the session's snapsho
 
 It holds the newest gaze time, the newest time audio has been processed to, and the time
 ticks have been collected up to (the *target*). The watermark itself is
-:func:`helpcue.session.watermark_s` of the first two::
-
-    watermark = min(newest gaze time, newest audio time while audio is live) - lateness_budget_s
-
-(audio is live while it is at most ``audio_stall_s`` behind the gaze). After each input a
+:func:`helpcue.session.watermark_s` of the first two (the rule: :mod:`helpcue.driver`). After each input a
 session collects its ticks up to the watermark when it has moved past the target
 (:meth:`Watermark.due_s`), and the target then moves there (:meth:`Watermark.reached`).
 Pure state: no clock, no I/O. :meth:`Watermark.state` and :meth:`Watermark.restore`
