@@ -1,7 +1,7 @@
 """The op-stream driver (helpcue.driver) on its own: a session snapshotted and restored
 between any two calls, mid-backlog and mid-finish too, continues exactly as the unbroken
 one; a snapshot's driver state is checked field by field; a bare session's snapshot
-still restores."""
+still restores; a migration to a fresh window keeps the session's counts."""
 
 from __future__ import annotations
 
@@ -13,7 +13,20 @@ from helpcue.driver import BatchLimits, SessionDriver
 from helpcue.engine import NeedEngine
 from helpcue.errors import InputError
 from helpcue.inputs import GazeSample, Utterance
-from helpcue.ops import AudioMarkOp, DueTick, FinishOp, GazeOp, Op, Output, TranscriptEvent, UtteranceOp, WarningEvent
+from helpcue.ops import (
+    AudioMarkOp,
+    DueTick,
+    FinishOp,
+    GazeOp,
+    MigratedEvent,
+    MigrateOp,
+    Op,
+    Output,
+    TranscriptEvent,
+    UtteranceOp,
+    WarningEvent,
+)
+from models_testing import BUNDLE, small_repository
 
 #: Small enough that ticks are left over from one call to the next (a backlog).
 LIMITS = BatchLimits(max_ops=7, max_ticks=2)
@@ -121,3 +134,15 @@ def test_a_bare_sessions_snapshot_restores_with_a_fresh_watermark(engine: NeedEn
     driver = SessionDriver.restore(engine, session.snapshot(), lateness_budget_s=0.5)
     assert (driver.watermark.gaze_t, driver.watermark.audio_t, driver.watermark.target_s) == (None, None, 0.0)
     assert not driver.backlogged and not driver.finished
+
+
+def test_a_fresh_window_migration_keeps_the_sessions_counts() -> None:
+    repo = small_repository()
+    v1, v3 = NeedEngine.load(repo / BUNDLE / "1"), NeedEngine.load(repo / BUNDLE / "3")  # windows 20 and 12
+    driver = SessionDriver(v1.new_session(), lateness_budget_s=0.0)
+    gaze = [GazeOp(GazeSample(k / 30, 0.0, 0.3)) for k in range(91)]
+    outputs, _ = driver.apply([*gaze, UtteranceOp(Utterance(0.2, 0.5, "hello")), MigrateOp(v3, "test")])
+    moved = [o for o in outputs if isinstance(o, MigratedEvent)]
+    assert [m.mode for m in moved] == ["fresh"]
+    assert driver.engine is v3 and driver.session.state.late_utterances == 1
+    assert driver.session.state.gaze_samples == 91

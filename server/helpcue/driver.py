@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Self
+from typing import Any
 
 from helpcue.engine import NeedEngine, Session
 from helpcue.errors import HelpcueError, InputError
@@ -307,32 +307,47 @@ class SessionDriver:
         })
 
     @classmethod
-    def restore(cls, engine: NeedEngine, data: bytes, *, max_lead_s: float = MAX_SNAPSHOT_LEAD_S,
-                arrival_s: float = 0.0, **options: Any) -> Self:
-        """A driver continued from :meth:`snapshot` bytes of ``engine``'s bundle, every value
-        checked first (InputError naming it, e.g. ``snapshot.extra.driver.watermark.audio_t``);
-        ``options`` are the constructor's (``lateness_budget_s``...), the session's settings
-        now; ``arrival_s`` stamps the ticks that were still due. A snapshot of a bare
-        :class:`~helpcue.engine.Session` (no driver state) continues with the watermark
-        starting afresh at its last tick."""
-        session = engine.restore_session(data, max_lead_s=max_lead_s)
-        driver = cls(session, **options)
+    def restore(
+        cls,
+        engine: NeedEngine,
+        data: bytes,
+        *,
+        lateness_budget_s: float,
+        audio_stall_s: float = DEFAULT_AUDIO_STALL_S,
+        max_input_gap_s: float = math.inf,
+        max_lead_s: float = MAX_SNAPSHOT_LEAD_S,
+        arrival_s: float = 0.0,
+    ) -> SessionDriver:
+        """A driver continued from :meth:`snapshot` bytes of ``engine``'s bundle, with the
+        session's settings now (see :meth:`load_state`)."""
+        driver = cls(engine.restore_session(data, max_lead_s=max_lead_s), lateness_budget_s=lateness_budget_s,
+                     audio_stall_s=audio_stall_s, max_input_gap_s=max_input_gap_s)
+        driver.load_state(data, max_lead_s=max_lead_s, arrival_s=arrival_s)
+        return driver
+
+    def load_state(self, data: bytes, *, max_lead_s: float = MAX_SNAPSHOT_LEAD_S, arrival_s: float = 0.0) -> None:
+        """Take the driver's state from :meth:`snapshot` bytes, those this driver's session
+        was restored from (``engine.restore_session(data)``). Every value is checked first
+        (InputError naming it, e.g. ``snapshot.extra.driver.watermark.audio_t``);
+        ``arrival_s`` stamps the ticks that were still due. A snapshot of a bare
+        :class:`~helpcue.engine.Session` (no driver state) leaves the watermark starting
+        afresh at its last tick."""
         extra: dict[str, Any] = SessionState.read_snapshot(data).get("extra", {})
         if "driver" not in extra:
-            return driver
+            return
         f = Fields(extra, "snapshot.extra").child("driver")
-        state, wm = session.state, driver.watermark
+        state, wm = self.session.state, self.watermark
         hi = state.next_tick_s() + max_lead_s
-        driver.watermark = Watermark.restore(f.child("watermark"), gaze_t=state.last_gaze_s,
-                                             lateness_budget_s=wm.lateness_budget_s, audio_stall_s=wm.audio_stall_s,
-                                             lo_s=state.start_s - max_lead_s, hi_s=hi)
+        watermark = Watermark.restore(f.child("watermark"), gaze_t=state.last_gaze_s,
+                                      lateness_budget_s=wm.lateness_budget_s, audio_stall_s=wm.audio_stall_s,
+                                      lo_s=state.start_s - max_lead_s, hi_s=hi)
         due = f.number("due_s", state.start_s, hi, optional=True)
-        if due is not None:
-            driver._backlog = (due, arrival_s, f.boolean("due_finish"))
-        driver.finished = f.boolean("finished")
-        driver.audio_stalled = f.boolean("audio_stalled")
-        driver.audio_stalls = f.integer("audio_stalls", 0, 2**53)
-        return driver
+        backlog = None if due is None else (due, arrival_s, f.boolean("due_finish"))
+        finished, stalled = f.boolean("finished"), f.boolean("audio_stalled")
+        stalls = f.integer("audio_stalls", 0, 2**53)
+        # All checked: now take them.
+        self.watermark, self._backlog, self.finished = watermark, backlog, finished
+        self.audio_stalled, self.audio_stalls = stalled, stalls
 
 
 def _input_kind(op: Op) -> str:

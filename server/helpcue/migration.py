@@ -90,4 +90,8 @@ def migrate_session(
     if lang:
         # The snapshot keeps an utterance's end and text; it counts from its end on.
         fresh.push_utterances([Utterance(float(end), float(end), str(text)) for end, _p, text in lang])
+    # The session's counts go on (late utterances so far, gaze samples taken: the carried-over
+    # ones were counted when they first came).
+    fresh.state.late_utterances = session.state.late_utterances
+    fresh.state.gaze_samples = session.state.gaze_samples
     return fresh, "fresh"

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from helpcue.driver import BatchLimits
-from helpcue.engine import NeedEngine
+from helpcue.engine import NeedEngine, Session
 from helpcue.errors import DrainingError, InputError, LimitError, ProtocolError
 from helpcue.observer import SessionInfo, SessionObserver
 from helpcue.ops import MigrateOp, Op, Origin
@@ -164,11 +164,6 @@ class SessionRegistry:
         self._check_free(sid, options)
         engine = options.engine
         resumed = False
-        core_options: dict[str, Any] = {
-            "lateness_budget_s": options.lateness_budget_s, "audio_stall_s": options.audio_stall_s,
-            "decimation": options.decimation, "want_estimates": "estimate" in options.outputs,
-            "want_transcripts": "transcript" in options.outputs, "max_input_gap_s": self.config.max_input_gap_s,
-        }
         core: SessionCore
         if options.resume_token:
             det = self.resumable.get(sid)
@@ -181,20 +176,20 @@ class SessionRegistry:
             engine = det.engine  # pinned: the version it ran on, whatever the default is now
             del self.resumable[sid]
             data = await det.snapshot
-            core = await self._in_engine(self._restore, engine, data, core_options)
+            core = await self._in_engine(self._restore, engine, data, options)
             resumed = True
         elif options.resume_snapshot:
             data = unseal(options.resume_snapshot, self.snapshot_keys)
-            core = await self._in_engine(self._restore, engine, data, core_options)
+            core = await self._in_engine(self._restore, engine, data, options)
             resumed = True
         else:
             data = b""
-            core = SessionCore(engine.new_session(
+            core = self._core(engine.new_session(
                 start_s=options.start_s,
                 center_offset_x_rad=options.center_offset_x_rad,
                 center_offset_y_rad=options.center_offset_y_rad,
                 calibration=options.calibration,
-            ), **core_options)
+            ), options)
         after = (core.session.state.last_input_s or 0.0) if resumed else 0.0
         self._check_free(sid, options)  # again: another stream may have taken it while this one awaited
         cfg = self.config
@@ -300,12 +295,20 @@ class SessionRegistry:
         for key in set(counts) | set(self.engines):
             self.metrics.version_active_sessions.labels(key[0], str(key[1])).set(counts.get(key, (0, 0))[0])
 
-    def _restore(self, engine: NeedEngine, data: bytes, core_options: dict[str, Any]) -> SessionCore:
+    def _core(self, session: Session, options: SessionOptions) -> SessionCore:
+        return SessionCore(session, lateness_budget_s=options.lateness_budget_s, audio_stall_s=options.audio_stall_s,
+                           decimation=options.decimation, want_estimates="estimate" in options.outputs,
+                           want_transcripts="transcript" in options.outputs,
+                           max_input_gap_s=self.config.max_input_gap_s)
+
+    def _restore(self, engine: NeedEngine, data: bytes, options: SessionOptions) -> SessionCore:
         # A snapshot taken while ticks were still due from an op (the batch's tick budget)
         # has its newest input up to an input gap, plus the budget and the audio stall
         # the watermark lags by, past its next tick.
         lead = self.config.max_input_gap_s + self.config.max_lateness_budget_s + MAX_AUDIO_STALL_S + 1.0
-        return SessionCore.restore(engine, data, max_lead_s=lead, arrival_s=time.monotonic(), **core_options)
+        core = self._core(engine.restore_session(data, max_lead_s=lead), options)
+        core.load_state(data, max_lead_s=lead, arrival_s=time.monotonic())
+        return core
 
     async def _in_engine(self, fn: Callable[..., Any], *args: Any) -> Any:
         return await asyncio.get_running_loop().run_in_executor(self.engine_pool, fn, *args)
