@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import queue
 import time
-from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -79,12 +78,8 @@ def resume(server: RunningServer, cfg: pb.ClientMessage, resent: list[pb.ClientM
     then ``inputs`` and End."""
     requests: queue.Queue[pb.ClientMessage | None] = queue.Queue()
 
-    def sent() -> Iterator[pb.ClientMessage]:
-        while (msg := requests.get()) is not None:
-            yield msg
-
     with server.client() as client:
-        call = client.stub.Session(sent(), timeout=CALL_TIMEOUT_S)
+        call = client.stub.Session(iter(requests.get, None), timeout=CALL_TIMEOUT_S)
         requests.put(cfg)
         out = [next(call)]
         after = out[0].started.resumed_after_time_s
@@ -106,13 +101,9 @@ def run_until(server: RunningServer, cfg: pb.ClientMessage, inputs: list[pb.Clie
     ``last_estimate_s``, then cancel the call (the session detaches, resumable)."""
     requests: queue.Queue[pb.ClientMessage | None] = queue.Queue()
 
-    def sent() -> Iterator[pb.ClientMessage]:
-        while (msg := requests.get()) is not None:
-            yield msg
-
     out: list[pb.ServerMessage] = []
     with server.client() as client:
-        call = client.stub.Session(sent(), timeout=CALL_TIMEOUT_S)
+        call = client.stub.Session(iter(requests.get, None), timeout=CALL_TIMEOUT_S)
         for msg in [cfg, *inputs]:
             requests.put(msg)
         for reply in call:
@@ -190,13 +181,9 @@ def test_a_session_moved_by_an_unload_replays(tmp_path: Path) -> None:
         admin.load(BUNDLE, 2)
         requests: queue.Queue[pb.ClientMessage | None] = queue.Queue()
 
-        def sent() -> Iterator[pb.ClientMessage]:
-            while (msg := requests.get()) is not None:
-                yield msg
-
         batches = [m.gaze_samples(gaze_between(k / 2, (k + 1) / 2)) for k in range(12)]  # 0.5 s each
         with srv.client() as client:
-            call = client.stub.Session(sent(), timeout=CALL_TIMEOUT_S)
+            call = client.stub.Session(iter(requests.get, None), timeout=CALL_TIMEOUT_S)
             requests.put(config("unloaded", record=True))
             out = [next(call)]
             for msg in batches[:6]:
@@ -226,12 +213,8 @@ def test_a_session_detached_before_its_first_estimate_resumes(tmp_path: Path) ->
     with RunningServer(replace(repository_config(small_repository()), metrics_port=None)) as srv:
         requests: queue.Queue[pb.ClientMessage | None] = queue.Queue()
 
-        def sent() -> Iterator[pb.ClientMessage]:  # a stream that stays open: a cut, not an end
-            while (msg := requests.get()) is not None:
-                yield msg
-
         with srv.client() as client:
-            call = client.stub.Session(sent(), timeout=CALL_TIMEOUT_S)
+            call = client.stub.Session(iter(requests.get, None), timeout=CALL_TIMEOUT_S)
             for msg in (config("early"), gaze(0.0), gaze(1 / 30), gaze(2 / 30)):
                 requests.put(msg)
             token = next(call).started.resume_token

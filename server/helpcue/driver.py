@@ -358,8 +358,8 @@ def _input_kind(op: Op) -> str:
     return _KINDS[type(op)]
 
 
-#: The ClientMessage field of each other op kind.
+#: The ClientMessage field of each other op kind that can be refused.
 _KINDS: dict[type, str] = {
     GazeBlockOp: "gaze", UtteranceOp: "utterance", RobotSpeechOp: "robot_speech", AudioMarkOp: "audio_chunk",
-    MigrateOp: "migrate", RejectedOp: "", FinishOp: "end",
+    MigrateOp: "migrate",
 }

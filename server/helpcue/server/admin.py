@@ -189,10 +189,10 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
             opts = live.options
             now = time.monotonic()
             # Through the session's input queue: the move lands between two inputs, where a
-            # recording of the session places it.
+            # recording of the session places it; it does not wait for a slow client's room.
             await live.queue.put(Item("migrate", MigrateOp(
                 target, f"version {version} was unloaded", opts.center_offset_x_rad, opts.center_offset_y_rad,
-                Origin(now, 0, "migrate")), now, 0))
+                Origin(now, 0, "migrate")), now, 0), wait_for_room=False)
         self.sessions.update_version_gauges()
         return apb.UnloadResponse(sessions_migrated=len(moved))
 

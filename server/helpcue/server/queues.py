@@ -71,8 +71,10 @@ class InputQueue:
     def audio_queued_s(self) -> float:
         return self._audio_s
 
-    async def put(self, item: Item) -> int:
-        """Queue ``item``; returns how many frames were dropped to make room (LIVE only)."""
+    async def put(self, item: Item, *, wait_for_room: bool = True) -> int:
+        """Queue ``item``; returns how many frames were dropped to make room (LIVE only).
+        ``wait_for_room=False`` queues it at once, beyond ``max_items`` (the server's own
+        items, e.g. an unload's migration, which must not wait on a client)."""
         dropped = 0
         async with self._cond:
             if item.kind == "video_frame" and not self.lossless:
@@ -85,7 +87,7 @@ class InputQueue:
                     "(send audio in real time, or use QUEUE_POLICY_BACKPRESSURE)",
                     field="max_audio_queue_s",
                 )
-            await self._cond.wait_for(lambda: self._closed or self._has_room(item))
+            await self._cond.wait_for(lambda: self._closed or not wait_for_room or self._has_room(item))
             if self._closed:
                 return dropped
             self._items.append(item)
@@ -98,8 +100,6 @@ class InputQueue:
         return dropped
 
     def _has_room(self, item: Item) -> bool:
-        if item.kind == "migrate" and item.index == 0:  # the server's own (an unload): never waits
-            return True
         if len(self._items) >= self.max_items:
             return False
         if item.kind == "video_frame":

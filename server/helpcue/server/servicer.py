@@ -58,6 +58,7 @@ from helpcue.server.wire import (
     estimate_message,
     event_message,
     gaze_item,
+    gaze_op,
     input_item,
     session_options,
 )
@@ -198,8 +199,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 ops = []
                 for k, g in enumerate(msg.gaze_samples.samples):
                     try:
-                        item = gaze_item(g, index, now, input_kind=kind, field=f"gaze_samples.samples[{k}]")
-                        ops.append(item.payload)
+                        ops.append(gaze_op(g, index, now, input_kind=kind, field=f"gaze_samples.samples[{k}]"))
                     except InputError as exc:
                         live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind, index))
                 if ops:  # one item: the message's samples stay together in the op stream

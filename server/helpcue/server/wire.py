@@ -30,7 +30,7 @@ from helpcue.session import DEFAULT_AUDIO_STALL_S, MAX_AUDIO_STALL_S
 from helpcue.vision.config import MAX_FOCAL_PX, MAX_PRINCIPAL_PX
 from helpcue.vocabulary import MAX_SESSION_ENTRIES, Vocabulary
 
-__all__ = ["END_REASONS", "client_field", "estimate_message", "event_message", "gaze_item", "input_item",
+__all__ = ["END_REASONS", "client_field", "estimate_message", "event_message", "gaze_item", "gaze_op", "input_item",
            "session_options"]
 
 _SESSION_ID = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
@@ -146,15 +146,20 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
     )
 
 
-def gaze_item(g: pb.GazeSample, index: int, now: float, *, input_kind: str = "gaze_sample",
-              field: str = "gaze_sample") -> Item:
-    """One gaze sample as a queue item; errors name the proto fields under ``field`` (the
+def gaze_op(g: pb.GazeSample, index: int, now: float, *, input_kind: str = "gaze_sample",
+            field: str = "gaze_sample") -> GazeOp:
+    """One gaze sample as an engine op; errors name the proto fields under ``field`` (the
     sample's path in its ClientMessage: ``gaze_sample`` or ``gaze_samples.samples[k]``)."""
     try:
         sample = gaze_sample_of(g)
     except InputError as exc:
         raise InputError(exc.detail, field=client_field(exc.field).replace("gaze_sample", field, 1)) from None
-    return Item("gaze", GazeOp(sample, field, Origin(now, index, input_kind)), now, index)
+    return GazeOp(sample, field, Origin(now, index, input_kind))
+
+
+def gaze_item(g: pb.GazeSample, index: int, now: float) -> Item:
+    """A ``gaze_sample`` message's sample as a queue item (:func:`gaze_op`)."""
+    return Item("gaze", gaze_op(g, index, now), now, index)
 
 
 def input_item(msg: pb.ClientMessage, index: int, *, max_audio_chunk_s: float = 10.0) -> Item:
