@@ -13,7 +13,7 @@ import grpc
 import pytest
 from helpcue.engine import NeedEngine
 from helpcue.scoring import parse_input, score_input
-from helpcue.session import audio_stalled, watermark_s
+from helpcue.watermark import audio_stalled, watermark_s
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.sources import merge, wav_audio

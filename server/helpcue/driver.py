@@ -65,9 +65,9 @@ from helpcue.ops import (
     UtteranceOp,
     WarningEvent,
 )
-from helpcue.session import DEFAULT_AUDIO_STALL_S, MAX_SNAPSHOT_LEAD_S, SessionState
+from helpcue.session import MAX_SNAPSHOT_LEAD_S, SessionState
 from helpcue.snapshots import Fields
-from helpcue.watermark import Watermark
+from helpcue.watermark import DEFAULT_AUDIO_STALL_S, Watermark
 
 __all__ = ["UNLIMITED", "BatchLimits", "SessionDriver"]
 

@@ -18,9 +18,9 @@ Time rules (the originating-time rule):
   ticks and counted in :attr:`SessionState.late_utterances`; online, the server's
   lateness budget makes this rare (see the server docs).
 
-How far a session is advanced while inputs keep coming is :func:`watermark_s`, which the
-one op-stream driver (:mod:`helpcue.driver`, run by the live server, the batch scorer and
-replay) calls.
+How far a session is advanced while inputs keep coming is the watermark
+(:func:`helpcue.watermark.watermark_s`), which the one op-stream driver
+(:mod:`helpcue.driver`, run by the live server, the batch scorer and replay) applies.
 
 Before the window is full it is padded with neutral values (0 for the gaze models, the
 language neutral for language), so estimates start at the first tick.
@@ -47,16 +47,12 @@ from helpcue.params import EngineParams
 from helpcue.snapshots import Fields, check_number, decode_snapshot
 
 __all__ = [
-    "DEFAULT_AUDIO_STALL_S",
-    "MAX_AUDIO_STALL_S",
     "MAX_PENDING_UTTERANCES",
     "MAX_SNAPSHOT_LEAD_S",
     "MAX_SNAPSHOT_PENDING_GAZE",
     "SNAPSHOT_FORMAT",
     "SessionState",
     "Tick",
-    "audio_stalled",
-    "watermark_s",
 ]
 
 SNAPSHOT_FORMAT = 2
@@ -65,45 +61,12 @@ SNAPSHOT_FORMAT = 2
 MAX_PENDING_UTTERANCES = 1000
 #: Most robot-speech intervals a session keeps; older ones are dropped first.
 MAX_ROBOT_SPEECH = 1000
-#: How far (s of originating time) the audio stream may lag the gaze stream before the
-#: watermark stops waiting for it, unless the session says otherwise (``audio_stall_s``).
-DEFAULT_AUDIO_STALL_S = 2.0
-#: Largest ``audio_stall_s`` a session may ask for.
-MAX_AUDIO_STALL_S = 60.0
 #: How far past its next tick (s) a restored snapshot's times may lie, unless the
 #: caller says otherwise (the server: its ``max_input_gap_s`` and the lags above it).
 MAX_SNAPSHOT_LEAD_S = 600.0
 #: Most gaze samples a snapshot may hold ahead of its next tick (a live session holds
 #: those within the lateness budget and audio stall: ~70 s at most).
 MAX_SNAPSHOT_PENDING_GAZE = 100_000
-
-
-def audio_stalled(gaze_t: float | None, audio_t: float | None, audio_stall_s: float) -> bool:
-    """Whether audio has been sent but lags the gaze stream by more than ``audio_stall_s``
-    (a muted microphone, push-to-talk released, a lost audio device): it then no longer
-    holds the watermark back. ``audio_stall_s = inf`` waits for audio for ever."""
-    return gaze_t is not None and audio_t is not None and audio_t < gaze_t - audio_stall_s
-
-
-def watermark_s(
-    gaze_t: float | None, audio_t: float | None, *, lateness_budget_s: float, audio_stall_s: float
-) -> float | None:
-    """How far a session may be advanced (the originating-time rule), from the newest
-    gaze time and the newest time audio was processed up to (None: none yet)::
-
-        watermark = min(newest gaze, newest audio while audio is live) - lateness_budget_s
-
-    where audio is *live* while ``newest audio >= newest gaze - audio_stall_s``; audio that
-    lags more is stalled (:func:`audio_stalled`) and the watermark follows the gaze alone
-    (``audio_stall_s = 0``: never wait for audio). Only audio and no gaze: the audio time.
-    The result depends only on the inputs' times, never on when they arrived; utterances
-    recognised from audio that comes back after a stall are late if they ended before
-    the last tick (:attr:`SessionState.late_utterances`)."""
-    if gaze_t is None:
-        return None if audio_t is None else audio_t - lateness_budget_s
-    if audio_t is None or audio_stalled(gaze_t, audio_t, audio_stall_s):
-        return gaze_t - lateness_budget_s
-    return min(gaze_t, audio_t) - lateness_budget_s
 
 
 @dataclass(frozen=True, slots=True)

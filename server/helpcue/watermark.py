@@ -3,12 +3,12 @@ driver (:class:`helpcue.driver.SessionDriver`) and kept in the session's snapsho
 
 It holds the newest gaze time, the newest time audio has been processed to, and the time
 ticks have been collected up to (the *target*). The watermark itself is
-:func:`helpcue.session.watermark_s` of the first two (the rule: :mod:`helpcue.driver`). After each input a
-session collects its ticks up to the watermark when it has moved past the target
-(:meth:`Watermark.due_s`), and the target then moves there (:meth:`Watermark.reached`).
-Pure state: no clock, no I/O. :meth:`Watermark.state` and :meth:`Watermark.restore`
-carry it through a snapshot, so a resumed session waits for its streams as it did
-before it was detached.
+:func:`watermark_s` of the first two: the one definition of the rule (how the driver
+applies it: :mod:`helpcue.driver`). After each input a session collects its ticks up to
+the watermark when it has moved past the target (:meth:`Watermark.due_s`), and the
+target then moves there (:meth:`Watermark.reached`). Pure state: no clock, no I/O.
+:meth:`Watermark.state` and :meth:`Watermark.restore` carry it through a snapshot, so a
+resumed session waits for its streams as it did before it was detached.
 """
 
 from __future__ import annotations
@@ -16,10 +16,43 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from helpcue.session import DEFAULT_AUDIO_STALL_S, audio_stalled, watermark_s
 from helpcue.snapshots import Fields
 
-__all__ = ["Watermark"]
+__all__ = ["DEFAULT_AUDIO_STALL_S", "MAX_AUDIO_STALL_S", "Watermark", "audio_stalled", "watermark_s"]
+
+#: How far (s of originating time) the audio stream may lag the gaze stream before the
+#: watermark stops waiting for it, unless the session says otherwise (``audio_stall_s``).
+DEFAULT_AUDIO_STALL_S = 2.0
+#: Largest ``audio_stall_s`` a session may ask for.
+MAX_AUDIO_STALL_S = 60.0
+
+
+def audio_stalled(gaze_t: float | None, audio_t: float | None, audio_stall_s: float) -> bool:
+    """Whether audio has been sent but lags the gaze stream by more than ``audio_stall_s``
+    (a muted microphone, push-to-talk released, a lost audio device): it then no longer
+    holds the watermark back. ``audio_stall_s = inf`` waits for audio for ever."""
+    return gaze_t is not None and audio_t is not None and audio_t < gaze_t - audio_stall_s
+
+
+def watermark_s(
+    gaze_t: float | None, audio_t: float | None, *, lateness_budget_s: float, audio_stall_s: float
+) -> float | None:
+    """How far a session may be advanced (the originating-time rule), from the newest
+    gaze time and the newest time audio was processed up to (None: none yet)::
+
+        watermark = min(newest gaze, newest audio while audio is live) - lateness_budget_s
+
+    where audio is *live* while ``newest audio >= newest gaze - audio_stall_s``; audio that
+    lags more is stalled (:func:`audio_stalled`) and the watermark follows the gaze alone
+    (``audio_stall_s = 0``: never wait for audio). Only audio and no gaze: the audio time.
+    The result depends only on the inputs' times, never on when they arrived; utterances
+    recognised from audio that comes back after a stall are late if they ended before
+    the last tick (:attr:`SessionState.late_utterances`)."""
+    if gaze_t is None:
+        return None if audio_t is None else audio_t - lateness_budget_s
+    if audio_t is None or audio_stalled(gaze_t, audio_t, audio_stall_s):
+        return gaze_t - lateness_budget_s
+    return min(gaze_t, audio_t) - lateness_budget_s
 
 
 @dataclass(slots=True)

@@ -46,10 +46,10 @@ from helpcue.recordings.mcap import RecordedSession, input_time_s, read_session_
 from helpcue.scoring.inputs import ScoreInput
 from helpcue.scoring.offline import OfflineRun
 from helpcue.scoring.stages import AudioChunk, Background, run_speech, run_vision
-from helpcue.session import DEFAULT_AUDIO_STALL_S
 from helpcue.snapshots import open_unchecked
 from helpcue.threads import machine_fingerprint, same_kernels
 from helpcue.vocabulary import MAX_SESSION_ENTRIES, Vocabulary
+from helpcue.watermark import DEFAULT_AUDIO_STALL_S
 
 __all__ = ["describe_machine", "recorded_bundle", "recorded_machine", "replay_engine", "replay_ops"]
 

@@ -23,8 +23,8 @@ from helpcue.server.batcher import Batcher
 from helpcue.server.events import EndedEvent, EstimateEvent, Event, FatalEvent, RejectedEvent, TranscriptEvent
 from helpcue.server.queues import InputQueue
 from helpcue.server.session_core import SessionCore
-from helpcue.session import DEFAULT_AUDIO_STALL_S
 from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
+from helpcue.watermark import DEFAULT_AUDIO_STALL_S
 
 __all__ = ["MAX_PENDING_OPS", "LiveSession", "SessionOptions", "rejection_run_error"]
 

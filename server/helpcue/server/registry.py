@@ -46,7 +46,7 @@ from helpcue.server.config import ServerConfig
 from helpcue.server.metrics import Metrics
 from helpcue.server.server_default import Canary, Key, ServerDefaultRules
 from helpcue.server.serving_state import BundleState, ServerState, ServingState
-from helpcue.server.validation import LoadedVersion, load_version
+from helpcue.server.validation import LoadedVersion, load_version, source_folder
 
 __all__ = ["ASSIGNMENT_RULE", "Canary", "ModelRegistry", "VersionStats", "canary_bucket"]
 
@@ -169,28 +169,9 @@ class ModelRegistry(ServerDefaultRules):
         self.pool.shutdown(wait=False, cancel_futures=True)
 
     # ------------------------------------------------------------ loading
-    def source_path(self, name: str, version: int, path: str) -> tuple[Path, str | None, int | None]:
-        """Folder of a Load/Validate source, and the name/version it must hold."""
-        if name:
-            check_bundle_name(name, field="source.bundle_name")
-        if path:
-            folder = Path(path)
-            try:
-                folder.stat()
-            except FileNotFoundError:
-                pass  # validation says "no bundle folder"
-            except (OSError, ValueError) as exc:  # too long, NUL character, no permission
-                raise InputError(f"cannot use {path[:200]!r}: {getattr(exc, 'strerror', None) or exc}",
-                                 field="source.path") from None
-            return folder, (name or None), (version or None)
-        if not name:
-            raise InputError("name a bundle (and version), or give a folder path", field="source.bundle_name")
-        folder = resolve_bundle(name, version or None, models_dir=self.models_dir, field="source.bundle_name")
-        return folder, name, (version or None)
-
     async def validate(self, name: str, version: int, path: str) -> LoadedVersion:
         """Every check of a load, in the registry's thread; nothing is published."""
-        folder, want_name, want_version = self.source_path(name, version, path)
+        folder, want_name, want_version = source_folder(name, version, path, models_dir=self.models_dir)
         loop = asyncio.get_running_loop()
         return await loop.run_in_executor(self.pool, lambda: load_version(folder, name=want_name, version=want_version))
 

@@ -31,7 +31,8 @@ from helpcue.engine import NeedEngine, Session
 from helpcue.ops import DueTick, Op, RefusedInput, TranscriptEvent
 from helpcue.server.events import Event, RejectedEvent
 from helpcue.server.status import code_number, status_for
-from helpcue.session import DEFAULT_AUDIO_STALL_S, Tick
+from helpcue.session import Tick
+from helpcue.watermark import DEFAULT_AUDIO_STALL_S
 
 __all__ = ["BatchLimits", "SessionCore"]
 

@@ -59,8 +59,8 @@ from helpcue.server.metrics import Metrics
 from helpcue.server.processor import SessionProcessor
 from helpcue.server.queues import InputQueue, Item
 from helpcue.server.session_core import SessionCore
-from helpcue.session import MAX_AUDIO_STALL_S
 from helpcue.snapshots import SnapshotKeys, seal, unseal
+from helpcue.watermark import MAX_AUDIO_STALL_S
 
 __all__ = ["SessionRegistry"]
 

@@ -31,19 +31,44 @@ from typing import Any
 
 import numpy as np
 
-from helpcue.bundle import BundleRef, read_manifest
+from helpcue.bundle import BundleRef, check_bundle_name, read_manifest, resolve_bundle
 from helpcue.engine import NeedEngine
-from helpcue.errors import BundleError, HelpcueError
+from helpcue.errors import BundleError, HelpcueError, InputError
 from helpcue.fusion import FusionModel
 from helpcue.inputs import MAX_TEXT_CHARS, GazeSample, Utterance
 from helpcue.text import TextClassifier
 
-__all__ = ["Check", "LoadedVersion", "files_digest", "load_version", "warm_up"]
+__all__ = ["Check", "LoadedVersion", "files_digest", "load_version", "source_folder", "warm_up"]
 
 logger = logging.getLogger(__name__)
 
 #: Largest golden tolerance a manifest may state (a looser one would check nothing).
 MAX_GOLDEN_TOLERANCE = 1e-3
+
+
+def source_folder(
+    name: str, version: int, path: str, *, models_dir: Path | None
+) -> tuple[Path, str | None, int | None]:
+    """The folder a Load/Validate source names, and the bundle name/version it must hold
+    (None: any). A ``path`` is taken as given (a missing folder fails validation with "no
+    bundle folder"); otherwise ``name`` (and ``version``, 0 for the highest) is looked up
+    under ``models_dir``. Errors name the request's ``source.*`` field."""
+    if name:
+        check_bundle_name(name, field="source.bundle_name")
+    if path:
+        folder = Path(path)
+        try:
+            folder.stat()
+        except FileNotFoundError:
+            pass  # validation says "no bundle folder"
+        except (OSError, ValueError) as exc:  # too long, NUL character, no permission
+            raise InputError(f"cannot use {path[:200]!r}: {getattr(exc, 'strerror', None) or exc}",
+                             field="source.path") from None
+        return folder, (name or None), (version or None)
+    if not name:
+        raise InputError("name a bundle (and version), or give a folder path", field="source.bundle_name")
+    folder = resolve_bundle(name, version or None, models_dir=models_dir, field="source.bundle_name")
+    return folder, name, (version or None)
 
 
 @dataclass(frozen=True, slots=True)

@@ -26,9 +26,9 @@ from helpcue.server.events import Event, MigratedEvent, RejectedEvent, Transcrip
 from helpcue.server.live import SessionOptions
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
-from helpcue.session import DEFAULT_AUDIO_STALL_S, MAX_AUDIO_STALL_S
 from helpcue.vision.config import MAX_FOCAL_PX, MAX_PRINCIPAL_PX
 from helpcue.vocabulary import MAX_SESSION_ENTRIES, Vocabulary
+from helpcue.watermark import DEFAULT_AUDIO_STALL_S, MAX_AUDIO_STALL_S
 
 __all__ = ["END_REASONS", "client_field", "estimate_message", "event_message", "gaze_item", "gaze_op", "input_item",
            "session_options"]
