@@ -7,8 +7,8 @@ list items by index, ``other.json#path`` for a second file, or a function of the
 file for a value derived from it, such as an always-help F1 from the class counts) and how
 the doc prints it. ``tests/test_doc_figures.py`` checks that each filled-in template is in
 its doc, that the files record how they were measured, and that every measurement-like
-figure in the docs' measurement sections (:data:`MEASURED_SECTIONS`) is registered here
-or on the short :data:`NOT_MEASURED` list (definitions, limits, targets and
+figure in the docs' measurement sections (:data:`doc_figure_registry.MEASURED_SECTIONS`) is registered here
+or on the short :data:`doc_figure_registry.NOT_MEASURED` list (definitions, limits, targets and
 configuration, not measurements). After a benchmark is run again, the doc's figures are
 those the test asks for.
 

@@ -47,7 +47,7 @@ def watermark_s(
     (``audio_stall_s = 0``: never wait for audio). Only audio and no gaze: the audio time.
     The result depends only on the inputs' times, never on when they arrived; utterances
     recognised from audio that comes back after a stall are late if they ended before
-    the last tick (:attr:`SessionState.late_utterances`)."""
+    the last tick (:attr:`helpcue.session.SessionState.late_utterances`)."""
     if gaze_t is None:
         return None if audio_t is None else audio_t - lateness_budget_s
     if audio_t is None or audio_stalled(gaze_t, audio_t, audio_stall_s):

@@ -5,7 +5,7 @@ Per recording, in ``OUT/<name>/``:
 * ``timeline.csv`` — one row per estimate, every field flat (``attribution_*``,
   ``level_*`` when the bundle gives levels) plus ``label`` / ``label_needs_help`` when
   labels were given;
-* ``timeline.jsonl`` — the same estimates as JSON lines, every :class:`NeedEstimate`
+* ``timeline.jsonl`` — the same estimates as JSON lines, every :class:`~helpcue.inputs.NeedEstimate`
   field with ``attribution`` and ``levels`` as objects, and ``label`` /
   ``label_needs_help`` (null where unlabelled) when labels were given;
 * ``utterances.csv`` — what the engine heard: ``start_s,end_s,text,p_help,source``;

@@ -3,7 +3,7 @@
 One concept per module:
 
 - :mod:`~helpcue.server.config`: the frozen :class:`ServerConfig` (file, environment, flags);
-- :mod:`~helpcue.server.app`: :func:`create_server`, :func:`serve`, drain;
+- :mod:`~helpcue.server.app`: :func:`~helpcue.server.app.create_server`, :func:`~helpcue.server.app.serve`, drain;
 - :mod:`~helpcue.server.servicer`: ``helpcue.v1.NeedService``, proto ↔ engine translation only;
 - :mod:`~helpcue.server.wire`: proto messages → engine inputs and session options, events → proto;
 - :mod:`~helpcue.server.admission`: room for a call (unconfigured streams, unary calls);
