@@ -3,6 +3,9 @@ reader, replayed by ``helpcue score`` to the very estimates the server sent."""
 
 from __future__ import annotations
 
+import asyncio
+import math
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -207,3 +210,50 @@ def test_a_live_server_recording_replays_to_its_estimates(engine: NeedEngine, tm
     result = score_input(parse_input(str(files[0])), engine)
     same(estimates_of(out), result.estimates)
     assert result.replay is not None and result.replay["identical"]
+
+
+@pytest.mark.parametrize("how", ["half_close", "drain"])
+def test_a_session_its_client_did_not_end_replays_to_its_last_estimates(how: str, engine: NeedEngine,
+                                                                       tmp_path: Path) -> None:
+    """A half-close, or the server draining, ends a session that sent no ``End``; the
+    recording holds the end where the server applied it, so the replay also gives the
+    last estimates, those the lateness budget held back until the end."""
+    inputs = gaze_inputs()
+    cfg = m.session_config(session_id=how, lateness_budget_s=1.0)
+    cfg.config.record = True
+    last_gaze_s = inputs[-1].gaze_sample.capture_time_s
+    held = threading.Event()
+
+    def requests() -> Iterator[cpb.ClientMessage]:
+        yield cfg
+        yield from inputs
+        if how == "drain":  # the stream stays open: the server ends it
+            held.wait(60)
+
+    with RunningServer(record_dir=tmp_path) as s, s.client() as c:
+        call = c.stub.Session(requests(), timeout=120)
+        out = []
+        if how == "drain":
+            for reply in call:
+                out.append(reply)
+                # Every input has reached the engine: the last tick before the newest gaze,
+                # less the budget.
+                rate = out[0].started.estimate_rate_hz
+                last_tick_s = math.floor((last_gaze_s - 1.0) * rate) / rate
+                if reply.HasField("estimate") and reply.estimate.time_s >= last_tick_s:
+                    break
+            assert s.server is not None
+            drained = asyncio.run_coroutine_threadsafe(s.server.registry.drain(10.0), s.loop)
+        out += list(call)
+        held.set()
+        if how == "drain":
+            drained.result(30)
+    assert out[-1].HasField("ended")
+    assert out[-1].ended.reason == (pb.END_REASON_SERVER_DRAINING if how == "drain" else pb.END_REASON_CLIENT_END)
+    sent = estimates_of(out)
+    assert sent[-1].time_s > last_gaze_s - 1.0  # estimates only the end released
+    rec = read_session_recording(tmp_path / f"{how}.mcap")
+    assert [k for _s, k, _m in rec.inputs][-1] == "end"
+    result = score_input(parse_input(str(rec.path)), engine)
+    same(sent, result.estimates)
+    assert result.replay is not None and result.replay["identical"] and result.replay["matched"] == len(sent)

@@ -24,7 +24,9 @@ Every op the server applies is in the file, so every session replays: the client
 as they arrived, and each move to another version (``Migrate``, asked by the client or
 made by the server when an operator unloaded the version) as the server applied it, with
 the version it moved to and the ``sequence`` of the newest client input applied before it
-(a replay applies it right after that input). A session resumed with a token is recorded
+(a replay applies it right after that input), and the end of a session the client did
+not end itself (a half-close, a server drain) as an ``End`` where the server applied it.
+A session resumed with a token is recorded
 with the snapshot it continued from in its config (``resume_snapshot``, the token left
 out), so its recording replays alone too.
 
@@ -178,6 +180,7 @@ class SessionRecorder:
             raise
         self._queue: queue.SimpleQueue[tuple[str, Message, int, int, int] | None] = queue.SimpleQueue()
         self._index = 0
+        self._ended = False
         self._out_seq = 0
         self._closed = False
         self._failed = False
@@ -198,8 +201,19 @@ class SessionRecorder:
         with self._lock:
             self._index = self._index + 1 if index is None else index
             seq = self._index
+            self._ended = self._ended or kind == "end"
         t = input_time_s(kind, message) if capture_time_s is None else capture_time_s
         self._put(kind, message, t, seq)
+
+    def finish(self, *, after_index: int) -> None:
+        """The session's end as the server applied it: an ``End`` right after the client
+        input of index ``after_index``, unless the client's own ``End`` is recorded (a
+        half-close or a drain ends a session without one)."""
+        with self._lock:
+            if self._ended:
+                return
+            self._ended = True
+        self._put("end", pb.End(), 0.0, after_index)
 
     def migration(self, bundle_version: int, *, after_index: int, boundary_time_s: float) -> None:
         """A move to ``bundle_version`` as the server applied it: right after the client
@@ -315,7 +329,7 @@ class RecordedSession:
     config: pb.SessionConfig
     started: pb.SessionStarted | None
     #: ``(sequence, kind, message)`` of every input, sorted by sequence (arrival order; a
-    #: ``migrate`` after the input of its sequence).
+    #: ``migrate``, or an ``end`` the server made, after the input of its sequence).
     inputs: list[tuple[int, str, Any]]
     estimates: list[pb.NeedEstimate]
     transcripts: list[pb.Transcript]
@@ -401,7 +415,8 @@ def read_session_recording(path: Path) -> RecordedSession:
             inputs.append((seq, topic.rsplit("/", 1)[1], msg))
     if config is None:
         raise InputError("no /helpcue/config channel: not a helpcue session recording", field=name)
-    inputs.sort(key=lambda x: (x[0], x[1] == "migrate"))  # a move comes after the input it followed
+    # A move, and an end the server made, come after the input they followed.
+    inputs.sort(key=lambda x: (x[0], x[1] in ("migrate", "end")))
     estimates.sort(key=lambda e: e.time_s)
     sid = metadata.get("session_id") or config.session_id or (started.session_id if started else "") or p.stem
     return RecordedSession(p, sid, config, started, inputs, estimates, transcripts, ended, truncated, metadata)
