@@ -1,7 +1,8 @@
 """The op-stream driver (helpcue.driver) on its own: a session snapshotted and restored
 between any two calls, mid-backlog and mid-finish too, continues exactly as the unbroken
 one; a snapshot's driver state is checked field by field; a bare session's snapshot
-still restores; a migration to a fresh window keeps the session's counts."""
+still restores; a migration to a fresh window keeps the session's counts, and its
+watermark through a snapshot."""
 
 from __future__ import annotations
 
@@ -105,11 +106,16 @@ def _tampered(engine: NeedEngine, change: dict[str, Any]) -> bytes:
 
 
 @pytest.mark.parametrize(("change", "field", "message"), [
-    ({"watermark": {"audio_t": "soon", "target_s": None}}, "snapshot.extra.driver.watermark.audio_t",
+    ({"watermark": {"gaze_t": 0.2, "audio_t": "soon", "target_s": None}}, "snapshot.extra.driver.watermark.audio_t",
      "expected a number"),
-    ({"watermark": {"audio_t": 1e9, "target_s": None}}, "snapshot.extra.driver.watermark.audio_t",
+    ({"watermark": {"gaze_t": 0.2, "audio_t": 1e9, "target_s": None}}, "snapshot.extra.driver.watermark.audio_t",
      "expected a number in [0, "),
-    ({"watermark": {"audio_t": None}}, "snapshot.extra.driver.watermark.target_s", "missing"),
+    ({"watermark": {"gaze_t": 0.2, "audio_t": None}}, "snapshot.extra.driver.watermark.target_s", "missing"),
+    ({"watermark": {"audio_t": None, "target_s": None}}, "snapshot.extra.driver.watermark.gaze_t", "missing"),
+    ({"watermark": {"gaze_t": 0.1, "audio_t": None, "target_s": None}}, "snapshot.extra.driver.watermark.gaze_t",
+     "expected at least the session's newest gaze time 0.2"),
+    ({"watermark": {"gaze_t": None, "audio_t": None, "target_s": None}}, "snapshot.extra.driver.watermark.gaze_t",
+     "expected at least the session's newest gaze time 0.2"),
     ({"audio_stalled": 1}, "snapshot.extra.driver.audio_stalled", "expected true or false, got 1"),
     ({"due_s": 0.0, "due_finish": "yes"}, "snapshot.extra.driver.due_finish", "expected true or false"),
     ({"audio_stalls": -1}, "snapshot.extra.driver.audio_stalls", "expected"),
@@ -146,3 +152,23 @@ def test_a_fresh_window_migration_keeps_the_sessions_counts() -> None:
     assert [m.mode for m in moved] == ["fresh"]
     assert driver.engine is v3 and driver.session.state.late_utterances == 1
     assert driver.session.state.gaze_samples == 91
+
+
+@pytest.mark.parametrize("restored", [False, True])
+def test_a_fresh_window_migration_keeps_the_watermark_through_a_snapshot(restored: bool) -> None:
+    """After a move to a fresh window the new session holds no gaze (all of it was before
+    the last tick), but the watermark still counts the newest gaze: audio far ahead of it
+    releases no ticks, restored or not."""
+    repo = small_repository()
+    v1, v3 = NeedEngine.load(repo / BUNDLE / "1"), NeedEngine.load(repo / BUNDLE / "3")  # windows 20 and 12
+    driver = SessionDriver(v1.new_session(), lateness_budget_s=0.0)
+    driver.apply([*(GazeOp(GazeSample(k / 30, 0.0, 0.3)) for k in range(91)), AudioMarkOp(3.0), MigrateOp(v3, "test")])
+    assert driver.session.state.last_gaze_s is None and driver.watermark.gaze_t == 3.0
+    if restored:
+        driver = SessionDriver.restore(v3, driver.snapshot(), lateness_budget_s=0.0)
+        assert driver.watermark.gaze_t == 3.0
+    outputs, _ = driver.apply([AudioMarkOp(6.0)])
+    assert [o for o in outputs if isinstance(o, DueTick)] == []
+    outputs, _ = driver.apply([GazeOp(GazeSample(4.0, 0.0, 0.3))])
+    ticks = [o.tick.t_s for o in outputs if isinstance(o, DueTick)]
+    assert ticks[-1] == 4.0 and all(t > 3.0 for t in ticks)  # the gaze moves it, as ever

@@ -338,7 +338,7 @@ class SessionDriver:
         f = Fields(extra, "snapshot.extra").child("driver")
         state, wm = self.session.state, self.watermark
         hi = state.next_tick_s() + max_lead_s
-        watermark = Watermark.restore(f.child("watermark"), gaze_t=state.last_gaze_s,
+        watermark = Watermark.restore(f.child("watermark"), last_gaze_t=state.last_gaze_s,
                                       lateness_budget_s=wm.lateness_budget_s, audio_stall_s=wm.audio_stall_s,
                                       lo_s=state.start_s - max_lead_s, hi_s=hi)
         due = f.number("due_s", state.start_s, hi, optional=True)

@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from helpcue.errors import InputError
 from helpcue.snapshots import Fields
 
 __all__ = ["DEFAULT_AUDIO_STALL_S", "MAX_AUDIO_STALL_S", "Watermark", "audio_stalled", "watermark_s"]
@@ -88,18 +89,23 @@ class Watermark:
         return audio_stalled(self.gaze_t, self.audio_t, self.audio_stall_s)
 
     def state(self) -> dict[str, Any]:
-        """The audio time and the target, for a snapshot (the gaze time is the session's
-        newest gaze; the budget and stall are the session's settings, given again on restore)."""
-        return {"audio_t": self.audio_t, "target_s": self.target_s}
+        """The three times, for a snapshot (the budget and stall are the session's settings,
+        given again on restore). The gaze time is kept too: after a move to a fresh window
+        the session holds no gaze before its new start, but the rule still counts it."""
+        return {"gaze_t": self.gaze_t, "audio_t": self.audio_t, "target_s": self.target_s}
 
     @classmethod
-    def restore(cls, f: Fields, *, gaze_t: float | None, lateness_budget_s: float, audio_stall_s: float,
+    def restore(cls, f: Fields, *, last_gaze_t: float | None, lateness_budget_s: float, audio_stall_s: float,
                 lo_s: float, hi_s: float) -> Watermark:
-        """The watermark of :meth:`state` read from ``f``, with the session's newest gaze time
-        ``gaze_t``. The audio time must lie in ``[0, hi_s]`` and the target in ``[lo_s, hi_s]``
-        (``hi_s``: the most a restored time may lead the session's next tick by; ``lo_s``: as
-        far before the session start as the watermark can lag the gaze), else InputError
-        naming the field."""
+        """The watermark of :meth:`state` read from ``f``. The audio time must lie in
+        ``[0, hi_s]``, the gaze time and the target in ``[lo_s, hi_s]`` (``hi_s``: the most a
+        restored time may lead the session's next tick by; ``lo_s``: as far before the
+        session start as the watermark can lag the gaze), and the gaze time no earlier than
+        the session's newest gaze sample ``last_gaze_t``; else InputError naming the field."""
+        gaze_t = f.number("gaze_t", lo_s, hi_s, optional=True)
+        if last_gaze_t is not None and (gaze_t is None or gaze_t < last_gaze_t):
+            raise InputError(f"expected at least the session's newest gaze time {last_gaze_t}, got {gaze_t}",
+                             field=f"{f.path}.gaze_t")
         return cls(lateness_budget_s, audio_stall_s, gaze_t=gaze_t,
                    audio_t=f.number("audio_t", 0.0, hi_s, optional=True),
                    target_s=f.number("target_s", lo_s, hi_s, optional=True))
