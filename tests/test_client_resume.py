@@ -69,4 +69,7 @@ def test_bad_settings_are_refused_and_the_started_wait_is_bounded() -> None:
         ResumeState(m.session_config(), max_attempts=0)
     with pytest.raises(ValueError, match="backoff_s"):
         ResumeState(m.session_config(), backoff_s=-1.0)
+    for bad in (0.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="started_timeout_s"):
+            ResumeState(m.session_config(), started_timeout_s=bad)
     assert 0 < STARTED_TIMEOUT_S < float("inf")

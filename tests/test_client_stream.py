@@ -10,6 +10,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from helpcue.engine import NeedEngine
 from helpcue_client import AsyncClient, Client
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
+from helpcue_client.resume import ResumeTimeoutError
 from helpcue_client.sources import merge, openface_gaze, utterances_tsv
 from server_testing import OPENFACE_V1, REPO, RunningServer, estimates_of, offline_estimates, same
 
@@ -183,3 +185,55 @@ def test_asyncio_reconnect_resumes_the_session(server: RunningServer, engine: Ne
     assert got[-1].HasField("ended")
     same(estimates_of(got), offline_estimates(engine, inputs))
     assert server.wait_inactive() == 0
+
+
+@pytest.mark.parametrize("client", ["sync", "asyncio"])
+def test_a_resumed_stream_without_its_session_started_is_cancelled_not_ended(server: RunningServer,
+                                                                            client: str) -> None:
+    """The reconnect reaches a server that is busy (its event loop held for 3 s), so no
+    ``SessionStarted`` comes: after ``started_timeout_s`` the stream is cancelled and
+    ResumeTimeoutError raised. No ``End`` went out, so the server keeps the session (it
+    used to end it)."""
+    inputs = [m.gaze_sample(i / 30, 0.01, 0.44) for i in range(300)]
+    proxy = CuttingProxy(server.port)
+    reached = threading.Event()
+    sid = f"held-{client}"
+
+    def cut_at(i: int) -> None:
+        if i == 152:  # gaze up to 5.0 s sent: wait until the server has used it all, then cut
+            assert reached.wait(20)
+            server.loop.call_soon_threadsafe(time.sleep, 3.0)  # the server answers nothing for 3 s
+            proxy.cut()
+
+    def source() -> Iterator[pb.ClientMessage]:
+        for i, msg in enumerate(inputs):
+            cut_at(i)
+            yield msg
+
+    async def asource() -> AsyncIterator[pb.ClientMessage]:
+        for i, msg in enumerate(inputs):
+            await asyncio.get_running_loop().run_in_executor(None, cut_at, i)
+            yield msg
+
+    def seen(out: pb.ServerMessage) -> None:
+        if out.HasField("estimate") and out.estimate.time_s >= 5.0:
+            reached.set()
+
+    config = m.session_config(session_id=sid, lateness_budget_s=0.0)
+    try:
+        with pytest.raises(ResumeTimeoutError, match=f"session '{sid}': no SessionStarted within 1 s"):
+            if client == "sync":
+                with Client(f"127.0.0.1:{proxy.port}") as c:
+                    for out in c.session_with_resume(config, source(), backoff_s=0.1, started_timeout_s=1.0):
+                        seen(out)
+            else:
+                async def run() -> None:
+                    async with AsyncClient(f"127.0.0.1:{proxy.port}") as c:
+                        async for out in c.session_with_resume(config, asource(), backoff_s=0.1,
+                                                               started_timeout_s=1.0):
+                            seen(out)
+                asyncio.run(run())
+    finally:
+        proxy.close()
+    assert server.wait_inactive(10.0) == 0
+    assert server.server is not None and sid in server.server.registry.resumable  # detached, not ended

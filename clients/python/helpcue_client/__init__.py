@@ -1,7 +1,8 @@
 """Python client of the helpcue gRPC server (``helpcue.v1``); needs only grpcio and protobuf.
 
 * :class:`Client` (blocking) and :class:`AsyncClient` (asyncio): sessions, scoring,
-  session state; ``session_with_resume`` (on both) reconnects and resumes.
+  session state; ``session_with_resume`` (on both) reconnects and resumes (a resumed
+  stream the server does not start in time: :class:`ResumeTimeoutError`).
 * :class:`ModelAdminClient`: the server's model registry (load, validate, canary,
   promote, roll back, unload; needs an ``admin`` token).
 * :mod:`helpcue_client.messages`: builders for the client messages, real-time pacing.
@@ -16,6 +17,7 @@ from helpcue_client.admin import ModelAdminClient
 from helpcue_client.aio import AsyncClient
 from helpcue_client.client import Client, ConnectOptions
 from helpcue_client.proto import helpcue_pb2 as pb
+from helpcue_client.resume import ResumeTimeoutError
 
-__all__ = ["AsyncClient", "Client", "ConnectOptions", "ModelAdminClient", "messages", "pb"]
+__all__ = ["AsyncClient", "Client", "ConnectOptions", "ModelAdminClient", "ResumeTimeoutError", "messages", "pb"]
 __version__ = "0.1.0"

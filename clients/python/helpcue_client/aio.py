@@ -22,7 +22,7 @@ from helpcue_client.client import ConnectOptions, channel_args
 from helpcue_client.messages import end
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
-from helpcue_client.resume import STARTED_TIMEOUT_S, ResumeState
+from helpcue_client.resume import STARTED_TIMEOUT_S, ResumeState, ResumeTimeoutError
 
 __all__ = ["AsyncClient"]
 
@@ -93,6 +93,7 @@ class AsyncClient:
         *,
         max_attempts: int = 5,
         backoff_s: float = 0.5,
+        started_timeout_s: float = STARTED_TIMEOUT_S,
     ) -> AsyncIterator[pb.ServerMessage]:
         """Like :meth:`session`, reconnecting with the resume token when the stream breaks
         (UNAVAILABLE after ``SessionStarted``, or grpc's own INTERNAL for a write on a
@@ -102,33 +103,45 @@ class AsyncClient:
         Every input is kept until the session ends; a resumed stream waits for its
         ``SessionStarted``, resends the inputs after ``resumed_after_time_s`` (the newest
         input the server still had), then goes on with ``inputs``. Estimates the server
-        computed but could not deliver before the break are not sent again.
+        computed but could not deliver before the break are not sent again. A resumed
+        stream with no ``SessionStarted`` within ``started_timeout_s`` is cancelled and
+        :class:`~helpcue_client.resume.ResumeTimeoutError` raised (no ``End`` is sent:
+        the session is not ended).
         """
-        resume = ResumeState(config, max_attempts=max_attempts, backoff_s=backoff_s)
+        resume = ResumeState(config, max_attempts=max_attempts, backoff_s=backoff_s,
+                             started_timeout_s=started_timeout_s)
         source = _aiter(inputs)
         lock = asyncio.Lock()
         done = False
+        timed_out = False
+        # Each stream's call (the last: the current one's, cancelled when its SessionStarted is late).
+        calls: list[grpc.aio.StreamStreamCall[pb.ClientMessage, pb.ServerMessage]] = []
 
         async def stream(resend_after: asyncio.Future[float | None] | None) -> AsyncIterator[pb.ClientMessage]:
-            nonlocal done
+            nonlocal done, timed_out
+            yield resume.first_message()
             after = None
             if resend_after is not None:  # a resume: wait for the server's resend point
                 try:
-                    after = await asyncio.wait_for(asyncio.shield(resend_after), STARTED_TIMEOUT_S)
+                    after = await asyncio.wait_for(asyncio.shield(resend_after), resume.started_timeout_s)
                 except TimeoutError:
+                    timed_out = True
+                    calls[-1].cancel()  # not a half-close: that would end the session
                     return
-                if after is None:
+                if after is None:  # the call ended before its SessionStarted
                     return
             i = 0
             while True:
                 async with lock:  # a broken call's request task may still be pulling
                     if i == len(resume.sent):
                         if done:
+                            yield end()
                             return
                         try:
                             msg = await anext(source)
                         except StopAsyncIteration:
                             done = True
+                            yield end()  # the caller's inputs are exhausted
                             return
                         resume.sent.append(msg)
                     msg = resume.sent[i]
@@ -138,17 +151,27 @@ class AsyncClient:
 
         resend_after: asyncio.Future[float | None] | None = None
         while True:
+            call = self.stub.Session(stream(resend_after), metadata=self.options.metadata())
+            calls.append(call)
             try:
-                async for out in self.session(resume.first_message(), stream(resend_after)):
-                    if out.HasField("started"):
-                        after = resume.on_started(out.started)
-                        if resend_after is not None and not resend_after.done():
-                            resend_after.set_result(after)
-                    yield out
+                try:
+                    async for out in call:
+                        if out.HasField("started"):
+                            after = resume.on_started(out.started)
+                            if resend_after is not None and not resend_after.done():
+                                resend_after.set_result(after)
+                        yield out
+                finally:
+                    call.cancel()
+                    if resend_after is not None and not resend_after.done():
+                        resend_after.set_result(None)  # release a request task still waiting
                 return
-            except grpc.RpcError as exc:
-                if resend_after is not None and not resend_after.done():
-                    resend_after.set_result(None)  # release a request task still waiting
+            except (grpc.RpcError, asyncio.CancelledError) as exc:
+                if timed_out:
+                    assert resume.started is not None
+                    raise ResumeTimeoutError(resume.started.session_id, resume.started_timeout_s) from exc
+                if isinstance(exc, asyncio.CancelledError):
+                    raise
                 code, details = ((exc.code(), exc.details()) if isinstance(exc, grpc.aio.AioRpcError)
                                  else (None, None))
                 wait_s = resume.on_break(code, details)

@@ -29,7 +29,7 @@ import grpc
 from helpcue_client.messages import end
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
-from helpcue_client.resume import STARTED_TIMEOUT_S, ResumeState
+from helpcue_client.resume import STARTED_TIMEOUT_S, ResumeState, ResumeTimeoutError
 
 __all__ = ["Client", "ConnectOptions", "channel_args"]
 
@@ -76,6 +76,9 @@ class _Gate:
     def __init__(self) -> None:
         self.ready = threading.Event()
         self.after: float | None = None
+        #: The stream's call, which the request thread cancels when ``SessionStarted`` is late.
+        self.call: grpc.Future[object] | None = None
+        self.timed_out = False
 
 
 class Client:
@@ -125,7 +128,7 @@ class Client:
 
     def session_with_resume(
         self, config: pb.ClientMessage, inputs: Iterable[pb.ClientMessage], *, max_attempts: int = 5,
-        backoff_s: float = 0.5,
+        backoff_s: float = 0.5, started_timeout_s: float = STARTED_TIMEOUT_S,
     ) -> Generator[pb.ServerMessage, None, None]:
         """Like :meth:`session`, reconnecting with the resume token when the stream breaks,
         at most ``max_attempts`` streams in all (the rules: :mod:`helpcue_client.resume`,
@@ -134,17 +137,26 @@ class Client:
         Every input is kept until the session ends; a resumed stream waits for its
         ``SessionStarted``, resends the inputs after ``resumed_after_time_s`` (the newest
         input the server still had), then goes on with ``inputs``. Estimates the server
-        computed but could not deliver before the break are not sent again.
+        computed but could not deliver before the break are not sent again. A resumed
+        stream with no ``SessionStarted`` within ``started_timeout_s`` is cancelled and
+        :class:`~helpcue_client.resume.ResumeTimeoutError` raised (no ``End`` is sent:
+        the session is not ended).
         """
-        resume = ResumeState(config, max_attempts=max_attempts, backoff_s=backoff_s)
+        resume = ResumeState(config, max_attempts=max_attempts, backoff_s=backoff_s,
+                             started_timeout_s=started_timeout_s)
         source = iter(inputs)
         lock = threading.Lock()
 
         def stream(gate: _Gate | None) -> Iterator[pb.ClientMessage]:
+            yield resume.first_message()
             after = None
             if gate is not None:  # a resume: wait for the server's resend point
-                gate.ready.wait(STARTED_TIMEOUT_S)
-                if gate.after is None:
+                if not gate.ready.wait(resume.started_timeout_s):
+                    gate.timed_out = True
+                    if gate.call is not None:
+                        gate.call.cancel()  # not a half-close: that would end the session
+                    return
+                if gate.after is None:  # the call ended before its SessionStarted
                     return
                 after = gate.after
             i = 0
@@ -153,6 +165,7 @@ class Client:
                     if i == len(resume.sent):
                         msg = next(source, None)
                         if msg is None:
+                            yield end()  # the caller's inputs are exhausted
                             return
                         resume.sent.append(msg)
                     msg = resume.sent[i]
@@ -162,18 +175,27 @@ class Client:
 
         gate: _Gate | None = None
         while True:
+            call = self.stub.Session(stream(gate), metadata=self.options.metadata())
+            if gate is not None:
+                gate.call = call
             try:
-                for out in self.session(resume.first_message(), stream(gate)):
-                    if out.HasField("started"):
-                        after = resume.on_started(out.started)
-                        if gate is not None:
-                            gate.after = after
-                            gate.ready.set()
-                    yield out
+                try:
+                    for out in call:
+                        if out.HasField("started"):
+                            after = resume.on_started(out.started)
+                            if gate is not None:
+                                gate.after = after
+                                gate.ready.set()
+                        yield out
+                finally:
+                    call.cancel()
+                    if gate is not None:
+                        gate.ready.set()  # release a request thread still waiting
                 return
             except grpc.RpcError as exc:
-                if gate is not None:
-                    gate.ready.set()  # release a request thread still waiting
+                if gate is not None and gate.timed_out:
+                    assert resume.started is not None
+                    raise ResumeTimeoutError(resume.started.session_id, resume.started_timeout_s) from exc
                 code, details = (exc.code(), exc.details()) if isinstance(exc, grpc.Call) else (None, None)
                 wait_s = resume.on_break(code, details)
                 if wait_s is None:

@@ -6,9 +6,13 @@ A session's streams, in order: the first sends the config as given; after
 ``SessionStarted`` every later stream's first message is that config with the session's
 id and resume token. Every input pulled from the caller's iterable is kept
 (:attr:`ResumeState.sent`) until the session ends. A resumed stream holds its inputs
-until its own ``SessionStarted`` (at most :data:`STARTED_TIMEOUT_S`; no answer by then:
-it sends nothing more) and then resends those after ``resumed_after_time_s``, the newest
-input the server still had, then goes on with new inputs.
+until its own ``SessionStarted`` and then resends those after ``resumed_after_time_s``,
+the newest input the server still had, then goes on with new inputs; ``End`` goes last,
+once the caller's inputs are exhausted, never before. A resumed stream with no
+``SessionStarted`` within :data:`STARTED_TIMEOUT_S` (``started_timeout_s``) is cancelled,
+not ended, and the call raises :class:`ResumeTimeoutError`: the server keeps the session
+for its idle timeout, but a server that did resume it gave it a new resume token the
+client never received.
 
 A stream that breaks is resumed when it broke (:func:`is_broken_stream`: UNAVAILABLE,
 or grpc's own INTERNAL for a write on a dropped connection, never a server's refusal), a
@@ -24,7 +28,8 @@ import grpc
 from helpcue_client.messages import input_time
 from helpcue_client.proto import helpcue_pb2 as pb
 
-__all__ = ["LOCAL_WRITE_FAILURE", "RETRYABLE", "STARTED_TIMEOUT_S", "ResumeState", "is_broken_stream"]
+__all__ = ["LOCAL_WRITE_FAILURE", "RETRYABLE", "STARTED_TIMEOUT_S", "ResumeState", "ResumeTimeoutError",
+           "is_broken_stream"]
 
 #: Status codes of a stream that broke (the server went away): worth resuming.
 RETRYABLE = (grpc.StatusCode.UNAVAILABLE,)
@@ -35,8 +40,18 @@ RETRYABLE = (grpc.StatusCode.UNAVAILABLE,)
 #: sent by a server.
 LOCAL_WRITE_FAILURE = "Internal error from Core"
 
-#: How long a resumed stream waits for its ``SessionStarted`` before it stops sending (s).
+#: How long a resumed stream waits for its ``SessionStarted`` before it is cancelled (s).
 STARTED_TIMEOUT_S = 60.0
+
+
+class ResumeTimeoutError(TimeoutError):
+    """A resumed stream got no ``SessionStarted`` within its bound; it was cancelled (not
+    ended: no ``End`` was sent)."""
+
+    def __init__(self, session_id: str, timeout_s: float) -> None:
+        super().__init__(f"session {session_id!r}: no SessionStarted within {timeout_s:g} s of reconnecting; "
+                         "the stream was cancelled, not ended")
+        self.session_id = session_id
 
 
 def is_broken_stream(code: grpc.StatusCode | None, details: str | None) -> bool:
@@ -49,14 +64,19 @@ class ResumeState:
     """One ``session_with_resume`` session: what to send on each stream, whether to retry
     a broken one and how long to wait first (module docstring)."""
 
-    def __init__(self, config: pb.ClientMessage, *, max_attempts: int = 5, backoff_s: float = 0.5) -> None:
+    def __init__(self, config: pb.ClientMessage, *, max_attempts: int = 5, backoff_s: float = 0.5,
+                 started_timeout_s: float = STARTED_TIMEOUT_S) -> None:
         if max_attempts < 1:
             raise ValueError(f"max_attempts: expected at least 1, got {max_attempts}")
         if backoff_s < 0:
             raise ValueError(f"backoff_s: expected a number >= 0, got {backoff_s}")
+        if not 0 < started_timeout_s < float("inf"):
+            raise ValueError(f"started_timeout_s: expected a number of seconds > 0, got {started_timeout_s}")
         self.config = config
         self.max_attempts = max_attempts
         self.backoff_s = backoff_s
+        #: How long a resumed stream waits for its ``SessionStarted`` (s).
+        self.started_timeout_s = started_timeout_s
         #: Every input pulled from the caller so far, in order.
         self.sent: list[pb.ClientMessage] = []
         #: Streams that broke so far.
