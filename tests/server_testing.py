@@ -23,7 +23,7 @@ from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 from helpcue.engine import NeedEngine
 from helpcue.inputs import GazeSample, NeedEstimate, RobotSpeech, Utterance
 from helpcue.proto import helpcue_pb2 as server_pb
-from helpcue.proto_inputs import gaze_sample_of
+from helpcue.proto_inputs import gaze_sample_of, robot_speech_of, utterance_of
 from helpcue.server.app import HelpcueServer, create_server
 from helpcue.server.config import ServerConfig
 from helpcue_client import Client, ConnectOptions
@@ -140,9 +140,9 @@ def to_engine_inputs(messages: Iterable[pb.ClientMessage]) -> Iterator[GazeSampl
             # as the server reads it: the same bytes, parsed by the server's own proto module
             yield gaze_sample_of(server_pb.GazeSample.FromString(msg.gaze_sample.SerializeToString()))
         elif kind == "utterance":
-            yield Utterance(msg.utterance.start_s, msg.utterance.end_s, msg.utterance.text)
+            yield utterance_of(server_pb.Utterance.FromString(msg.utterance.SerializeToString()))
         elif kind == "robot_speech":
-            yield RobotSpeech(msg.robot_speech.start_s, msg.robot_speech.end_s)
+            yield robot_speech_of(server_pb.RobotSpeech.FromString(msg.robot_speech.SerializeToString()))
 
 
 def offline_estimates(engine: NeedEngine, messages: Iterable[pb.ClientMessage]) -> list[NeedEstimate]:

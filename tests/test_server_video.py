@@ -5,11 +5,13 @@ the same inputs, and keep-newest drops frames under the live policy."""
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 from helpcue.audio.asr import create_recognizer
 from helpcue.audio.transcriber import StreamingTranscriber
 from helpcue.engine import NeedEngine
+from helpcue.scoring import parse_input, score_input
 from helpcue.vision.decode import decode_image_bytes
 from helpcue.vision.pipeline import FaceGazePipeline
 from helpcue_client import messages as m
@@ -65,10 +67,12 @@ def test_video_with_audio_session_equals_the_offline_path(server: RunningServer,
     same(estimates_of(out), offline(engine, inputs))  # type: ignore[arg-type]
 
 
-def test_live_policy_keeps_the_newest_frames(default_bundle_dir: object) -> None:
+def test_live_policy_keeps_the_newest_frames(engine: NeedEngine, tmp_path: Path) -> None:
     frames = list(video_frames(VIDEO, fps=24.0, max_frames=72))
-    with RunningServer(max_frame_queue=1, perception_threads=1) as s, s.client() as c:
-        out = run_session(c, m.session_config(outputs=["estimate", "frame_gaze"]), frames)  # sent at once
+    cfg = m.session_config(session_id="dropping", outputs=["estimate", "frame_gaze"])
+    cfg.config.record = True
+    with RunningServer(max_frame_queue=1, perception_threads=1, record_dir=tmp_path) as s, s.client() as c:
+        out = run_session(c, cfg, frames)  # sent at once
     ended = out[-1].ended
     warnings = [o.warning for o in out if o.HasField("warning")]
     gazes = [o.frame_gaze for o in out if o.HasField("frame_gaze")]
@@ -76,3 +80,6 @@ def test_live_policy_keeps_the_newest_frames(default_bundle_dir: object) -> None
     assert warnings and warnings[-1].kind == pb.WARNING_KIND_FRAMES_DROPPED
     assert warnings[-1].count == ended.frames_dropped
     assert gazes[-1].capture_time_s == pytest.approx(frames[-1].video_frame.capture_time_s)  # the newest is kept
+    # The recording holds every frame as it arrived; its replay says the live queue dropped some.
+    result = score_input(parse_input(str(tmp_path / "dropping.mcap")), engine)
+    assert any(f"dropped {ended.frames_dropped} video frame(s)" in w for w in result.warnings), result.warnings

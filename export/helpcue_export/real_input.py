@@ -207,8 +207,8 @@ def transcribe_like_the_server(wav: Path) -> list[Utterance]:
     """The utterances the server would hear in ``wav``: its audio in 0.1 s chunks through
     the server's own speech stage (voice activity, then speech recognition with the
     default bundle's task vocabulary), as ``helpcue score`` feeds a recording's audio."""
+    from helpcue.perception import AudioStage, PerceptionOptions
     from helpcue.scoring.stages import audio_chunks, run_speech
-    from helpcue.server.backends import AudioStage, PerceptionOptions
 
     from helpcue_export.task_vocabulary import load_task_vocabulary
 

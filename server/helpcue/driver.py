@@ -6,14 +6,10 @@ the tests all apply a session's :mod:`ops <helpcue.ops>` through
 :meth:`SessionDriver.apply`: the same inputs give the same ticks, however they are run.
 
 The originating-time rule. After each op the session is advanced to its *watermark*
-(:class:`~helpcue.watermark.Watermark`)::
-
-    watermark = min(newest gaze time, newest audio time while audio is live) - lateness_budget_s
-
-where audio is live while it is at most ``audio_stall_s`` behind the gaze (no gaze and no
-audio yet: no watermark). When audio falls further behind (a muted microphone,
-push-to-talk, a lost device) the watermark follows the gaze alone, with one
-``audio_stalled`` warning per stall. Ticks are collected right after the op that moves
+(the formula, once: :func:`helpcue.watermark.watermark_s`; its state:
+:class:`~helpcue.watermark.Watermark`). When audio falls more than ``audio_stall_s``
+behind the gaze (a muted microphone, push-to-talk, a lost device) the watermark follows
+the gaze alone, with one ``audio_stalled`` warning per stall. Ticks are collected right after the op that moves
 the watermark, so what a tick sees depends only on the order and content of the inputs,
 never on when they arrived or how they were batched. An utterance that arrives before the
 gaze stream is ``lateness_budget_s`` past its end is on time; a later one is counted from

@@ -25,11 +25,14 @@ import numpy as np
 from helpcue.errors import BundleError
 from helpcue.onnx_runtime import create_session
 
-__all__ = ["LEVEL_NAMES", "MODALITIES", "FusionModel", "FusionOutput"]
+__all__ = ["LEVEL_NAMES", "MODALITIES", "NEED_LEVELS", "FusionModel", "FusionOutput"]
 
 MODALITIES: tuple[str, ...] = ("mutual_gaze", "confirmatory_gaze", "language")
+#: The paper's five need levels, in increasing need (the one definition).
 LEVEL_NAMES: tuple[str, ...] = ("flow", "0", "1", "2", "3")
-_HELP_LEVELS = ("2", "3")
+#: Levels that count as "needs the robot's help" (the binary target; P(need) of a levels
+#: model is their summed probability).
+NEED_LEVELS: frozenset[str] = frozenset({"2", "3"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,7 +76,7 @@ class FusionModel:
                     f"levels fusion model needs classes 0..4 (flow, 0, 1, 2, 3), got {cls}",
                     field="components.fusion.classes",
                 )
-            self._help_cols = [LEVEL_NAMES.index(lv) for lv in _HELP_LEVELS]
+            self._help_cols = [LEVEL_NAMES.index(lv) for lv in sorted(NEED_LEVELS)]
         else:
             raise BundleError(f"expected target 'binary' or 'levels', got {target!r}", field="components.fusion.target")
         self._neutral = np.asarray(neutral, dtype=np.float32)

@@ -1,14 +1,21 @@
 """``helpcue.v1`` input messages as the engine's inputs, in one place: the server
 (:mod:`helpcue.server.wire`), MCAP replay (:mod:`helpcue.scoring.replay`) and the tests
-turn a proto ``GazeSample`` into a :class:`~helpcue.inputs.GazeSample` with
-:func:`gaze_sample_of`."""
+turn a proto ``GazeSample``, ``Utterance`` or ``RobotSpeech`` into the engine's
+(:mod:`helpcue.inputs`) with these functions, and a ``CalibrationMode`` into the
+engine's calibration mode with :data:`CALIBRATION_MODES`."""
 
 from __future__ import annotations
 
-from helpcue.inputs import GazeSample
+from typing import Literal
+
+from helpcue.inputs import GazeSample, RobotSpeech, Utterance
 from helpcue.proto import helpcue_pb2 as pb
 
-__all__ = ["gaze_sample_of"]
+__all__ = ["CALIBRATION_MODES", "gaze_sample_of", "robot_speech_of", "utterance_of"]
+
+#: A session config's ``calibration.mode`` as the engine's (None: the bundle's own).
+CALIBRATION_MODES: dict[int, Literal["auto", "fixed"] | None] = {
+    pb.CALIBRATION_MODE_UNSPECIFIED: None, pb.CALIBRATION_MODE_AUTO: "auto", pb.CALIBRATION_MODE_FIXED: "fixed"}
 
 
 def gaze_sample_of(g: pb.GazeSample) -> GazeSample:
@@ -21,3 +28,13 @@ def gaze_sample_of(g: pb.GazeSample) -> GazeSample:
         confidence=g.confidence if g.HasField("confidence") else 1.0,
         face=g.success if g.HasField("success") else True,
     )
+
+
+def utterance_of(u: pb.Utterance) -> Utterance:
+    """The engine's utterance of ``u`` (its checks: :class:`~helpcue.inputs.Utterance`)."""
+    return Utterance(u.start_s, u.end_s, u.text)
+
+
+def robot_speech_of(r: pb.RobotSpeech) -> RobotSpeech:
+    """The engine's robot-speech interval of ``r`` (its checks: :class:`~helpcue.inputs.RobotSpeech`)."""
+    return RobotSpeech(r.start_s, r.end_s)

@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from helpcue.errors import InputError
-from helpcue.fusion import LEVEL_NAMES
+from helpcue.fusion import LEVEL_NAMES, NEED_LEVELS
 from helpcue.inputs import MAX_TIME_S
 from helpcue.recordings.tables import read_table, shown, span, write_rows
 
@@ -35,10 +35,9 @@ __all__ = [
     "write_labels_csv",
 ]
 
-#: The paper's five need levels, in increasing need (the fusion model's own list).
+#: The paper's five need levels, in increasing need; and those that count as "needs the
+#: robot's help" in the binary target (both defined once, by the fusion model).
 LEVELS: tuple[str, ...] = LEVEL_NAMES
-#: Levels that count as "needs the robot's help" in the binary target.
-NEED_LEVELS: frozenset[str] = frozenset({"2", "3"})
 
 
 def parse_level(text: str, field_name: str = "level") -> str:

@@ -26,6 +26,8 @@ made by the server when an operator unloaded the version) as the server applied 
 the version it moved to and the ``sequence`` of the newest client input applied before it
 (a replay applies it right after that input), and the end of a session the client did
 not end itself (a half-close, a server drain) as an ``End`` where the server applied it.
+Video frames are recorded as they arrived, so frames the keep-newest queue dropped are in
+the file too (a replay warns; ``QUEUE_POLICY_BACKPRESSURE`` drops none).
 A session resumed with a token is recorded
 with the snapshot it continued from in its config (``resume_snapshot``, the token left
 out), so its recording replays alone too.

@@ -31,17 +31,17 @@ import math
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from helpcue.bundle import default_models_dir, resolve_bundle
 from helpcue.driver import SessionDriver
 from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, HelpcueError, InputError, ParameterError
-from helpcue.inputs import MAX_TIME_S, RobotSpeech, Utterance
+from helpcue.inputs import MAX_TIME_S
 from helpcue.observer import SessionWatch
 from helpcue.ops import AudioMarkOp, FinishOp, GazeOp, MigrateOp, Op, RobotSpeechOp, UtteranceOp
 from helpcue.perception import AudioStage, FrameInput, FrameStage, PerceptionOptions
-from helpcue.proto_inputs import gaze_sample_of
+from helpcue.proto_inputs import CALIBRATION_MODES, gaze_sample_of, robot_speech_of, utterance_of
 from helpcue.recordings.mcap import RecordedSession, input_time_s, read_session_recording
 from helpcue.scoring.inputs import ScoreInput
 from helpcue.scoring.offline import OfflineRun
@@ -110,7 +110,6 @@ def replay_engine(rec: RecordedSession, engine: NeedEngine, *, given: bool, allo
     return _load(folder.resolve()), "recorded in the session"
 
 #: SessionConfig.calibration.mode → the engine's calibration argument (as the server maps it).
-_CALIBRATION_MODES: dict[int, Literal["auto", "fixed"] | None] = {0: None, 1: "auto", 2: "fixed"}
 
 
 def recorded_machine(rec: RecordedSession) -> dict[str, Any]:
@@ -185,6 +184,11 @@ def replay_ops(
                             f"replayed with {engine.name} v{engine.version}: estimates will differ")
     else:
         budget = cfg.lateness_budget_s if cfg.HasField("lateness_budget_s") else lateness_budget_s
+    if rec.ended is not None and rec.ended.frames_dropped:
+        # The recording holds every frame as it arrived; the live queue dropped some of them.
+        warnings.append(f"the live session dropped {rec.ended.frames_dropped} video frame(s) (keep-newest queue "
+                        "policy); the replay processes every recorded frame, so its estimates may differ (record "
+                        "with QUEUE_POLICY_BACKPRESSURE for an exact replay)")
     machine = recorded_machine(rec)
     if machine["recorded"] is not None and not machine["same_kernels"]:
         warnings.append(f"recorded on another machine ({describe_machine(machine['recorded'])}), replayed on "
@@ -198,7 +202,7 @@ def replay_ops(
             start_s=cfg.start_s if cfg.HasField("start_s") else 0.0,
             center_offset_x_rad=cfg.calibration.center_offset_x_rad,
             center_offset_y_rad=cfg.calibration.center_offset_y_rad,
-            calibration=_CALIBRATION_MODES.get(cfg.calibration.mode),
+            calibration=CALIBRATION_MODES.get(cfg.calibration.mode),
         ), lateness_budget_s=budget, audio_stall_s=stall)
     run = OfflineRun(driver, watch=watch)
     ended = any(kind == "end" for _s, kind, _m in rec.inputs)
@@ -255,9 +259,9 @@ def replay_ops(
                     ops.append(AudioMarkOp(speech.ends_s[ai]))
                 ai += 1
             elif kind == "utterance":
-                ops.append(UtteranceOp(Utterance(m.start_s, m.end_s, m.text), "client"))
+                ops.append(UtteranceOp(utterance_of(m), "client"))
             elif kind == "robot_speech":
-                ops.append(RobotSpeechOp(RobotSpeech(m.start_s, m.end_s)))
+                ops.append(RobotSpeechOp(robot_speech_of(m)))
             elif kind == "migrate":
                 if recorded_bundle(rec) not in (None, (engine.name, engine.version)):
                     moves_skipped += 1  # replaying on another version: stay on it

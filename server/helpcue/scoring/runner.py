@@ -4,10 +4,9 @@ Same engine, same answer. A recording is turned into the sequence of inputs a ro
 would stream for it (files: every input in originating-time order, as
 ``helpcue_client.sources.merge`` sends them; an MCAP recording: its inputs in the order
 they arrived), perception runs as the server's does, and the engine is driven by the
-server's rule — after each input the session advances to its watermark
-(:func:`helpcue.watermark.watermark_s`: ``min(newest gaze time, newest audio time) -
-lateness_budget_s``, the audio time left out once it lags the gaze by more than
-``audio_stall_s``), and ``End`` advances to the newest input. So ``helpcue score`` and a
+server's rule, through the same driver (:mod:`helpcue.driver`): after each input the
+session advances to its watermark (:func:`helpcue.watermark.watermark_s`), and ``End``
+advances to the newest input. So ``helpcue score`` and a
 live session give identical estimates for the same inputs, utterances that would arrive
 late included.
 

@@ -25,9 +25,10 @@ One concept per module:
 - :mod:`~helpcue.server.admin`: ``helpcue.v1.ModelAdmin``, the registry over gRPC;
 - :mod:`~helpcue.server.security`: TLS, bearer tokens, bind rules;
 - :mod:`~helpcue.server.reflection`: gRPC server reflection;
-- :mod:`~helpcue.server.metrics`: Prometheus; :mod:`~helpcue.server.logs`: structured logs;
-- :mod:`~helpcue.server.backends`: the perception stages' former home (they live in
-  :mod:`helpcue.perception`).
+- :mod:`~helpcue.server.metrics`: Prometheus; :mod:`~helpcue.server.logs`: structured logs.
+
+The perception stages a session runs live in :mod:`helpcue.perception`, shared with
+``helpcue score``.
 """
 
 from __future__ import annotations

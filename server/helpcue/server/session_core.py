@@ -2,7 +2,7 @@
 
 Each live session's inputs become :mod:`ops <helpcue.ops>` in arrival order; the
 :class:`~helpcue.server.batcher.Batcher` hands a session's pending ops to
-:meth:`SessionCore.apply` on the engine thread, in batches of all sessions that have some.
+:meth:`SessionCore.apply_batch` on the engine thread, in batches of all sessions that have some.
 :class:`SessionCore` *is* the one :class:`~helpcue.driver.SessionDriver` that
 ``helpcue score``, replay and the tests run (the originating-time rule, the input gap,
 migration, the fair share of a batch: see :mod:`helpcue.driver`); what it adds is the

@@ -12,15 +12,14 @@ import math
 import re
 import secrets
 import time
-from typing import Literal
 
 from helpcue.audio.pcm import check_format
 from helpcue.errors import BackendError, InputError, LimitError, ProtocolError
-from helpcue.inputs import MAX_TIME_S, NeedEstimate, RobotSpeech, Utterance
+from helpcue.inputs import MAX_TIME_S, NeedEstimate
 from helpcue.ops import GazeOp, Origin, RobotSpeechOp
 from helpcue.perception import FrameGazeEvent, FrameInput
 from helpcue.proto import helpcue_pb2 as pb
-from helpcue.proto_inputs import gaze_sample_of
+from helpcue.proto_inputs import CALIBRATION_MODES, gaze_sample_of, robot_speech_of, utterance_of
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import Event, MigratedEvent, RejectedEvent, TranscriptEvent, WarningEvent
 from helpcue.server.live import SessionOptions
@@ -54,8 +53,6 @@ _DIRECTIONS = {
     "DownLeft": pb.GAZE_DIRECTION_DOWN_LEFT, "Left": pb.GAZE_DIRECTION_LEFT, "UpLeft": pb.GAZE_DIRECTION_UP_LEFT,
     "Center": pb.GAZE_DIRECTION_CENTER,
 }
-_CALIBRATION_MODES: dict[int, Literal["auto", "fixed"] | None] = {
-    pb.CALIBRATION_MODE_UNSPECIFIED: None, pb.CALIBRATION_MODE_AUTO: "auto", pb.CALIBRATION_MODE_FIXED: "fixed"}
 _CENTER_SOURCES = {"fixed": pb.CENTER_SOURCE_FIXED, "auto": pb.CENTER_SOURCE_AUTO,
                    "searching": pb.CENTER_SOURCE_SEARCHING}
 _OUTPUTS = {pb.OUTPUT_KIND_NEED_ESTIMATE: "estimate", pb.OUTPUT_KIND_TRANSCRIPT: "transcript",
@@ -116,7 +113,7 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
         v = getattr(c.calibration, name)
         if not (math.isfinite(v) and abs(v) <= 1.0):
             raise InputError(f"expected radians in [-1, 1], got {v}", field=f"config.calibration.{name}")
-    if c.calibration.mode not in _CALIBRATION_MODES:
+    if c.calibration.mode not in CALIBRATION_MODES:
         raise InputError(f"unknown calibration mode {c.calibration.mode}", field="config.calibration.mode")
     start_s = c.start_s if c.HasField("start_s") else 0.0
     if not (math.isfinite(start_s) and 0.0 <= start_s <= MAX_TIME_S):
@@ -133,7 +130,7 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
         start_s=start_s,
         center_offset_x_rad=c.calibration.center_offset_x_rad,
         center_offset_y_rad=c.calibration.center_offset_y_rad,
-        calibration=_CALIBRATION_MODES[c.calibration.mode],
+        calibration=CALIBRATION_MODES[c.calibration.mode],
         outputs=frozenset(outputs or {"estimate", "transcript"}),
         decimation=decimation,
         lateness_budget_s=budget,
@@ -171,12 +168,10 @@ def input_item(msg: pb.ClientMessage, index: int, *, max_audio_chunk_s: float = 
         if kind == "gaze_sample":
             return gaze_item(msg.gaze_sample, index, now)
         if kind == "utterance":
-            u = msg.utterance
-            return Item("utterance", Utterance(u.start_s, u.end_s, u.text), now, index)
+            return Item("utterance", utterance_of(msg.utterance), now, index)
         if kind == "robot_speech":
-            r = msg.robot_speech
-            return Item("robot_speech", RobotSpeechOp(RobotSpeech(r.start_s, r.end_s), Origin(now, index, kind)), now,
-                        index)
+            return Item("robot_speech", RobotSpeechOp(robot_speech_of(msg.robot_speech), Origin(now, index, kind)),
+                        now, index)
         if kind == "video_frame":
             f = msg.video_frame
             if not (math.isfinite(f.capture_time_s) and f.capture_time_s >= 0):
