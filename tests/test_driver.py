@@ -111,7 +111,6 @@ def _tampered(engine: NeedEngine, change: dict[str, Any]) -> bytes:
     ({"watermark": {"gaze_t": 0.2, "audio_t": 1e9, "target_s": None}}, "snapshot.extra.driver.watermark.audio_t",
      "expected a number in [0, "),
     ({"watermark": {"gaze_t": 0.2, "audio_t": None}}, "snapshot.extra.driver.watermark.target_s", "missing"),
-    ({"watermark": {"audio_t": None, "target_s": None}}, "snapshot.extra.driver.watermark.gaze_t", "missing"),
     ({"watermark": {"gaze_t": 0.1, "audio_t": None, "target_s": None}}, "snapshot.extra.driver.watermark.gaze_t",
      "expected at least the session's newest gaze time 0.2"),
     ({"watermark": {"gaze_t": None, "audio_t": None, "target_s": None}}, "snapshot.extra.driver.watermark.gaze_t",
@@ -131,6 +130,13 @@ def test_a_watermark_before_the_session_start_restores(engine: NeedEngine) -> No
     """Gaze at 0.2 s with a 0.5 s budget: the target is -0.3 s, before the start."""
     driver = SessionDriver.restore(engine, _tampered(engine, {}), lateness_budget_s=0.5)
     assert driver.watermark.target_s == pytest.approx(-0.3) and driver.watermark.gaze_t == 0.2
+
+
+def test_a_snapshot_without_the_gaze_time_takes_the_sessions_newest_gaze(engine: NeedEngine) -> None:
+    """Snapshots made before the watermark kept its gaze time still restore."""
+    driver = SessionDriver.restore(engine, _tampered(engine, {"watermark": {"audio_t": 0.1, "target_s": None}}),
+                                   lateness_budget_s=0.5)
+    assert (driver.watermark.gaze_t, driver.watermark.audio_t) == (0.2, 0.1)
 
 
 def test_a_bare_sessions_snapshot_restores_with_a_fresh_watermark(engine: NeedEngine) -> None:

@@ -101,8 +101,9 @@ class Watermark:
         ``[0, hi_s]``, the gaze time and the target in ``[lo_s, hi_s]`` (``hi_s``: the most a
         restored time may lead the session's next tick by; ``lo_s``: as far before the
         session start as the watermark can lag the gaze), and the gaze time no earlier than
-        the session's newest gaze sample ``last_gaze_t``; else InputError naming the field."""
-        gaze_t = f.number("gaze_t", lo_s, hi_s, optional=True)
+        the session's newest gaze sample ``last_gaze_t``; else InputError naming the field.
+        A snapshot without a gaze time (made before it was kept) takes ``last_gaze_t``."""
+        gaze_t = f.number("gaze_t", lo_s, hi_s, optional=True) if "gaze_t" in f.data else last_gaze_t
         if last_gaze_t is not None and (gaze_t is None or gaze_t < last_gaze_t):
             raise InputError(f"expected at least the session's newest gaze time {last_gaze_t}, got {gaze_t}",
                              field=f"{f.path}.gaze_t")

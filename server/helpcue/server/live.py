@@ -96,6 +96,10 @@ class LiveSession:
     rejected: int = 0
     #: Messages of the stream read so far after the config (1 = the first input).
     messages_read: int = 0
+    #: The newest of those queued for the engine (:meth:`~helpcue.server.sessions.SessionRegistry.submit` returned):
+    #: an end the server makes comes after it (a drain cancels the reader, maybe while it
+    #: waits for room to queue the next one).
+    messages_handled: int = 0
     frames_dropped: int = 0
     #: Estimates handed to gRPC on this stream (made ones a client never read are not counted).
     estimates_sent: int = 0

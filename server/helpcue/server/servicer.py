@@ -288,7 +288,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                         frames_dropped=live.frames_dropped, late_utterances=core.session.state.late_utterances,
                         inputs_rejected=live.rejected, last_estimate_time_s=core.last_estimate_s))
                     if recorder is not None:
-                        recorder.finish(after_index=live.messages_read)  # when the client sent no End
+                        recorder.finish(after_index=live.messages_handled)  # when the client sent no End
                         recorder.output(ended)
                     yield ended
                     return

@@ -339,12 +339,14 @@ class SessionRegistry:
         # order, less hand-off; a message's ops stay together).
         if item.kind in _LIGHT and not live.busy and not len(live.queue) and live.try_add_ops(_ops_of(item)):
             self.metrics.child("inputs", label).inc(count)
+            live.messages_handled = item.index
             return
         try:
             dropped = await live.queue.put(item)
         except LimitError as exc:
             live.fail(exc)
             return
+        live.messages_handled = item.index
         self.metrics.child("inputs", label).inc(count)
         if dropped:
             live.frames_dropped += dropped
