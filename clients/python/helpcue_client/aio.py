@@ -39,6 +39,16 @@ async def _aiter(inputs: Iterable[pb.ClientMessage] | AsyncIterable[pb.ClientMes
             yield msg
 
 
+class _Resumed:
+    """A resumed stream: where its ``SessionStarted`` says to resend from (None: the call
+    ended first), its call, and whether it was cancelled for a late ``SessionStarted``."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self.after: asyncio.Future[float | None] = loop.create_future()
+        self.call: grpc.aio.StreamStreamCall[pb.ClientMessage, pb.ServerMessage] | None = None
+        self.timed_out = False
+
+
 class AsyncClient:
     """A ``grpc.aio`` channel to one helpcue server."""
 
@@ -113,61 +123,60 @@ class AsyncClient:
         source = _aiter(inputs)
         lock = asyncio.Lock()
         done = False
-        timed_out = False
-        # Each stream's call (the last: the current one's, cancelled when its SessionStarted is late).
-        calls: list[grpc.aio.StreamStreamCall[pb.ClientMessage, pb.ServerMessage]] = []
 
-        async def stream(resend_after: asyncio.Future[float | None] | None) -> AsyncIterator[pb.ClientMessage]:
-            nonlocal done, timed_out
+        async def stream(held: _Resumed | None) -> AsyncIterator[pb.ClientMessage]:
+            nonlocal done
             yield resume.first_message()
             after = None
-            if resend_after is not None:  # a resume: wait for the server's resend point
+            if held is not None:  # a resume: wait for the server's resend point
                 try:
-                    after = await asyncio.wait_for(asyncio.shield(resend_after), resume.started_timeout_s)
+                    after = await asyncio.wait_for(asyncio.shield(held.after), resume.started_timeout_s)
                 except TimeoutError:
-                    timed_out = True
-                    calls[-1].cancel()  # not a half-close: that would end the session
+                    held.timed_out = True
+                    assert held.call is not None  # set before grpc's request task first runs
+                    held.call.cancel()  # not a half-close: that would end the session
                     return
                 if after is None:  # the call ended before its SessionStarted
                     return
             i = 0
             while True:
                 async with lock:  # a broken call's request task may still be pulling
-                    if i == len(resume.sent):
-                        if done:
-                            yield end()
-                            return
+                    if i == len(resume.sent) and not done:
                         try:
-                            msg = await anext(source)
+                            resume.sent.append(await anext(source))
                         except StopAsyncIteration:
                             done = True
-                            yield end()  # the caller's inputs are exhausted
-                            return
-                        resume.sent.append(msg)
-                    msg = resume.sent[i]
+                    msg = resume.sent[i] if i < len(resume.sent) else None
+                if msg is None:  # the caller's inputs are exhausted (End is yielded outside the lock)
+                    yield end()
+                    return
                 i += 1
                 if resume.resend(msg, after):
                     yield msg
 
-        resend_after: asyncio.Future[float | None] | None = None
+        held: _Resumed | None = None
         while True:
-            call = self.stub.Session(stream(resend_after), metadata=self.options.metadata())
-            calls.append(call)
+            call = self.stub.Session(stream(held), metadata=self.options.metadata())
+            if held is not None:
+                held.call = call
             try:
                 try:
                     async for out in call:
                         if out.HasField("started"):
                             after = resume.on_started(out.started)
-                            if resend_after is not None and not resend_after.done():
-                                resend_after.set_result(after)
+                            if held is not None and not held.after.done():
+                                held.after.set_result(after)
                         yield out
                 finally:
                     call.cancel()
-                    if resend_after is not None and not resend_after.done():
-                        resend_after.set_result(None)  # release a request task still waiting
+                    if held is not None and not held.after.done():
+                        held.after.set_result(None)  # release a request task still waiting
                 return
             except (grpc.RpcError, asyncio.CancelledError) as exc:
-                if timed_out:
+                task = asyncio.current_task()
+                if isinstance(exc, asyncio.CancelledError) and task is not None and task.cancelling():
+                    raise  # the caller's task is being cancelled
+                if held is not None and held.timed_out:
                     assert resume.started is not None
                     raise ResumeTimeoutError(resume.started.session_id, resume.started_timeout_s) from exc
                 if isinstance(exc, asyncio.CancelledError):
@@ -180,7 +189,7 @@ class AsyncClient:
                 logger.warning("stream broke (%s); resuming session %s (attempt %d)", code,
                                resume.started.session_id if resume.started else "", resume.attempt)
                 await asyncio.sleep(wait_s)
-                resend_after = asyncio.get_running_loop().create_future()
+                held = _Resumed(asyncio.get_running_loop())
 
     async def score_utterance(self, text: str, *, bundle_name: str = "", bundle_version: int = 0) -> float:
         resp = await self.stub.ScoreUtterance(

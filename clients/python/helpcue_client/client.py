@@ -76,8 +76,10 @@ class _Gate:
     def __init__(self) -> None:
         self.ready = threading.Event()
         self.after: float | None = None
-        #: The stream's call, which the request thread cancels when ``SessionStarted`` is late.
+        #: The stream's call, which the request thread cancels when ``SessionStarted`` is late
+        #: (``has_call``: it is set; grpc starts the request thread before it returns the call).
         self.call: grpc.Future[object] | None = None
+        self.has_call = threading.Event()
         self.timed_out = False
 
 
@@ -153,8 +155,9 @@ class Client:
             if gate is not None:  # a resume: wait for the server's resend point
                 if not gate.ready.wait(resume.started_timeout_s):
                     gate.timed_out = True
-                    if gate.call is not None:
-                        gate.call.cancel()  # not a half-close: that would end the session
+                    gate.has_call.wait()
+                    assert gate.call is not None
+                    gate.call.cancel()  # not a half-close: that would end the session
                     return
                 if gate.after is None:  # the call ended before its SessionStarted
                     return
@@ -163,12 +166,13 @@ class Client:
             while True:
                 with lock:  # the request thread of a broken call may still be pulling
                     if i == len(resume.sent):
-                        msg = next(source, None)
-                        if msg is None:
-                            yield end()  # the caller's inputs are exhausted
-                            return
-                        resume.sent.append(msg)
-                    msg = resume.sent[i]
+                        got = next(source, None)
+                        if got is not None:
+                            resume.sent.append(got)
+                    msg = resume.sent[i] if i < len(resume.sent) else None
+                if msg is None:  # the caller's inputs are exhausted (End is yielded outside the lock)
+                    yield end()
+                    return
                 i += 1
                 if resume.resend(msg, after):
                     yield msg
@@ -178,6 +182,7 @@ class Client:
             call = self.stub.Session(stream(gate), metadata=self.options.metadata())
             if gate is not None:
                 gate.call = call
+                gate.has_call.set()
             try:
                 try:
                     for out in call:

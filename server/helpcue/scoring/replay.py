@@ -109,9 +109,6 @@ def replay_engine(rec: RecordedSession, engine: NeedEngine, *, given: bool, allo
                          f"or add --allow-other-bundle to replay with {asked}", field=where) from None
     return _load(folder.resolve()), "recorded in the session"
 
-#: SessionConfig.calibration.mode → the engine's calibration argument (as the server maps it).
-
-
 def recorded_machine(rec: RecordedSession) -> dict[str, Any]:
     """The machine a recording was made on and this one, and whether their kernels match.
 
