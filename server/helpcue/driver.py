@@ -93,11 +93,9 @@ class SessionDriver:
         max_input_gap_s: float = math.inf,
     ) -> None:
         self.session = session
-        self.engine: NeedEngine = session.engine
         self.max_input_gap_s = max_input_gap_s
         #: The originating-time rule's state (:mod:`helpcue.watermark`).
         self.watermark = Watermark(lateness_budget_s, audio_stall_s, target_s=session.state.last_tick_s)
-        self.rate_hz = session.engine.params.fusion.rate_hz
         self.finished = False
         self.audio_stalled = False
         self.audio_stalls = 0
@@ -106,6 +104,15 @@ class SessionDriver:
         #: Ticks still due from an op when the tick budget ran out: collect up to this
         #: time (for the op that arrived then; True: it was a finish) first.
         self._backlog: tuple[float, float, bool] | None = None
+
+    @property
+    def engine(self) -> NeedEngine:
+        """The version the session runs on now (a migration changes it)."""
+        return self.session.engine
+
+    @property
+    def rate_hz(self) -> float:
+        return self.session.engine.params.fusion.rate_hz
 
     @property
     def backlogged(self) -> bool:
@@ -271,8 +278,6 @@ class SessionDriver:
             self.session, op.engine, center_offset_x_rad=op.center_offset_x_rad,
             center_offset_y_rad=op.center_offset_y_rad,
         )
-        self.engine = op.engine
-        self.rate_hz = op.engine.params.fusion.rate_hz
         return MigratedEvent(old.name, old.version, self.engine.name, self.engine.version, mode, boundary or 0.0,
                              op.reason, self.rate_hz, self.engine.params.fusion.window_len, self.last_index)
 
