@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import bisect
 import itertools
-import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +19,7 @@ import numpy.typing as npt
 
 from helpcue.errors import InputError
 from helpcue.fusion import LEVEL_NAMES, NEED_LEVELS
-from helpcue.inputs import MAX_TIME_S
+from helpcue.inputs import check_time
 from helpcue.recordings.tables import read_table, shown, span, write_rows
 
 __all__ = [
@@ -57,12 +56,8 @@ class LabelSpan:
     level: str
 
     def __post_init__(self) -> None:
-        for name in ("start_s", "end_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise InputError(f"expected a finite number of seconds, got {shown(v)}", field=f"label.{name}")
-            if not 0.0 <= v <= MAX_TIME_S:
-                raise InputError(f"expected seconds in [0, {MAX_TIME_S:.0f}], got {shown(v)}", field=f"label.{name}")
+        check_time(self.start_s, "label.start_s")
+        check_time(self.end_s, "label.end_s")
         if self.end_s <= self.start_s:
             raise InputError(
                 f"expected end_s > start_s, got start_s={shown(self.start_s)} end_s={shown(self.end_s)}",
