@@ -105,19 +105,8 @@ class AsyncClient:
         backoff_s: float = 0.5,
         started_timeout_s: float = STARTED_TIMEOUT_S,
     ) -> AsyncIterator[pb.ServerMessage]:
-        """Like :meth:`session`, reconnecting with the resume token when the stream breaks
-        (UNAVAILABLE after ``SessionStarted``, or grpc's own INTERNAL for a write on a
-        dropped connection), at most ``max_attempts`` streams in all (the rules:
-        :mod:`helpcue_client.resume`, the same for :class:`~helpcue_client.Client`).
-
-        Every input is kept until the session ends; a resumed stream waits for its
-        ``SessionStarted``, resends the inputs after ``resumed_after_time_s`` (the newest
-        input the server still had), then goes on with ``inputs``. Estimates the server
-        computed but could not deliver before the break are not sent again. A resumed
-        stream with no ``SessionStarted`` within ``started_timeout_s`` is cancelled and
-        :class:`~helpcue_client.resume.ResumeTimeoutError` raised (no ``End`` is sent:
-        the session is not ended).
-        """
+        """:meth:`Client.session_with_resume <helpcue_client.Client.session_with_resume>`
+        on asyncio: the same rules (:mod:`helpcue_client.resume`), the same parameters."""
         resume = ResumeState(config, max_attempts=max_attempts, backoff_s=backoff_s,
                              started_timeout_s=started_timeout_s)
         source = _aiter(inputs)

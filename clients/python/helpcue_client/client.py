@@ -133,16 +133,12 @@ class Client:
         backoff_s: float = 0.5, started_timeout_s: float = STARTED_TIMEOUT_S,
     ) -> Generator[pb.ServerMessage, None, None]:
         """Like :meth:`session`, reconnecting with the resume token when the stream breaks,
-        at most ``max_attempts`` streams in all (the rules: :mod:`helpcue_client.resume`,
-        the same for :class:`~helpcue_client.AsyncClient`).
-
-        Every input is kept until the session ends; a resumed stream waits for its
-        ``SessionStarted``, resends the inputs after ``resumed_after_time_s`` (the newest
-        input the server still had), then goes on with ``inputs``. Estimates the server
-        computed but could not deliver before the break are not sent again. A resumed
-        stream with no ``SessionStarted`` within ``started_timeout_s`` is cancelled and
-        :class:`~helpcue_client.resume.ResumeTimeoutError` raised (no ``End`` is sent:
-        the session is not ended).
+        at most ``max_attempts`` streams in all; a resumed stream whose ``SessionStarted``
+        does not come within ``started_timeout_s`` raises
+        :class:`~helpcue_client.resume.ResumeTimeoutError`. The rules (what is resent,
+        which errors are retried, when ``End`` goes) are :mod:`helpcue_client.resume`'s,
+        the same for :class:`~helpcue_client.AsyncClient`. Estimates the server computed
+        but could not deliver before a break are not sent again.
         """
         resume = ResumeState(config, max_attempts=max_attempts, backoff_s=backoff_s,
                              started_timeout_s=started_timeout_s)
