@@ -14,6 +14,7 @@ from pathlib import Path
 
 import grpc
 import pytest
+from helpcue.commands.models import LIST_LEGEND
 from helpcue.server.config import ServerConfig
 from helpcue.server.validation import load_version
 from helpcue_client import ConnectOptions, ModelAdminClient
@@ -219,8 +220,15 @@ def test_cli_against_a_live_server(server: RunningServer, repo: Path, tmp_path: 
     assert run.returncode == 0 and "20 % of new sessions -> version 2" in run.stdout
     run = helpcue("list")
     assert run.returncode == 0
-    rows = {line.split()[1]: line.split() for line in run.stdout.splitlines()[2:]}
-    assert rows["1"][2] == "default" and rows["2"][2] == "canary" and rows["2"][5] == "20.00"
+    lines = run.stdout.splitlines()
+    assert lines[0].startswith(f"server default: {BUNDLE} version 1 (sessions that name no bundle)"), lines
+    assert lines[1].split()[:3] == ["bundle", "ver", "in"] and "for no-bundle" in lines[1]
+    rows = {line.split()[1]: line.split() for line in lines[2:4]}
+    # Two kinds of default, each named as such: version 1 is lab's default version and,
+    # lab being the server's only bundle, also what sessions that name no bundle get.
+    assert rows["1"][2] == "bundle-default" and rows["1"][8] == "server-default"
+    assert rows["2"][2] == "canary" and rows["2"][5] == "20.00" and rows["2"][8] == "-"
+    assert lines[4:] == list(LIST_LEGEND)
     assert helpcue("set-default", BUNDLE, "2").returncode == 0
     run = helpcue("rollback", BUNDLE)
     assert run.returncode == 0 and "default version 2 -> 1" in run.stdout

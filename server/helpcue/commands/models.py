@@ -1,6 +1,6 @@
 """``helpcue models``: manage the bundle versions of a running server (its ModelAdmin service).
 
-    helpcue models list                                  # versions, status, sessions, metrics
+    helpcue models list                                  # versions, their roles, sessions, metrics
     helpcue models validate default 2                    # every check a load makes, nothing loaded
     helpcue models validate --local --path models/default/2   # the same checks in this process
     helpcue models load default 2                        # validate, warm up, add to the registry
@@ -119,18 +119,39 @@ def _channel(args: argparse.Namespace) -> Any:
     return grpc.insecure_channel(args.target, options=opts)
 
 
-def _print_versions(versions: Any) -> None:
+#: What the ``list`` table's two columns of roles mean, printed under it.
+LIST_LEGEND = (
+    "in bundle: bundle-default = the version sessions that name this bundle but no version get; "
+    "canary = a share of them gets it instead",
+    "for no-bundle: server-default = what sessions that name no bundle get (the server's default); "
+    "server-canary:P% = P % of them get it instead",
+)
+
+
+def version_roles(v: Any) -> tuple[str, str]:
+    """A listed version's two roles, in the ``list`` table's words: within its bundle
+    (``bundle-default``, ``canary``, ``loaded``) and for the sessions that name no bundle
+    (``server-default``, ``server-canary:P%``, ``-``)."""
     from helpcue.proto import model_admin_pb2 as apb
 
-    print(f"{'bundle':<12} {'ver':>4} {'status':<8} {'sessions':>8} {'resum.':>6} {'canary%':>7} {'text':<11} "
-          f"{'rate':>5} {'server':<11} {'held-out F1 (language, always-help), false alarms':<50}  path")
+    status = apb.VersionStatus.Name(v.status).removeprefix("VERSION_STATUS_").lower()
+    in_bundle = "bundle-default" if status == "default" else status
+    server = ("server-default" if v.server_default else
+              f"server-canary:{v.server_canary_percent:g}%" if v.server_canary_percent else "-")
+    return in_bundle, server
+
+
+def _print_versions(versions: Any) -> None:
+    print(f"{'bundle':<12} {'ver':>4} {'in bundle':<14} {'sessions':>8} {'resum.':>6} {'canary%':>7} "
+          f"{'text':<11} {'rate':>5} {'for no-bundle':<20} "
+          f"{'held-out F1 (language, always-help), false alarms':<50}  path")
     for v in versions:
-        status = apb.VersionStatus.Name(v.status).removeprefix("VERSION_STATUS_").lower()
-        server = ("default" if v.server_default else
-                  f"canary:{v.server_canary_percent:g}%" if v.server_canary_percent else "-")
-        print(f"{v.bundle_name:<12} {v.bundle_version:>4} {status:<8} {v.active_sessions:>8} "
+        in_bundle, server = version_roles(v)
+        print(f"{v.bundle_name:<12} {v.bundle_version:>4} {in_bundle:<14} {v.active_sessions:>8} "
               f"{v.resumable_sessions:>6} {v.canary_percent:>7.2f} {v.text_model_kind:<11} {v.fusion_rate_hz:>5g} "
-              f"{server:<11} {heldout_summary(v.metrics):<50}  {v.path}")
+              f"{server:<20} {heldout_summary(v.metrics):<50}  {v.path}")
+    for line in LIST_LEGEND:
+        print(line)
 
 
 def heldout_summary(metrics: Any) -> str:
@@ -253,8 +274,9 @@ def _print(args: argparse.Namespace, resp: Any) -> int:
             print(f"ok  {c.name:<14} {c.detail}")
         state = "already loaded" if resp.already_loaded else f"loaded in {v.load_time_s:.2f} s + warm-up " \
                 f"{v.warm_time_s:.2f} s"
-        print(f"{v.bundle_name} version {v.bundle_version}: {state} (not the default until set-default)"
-              if v.status != 2 else f"{v.bundle_name} version {v.bundle_version}: {state}, default")
+        print(f"{v.bundle_name} version {v.bundle_version}: {state} (not the bundle's default version until "
+              "set-default)" if v.status != 2 else
+              f"{v.bundle_name} version {v.bundle_version}: {state}, the bundle's default version")
     elif action == "validate":
         if not resp.valid:
             print(f"invalid: {resp.problem}")
