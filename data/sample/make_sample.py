@@ -138,7 +138,7 @@ def robot_bag(path: Path, tmp: Path) -> None:
 
     video = cv2.VideoCapture(str(REPO / "tests" / "data" / "vision" / "pyfeat_WolfgangLanger_Pexels.mp4"))
     fps = video.get(cv2.CAP_PROP_FPS)
-    frames = []
+    frames: list[np.ndarray] = []
     k = 0
     while len(frames) < BAG_S * BAG_FPS:
         ok, frame = video.read()
