@@ -21,7 +21,8 @@ from helpcue.scoring.metrics import labelled_report
 
 from helpcue_export.metrics import bootstrap_f1_ci, prf
 
-__all__ = ["PAPER_TABLE", "baseline_table", "evaluate_engine", "paper_table", "render_markdown", "run_recording"]
+__all__ = ["PAPER_TABLE", "baseline_table", "evaluate_engine", "missing_part_warning", "paper_table",
+           "real_input_report", "render_markdown", "run_recording"]
 
 #: The paper's Table 1 (precision, recall, F1), for side-by-side reporting.
 PAPER_TABLE: dict[str, tuple[float, float, float]] = {
@@ -149,13 +150,14 @@ def paper_table(held: dict[str, Any], rate_hz: Any) -> list[str]:
 
 
 def render_markdown(report: dict[str, Any]) -> str:
-    """The report as markdown: the real-input table first (the headline), then the
-    simulated sessions with the paper's table beside them, then a lab's recordings.
+    """The report as markdown: its warnings (``report["warnings"]``: part of a set
+    missing), the real-input table (the headline), then the simulated sessions with the
+    paper's table beside them, then a lab's recordings.
 
     Every table shows the fusion beside its baselines: language alone and always "needs
     help" (the paper's table adds each component model).
     """
-    lines: list[str] = []
+    lines: list[str] = [f"**Warning:** {w}\n" for w in report.get("warnings", [])]
     real = report.get("real_input")
     if real:
         lines += ["## Real-input sessions: real gaze, synthetic speech", "",
@@ -217,13 +219,20 @@ def center_found_on_tracks(engine: NeedEngine, tracks: Sequence[Any]) -> dict[st
 def real_input_report(engine: NeedEngine, *, seed: int = 0) -> dict[str, Any] | None:
     """The real-input evaluation: every held-out real-input session on this machine
     (:mod:`helpcue_export.real_input`), pooled and per gaze track, and the calibration on
-    the raw tracks. None when no session can be built here."""
+    the raw tracks. None when no session can be built here.
+
+    The set is :data:`helpcue_export.training_sets.REAL_INPUT` ``["heldout"]``: so many
+    sessions on each of its gaze tracks. A track whose file is not on this machine (the
+    FACSvatar track lives in the shared data folder only) leaves its sessions out; then
+    ``sessions_expected`` is more than ``sessions.sessions``, ``missing_tracks`` says
+    which track is missing and why, and ``warnings`` says that the figures are of part of
+    the set (:func:`missing_part_warning`)."""
     import json
 
     from helpcue.recordings.folders import read_recording_dir
 
     from helpcue_export.real_input import TRACKS, describe, load_track
-    from helpcue_export.training_sets import real_input_sessions
+    from helpcue_export.training_sets import REAL_INPUT, real_input_sessions
 
     folders = real_input_sessions("heldout")
     if not folders:
@@ -232,6 +241,34 @@ def real_input_report(engine: NeedEngine, *, seed: int = 0) -> dict[str, Any] | 
     tracks_of = [json.loads((f / "recording.json").read_text())["metadata"]["gaze_track"] for f in folders]
     by_track = {t: evaluate_engine(engine, [r for r, tt in zip(recs, tracks_of, strict=True) if tt == t], seed=seed)
                 for t in sorted(set(tracks_of))}
-    tracks = [t for t in (load_track(name) for name in TRACKS) if t is not None]
-    return {"all": evaluate_engine(engine, recs, seed=seed), "by_track": by_track, "sessions": describe(folders),
-            "tracks": sorted(set(tracks_of)), "center": center_found_on_tracks(engine, tracks)}
+    loaded = {name: load_track(name) for name in TRACKS}
+    tracks = [t for t in loaded.values() if t is not None]
+    wanted = REAL_INPUT["heldout"]
+    missing = {name: missing_track_reason(name) for name in wanted["tracks"] if loaded.get(name) is None}
+    expected = int(wanted["per_track"]) * len(wanted["tracks"])
+    report: dict[str, Any] = {
+        "all": evaluate_engine(engine, recs, seed=seed), "by_track": by_track, "sessions": describe(folders),
+        "tracks": sorted(set(tracks_of)), "center": center_found_on_tracks(engine, tracks),
+        "sessions_expected": expected, "missing_tracks": missing, "warnings": []}
+    if missing or len(folders) < expected:
+        report["warnings"].append(missing_part_warning(len(folders), expected, len(set(tracks_of)),
+                                                       len(wanted["tracks"]), missing))
+    return report
+
+
+def missing_track_reason(name: str) -> str:
+    """Why the gaze track ``name`` is not on this machine: the file it is read from."""
+    from helpcue_export.real_input import TRACKS, shared_dir
+
+    rel = TRACKS[name][0].split(":", 1)[1]
+    return (f"{shared_dir() / rel} is not on this machine (the track is not vendored: it lives in the shared data "
+            "folder only, which HELPCUE_SHARED_DIR names, else ../shared beside the repository)")
+
+
+def missing_part_warning(sessions: int, expected: int, tracks: int, tracks_expected: int,
+                         missing: dict[str, str]) -> str:
+    """The warning of a real-input evaluation run on part of its set."""
+    why = "".join(f"; missing gaze track {name}: {reason}" for name, reason in missing.items())
+    return (f"the real-input set is incomplete: {sessions} of {expected} sessions, {tracks} of {tracks_expected} "
+            f"gaze tracks{why}. Its figures are of that part only, not of the whole set the README and "
+            "reports/evaluation.json quote")

@@ -12,6 +12,12 @@ and always "needs help", false alarms on calm ticks, mean P(need) in need and ca
 and the delay from a need's start to its first flag. Prints markdown and writes
 ``evaluation.json`` and ``evaluation.md``. Needs the ``train`` extra.
 
+When part of the real-input set is not on this machine (the FACSvatar track without the
+shared data folder: ``$HELPCUE_SHARED_DIR``, else ``../shared``), the figures are of the
+rest only, and the command says so: a warning on stderr, at the top of the markdown, and
+in ``evaluation.json`` (``warnings``; ``real_input.missing_tracks``,
+``real_input.sessions_expected``).
+
 The bundle: ``--bundle``/``--version``, a folder (``--bundle-path``), or the version a
 running server gives new sessions (``--from-server HOST:PORT``; with ``--bundle NAME``,
 that bundle's default there). The first line printed says which version and why.
@@ -82,15 +88,19 @@ def run(args: argparse.Namespace) -> int:
         "fusion_cv": metrics.get("fusion_cv", {}),
         "text": metrics.get("text", {}),
         "paper": evaluate.PAPER_TABLE,
+        "warnings": [],
     }
     if not args.no_real_input:
-        report["real_input"] = evaluate.real_input_report(engine, seed=seed)
+        report["real_input"] = real = evaluate.real_input_report(engine, seed=seed)
+        report["warnings"] += real["warnings"] if real else []
     if args.recordings:
         from helpcue.recordings.folders import read_recording_dir
 
         report["recordings"] = evaluate.evaluate_engine(engine, [read_recording_dir(p) for p in args.recordings],
                                                         seed=seed)
     jpath, mpath = evaluate.write_report(report, args.out)
+    for warning in report.get("warnings", []):
+        print(f"helpcue evaluate: warning: {warning}", file=sys.stderr)
     sys.stdout.write(evaluate.render_markdown(report))
     sys.stdout.write(f"\nwritten: {jpath} {mpath}\n")
     return 0
