@@ -58,3 +58,32 @@ def read_rrd(path: Path, *, skip: tuple[str, ...] = ("EncodedImage:blob",)) -> R
         for i in range(n):
             out.rows[entity].append((times[i], {k: v[i] for k, v in columns.items()}))
     return out
+
+
+def _sorted_metadata(meta: dict[bytes, bytes] | None) -> list[tuple[bytes, bytes]]:
+    return sorted((k, v) for k, v in (meta or {}).items() if k != b"rerun:id")
+
+
+def rrd_data(path: Path) -> dict[str, Any]:
+    """What two ``.rrd`` files of the same input share (``docs/viewer.md``, "Same input, same
+    file?"): the recording's ids, and every chunk of the recording and of its layout as
+    (entity, sorted metadata, columns with their types and sorted metadata, rows), without
+    the Rerun row and chunk ids, the layout's wall-clock ``log_time``, the layout's
+    recording id, and the order of chunks and metadata keys, which differ run to run."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    (store,) = reader.recordings()
+    (layout,) = reader.blueprints()
+    out: dict[str, Any] = {"application_id": store.application_id, "recording_id": store.recording_id,
+                           "layout_application_id": layout.application_id}
+    for name, entry, drop in (("recording", store, ()), ("layout", layout, ("log_time",))):
+        chunks = []
+        for chunk in reader.stream(store=entry):
+            batch = chunk.to_record_batch()
+            batch = batch.drop_columns([c for c in ("rerun.controls.RowId", *drop) if c in batch.schema.names])
+            fields = [(f.name, str(f.type), _sorted_metadata(f.metadata)) for f in batch.schema]
+            chunks.append(repr((chunk.entity_path, _sorted_metadata(batch.schema.metadata), fields,
+                                batch.to_pylist())))
+        out[name] = sorted(chunks)
+    return out

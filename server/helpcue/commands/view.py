@@ -5,7 +5,8 @@ engine: frames through the vision stage, the estimates reproduced and checked ag
 recorded ones) or a recording folder scored by ``helpcue score`` (``OUT/<name>/``: its
 timeline, utterances, and the video it was scored from when that is still there). Each
 becomes one ``.rrd`` file (one Rerun recording named after the recording), then the web
-viewer serves them on loopback until Ctrl-C (``--native``: the native viewer instead).
+viewer serves them on loopback until Ctrl-C or SIGTERM (``--native``: the native viewer
+instead); either way the viewer is stopped and the temporary folder removed.
 ``--rrd-dir DIR`` keeps the files in DIR; with ``--no-open`` they are only written. Needs
 the viewer extra (``pip install 'helpcue[viewer]'``). See docs/viewer.md.
 """
@@ -56,15 +57,16 @@ def run(args: argparse.Namespace) -> int:
     if args.host not in ("127.0.0.1", "::1", "localhost"):
         print(f"helpcue view: warning: the web viewer on {args.host} shows these recordings to anyone who reaches it",
               file=sys.stderr)
-    with tempfile.TemporaryDirectory(prefix="helpcue-view-") as tmp:
+    from helpcue.viewer.offline import open_recordings, sigterm_as_interrupt
+
+    # SIGTERM as Ctrl-C from here on: the temporary folder is removed and the viewer stopped either way.
+    with sigterm_as_interrupt(), tempfile.TemporaryDirectory(prefix="helpcue-view-") as tmp:
         folder = args.rrd_dir if args.rrd_dir is not None else Path(tmp)
         files = write_rrd_files(args, folder)
         for f in files:
-            print(f"wrote {f}")
+            print(f"wrote {f}", flush=True)
         if args.no_open:
             return 0
-        from helpcue.viewer.offline import open_recordings
-
         open_recordings(files, host=args.host, web_port=args.web_port, grpc_port=args.grpc_port, native=args.native,
                         announce=lambda text: print(text, flush=True))
     return 0

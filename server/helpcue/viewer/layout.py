@@ -3,7 +3,9 @@
 One Rerun recording per session: application id ``helpcue``, recording id the session id.
 Everything is logged on one timeline, :data:`TIMELINE` (the session's originating time,
 seconds); the SDK's wall-clock ``log_time`` is switched off, so a recording of the same
-inputs holds the same data. The entity tree (all values as the engine produced them):
+inputs holds the same data (what still differs between two files of it:
+:class:`helpcue.viewer.session_log.SessionLog`). The entity tree (all values as the
+engine produced them):
 
 ========================  ==============================  ==========================================
 entity                    archetype                       what
@@ -29,11 +31,14 @@ entity                    archetype                       what
 
 Series names and colours are static (``SeriesLines``); P(need) is drawn in
 :data:`P_NEED_COLOR`. The blueprint (:func:`blueprint`) puts the camera and the gaze map
-on the left, the time series in the middle, and the states and text on the right.
+on the left, the time series in the middle, and the states and text on the right; its
+views and containers have fixed ids (the SDK would draw random ones), so every copy of
+the layout holds the same entities.
 """
 
 from __future__ import annotations
 
+import uuid
 from typing import Any
 
 from helpcue.fusion import LEVEL_NAMES, MODALITIES
@@ -117,7 +122,7 @@ def blueprint() -> Any:
     decision and direction states, status, speech."""
     import rerun.blueprint as rrb
 
-    return rrb.Blueprint(
+    bp = rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial2DView(origin=CAMERA, name="camera: mesh and gaze"),
@@ -144,3 +149,20 @@ def blueprint() -> Any:
         ),
         rrb.SelectionPanel(state="collapsed"),
     )
+    _fix_ids(bp.root_container, "root")
+    return bp
+
+
+#: The namespace of the layout's view and container ids (uuid5 of their place in the tree).
+_LAYOUT_IDS = uuid.UUID("6f1d3c2e-8a4b-5e7f-9c0d-1a2b3c4d5e6f")
+
+
+def _fix_ids(part: Any, place: str) -> None:
+    """Give ``part`` (a container or view) and everything inside it the id of its place in
+    the tree, instead of the random one the SDK gave it."""
+    import rerun.blueprint as rrb
+
+    part.id = uuid.uuid5(_LAYOUT_IDS, place)
+    if isinstance(part, rrb.Container):
+        for i, sub in enumerate(part.contents):
+            _fix_ids(sub, f"{place}/{i}")

@@ -15,7 +15,9 @@ the entity tree of :mod:`helpcue.viewer.layout`:
   ``max_fps``). A scored folder holds no Center calibration, so none is shown.
 
 :func:`open_recordings` then serves the files with the web viewer on loopback (or opens
-the native viewer) until interrupted.
+the native viewer) until interrupted: Ctrl-C, or SIGTERM, which
+:func:`sigterm_as_interrupt` turns into the same ``KeyboardInterrupt`` so that a stopped
+command cleans up alike (the ``rerun`` process stopped, temporary files removed).
 """
 
 from __future__ import annotations
@@ -23,10 +25,14 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import signal
 import subprocess
+import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager, suppress
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from helpcue.errors import InputError
@@ -37,7 +43,7 @@ from helpcue.viewer.logger_process import rrd_path
 from helpcue.viewer.rerun_app import RerunServer, require_rerun, rerun_executable
 from helpcue.viewer.session_log import SessionLog
 
-__all__ = ["RrdObserver", "is_scored_folder", "log_scored_folder", "open_recordings"]
+__all__ = ["RrdObserver", "is_scored_folder", "log_scored_folder", "open_recordings", "sigterm_as_interrupt"]
 
 logger = logging.getLogger(__name__)
 
@@ -69,7 +75,8 @@ class RrdObserver:
             assert self.folder is not None
             path = rrd_path(self.folder, info.session_id)
         self.paths.append(path)
-        return SessionLog(info, [rr.FileSink(str(path))], max_fps=self.max_fps, max_gaze_hz=self.max_gaze_hz)
+        return SessionLog(info, [rr.FileSink(str(path))], max_fps=self.max_fps, max_gaze_hz=self.max_gaze_hz,
+                          reproducible=True)
 
 
 def is_scored_folder(path: Path) -> bool:
@@ -145,19 +152,42 @@ def log_scored_folder(folder: Path, observer: RrdObserver, *, vision_models_dir:
     return observer.paths[-1]
 
 
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block, SIGTERM raises ``KeyboardInterrupt`` as Ctrl-C does, so that what
+    cleans up on Ctrl-C (``finally`` blocks, context managers) runs on SIGTERM too; the
+    previous handler is restored after it. Only the main thread receives signals: in
+    another thread nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def open_recordings(files: Sequence[Path], *, host: str = "127.0.0.1", web_port: int = 0, grpc_port: int = 0,
                     native: bool = False, announce: Callable[[str], None]) -> None:
-    """Show ``files`` until interrupted: the web viewer on ``host`` (its address announced),
-    or the native viewer (``native``; needs a display)."""
-    if native:
-        subprocess.run([str(rerun_executable()), *[str(f) for f in files]], check=False)
-        return
-    server = RerunServer.start(host=host, grpc_port=grpc_port, web_port=web_port, files=tuple(files))
-    announce(f"viewer: {server.web_url}  (native viewer: rerun --connect {server.grpc_url}); Ctrl-C to stop")
-    try:
-        while server.process.poll() is None:
-            time.sleep(0.5)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        server.stop()
+    """Show ``files`` until interrupted (Ctrl-C or SIGTERM; either stops the viewer and
+    returns): the web viewer on ``host`` (its address announced), or the native viewer
+    (``native``; needs a display)."""
+    with sigterm_as_interrupt():
+        if native:
+            with suppress(KeyboardInterrupt):  # on it, subprocess.run kills the viewer
+                subprocess.run([str(rerun_executable()), *[str(f) for f in files]], check=False)
+            return
+        server = RerunServer.start(host=host, grpc_port=grpc_port, web_port=web_port, files=tuple(files))
+        announce(f"viewer: {server.web_url}  (native viewer: rerun --connect {server.grpc_url}); Ctrl-C to stop")
+        try:
+            while server.process.poll() is None:
+                time.sleep(0.5)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.stop()

@@ -11,12 +11,31 @@ Frames are kept at most ``max_fps`` per second of originating time, gaze samples
 ``max_gaze_hz`` (sent in columns of :data:`GAZE_BATCH_S` of originating time, which costs a
 tenth of one call per sample; the gaze-map point at most :data:`GAZE_MAP_HZ`); estimates,
 transcripts and robot speech are all kept.
+
+A *reproducible* log (the ``.rrd`` files of ``helpcue view`` and ``helpcue score --rrd``)
+gives the same recording for the same calls: the same application and recording id and
+name, and the same chunks holding the same rows and values on the one originating-time
+timeline. For that it sends no ``start_time`` property (wall clock), cuts rows into chunks
+by size only (never by the SDK's 200 ms flush tick, whose cuts depend on timing), and its
+layout has fixed view ids (:func:`helpcue.viewer.layout.blueprint`). What still differs
+between two files of it, which rerun-sdk 0.41 gives a caller no way to set:
+
+* the id of every row and chunk, and of the file's store-info messages (Rerun's TUIDs:
+  the wall-clock time of logging and a counter);
+* the layout's blueprint recording: its recording id (random) and the wall-clock
+  ``log_time`` the SDK puts on its rows;
+* the order of the chunks in the file and of the keys in their Arrow metadata;
+* so the compressed bytes, and the file's length.
+
+A live log keeps the SDK's defaults: the ``start_time`` property and the 200 ms tick (a
+viewer sees what was logged within 200 ms).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from datetime import timedelta
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -38,6 +57,8 @@ GAZE_BATCH_S = 1.0
 #: The gaze-map point (the newest gaze) is drawn at most this often (per second of originating time).
 GAZE_MAP_HZ = 1.0
 _JPEG_QUALITY = 80
+#: The flush tick of a reproducible log: longer than any session, so chunks are cut by size only.
+_NEVER = timedelta(days=3650)
 
 
 def ellipse_points(cx: float, cy: float, rx: float, ry: float, n: int = 48) -> np.ndarray:
@@ -59,16 +80,20 @@ class SessionLog:
     """The recording of one session (see module docstring)."""
 
     def __init__(self, info: SessionInfo, sinks: Sequence[Any], *, max_fps: float = 5.0,
-                 max_gaze_hz: float = 10.0, blueprint: bool = True) -> None:
+                 max_gaze_hz: float = 10.0, blueprint: bool = True, reproducible: bool = False) -> None:
         """``blueprint``: send the layout with this recording (16 ms of CPU; a live viewer
-        needs it once per application, which the logger process sends, a file each time)."""
+        needs it once per application, which the logger process sends, a file each time).
+        ``reproducible``: the same calls give the same content (module docstring); for
+        files, not for a live viewer."""
         import rerun as rr
 
         self.info = info
         self.max_fps = max_fps
         self.max_gaze_hz = max_gaze_hz
         self._rr = rr
-        rec = rr.RecordingStream(layout.APPLICATION_ID, recording_id=info.session_id, send_properties=True)
+        batcher = rr.ChunkBatcherConfig(flush_tick=_NEVER) if reproducible else None
+        rec = rr.RecordingStream(layout.APPLICATION_ID, recording_id=info.session_id,
+                                 send_properties=not reproducible, batcher_config=batcher)
         rec.set_log_time_enabled(False)
         rec.set_sinks(*sinks)
         rec.send_recording_name(f"{info.session_id} ({info.source})")
