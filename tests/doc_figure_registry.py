@@ -14,8 +14,8 @@ FIGURES: list[Figure] = [*TEXT_FIGURES, *SERVER_FIGURES]
 #: Sections of each doc holding measurements; the scan reads these ("" = before the first ``##``).
 MEASURED_SECTIONS: dict[str, list[str]] = {
     # README.md's "## Evaluation" is checked against reports/evaluation.json by test_evaluate.py.
-    "README.md": ["", "## The pipeline, one module per stage", "## Commands", "## Model versions", "## Documentation",
-                  "## Licence and data"],
+    "README.md": ["", "## Quick tour", "## The pipeline, one module per stage", "## Commands", "## Model versions",
+                  "## Documentation", "## Licence and data"],
     "docs/calibration.md": ["## Checked"],
     "docs/models.md": ["## Speed"],
     "docs/scoring.md": ["## Speed"],
