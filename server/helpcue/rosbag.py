@@ -394,7 +394,8 @@ def _image_bgr(msg: Any, where: str) -> np.ndarray:
     rows = data[: step * h].reshape(h, step)[:, : w * bpp]
     if enc == "mono16":
         px = rows.view(">u2" if msg.is_bigendian else "<u2").reshape(h, w)
-        return cv2.cvtColor((px >> 8).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+        bgr: np.ndarray = cv2.cvtColor((px >> 8).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+        return bgr
     if enc == "bgr8":
         return np.ascontiguousarray(rows.reshape(h, w, 3))
     img = rows.reshape(h, w, bpp) if bpp > 1 else rows.reshape(h, w)
