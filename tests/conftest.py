@@ -1,4 +1,5 @@
-"""Shared fixtures: the default model bundle (built by scripts/setup; built here if absent)."""
+"""Shared fixtures: the default model bundle (shipped in models/default/1; scripts/setup
+assembles its text model, and so does this fixture when it is missing)."""
 
 from __future__ import annotations
 
@@ -13,8 +14,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="session")
 def default_bundle_dir() -> Path:
-    """Folder of ``default`` version 1, rebuilt first if stale (a no-op after scripts/setup)."""
-    from helpcue_export.build_bundle import ensure_default_bundle
+    """Folder of ``default`` version 1, complete and verified (a no-op after scripts/setup)."""
+    from helpcue_export.default_bundle import ensure_default_bundle
 
     return ensure_default_bundle(default_models_dir())
 

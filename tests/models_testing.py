@@ -22,7 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from helpcue.bundle import MANIFEST, file_sha256
+from helpcue.bundle import MANIFEST, file_sha256, write_digest_file
 from helpcue.params import EngineParams, FusionParams, LanguageParams
 from helpcue.server.config import ServerConfig
 from helpcue.server.registry import canary_bucket
@@ -99,7 +99,10 @@ def read_manifest_json(folder: Path) -> dict[str, Any]:
 
 
 def write_manifest(folder: Path, manifest: dict[str, Any]) -> None:
+    """Write ``manifest`` as a build would: with its digest beside it (``bundle.sha256``),
+    so the folder is a consistent bundle whose other checks the tests exercise."""
     (folder / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    write_digest_file(folder, manifest)
 
 
 def rehash(folder: Path, name: str) -> None:

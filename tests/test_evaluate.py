@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from helpcue.bundle import bundle_digest
 from helpcue.engine import NeedEngine
 from helpcue_export.evaluate import baseline_table, evaluate_engine, paper_table, render_markdown
 from helpcue_export.real_input import load_track
@@ -64,14 +65,29 @@ def test_readme_quotes_the_saved_evaluation(saved: dict[str, Any]) -> None:
         assert readme_sim[name] == saved_sim[name], name
 
 
+def _within_kernel_bounds(now: dict[str, Any], saved: dict[str, Any], key: str, where: str) -> None:
+    """``saved[key]`` equals ``now[key]``, or lies within what flipping ``now``'s borderline
+    ticks could give (``kernel_bounds``: every tick whose score is within KERNEL_DRIFT of
+    its threshold, the drift inference may show on a machine with other kernels)."""
+    bounds = now.get("kernel_bounds")
+    if bounds is None or bounds[key] is None:
+        assert saved[key] == pytest.approx(now[key], abs=1e-12), where
+        return
+    lo, hi = bounds[key]
+    assert lo - 1e-12 <= saved[key] <= hi + 1e-12, (
+        f"{where}: saved {key} {saved[key]} outside [{lo}, {hi}] ({bounds['borderline']} borderline ticks)")
+
+
 def test_the_saved_evaluation_is_the_current_default_bundle(saved: dict[str, Any], engine: NeedEngine) -> None:
-    """Re-run the simulated held-out set now: the saved figures are this bundle's."""
+    """Re-run the simulated held-out set now: the saved figures are this bundle's, up to
+    the ticks whose score is within the kernel drift of its threshold."""
     assert (saved["bundle"], saved["version"]) == (engine.name, engine.version)
+    assert saved["bundle_digest"] == bundle_digest(engine.ref.manifest)
     sets = heldout_sets(dict(engine.ref.manifest))
     now = evaluate_engine(engine, sets["simulated"], seed=0)
     for model in ("mutual_gaze", "confirmatory_gaze", "language", "fusion", "always_help"):
-        assert now["table"][model]["f1"] == pytest.approx(saved["heldout"]["simulated"]["table"][model]["f1"],
-                                                          abs=1e-12), model
+        for key in ("f1", "false_alarm_rate"):
+            _within_kernel_bounds(now["table"][model], saved["heldout"]["simulated"]["table"][model], key, model)
 
 
 @pytest.mark.slow
@@ -82,10 +98,9 @@ def test_the_saved_real_input_figures_are_reproduced(saved: dict[str, Any], engi
 
     now = real_input_report(engine)
     assert now is not None
-    for key in ("fusion", "language_alone", "always_help"):
-        assert now["all"][key]["f1"] == pytest.approx(saved["real_input"]["all"][key]["f1"], abs=1e-12)
-        assert now["all"][key]["false_alarm_rate"] == pytest.approx(
-            saved["real_input"]["all"][key]["false_alarm_rate"], abs=1e-12)
+    for model in ("fusion", "language_alone", "always_help"):
+        for key in ("f1", "false_alarm_rate"):
+            _within_kernel_bounds(now["all"][model], saved["real_input"]["all"][model], key, model)
     assert now["center"]["found"] == saved["real_input"]["center"]["found"]
 
 

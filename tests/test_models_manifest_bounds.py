@@ -20,7 +20,7 @@ from helpcue.server.validation import load_version
 from helpcue_client import ModelAdminClient
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from models_testing import BUNDLE, copy_version, read_manifest_json, repository_config, small_repository
+from models_testing import BUNDLE, copy_version, read_manifest_json, repository_config, small_repository, write_manifest
 from server_testing import RunningServer, status_of
 
 
@@ -68,7 +68,7 @@ def test_crafted_manifests_are_refused_and_list_still_answers(server: RunningSer
     folder = copy_version(repo / BUNDLE / "1", tmp_path, 7)
     manifest = read_manifest_json(folder)
     _set(manifest, path, value)
-    (folder / "manifest.json").write_text(json.dumps(manifest))
+    write_manifest(folder, manifest)  # with its digest: the checks below, not the digest, must refuse it
     with ModelAdminClient(server.target) as admin:
         code, details = status_of(lambda: admin.load(path=str(folder)))
         assert code == grpc.StatusCode.FAILED_PRECONDITION, details

@@ -158,7 +158,8 @@ def test_load_validates_warms_and_lists(server: RunningServer, repo: Path) -> No
     with ModelAdminClient(server.target) as admin, server.client() as client:
         resp = admin.validate(BUNDLE, 2)
         assert resp.valid and [c.name for c in resp.checks] == [
-            "manifest", "checksums", "onnx.text", "onnx.fusion", "golden.text", "golden.fusion", "evidence", "warm_up"]
+            "manifest", "checksums", "digest", "onnx.text", "onnx.fusion", "golden.text", "golden.fusion", "evidence",
+            "warm_up"]
         assert [v.bundle_version for v in admin.list()] == [1]  # validate loads nothing
         loaded = admin.load(BUNDLE, 2)
         assert not loaded.already_loaded and loaded.version.warm_time_s > 0

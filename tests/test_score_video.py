@@ -76,9 +76,15 @@ def test_scoring_hears_the_speech_and_sees_the_face(engine: NeedEngine, media: d
     assert len(result.estimates) == 20
     help_p = {u.text: u.p_help for u in result.utterances}
     assert max(help_p.values()) == help_p[heard[1]]  # "can you help me..." is the request
-    # a separate wav gives the same utterances as the muxed track
+    # A separate wav gives the same utterances as the muxed track: the same segments, heard
+    # as well. Not always the same words: the track is the wav through an AAC encoder, and
+    # the recogniser's kernels follow the CPU (on AVX-512, seen: "ok, i think i have it,
+    # oh," from the track, "okay, i think i have it out" from the wav).
     separate = score_input(parse_input(f"{VIDEO}+{media['wav']}"), engine, ScoreOptions(max_video_fps=FPS))
-    assert [u.text for u in separate.utterances] == heard
+    assert len(separate.utterances) == len(heard)
+    for a, b in zip(separate.utterances, result.utterances, strict=True):
+        assert abs(a.start_s - b.start_s) < 0.25 and abs(a.end_s - b.end_s) < 0.25
+    assert word_error_rate(" ".join(s for _t, s in SPEECH), " ".join(u.text for u in separate.utterances)) < 0.25
 
 
 def test_video_and_audio_equal_a_live_session_and_its_replay(server: RunningServer, engine: NeedEngine,

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from helpcue.audio.asr import create_recognizer
 from helpcue.audio.transcriber import StreamingTranscriber
+from helpcue.audio.word_error_rate import word_error_rate
 from helpcue.engine import NeedEngine
 from helpcue.scoring import parse_input, score_input
 from helpcue.vision.decode import decode_image_bytes
@@ -62,7 +63,11 @@ def test_video_with_audio_session_equals_the_offline_path(server: RunningServer,
     assert len(gazes) == 48 and sum(g.face_found for g in gazes) >= 40
     transcripts = [o.transcript for o in out if o.HasField("transcript")]
     assert transcripts and all(t.source == pb.TRANSCRIPT_SOURCE_SERVER_ASR for t in transcripts)
-    assert "greasy wash water" in " ".join(t.text.lower() for t in transcripts)
+    # What the recogniser hears depends on the CPU's kernels; seen: "she had your dark suit in
+    # greasy wash water all year" (AVX2), "she had your dog suit in greasy wash for all year"
+    # (AVX-512): 2 of 11 words. The bound allows three.
+    heard = " ".join(t.text for t in transcripts)
+    assert word_error_rate("she had your dark suit in greasy wash water all year", heard) <= 3 / 11, heard
     assert SPEECH_START_S - 0.3 <= transcripts[0].start_s <= SPEECH_START_S + 1.0
     same(estimates_of(out), offline(engine, inputs))  # type: ignore[arg-type]
 

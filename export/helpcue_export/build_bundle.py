@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import fcntl
 import hashlib
 import json
 import logging
@@ -36,7 +35,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from helpcue.bundle import MANIFEST, MANIFEST_FORMAT, default_models_dir, file_sha256, read_manifest, resolve_bundle
+from helpcue.bundle import (
+    MANIFEST,
+    MANIFEST_FORMAT,
+    default_models_dir,
+    file_sha256,
+    read_manifest,
+    resolve_bundle,
+    write_digest_file,
+)
 from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, HelpcueError, InputError, ParameterError
 from helpcue.fusion import FusionModel
@@ -51,7 +58,7 @@ from helpcue_export.task_vocabulary import load_task_vocabulary
 from helpcue_export.text_models import TextModelSpec, train_and_export_text_model
 from helpcue_export.training_sets import heldout_sets, select_sets
 
-__all__ = ["BuildRefusedError", "BuildSpec", "build_bundle", "ensure_default_bundle", "heldout_recordings"]
+__all__ = ["BuildRefusedError", "BuildSpec", "build_bundle", "heldout_recordings", "inputs_sha256"]
 
 logger = logging.getLogger(__name__)
 
@@ -66,6 +73,10 @@ _INPUT_FILES = (
     "export/helpcue_export/fusion_models.py",
     "export/helpcue_export/stage2.py",
     "export/helpcue_export/real_input.py",
+    "export/helpcue_export/real_input_data.py",
+    "data/real_input/tracks/pexels_woman.csv",
+    "data/real_input/train/sessions.json",
+    "data/real_input/heldout/sessions.json",
     "export/helpcue_export/text_models.py",
     "export/helpcue_export/text_minilm.py",
     "export/helpcue_export/simulate.py",
@@ -170,9 +181,12 @@ class BuildRefusedError(BundleError):
 
 
 def inputs_sha256(spec: BuildSpec) -> str:
-    """Digest of everything the bundle is built from (sources, data, spec)."""
+    """Digest of everything the bundle is built from (sources, data — the frozen real-input
+    sessions whole — and the spec)."""
     h = hashlib.sha256()
-    for rel in _INPUT_FILES:
+    frozen = sorted(str(p.relative_to(REPO)) for p in (REPO / "data" / "real_input").rglob("*.csv")
+                    if p.parent.parent.name in ("train", "heldout"))
+    for rel in (*_INPUT_FILES, *frozen):
         p = REPO / rel
         h.update(rel.encode())
         h.update(p.read_bytes() if p.is_file() else b"<absent>")
@@ -325,6 +339,7 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
     manifest["training"]["build_seconds"] = round(time.perf_counter() - t0, 1)
     _write_manifest(tmp, manifest)
     read_manifest(tmp)  # the checks a loader makes
+    write_digest_file(tmp, manifest)
     if final.exists():
         shutil.rmtree(final)
     tmp.rename(final)
@@ -415,33 +430,6 @@ def _golden(engine: NeedEngine, windows: np.ndarray) -> dict[str, Any]:
 def _write_manifest(folder: Path, manifest: dict[str, Any]) -> None:
     text = json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False)
     (folder / MANIFEST).write_text(text + "\n", encoding="utf-8")
-
-
-def ensure_default_bundle(models_dir: Path | None = None) -> Path:
-    """Build ``default`` version 1 unless it exists, verifies, and was built from the
-    current sources and data (``training.inputs_sha256``)."""
-    spec = BuildSpec(version=1)
-    root = models_dir or default_models_dir()
-    folder = root / spec.name / "1"
-    want = inputs_sha256(spec)
-    root.mkdir(parents=True, exist_ok=True)
-    # One builder at a time (parallel test runs, set-up racing a test run).
-    with (root / ".default-build.lock").open("w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        return _ensure(spec, root, folder, want)
-
-
-def _ensure(spec: BuildSpec, root: Path, folder: Path, want: str) -> Path:
-    if (folder / MANIFEST).is_file():
-        try:
-            ref = read_manifest(folder)
-            if ref.manifest.get("training", {}).get("inputs_sha256") == want:
-                logger.info("default bundle is up to date: %s", folder)
-                return folder
-            logger.info("default bundle is stale (sources or data changed): rebuilding")
-        except Exception as exc:  # any defect means: rebuild
-            logger.warning("default bundle is unusable (%s): rebuilding", exc)
-    return build_bundle(spec, root)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

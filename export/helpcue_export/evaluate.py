@@ -17,7 +17,7 @@ import numpy as np
 from helpcue.engine import NeedEngine
 from helpcue.recordings.folders import Recording
 from helpcue.recordings.labels import LEVELS, NEED_LEVELS, level_indices_at
-from helpcue.scoring.metrics import labelled_report
+from helpcue.scoring.metrics import flip_bounds, labelled_report
 
 from helpcue_export.metrics import bootstrap_f1_ci, prf
 
@@ -62,7 +62,10 @@ def evaluate_engine(engine: NeedEngine, recordings: Sequence[Recording], *, seed
 
     ``table``: precision/recall/F1 (95 % interval over recordings) and false-alarm rate of
     each component model read the paper's way (> 0.5), the fusion's decision, and the
-    always-"needs help" baseline. The rest is :func:`helpcue.scoring.metrics.labelled_report`:
+    always-"needs help" baseline; each model's ``kernel_bounds``
+    (:func:`helpcue.scoring.metrics.flip_bounds`) say how far its F1 and false alarms can
+    move on a machine whose kernels give scores within ``KERNEL_DRIFT`` of these. The rest
+    is :func:`helpcue.scoring.metrics.labelled_report`:
     the fusion beside language alone and always-help, false alarms on calm ticks, mean
     P(need) in need and calm time, and the delay from a need's start to its first flag.
     """
@@ -85,12 +88,21 @@ def evaluate_engine(engine: NeedEngine, recordings: Sequence[Recording], *, seed
         # The trivial baseline: "always needs help". Any model worth having beats it.
         "always_help": np.ones_like(y),
     }
-    table = {}
+    # What each decision is made from, for the bounds a machine with other kernels stays within.
+    scores = {name: (data[name], 0.5, True) for name in ("mutual_gaze", "confirmatory_gaze", "language")}
+    scores["fusion"] = (data["p_need"], engine.params.fusion.threshold, False)
+    table: dict[str, dict[str, Any]] = {}
     for name, pred in preds.items():
         lo, hi = bootstrap_f1_ci(y, pred, g, n_boot=500, seed=seed) if y.size else (0.0, 0.0)
         fa = float(pred[~y].mean()) if (~y).any() else None
         table[name] = {**prf(y, pred), "f1_ci95": [lo, hi], "false_alarm_rate": fa}
+        if name in scores and y.size:
+            score, threshold, strict = scores[name]
+            table[name]["kernel_bounds"] = flip_bounds(y, score, threshold, strict=strict)
     report = labelled_report(y, preds["fusion"], data["p_need"], data["language"] >= 0.5, data["t_s"], g)
+    if y.size:
+        report["fusion"]["kernel_bounds"] = table["fusion"]["kernel_bounds"]
+        report["language_alone"]["kernel_bounds"] = flip_bounds(y, data["language"], 0.5)
     return {
         **report,
         "recordings": len(recordings),

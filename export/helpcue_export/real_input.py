@@ -25,17 +25,17 @@ speech on real gaze**. Each session is a recording folder (``docs/recordings.md`
 
 Session plans (:data:`PLANS`, seeded): ``mixed`` (help and calm talk interleaved),
 ``calm_then_help``, ``help_then_calm``, ``silent_stretches`` (long quiet gaps) and
-``never_speaks`` (no speech at all). Everything is deterministic given the seed and the
-versions of espeak-ng and the speech recogniser.
+``never_speaks`` (no speech at all). Rendering is deterministic given the seed, the
+versions of espeak-ng and the speech recogniser, and the CPU's kernels; so each set is
+rendered once and frozen as data (:mod:`helpcue_export.real_input_data`), and builds and
+evaluations read the frozen sets (:func:`cached_sessions`), the same on every machine.
 """
 
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import logging
-import shutil
 import subprocess
 import tempfile
 import wave
@@ -99,9 +99,16 @@ TRACKS: dict[str, tuple[str, str, str, bool]] = {
 }
 
 
-def load_track(name: str) -> GazeTrack | None:
+def frozen_track_path(name: str) -> Path:
+    """Where a vision track's frozen gaze lives (:mod:`helpcue_export.real_input_data`)."""
+    return REPO / "data" / "real_input" / "tracks" / f"{name}.csv"
+
+
+def load_track(name: str, *, frozen: bool = True) -> GazeTrack | None:
     """The track, or None when its file is not on this machine (the FACSvatar track
-    lives in ``../shared`` only)."""
+    lives in ``../shared`` only). A vision track is read from its frozen copy
+    (:func:`frozen_track_path`, the same on every machine) unless ``frozen`` is off or
+    there is none; then our vision runs over its video."""
     how, source, licence, trainable = TRACKS[name]
     kind, rel = how.split(":", 1)
     if kind == "openface":
@@ -109,6 +116,8 @@ def load_track(name: str) -> GazeTrack | None:
         if not path.is_file():
             return None
         samples = list(read_openface_csv(path))
+    elif frozen and frozen_track_path(name).is_file():
+        samples = list(read_openface_csv(frozen_track_path(name)))
     else:
         samples = _vision_track(REPO / rel)
     return GazeTrack(name, tuple(samples), source, licence, trainable)
@@ -219,11 +228,18 @@ def transcribe_like_the_server(wav: Path) -> list[Utterance]:
 
 
 # ----------------------------------------------------------------------------- sessions
-def _tiled_gaze(track: GazeTrack, duration_s: float, rng: np.random.Generator) -> list[GazeSample]:
+def track_period_s(track: GazeTrack) -> float:
+    """How long one pass of ``track`` lasts when it is tiled end to end."""
+    t0, t1 = track.samples[0].t_s, track.samples[-1].t_s
+    return (t1 - t0) + (t1 - t0) / max(1, len(track.samples) - 1)
+
+
+def tiled_gaze(track: GazeTrack, duration_s: float, phase_s: float) -> list[GazeSample]:
+    """``track`` repeated end to end over ``duration_s``, starting ``phase_s`` into it
+    (values untouched, times shifted)."""
     src = track.samples
-    t0, t1 = src[0].t_s, src[-1].t_s
-    period = (t1 - t0) + (t1 - t0) / max(1, len(src) - 1)
-    phase = float(rng.uniform(0.0, period))
+    t0 = src[0].t_s
+    period, phase = track_period_s(track), phase_s
     out: list[GazeSample] = []
     k = 0
     while True:
@@ -263,7 +279,8 @@ def _one_session(name: str, track: GazeTrack, split: str, plan: str, seed: int, 
     folder = out / name
     folder.mkdir(parents=True, exist_ok=True)
     _write_wav(folder / "speech.wav", audio)
-    write_openface_csv(_tiled_gaze(track, duration, rng), folder / "gaze.csv")
+    phase = float(rng.uniform(0.0, track_period_s(track)))
+    write_openface_csv(tiled_gaze(track, duration, phase), folder / "gaze.csv")
     heard = transcribe_like_the_server(folder / "speech.wav")
     write_transcript_csv(heard, folder / "transcript.csv")
     write_labels_csv(_labels(said, duration), folder / "labels.csv")
@@ -276,6 +293,7 @@ def _one_session(name: str, track: GazeTrack, split: str, plan: str, seed: int, 
         "metadata": {"synthetic_speech": True, "real_gaze": True, "gaze_track": track.name,
                      "gaze_source": track.source, "gaze_licence": track.licence, "plan": plan, "split": split,
                      "voice": voice, "rate_wpm": rate, "seed": seed, "transcript": "asr (speech.wav)",
+                     "gaze_phase_s": phase,
                      "need_horizon_s": NEED_HORIZON_S},
     }
     (folder / "recording.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n", encoding="utf-8")
@@ -305,22 +323,11 @@ def build_sessions(out: Path, *, split: str, tracks: Sequence[str], per_track: i
 
 
 def cached_sessions(cache: Path, *, split: str, tracks: Sequence[str], per_track: int, seed: int) -> list[Path]:
-    """:func:`build_sessions` into ``cache/<key>/``, reused while its inputs are unchanged."""
-    h = hashlib.sha256()
-    for rel in ("export/helpcue_export/real_input.py", "data/text/utterances.csv", "data/text/task_vocabulary.txt",
-                "server/helpcue/audio/asr.py", "server/helpcue/audio/whisper.py", "server/helpcue/audio/vad.py",
-                "server/helpcue/audio/transcriber.py"):
-        h.update((REPO / rel).read_bytes())
-    h.update(json.dumps([split, list(tracks), per_track, seed]).encode())
-    h.update(subprocess.run(["espeak-ng", "--version"], capture_output=True, text=True).stdout.encode())
-    folder = cache / f"{split}-{h.hexdigest()[:16]}"
-    done = folder / "done.json"
-    if done.is_file():
-        return [folder / n for n in json.loads(done.read_text())]
-    shutil.rmtree(folder, ignore_errors=True)
-    folders = build_sessions(folder, split=split, tracks=tracks, per_track=per_track, seed=seed)
-    done.write_text(json.dumps([f.name for f in folders]))
-    return folders
+    """The frozen set of these arguments (:func:`helpcue_export.real_input_data.frozen_sessions`)
+    as recording folders under ``cache``; :func:`build_sessions` renders a set anew."""
+    from helpcue_export.real_input_data import frozen_sessions
+
+    return frozen_sessions(cache, {"split": split, "tracks": tuple(tracks), "per_track": per_track, "seed": seed})
 
 
 def describe(folders: Sequence[Path]) -> dict[str, Any]:

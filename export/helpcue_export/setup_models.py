@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import logging
 
-from helpcue_export import build_bundle, mediapipe_models
+from helpcue_export import default_bundle, mediapipe_models
 
 
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     mediapipe_models.ensure_perception_models()
-    build_bundle.ensure_default_bundle()
+    default_bundle.ensure_default_bundle()
 
 
 if __name__ == "__main__":

@@ -19,6 +19,12 @@ A bundle folder holds ONNX files and ``manifest.json``::
 
 :func:`read_manifest` checks the structure and every file's sha256; a mismatch, a
 missing file or an unknown parameter is a :class:`BundleError` naming what is wrong.
+
+A bundle's identity is :func:`bundle_digest`: the sha256 of its manifest in canonical
+form (which holds every file's sha256) with the fields that record wall-clock facts of
+the build (:data:`WALL_CLOCK_FIELDS`) left out, so two builds of the same model have one
+digest. ``build_bundle`` writes it beside the manifest (:data:`DIGEST_FILE`); the shipped
+default bundle's is committed with it, and ``helpcue models validate`` checks it.
 The task vocabulary (:mod:`helpcue.vocabulary`) is checked by the same rules and bounds
 as every vocabulary (at most :data:`~helpcue.vocabulary.MAX_BUNDLE_ENTRIES` entries); a
 bundle without one has an empty vocabulary.
@@ -42,18 +48,27 @@ from helpcue.vocabulary import MAX_BUNDLE_ENTRIES, NO_VOCABULARY, Vocabulary
 
 __all__ = [
     "BUNDLE_NAME_RULE",
+    "DIGEST_FILE",
     "MANIFEST",
     "MANIFEST_FORMAT",
+    "WALL_CLOCK_FIELDS",
     "BundleRef",
+    "bundle_digest",
     "check_bundle_name",
     "default_models_dir",
     "file_sha256",
+    "read_digest_file",
     "read_manifest",
     "resolve_bundle",
+    "write_digest_file",
 ]
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = 1
+#: Beside the manifest: the bundle's digest, one line ``<sha256>  <name>/<version>``.
+DIGEST_FILE = "bundle.sha256"
+#: Manifest fields that record when or how long, not what: left out of the digest.
+WALL_CLOCK_FIELDS: tuple[tuple[str, ...], ...] = (("training", "build_seconds"),)
 #: Bounds of a manifest, checked before any of its values is used (a bundle loaded by
 #: path comes from whoever can write that folder): its size, its nesting, every number
 #: (integers within ±2**53, floats finite), the version (it travels as a uint32 and an
@@ -85,6 +100,43 @@ def file_sha256(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def bundle_digest(manifest: Mapping[str, Any]) -> str:
+    """sha256 of ``manifest`` as canonical JSON (sorted keys, no spaces) without
+    :data:`WALL_CLOCK_FIELDS`: equal digests, the same files, parameters and metrics."""
+    doc = json.loads(json.dumps(manifest))
+    for path in WALL_CLOCK_FIELDS:
+        node = doc
+        for key in path[:-1]:
+            node = node.get(key, {}) if isinstance(node, dict) else {}
+        if isinstance(node, dict):
+            node.pop(path[-1], None)
+    canonical = json.dumps(doc, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+    return hashlib.sha256(canonical.encode("ascii")).hexdigest()
+
+
+def read_digest_file(path: Path) -> str | None:
+    """The digest recorded in the bundle folder ``path`` (:data:`DIGEST_FILE`), or None
+    when it has none; a malformed file is a :class:`BundleError`."""
+    fpath = path / DIGEST_FILE
+    try:
+        text = fpath.read_text(encoding="ascii")[:200]
+    except FileNotFoundError:
+        return None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BundleError(f"cannot read {fpath}: {exc}", field=DIGEST_FILE) from None
+    digest = text.split(maxsplit=1)[0] if text.strip() else ""
+    if not _SHA256.match(digest):
+        raise BundleError("expected '<sha256 of 64 hex digits>  <name>/<version>'", field=DIGEST_FILE)
+    return digest
+
+
+def write_digest_file(path: Path, manifest: Mapping[str, Any]) -> str:
+    """Write :data:`DIGEST_FILE` for ``manifest`` into the bundle folder ``path``; returns the digest."""
+    digest = bundle_digest(manifest)
+    (path / DIGEST_FILE).write_text(f"{digest}  {manifest['name']}/{manifest['version']}\n", encoding="ascii")
+    return digest
 
 
 @dataclass(frozen=True, slots=True)

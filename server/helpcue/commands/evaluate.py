@@ -30,7 +30,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from helpcue.bundle import resolve_bundle
+from helpcue.bundle import bundle_digest, resolve_bundle
 from helpcue.commands.served_bundle import add_server_arguments, served_bundle
 from helpcue.engine import NeedEngine
 from helpcue.errors import BackendError, ParameterError
@@ -82,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
     report: dict[str, Any] = {
         "bundle": engine.name,
         "version": engine.version,
+        "bundle_digest": bundle_digest(engine.ref.manifest),
         "rate_hz": engine.params.fusion.rate_hz,
         "heldout": {name: evaluate.evaluate_engine(engine, recs, seed=seed)
                     for name, recs in heldout_sets(manifest).items() if recs},

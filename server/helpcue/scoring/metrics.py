@@ -12,8 +12,16 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["best_threshold", "bootstrap_f1_ci", "bootstrap_f1_difference_ci", "labelled_report", "need_episode_delays",
-           "prf", "prf_defined"]
+__all__ = ["KERNEL_DRIFT", "best_threshold", "bootstrap_f1_ci", "bootstrap_f1_difference_ci", "flip_bounds",
+           "labelled_report", "need_episode_delays", "prf", "prf_defined"]
+
+#: How far a score may drift between machines whose numeric kernels differ (AVX2,
+#: AVX-512, ...): the same inputs give the same bundle's P within this. It is the golden
+#: tolerance a built bundle states for its own outputs (``manifest.golden.tolerance``),
+#: which ``helpcue models validate`` holds every machine to; measured, the default
+#: bundle's text and fusion outputs are bit-identical under an emulated AVX2-only CPU and
+#: natively with AVX-512 (``tests/test_default_bundle.py``).
+KERNEL_DRIFT = 1e-5
 
 
 def prf(y_true: npt.ArrayLike, y_pred: npt.ArrayLike) -> dict[str, float]:
@@ -27,6 +35,29 @@ def prf(y_true: npt.ArrayLike, y_pred: npt.ArrayLike) -> dict[str, float]:
     recall = tp / (tp + fn) if tp + fn else 0.0
     f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
     return {"precision": precision, "recall": recall, "f1": f1, "positives": int(t.sum()), "n": int(t.size)}
+
+
+def flip_bounds(y_true: npt.ArrayLike, score: npt.ArrayLike, threshold: float, *, strict: bool = False,
+                drift: float = KERNEL_DRIFT) -> dict[str, Any]:
+    """How far F1 and the false-alarm rate of ``score >= threshold`` (``>`` when ``strict``)
+    can move when every score within ``drift`` of the threshold falls on the other side:
+    ``{"borderline": n, "f1": [lo, hi], "false_alarm_rate": [lo, hi]}`` (exact bounds: F1
+    rises with true positives and falls with false ones). A figure measured on another
+    machine lies within these when the scores agree within ``drift``."""
+    y = np.asarray(y_true, dtype=bool)
+    s = np.asarray(score, dtype=np.float64)
+    pred = s > threshold if strict else s >= threshold
+    near = np.abs(s - threshold) <= drift
+
+    def f1_fa(p: npt.NDArray[np.bool_]) -> tuple[float, float | None]:
+        fa = float(p[~y].mean()) if (~y).any() else None
+        return prf(y, p)["f1"], fa
+
+    best = np.where(near, y, pred)       # borderline positives flagged, borderline calm ticks not
+    worst = np.where(near, ~y, pred)
+    (f_hi, fa_lo), (f_lo, fa_hi) = f1_fa(best), f1_fa(worst)
+    return {"borderline": int(near.sum()), "drift": drift, "f1": [f_lo, f_hi],
+            "false_alarm_rate": None if fa_lo is None or fa_hi is None else [fa_lo, fa_hi]}
 
 
 def prf_defined(y_true: npt.ArrayLike, y_pred: npt.ArrayLike) -> dict[str, float | None]:

@@ -7,6 +7,8 @@ loop and never on the engine thread that serves the sessions. In order:
 1. ``manifest``: the structure of ``manifest.json``, every engine parameter (strictly:
    unknown names are errors), and the name/version the caller expects;
 2. ``checksums``: every file of ``manifest.files`` exists and has its sha256;
+   ``digest``: the bundle's digest (:func:`helpcue.bundle.bundle_digest`) equals the one
+   recorded beside the manifest (``bundle.sha256``), when there is one;
 3. ``onnx.text`` / ``onnx.fusion``: each model opens in onnxruntime and its declared
    inputs and outputs have the names, types and shapes the manifest implies (fusion:
    ``[N, 3 * window_len]`` in, ``[N, len(classes)]`` probabilities out);
@@ -31,7 +33,15 @@ from typing import Any
 
 import numpy as np
 
-from helpcue.bundle import BundleRef, check_bundle_name, read_manifest, resolve_bundle
+from helpcue.bundle import (
+    DIGEST_FILE,
+    BundleRef,
+    bundle_digest,
+    check_bundle_name,
+    read_digest_file,
+    read_manifest,
+    resolve_bundle,
+)
 from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, HelpcueError, InputError
 from helpcue.fusion import FusionModel
@@ -171,6 +181,7 @@ def _load_version(path: Path, *, name: str | None, version: int | None, warm: bo
     checks.append(Check("manifest", f"{ref.name} version {ref.version}: structure and engine parameters"))
     ref = read_manifest(path)  # now with every file's sha256
     checks.append(Check("checksums", f"{len(ref.manifest['files'])} files match their sha256"))
+    checks.append(_check_digest(ref))
     engine = _open_models(ref)
     checks.append(_check_text_io(engine.text))
     checks.append(_check_fusion_io(engine.fusion, ref))
@@ -188,6 +199,16 @@ def _load_version(path: Path, *, name: str | None, version: int | None, warm: bo
         checks.append(Check("warm_up", f"a synthetic session ran every model ({warm_s * 1000:.0f} ms)"))
     logger.info("bundle %s version %d validated (load %.3f s, warm-up %.3f s)", ref.name, ref.version, load_s, warm_s)
     return LoadedVersion(engine, path, tuple(checks), files_digest(ref.manifest), load_s, warm_s, time.time())
+
+
+def _check_digest(ref: BundleRef) -> Check:
+    digest, recorded = bundle_digest(ref.manifest), read_digest_file(ref.path)
+    if recorded is None:
+        return Check("digest", f"sha256 {digest} (no {DIGEST_FILE} beside the manifest to compare with)")
+    if recorded != digest:
+        raise BundleError(f"the bundle's digest is {digest}, its {DIGEST_FILE} says {recorded}: the manifest was "
+                          "changed after the build", field=DIGEST_FILE)
+    return Check("digest", f"sha256 {digest}, as {DIGEST_FILE} records")
 
 
 def _open_models(ref: BundleRef) -> NeedEngine:
