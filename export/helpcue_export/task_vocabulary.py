@@ -4,7 +4,10 @@
 
 The speech recogniser is told which words the task makes likely (:mod:`helpcue.vocabulary`).
 For the default bundle these come from its own training text, ``data/text/utterances.csv``
-(the ``train`` split of all three sources), by a rule anyone can rerun:
+(the ``train`` split of its three building sources, MSDC, IGLU and the Lego set:
+:data:`SOURCE_ORDER`; the household and cooking corpora TEACh and CookDial are training
+text of the text model but not of the vocabulary, which stays the building tasks'), by a
+rule anyone can rerun:
 
 1. words are the text's tokens (``[a-z]+('[a-z]+)?``, after the same normalisation the
    text model sees);
@@ -74,11 +77,12 @@ def _rank(counts: collections.Counter[str], word: str) -> tuple[int, str]:
 
 
 def derive_vocabulary(rows: Sequence[LabelledUtterance], size: int = SIZE) -> list[str]:
-    """The vocabulary the rule in the module docstring gives for ``rows`` (train split only)."""
+    """The vocabulary the rule in the module docstring gives for ``rows`` (train split of
+    the :data:`SOURCE_ORDER` sources only)."""
     per_source: dict[str, collections.Counter[str]] = collections.defaultdict(collections.Counter)
     overall: collections.Counter[str] = collections.Counter()
     for r in rows:
-        if r.split != "train":
+        if r.split != "train" or r.source not in SOURCE_ORDER:
             continue
         in_text = set(_TOKEN.findall(r.text))
         per_source[r.source].update(in_text)

@@ -1,6 +1,6 @@
 """The labelled utterance set for the text model: ``data/text/utterances.csv``.
 
-Three sources, each text normalised with :func:`helpcue.text.normalize_text` (what an
+Five sources, each text normalised with :func:`helpcue.text.normalize_text` (what an
 ASR front end would give) and labelled 1 = the speaker is seeking help, 0 = not:
 
 ``msdc`` (Minecraft Structured Dialogue Corpus, CC0-1.0). Builder EDUs only.
@@ -29,12 +29,41 @@ ASR front end would give) and labelled 1 = the speaker is seeking help, 0 = not:
     explicit requests, questions, uncertainty, thinking aloud, flow narration, short
     acknowledgements and negations in both classes. Group: the writing batch; batches
     listed in :data:`LEGO_HELDOUT_BATCHES` are ``heldout``.
+``teach`` (TEACh household-task chat, ``teach/teach.csv``, CDLA-Sharing-1.0; labels as
+    the file gives them, rule in its NOTICE). The follower (the one doing the task):
+    both labels, as labelled. The commander (the helper who knows the task): its label-0
+    rows are used too, unlike IGLU's architect, because what the extractor kept of them
+    is object descriptions ("the mug is in the white drawer beside the fridge"), answers
+    and acknowledgements — exactly the calm task statements a user says to a robot,
+    not another role's imperatives (the extractor dropped the commander's Instruction
+    turns). Two filters make that hold: a commander row whose raw text has a "?" is
+    dropped (as for the follower: not a safe negative), and so is one that opens with
+    an imperative verb (:data:`_IMPERATIVE_VERBS`, after fillers such as "ok", "now":
+    "check the cabinet under the sink", "put it on a chair"; instructions the dialogue
+    acts missed), because a command said to a robot may itself be a request.
+    Group: ``teach:<game>:<role>``. Split: TEACh train -> ``train``, valid_seen and
+    valid_unseen (the file's dev/test) -> ``heldout``; games never span splits.
+``cookdial`` (CookDial, ``cookdial/cookdial.csv``, MIT). The user (the one cooking):
+    both labels, as labelled. The agent's rows are **not** used: they are recipe
+    instructions ("take a large bowl and beat 3 eggs"), amounts, and the agent's own
+    verification questions ("is the oven preheated"), all labelled 0; a user's
+    imperative or question to a robot is often a request, so as negatives they would
+    teach the opposite of what the server needs, and who is speaking (IGLU's precedent).
+    Group: ``cookdial:<dialog>``. Split: the file's train -> ``train``, dev/test ->
+    ``heldout`` (by dialog).
+
+Kinds of the two new corpora (they carry none; :func:`_kind_of`): label 1 is
+``uncertainty`` when it says so ("not sure", "can't find", "didn't understand"),
+``help_request`` when it asks for help or the next instruction ("help", "can you",
+"what should i do", "what's next", "repeat"), else ``clarification`` ("where is the
+knife", "how many cups"); label 0 is ``acknowledgement`` when every word is an
+acknowledgement or greeting word ("ok thanks", "hi", "got it"), else ``statement``.
 
 Deduplication: one row per normalised text. A text found in several sources belongs
-to the first of lego, msdc, iglu (so leave-one-source-out tests never see a training
-text); within that source its label is the majority of its occurrences (a tie drops
-it), its split is ``train`` if any occurrence is in train (so held-out texts are new
-ones), and its group is the first such occurrence's.
+to the first of lego, msdc, iglu, teach, cookdial (so leave-one-source-out tests never
+see a training text); within that source its label is the majority of its occurrences
+(a tie drops it), its split is ``train`` if any occurrence is in train (so held-out
+texts are new ones), and its group is the first such occurrence's.
 
 ``python -m helpcue_export.text_data`` rebuilds the CSV from the shared ``data/text``
 (:func:`helpcue_export.shared_data.shared_data_dir`)
@@ -63,6 +92,7 @@ __all__ = [
     "DATA_DIR",
     "KINDS",
     "LEGO_HELDOUT_BATCHES",
+    "SOURCES",
     "LabelledUtterance",
     "build_utterances",
     "count_table",
@@ -78,7 +108,7 @@ logger = logging.getLogger(__name__)
 DATA_DIR = Path(__file__).resolve().parents[2] / "data" / "text"
 DEFAULT_SOURCE_DIR = shared_data_dir() / "text"
 KINDS = ("help_request", "clarification", "uncertainty", "acknowledgement", "statement")
-SOURCES = ("lego", "msdc", "iglu")
+SOURCES = ("lego", "msdc", "iglu", "teach", "cookdial")
 #: Writing batches of the Lego set kept out of training.
 LEGO_HELDOUT_BATCHES = ("b09", "b10", "b11")
 COLUMNS = ("text", "label", "source", "group", "split", "kind")
@@ -93,6 +123,33 @@ _ACK_WORDS = frozenset({
     "alright", "got it", "gotcha", "no", "nope", "nah", "thanks", "thank you", "cool", "great",
     "nice", "good", "mm hmm", "mhm", "hmm", "uh huh", "ok thanks", "okay thanks", "perfect",
 })  # fmt: skip
+#: Words of acknowledgements and greetings: a label-0 row of TEACh or CookDial made of
+#: these only is kind ``acknowledgement``.
+_ACK_VOCAB = frozenset({
+    "ok", "okay", "k", "kk", "yes", "yeah", "ya", "yep", "yup", "ye", "yea", "sure", "right", "alright", "all",
+    "got", "it", "gotcha", "thanks", "thank", "you", "ty", "thx", "cool", "great", "nice", "good", "perfect",
+    "awesome", "excellent", "wonderful", "brilliant", "fine", "fantastic", "amazing", "hi", "hii", "hello", "hey",
+    "bye", "goodbye", "see", "welcome", "of", "course", "will", "do", "no", "nope", "nah", "not", "yet", "mm",
+    "hmm", "mhm", "uh", "huh", "oh", "ah", "sounds", "a", "lot", "very", "much", "job", "work", "well", "done",
+    "that's", "again", "so", "lovely"
+})  # fmt: skip
+_UNCERTAIN = re.compile(r"\b(?:not sure|unsure|don't know|no idea|confus\w*|can't (?:find|see|tell|get)|"
+                        r"cannot (?:find|see)|couldn't find|don't (?:see|understand|get)|didn't (?:understand|get)|"
+                        r"i'm lost|stuck)\b")
+_ASKS_FOR_HELP = re.compile(r"\b(?:help|assist|can you|could you|would you|tell me|show me|repeat|"
+                            r"what (?:should|do|shall|can|must|will) (?:i|we)(?: do)?|what(?:'s| is)? next|whats next|"
+                            r"next step|next task|what now|what else|anything else|my task|the task|first step|"
+                            r"instructions?)\b")
+#: A commander row of TEACh that opens (after :data:`_FILLERS`) with one of these is an
+#: instruction the dialogue acts missed, and is dropped.
+_IMPERATIVE_VERBS = frozenset({
+    "add", "bring", "carry", "check", "clean", "close", "come", "cook", "cut", "drop", "empty", "fill", "find",
+    "finish", "get", "give", "go", "grab", "head", "hold", "keep", "leave", "let", "lets", "let's", "look", "make",
+    "move", "open", "pick", "place", "please", "pour", "put", "remove", "rinse", "search", "see", "serve", "set",
+    "slice", "start", "switch", "take", "throw", "toast", "try", "turn", "use", "walk", "wash", "water"
+})  # fmt: skip
+_FILLERS = frozenset({"ok", "okay", "now", "and", "then", "so", "next", "first", "also", "just", "great", "good",
+                      "yes", "alright"})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -189,6 +246,73 @@ def _lego_occurrences(lego_csv: Path) -> list[_Occurrence]:
     return out
 
 
+def _kind_of(text: str, label: int) -> str:
+    """The simulator's kind of a TEACh or CookDial row (module docstring)."""
+    if label == 1:
+        if _UNCERTAIN.search(text):
+            return "uncertainty"
+        return "help_request" if _ASKS_FOR_HELP.search(text) else "clarification"
+    return "acknowledgement" if all(w in _ACK_VOCAB for w in text.split()) else "statement"
+
+
+def _is_imperative(text: str) -> bool:
+    words = text.split()
+    while words and words[0] in _FILLERS:
+        words = words[1:]
+    return bool(words) and words[0] in _IMPERATIVE_VERBS
+
+
+def _corpus_split(split: str, where: str) -> Literal["train", "heldout"]:
+    if split == "train":
+        return "train"
+    if split in ("dev", "test"):
+        return "heldout"
+    raise ValueError(f"{where}: expected split train, dev or test, got {split!r}")
+
+
+def _read_task_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(encoding="utf-8", newline="") as fh:
+        reader = csv.DictReader(fh)
+        if tuple(reader.fieldnames or ()) != ("text", "label", "split", "source_id"):
+            raise ValueError(f"{path}: expected columns text,label,split,source_id, got {reader.fieldnames}")
+        return list(reader)
+
+
+def _teach_occurrences(source_dir: Path) -> list[_Occurrence]:
+    path = source_dir / "teach" / "teach.csv"
+    out: list[_Occurrence] = []
+    for n, row in enumerate(_read_task_csv(path), start=2):
+        place, _index, role = row["source_id"].rsplit(":", 2)
+        game = place.split("/", 1)[1]
+        label = int(row["label"])
+        text = normalize_text(row["text"])
+        if role not in ("follower", "commander") or label not in (0, 1):
+            raise ValueError(f"{path}:{n}: bad row {row!r}")
+        if not text:
+            continue
+        if role == "commander" and (label != 0 or "?" in row["text"] or _is_imperative(text)):
+            continue
+        out.append(_Occurrence(text=text, label=label, source="teach", group=f"teach:{game}:{role}",
+                               split=_corpus_split(row["split"], f"{path}:{n}"), kind=_kind_of(text, label)))
+    return out
+
+
+def _cookdial_occurrences(source_dir: Path) -> list[_Occurrence]:
+    path = source_dir / "cookdial" / "cookdial.csv"
+    out: list[_Occurrence] = []
+    for n, row in enumerate(_read_task_csv(path), start=2):
+        dialog, _utt, role = row["source_id"].rsplit(":", 2)
+        label = int(row["label"])
+        if role not in ("user", "agent") or label not in (0, 1):
+            raise ValueError(f"{path}:{n}: bad row {row!r}")
+        text = normalize_text(row["text"])
+        if role == "agent" or not text:
+            continue
+        out.append(_Occurrence(text=text, label=label, source="cookdial", group=f"cookdial:{dialog}",
+                               split=_corpus_split(row["split"], f"{path}:{n}"), kind=_kind_of(text, label)))
+    return out
+
+
 def _dedupe(occurrences: Iterable[_Occurrence]) -> list[LabelledUtterance]:
     by_text: dict[str, list[_Occurrence]] = collections.defaultdict(list)
     for occ in occurrences:
@@ -215,7 +339,8 @@ def build_utterances(source_dir: Path = DEFAULT_SOURCE_DIR,
                      lego_csv: Path | None = None) -> list[LabelledUtterance]:
     """Build the deduplicated, labelled utterance set from the shared corpora."""
     lego = _lego_occurrences(lego_csv or DATA_DIR / "lego_utterances.csv")
-    return _dedupe([*lego, *_msdc_occurrences(source_dir), *_iglu_occurrences(source_dir)])
+    return _dedupe([*lego, *_msdc_occurrences(source_dir), *_iglu_occurrences(source_dir),
+                    *_teach_occurrences(source_dir), *_cookdial_occurrences(source_dir)])
 
 
 def write_utterances(rows: Sequence[LabelledUtterance], path: Path) -> None:
@@ -266,7 +391,8 @@ def count_table(rows: Iterable[LabelledUtterance]) -> dict[str, dict[str, dict[s
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="Rebuild data/text/utterances.csv from the shared corpora.")
-    ap.add_argument("--source", type=Path, default=DEFAULT_SOURCE_DIR, help="folder with msdc/ and the IGLU csv")
+    ap.add_argument("--source", type=Path, default=DEFAULT_SOURCE_DIR,
+                    help="folder with msdc/, teach/, cookdial/ and the IGLU csv")
     ap.add_argument("--out", type=Path, default=DATA_DIR / "utterances.csv")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -275,7 +401,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logger.info("wrote %d rows to %s (sha256 %s)", len(rows), args.out, utterances_sha256(rows))
     for src, splits in count_table(rows).items():
         for split, c in sorted(splits.items()):
-            logger.info("%-5s %-8s label0=%5d label1=%5d", src, split, c["0"], c["1"])
+            logger.info("%-8s %-8s label0=%5d label1=%5d", src, split, c["0"], c["1"])
     return 0
 
 
