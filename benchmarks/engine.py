@@ -73,8 +73,7 @@ def engine_throughput(engine: NeedEngine, seconds: float) -> dict[str, float]:
 
 def fusion_cost(engine: NeedEngine, bundle_dir: Path, repeats: int) -> dict[str, dict[str, float]]:
     ds1 = [train_fusion.read_ds1(p) for p in sorted((bundle_dir / "ds1" / "train").glob("*.csv"))]
-    w = engine.params.fusion.window_len
-    x, levels, _ = train_fusion.stack(ds1, w, engine.params.language.neutral)
+    x, levels, _ = train_fusion.stack(ds1, engine.fusion.layout)
     target = engine.fusion.target
     y = levels if target == "levels" else train_fusion.help_target(levels)
     spec = train_fusion.ForestSpec(n_jobs=1)

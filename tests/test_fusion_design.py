@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 from helpcue.engine import NeedEngine
 from helpcue.fusion import FusionModel
+from helpcue.fusion_input import FeatureLayout
+from helpcue.params import FusionParams
 from helpcue.recordings.folders import Recording, write_recording_dir
 from helpcue.recordings.labels import LabelSpan
 from helpcue.scoring.metrics import bootstrap_f1_difference_ci
@@ -24,6 +26,12 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 
+#: The paper's layout of a 20-tick window (60 features), for the models built here.
+_WINDOW = FeatureLayout(FusionParams(window_len=20), language_neutral=0.0)
+#: Wider than any layout the default bundle may have (hypothesis draws this many values).
+_MAX_FEATURES = 64
+
+
 def test_default_bundle_is_monotone_gbt_calibrated(engine: NeedEngine) -> None:
     fusion = engine.ref.manifest["components"]["fusion"]
     assert fusion["model"] == "monotone_gbt" and fusion["calibration"]["kind"] == "platt"
@@ -31,21 +39,24 @@ def test_default_bundle_is_monotone_gbt_calibrated(engine: NeedEngine) -> None:
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(window=arrays(np.float32, (60,), elements=st.floats(0, 1, width=32)),
-       bump=arrays(np.float32, (60,), elements=st.floats(0, 1, width=32)),
+@given(window=arrays(np.float32, (_MAX_FEATURES,), elements=st.floats(0, 1, width=32)),
+       bump=arrays(np.float32, (_MAX_FEATURES,), elements=st.floats(0, 1, width=32)),
        which=st.sampled_from(["all", "mutual", "confirmatory", "language", "one"]),
-       index=st.integers(0, 59))
+       index=st.integers(0, _MAX_FEATURES - 1))
 def test_raising_any_evidence_never_lowers_p_need(engine: NeedEngine, window: np.ndarray, bump: np.ndarray,
                                                  which: str, index: int) -> None:
-    """Random windows: raise the gaze or language inputs (one, one modality, all) and P(need)
-    through the deployed ONNX model, calibration included, never falls."""
-    mask = np.zeros(60, dtype=bool)
+    """Random inputs: raise the gaze or language features (one, one modality, all) and
+    P(need) through the deployed ONNX model, calibration included, never falls."""
+    layout = engine.fusion.layout
+    n = layout.n_features
+    window, bump = window[:n], bump[:n]
+    mask = np.zeros(n, dtype=bool)
     if which == "all":
         mask[:] = True
     elif which == "one":
-        mask[index] = True
+        mask[index % n] = True
     else:
-        mask[["mutual", "confirmatory", "language"].index(which)::3] = True
+        mask[layout.modality_columns[["mutual", "confirmatory", "language"].index(which)]] = True
     higher = np.where(mask, np.minimum(1.0, window + bump), window).astype(np.float32)
     p = engine.fusion.predict(np.stack([window, higher])).p_need
     assert p[1] >= p[0] - 1e-12
@@ -53,8 +64,9 @@ def test_raising_any_evidence_never_lowers_p_need(engine: NeedEngine, window: np
 
 def test_no_evidence_is_the_lowest_p_need(engine: NeedEngine) -> None:
     rng = np.random.default_rng(0)
-    windows = rng.random((500, 60), dtype=np.float32)
-    p = engine.fusion.predict(np.vstack([np.zeros((1, 60), np.float32), windows])).p_need
+    n = engine.fusion.n_features
+    windows = rng.random((500, n), dtype=np.float32)
+    p = engine.fusion.predict(np.vstack([np.zeros((1, n), np.float32), windows])).p_need
     assert p[0] <= p[1:].min() + 1e-12
 
 
@@ -67,7 +79,7 @@ def test_onnx_equals_scikit_learn_within_1e_5(tmp_path: Path) -> None:
     a, b = 1.7, -0.4
     entry = {"file": "fusion.onnx", "target": "binary", "classes": [0, 1], "calibration": {"kind": "platt", "a": a,
                                                                                          "b": b}}
-    onnx = FusionModel.load(tmp_path, entry, window_len=20, language_neutral=0.0)
+    onnx = FusionModel.load(tmp_path, entry, layout=_WINDOW)
     want = fusion_models.platt(fusion_models.raw_p_need(model, x, "binary"), a, b)
     assert np.max(np.abs(onnx.predict(x).p_need - want)) < 1e-5
 
@@ -78,11 +90,11 @@ def test_a_language_only_fusion_does_not_read_the_gaze(tmp_path: Path) -> None:
     rng = np.random.default_rng(3)
     x = rng.random((3000, 60)).astype(np.float32)
     y = (x[:, 59] + 0.6 * x[:, 0] + 0.3 * rng.random(3000) > 1.0).astype(int)  # gaze (column 0) informative
-    model = fusion_models.fit_fusion(stage2.inputs_of(x, "language"), y, FusionSpec(max_iter=60), seed=0)
+    model = fusion_models.fit_fusion(stage2.inputs_of(x, "language", _WINDOW), y, FusionSpec(max_iter=60), seed=0)
     fusion_models.export_fusion(model, 60, tmp_path / "fusion.onnx")
     entry = {"file": "fusion.onnx", "target": "binary", "classes": [0, 1], "calibration": {"kind": "platt", "a": 1.0,
                                                                                          "b": 0.0}}
-    onnx = FusionModel.load(tmp_path, entry, window_len=20, language_neutral=0.0)
+    onnx = FusionModel.load(tmp_path, entry, layout=_WINDOW)
     other_gaze = x.copy()
     gaze = np.arange(60) % 3 != 2
     other_gaze[:, gaze] = rng.random((3000, int(gaze.sum())))
@@ -94,7 +106,7 @@ def test_a_language_only_fusion_does_not_read_the_gaze(tmp_path: Path) -> None:
     assert not np.array_equal(fusion_models.raw_p_need(both, x, "binary"),
                               fusion_models.raw_p_need(both, other_gaze, "binary"))
     with pytest.raises(ValueError, match="fusion inputs"):
-        stage2.inputs_of(x, "gaze")
+        stage2.inputs_of(x, "gaze", _WINDOW)
 
 
 def test_the_paired_f1_difference_interval() -> None:

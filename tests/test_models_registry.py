@@ -110,7 +110,7 @@ CORRUPT = {
     "fusion graph as the text model": (_fusion_as_text_model,
                                        "components.text.files.model: naive_bayes text model has no input 'text'"),
     "window the forest was not trained on": (_manifest_edit(_window_mismatch),
-                                             "does not match window_len=10 (expected [N, 30])"),
+                                             "does not match window_len=10 (the window layout: expected [N, 30])"),
     "unknown parameter": (_manifest_edit(_unknown_param), "engine.fusion.speed_hz: unknown parameter"),
     "golden pair off": (_manifest_edit(_golden_off), "golden.fusion_p_need: the model gives"),
     "no golden pair": (_manifest_edit(_no_golden), "manifest.golden: the manifest has no golden"),

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from helpcue.engine import NeedEngine
 from helpcue.fusion import FusionModel
+from helpcue.fusion_input import FeatureLayout
 from helpcue.onnx_runtime import create_session
 from helpcue.session import SessionState
 from helpcue_export import train_fusion
@@ -48,23 +49,21 @@ def test_training_windows_are_the_engines_windows(engine: NeedEngine) -> None:
     for u, p in zip(rec.utterances, engine.text.predict([u.text for u in rec.utterances]).tolist(), strict=True):
         state.push_language(u, p)
     online = np.stack([t.window for t in state.collect(rec.duration_s)])
-    offline = train_fusion.windows_from_ds1(d, engine.params.fusion.window_len, engine.params.language.neutral)
+    offline = FeatureLayout.of(engine.params).rows(d.components)
     np.testing.assert_array_equal(online, offline)
 
 
 def test_fusion_onnx_equals_sklearn(ds1_train: list[train_fusion.DS1], engine: NeedEngine, tmp_path: Path) -> None:
-    w, neutral = engine.params.fusion.window_len, engine.params.language.neutral
-    x, levels, _ = train_fusion.stack(ds1_train[:15], w, neutral)
-    xt, _, _ = train_fusion.stack(ds1_train[15:], w, neutral)
+    layout = FeatureLayout.of(engine.params)
+    x, levels, _ = train_fusion.stack(ds1_train[:15], layout)
+    xt, _, _ = train_fusion.stack(ds1_train[15:], layout)
     for target in ("binary", "levels"):
         y = levels if target == "levels" else train_fusion.help_target(levels)
         rf = train_fusion.fit_forest(x, y, train_fusion.ForestSpec(n_estimators=20), seed=0)
         path = tmp_path / f"{target}.onnx"
-        train_fusion.export_forest(rf, 3 * w, path)
-        model = FusionModel(
-            create_session(path, field="fusion"), target=target, classes=rf.classes_.tolist(), window_len=w,
-            neutral=(0.0, 0.0, neutral),
-        )
+        train_fusion.export_forest(rf, layout.n_features, path)
+        model = FusionModel(create_session(path, field="fusion"), target=target, classes=rf.classes_.tolist(),
+                            layout=layout)
         expected = train_fusion.p_help_from_proba(rf.predict_proba(xt), rf.classes_.tolist(), target)
         got = model.predict(xt).p_need
         assert np.max(np.abs(got - expected)) < 1e-5, target

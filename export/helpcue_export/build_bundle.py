@@ -47,6 +47,7 @@ from helpcue.bundle import (
 from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, HelpcueError, InputError, ParameterError
 from helpcue.fusion import FusionModel
+from helpcue.fusion_input import FeatureLayout
 from helpcue.params import EngineParams, FusionParams, GazeAnalyzerParams, LanguageParams
 from helpcue.recordings.folders import Recording
 from helpcue.text import TextClassifier
@@ -106,15 +107,18 @@ def default_engine_params() -> EngineParams:
     """Engine parameters of the default bundle (the paper's where it is exact).
 
     The paper fixes the window (20) but not the fusion rate; labels are per second, so
-    the fusion runs at 1 Hz and its window spans 20 s of behaviour. The language
-    interpolation (the last utterance's P(help) ramped down to neutral over 30 s) and the fusion model were chosen by
-    ``helpcue_export.design_sweep`` on training participants only
+    the fusion runs at 1 Hz and its window spans 20 s of gaze. The fusion reads the
+    ``conversation`` layout (``helpcue.fusion_input``): the gaze window and the language
+    evidence of the utterance in force now, so a calm remark ends a request as soon as it
+    is heard; hesitation sounds do not replace the utterance in force. The language
+    interpolation (how the need of a request decays without new speech) and the fusion
+    model were chosen by ``helpcue_export.design_sweep`` on training participants only
     (``reports/design_sweep.md``).
     """
     return EngineParams(
         gaze_analyzer=GazeAnalyzerParams(),
-        language=LanguageParams(interpolation="linear", horizon_s=30.0, neutral=0.0),
-        fusion=FusionParams(rate_hz=1.0, window_len=20, threshold=0.5),
+        language=LanguageParams(interpolation="hold", horizon_s=20.0, neutral=0.0, skip_fillers=True),
+        fusion=FusionParams(rate_hz=1.0, window_len=20, threshold=0.5, layout="conversation"),
     )
 
 
@@ -280,12 +284,12 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
                 {k: len(v) for k, v in ds1_held.items()}, time.perf_counter() - t0)
 
     # Stage 2: cross-validation, calibration, threshold, then the final model.
-    w, neutral = params.fusion.window_len, params.language.neutral
+    layout = FeatureLayout.of(params)
     fusion_entry, cv_report = _stage2(spec, params, ds1_train, sets.train_sources, base, tmp, notes)
     threshold = float(cv_report["threshold"])
     params = dataclasses.replace(params, fusion=dataclasses.replace(params.fusion, threshold=threshold))
-    x_held = np.vstack([train_fusion.stack(v, w, neutral)[0] for v in ds1_held.values() if v] or
-                       [np.zeros((0, 3 * w), np.float32)])
+    x_held = np.vstack([train_fusion.stack(v, layout)[0] for v in ds1_held.values() if v] or
+                       [np.zeros((0, layout.n_features), np.float32)])
 
     files = {str(f): "" for f in text_entry["files"].values()} | {"fusion.onnx": ""}
     manifest: dict[str, Any] = {
@@ -352,7 +356,7 @@ def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fus
             notes: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
     """The fusion component of the manifest and the cross-validation report (folds used,
     out-of-fold scores with baselines, calibration, threshold)."""
-    w, neutral = params.fusion.window_len, params.language.neutral
+    layout = FeatureLayout.of(params)
     budget = spec.false_alarm_budget
     if base is not None:  # too few recordings: the base bundle's fusion, a threshold of our own
         folder, manifest = base
@@ -360,8 +364,8 @@ def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fus
         shutil.copy2(folder / str(entry["file"]), tmp / "fusion.onnx")
         entry["file"] = "fusion.onnx"
         entry["kept_from"] = f"{manifest['name']}/{manifest['version']}"
-        engine_fusion = FusionModel.load(tmp, entry, window_len=w, language_neutral=neutral)
-        x, levels, _g = train_fusion.stack(ds1_train, w, neutral)
+        engine_fusion = FusionModel.load(tmp, entry, layout=layout)
+        x, levels, _g = train_fusion.stack(ds1_train, layout)
         p = engine_fusion.predict(x).p_need if len(x) else np.zeros(0)
         calm = ~train_fusion.help_target(levels).astype(bool)
         if calm.sum() >= 60:
@@ -369,11 +373,11 @@ def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fus
         else:
             threshold = float(manifest["engine"]["fusion"]["threshold"])
             notes.append(f"only {int(calm.sum())} calm ticks in the training recordings: kept the base threshold")
-        report = stage2.ds1_report(ds1_train, p, threshold, w, neutral) if len(x) else {}
+        report = stage2.ds1_report(ds1_train, p, threshold, layout) if len(x) else {}
         return entry, {"kept_fusion": entry["kept_from"], "threshold": threshold, "budget": budget,
                        "threshold_chosen_on": f"{len(ds1_train)} training recordings (in-sample)", "report": report}
     choices = ["gaze_and_language", "language"] if spec.fusion_inputs == "auto" else [spec.fusion_inputs]
-    cvs = {inputs: stage2.cross_validate(ds1_train, window_len=w, language_neutral=neutral, spec=spec.fusion,
+    cvs = {inputs: stage2.cross_validate(ds1_train, layout=layout, spec=spec.fusion,
                                          forest=spec.forest, target=spec.fusion_target, folds=spec.cv_folds,
                                          budget=budget, seed=spec.seed, sources=sources, inputs=inputs)
            for inputs in choices}
@@ -386,12 +390,13 @@ def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fus
         logger.info("stage 2: %s", notes[-1])
     logger.info("stage 2: %s (%s, %s), out-of-fold F1 %s at threshold %.4f", spec.fusion.kind, inputs,
                 cv.folds_note, cv.report["fusion"]["f1"], cv.threshold)
-    model = stage2.fit_final(ds1_train, window_len=w, language_neutral=neutral, spec=spec.fusion, forest=spec.forest,
+    model = stage2.fit_final(ds1_train, layout=layout, spec=spec.fusion, forest=spec.forest,
                              target=spec.fusion_target, seed=spec.seed, inputs=inputs)
-    fusion_models.export_fusion(model, 3 * w, tmp / "fusion.onnx")
+    fusion_models.export_fusion(model, layout.n_features, tmp / "fusion.onnx")
     a, b = cv.calibration
     entry = {"file": "fusion.onnx", "model": spec.fusion.kind, "target": spec.fusion_target, "inputs": inputs,
-             "classes": [int(c) for c in model.classes_.tolist()], "n_features": 3 * w,
+             "classes": [int(c) for c in model.classes_.tolist()], "n_features": layout.n_features,
+             "features": list(layout.names),
              "calibration": {"kind": "platt", "a": a, "b": b}}
     report = {"folds": cv.folds, "folds_note": cv.folds_note, "threshold": cv.threshold, "budget": budget,
               "threshold_chosen_on": f"out-of-fold predictions of {len(ds1_train)} training participants",

@@ -2,7 +2,9 @@
 
     python -m helpcue_export.design_sweep [--out reports/design_sweep.json]
 
-For each candidate — how the language output is interpolated to the fusion rate
+For each candidate — what the fusion reads (``layout``: the paper's ``window`` of all three
+components, or the ``conversation`` layout of the gaze window and the language evidence
+now; ``helpcue.fusion_input``), how the language output decays without new speech
 (``interpolation``, ``horizon_s``) and which fusion model (``monotone_gbt``, the paper's
 ``forest``) — the architecture runs over the training participants (simulated sessions
 and real-input sessions, :mod:`helpcue_export.real_input`), and participant-grouped
@@ -28,7 +30,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from helpcue.params import LanguageParams
+from helpcue.fusion_input import FeatureLayout
 from helpcue.recordings.folders import Recording, read_recording_dir
 from helpcue.text import TextClassifier
 
@@ -41,9 +43,12 @@ __all__ = ["CANDIDATES", "run_sweep"]
 logger = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
-#: (interpolation, horizon_s) of the language output.
-CANDIDATES: tuple[tuple[str, float], ...] = (
-    ("linear", 15.0), ("linear", 30.0), ("hold", 15.0), ("hold", 20.0), ("hold", 30.0), ("exponential", 30.0),
+#: (layout, interpolation, horizon_s): what the fusion reads and how the language output decays.
+CANDIDATES: tuple[tuple[str, str, float], ...] = (
+    ("window", "linear", 30.0), ("window", "hold", 20.0),
+    ("conversation", "hold", 10.0), ("conversation", "hold", 15.0), ("conversation", "hold", 20.0),
+    ("conversation", "hold", 30.0), ("conversation", "linear", 20.0), ("conversation", "linear", 30.0),
+    ("conversation", "exponential", 30.0),
 )
 FUSION_KINDS = ("monotone_gbt", "forest")
 
@@ -68,14 +73,15 @@ def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10, repeats: 
         text = TextClassifier.load(Path(tmp), entry)
         rows: list[dict[str, Any]] = []
         base = default_engine_params()
-        for interpolation, horizon in CANDIDATES:
-            lang = LanguageParams(interpolation=interpolation, horizon_s=horizon,  # type: ignore[arg-type]
-                                  neutral=base.language.neutral)
-            params = dataclasses.replace(base, language=lang)
+        for layout, interpolation, horizon in CANDIDATES:
+            lang = dataclasses.replace(base.language, interpolation=interpolation,  # type: ignore[arg-type]
+                                       horizon_s=horizon)
+            params = dataclasses.replace(base, language=lang,
+                                         fusion=dataclasses.replace(base.fusion, layout=layout))  # type: ignore[arg-type]
             ds1s = [train_fusion.compute_ds1(r, params, text) for r in recs]
             for kind in FUSION_KINDS:
-                cvs = [stage2.cross_validate(ds1s, window_len=params.fusion.window_len,
-                                             language_neutral=lang.neutral, spec=FusionSpec(kind=kind),  # type: ignore[arg-type]
+                cvs = [stage2.cross_validate(ds1s, layout=FeatureLayout.of(params),
+                                             spec=FusionSpec(kind=kind),  # type: ignore[arg-type]
                                              forest=train_fusion.ForestSpec(), target="binary", folds=folds,
                                              budget=budget, seed=seed, sources=sources, repeat=r)
                        for r in range(repeats)]
@@ -83,22 +89,23 @@ def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10, repeats: 
                 f1s = [c.report["by_source"]["real_input"]["fusion"]["f1"] or 0.0 for c in cvs]
                 row: dict[str, Any] = {
                        "real_input_f1_repeats": f1s, "real_input_f1_mean": float(sum(f1s) / len(f1s)),
-                       "interpolation": interpolation, "horizon_s": horizon, "fusion": kind, "folds": cv.folds,
+                       "layout": layout, "interpolation": interpolation, "horizon_s": horizon, "fusion": kind,
+                       "folds": cv.folds,
                        "threshold": cv.threshold, "calibration": list(cv.calibration), "all": cv.report,
                        "simulated": cv.report["by_source"]["simulated"],
                        "real_input": cv.report["by_source"]["real_input"],
                        "language_tuned": cv.report["language_tuned"]}
                 rows.append(row)
                 f = row["all"]["fusion"]
-                logger.info("%s %.0f s, %s: OOF F1 %.3f (language %.3f), FA %.3f (%.0f s)", interpolation, horizon,
-                            kind, f["f1"] or 0.0, row["all"]["language_alone"]["f1"] or 0.0,
+                logger.info("%s, %s %.0f s, %s: OOF F1 %.3f (language %.3f), FA %.3f (%.0f s)", layout, interpolation,
+                            horizon, kind, f["f1"] or 0.0, row["all"]["language_alone"]["f1"] or 0.0,
                             f["false_alarm_rate"] or 0.0, time.perf_counter() - t0)
     # The choice: the best out-of-fold F1 of the fusion on the real-input training
     # participants (the simulator proves mechanics, not usefulness).
     best = max(rows, key=lambda r: r["real_input_f1_mean"])
     return {"seed": seed, "budget": budget, "folds": folds,
             "training": {"simulated": sources.count("simulated"), "real_input": sources.count("real_input")},
-            "rows": rows, "chosen": {k: best[k] for k in ("interpolation", "horizon_s", "fusion")},
+            "rows": rows, "chosen": {k: best[k] for k in ("layout", "interpolation", "horizon_s", "fusion")},
             "seconds": round(time.perf_counter() - t0, 1)}
 
 
@@ -108,18 +115,20 @@ def markdown(result: dict[str, Any]) -> str:
 
     lines = ["Out-of-fold, training participants only. Real-input columns: F1 of the fusion, of language "
              "alone at 0.5, of language alone at its own threshold, of always-help; false alarms on calm ticks.",
-             "", "| language | fusion | threshold | real-input F1 (mean of repeats) | language 0.5 | language tuned | "
-             "always-help | false alarms | simulated F1 | simulated false alarms |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "", "| layout | language | fusion | threshold | real-input F1 (mean of repeats) | language 0.5 | "
+             "language tuned | always-help | false alarms | simulated F1 | simulated false alarms |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         ri, si, lt = r["real_input"], r["simulated"], r["language_tuned"]
-        lines.append(f"| {r['interpolation']} {r['horizon_s']:g} s | {r['fusion']} | {r['threshold']:.3f} | "
+        lines.append(f"| {r.get('layout', 'window')} | {r['interpolation']} {r['horizon_s']:g} s | {r['fusion']} | "
+                     f"{r['threshold']:.3f} | "
                      f"{f(ri['fusion']['f1'])} ({f(r['real_input_f1_mean'])}) | {f(ri['language_alone']['f1'])} | "
                      f"{f(lt['f1'])} | "
                      f"{f(ri['always_help']['f1'])} | {f(ri['fusion']['false_alarm_rate'])} | "
                      f"{f(si['fusion']['f1'])} | {f(si['fusion']['false_alarm_rate'])} |")
     c = result["chosen"]
-    lines += ["", f"Chosen: {c['interpolation']} {c['horizon_s']:g} s, {c['fusion']}."]
+    lines += ["", f"Chosen: {c.get('layout', 'window')} layout, {c['interpolation']} {c['horizon_s']:g} s, "
+                  f"{c['fusion']}."]
     return "\n".join(lines) + "\n"
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from helpcue.fusion_input import FeatureLayout
 from helpcue.recordings.labels import LEVELS
 from helpcue.scoring.metrics import labelled_report
 
@@ -27,21 +28,21 @@ __all__ = ["FUSION_INPUTS", "MIN_FUSION_PARTICIPANTS", "CrossValidation", "calib
 MIN_FUSION_PARTICIPANTS = 8
 #: Language alone says "needs help" at this P(help) (the paper's reading of a component).
 LANGUAGE_THRESHOLD = 0.5
-#: What a fusion model may read: every component of its window, or the language component
+#: What a fusion model may read: every feature of its layout, or the language features
 #: alone (the gaze columns are held at 0 in training, so no tree splits on them and P(need)
 #: does not change with gaze; the model keeps the same inputs and ONNX graph shape).
 FUSION_INPUTS = ("gaze_and_language", "language")
 
 
-def inputs_of(x: np.ndarray, inputs: str) -> np.ndarray:
-    """``x`` (windows of [mutual, confirmatory, language] per step) as a model with
-    ``inputs`` is trained on: for ``"language"`` a copy with the gaze columns at 0."""
+def inputs_of(x: np.ndarray, inputs: str, layout: FeatureLayout) -> np.ndarray:
+    """``x`` (rows of ``layout``) as a model with ``inputs`` is trained on: for
+    ``"language"`` a copy with the gaze columns at 0."""
     if inputs not in FUSION_INPUTS:
         raise ValueError(f"fusion inputs must be one of {FUSION_INPUTS}, got {inputs!r}")
     if inputs == "gaze_and_language":
         return x
     out = np.array(x, copy=True)
-    out[:, np.arange(out.shape[1]) % 3 != 2] = 0.0
+    out[:, np.concatenate(layout.modality_columns[:2])] = 0.0
     return out
 
 
@@ -61,7 +62,7 @@ def _calm(levels: np.ndarray) -> np.ndarray:
     return ~help_target(levels).astype(bool)
 
 
-def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: float, spec: FusionSpec,
+def cross_validate(ds1s: Sequence[DS1], *, layout: FeatureLayout, spec: FusionSpec,
                    forest: ForestSpec, target: str, folds: int, budget: float, seed: int,
                    sources: Sequence[str] | None = None, repeat: int = 0,
                    inputs: str = "gaze_and_language") -> CrossValidation:
@@ -79,8 +80,8 @@ def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: fl
     """
     from sklearn.model_selection import GroupKFold
 
-    x, levels, groups = stack(ds1s, window_len, language_neutral)
-    x = inputs_of(x, inputs)
+    x, levels, groups = stack(ds1s, layout)
+    x = inputs_of(x, inputs, layout)
     y = help_target(levels)
     n_groups = len(np.unique(groups))
     k = min(folds, n_groups)
@@ -96,11 +97,11 @@ def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: fl
     a, b = fusion_models.fit_platt(oof[cal], y[cal])
     p = fusion_models.platt(oof, a, b)
     threshold = fusion_models.threshold_under_budget(p, y.astype(bool), _calm(levels), budget, cal)
-    report = ds1_report(ds1s, p, threshold, window_len, language_neutral)
+    report = ds1_report(ds1s, p, threshold, layout)
     report["calibration_participants"] = "real_input" if np.any(src == "real_input") else "all"
     # The strongest language-only rival: the language component with a threshold of its
     # own, chosen the same way (best F1 on the calibration participants within the budget).
-    lang = x[:, 3 * window_len - 1].astype(np.float64)
+    lang = np.concatenate([d.components[d.labelled, 2] for d in ds1s]).astype(np.float64)
     lt = fusion_models.threshold_under_budget(lang, y.astype(bool), _calm(levels), budget, cal)
     report["language_tuned"] = {"threshold": lt, **labelled_report(
         y[cal].astype(bool), lang[cal] >= lt, lang[cal], lang[cal] >= LANGUAGE_THRESHOLD,
@@ -113,16 +114,15 @@ def cross_validate(ds1s: Sequence[DS1], *, window_len: int, language_neutral: fl
         for name in sorted(set(sources)):
             keep = [i for i, s in enumerate(sources) if s == name]
             rows = np.isin(groups, keep)
-            report["by_source"][name] = ds1_report([ds1s[i] for i in keep], p[rows], threshold, window_len,
-                                                   language_neutral)
+            report["by_source"][name] = ds1_report([ds1s[i] for i in keep], p[rows], threshold, layout)
     return CrossValidation(k, note, oof, (a, b), threshold, report)
 
 
-def fit_final(ds1s: Sequence[DS1], *, window_len: int, language_neutral: float, spec: FusionSpec,
+def fit_final(ds1s: Sequence[DS1], *, layout: FeatureLayout, spec: FusionSpec,
               forest: ForestSpec, target: str, seed: int, inputs: str = "gaze_and_language") -> Any:
     """The model on every training row."""
-    x, levels, _groups = stack(ds1s, window_len, language_neutral)
-    x = inputs_of(x, inputs)
+    x, levels, _groups = stack(ds1s, layout)
+    x = inputs_of(x, inputs, layout)
     return fusion_models.fit_fusion(x, help_target(levels), spec, seed, forest=forest,
                                     levels=levels if target == "levels" else None)
 
@@ -136,11 +136,10 @@ def calibration_f1(cv: CrossValidation) -> float:
     return float(f1) if f1 is not None else 0.0
 
 
-def ds1_report(ds1s: Sequence[DS1], p_need: np.ndarray, threshold: float, window_len: int,
-               language_neutral: float) -> dict[str, Any]:
+def ds1_report(ds1s: Sequence[DS1], p_need: np.ndarray, threshold: float, layout: FeatureLayout) -> dict[str, Any]:
     """:func:`helpcue.scoring.metrics.labelled_report` of P(need) for the labelled ticks of
     ``ds1s`` (in :func:`stack` order), with the language component and its baselines."""
-    _x, levels, groups = stack(ds1s, window_len, language_neutral)
+    _x, levels, groups = stack(ds1s, layout)
     t_s = np.concatenate([d.t_s[d.labelled] for d in ds1s])
     lang = np.concatenate([d.components[d.labelled, 2] for d in ds1s])
     need = help_target(levels).astype(bool)

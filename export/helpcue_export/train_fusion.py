@@ -4,13 +4,14 @@ The paper's procedure, with our names:
 
 1. *DS1*: run the architecture (the engine's component stage, with the stage-1 text
    model in onnxruntime) over each labelled recording; every fusion tick gives
-   ``t_s, mutual_gaze, confirmatory_gaze, language, gaze_direction`` plus the label level
-   at ``t_s``. :func:`write_ds1` saves one CSV per recording (documented in
-   ``docs/training.md``).
-2. Windowing: :func:`windows_from_ds1` concatenates the last ``window_len`` ticks, oldest
-   first, padded with neutral values at the start — exactly what the engine feeds the
-   forest online (a test checks they are equal).
-3. The forest: binary (levels 2–3 = needs help) or on the five levels; folds are split
+   ``t_s``, the five channels of :data:`helpcue.fusion_input.CHANNELS` (mutual and
+   confirmatory gaze, the language value, the P(help) in force and its recency),
+   ``gaze_direction`` and the label level at ``t_s``. :func:`write_ds1` saves one CSV per
+   recording (documented in ``docs/training.md``).
+2. Fusion inputs: :meth:`helpcue.fusion_input.FeatureLayout.rows` turns a recording's
+   channels into the rows the model reads, padded with neutral values at the start —
+   exactly what the engine feeds the model online (a test checks they are equal).
+3. The model: binary (levels 2–3 = needs help) or on the five levels; folds are split
    by recording (participant), never by row.
 """
 
@@ -23,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from helpcue.fusion_input import CHANNELS, FeatureLayout
 from helpcue.params import EngineParams
 from helpcue.recordings.folders import Recording
 from helpcue.recordings.labels import LEVELS, NEED_LEVELS, level_indices_at
@@ -35,11 +37,10 @@ __all__ = [
     "compute_ds1",
     "fit_forest",
     "read_ds1",
-    "windows_from_ds1",
     "write_ds1",
 ]
 
-DS1_COLUMNS = ("t_s", "mutual_gaze", "confirmatory_gaze", "language", "gaze_direction", "level")
+DS1_COLUMNS = ("t_s", *CHANNELS, "gaze_direction", "level")
 _HELP_CODES = np.array([LEVELS.index(lv) for lv in sorted(NEED_LEVELS)])
 
 
@@ -49,7 +50,7 @@ class DS1:
 
     name: str
     t_s: np.ndarray
-    components: np.ndarray  # (n, 3): mutual, confirmatory, language
+    components: np.ndarray  # (n, 5): the channels of helpcue.fusion_input.CHANNELS
     direction: tuple[str, ...]
     level: np.ndarray  # (n,) int8 index into LEVELS, -1 = unlabelled
 
@@ -76,48 +77,42 @@ def compute_ds1(rec: Recording, params: EngineParams, text: TextClassifier) -> D
         state.push_gaze(g)
     ticks = state.collect(rec.duration_s)
     t = np.array([k.t_s for k in ticks])
-    comps = np.array([(k.mutual_gaze, k.confirmatory_gaze, k.language) for k in ticks], dtype=np.float64)
+    comps = np.array([(k.mutual_gaze, k.confirmatory_gaze, k.language, k.language_p, k.language_recency)
+                      for k in ticks], dtype=np.float64)
     return DS1(
         name=rec.name,
         t_s=t,
-        components=comps.reshape(-1, 3),
+        components=comps.reshape(-1, len(CHANNELS)),
         direction=tuple(k.gaze_direction for k in ticks),
         level=level_indices_at(rec.labels, t),
     )
 
 
-def windows_from_ds1(ds1: DS1, window_len: int, language_neutral: float) -> np.ndarray:
-    """(n, 3 * window_len) float32 windows, oldest first, neutral-padded at the start."""
-    n = len(ds1.t_s)
-    pad = np.tile(np.array([0.0, 0.0, language_neutral]), (window_len - 1, 1))
-    full = np.vstack([pad, ds1.components]).astype(np.float32)
-    idx = np.arange(n)[:, None] + np.arange(window_len)[None, :]
-    windows: np.ndarray = full[idx].reshape(n, 3 * window_len)
-    return windows
-
-
 def write_ds1(ds1: DS1, path: Path) -> None:
-    """One CSV per recording: ``t_s,mutual_gaze,confirmatory_gaze,language,gaze_direction,level``
-    (``level`` empty where unlabelled); floats written with full precision (repr)."""
+    """One CSV per recording: ``t_s``, the channels (:data:`DS1_COLUMNS`), ``gaze_direction``,
+    ``level`` (empty where unlabelled); floats written with full precision (repr)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(DS1_COLUMNS)
         for i in range(len(ds1.t_s)):
-            m, c, lang = ds1.components[i].tolist()
             lv = int(ds1.level[i])
-            w.writerow(
-                [repr(float(ds1.t_s[i])), repr(m), repr(c), repr(lang), ds1.direction[i], LEVELS[lv] if lv >= 0 else ""]
-            )
+            w.writerow([repr(float(ds1.t_s[i])), *(repr(v) for v in ds1.components[i].tolist()), ds1.direction[i],
+                        LEVELS[lv] if lv >= 0 else ""])
 
 
 def read_ds1(path: Path) -> DS1:
+    """A DS1 file; one written before the language state was kept (no ``language_p`` and
+    ``language_recency`` columns) reads with ``language_p`` = ``language`` and recency 0,
+    which only the ``window`` layout (that ignores both) may train on."""
     with path.open(newline="", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
     t = np.array([float(r["t_s"]) for r in rows])
-    comps = np.array([[float(r["mutual_gaze"]), float(r["confirmatory_gaze"]), float(r["language"])] for r in rows])
+    old = {"language_p": "language", "language_recency": None}
+    comps = np.array([[float(r[c] if c in r else (r[str(old[c])] if old[c] else 0.0))
+                       for c in CHANNELS] for r in rows])
     level = np.array([LEVELS.index(r["level"]) if r["level"] else -1 for r in rows], dtype=np.int8)
-    return DS1(path.stem, t, comps.reshape(-1, 3), tuple(r["gaze_direction"] for r in rows), level)
+    return DS1(path.stem, t, comps.reshape(-1, len(CHANNELS)), tuple(r["gaze_direction"] for r in rows), level)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -147,16 +142,18 @@ def fit_forest(x: np.ndarray, y: np.ndarray, spec: ForestSpec, seed: int) -> Any
     return rf
 
 
-def stack(ds1s: Sequence[DS1], window_len: int, language_neutral: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Windows, level indices and group (recording index) of the labelled ticks of ``ds1s``."""
-    xs, levels, groups = [], [], []
+def stack(ds1s: Sequence[DS1], layout: FeatureLayout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fusion inputs (``layout``'s rows), level indices and group (recording index) of the
+    labelled ticks of ``ds1s``."""
+    xs, levels, groups = [np.zeros((0, layout.n_features), np.float32)], [], []
     for gi, d in enumerate(ds1s):
-        w = windows_from_ds1(d, window_len, language_neutral)
+        w = layout.rows(d.components)
         keep = d.labelled
         xs.append(w[keep])
         levels.append(d.level[keep])
         groups.append(np.full(int(keep.sum()), gi))
-    return np.vstack(xs), np.concatenate(levels).astype(np.int64), np.concatenate(groups)
+    return (np.vstack(xs), np.concatenate(levels or [np.zeros(0)]).astype(np.int64),
+            np.concatenate(groups or [np.zeros(0, int)]))
 
 
 def help_target(levels: np.ndarray) -> np.ndarray:

@@ -27,6 +27,7 @@ import numpy as np
 from helpcue.bundle import BundleRef, read_manifest, resolve_bundle
 from helpcue.errors import BundleError, InputError
 from helpcue.fusion import LEVEL_NAMES, MODALITIES, FusionModel
+from helpcue.fusion_input import FeatureLayout
 from helpcue.inputs import GazeSample, NeedEstimate, RobotSpeech, Utterance
 from helpcue.session import MAX_SNAPSHOT_LEAD_S, SessionState, Tick
 from helpcue.text import TextClassifier
@@ -71,10 +72,7 @@ class NeedEngine:
         ref = read_manifest(folder)
         comps = ref.manifest["components"]
         text = TextClassifier.load(folder, comps["text"])
-        language = ref.params.language
-        fusion = FusionModel.load(
-            folder, comps["fusion"], window_len=ref.params.fusion.window_len, language_neutral=language.neutral
-        )
+        fusion = FusionModel.load(folder, comps["fusion"], layout=FeatureLayout.of(ref.params))
         return cls(ref, text, fusion)
 
     def new_session(

@@ -1,16 +1,17 @@
-"""Fusion: a window of component outputs → the fusion model (ONNX) → P(needs help).
+"""Fusion: the component outputs' features → the fusion model (ONNX) → P(needs help).
 
-The window holds the last ``window_len`` fused samples of (mutual, confirmatory,
-language), oldest first, flattened time-major: ``[m0, c0, l0, m1, c1, l1, ...]``. The
+What the model reads is the bundle's :class:`~helpcue.fusion_input.FeatureLayout`: the
+paper's window of the last ``window_len`` ticks of (mutual, confirmatory, language), or
+the ``conversation`` layout (the gaze window and the language evidence now). The
 model (monotone gradient-boosted trees, or the paper's random forest) is either *binary*
 (classes 0 = no help, 1 = needs help) or trained on the paper's five *levels* (Flow, 0,
 1, 2, 3); with levels, P(needs help) = P(2) + P(3). A bundle may calibrate the model's
 output: ``components.fusion.calibration = {"kind": "platt", "a": a, "b": b}`` gives
 ``P = sigmoid(a * logit(p) + b)`` (``a > 0``, so the order of P is kept).
 
-Attribution: for each modality, the same window with that modality's columns set to its
-neutral value (0 for the gaze models, the language neutral for language) is scored in
-the same onnxruntime call; the attribution is the drop in P(needs help).
+Attribution: for each modality, the same input with that modality's columns set to their
+neutral values (0 for the gaze models, the language neutral and recency 0 for language)
+is scored in the same onnxruntime call; the attribution is the drop in P(needs help).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from helpcue.errors import BundleError
+from helpcue.fusion_input import FeatureLayout
 from helpcue.onnx_runtime import create_session
 
 __all__ = ["LEVEL_NAMES", "MODALITIES", "NEED_LEVELS", "FusionModel", "FusionOutput"]
@@ -45,22 +47,23 @@ class FusionOutput:
 class FusionModel:
     """The fusion forest of a bundle, run with onnxruntime on batches of windows."""
 
-    def __init__(self, session: Any, *, target: str, classes: Sequence[Any], window_len: int, neutral: Sequence[float],
+    def __init__(self, session: Any, *, target: str, classes: Sequence[Any], layout: FeatureLayout,
                  calibration: tuple[float, float] | None = None):
         self._session = session
         #: Platt scaling (a, b) applied to the model's P(needs help), or None.
         self.calibration = calibration
         self.target = target
-        self.window_len = window_len
-        self.n_features = 3 * window_len
+        self.layout = layout
+        self.window_len = layout.window_len
+        self.n_features = layout.n_features
         self._input = session.get_inputs()[0].name
         outs = [o.name for o in session.get_outputs()]
         self._prob_output = "probabilities" if "probabilities" in outs else outs[-1]
         shape = session.get_inputs()[0].shape
         if len(shape) != 2 or (isinstance(shape[1], int) and shape[1] != self.n_features):
             raise BundleError(
-                f"fusion model input shape {shape} does not match window_len={window_len} "
-                f"(expected [N, {self.n_features}])",
+                f"fusion model input shape {shape} does not match window_len={layout.window_len} "
+                f"(the {layout.kind} layout: expected [N, {self.n_features}])",
                 field="components.fusion",
             )
         cls = [str(c) for c in classes]
@@ -79,12 +82,8 @@ class FusionModel:
             self._help_cols = [LEVEL_NAMES.index(lv) for lv in sorted(NEED_LEVELS)]
         else:
             raise BundleError(f"expected target 'binary' or 'levels', got {target!r}", field="components.fusion.target")
-        self._neutral = np.asarray(neutral, dtype=np.float32)
-
     @classmethod
-    def load(
-        cls, bundle_dir: Path, entry: Mapping[str, Any], *, window_len: int, language_neutral: float
-    ) -> FusionModel:
+    def load(cls, bundle_dir: Path, entry: Mapping[str, Any], *, layout: FeatureLayout) -> FusionModel:
         try:
             file = entry["file"]
             target = entry["target"]
@@ -92,13 +91,11 @@ class FusionModel:
         except KeyError as exc:
             raise BundleError(f"missing key {exc.args[0]!r}", field="components.fusion") from None
         session = create_session(bundle_dir / str(file), field="components.fusion.file")
-        return cls(
-            session, target=str(target), classes=classes, window_len=window_len, neutral=(0.0, 0.0, language_neutral),
-            calibration=_calibration(entry.get("calibration")),
-        )
+        return cls(session, target=str(target), classes=classes, layout=layout,
+                   calibration=_calibration(entry.get("calibration")))
 
     def predict(self, windows: np.ndarray) -> FusionOutput:
-        """Score ``windows`` (n, 3 * window_len) with attributions, in one ONNX call."""
+        """Score ``windows`` (n, n_features: rows of the layout) with attributions, in one ONNX call."""
         x = np.ascontiguousarray(windows, dtype=np.float32)
         n = x.shape[0]
         if x.ndim != 2 or x.shape[1] != self.n_features:
@@ -107,8 +104,9 @@ class FusionModel:
             return FusionOutput(np.zeros(0), np.zeros((0, 3)), None if self.target == "binary" else np.zeros((0, 5)))
         batch = np.empty((4, n, self.n_features), dtype=np.float32)
         batch[:] = x
-        for m in range(3):
-            batch[m + 1, :, m::3] = self._neutral[m]
+        neutral = self.layout.neutral_row
+        for m, cols in enumerate(self.layout.modality_columns):
+            batch[m + 1][:, cols] = neutral[cols]
         probs = self._session.run([self._prob_output], {self._input: batch.reshape(4 * n, self.n_features)})[0]
         probs = np.asarray(probs, dtype=np.float64).reshape(4, n, -1)
         p_help = probs[:, :, self._help_cols].sum(axis=2)

@@ -19,7 +19,9 @@ from typing import Any, Literal, TypeVar, get_args, get_origin
 from helpcue.errors import ParameterError
 
 __all__ = [
+    "CONVERSATION_LANGUAGE_FEATURES",
     "DIRECTIONS",
+    "FUSION_LAYOUTS",
     "TASK_DIRECTIONS_DEFAULT",
     "CalibrationParams",
     "EngineParams",
@@ -162,12 +164,15 @@ class LanguageParams:
     After an utterance ends, its P(help) is held and decays to ``neutral`` over
     ``horizon_s``: ``hold`` keeps it unchanged then drops to neutral, ``linear`` ramps
     down to neutral, ``exponential`` decays as ``exp(-4 dt / horizon_s)``. Before any
-    utterance the output is ``neutral`` (see ``helpcue.interpolation``).
+    utterance the output is ``neutral`` (see ``helpcue.interpolation``). The utterance
+    in force is the latest one; with ``skip_fillers``, an utterance of hesitation sounds
+    only ("um", "hmm": ``helpcue.interpolation.FILLER_WORDS``) does not replace it.
     """
 
     interpolation: Literal["hold", "linear", "exponential"] = "linear"
     horizon_s: float = 8.0
     neutral: float = 0.0
+    skip_fillers: bool = False
 
     def __post_init__(self) -> None:
         if self.interpolation not in ("hold", "linear", "exponential"):
@@ -178,24 +183,45 @@ class LanguageParams:
         _in_range(self, "neutral", 0.0, 1.0)
 
 
+#: The fusion input layouts (:class:`FusionParams`, ``helpcue.fusion.FeatureLayout``).
+FUSION_LAYOUTS: tuple[str, ...] = ("window", "conversation")
+#: Language features of the ``conversation`` layout, after the gaze window.
+CONVERSATION_LANGUAGE_FEATURES: tuple[str, ...] = ("language", "language_p", "language_recency")
+
+
 @dataclass(frozen=True, kw_only=True)
 class FusionParams:
-    """Sliding window and fusion: ``window_len`` samples of (mutual, confirmatory,
-    language) at ``rate_hz``, concatenated oldest first, into the random forest.
-    ``threshold`` on P(needs help) gives the decision."""
+    """Sliding window and fusion at ``rate_hz``; ``threshold`` on P(needs help) gives the
+    decision. ``layout`` says what the fusion model reads (``helpcue.fusion``):
+
+    * ``window`` (the paper's): the last ``window_len`` samples of (mutual,
+      confirmatory, language), oldest first — ``3 * window_len`` features; a request's
+      language values stay in the window for ``window_len`` ticks after the user has
+      moved on;
+    * ``conversation``: the last ``window_len`` samples of (mutual, confirmatory), then
+      the language evidence *now* (:data:`CONVERSATION_LANGUAGE_FEATURES`): the
+      interpolated language value, the P(help) of the utterance in force and how recent
+      it is — ``2 * window_len + 3`` features; what the user said last decides, as soon
+      as it is heard.
+    """
 
     rate_hz: float = 10.0
     window_len: int = 20
     threshold: float = 0.5
+    layout: Literal["window", "conversation"] = "window"
 
     def __post_init__(self) -> None:
         _in_range(self, "rate_hz", 0.1, 100.0)
         if not 1 <= self.window_len <= 1000:
             raise ParameterError(f"expected 1..1000, got {self.window_len}", field="window_len")
         _in_range(self, "threshold", 0.0, 1.0)
+        if self.layout not in FUSION_LAYOUTS:
+            raise ParameterError(f"expected one of {FUSION_LAYOUTS}, got {self.layout!r}", field="layout")
 
     @property
     def n_features(self) -> int:
+        if self.layout == "conversation":
+            return 2 * self.window_len + len(CONVERSATION_LANGUAGE_FEATURES)
         return 3 * self.window_len
 
 

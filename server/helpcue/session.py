@@ -39,10 +39,11 @@ import numpy as np
 
 from helpcue.calibration import CenterCalibrator
 from helpcue.errors import InputError, LimitError, OrderError
+from helpcue.fusion_input import FeatureLayout
 from helpcue.gaze_analyzer import GazeAnalyzer
 from helpcue.gaze_models import GazeClassifier
 from helpcue.inputs import MAX_TEXT_CHARS, MAX_TIME_S, GazeSample, RobotSpeech, Utterance, check_time
-from helpcue.interpolation import language_value
+from helpcue.interpolation import language_value, recency, supersedes
 from helpcue.params import EngineParams
 from helpcue.snapshots import Fields, check_number, decode_snapshot
 
@@ -79,11 +80,15 @@ class Tick:
     language: float
     gaze_direction: str
     last_utterance: str
-    window: np.ndarray  # (3 * window_len,), float32, oldest first
+    window: np.ndarray  # the fusion input (helpcue.fusion_input.FeatureLayout), float32
     #: Where Center was at this tick (gaze angles), None while auto calibration searches.
     center: tuple[float, float] | None = None
     #: How Center was found: ``fixed``, ``auto`` or ``searching``.
     center_source: str = "fixed"
+    #: P(help) of the utterance in force (the language neutral before the first).
+    language_p: float = 0.0
+    #: How recently it ended (:func:`helpcue.interpolation.recency`).
+    language_recency: float = 0.0
 
 
 class SessionState:
@@ -129,6 +134,7 @@ class SessionState:
         # so the W samples oldest-first are always the contiguous rows pos .. pos + W.
         w = params.fusion.window_len
         self._wlen = w
+        self._layout = FeatureLayout(params.fusion, params.language.neutral)
         self._wbuf = np.empty((2 * w, 3), dtype=np.float32)
         self._wbuf[:] = (0.0, 0.0, params.language.neutral)
         self._wpos = 0
@@ -217,7 +223,8 @@ class SessionState:
             cur = self._lang_cur
             if cur is not None and end < cur[0]:
                 return  # superseded by a later utterance that has already been used
-            self._lang_cur = (end, p_help, utterance.text)
+            if cur is None or supersedes(utterance.text, self.params.language):
+                self._lang_cur = (end, p_help, utterance.text)
             return
         if len(self._lang) >= MAX_PENDING_UTTERANCES:
             raise LimitError(
@@ -271,7 +278,7 @@ class SessionState:
         gm = self.params.gaze_models
         lang_p = self.params.language
         analyzer, classifier = self.analyzer, self.classifier
-        buf, wlen = self._wbuf, self._wlen
+        buf, wlen, layout = self._wbuf, self._wlen, self._layout
         while True:
             k = self._k_next
             t_tick = k / rate
@@ -282,12 +289,22 @@ class SessionState:
             m, cg = classifier.values(t_tick, speaking)
             lang = self._lang
             while lang and lang[0][0] <= t_tick:
-                self._lang_cur = lang.pop(0)
+                u = lang.pop(0)
+                if self._lang_cur is None or supersedes(u[2], lang_p):
+                    self._lang_cur = u
             cur = self._lang_cur
-            lv = language_value(cur[1], t_tick - cur[0], lang_p) if cur is not None else lang_p.neutral
+            if cur is not None:
+                lv = language_value(cur[1], t_tick - cur[0], lang_p)
+                lp, lr = cur[1], recency(t_tick - cur[0], lang_p)
+            else:
+                lv, lp, lr = lang_p.neutral, lang_p.neutral, 0.0
             pos = self._wpos
             buf[pos] = buf[pos + wlen] = (m, cg, lv)
             pos = self._wpos = (pos + 1) % wlen
+            if layout.kind == "window":
+                window = buf[pos : pos + wlen].flatten()  # flatten copies
+            else:
+                window = layout.row(buf[pos : pos + wlen], np.array((m, cg, lv, lp, lr), dtype=np.float32))
             ticks.append(
                 Tick(
                     t_tick,
@@ -296,9 +313,11 @@ class SessionState:
                     lv,
                     analyzer.direction,
                     cur[2] if cur is not None else "",
-                    buf[pos : pos + wlen].flatten(),  # flatten copies
+                    window,
                     analyzer.center,
                     analyzer.center_source,
+                    lp,
+                    lr,
                 )
             )
             self._k_next = k + 1

@@ -11,7 +11,8 @@ loop and never on the engine thread that serves the sessions. In order:
    recorded beside the manifest (``bundle.sha256``), when there is one;
 3. ``onnx.text`` / ``onnx.fusion``: each model opens in onnxruntime and its declared
    inputs and outputs have the names, types and shapes the manifest implies (fusion:
-   ``[N, 3 * window_len]`` in, ``[N, len(classes)]`` probabilities out);
+   ``[N, n_features]`` in (the layout's: ``helpcue.fusion_input``), ``[N, len(classes)]``
+   probabilities out);
 4. ``golden.text`` / ``golden.fusion``: the manifest's golden inputs give its golden
    outputs within its tolerance;
 5. ``warm_up``: a short synthetic session runs every model once.
@@ -45,6 +46,7 @@ from helpcue.bundle import (
 from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, HelpcueError, InputError
 from helpcue.fusion import FusionModel
+from helpcue.fusion_input import FeatureLayout
 from helpcue.inputs import MAX_TEXT_CHARS, GazeSample, Utterance
 from helpcue.text import TextClassifier
 
@@ -214,10 +216,7 @@ def _check_digest(ref: BundleRef) -> Check:
 def _open_models(ref: BundleRef) -> NeedEngine:
     comps = ref.manifest["components"]
     text = TextClassifier.load(ref.path, comps["text"])
-    language = ref.params.language
-    fusion = FusionModel.load(
-        ref.path, comps["fusion"], window_len=ref.params.fusion.window_len, language_neutral=language.neutral
-    )
+    fusion = FusionModel.load(ref.path, comps["fusion"], layout=FeatureLayout.of(ref.params))
     return NeedEngine(ref, text, fusion)
 
 
@@ -267,11 +266,12 @@ def _check_fusion_io(fusion: FusionModel, ref: BundleRef) -> Check:
     entry = ref.manifest["components"]["fusion"]
     ins, outs = _io(_onnx(fusion))
     where = "components.fusion.file"
-    n_features = 3 * ref.params.fusion.window_len
+    fp = ref.params.fusion
+    n_features = fp.n_features
     declared = entry.get("n_features", n_features)
     if declared != n_features:
-        raise BundleError(f"manifest says {declared} features, but engine.fusion.window_len="
-                          f"{ref.params.fusion.window_len} makes {n_features}", field="components.fusion.n_features")
+        raise BundleError(f"manifest says {declared} features, but the {fp.layout} layout of engine.fusion.window_len="
+                          f"{fp.window_len} makes {n_features}", field="components.fusion.n_features")
     if len(ins) != 1:
         raise BundleError(f"expected one input, got {sorted(ins)}", field=where)
     _expect(next(iter(ins.values())), where, type_="tensor(float)", dims=[None, n_features])
