@@ -121,9 +121,10 @@ def test_the_paired_f1_difference_interval() -> None:
     assert lo <= hi < 0.0
 
 
-def _held(fusion: float, language: float, ci: tuple[float, float] | None) -> dict[str, object]:
-    rep: dict[str, object] = {"fusion": {"f1": fusion, "false_alarm_rate": 0.05}, "language_alone": {"f1": language},
-                              "always_help": {"f1": 0.25}, "recordings": 10}
+def _held(fusion: float | None, language: float | None, ci: tuple[float, float] | None, *,
+          false_alarms: float = 0.05, always: float | None = 0.25) -> dict[str, object]:
+    rep: dict[str, object] = {"fusion": {"f1": fusion, "false_alarm_rate": false_alarms},
+                              "language_alone": {"f1": language}, "always_help": {"f1": always}, "recordings": 10}
     if ci is not None:
         rep["fusion_minus_language_f1_ci95"] = list(ci)
     return rep
@@ -138,6 +139,23 @@ def test_guard_rails_refuse_a_fusion_worse_than_language_beyond_chance() -> None
     assert not rails["passed"]
     rails = stage2.guard_rails({"real_input": _held(0.24, 0.20, (0.01, 0.08))}, budget=0.1)
     assert not rails["passed"] and "always 'needs help'" in rails["reasons"][0]
+
+
+def test_guard_rails_judge_every_scenario_kind_and_its_false_alarms() -> None:
+    """One kind over the false-alarm budget refuses the bundle, however good the others are;
+    a kind with nothing to find (users who never ask) is judged on false alarms alone."""
+    good = _held(0.70, 0.60, (0.02, 0.15))
+    rails = stage2.guard_rails({"real_input/dense": good, "real_input/calm_only": _held(None, None, None, always=0.0,
+                                                                                         false_alarms=0.04)},
+                               budget=0.1)
+    assert rails["passed"], rails
+    rails = stage2.guard_rails({"real_input/dense": good, "real_input/calm_only": _held(None, None, None, always=0.0,
+                                                                                         false_alarms=0.12)},
+                               budget=0.1)
+    assert not rails["passed"] and rails["reasons"] == [
+        "real_input/calm_only: the threshold flags 12.0 % of calm ticks, over the 10 % budget"]
+    rails = stage2.guard_rails({"real_input/dense": _held(0.70, 0.60, (0.02, 0.15), false_alarms=0.11)}, budget=0.1)
+    assert not rails["passed"] and "over the 10 % budget" in rails["reasons"][0]
 
 
 def test_threshold_meets_the_budget_on_its_training_data() -> None:

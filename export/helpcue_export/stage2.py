@@ -153,20 +153,27 @@ def level_names(levels: np.ndarray) -> list[str]:
 def guard_rails(heldout: dict[str, dict[str, Any]], *, budget: float, min_gain_over_always: float = 0.0
                 ) -> dict[str, Any]:
     """Whether a bundle may be written, from its held-out reports (:func:`ds1_report` or
-    ``evaluate_engine`` results, one per held-out set): on every set its fusion must beat
-    always-help (by more than ``min_gain_over_always``) and must not be worse than
-    language alone. "Worse" is judged on the paired 95 % interval over held-out
-    participants of F1(fusion) − F1(language alone) when the report has one: an interval
-    wholly below 0 refuses the bundle; a lower F1 whose interval reaches 0 (a difference
-    the held-out participants cannot tell from chance) is a warning, recorded in the
-    manifest. Without an interval any lower F1 refuses. A false-alarm rate over ``budget``
-    is a warning."""
+    ``evaluate_engine`` results, one per held-out set, or per scenario kind of a set:
+    ``"real_input/dense"``): on every one its fusion must beat always-help (by more than
+    ``min_gain_over_always``), must not be worse than language alone, and must not flag
+    more than ``budget`` of its calm ticks. "Worse" is judged on the paired 95 % interval
+    over held-out participants of F1(fusion) − F1(language alone) when the report has one:
+    an interval wholly below 0 refuses the bundle; a lower F1 whose interval reaches 0 (a
+    difference the held-out participants cannot tell from chance) is a warning, recorded
+    in the manifest. Without an interval any lower F1 refuses. A report with no tick that
+    needs help (a kind whose users never ask) is judged on its false alarms only."""
     reasons: list[str] = []
     warnings: list[str] = []
     for name, rep in heldout.items():
         f = rep["fusion"]["f1"]
         lang = rep["language_alone"]["f1"]
         always = rep["always_help"]["f1"]
+        fa = rep["fusion"]["false_alarm_rate"]
+        if fa is not None and fa > budget:
+            reasons.append(f"{name}: the threshold flags {100 * fa:.1f} % of calm ticks, over the "
+                           f"{100 * budget:.0f} % budget")
+        if not always:  # no tick needs help: nothing to find, only false alarms to avoid
+            continue
         if f is None:
             reasons.append(f"{name}: the fusion's F1 is undefined (it never says 'needs help', or no tick needs help)")
             continue
@@ -181,8 +188,4 @@ def guard_rails(heldout: dict[str, dict[str, Any]], *, budget: float, min_gain_o
                                 f"difference [{ci[0]:+.3f}, {ci[1]:+.3f}])")
         if always is not None and f <= always + min_gain_over_always:
             reasons.append(f"{name}: fusion F1 {f:.3f} is no better than always 'needs help' ({always:.3f})")
-        fa = rep["fusion"]["false_alarm_rate"]
-        if fa is not None and fa > budget:
-            warnings.append(f"{name}: the threshold flags {100 * fa:.1f} % of calm ticks, over the "
-                            f"{100 * budget:.0f} % budget")
     return {"passed": not reasons, "reasons": reasons, "warnings": warnings, "budget": budget}
