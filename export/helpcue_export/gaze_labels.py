@@ -6,7 +6,8 @@ gaze_angle_x, gaze_angle_y``, read by :func:`helpcue.openface.read_openface_csv`
 ``labels.csv`` (``start_s,end_s,level``, read by :func:`helpcue.recordings.labels.read_labels_csv`).
 Each participant becomes one :class:`~helpcue.recordings.folders.Recording` with its gaze
 and labels, **no utterances and no robot speech** (the data has no speech), Center found
-automatically (the recording's default), and its duration the later of the last gaze
+automatically whatever the bundle's default (OpenFace's vertical bias, ``docs/calibration.md``),
+and its duration the later of the last gaze
 sample and the last label's end.
 
 The badrobotsIRL set (MIT; ``data/gaze_labels/badrobots/NOTICE.md``) is vendored under
@@ -22,6 +23,7 @@ import logging
 import re
 from pathlib import Path
 
+from helpcue.calibration import CenterSetting
 from helpcue.openface import read_openface_csv
 from helpcue.recordings.folders import GAZE_FILE, LABELS_FILE, Recording
 from helpcue.recordings.labels import read_labels_csv
@@ -54,7 +56,7 @@ def read_gaze_label_folder(folder: Path) -> Recording:
     ends = [gaze[-1].t_s if gaze else 0.0, labels[-1].end_s if labels else 0.0]
     metadata = {"source": _SOURCE, "gaze": "real: OpenFace 2.x gaze angles", "speech": "none",
                 "labels": "real: hand-coded confusion, frustration or quitting = level 3, the rest 0"}
-    return Recording(folder.name, gaze, (), (), labels, max(ends), metadata)
+    return Recording(folder.name, gaze, (), (), labels, max(ends), metadata, CenterSetting("auto"))
 
 
 def read_gaze_label_set(folder: Path) -> list[Recording]:
@@ -70,22 +72,23 @@ def read_gaze_label_set(folder: Path) -> list[Recording]:
     return [read_gaze_label_folder(p) for p in sorted(parts, key=_participant_order)]
 
 
-def badrobots_dir() -> Path | None:
+def badrobots_dir(*, vendored_dir: Path = VENDORED_DIR) -> Path | None:
     """The badrobotsIRL folder to read: the vendored copy, else the shared one, else None."""
-    for folder in (VENDORED_DIR, shared_data_dir() / BADROBOTS):
+    for folder in (vendored_dir, shared_data_dir() / BADROBOTS):
         if folder.is_dir():
             return folder
     return None
 
 
-def load_badrobots() -> list[Recording]:
+def load_badrobots(*, vendored_dir: Path = VENDORED_DIR) -> list[Recording]:
     """The badrobotsIRL participants as recordings (see the module docstring), or ``[]``
-    with a warning naming both places looked in when neither holds the set."""
-    folder = badrobots_dir()
+    with a warning naming both places looked in when neither holds the set.
+    ``vendored_dir`` is where the vendored copy is looked for first."""
+    folder = badrobots_dir(vendored_dir=vendored_dir)
     if folder is None:
         logger.warning("the badrobotsIRL gaze-label set is in neither %s nor %s: no participants read",
-                       VENDORED_DIR, shared_data_dir() / BADROBOTS)
+                       vendored_dir, shared_data_dir() / BADROBOTS)
         return []
-    if folder != VENDORED_DIR:
-        logger.info("the vendored badrobotsIRL copy is missing; reading %s", folder)
+    if folder != vendored_dir:
+        logger.warning("the vendored badrobotsIRL copy (%s) is missing; reading %s", vendored_dir, folder)
     return read_gaze_label_set(folder)
