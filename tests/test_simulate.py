@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import csv
 import dataclasses
 import functools
@@ -16,7 +17,9 @@ import pytest
 from helpcue.errors import InputError, ParameterError
 from helpcue.recordings.folders import Recording, read_recording_dir
 from helpcue.recordings.labels import LEVELS, level_indices_at
+from helpcue_export.scenarios import SIMULATED_SCENARIOS, load_closers
 from helpcue_export.simulate import DEFAULT_UTTERANCES_CSV, SimulatorParams, main, simulate_participants, summarize
+from helpcue_export.simulate_params import SPEAKING_SCENARIOS
 
 FIXTURE = Path(__file__).parent / "data" / "sim_utterances.csv"
 
@@ -88,11 +91,15 @@ def test_labels_cover_every_second_in_whole_seconds() -> None:
 def test_speakers_ask_and_silent_participants_never_reach_level_3() -> None:
     for rec in _cohort(1):
         threes = [s for s in rec.labels if s.level == "3"]
+        kinds = rec.metadata["utterance_kinds"]
         if not rec.metadata["effects"]["speaks"]:
             assert rec.utterances == () and threes == []
             continue
+        if rec.metadata["scenario"] == "calm_only":  # they never make the request level 3 is
+            assert threes == [] and rec.utterances
+            assert set(kinds) <= {"acknowledgement", "statement"}
+            continue
         assert threes, rec.name
-        kinds = rec.metadata["utterance_kinds"]
         starts = sorted(zip((u.start_s for u in rec.utterances), kinds, strict=True))
         for span in threes:  # level 3 = a verbal request to the robot, which answers
             asks = [t for t, k in starts if span.start_s <= t < span.end_s and k in ("help_request", "clarification")]
@@ -100,22 +107,102 @@ def test_speakers_ask_and_silent_participants_never_reach_level_3() -> None:
         assert rec.robot_speech
 
 
+def _closers(split: str) -> set[str]:
+    return {t for texts in load_closers(split).values() for t in texts}
+
+
 def test_heldout_participants_only_say_heldout_sentences() -> None:
-    train, held = _texts(FIXTURE, "train"), _texts(FIXTURE, "heldout")
+    train, held = _texts(FIXTURE, "train") | _closers("train"), _texts(FIXTURE, "heldout") | _closers("heldout")
     said_train = {u.text for r in _cohort(1, "train") for u in r.utterances}
     said_held = {u.text for r in _cohort(1, "heldout") for u in r.utterances}
     assert said_train and said_held
     assert said_train <= train and said_held <= held
     assert not said_held & said_train
+    assert said_held & _closers("heldout")  # the conversation scenarios' closers are said, of the split's own
 
 
 def test_default_utterance_set_split_hygiene() -> None:
     held = simulate_participants(8, seed=5, split="heldout")
-    train_texts = _texts(DEFAULT_UTTERANCES_CSV, "train")
+    train_texts = _texts(DEFAULT_UTTERANCES_CSV, "train") | _closers("train")
     said = [u.text for r in held for u in r.utterances]
     assert said
-    assert set(said) <= _texts(DEFAULT_UTTERANCES_CSV, "heldout")
+    assert set(said) <= _texts(DEFAULT_UTTERANCES_CSV, "heldout") | _closers("heldout")
     assert not set(said) & train_texts
+
+
+def test_every_scenario_in_a_cohort() -> None:
+    """A cohort of 21: the paper's 4 silent participants, the 17 speakers spread over the
+    six speaking scenarios in exact counts (equal shares: 3 each, one of them 2)."""
+    for seed in (1, 2):
+        counts = collections.Counter(r.metadata["scenario"] for r in _cohort(seed))
+        assert counts["never_speaks"] == 4 and set(counts) == set(SIMULATED_SCENARIOS)
+        assert sorted(counts[s] for s in SPEAKING_SCENARIOS) == [2, 3, 3, 3, 3, 3]
+        for rec in _cohort(seed):
+            assert (rec.metadata["scenario"] == "never_speaks") == (not rec.metadata["effects"]["speaks"])
+    only_sparse = SimulatorParams(scenario_share=(1.0, 0.0, 0.0, 0.0, 0.0, 0.0), camera_rate_hz=2.0)
+    assert {r.metadata["scenario"] for r in simulate_participants(21, seed=1, params=only_sparse,
+                                                                   utterances_csv=FIXTURE)} == {"sparse",
+                                                                                                "never_speaks"}
+
+
+def _of(scenario: str, seeds: tuple[int, ...] = (1, 2, 3)) -> list[Recording]:
+    return [r for seed in seeds for r in _cohort(seed) if r.metadata["scenario"] == scenario]
+
+
+def _need_ends(rec: Recording) -> list[float]:
+    """Times at which a need (levels 2-3) turns into calm time (not at the session's end)."""
+    need = [s.level in ("2", "3") for s in rec.labels]
+    pairs = zip(rec.labels[:-1], need[:-1], need[1:], strict=True)
+    return [a.end_s for a, na, nb in pairs if na and not nb]
+
+
+def test_dense_talk_and_calm_runs_follow_the_labels() -> None:
+    """Dense talk: pauses of 2-5 s from one utterance's end to the next's start (unless the
+    robot speaks between, or a need starts or ends); help kinds only in need time, calm
+    kinds in calm time, and a closer said as each need ends."""
+    p = SimulatorParams()
+    for scenario in ("dense", "calm_runs"):
+        recs = _of(scenario)
+        assert len(recs) >= 6
+        pauses = []
+        for rec in recs:
+            kinds = rec.metadata["utterance_kinds"]
+            us = list(zip(rec.utterances, kinds, strict=True))
+            codes = level_indices_at(rec.labels, np.array([u.start_s for u in rec.utterances]))
+            for (u, kind), code in zip(us, codes, strict=True):
+                if kind in ("clarification", "uncertainty", "help_request"):
+                    assert LEVELS[code] in ("2", "3"), (rec.name, u)
+                elif kind in ("acknowledgement", "statement"):
+                    assert LEVELS[code] in ("flow", "0", "1"), (rec.name, u)
+            for end in _need_ends(rec):
+                after = [(u.start_s, k) for u, k in us if end <= u.start_s]
+                robot_busy = any(r.start_s < end + 0.5 and r.end_s > end for r in rec.robot_speech)
+                if after and not robot_busy:
+                    assert after[0][0] == pytest.approx(end, abs=1e-3) and after[0][1] in ("thanks", "retract")
+            pauses += [b.start_s - a.end_s for a, b in itertools.pairwise(rec.utterances)
+                       if not any(a.end_s <= r.start_s < b.start_s for r in rec.robot_speech)]
+        inside = np.mean([p.dense_pause_s[0] - 1e-3 <= x <= p.dense_pause_s[1] + 1e-3 for x in pauses])
+        assert inside > (0.75 if scenario == "dense" else 0.6), (scenario, inside)
+
+
+def test_retracted_requests_end_the_need_and_silences_follow_requests() -> None:
+    p = SimulatorParams()
+    for rec in _of("retracted"):
+        kinds = rec.metadata["utterance_kinds"]
+        closers = [u for u, k in zip(rec.utterances, kinds, strict=True) if k in ("retract", "thanks")]
+        for span in (s for s in rec.labels if s.level == "3"):
+            # the stay ends in the second its closer starts; a request stands before it
+            after = [u for u in closers if span.end_s <= u.start_s < span.end_s + 1.0]
+            assert after or span.end_s == rec.duration_s, (rec.name, span)
+    quiet = []
+    for rec in _of("silence_after_request"):
+        threes = [s for s in rec.labels if s.level == "3"]
+        asks = [next(u for u in rec.utterances if u.start_s >= span.start_s) for span in threes]  # to the robot
+        for ask in asks:
+            nxt = [u for u in rec.utterances if u.start_s > ask.end_s]
+            if nxt and nxt[0] not in asks:  # only a new request (a new need) breaks the silence
+                quiet.append(nxt[0].start_s - ask.end_s)
+    assert len(quiet) >= 3 and min(quiet) >= p.silence_after_request_s[0]
 
 
 def test_speech_timing_and_no_overlaps() -> None:

@@ -19,9 +19,11 @@ from helpcue.recordings.folders import Recording
 from helpcue.recordings.labels import LEVELS, NEED_LEVELS, level_indices_at
 from helpcue.scoring.metrics import flip_bounds, labelled_report
 
+from helpcue_export.evaluate_scenarios import ScenarioSession, render_scenarios, scenario_report
 from helpcue_export.metrics import bootstrap_f1_ci, prf
+from helpcue_export.scenarios import scenario_of
 
-__all__ = ["PAPER_TABLE", "baseline_table", "evaluate_engine", "missing_part_warning", "paper_table",
+__all__ = ["PAPER_TABLE", "baseline_table", "evaluate_engine", "heldout_report", "missing_part_warning", "paper_table",
            "real_input_report", "render_markdown", "run_recording"]
 
 #: The paper's Table 1 (precision, recall, F1), for side-by-side reporting.
@@ -57,7 +59,8 @@ def run_recording(engine: NeedEngine, rec: Recording) -> dict[str, np.ndarray]:
     }
 
 
-def evaluate_engine(engine: NeedEngine, recordings: Sequence[Recording], *, seed: int = 0) -> dict[str, Any]:
+def evaluate_engine(engine: NeedEngine, recordings: Sequence[Recording], *, seed: int = 0,
+                    runs: Sequence[dict[str, np.ndarray]] | None = None) -> dict[str, Any]:
     """Every labelled tick of ``recordings`` through the deployed engine, scored.
 
     ``table``: precision/recall/F1 (95 % interval over recordings) and false-alarm rate of
@@ -68,11 +71,12 @@ def evaluate_engine(engine: NeedEngine, recordings: Sequence[Recording], *, seed
     is :func:`helpcue.scoring.metrics.labelled_report`:
     the fusion beside language alone and always-help, false alarms on calm ticks, mean
     P(need) in need and calm time, and the delay from a need's start to its first flag.
+    ``runs``: the recordings' :func:`run_recording` results, when they are at hand.
     """
     cols: dict[str, list[np.ndarray]] = {}
     groups = []
     for gi, rec in enumerate(recordings):
-        r = run_recording(engine, rec)
+        r = runs[gi] if runs is not None else run_recording(engine, rec)
         keep = r["level"] >= 0
         for k, v in r.items():
             cols.setdefault(k, []).append(v[keep])
@@ -121,6 +125,18 @@ _NAMES = {
 }
 
 
+def heldout_report(engine: NeedEngine, recordings: Sequence[Recording], *, seed: int = 0) -> dict[str, Any]:
+    """:func:`evaluate_engine` of a held-out set, and, when its sessions name their
+    scenarios (simulated and real-input ones do), the per-scenario report under
+    ``scenarios`` (:func:`helpcue_export.evaluate_scenarios.scenario_report`)."""
+    runs = [run_recording(engine, r) for r in recordings]
+    report = evaluate_engine(engine, recordings, seed=seed, runs=runs)
+    if recordings and all(scenario_of(r.metadata) != "unknown" for r in recordings):
+        sessions = [ScenarioSession(r, x) for r, x in zip(recordings, runs, strict=True)]
+        report["scenarios"] = scenario_report(sessions, threshold=engine.params.fusion.threshold)
+    return report
+
+
 def _f(v: Any, digits: int = 2) -> str:
     return "n/a" if v is None else f"{v:.{digits}f}"
 
@@ -163,8 +179,9 @@ def paper_table(held: dict[str, Any], rate_hz: Any) -> list[str]:
 
 def render_markdown(report: dict[str, Any]) -> str:
     """The report as markdown: its warnings (``report["warnings"]``: part of a set
-    missing), the real-input table (the headline), then the simulated sessions with the
-    paper's table beside them, then a lab's recordings.
+    missing), the real-input table (the headline) and its table per scenario, then the
+    simulated sessions with the paper's table beside them and their table per scenario,
+    then a lab's recordings.
 
     Every table shows the fusion beside its baselines: language alone and always "needs
     help" (the paper's table adds each component model).
@@ -187,11 +204,15 @@ def render_markdown(report: dict[str, Any]) -> str:
                 lines.append(f"| {name} | {rep['recordings']} | {_f(rep['fusion']['f1'])} | "
                              f"{_f(rep['language_alone']['f1'])} | {_f(rep['always_help']['f1'])} | "
                              f"{_f(rep['fusion']['false_alarm_rate'])} |")
+        if "scenarios" in real:
+            lines += ["", "### Real-input sessions by scenario", "", *render_scenarios(real["scenarios"])]
         lines.append("")
     sim = report.get("heldout", {}).get("simulated")
     if sim:
         lines += ["## Simulated sessions (held-out simulated participants; mechanics, not usefulness)", ""]
         lines += [*paper_table(sim, report.get("rate_hz", "?")), "", *baseline_table(sim), ""]
+        if "scenarios" in sim:
+            lines += ["### Simulated sessions by scenario", "", *render_scenarios(sim["scenarios"]), ""]
     rec = report.get("recordings") or report.get("heldout", {}).get("recordings")
     if rec:
         lines += ["## Recordings", "", *baseline_table(rec), ""]
@@ -230,8 +251,9 @@ def center_found_on_tracks(engine: NeedEngine, tracks: Sequence[Any]) -> dict[st
 
 def real_input_report(engine: NeedEngine, *, seed: int = 0) -> dict[str, Any] | None:
     """The real-input evaluation: every held-out real-input session on this machine
-    (:mod:`helpcue_export.real_input`), pooled and per gaze track, and the calibration on
-    the raw tracks. None when no session can be built here.
+    (:mod:`helpcue_export.real_input`), pooled, per gaze track and per scenario
+    (``scenarios``: :func:`helpcue_export.evaluate_scenarios.scenario_report`), and the
+    calibration on the raw tracks. None when no session can be built here.
 
     The set is :data:`helpcue_export.training_sets.REAL_INPUT` ``["heldout"]``: so many
     sessions on each of its gaze tracks. A track whose file is not on this machine (the
@@ -250,16 +272,21 @@ def real_input_report(engine: NeedEngine, *, seed: int = 0) -> dict[str, Any] | 
     if not folders:
         return None
     recs = [read_recording_dir(f) for f in folders]
+    runs = [run_recording(engine, r) for r in recs]
     tracks_of = [json.loads((f / "recording.json").read_text())["metadata"]["gaze_track"] for f in folders]
-    by_track = {t: evaluate_engine(engine, [r for r, tt in zip(recs, tracks_of, strict=True) if tt == t], seed=seed)
+    by_track = {t: evaluate_engine(engine, [r for r, tt in zip(recs, tracks_of, strict=True) if tt == t], seed=seed,
+                                   runs=[x for x, tt in zip(runs, tracks_of, strict=True) if tt == t])
                 for t in sorted(set(tracks_of))}
+    sessions = [ScenarioSession(r, x) for r, x in zip(recs, runs, strict=True)]
     loaded = {name: load_track(name) for name in TRACKS}
     tracks = [t for t in loaded.values() if t is not None]
     wanted = REAL_INPUT["heldout"]
     missing = {name: missing_track_reason(name) for name in wanted["tracks"] if loaded.get(name) is None}
     expected = int(wanted["per_track"]) * len(wanted["tracks"])
     report: dict[str, Any] = {
-        "all": evaluate_engine(engine, recs, seed=seed), "by_track": by_track, "sessions": describe(folders),
+        "all": evaluate_engine(engine, recs, seed=seed, runs=runs), "by_track": by_track,
+        "scenarios": scenario_report(sessions, threshold=engine.params.fusion.threshold),
+        "sessions": describe(folders),
         "tracks": sorted(set(tracks_of)), "center": center_found_on_tracks(engine, tracks),
         "sessions_expected": expected, "missing_tracks": missing, "warnings": []}
     if missing or len(folders) < expected:

@@ -11,21 +11,31 @@ speech on real gaze**. Each session is a recording folder (``docs/recordings.md`
   conversation (FACSvatar, LGPL-3.0: read from ``../shared/data`` when present, never
   vendored, evaluation only);
 * ``speech.wav`` — 16 kHz mono: utterances of our labelled text set
-  (``data/text/utterances.csv``; the ``train`` split for training sessions, ``heldout``
-  for evaluation) spoken by espeak-ng with a seeded voice and rate per session, over a
+  (``data/text/utterances.csv``) and the closers written for this project
+  (``data/text/closers.csv``), **of the session's split only** (``train`` for training
+  sessions, ``heldout`` for evaluation), spoken by espeak-ng with a voice
+  (:data:`VOICES`) and a rate (:data:`RATE_WPM`) drawn per session from its seed, over a
   faint seeded noise floor;
 * ``transcript.csv`` — what the server hears: ``speech.wav`` through the server's own
   voice-activity detection and speech recognition, with the default bundle's task
   vocabulary (``data/text/task_vocabulary.txt``; :func:`transcribe_like_the_server`);
-* ``script.csv`` — what was said, when, and its label (for reference);
-* ``labels.csv`` — a help request (label 1) means *needs help* (level 3) from its start
-  until the next utterance starts or :data:`NEED_HORIZON_S` after it ends, whichever is
-  first; everything else is ``flow``;
-* ``recording.json`` — name, duration and how the session was made (``metadata``).
+* ``script.csv`` — what was said, when, its label and its role (``help``, ``calm``,
+  ``retract``, ``thanks``; for reference and for the per-scenario evaluation);
+* ``labels.csv`` — :func:`labels_of`: a help request (label 1) means *needs help*
+  (level 3) from its start until the next utterance starts or :data:`NEED_HORIZON_S`
+  after it ends, whichever is first; everything else (calm remarks, closers, silence)
+  is ``flow``;
+* ``recording.json`` — name, duration and how the session was made (``metadata``, whose
+  ``scenario`` and ``plan`` both name the session's scenario).
 
-Session plans (:data:`PLANS`, seeded): ``mixed`` (help and calm talk interleaved),
-``calm_then_help``, ``help_then_calm``, ``silent_stretches`` (long quiet gaps) and
-``never_speaks`` (no speech at all). Rendering is deterministic given the seed, the
+Scenarios (:data:`PLANS`, :mod:`helpcue_export.scenarios`; a set's sessions take them in
+turn, each with its own seed): the sparse plans — ``mixed`` (help and calm talk, an
+utterance every ~18 s), ``calm_then_help``, ``help_then_calm``, ``silent_stretches``
+(long quiet gaps) — and the conversation scenarios — ``dense`` (an utterance every
+2–5 s, help and calm interleaved, a closer now and then after a request), ``calm_runs``,
+``retracted`` ("never mind" at once, or a thank-you a few seconds later), ``silence_after_request``,
+``calm_only`` and ``never_speaks``. :func:`plan_script` writes a script from a scenario
+without rendering anything. Rendering is deterministic given the seed, the
 versions of espeak-ng and the speech recogniser, and the CPU's kernels; so each set is
 rendered once and frozen as data (:mod:`helpcue_export.real_input_data`), and builds and
 evaluations read the frozen sets (:func:`cached_sessions`), the same on every machine.
@@ -48,17 +58,22 @@ import numpy as np
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.openface import read_openface_csv, write_openface_csv
 from helpcue.recordings.folders import write_transcript_csv
-from helpcue.recordings.labels import LabelSpan, write_labels_csv
+from helpcue.recordings.labels import write_labels_csv
 
+from helpcue_export.real_input_scripts import NEED_HORIZON_S, PLANS, Pools, labels_of, plan_script, utterance_pools
+from helpcue_export.scenarios import scenario_of
 from helpcue_export.shared_data import shared_data_dir
 
 __all__ = [
     "NEED_HORIZON_S",
     "PLANS",
     "TRACKS",
+    "VOICES",
     "GazeTrack",
+    "SessionSpec",
     "build_sessions",
     "load_track",
+    "session_specs",
     "shared_dir",
     "transcribe_like_the_server",
 ]
@@ -66,10 +81,13 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
-#: How long (s) after a help request ends it still counts as a need, unless the user speaks again.
-NEED_HORIZON_S = 20.0
-PLANS = ("mixed", "calm_then_help", "help_then_calm", "silent_stretches", "never_speaks")
-_VOICES = ("en-us", "en-gb", "en-gb-x-rp", "en-us+f3", "en-gb+f2", "en-us+m3", "en-gb-scotland", "en-029")
+#: espeak-ng voices (accents and voice variants); each session draws one with its seed.
+VOICES = ("en-us", "en-gb", "en-gb-x-rp", "en-us+f3", "en-gb+f2", "en-us+m3", "en-gb-scotland", "en-029",
+          "en-gb-x-gbclan", "en-gb-x-gbcwmd", "en-us+f4", "en-gb-x-rp+f5")
+#: espeak-ng speaking rates (words per minute, inclusive); each session draws one with its seed.
+RATE_WPM = (125, 195)
+#: A session's length (s), drawn uniformly with its seed.
+SESSION_S = (150.0, 300.0)
 _RATE_HZ = 16_000
 
 
@@ -130,62 +148,6 @@ def _vision_track(video: Path) -> list[GazeSample]:
     pipeline = FaceGazePipeline(vision_config((None, None, None, None), None))
     samples, _bad = run_vision(video_frames(video, 0.0), lambda f, t: pipeline.process(f, t).to_sample(), {})
     return [s for s in samples if s is not None]
-
-
-# ----------------------------------------------------------------------------- plans
-@dataclass(frozen=True)
-class _Said:
-    start_s: float
-    end_s: float
-    text: str
-    label: int
-
-
-def _utterance_pool(split: str) -> tuple[list[str], list[str]]:
-    with (REPO / "data" / "text" / "utterances.csv").open(newline="", encoding="utf-8") as f:
-        rows = [r for r in csv.DictReader(f) if r["split"] == split]
-    help_ = sorted({r["text"] for r in rows if r["label"] == "1" and 2 <= len(r["text"].split()) <= 18})
-    calm = sorted({r["text"] for r in rows if r["label"] == "0" and len(r["text"].split()) <= 18})
-    return help_, calm
-
-
-def _plan(kind: str, duration_s: float, rng: np.random.Generator) -> list[tuple[float, int]]:
-    """(time the utterance starts, label) pairs of one session."""
-    if kind == "never_speaks":
-        return []
-    out: list[tuple[float, int]] = []
-    t = float(rng.uniform(3.0, 15.0))
-    while t < duration_s - 10.0:
-        frac = t / duration_s
-        if kind == "calm_then_help":
-            p_help = 0.1 if frac < 0.5 else 0.6
-        elif kind == "help_then_calm":
-            p_help = 0.6 if frac < 0.5 else 0.1
-        else:
-            p_help = 0.4
-        out.append((t, int(rng.random() < p_help)))
-        gap = float(rng.exponential(14.0)) + 4.0
-        if kind == "silent_stretches" and rng.random() < 0.35:
-            gap += float(rng.uniform(60.0, 120.0))
-        t += gap
-    return out
-
-
-def _labels(said: Sequence[_Said], duration_s: float) -> tuple[LabelSpan, ...]:
-    spans: list[LabelSpan] = []
-    t = 0.0
-    for i, s in enumerate(said):
-        if s.label != 1:
-            continue
-        nxt = said[i + 1].start_s if i + 1 < len(said) else duration_s
-        end = min(nxt, s.end_s + NEED_HORIZON_S, duration_s)
-        if s.start_s > t:
-            spans.append(LabelSpan(t, s.start_s, "flow"))
-        spans.append(LabelSpan(s.start_s, end, "3"))
-        t = end
-    if t < duration_s:
-        spans.append(LabelSpan(t, duration_s, "flow"))
-    return tuple(spans)
 
 
 # ----------------------------------------------------------------------------- audio
@@ -256,44 +218,84 @@ def tiled_gaze(track: GazeTrack, duration_s: float, phase_s: float) -> list[Gaze
         k += 1
 
 
-def _one_session(name: str, track: GazeTrack, split: str, plan: str, seed: int, out: Path,
-                 pools: tuple[list[str], list[str]], tmp: Path) -> Path:
-    rng = np.random.default_rng(seed)
-    duration = float(rng.uniform(150.0, 300.0))
-    voice = _VOICES[int(rng.integers(len(_VOICES)))]
-    rate = int(rng.integers(135, 186))
-    help_, calm = pools
+@dataclass(frozen=True)
+class SessionSpec:
+    """What a session is before it is rendered: its name, gaze track, split, scenario,
+    seed, and the length, espeak-ng voice and rate the seed gives it
+    (:func:`session_specs`)."""
+
+    name: str
+    track: str
+    split: str
+    scenario: str
+    seed: int
+    duration_s: float
+    voice: str
+    rate_wpm: int
+
+    def rng(self) -> np.random.Generator:
+        """The session's generator, past the draws of its length, voice and rate: the
+        script, the noise floor and the gaze phase come from it, in that order."""
+        rng = np.random.default_rng(self.seed)
+        _session_draws(rng)
+        return rng
+
+
+def _session_draws(rng: np.random.Generator) -> tuple[float, str, int]:
+    duration = float(rng.uniform(*SESSION_S))
+    voice = VOICES[int(rng.integers(len(VOICES)))]
+    rate = int(rng.integers(RATE_WPM[0], RATE_WPM[1] + 1))
+    return duration, voice, rate
+
+
+def session_specs(*, split: str, tracks: Sequence[str], per_track: int, seed: int) -> list[SessionSpec]:
+    """The sessions of a set (the arguments of :func:`build_sessions`): ``per_track`` per
+    track, scenarios in turn (:data:`PLANS`), each with its own seed, so its own length,
+    voice and rate."""
+    out: list[SessionSpec] = []
+    for ti, tname in enumerate(tracks):
+        for k in range(per_track):
+            plan = PLANS[k % len(PLANS)]
+            s = seed * 1000 + ti * 100 + k
+            duration, voice, rate = _session_draws(np.random.default_rng(s))
+            out.append(SessionSpec(f"{split}-{tname}-{k:02d}-{plan}", tname, split, plan, s, duration, voice, rate))
+    return out
+
+
+def _one_session(spec: SessionSpec, track: GazeTrack, out: Path, pools: Pools, tmp: Path) -> Path:
+    rng = spec.rng()
+    duration = spec.duration_s
+    clips: dict[str, np.ndarray] = {}
+
+    def say_s(text: str) -> float:
+        if text not in clips:
+            clips[text] = _espeak(text, spec.voice, spec.rate_wpm, tmp)
+        return len(clips[text]) / _RATE_HZ
+
+    said = plan_script(spec.scenario, duration, pools, say_s, rng)
     audio = rng.normal(0.0, 10 ** (-50 / 20), int(duration * _RATE_HZ)).astype(np.float32)
-    said: list[_Said] = []
-    for start, label in _plan(plan, duration, rng):
-        if said and start < said[-1].end_s + 1.5:
-            start = said[-1].end_s + 1.5
-        pool = help_ if label else calm
-        text = pool[int(rng.integers(len(pool)))]
-        x = _espeak(text, voice, rate, tmp)
-        i0 = int(start * _RATE_HZ)
-        if i0 + len(x) >= len(audio) - _RATE_HZ:
-            break
+    for s in said:
+        x = clips[s.text]
+        i0 = int(s.start_s * _RATE_HZ)
         audio[i0:i0 + len(x)] += 0.7 * x
-        said.append(_Said(round(start, 3), round(start + len(x) / _RATE_HZ, 3), text, label))
-    folder = out / name
+    folder = out / spec.name
     folder.mkdir(parents=True, exist_ok=True)
     _write_wav(folder / "speech.wav", audio)
     phase = float(rng.uniform(0.0, track_period_s(track)))
     write_openface_csv(tiled_gaze(track, duration, phase), folder / "gaze.csv")
     heard = transcribe_like_the_server(folder / "speech.wav")
     write_transcript_csv(heard, folder / "transcript.csv")
-    write_labels_csv(_labels(said, duration), folder / "labels.csv")
+    write_labels_csv(labels_of(said, duration), folder / "labels.csv")
     with (folder / "script.csv").open("w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
-        w.writerow(("start_s", "end_s", "text", "label"))
-        w.writerows((s.start_s, s.end_s, s.text, s.label) for s in said)
+        w.writerow(("start_s", "end_s", "text", "label", "role"))
+        w.writerows((s.start_s, s.end_s, s.text, s.label, s.role) for s in said)
     meta = {
-        "name": name, "duration_s": duration,
+        "name": spec.name, "duration_s": duration,
         "metadata": {"synthetic_speech": True, "real_gaze": True, "gaze_track": track.name,
-                     "gaze_source": track.source, "gaze_licence": track.licence, "plan": plan, "split": split,
-                     "voice": voice, "rate_wpm": rate, "seed": seed, "transcript": "asr (speech.wav)",
-                     "gaze_phase_s": phase,
+                     "gaze_source": track.source, "gaze_licence": track.licence, "plan": spec.scenario,
+                     "scenario": spec.scenario, "split": spec.split, "voice": spec.voice, "rate_wpm": spec.rate_wpm,
+                     "seed": spec.seed, "transcript": "asr (speech.wav)", "gaze_phase_s": phase,
                      "need_horizon_s": NEED_HORIZON_S},
     }
     (folder / "recording.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n", encoding="utf-8")
@@ -301,24 +303,24 @@ def _one_session(name: str, track: GazeTrack, split: str, plan: str, seed: int, 
 
 
 def build_sessions(out: Path, *, split: str, tracks: Sequence[str], per_track: int, seed: int) -> list[Path]:
-    """Write ``per_track`` sessions per available track under ``out`` (plans in turn);
-    returns their folders. Tracks that are not on this machine are skipped (logged)."""
-    pools = _utterance_pool(split)
+    """Write the sessions of :func:`session_specs` under ``out``; returns their folders.
+    Tracks that are not on this machine are skipped (logged)."""
+    pools = utterance_pools(split)
     folders: list[Path] = []
+    loaded: dict[str, GazeTrack | None] = {}
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        for ti, tname in enumerate(tracks):
-            track = load_track(tname)
-            if track is None:
-                logger.warning("gaze track %s is not on this machine: skipped", tname)
-                continue
-            if split == "train" and not track.trainable:
-                raise ValueError(f"track {tname} is for evaluation only ({track.licence})")
-            for k in range(per_track):
-                plan = PLANS[k % len(PLANS)]
-                s = seed * 1000 + ti * 100 + k
-                folders.append(_one_session(f"{split}-{tname}-{k:02d}-{plan}", track, split, plan, s, out, pools,
-                                            tmp))
+        for spec in session_specs(split=split, tracks=tracks, per_track=per_track, seed=seed):
+            if spec.track not in loaded:
+                track = loaded[spec.track] = load_track(spec.track)
+                if track is None:
+                    logger.warning("gaze track %s is not on this machine: skipped", spec.track)
+                elif split == "train" and not track.trainable:
+                    raise ValueError(f"track {spec.track} is for evaluation only ({track.licence})")
+            track = loaded[spec.track]
+            if track is not None:
+                folders.append(_one_session(spec, track, out, pools, tmp))
+                logger.info("rendered %s (%s, %d wpm)", spec.name, spec.voice, spec.rate_wpm)
     return folders
 
 
@@ -333,5 +335,8 @@ def cached_sessions(cache: Path, *, split: str, tracks: Sequence[str], per_track
 def describe(folders: Sequence[Path]) -> dict[str, Any]:
     """Counts of a set of sessions, for reports."""
     metas = [json.loads((f / "recording.json").read_text())["metadata"] for f in folders]
+    scenarios = [scenario_of(m) for m in metas]
     return {"sessions": len(folders), "tracks": sorted({m["gaze_track"] for m in metas}),
-            "plans": sorted({m["plan"] for m in metas}), "voices": sorted({m["voice"] for m in metas})}
+            "plans": sorted(set(scenarios)), "voices": sorted({m["voice"] for m in metas}),
+            "scenarios": {k: scenarios.count(k) for k in sorted(set(scenarios))},
+            "rates_wpm": sorted({int(m["rate_wpm"]) for m in metas})}

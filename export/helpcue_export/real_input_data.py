@@ -11,8 +11,8 @@ recording-folder format (``docs/recordings.md``) without its two large files::
 
     data/real_input/tracks/pexels_woman.csv       our vision's gaze on the vendored clip (OpenFace CSV)
     data/real_input/<set>/sessions.json           how the set was made (parameters, versions, machine)
-    data/real_input/<set>/<session>/recording.json  name, duration, voice, rate, plan, gaze track and phase
-    data/real_input/<set>/<session>/script.csv      what was said, when, and its label
+    data/real_input/<set>/<session>/recording.json  name, duration, voice, rate, scenario, gaze track, phase
+    data/real_input/<set>/<session>/script.csv      what was said, when, its label and role
     data/real_input/<set>/<session>/transcript.csv  what the server's speech stage heard
     data/real_input/<set>/<session>/labels.csv      the need labels that follow from the script
 
@@ -24,7 +24,8 @@ only a deliberate refresh renders again::
     python -m helpcue_export.real_input_data --refresh           # both sets (minutes: espeak-ng + ASR)
 
 A set is refused (:class:`StaleDataError`) when the parameters it was made with are not
-those asked for, or the utterance set or task vocabulary it was made from changed.
+those asked for, or the utterance set, the closers or the task vocabulary it was made
+from changed, or it was made by another :data:`GENERATOR_VERSION`.
 """
 
 from __future__ import annotations
@@ -57,11 +58,12 @@ REPO = Path(__file__).resolve().parents[2]
 DATA = REPO / "data" / "real_input"
 #: The files of a session folder that are kept (the gaze is tiled again; the audio is dropped).
 FROZEN_FILES = ("recording.json", "script.csv", "transcript.csv", "labels.csv")
-#: Raised when what a session is made of changes (plans, voices, label rule): a frozen set
-#: made by another generator version is refused.
-GENERATOR_VERSION = 1
+#: Raised when what a session is made of changes (scenarios, voices, rates, label rule): a
+#: frozen set made by another generator version is refused. 2: the conversation scenarios
+#: (:mod:`helpcue_export.scenarios`), twelve voices, rates 125–195 wpm, script.csv's role.
+GENERATOR_VERSION = 2
 #: Source files whose content a frozen set depends on (besides the generator version).
-_DATA_INPUTS = ("data/text/utterances.csv", "data/text/task_vocabulary.txt")
+_DATA_INPUTS = ("data/text/utterances.csv", "data/text/closers.csv", "data/text/task_vocabulary.txt")
 
 
 class StaleDataError(BundleError):

@@ -42,8 +42,10 @@ from helpcue.inputs import GazeSample, RobotSpeech, Utterance
 from helpcue.recordings.folders import Recording, write_recording_dir
 from helpcue.recordings.labels import LEVELS, NEED_LEVELS, LabelSpan
 
+from helpcue_export.scenarios import CLOSERS_CSV, closers_sha256, load_closers
+from helpcue_export.simulate_conversation import plan_conversation
 from helpcue_export.simulate_gaze import simulate_gaze
-from helpcue_export.simulate_params import N_LEVELS, SimulatorParams
+from helpcue_export.simulate_params import N_LEVELS, SPEAKING_SCENARIOS, SimulatorParams
 from helpcue_export.simulate_speech import UtteranceBank, load_utterance_bank, plan_speech
 
 __all__ = ["DEFAULT_UTTERANCES_CSV", "SimulatorParams", "main", "simulate_participants", "summarize"]
@@ -112,6 +114,14 @@ def _insert_request(
     return [*spans[:i], *new, (b - length, b, _LEVEL_3), *spans[i + 1 :]]
 
 
+def _per_second(spans: Sequence[tuple[float, float, int]], duration_s: int) -> npt.NDArray[np.int8]:
+    """The level of each whole second (spans are in whole seconds)."""
+    per_second = np.empty(duration_s, dtype=np.int8)
+    for a, b, lv in spans:
+        per_second[int(a):int(b)] = lv
+    return per_second
+
+
 def _stratified_normal(n: int, rng: np.random.Generator) -> list[float]:
     """n standard-normal scores, one from each of n equal-probability strata, shuffled.
 
@@ -131,6 +141,23 @@ def _durations(n: int, p: SimulatorParams, rng: np.random.Generator) -> tuple[li
     return [max(round(p.duration_min_s), round(math.exp(mu + sigma * zi))) for zi in z], z
 
 
+def _scenarios(n: int, silent: set[int], p: SimulatorParams, rng: np.random.Generator) -> list[str]:
+    """Each participant's conversation scenario: ``never_speaks`` for the silent ones, the
+    speakers' by ``scenario_share`` in exact counts (largest remainder, earlier scenarios
+    first on ties), in a random order."""
+    speakers = [i for i in range(n) if i not in silent]
+    share = np.array(p.scenario_share, dtype=np.float64)
+    want = share / share.sum() * len(speakers)
+    counts = np.floor(want).astype(int)
+    for k in sorted(range(len(want)), key=lambda k: (-(want[k] - counts[k]), k))[: len(speakers) - int(counts.sum())]:
+        counts[k] += 1
+    pool = [name for name, c in zip(SPEAKING_SCENARIOS, counts.tolist(), strict=True) for _ in range(c)]
+    out = ["never_speaks"] * n
+    for i, k in zip(speakers, rng.permutation(len(pool)).tolist(), strict=True):
+        out[i] = pool[k]
+    return out
+
+
 def _params_sha256(p: SimulatorParams) -> str:
     return hashlib.sha256(json.dumps(dataclasses.asdict(p), sort_keys=True).encode()).hexdigest()
 
@@ -142,6 +169,7 @@ def simulate_participants(
     split: str = "train",
     params: SimulatorParams | None = None,
     utterances_csv: Path | None = None,
+    closers_csv: Path | None = None,
 ) -> list[Recording]:
     """Simulate ``n`` participants' sessions, deterministically for a given ``seed``.
 
@@ -149,7 +177,10 @@ def simulate_participants(
     ``split``: simulate training participants with ``split="train"`` and held-out
     participants with ``split="heldout"`` (and another seed). Each recording's
     ``metadata`` holds its random effects, the seed, the split, and hashes of the
-    parameters and the utterance file.
+    parameters and the utterance file. Each participant has a conversation scenario
+    (``metadata["scenario"]``, :func:`_scenarios`; ``docs/simulator.md`` §3b), whose
+    closers come from ``closers_csv`` (default ``data/text/closers.csv``), rows of
+    ``split`` only.
     """
     if n < 1:
         raise ValueError(f"expected n >= 1 participants, got {n}")
@@ -160,9 +191,13 @@ def simulate_participants(
     durations, dur_z = _durations(n, p, cohort)
     own_z = _stratified_normal(n, cohort)  # the part of struggle not explained by duration
     silent = set(cohort.permutation(n)[: round(n * p.never_speaker_share)].tolist())
+    scenarios = _scenarios(n, silent, p, cohort)
     bank: UtteranceBank | None = None
+    closers: dict[str, tuple[str, ...]] = {}
     if len(silent) < n:
         bank = load_utterance_bank(utterances_csv or DEFAULT_UTTERANCES_CSV, split)
+    if any(sc not in ("sparse", "never_speaks") for sc in scenarios):
+        closers = load_closers(split, closers_csv or CLOSERS_CSV)
     corr = p.struggle_duration_corr
     params_hash = _params_sha256(p)
     out: list[Recording] = []
@@ -182,20 +217,27 @@ def simulate_participants(
             "roll_rad": 0.05 * rng.standard_normal(),
         }
         duration = durations[i]
-        spans = _level_spans(duration, effects["struggle"], speaks, p, rng)
-        per_second = np.empty(duration, dtype=np.int8)
-        for a, b, lv in spans:
-            per_second[a:b] = lv
-        plan = plan_speech(
-            spans,
-            float(duration),
-            speaks=speaks,
-            talkativeness=effects["talkativeness"],
-            rate_words_per_s=effects["speaking_rate_words_per_s"],
-            bank=bank,
-            params=p,
-            rng=rng,
-        )
+        scenario = scenarios[i]
+        # A calm-only participant never makes the verbal request that level 3 is.
+        spans = _level_spans(duration, effects["struggle"], speaks and scenario != "calm_only", p, rng)
+        if scenario in ("sparse", "never_speaks"):
+            plan = plan_speech(
+                spans,
+                float(duration),
+                speaks=speaks,
+                talkativeness=effects["talkativeness"],
+                rate_words_per_s=effects["speaking_rate_words_per_s"],
+                bank=bank,
+                params=p,
+                rng=rng,
+            )
+            labelled: Sequence[tuple[float, float, int]] = spans
+        else:
+            assert bank is not None  # loaded: this participant speaks
+            plan, labelled = plan_conversation(
+                spans, float(duration), scenario=scenario, rate_words_per_s=effects["speaking_rate_words_per_s"],
+                talkativeness=effects["talkativeness"], bank=bank, closers=closers, params=p, rng=rng)
+        per_second = _per_second(labelled, duration)
         track = simulate_gaze(
             per_second,
             float(duration),
@@ -230,10 +272,12 @@ def simulate_participants(
             "split": split,
             "participant": i,
             "effects": effects,
+            "scenario": scenario,
             "utterance_kinds": [kind for *_, kind in sorted(plan.user)],
             "robot_speech_reasons": [reason for *_, reason in plan.robot],
             "params_sha256": params_hash,
             "utterances_sha256": bank.sha256 if bank else "",
+            **({"closers_sha256": closers_sha256(closers_csv or CLOSERS_CSV)} if closers else {}),
         }
         out.append(
             Recording(
@@ -241,7 +285,7 @@ def simulate_participants(
                 gaze=gaze,
                 utterances=tuple(utterances),
                 robot_speech=tuple(RobotSpeech(round(a, 3), round(b, 3)) for a, b, _ in plan.robot),
-                labels=tuple(LabelSpan(float(a), float(b), LEVELS[lv]) for a, b, lv in spans),
+                labels=tuple(LabelSpan(float(a), float(b), LEVELS[lv]) for a, b, lv in labelled),
                 duration_s=float(duration),
                 metadata=metadata,
             )

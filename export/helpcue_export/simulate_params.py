@@ -15,12 +15,17 @@ from dataclasses import dataclass, fields
 
 from helpcue.errors import ParameterError
 
-__all__ = ["N_LEVELS", "N_TARGETS", "TARGETS", "SimulatorParams"]
+from helpcue_export.scenarios import SIMULATED_SCENARIOS
+
+__all__ = ["N_LEVELS", "N_TARGETS", "SPEAKING_SCENARIOS", "TARGETS", "SimulatorParams"]
 
 #: What the simulated user can look at. "task" is the Lego structure on the table.
 TARGETS: tuple[str, ...] = ("robot", "task", "picture", "pouch", "elsewhere")
 N_TARGETS = len(TARGETS)
 N_LEVELS = 5
+#: The scenarios of participants who speak, in the order of ``SimulatorParams.scenario_share``
+#: (``helpcue_export.scenarios``; the silent ones are ``never_speaks``).
+SPEAKING_SCENARIOS: tuple[str, ...] = tuple(s for s in SIMULATED_SCENARIOS if s != "never_speaks")
 
 _Row = tuple[float, float, float, float, float]
 
@@ -175,14 +180,43 @@ class SimulatorParams:
     #: Chance that the user looks at the robot while it speaks (what makes mutual gaze ambiguous).
     look_at_speaking_robot_p: float = 0.75
 
+    # --- conversation scenarios (helpcue_export.scenarios, docs/simulator.md §3b): all ours.
+    #: Shares of the speaking participants in each scenario, in the order of
+    #: SPEAKING_SCENARIOS (sparse, dense, calm_runs, retracted, silence_after_request,
+    #: calm_only); assigned by largest remainder, so a cohort holds them exactly.
+    #: (never_speaks is the paper's never_speaker_share.) All sparse = the paper's lab alone.
+    scenario_share: tuple[float, float, float, float, float, float] = (1 / 6, 1 / 6, 1 / 6, 1 / 6, 1 / 6, 1 / 6)
+    #: Dense talk and calm runs: the pause from one utterance's end to the next's start (s).
+    dense_pause_s: tuple[float, float] = (2.0, 5.0)
+    #: Calm runs: remarks per run (inclusive) and the quiet between runs (s).
+    calm_run_len: tuple[int, int] = (3, 8)
+    calm_run_quiet_s: tuple[float, float] = (6.0, 20.0)
+    #: Retracted requests: "never mind" (before the robot answers) with this probability,
+    #: this long after the request (s); else a thank-you this long after the robot's reply.
+    retract_p: float = 0.5
+    retract_after_s: tuple[float, float] = (0.6, 1.5)
+    thanks_after_reply_s: tuple[float, float] = (0.2, 0.8)
+    #: Silence after a request: after the reply, nothing for the rest of the need and this long (s).
+    silence_after_request_s: tuple[float, float] = (35.0, 80.0)
+    #: Calm-only talk: the pause between remarks is this minimum plus an exponential of this mean (s).
+    calm_only_pause_min_s: float = 2.0
+    calm_only_pause_mean_s: float = 6.0
+    #: Kinds of the conversation scenarios' talk: (acknowledgement, statement) in calm time,
+    #: (clarification, uncertainty) in need time.
+    conversation_calm_kind_p: tuple[float, float] = (0.3, 0.7)
+    conversation_help_kind_p: tuple[float, float] = (0.35, 0.65)
+
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool):
                 continue
             _check_numbers(f.name, value)
-        for name in ("level_jumps", "fixation_target_p", "talk_kind_p"):
-            for i, row in enumerate(getattr(self, name)):
+        rows = {name: getattr(self, name) for name in ("level_jumps", "fixation_target_p", "talk_kind_p")}
+        rows |= {name: (getattr(self, name),) for name in ("scenario_share", "conversation_calm_kind_p",
+                                                            "conversation_help_kind_p")}
+        for name, table in rows.items():
+            for i, row in enumerate(table):
                 if abs(sum(row) - 1.0) > 1e-6:
                     raise ParameterError(f"row {i} sums to {sum(row)}, expected 1", field=f"simulator.{name}")
         for i in range(N_LEVELS):
@@ -194,6 +228,13 @@ class SimulatorParams:
             raise ParameterError("expected one spread per target and >= 1 elsewhere point", field="simulator")
         if self.camera_rate_hz <= 0 or self.duration_mean_s <= 0 or self.duration_sd_s <= 0:
             raise ParameterError("expected positive rates and durations", field="simulator.camera_rate_hz")
+        if not 0.0 <= self.retract_p <= 1.0:
+            raise ParameterError("expected a probability", field="simulator.retract_p")
+        for name in ("dense_pause_s", "calm_run_len", "calm_run_quiet_s", "retract_after_s", "thanks_after_reply_s",
+                     "silence_after_request_s"):
+            lo, hi = getattr(self, name)
+            if lo > hi:
+                raise ParameterError(f"expected (low, high), got {(lo, hi)!r}", field=f"simulator.{name}")
         if not 0.0 <= self.never_speaker_share <= 1.0 or not -1.0 < self.struggle_duration_corr < 1.0:
             raise ParameterError("expected a share in [0, 1] and a correlation in (-1, 1)", field="simulator")
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,7 +27,7 @@ from helpcue.inputs import MAX_TEXT_CHARS
 
 from helpcue_export.simulate_params import SimulatorParams
 
-__all__ = ["KINDS", "SpeechPlan", "UtteranceBank", "load_utterance_bank", "plan_speech"]
+__all__ = ["KINDS", "SpeechPlan", "UtteranceBank", "add_encouragement", "load_utterance_bank", "plan_speech", "say_s"]
 
 #: Utterance kinds of ``utterances.csv``, in the column order of ``talk_kind_p``.
 KINDS: tuple[str, ...] = ("help_request", "clarification", "uncertainty", "acknowledgement", "statement")
@@ -101,7 +102,8 @@ class SpeechPlan:
         return all(b <= s or a >= e for s, e, *_ in self.user) and all(b <= s or a >= e for s, e, _ in self.robot)
 
 
-def _say_s(text: str, rate_words_per_s: float, p: SimulatorParams) -> float:
+def say_s(text: str, rate_words_per_s: float, p: SimulatorParams) -> float:
+    """How long saying ``text`` takes (s): the onset plus its words at the participant's rate."""
     return p.speech_onset_s + len(text.split()) / rate_words_per_s
 
 
@@ -127,10 +129,19 @@ def plan_speech(
             for start in np.sort(rng.uniform(a, b, count)).tolist():
                 kind = KINDS[int(rng.choice(len(KINDS), p=np.array(p.talk_kind_p[lv])))]
                 text = bank.draw(kind, rng)
-                end = start + _say_s(text, rate_words_per_s, p)
+                end = start + say_s(text, rate_words_per_s, p)
                 if end <= duration_s and plan.free(start, end):
                     plan.user.append((start, end, text, kind))
-    # Unprompted encouragement from the robot, outside level 3.
+    add_encouragement(plan, spans, duration_s, p, rng)
+    plan.user.sort()
+    plan.robot.sort()
+    plan.robot_looks.sort()
+    return plan
+
+
+def add_encouragement(plan: SpeechPlan, spans: Sequence[tuple[float, float, int]], duration_s: float,
+                      p: SimulatorParams, rng: np.random.Generator) -> None:
+    """Unprompted encouragement from the robot, outside level 3, where nothing else is said."""
     in_three = [(a, b) for a, b, lv in spans if lv == _LEVEL_3]
     n_enc = int(rng.poisson(p.encouragement_per_min * duration_s / 60.0))
     for start in np.sort(rng.uniform(0.0, duration_s, n_enc)).tolist():
@@ -139,10 +150,6 @@ def plan_speech(
             plan.robot.append((start, end, "encouragement"))
             if rng.random() < p.look_at_speaking_robot_p:
                 plan.robot_looks.append((start + rng.uniform(0.2, 0.6), end + rng.uniform(0.0, 0.5)))
-    plan.user.sort()
-    plan.robot.sort()
-    plan.robot_looks.sort()
-    return plan
 
 
 def _exchanges(
@@ -166,7 +173,7 @@ def _exchanges(
         ask_start = t + rng.uniform(*p.request_lead_gaze_s)
         kind = "help_request" if rng.random() < p.request_help_p else "clarification"
         text = bank.draw(kind, rng)
-        say = _say_s(text, rate_words_per_s, p)
+        say = say_s(text, rate_words_per_s, p)
         for _ in range(4 if first else 0):
             if plan.free(ask_start, ask_start + say):
                 break
@@ -191,7 +198,7 @@ def _exchanges(
         if rng.random() < p.acknowledge_p:
             ack = bank.draw("acknowledgement", rng)
             ack_start = reply_end + rng.uniform(0.2, 0.8)
-            ack_end = ack_start + _say_s(ack, rate_words_per_s, p)
+            ack_end = ack_start + say_s(ack, rate_words_per_s, p)
             if ack_end <= duration_s and plan.free(ack_start, ack_end):
                 plan.user.append((ack_start, ack_end, ack, "acknowledgement"))
                 t = ack_end

@@ -3,12 +3,13 @@
 Without a lab's recordings the default sets are (``docs/training.md``):
 
 * **training participants** — 21 simulated sessions (``helpcue_export.simulate``, seed
-  ``seed``, split ``train``) and 20 real-input sessions (real gaze of the vendored py-feat
+  ``seed``, split ``train``) and 40 real-input sessions (real gaze of the vendored py-feat
   clip through our vision, the train split's utterances spoken by espeak-ng, heard through
-  the server's own speech recognition: ``helpcue_export.real_input``);
+  the server's own speech recognition: ``helpcue_export.real_input``), 4 of each of its
+  ten conversation scenarios (``helpcue_export.scenarios``);
 * **held-out participants** — 21 other simulated sessions (seed ``seed + 1000``, split
-  ``heldout``) and 10 real-input sessions of the same track with the held-out split's
-  utterances and other voices. The real-input evaluation of ``helpcue evaluate`` adds the
+  ``heldout``) and 30 real-input sessions of the same track with the held-out split's
+  utterances and other seeds (so voices and rates), 3 of each scenario. The real-input evaluation of ``helpcue evaluate`` adds the
   FACSvatar track (never trained on) where ``../shared`` is present.
 
 With ``--recordings`` the lab's folders are split by recording: ``heldout_share`` of them
@@ -43,9 +44,11 @@ REPO = Path(__file__).resolve().parents[2]
 
 #: The real-input sessions of training and evaluation (arguments of
 #: :func:`helpcue_export.real_input.cached_sessions`).
+#: Sessions take the scenarios in turn (``helpcue_export.real_input.PLANS``, ten): the
+#: training set has 4 of each, the held-out set 3 of each per track (6 where both are).
 REAL_INPUT: dict[str, dict[str, Any]] = {
-    "train": {"split": "train", "tracks": ("pexels_woman",), "per_track": 20, "seed": 1},
-    "heldout": {"split": "heldout", "tracks": ("facsvatar_p0", "pexels_woman"), "per_track": 10, "seed": 2},
+    "train": {"split": "train", "tracks": ("pexels_woman",), "per_track": 40, "seed": 1},
+    "heldout": {"split": "heldout", "tracks": ("facsvatar_p0", "pexels_woman"), "per_track": 30, "seed": 2},
 }
 
 

@@ -9,8 +9,12 @@ bundle's held-out participants (simulated ones regenerated from the seeds in its
 manifest, or the recordings it was trained with), with the paper's table; (3)
 ``--recordings`` folders of your own. Each table shows the fusion beside language alone
 and always "needs help", false alarms on calm ticks, mean P(need) in need and calm time,
-and the delay from a need's start to its first flag. Prints markdown and writes
-``evaluation.json`` and ``evaluation.md``. Needs the ``train`` extra.
+and the delay from a need's start to its first flag. The real-input and the simulated
+sessions are also reported per conversation scenario (``real_input.scenarios``,
+``heldout.simulated.scenarios``; ``helpcue_export.evaluate_scenarios``): the same
+baselines, the delay to flag a request and to clear after a calm remark, with a 1.5 s
+collar around each spoken label change, and pooled with and without it. Prints markdown
+and writes ``evaluation.json`` and ``evaluation.md``. Needs the ``train`` extra.
 
 When part of the real-input set is not on this machine (the FACSvatar track without the
 shared data folder: ``$HELPCUE_SHARED_DIR``, else ``../shared``), the figures are of the
@@ -84,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         "version": engine.version,
         "bundle_digest": bundle_digest(engine.ref.manifest),
         "rate_hz": engine.params.fusion.rate_hz,
-        "heldout": {name: evaluate.evaluate_engine(engine, recs, seed=seed)
+        "heldout": {name: evaluate.heldout_report(engine, recs, seed=seed)
                     for name, recs in heldout_sets(manifest).items() if recs},
         "fusion_cv": metrics.get("fusion_cv", {}),
         "text": metrics.get("text", {}),

@@ -6,13 +6,17 @@ Runtime code (the batch scorer uses it; training re-exports it from
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["KERNEL_DRIFT", "best_threshold", "bootstrap_f1_ci", "bootstrap_f1_difference_ci", "flip_bounds",
+__all__ = ["ATTRIBUTION_S", "CHANGE_COLLAR_S", "KERNEL_DRIFT", "LabelChange", "best_threshold", "bootstrap_f1_ci",
+           "bootstrap_f1_difference_ci", "change_delays", "change_follow_times", "collar_mask", "delay_summary",
+           "flip_bounds", "label_changes",
            "labelled_report", "need_episode_delays", "prf", "prf_defined"]
 
 #: How far a score may drift between machines whose numeric kernels differ (AVX2,
@@ -205,3 +209,102 @@ def labelled_report(need: npt.ArrayLike, decision: npt.ArrayLike, p_need: npt.Ar
         lo, hi = bootstrap_f1_difference_ci(y, dec, lang, g, n_boot=n_boot)
         report["fusion_minus_language_f1_ci95"] = [lo, hi]
     return report
+
+
+# ----------------------------------------------------------------------------- label changes
+#: Ticks from the start of an utterance that changes the label until this long (s) after
+#: its end are not scored: no causal system can know the change sooner.
+CHANGE_COLLAR_S = 1.5
+#: A label change is made by an utterance that starts within this window (s) around it: up
+#: to 0.5 s before (a transcript's start leads the speech by the voice detector's padding)
+#: and 1.5 s after (a simulated need stay starts a moment before its request, in whole
+#: seconds; a real-input label changes at the utterance's start).
+ATTRIBUTION_S = (0.5, 1.5)
+
+
+@dataclass(frozen=True)
+class LabelChange:
+    """A change of the need label within one recording.
+
+    ``t_s``: when it changes; ``to_need``: calm → need (True) or need → calm (False);
+    ``said``: (start_s, end_s) of the utterance that makes it, its end as heard (the
+    transcript's end), or None when no utterance does (a need that times out, a silent
+    one); ``until_s``: the end of the window in which the decision must follow it — the
+    next utterance's start, the next change or the recording's end, whichever is first.
+    """
+
+    t_s: float
+    to_need: bool
+    said: tuple[float, float] | None
+    until_s: float
+
+
+def label_changes(need_spans: Sequence[tuple[float, float, bool]], said: Sequence[tuple[float, float]], *,
+                  end_s: float, attribution_s: tuple[float, float] = ATTRIBUTION_S) -> list[LabelChange]:
+    """The changes of the need label in ``need_spans`` ((start_s, end_s, need), in time
+    order), each with the utterance of ``said`` ((start_s, end_s), as heard, in time
+    order) that makes it: of those that start from ``attribution_s[0]`` before it to
+    ``attribution_s[1]`` after it, the one that starts closest to it. A change is a
+    boundary between adjacent spans whose need differs (gaps and the recording's start
+    and end are not changes)."""
+    before, after = attribution_s
+    found = [(b0, n1) for (_a0, b0, n0), (a1, _b1, n1) in itertools.pairwise(need_spans)
+             if n0 != n1 and abs(b0 - a1) < 1e-9]
+    out: list[LabelChange] = []
+    for k, (c, up) in enumerate(found):
+        near = [u for u in said if c - before <= u[0] <= c + after]
+        who = min(near, key=lambda u: abs(u[0] - c)) if near else None
+        since = who[0] if who else c
+        nxt_said = min((a for a, _ in said if a > since + 1e-9), default=end_s)
+        nxt_change = found[k + 1][0] if k + 1 < len(found) else end_s
+        out.append(LabelChange(c, up, who, min(nxt_said, nxt_change, end_s)))
+    return out
+
+
+def collar_mask(t_s: npt.ArrayLike, changes: Sequence[LabelChange], *,
+                collar_s: float = CHANGE_COLLAR_S) -> npt.NDArray[np.bool_]:
+    """True for the ticks to score: all but those from the start of an utterance that
+    changes the label (or the change, if earlier) until ``collar_s`` after its end. A
+    change no utterance makes has no collar: its ticks are scored (a need that ends by a
+    horizon with no new speech is the system's to know)."""
+    t = np.asarray(t_s, dtype=np.float64)
+    keep = np.ones(t.shape, dtype=bool)
+    for ch in changes:
+        if ch.said is not None:
+            keep &= ~((t >= min(ch.t_s, ch.said[0])) & (t < ch.said[1] + collar_s))
+    return keep
+
+
+def change_follow_times(decision: npt.ArrayLike, t_s: npt.ArrayLike, changes: Sequence[LabelChange], *,
+                        to_need: bool) -> list[float | None]:
+    """For each change of ``changes`` made by an utterance in the direction ``to_need``
+    (True: a request after calm time; False: a calm remark after a need), the time from
+    the utterance's end (as heard) to the first tick at or after it whose decision is
+    ``to_need`` ("needs help" for a request, "no help" for a calm remark), or None when
+    its window (:attr:`LabelChange.until_s`: before the next utterance or change) holds no
+    such tick. ``decision`` and ``t_s`` are one recording's ticks, in time order."""
+    d = np.asarray(decision, dtype=bool)
+    t = np.asarray(t_s, dtype=np.float64)
+    out: list[float | None] = []
+    for ch in changes:
+        if ch.to_need != to_need or ch.said is None:
+            continue
+        end = ch.said[1]
+        hit = np.flatnonzero((t >= end) & (t < ch.until_s) & (d == to_need))
+        out.append(float(t[hit[0]] - end) if hit.size else None)
+    return out
+
+
+def delay_summary(times: Sequence[float | None]) -> dict[str, float | int | None]:
+    """``events``, ``followed``, ``missed`` (None) and the median and mean of the others."""
+    got = [x for x in times if x is not None]
+    return {"events": len(times), "followed": len(got), "missed": len(times) - len(got),
+            "median_s": float(np.median(got)) if got else None, "mean_s": float(np.mean(got)) if got else None}
+
+
+def change_delays(decision: npt.ArrayLike, t_s: npt.ArrayLike, changes: Sequence[LabelChange], *,
+                  to_need: bool) -> dict[str, float | int | None]:
+    """:func:`delay_summary` of :func:`change_follow_times`: how soon the decision follows
+    one recording's spoken changes of one direction, and how many it never followed
+    before the next utterance (``missed``)."""
+    return delay_summary(change_follow_times(decision, t_s, changes, to_need=to_need))
