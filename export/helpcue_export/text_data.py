@@ -93,6 +93,9 @@ __all__ = [
     "KINDS",
     "LEGO_HELDOUT_BATCHES",
     "SOURCES",
+    "WRITTEN_COLUMNS",
+    "WRITTEN_HELDOUT_BATCHES",
+    "WRITTEN_PATH",
     "LabelledUtterance",
     "build_utterances",
     "count_table",
@@ -388,6 +391,40 @@ def count_table(rows: Iterable[LabelledUtterance]) -> dict[str, dict[str, dict[s
             cell[str(r.label)] += 1
     return table
 
+#: The written help-talk set (``data/text/help_talk.csv``): everyday tasks other than
+#: building, and calm task statements of many domains, as typed by us (``origin``
+#: ``written``) and as the server's speech stage heard our espeak-ng renderings of them
+#: (``origin`` ``asr``; :mod:`helpcue_export.written_speech`).
+WRITTEN_PATH = DATA_DIR / "help_talk.csv"
+WRITTEN_COLUMNS = ("text", "label", "kind", "batch", "origin", "voice", "wer")
+#: Writing batches of the written set kept out of training (with their transcripts).
+WRITTEN_HELDOUT_BATCHES = ("w18", "w19")
+WRITTEN_ORIGINS = ("written", "asr")
+
+
+def load_written(path: Path = WRITTEN_PATH) -> list[LabelledUtterance]:
+    """The written help-talk set as rows of source ``written``: group ``written-<batch>``
+    (``written-<batch>:asr`` for transcripts), split ``heldout`` for the batches in
+    :data:`WRITTEN_HELDOUT_BATCHES`, else ``train``; texts normalised like every other
+    row, and one row per text (the first: written rows come before transcripts).
+    Training uses the ``train`` rows only (``docs/text_model.md``)."""
+    with path.open(encoding="utf-8", newline="") as f:
+        reader = csv.DictReader(f)
+        if tuple(reader.fieldnames or ()) != WRITTEN_COLUMNS:
+            raise ValueError(f"{path}: expected columns {','.join(WRITTEN_COLUMNS)}, got {reader.fieldnames}")
+        out: dict[str, LabelledUtterance] = {}
+        for n, r in enumerate(reader, start=2):
+            text, origin, batch = normalize_text(r["text"]), r["origin"], r["batch"].strip()
+            if not text or r["label"] not in ("0", "1") or r["kind"] not in KINDS or origin not in WRITTEN_ORIGINS \
+                    or (origin == "asr") != bool(r["voice"]) or (origin == "asr") != bool(r["wer"]):
+                raise ValueError(f"{path}:{n}: bad row {r!r}")
+            split: Literal["train", "heldout"] = "heldout" if batch in WRITTEN_HELDOUT_BATCHES else "train"
+            group = f"written-{batch}" + (":asr" if origin == "asr" else "")
+            out.setdefault(text, LabelledUtterance(text=text, label=int(r["label"]), source="written", group=group,
+                                                   split=split, kind=r["kind"]))
+        return list(out.values())
+
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="Rebuild data/text/utterances.csv from the shared corpora.")
@@ -408,17 +445,3 @@ def main(argv: Sequence[str] | None = None) -> int:
 if __name__ == "__main__":
     raise SystemExit(main())
 
-
-#: The written help-talk set (``data/text/help_talk.csv``): everyday tasks other than building.
-WRITTEN_PATH = DATA_DIR / "help_talk.csv"
-
-
-def load_written(path: Path = WRITTEN_PATH) -> list[LabelledUtterance]:
-    """The written help-talk set as training rows: source ``written``, group = its writing
-    batch, texts normalised like every other row (``docs/text_model.md``)."""
-    with path.open(encoding="utf-8", newline="") as f:
-        reader = csv.DictReader(f)
-        if tuple(reader.fieldnames or ()) != ("text", "label", "kind", "batch"):
-            raise ValueError(f"{path}: expected columns text,label,kind,batch, got {reader.fieldnames}")
-        return [LabelledUtterance(text=normalize_text(r["text"]), label=int(r["label"]), source="written",
-                                  group=f"written-{r['batch']}", split="train", kind=r["kind"]) for r in reader]

@@ -61,6 +61,7 @@ __all__ = [
     "fit_nb",
     "source_balanced_weights",
     "train_and_export_text_model",
+    "training_rows",
 ]
 
 logger = logging.getLogger(__name__)
@@ -186,13 +187,19 @@ def source_balanced_weights(rows: Sequence[LabelledUtterance]) -> npt.NDArray[np
     return np.asarray(w * len(rows), dtype=np.float64)
 
 
-def _train_rows(spec: TextModelSpec, utterances: Sequence[LabelledUtterance] | None) -> list[LabelledUtterance]:
+def training_rows(spec: TextModelSpec, utterances: Sequence[LabelledUtterance] | None = None
+                  ) -> list[LabelledUtterance]:
+    """What :func:`train_and_export_text_model` trains on: ``utterances`` when given, else
+    the ``train`` split of ``utterances.csv`` plus (``spec.written_data``) the ``train``
+    rows of the written set whose texts are in no row of ``utterances.csv`` (a corpus row
+    is trained on or held out as its split says). Held-out rows never are."""
     if utterances is not None:
         return list(utterances)
-    rows = [u for u in load_utterances() if u.split == "train"]
+    corpora = load_utterances()
+    rows = [u for u in corpora if u.split == "train"]
     if spec.written_data:
-        seen = {r.text for r in rows}
-        rows += [w for w in load_written() if w.text not in seen]
+        seen = {r.text for r in corpora}
+        rows += [w for w in load_written() if w.split == "train" and w.text not in seen]
     return rows
 
 
@@ -212,7 +219,7 @@ def train_and_export_text_model(spec: TextModelSpec, out_dir: Path,
     """
     from helpcue.text import TextClassifier
 
-    rows = _train_rows(spec, utterances)
+    rows = training_rows(spec, utterances)
     out_dir.mkdir(parents=True, exist_ok=True)
     texts = [r.text for r in rows]
     labels = [r.label for r in rows]
