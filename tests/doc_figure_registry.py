@@ -4,12 +4,13 @@ sections it scans for unregistered ones, and what in them is not a measurement."
 from __future__ import annotations
 
 from doc_figures import Figure
+from doc_figures_gaze import FIGURES as GAZE_FIGURES
 from doc_figures_servers import FIGURES as SERVER_FIGURES
 from doc_figures_text import FIGURES as TEXT_FIGURES
 
 __all__ = ["FIGURES", "MEASURED_SECTIONS", "NOT_MEASURED", "NO_PROVENANCE"]
 
-FIGURES: list[Figure] = [*TEXT_FIGURES, *SERVER_FIGURES]
+FIGURES: list[Figure] = [*TEXT_FIGURES, *SERVER_FIGURES, *GAZE_FIGURES]
 
 #: Sections of each doc holding measurements; the scan reads these ("" = before the first ``##``).
 MEASURED_SECTIONS: dict[str, list[str]] = {
@@ -17,6 +18,7 @@ MEASURED_SECTIONS: dict[str, list[str]] = {
     "README.md": ["", "## Quick tour", "## The pipeline, one module per stage", "## Commands", "## Model versions",
                   "## Documentation", "## Licence and data"],
     "docs/calibration.md": ["## Checked"],
+    "docs/gaze_real_labels.md": ["## Results", "## What it means"],
     "docs/models.md": ["## Speed"],
     "docs/scoring.md": ["## Speed"],
     "docs/server.md": ["### Fair share", "## Performance"],
