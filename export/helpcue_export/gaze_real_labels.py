@@ -32,7 +32,9 @@ labels. A shift keeps what an i.i.d. permutation would destroy: the length and n
 need spans and the run-to-run correlation of a score, so an autocorrelated score matches
 autocorrelated labels by chance about as often as it would on unrelated labels; a
 permutation of ticks gives a null far too narrow for such scores. It also moves the spans
-to another time of the session, so the time controls fall to chance under it.
+to another time of the session, so the time-only model falls to chance under it. Read a
+score against this null, not against 0.5: leave-one-participant-out models score below
+0.5 on shifted labels (leaving a participant out tilts the training labels the other way).
 
 Pooled figures come with 95 % intervals from resampling participants (:data:`N_BOOT`), and
 each gaze score's pooled AUC is compared with the time model's on the same resamples
