@@ -51,7 +51,7 @@ from helpcue.scoring.metrics import (
     prf_defined,
 )
 
-from helpcue_export.scenarios import REAL_INPUT_SCENARIOS, SIMULATED_SCENARIOS, scenario_of
+from helpcue_export.scenarios import CONVERSATION_SCENARIOS, SPARSE_REAL_INPUT_SCENARIOS, scenario_of
 
 __all__ = ["ScenarioSession", "render_scenarios", "scenario_report"]
 
@@ -79,8 +79,9 @@ class ScenarioSession:
         return tuple(sorted((u.start_s, u.end_s) for u in self.recording.utterances))
 
 
-def _group(sessions: Sequence[ScenarioSession], threshold: float, *, collar_s: float) -> dict[str, Any]:
-    """The scores of a group of sessions, pooled over their scored ticks and changes."""
+def _group(sessions: Sequence[ScenarioSession], threshold: float, *, collar_s: float | None) -> dict[str, Any]:
+    """The scores of a group of sessions, pooled over their scored ticks and changes
+    (every labelled tick when ``collar_s`` is None)."""
     ys, keeps, ps, langs, decs = [], [], [], [], []
     follow: dict[tuple[str, bool], list[float | None]] = {(m, up): [] for m in _MODELS[:2] for up in (True, False)}
     spoken = silent = 0
@@ -91,7 +92,7 @@ def _group(sessions: Sequence[ScenarioSession], threshold: float, *, collar_s: f
                                 s.said, end_s=s.recording.duration_s, attribution_s=ATTRIBUTION_S)
         spoken += sum(c.said is not None for c in changes)
         silent += sum(c.said is None for c in changes)
-        keep = collar_mask(r["t_s"], changes, collar_s=collar_s) & labelled
+        keep = labelled if collar_s is None else collar_mask(r["t_s"], changes, collar_s=collar_s) & labelled
         ys.append(np.isin(r["level"], _NEED_CODES)[keep])
         keeps.append(keep[labelled])
         ps.append(r["p_need"][keep])
@@ -133,18 +134,18 @@ def _cat(parts: list[np.ndarray], dtype: Any) -> np.ndarray:
 
 def scenario_report(sessions: Sequence[ScenarioSession], *, threshold: float,
                     collar_s: float = CHANGE_COLLAR_S) -> dict[str, Any]:
-    """Every scenario of ``sessions`` apart (``kinds``, in the order of
-    :data:`helpcue_export.scenarios.REAL_INPUT_SCENARIOS` then ``sparse``) and ``pooled``
+    """Every scenario of ``sessions`` apart (``kinds``: ``sparse``, the real-input sparse
+    plans, then the conversation scenarios, :mod:`helpcue_export.scenarios`) and ``pooled``
     with the collar (``collar``) and on every tick (``every_tick``; its delays are the
     same); ``threshold`` is the fusion's (for the kernel bounds)."""
-    order = [*REAL_INPUT_SCENARIOS, *SIMULATED_SCENARIOS]
+    order = ["sparse", *SPARSE_REAL_INPUT_SCENARIOS, *CONVERSATION_SCENARIOS]
     kinds = sorted({s.scenario for s in sessions}, key=lambda k: (order.index(k) if k in order else len(order), k))
     return {
         "collar_s": collar_s,
         "attribution_s": ATTRIBUTION_S,
         "kinds": {k: _group([s for s in sessions if s.scenario == k], threshold, collar_s=collar_s) for k in kinds},
         "pooled": {"collar": _group(sessions, threshold, collar_s=collar_s),
-                   "every_tick": _group(sessions, threshold, collar_s=0.0)},
+                   "every_tick": _group(sessions, threshold, collar_s=None)},
     }
 
 
