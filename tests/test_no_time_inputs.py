@@ -145,11 +145,9 @@ def test_the_fusion_reads_the_window_and_nothing_else(engine: NeedEngine) -> Non
     onnx = create_session(engine.ref.path / engine.ref.manifest["components"]["fusion"]["file"], field="fusion")
     width = onnx.get_inputs()[0].shape[1]
     assert width == engine.fusion.n_features == engine.params.fusion.n_features
-    names = getattr(getattr(engine.fusion, "layout", None), "names", None)
-    if names is None:
-        # The paper's window (a bundle without named features): (mutual, confirmatory,
-        # language) at each of the last window_len ticks.
-        assert width == 3 * w
-    else:
-        assert len(names) == width
-        assert {str(n).split("[", 1)[0] for n in names} <= EVIDENCE_CHANNELS, names
+    names = engine.fusion.layout.names
+    assert len(names) == width
+    assert {n.split("[", 1)[0] for n in names} <= EVIDENCE_CHANNELS, names
+    # The window's features are the newest window_len ticks (index -window_len+1 .. 0), no older.
+    ticks = {int(n.split("[", 1)[1].rstrip("]")) for n in names if "[" in n}
+    assert ticks == set(range(-w + 1, 1)), ticks
