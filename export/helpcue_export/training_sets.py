@@ -9,8 +9,9 @@ Without a lab's recordings the default sets are (``docs/training.md``):
   ten conversation scenarios (``helpcue_export.scenarios``);
 * **held-out participants** — 21 other simulated sessions (seed ``seed + 1000``, split
   ``heldout``) and 30 real-input sessions of the same track with the held-out split's
-  utterances and other seeds (so voices and rates), 3 of each scenario. The real-input evaluation of ``helpcue evaluate`` adds the
-  FACSvatar track (never trained on) where ``../shared`` is present.
+  utterances and other seeds (so voices and rates), 3 of each scenario. The real-input
+  evaluation of ``helpcue evaluate`` adds the FACSvatar track (never trained on) where
+  ``../shared`` is present, 30 sessions more.
 
 With ``--recordings`` the lab's folders are split by recording: ``heldout_share`` of them
 (at least one when there are two or more) held out, the rest trained on. A folder with
