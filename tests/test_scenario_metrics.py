@@ -46,6 +46,13 @@ def test_changes_are_attributed_to_the_utterance_that_makes_them() -> None:
     late = label_changes([(0.0, 10.0, False), (10.0, 20.0, True)], [(11.6, 12.0)], end_s=20.0)
     assert late[0].said is None
     assert label_changes([(0.0, 10.0, True), (10.0, 20.0, True)], [(10.0, 11.0)], end_s=20.0) == []
+    # Where each utterance's kind is known, a calm remark that happens to start as a need
+    # begins in silence does not make it (nor a request the end of one).
+    silent_need = [(0.0, 10.0, False), (10.0, 20.0, True), (20.0, 30.0, False)]
+    talk = [(10.2, 11.0), (20.5, 21.0)]
+    assert [c.said for c in label_changes(silent_need, talk, end_s=30.0)] == [(10.2, 11.0), (20.5, 21.0)]
+    assert [c.said for c in label_changes(silent_need, talk, end_s=30.0, said_help=[False, True])] == [None, None]
+    assert [c.said for c in label_changes(silent_need, talk, end_s=30.0, said_help=[True, False])] == talk
 
 
 def test_the_collar_leaves_out_ticks_from_the_utterance_start_to_1_5_s_after_its_end() -> None:

@@ -26,7 +26,10 @@ What was said, and when, is what the session's recording holds: for a real-input
 its transcript (what the server's speech stage heard, so a request it did not hear makes a
 change without an utterance), for a simulated one its utterances. A change is made by the
 utterance that starts nearest to it, from 0.5 s before to 1.5 s after
-(:data:`helpcue.scoring.metrics.ATTRIBUTION_S`).
+(:data:`helpcue.scoring.metrics.ATTRIBUTION_S`); where the recording says each
+utterance's kind (the simulator's ``utterance_kinds``) a need starts only by a help kind
+and ends only by a calm one (a real-input label changes only at an utterance's start, or
+by the horizon).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from helpcue.inputs import Utterance
 from helpcue.recordings.folders import Recording
 from helpcue.recordings.labels import LEVELS, NEED_LEVELS
 from helpcue.scoring.metrics import (
@@ -56,6 +60,8 @@ from helpcue_export.scenarios import CONVERSATION_SCENARIOS, SPARSE_REAL_INPUT_S
 __all__ = ["ScenarioSession", "render_scenarios", "scenario_report"]
 
 _MODELS = ("fusion", "language_alone", "always_help")
+#: Utterance kinds (``data/text/utterances.csv``, the simulator's metadata) that ask for help.
+HELP_KINDS = frozenset({"help_request", "clarification", "uncertainty"})
 #: Bootstrap resamples of the intervals over sessions (seeded: the same report every run).
 N_BOOT = 1000
 _NEED_CODES = np.array([LEVELS.index(lv) for lv in sorted(NEED_LEVELS)])
@@ -76,7 +82,19 @@ class ScenarioSession:
     @property
     def said(self) -> tuple[tuple[float, float], ...]:
         """(start_s, end_s) of each utterance the recording holds, in time order."""
-        return tuple(sorted((u.start_s, u.end_s) for u in self.recording.utterances))
+        return tuple((u.start_s, u.end_s) for u in self._utterances())
+
+    @property
+    def said_help(self) -> tuple[bool | None, ...] | None:
+        """Whether each utterance is a help request (by its kind, where the recording's
+        metadata has ``utterance_kinds``, as a simulated one does), else None."""
+        kinds = self.recording.metadata.get("utterance_kinds")
+        if not isinstance(kinds, list) or len(kinds) != len(self.recording.utterances):
+            return None
+        return tuple(str(k) in HELP_KINDS for k in kinds)  # in the utterances' start order, as :attr:`said`
+
+    def _utterances(self) -> list[Utterance]:
+        return sorted(self.recording.utterances, key=lambda u: u.start_s)
 
 
 def _group(sessions: Sequence[ScenarioSession], threshold: float, *, collar_s: float | None) -> dict[str, Any]:
@@ -89,7 +107,8 @@ def _group(sessions: Sequence[ScenarioSession], threshold: float, *, collar_s: f
         r = s.run
         labelled = r["level"] >= 0
         changes = label_changes([(sp.start_s, sp.end_s, sp.level in NEED_LEVELS) for sp in s.recording.labels],
-                                s.said, end_s=s.recording.duration_s, attribution_s=ATTRIBUTION_S)
+                                s.said, end_s=s.recording.duration_s, attribution_s=ATTRIBUTION_S,
+                                said_help=s.said_help)
         spoken += sum(c.said is not None for c in changes)
         silent += sum(c.said is None for c in changes)
         keep = labelled if collar_s is None else collar_mask(r["t_s"], changes, collar_s=collar_s) & labelled
@@ -156,7 +175,8 @@ def _f(v: Any, digits: int = 2) -> str:
 def _delay(d: dict[str, Any]) -> str:
     if not d["events"]:
         return "—"
-    return f"{_f(d['median_s'], 1)} s ({d['missed']} of {d['events']} missed)"
+    median = "never" if d["median_s"] is None else f"{d['median_s']:.1f} s"
+    return f"{median} ({d['missed']} of {d['events']} missed)"
 
 
 def render_scenarios(rep: dict[str, Any]) -> list[str]:

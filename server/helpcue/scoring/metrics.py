@@ -240,24 +240,31 @@ class LabelChange:
 
 
 def label_changes(need_spans: Sequence[tuple[float, float, bool]], said: Sequence[tuple[float, float]], *,
-                  end_s: float, attribution_s: tuple[float, float] = ATTRIBUTION_S) -> list[LabelChange]:
+                  end_s: float, attribution_s: tuple[float, float] = ATTRIBUTION_S,
+                  said_help: Sequence[bool | None] | None = None) -> list[LabelChange]:
     """The changes of the need label in ``need_spans`` ((start_s, end_s, need), in time
     order), each with the utterance of ``said`` ((start_s, end_s), as heard, in time
     order) that makes it: of those that start from ``attribution_s[0]`` before it to
-    ``attribution_s[1]`` after it, the one that starts closest to it. A change is a
-    boundary between adjacent spans whose need differs (gaps and the recording's start
-    and end are not changes)."""
+    ``attribution_s[1]`` after it, the one that starts closest to it. With ``said_help``
+    (per utterance: a help request, a calm remark, or None if not known), a need starts
+    only by a request and ends only by a calm remark. A change is a boundary between
+    adjacent spans whose need differs (gaps and the recording's start and end are not
+    changes)."""
     before, after = attribution_s
+    kinds = list(said_help) if said_help is not None else [None] * len(said)
+    if len(kinds) != len(said):
+        raise ValueError(f"said_help has {len(kinds)} entries for {len(said)} utterances")
     found = [(b0, n1) for (_a0, b0, n0), (a1, _b1, n1) in itertools.pairwise(need_spans)
              if n0 != n1 and abs(b0 - a1) < 1e-9]
     out: list[LabelChange] = []
     for k, (c, up) in enumerate(found):
-        near = [u for u in said if c - before <= u[0] <= c + after]
+        near = [u for u, h in zip(said, kinds, strict=True)
+                if c - before <= u[0] <= c + after and (h is None or h == up)]
         who = min(near, key=lambda u: abs(u[0] - c)) if near else None
         since = who[0] if who else c
         nxt_said = min((a for a, _ in said if a > since + 1e-9), default=end_s)
         nxt_change = found[k + 1][0] if k + 1 < len(found) else end_s
-        out.append(LabelChange(c, up, who, min(nxt_said, nxt_change, end_s)))
+        out.append(LabelChange(c, up, (who[0], who[1]) if who else None, min(nxt_said, nxt_change, end_s)))
     return out
 
 
