@@ -7,6 +7,7 @@ import collections
 import csv
 import itertools
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -140,3 +141,15 @@ def test_the_frozen_sets_name_every_scenario_and_say_their_splits_texts(which: s
             assert script == []
         if meta["scenario"] == "calm_only":
             assert all(r["label"] == "0" for r in script)
+
+
+def test_the_closers_keep_the_splits_apart() -> None:
+    """No held-out closer is a text the text model trains on (the train split, the written
+    set), and no training closer is a held-out text."""
+    train_closers = {t for texts in load_closers("train").values() for t in texts}
+    held_closers = {t for texts in load_closers("heldout").values() for t in texts}
+    assert train_closers and held_closers and not train_closers & held_closers
+    with (REPO / "data" / "text" / "help_talk.csv").open(newline="", encoding="utf-8") as f:
+        written = {" ".join(re.sub(r"[^\w\s']", " ", r["text"].lower()).split()) for r in csv.DictReader(f)}
+    assert not held_closers & (_texts("train") - train_closers | written)
+    assert not train_closers & (_texts("heldout") - held_closers)
