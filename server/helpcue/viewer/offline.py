@@ -159,17 +159,21 @@ def _interrupt(signum: int, frame: FrameType | None) -> None:
 @contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """Within the block, SIGTERM raises ``KeyboardInterrupt`` as Ctrl-C does, so that what
-    cleans up on Ctrl-C (``finally`` blocks, context managers) runs on SIGTERM too; the
-    previous handler is restored after it. Only the main thread receives signals: in
-    another thread nothing changes."""
+    cleans up on Ctrl-C (``finally`` blocks, context managers) runs on SIGTERM too; and
+    SIGINT raises it even where the process started with SIGINT ignored (a job started in
+    the background by a shell without job control inherits that). The previous handlers
+    are restored after it. Only the main thread receives signals: in another thread
+    nothing changes."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     previous = signal.signal(signal.SIGTERM, _interrupt)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
 
 
 def open_recordings(files: Sequence[Path], *, host: str = "127.0.0.1", web_port: int = 0, grpc_port: int = 0,
