@@ -51,7 +51,7 @@ def test_exact_figures_with_the_collar(hand_made: dict[str, Any]) -> None:
     d = kinds["dense"]
     # 60 ticks, 9 in the collars ([10, 12.5), [14, 16.5), [25, 27.5)); the 46 s timeout has none
     assert (d["ticks"], d["ticks_in_collar"], d["need_ticks"], d["calm_ticks"]) == (51, 9, 19, 32)
-    assert d["label_changes"] == {"spoken": 3, "without_utterance": 1}
+    assert d["label_changes"] == {"spoken": 3, "without_utterance": 1, "spoken_without_a_tick_to_follow": 0}
     assert d["fusion"]["precision"] == pytest.approx(19 / 25) and d["fusion"]["recall"] == 1.0
     assert d["fusion"]["f1"] == pytest.approx(2 * 0.76 / 1.76)
     assert d["fusion"]["false_alarm_rate"] == pytest.approx(6 / 32)

@@ -11,6 +11,7 @@ from helpcue.scoring.metrics import (
     LabelChange,
     change_delays,
     change_follow_times,
+    changes_without_a_tick,
     collar_mask,
     delay_summary,
     label_changes,
@@ -80,5 +81,12 @@ def test_delays_to_flag_and_to_clear() -> None:
     # The first request flagged only at 14 s, when the remark has already started: missed.
     slow = _decision((14, 16), (26, 40))
     assert change_follow_times(slow, T, changes, to_need=True) == [None, 0.0]
+    # A "never mind" 0.7 s after its request: no tick between them, nothing to follow.
+    quick = label_changes([(0.0, 10.0, False), (10.0, 11.9, True), (11.9, 20.0, False)],
+                          [(10.0, 11.2), (11.9, 12.5)], end_s=20.0)
+    t = np.arange(20.0)
+    assert changes_without_a_tick(t, quick) == 1
+    assert change_follow_times(np.zeros(20, dtype=bool), t, quick, to_need=True) == []
+    assert change_follow_times(np.zeros(20, dtype=bool), t, quick, to_need=False) == [0.5]  # 13 s - 12.5 s
     assert delay_summary([None, 0.0, 2.0, 3.0]) == pytest.approx(
         {"events": 4, "followed": 3, "missed": 1, "median_s": 2.0, "mean_s": 5.0 / 3.0})

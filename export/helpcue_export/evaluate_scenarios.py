@@ -20,7 +20,9 @@ deployed engine's ticks (:func:`helpcue_export.evaluate.run_recording`) are scor
   that starts a need to the first "needs help" tick; **delay to clear**: from the end of a
   calm remark (a closer too) that ends a need to the first "no help" tick; median, and
   how many never did before the next utterance (``missed``;
-  :func:`helpcue.scoring.metrics.change_delays`).
+  :func:`helpcue.scoring.metrics.change_delays`). A change followed by the next utterance
+  before any tick (a "never mind" 0.6 s after its request, at 1 Hz) cannot be followed
+  and is left out of the delays (``label_changes.spoken_without_a_tick_to_follow``).
 
 What was said, and when, is what the session's recording holds: for a real-input session
 its transcript (what the server's speech stage heard, so a request it did not hear makes a
@@ -48,6 +50,7 @@ from helpcue.scoring.metrics import (
     bootstrap_f1_ci,
     bootstrap_f1_difference_ci,
     change_follow_times,
+    changes_without_a_tick,
     collar_mask,
     delay_summary,
     flip_bounds,
@@ -102,7 +105,7 @@ def _group(sessions: Sequence[ScenarioSession], threshold: float, *, collar_s: f
     (every labelled tick when ``collar_s`` is None)."""
     ys, keeps, ps, langs, decs = [], [], [], [], []
     follow: dict[tuple[str, bool], list[float | None]] = {(m, up): [] for m in _MODELS[:2] for up in (True, False)}
-    spoken = silent = 0
+    spoken = silent = no_tick = 0
     for s in sessions:
         r = s.run
         labelled = r["level"] >= 0
@@ -111,6 +114,7 @@ def _group(sessions: Sequence[ScenarioSession], threshold: float, *, collar_s: f
                                 said_help=s.said_help)
         spoken += sum(c.said is not None for c in changes)
         silent += sum(c.said is None for c in changes)
+        no_tick += changes_without_a_tick(r["t_s"], changes)
         keep = labelled if collar_s is None else collar_mask(r["t_s"], changes, collar_s=collar_s) & labelled
         ys.append(np.isin(r["level"], _NEED_CODES)[keep])
         keeps.append(keep[labelled])
@@ -126,7 +130,8 @@ def _group(sessions: Sequence[ScenarioSession], threshold: float, *, collar_s: f
     out: dict[str, Any] = {"sessions": len(sessions), "recordings": len(sessions), "ticks": int(y.size),
                            "ticks_in_collar": int((~_cat(keeps, bool)).sum()),
                            "need_ticks": int(y.sum()), "calm_ticks": int(calm.sum()),
-                           "label_changes": {"spoken": spoken, "without_utterance": silent}}
+                           "label_changes": {"spoken": spoken, "without_utterance": silent,
+                                             "spoken_without_a_tick_to_follow": no_tick}}
     preds = {"fusion": dec, "language_alone": lang >= 0.5, "always_help": np.ones_like(y)}
     scores = {"fusion": (p, threshold), "language_alone": (lang, 0.5)}
     for model in _MODELS:
@@ -185,7 +190,7 @@ def render_scenarios(rep: dict[str, Any]) -> list[str]:
              f"{rep['collar_s']:g} s after its end not scored (a change no utterance makes, such as the "
              "need's timeout, is scored). Flag: from a request's end (as heard) to the first \"needs help\"; "
              "clear: from the end of a calm remark after a request to the first \"no help\"; missed = not "
-             "before the next utterance.", "",
+             "before the next utterance (a change with no tick before it is left out).", "",
              "| scenario | sessions | scored ticks (need) | fusion F1 | language alone F1 | always-help F1 | "
              "false alarms: fusion / language | flag: fusion | flag: language | clear: fusion | clear: language |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -15,7 +15,8 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = ["ATTRIBUTION_S", "CHANGE_COLLAR_S", "KERNEL_DRIFT", "LabelChange", "best_threshold", "bootstrap_f1_ci",
-           "bootstrap_f1_difference_ci", "change_delays", "change_follow_times", "collar_mask", "delay_summary",
+           "bootstrap_f1_difference_ci", "change_delays", "change_follow_times", "changes_without_a_tick",
+           "collar_mask", "delay_summary",
            "flip_bounds", "label_changes",
            "labelled_report", "need_episode_delays", "prf", "prf_defined"]
 
@@ -289,17 +290,30 @@ def change_follow_times(decision: npt.ArrayLike, t_s: npt.ArrayLike, changes: Se
     the utterance's end (as heard) to the first tick at or after it whose decision is
     ``to_need`` ("needs help" for a request, "no help" for a calm remark), or None when
     its window (:attr:`LabelChange.until_s`: before the next utterance or change) holds no
-    such tick. ``decision`` and ``t_s`` are one recording's ticks, in time order."""
+    such tick. A change whose window holds no tick at all (the next utterance comes
+    sooner than the next tick) is left out: nothing could follow it
+    (:func:`changes_without_a_tick` counts them). ``decision`` and ``t_s`` are one
+    recording's ticks, in time order."""
     d = np.asarray(decision, dtype=bool)
     t = np.asarray(t_s, dtype=np.float64)
     out: list[float | None] = []
     for ch in changes:
         if ch.to_need != to_need or ch.said is None:
             continue
-        end = ch.said[1]
-        hit = np.flatnonzero((t >= end) & (t < ch.until_s) & (d == to_need))
-        out.append(float(t[hit[0]] - end) if hit.size else None)
+        window = (t >= ch.said[1]) & (t < ch.until_s)
+        if not window.any():
+            continue
+        hit = np.flatnonzero(window & (d == to_need))
+        out.append(float(t[hit[0]] - ch.said[1]) if hit.size else None)
     return out
+
+
+def changes_without_a_tick(t_s: npt.ArrayLike, changes: Sequence[LabelChange]) -> int:
+    """How many spoken changes have no tick between their utterance's end and the end of
+    their window (:func:`change_follow_times` leaves them out)."""
+    t = np.asarray(t_s, dtype=np.float64)
+    return sum(1 for ch in changes
+               if ch.said is not None and not ((t >= ch.said[1]) & (t < ch.until_s)).any())
 
 
 def delay_summary(times: Sequence[float | None]) -> dict[str, float | int | None]:
