@@ -171,7 +171,8 @@ def test_minilm_onnx_equals_torch_and_encoder_equals_reference(
     from sentence_transformers import SentenceTransformer
 
     ref = SentenceTransformer(str(minilm_dir()), device="cpu").encode(held[:64], normalize_embeddings=True)
-    np.testing.assert_allclose(emb[:64], ref, atol=1e-5)
+    assert emb.shape[1] == 768  # the mean (sentence-transformers' embedding), then the tail
+    np.testing.assert_allclose(emb[:64, :384], ref, atol=1e-5)
 
     shutil.rmtree(tmp_path)
 
@@ -182,3 +183,31 @@ def test_nb_export_is_byte_identical_when_repeated(nb_bundle: tuple[Path, dict[s
     again = train_and_export_text_model(CORPORA_CLASS_BALANCED, tmp_path)
     assert again == entry
     assert (tmp_path / "text.onnx").read_bytes() == (out / "text.onnx").read_bytes()
+
+
+@pytest.mark.parametrize("tail_tokens", [0, 4])
+def test_a_head_of_either_width_assembles_as_its_embedding_reads(tmp_path: Path, tail_tokens: int) -> None:
+    """assemble_minilm builds from a manifest's head exactly the model whose features
+    training fits: 384 weights without ``tail_tokens`` (bundles built before the tail), or
+    768 with it; helpcue.text runs either. A head of the wrong width is refused."""
+    import torch
+    from helpcue_export.text_minilm import assemble_minilm, embed_texts, load_encoder
+
+    torch.set_num_threads(1)
+    width = 384 * (2 if tail_tokens else 1)
+    rng = np.random.default_rng(tail_tokens)
+    coef = rng.normal(0.0, 2.0, width).astype(np.float32)
+    head: dict[str, Any] = {"coef": [float(v) for v in coef], "intercept": -0.25}
+    if tail_tokens:
+        head["tail_tokens"] = tail_tokens
+    files = assemble_minilm(head, tmp_path)
+    clf = TextClassifier.load(tmp_path, {"kind": "minilm", "files": files, "options": {}, "neutral_p": 0.5})
+    texts = ["ok i did that what is next", "the red one", "the pan has a non stick coating with a red handle",
+             "can you help me", "i"]
+    emb = embed_texts(texts, load_encoder(tail_tokens)).astype(np.float64)
+    want = 1.0 / (1.0 + np.exp(-(emb @ coef.astype(np.float64) - 0.25)))
+    np.testing.assert_allclose(clf.predict(texts), want, atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="expected 768 weights"):
+        assemble_minilm({"coef": [0.0] * 384, "intercept": 0.0, "tail_tokens": 4}, tmp_path)
+    with pytest.raises(ValueError, match="expected 384 weights"):
+        assemble_minilm({"coef": [0.0] * 768, "intercept": 0.0}, tmp_path)
