@@ -57,7 +57,7 @@ def test_exact_figures_with_the_collar(hand_made: dict[str, Any]) -> None:
     assert d["fusion"]["false_alarm_rate"] == pytest.approx(6 / 32)
     assert d["language_alone"]["f1"] == pytest.approx(8 / 23) and d["language_alone"]["false_alarm_rate"] == 0.0
     assert d["always_help"]["f1"] == pytest.approx(19 / 35) and d["always_help"]["false_alarm_rate"] == 1.0
-    for model in ("fusion", "language_alone"):  # no score near its threshold: the bounds are the figure
+    for model in MODELS:  # no score near its threshold: the bounds are the figure
         bounds = d[model]["kernel_bounds"]
         assert bounds["borderline"] == 0 and bounds["f1"] == [pytest.approx(d[model]["f1"])] * 2
     assert d["flag"]["fusion"] == {"events": 2, "followed": 2, "missed": 0, "median_s": 1.0, "mean_s": 1.0}
@@ -94,7 +94,7 @@ def test_every_simulated_scenario_is_reported_with_its_baselines(engine: NeedEng
         assert rep["sessions"] >= 2
         for model in MODELS:
             assert {"f1", "precision", "recall", "false_alarm_rate"} <= set(rep[model]), (name, model)
-        assert {"kernel_bounds"} <= set(rep["fusion"]) and {"kernel_bounds"} <= set(rep["language_alone"])
+        assert all("kernel_bounds" in rep[model] for model in MODELS if rep["ticks"])
         assert set(rep["flag"]) == set(rep["clear"]) == {"fusion", "language_alone"}
     assert kinds["dense"]["clear"]["fusion"]["events"] > 0 and kinds["dense"]["flag"]["fusion"]["events"] > 0
     assert kinds["never_speaks"]["label_changes"]["spoken"] == 0

@@ -14,8 +14,8 @@ deployed engine's ticks (:func:`helpcue_export.evaluate.run_recording`) are scor
   collar and on every tick.
 * **F1** of the fusion's decision, of its language input alone (P(help) ≥ 0.5) and of
   always "needs help"; **false alarms**: the share of scored calm ticks each flags. Each
-  F1 and false-alarm figure of the fusion and of language alone has ``kernel_bounds``
-  (:func:`helpcue.scoring.metrics.flip_bounds`).
+  F1 and false-alarm figure has ``kernel_bounds`` (:func:`helpcue.scoring.metrics.flip_bounds`:
+  how far it can move on a machine whose kernels move the scores by ``KERNEL_DRIFT``).
 * **delay to flag a request**: from the end (as heard: the transcript's end) of a request
   that starts a need to the first "needs help" tick; **delay to clear**: from the end of a
   calm remark (a closer too) that ends a need to the first "no help" tick; median, and
@@ -133,7 +133,8 @@ def _group(sessions: Sequence[ScenarioSession], threshold: float, *, collar_s: f
                            "label_changes": {"spoken": spoken, "without_utterance": silent,
                                              "spoken_without_a_tick_to_follow": no_tick}}
     preds = {"fusion": dec, "language_alone": lang >= 0.5, "always_help": np.ones_like(y)}
-    scores = {"fusion": (p, threshold), "language_alone": (lang, 0.5)}
+    # always-help has no score near a threshold: its bounds are its figures (kept for every figure alike)
+    scores = {"fusion": (p, threshold), "language_alone": (lang, 0.5), "always_help": (np.ones(y.size), 0.5)}
     for model in _MODELS:
         pred = preds[model]
         m: dict[str, Any] = dict(prf_defined(y, pred))
