@@ -54,6 +54,7 @@ from helpcue.text import TextClassifier
 from helpcue.vocabulary import MAX_BUNDLE_ENTRIES, Vocabulary, check_entries, read_vocabulary_file
 
 from helpcue_export import evaluate, fusion_models, stage2, train_fusion
+from helpcue_export.bundle_evidence import gated_reports, golden, headline, scenario_summary
 from helpcue_export.fusion_models import FusionSpec
 from helpcue_export.task_vocabulary import load_task_vocabulary
 from helpcue_export.text_models import TextModelSpec, train_and_export_text_model
@@ -69,6 +70,7 @@ _INPUT_FILES = (
     "data/text/utterances.csv",
     "data/text/task_vocabulary.txt",
     "export/helpcue_export/build_bundle.py",
+    "export/helpcue_export/bundle_evidence.py",
     "export/helpcue_export/training_sets.py",
     "export/helpcue_export/train_fusion.py",
     "export/helpcue_export/fusion_models.py",
@@ -315,9 +317,9 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
 
     # Held-out participants, once, through the deployed engine (ONNX); then the guard rails.
     engine = NeedEngine.load(tmp)
-    held = {k: evaluate.evaluate_engine(engine, recs, seed=spec.seed) for k, recs in sets.heldout.items() if recs}
+    held = {k: evaluate.heldout_report(engine, recs, seed=spec.seed) for k, recs in sets.heldout.items() if recs}
     # The simulator proves mechanics, not usefulness: it gates only a bundle that has nothing else.
-    gated = {k: v for k, v in held.items() if k != "simulated"} or held
+    gated = gated_reports(held)
     rails: dict[str, Any] = stage2.guard_rails(gated, budget=spec.false_alarm_budget) if gated else {
         "passed": True, "reasons": [], "warnings": ["no held-out recordings: the guard rails could not be checked"],
         "budget": spec.false_alarm_budget}
@@ -331,7 +333,8 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
         rails["forced"] = True
         logger.warning("written anyway (--force): %s", "; ".join(rails["reasons"]))
     manifest["metrics"]["heldout"] = held
-    manifest["metrics"]["headline"] = _headline(held)
+    manifest["metrics"]["headline"] = headline(held)
+    manifest["metrics"]["scenarios"] = scenario_summary(held)
     manifest["metrics"]["guard_rails"] = rails
     manifest["metrics"]["rate_hz"] = params.fusion.rate_hz
     if spec.text_report:
@@ -339,7 +342,7 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
 
         text_report = evaluate_text_models(seed=spec.seed)
         manifest["metrics"]["text"] = {"report": text_report, "markdown": markdown_table(text_report)}
-    manifest["golden"] = _golden(engine, x_held)
+    manifest["golden"] = golden(engine, x_held)
     manifest["training"]["build_seconds"] = round(time.perf_counter() - t0, 1)
     _write_manifest(tmp, manifest)
     read_manifest(tmp)  # the checks a loader makes
@@ -404,32 +407,6 @@ def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fus
               "inputs_compared": {k: {"calibration_f1": scores[k], "threshold": c.threshold,
                                       "report": c.report["fusion"]} for k, c in cvs.items()}}
     return entry, report
-
-
-def _headline(held: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """The held-out figures a listing shows: the real-input set when there is one."""
-    for name in ("real_input", "recordings", "simulated"):
-        rep = held.get(name)
-        if rep:
-            return {"set": name, "fusion_f1": rep["fusion"]["f1"], "language_f1": rep["language_alone"]["f1"],
-                    "always_help_f1": rep["always_help"]["f1"], "false_alarm_rate": rep["fusion"]["false_alarm_rate"],
-                    "separation": rep["mean_p_need"]["separation"]}
-    return {}
-
-
-_GOLDEN_TEXTS = ("can you help me", "okay", "where does this piece go", "got it this goes here")
-
-
-def _golden(engine: NeedEngine, windows: np.ndarray) -> dict[str, Any]:
-    rows = windows[np.linspace(0, len(windows) - 1, 8).astype(int)] if len(windows) else windows
-    out = engine.fusion.predict(rows)
-    return {
-        "texts": list(_GOLDEN_TEXTS),
-        "text_p_help": engine.text.predict(list(_GOLDEN_TEXTS)).tolist(),
-        "fusion_windows": rows.astype(float).tolist(),
-        "fusion_p_need": out.p_need.tolist(),
-        "tolerance": 1e-5,
-    }
 
 
 def _write_manifest(folder: Path, manifest: dict[str, Any]) -> None:

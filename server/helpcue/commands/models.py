@@ -152,6 +152,42 @@ def _print_versions(versions: Any) -> None:
               f"{server:<20} {heldout_summary(v.metrics):<50}  {v.path}")
     for line in LIST_LEGEND:
         print(line)
+    for v in versions:
+        table = scenario_table(v.metrics)
+        if table:
+            print(f"\n{v.bundle_name} {v.bundle_version}: held-out figures per scenario kind (with the collar)")
+            for line in table:
+                print(line)
+
+
+def scenario_table(metrics: Any) -> list[str]:
+    """The per-scenario table of a version (its manifest's ``metrics.scenarios``, as flat
+    ``scenarios.<set>.<kind>.<figure>`` keys), one line a kind; empty when it has none."""
+    rows: dict[tuple[str, str], dict[str, float]] = {}
+    for key, value in metrics.items():
+        parts = key.split(".")
+        if len(parts) == 4 and parts[0] == "scenarios":
+            rows.setdefault((parts[1], parts[2]), {})[parts[3]] = value
+    if not rows:
+        return []
+
+    def f(r: dict[str, float], k: str, pct: bool = False) -> str:
+        v = r.get(k)
+        return "n/a" if v is None else (f"{100 * v:.1f} %" if pct else f"{v:.2f}")
+
+    def delay(r: dict[str, float], k: str) -> str:
+        events = int(r.get(f"{k}_events", 0))
+        if not events:
+            return "-"
+        return f"{f(r, f'{k}_median_s')} s ({int(r.get(f'{k}_missed', 0))}/{events} missed)"
+
+    lines = [f"  {'set':<11} {'scenario':<22} {'fusion F1':>9} {'language':>8} {'always':>6} {'false alarms':>12}"
+             f"  {'flag':<18} clear"]
+    for (name, kind), r in rows.items():
+        lines.append(f"  {name:<11} {kind:<22} {f(r, 'fusion_f1'):>9} {f(r, 'language_f1'):>8} "
+                     f"{f(r, 'always_help_f1'):>6} {f(r, 'false_alarm_rate', True):>12}  {delay(r, 'flag'):<18} "
+                     f"{delay(r, 'clear')}")
+    return lines
 
 
 def heldout_summary(metrics: Any) -> str:

@@ -47,12 +47,20 @@ _STATUS = {"default": apb.VERSION_STATUS_DEFAULT, "canary": apb.VERSION_STATUS_C
            "loaded": apb.VERSION_STATUS_LOADED}
 
 
+#: Sections of a manifest's ``metrics`` listed first, so that the cap never drops them.
+FIRST_METRICS = ("headline", "scenarios")
+
+
 def flat_metrics(metrics: Any, prefix: str = "") -> dict[str, float]:
-    """Numeric leaves of a manifest's ``metrics`` (lists and strings skipped), dotted keys."""
+    """Numeric leaves of a manifest's ``metrics`` (lists and strings skipped), dotted keys;
+    at the top, :data:`FIRST_METRICS` first, then the rest in the manifest's order."""
     out: dict[str, float] = {}
     if not isinstance(metrics, Mapping):
         return out
-    for key, value in metrics.items():
+    items = list(metrics.items())
+    if not prefix:
+        items.sort(key=lambda kv: FIRST_METRICS.index(kv[0]) if kv[0] in FIRST_METRICS else len(FIRST_METRICS))
+    for key, value in items:
         name = f"{prefix}{key}"
         if isinstance(value, Mapping):
             out.update(flat_metrics(value, name + "."))

@@ -142,6 +142,13 @@ def _check_evidence(metrics: Any) -> Check:
                      + (f", {100 * fa:.1f} % of calm ticks flagged" if isinstance(fa, (int, float)) else ""))
     if cv.get("folds_note") or cv.get("kept_fusion"):
         parts.append(str(cv.get("folds_note") or f"fusion kept from {cv['kept_fusion']}"))
+    scenarios = metrics.get("scenarios") or {}
+    for name, kinds in scenarios.items() if isinstance(scenarios, dict) else ():
+        for kind, r in kinds.items() if isinstance(kinds, dict) else ():
+            fa = r.get("false_alarm_rate")
+            parts.append(f"{name}/{kind}: fusion F1 {f(r.get('fusion_f1'))} vs language {f(r.get('language_f1'))}, "
+                         f"always-help {f(r.get('always_help_f1'))}"
+                         + (f", {100 * fa:.1f} % of calm ticks flagged" if isinstance(fa, (int, float)) else ""))
     if rails:
         if rails.get("forced"):
             parts.append("written past the guard rails with --force: " + "; ".join(rails.get("reasons", [])))
