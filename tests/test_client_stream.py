@@ -236,4 +236,4 @@ def test_a_resumed_stream_without_its_session_started_is_cancelled_not_ended(ser
     finally:
         proxy.close()
     assert server.wait_inactive(10.0) == 0
-    assert server.server is not None and sid in server.server.registry.resumable  # detached, not ended
+    assert server.server is not None and ("anonymous", sid) in server.server.registry.resumable  # detached, not ended

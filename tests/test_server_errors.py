@@ -10,6 +10,7 @@ import grpc
 import pytest
 from helpcue.engine import NeedEngine
 from helpcue.errors import (
+    AccessError,
     BackendError,
     BundleError,
     DrainingError,
@@ -52,6 +53,7 @@ def test_status_mapping_is_the_documented_one() -> None:
     assert status_for(BundleError("x")) == C.FAILED_PRECONDITION
     assert status_for(ParameterError("x")) == C.FAILED_PRECONDITION
     assert status_for(DrainingError("x")) == C.UNAVAILABLE
+    assert status_for(AccessError("x")) == C.PERMISSION_DENIED
     assert status_for(RuntimeError("bug")) == C.INTERNAL
 
 
@@ -65,7 +67,7 @@ def test_the_error_tree_is_the_one_drawn_in_errors_py() -> None:
                      "OrderError": ["InputError"], "BundleError": ["HelpcueError"],
                      "ParameterError": ["HelpcueError", "ValueError"], "ProtocolError": ["HelpcueError"],
                      "LimitError": ["HelpcueError"], "BackendError": ["HelpcueError"],
-                     "DrainingError": ["HelpcueError"]}
+                     "DrainingError": ["HelpcueError"], "AccessError": ["HelpcueError"]}
     doc = errors.__doc__ or ""
     for name in errors.__all__:
         assert name in doc, name
@@ -188,7 +190,10 @@ def test_score_and_state_errors(server: RunningServer) -> None:
 
 
 def test_limits(default_bundle_dir: object) -> None:
-    with RunningServer(max_sessions=1, idle_timeout_s=0.5, max_message_bytes=64 * 1024) as s, s.client() as c:
+    # A message limit of 512 KiB needs smaller live limits, so that any session's snapshot fits in a message.
+    with RunningServer(max_sessions=1, idle_timeout_s=0.5, max_message_bytes=512 * 1024,
+                       max_queued_input_bytes=512 * 1024, max_pending_gaze_samples=1000,
+                       max_pending_utterances=8) as s, s.client() as c:
         stop = threading.Event()
         held = c.session(m.session_config(), open_stream(gaze(3), stop), send_end=False)
         assert next(held).HasField("started")
@@ -199,7 +204,7 @@ def test_limits(default_bundle_dir: object) -> None:
         assert code == C.RESOURCE_EXHAUSTED and details.startswith("idle_timeout_s:")
         stop.set()
         assert s.wait_inactive() == 0
-        big = m.video_frame(0.0, b"\xff" * (128 * 1024))
+        big = m.video_frame(0.0, b"\xff" * (1024 * 1024))
         code, _details = status_of(lambda: run_session(c, m.session_config(), [big]))
         assert code == C.RESOURCE_EXHAUSTED
         assert s.wait_inactive() == 0

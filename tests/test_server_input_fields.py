@@ -56,15 +56,16 @@ def test_a_bad_audio_format_names_its_field(server: RunningServer, rate: int, ch
     assert [(r.field, r.input_kind, r.status_code) for r in rejected(out)] == [(field, "audio_chunk", 3)]
 
 
-def test_at_most_1000_utterances_ahead_of_the_gaze(server: RunningServer) -> None:
-    assert MAX_PENDING_UTTERANCES == 1000
-    utts = [m.utterance(0.001 * k, 0.001 * k + 0.5, f"utterance {k}") for k in range(MAX_PENDING_UTTERANCES + 5)]
+def test_at_most_max_pending_utterances_ahead_of_the_gaze(server: RunningServer) -> None:
+    limit = server.config.max_pending_utterances
+    assert limit == 64 <= MAX_PENDING_UTTERANCES
+    utts = [m.utterance(0.001 * k, 0.001 * k + 0.5, f"utterance {k}") for k in range(limit + 5)]
     with server.client() as c:
         out = run_session(c, m.session_config(lateness_budget_s=0.0), utts)
     got = rejected(out)
-    assert [r.message_index for r in got] == list(range(MAX_PENDING_UTTERANCES + 1, MAX_PENDING_UTTERANCES + 6))
+    assert [r.message_index for r in got] == list(range(limit + 1, limit + 6))
     assert {(r.field, r.input_kind, r.status_code) for r in got} == {("utterance.end_s", "utterance", 8)}
-    assert "1000 utterances ahead of the gaze stream" in got[0].message
+    assert got[0].message.startswith(f"max_pending_utterances: already {limit} utterances ahead of the gaze stream")
 
 
 def test_time_order_and_gap_rejections_name_the_message_they_came_in(server: RunningServer) -> None:

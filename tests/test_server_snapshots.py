@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import secrets
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,7 +20,7 @@ from typing import Any
 import grpc
 import pytest
 from helpcue.engine import NeedEngine
-from helpcue.snapshots import SnapshotKeys, seal, unseal
+from helpcue.snapshots import SnapshotBinding, SnapshotKeys, seal, unseal
 from helpcue_client import messages as m
 from server_testing import RunningServer, estimates_of, offline_estimates, run_session, same
 
@@ -50,6 +51,17 @@ GAZE = [m.gaze_sample(i / 30, 0.02, 0.45 if (i // 70) % 2 == 0 else 0.01) for i 
 
 
 _ids = itertools.count()
+
+
+def bound(payload: bytes, keys: SnapshotKeys, sid: str | None = None) -> bytes:
+    """``payload`` sealed as a holder of the deployment's key would, for this test's
+    (anonymous) principal, a session id of its own and a fresh nonce."""
+    binding = SnapshotBinding(sid or f"crafted-{next(_ids)}", "anonymous", time.time() + 600, secrets.token_hex(16))
+    return seal(payload, keys, binding)
+
+
+def payload_of(data: bytes, keys: SnapshotKeys) -> bytes:
+    return unseal(data, keys)[1]
 
 
 def real_snapshot(server: RunningServer, name: str) -> bytes:
@@ -92,8 +104,8 @@ def still_serving(server: RunningServer, engine: NeedEngine) -> None:
 
 def test_a_sealed_snapshot_resumes(server: RunningServer, engine: NeedEngine, keys: SnapshotKeys) -> None:
     data = real_snapshot(server, "good")
-    assert data.startswith(b"HCS1")
-    assert json.loads(unseal(data, keys))["format"] == 2
+    assert data.startswith(b"HCS2")
+    assert json.loads(payload_of(data, keys))["format"] == 2
     code, _ = resume(server, data, GAZE[92:])
     assert code == grpc.StatusCode.OK
 
@@ -101,19 +113,19 @@ def test_a_sealed_snapshot_resumes(server: RunningServer, engine: NeedEngine, ke
 def test_unsealed_altered_and_foreign_snapshots_are_refused(server: RunningServer, engine: NeedEngine,
                                                             keys: SnapshotKeys) -> None:
     data = real_snapshot(server, "forge")
-    payload = json.loads(unseal(data, keys))
+    payload = json.loads(payload_of(data, keys))
     raw = json.dumps(payload).encode()
     code, details = resume(server, raw)  # the bare JSON, as clients could send before
     assert code == grpc.StatusCode.INVALID_ARGUMENT and "not a sealed snapshot" in details
     assert "config.resume_snapshot" in details
     payload["lang"] = [[3.5, 50, "help"]]  # p_help = 50
-    altered = data[: len(data) - len(unseal(data, keys))] + json.dumps(payload).encode()
+    altered = data[: len(data) - len(payload_of(data, keys))] + json.dumps(payload).encode()
     code, details = resume(server, altered)
     assert code == grpc.StatusCode.INVALID_ARGUMENT and "seal does not match" in details
-    foreign = seal(raw, SnapshotKeys((("elsewhere", b"\x33" * 32),)))
+    foreign = bound(raw, SnapshotKeys((("elsewhere", b"\x33" * 32),)))
     code, details = resume(server, foreign)
     assert code == grpc.StatusCode.INVALID_ARGUMENT and "'elsewhere'" in details
-    old = seal(raw, SnapshotKeys((("old", bytes.fromhex(OLD_KEY_HEX)),)))  # rotation: the old key still opens
+    old = bound(raw, SnapshotKeys((("old", bytes.fromhex(OLD_KEY_HEX)),)))  # rotation: the old key still opens
     assert resume(server, old, GAZE[92:])[0] == grpc.StatusCode.OK
     still_serving(server, engine)
 
@@ -150,8 +162,8 @@ def test_crafted_snapshot_fields_are_refused(server: RunningServer, engine: Need
                                              path: tuple[Any, ...], value: Any, field: str) -> None:
     """Each once wedged the engine thread, moved P(need) or cost memory; now INVALID_ARGUMENT
     naming the value, and the next session is served."""
-    payload = json.loads(unseal(real_snapshot(server, "craft"), keys))
-    code, details = resume(server, seal(json.dumps(_mutated(payload, path, value)).encode(), keys),
+    payload = json.loads(payload_of(real_snapshot(server, "craft"), keys))
+    code, details = resume(server, bound(json.dumps(_mutated(payload, path, value)).encode(), keys),
                            [m.gaze_sample(3.1, 0.0, 0.0), m.end()])
     assert code == grpc.StatusCode.INVALID_ARGUMENT, details
     assert f"config.resume_snapshot.{field}" in details
@@ -166,7 +178,7 @@ def test_crafted_snapshot_fields_are_refused(server: RunningServer, engine: Need
     b"\xff\xfe not utf-8",
 ])
 def test_malformed_payloads_are_invalid_argument(server: RunningServer, keys: SnapshotKeys, payload: bytes) -> None:
-    code, details = resume(server, seal(payload, keys))
+    code, details = resume(server, bound(payload, keys))
     assert code == grpc.StatusCode.INVALID_ARGUMENT, details
     assert "config.resume_snapshot" in details
 
@@ -176,7 +188,7 @@ def test_snapshot_size_is_bounded(keys: SnapshotKeys) -> None:
     from helpcue.snapshots import MAX_SNAPSHOT_BYTES
 
     with pytest.raises(InputError, match="at most"):
-        unseal(seal(b" " * (MAX_SNAPSHOT_BYTES + 1), keys), keys)
+        unseal(bound(b" " * (MAX_SNAPSHOT_BYTES + 1), keys), keys)
 
 
 def test_keys_file_errors(tmp_path: Path) -> None:

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import math
+import secrets
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -20,7 +22,7 @@ import pytest
 from helpcue.engine import NeedEngine
 from helpcue.errors import InputError
 from helpcue.inputs import GazeSample, RobotSpeech, Utterance
-from helpcue.snapshots import SnapshotKeys, seal
+from helpcue.snapshots import SnapshotBinding, SnapshotKeys, seal
 from helpcue_client import messages as m
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -132,7 +134,8 @@ def test_server_refuses_or_resumes_mutated_snapshots(keyed_server: tuple[Running
                                                      payload: dict[str, Any], data: st.DataObject) -> None:
     server, keys = keyed_server
     path = data.draw(st.sampled_from(list(_paths(payload))))
-    blob = seal(mutate(payload, path, data.draw(json_values)), keys)
+    binding = SnapshotBinding(f"fuzz-{secrets.token_hex(4)}", "anonymous", time.time() + 600, secrets.token_hex(16))
+    blob = seal(mutate(payload, path, data.draw(json_values)), keys, binding)
     try:
         with server.client() as c:
             run_session(c, m.session_config(resume_snapshot=blob), [m.end()])

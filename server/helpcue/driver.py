@@ -22,6 +22,13 @@ the op stream (:mod:`helpcue.migration`): each tick is fused by the version that
 
 Limits. An input more than ``max_input_gap_s`` past its stream's previous one (or the
 session start) is refused: it would make the engine emit every tick in between at once.
+With ``max_pending_gaze_samples``, a gaze sample is refused (a :class:`LimitError`) when
+that many samples already wait for a tick not yet collected and this one lets no tick
+fall due (one that does is taken: the ticks it makes due take the waiting samples, so the
+session can always go on); it is reported once per message, the message's later samples
+that find no room are refused with it. With ``max_pending_utterances``, an utterance that
+would wait ahead of the gaze stream beyond that many is refused likewise. Both depend
+only on the inputs (not on when they arrived), so a replay refuses the same ones.
 In one call the driver applies at most ``limits.max_ops`` ops and collects at most
 ``limits.max_ticks`` ticks (:class:`BatchLimits`); ticks still due when the budget runs out
 are collected first on the next call, before any op, so what each tick sees is unchanged,
@@ -42,7 +49,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from helpcue.engine import NeedEngine, Session
-from helpcue.errors import HelpcueError, InputError
+from helpcue.errors import HelpcueError, InputError, LimitError
 from helpcue.migration import migrate_session
 from helpcue.ops import (
     AudioMarkOp,
@@ -63,7 +70,7 @@ from helpcue.ops import (
 )
 from helpcue.session import MAX_SNAPSHOT_LEAD_S, SessionState
 from helpcue.snapshots import Fields
-from helpcue.watermark import DEFAULT_AUDIO_STALL_S, Watermark
+from helpcue.watermark import DEFAULT_AUDIO_STALL_S, Watermark, watermark_s
 
 __all__ = ["UNLIMITED", "BatchLimits", "SessionDriver"]
 
@@ -91,9 +98,17 @@ class SessionDriver:
         lateness_budget_s: float,
         audio_stall_s: float = DEFAULT_AUDIO_STALL_S,
         max_input_gap_s: float = math.inf,
+        max_pending_gaze_samples: int | None = None,
+        max_pending_utterances: int | None = None,
     ) -> None:
         self.session = session
         self.max_input_gap_s = max_input_gap_s
+        #: Gaze samples and utterances the session may hold ahead of its ticks (None: no
+        #: limit but the engine's own; module docstring).
+        self.max_pending_gaze_samples = max_pending_gaze_samples
+        self.max_pending_utterances = max_pending_utterances
+        #: The message whose gaze sample was last refused for want of room (reported once).
+        self._gaze_full_index = -1
         #: The originating-time rule's state (:mod:`helpcue.watermark`).
         self.watermark = Watermark(lateness_budget_s, audio_stall_s, target_s=session.state.last_tick_s)
         self.finished = False
@@ -160,6 +175,13 @@ class SessionDriver:
                 if self._backlog is not None:
                     break
                 continue
+            if isinstance(op, GazeOp) and self.max_pending_gaze_samples is not None:
+                full = self._no_room_for(op)
+                if full is not None:
+                    if origin.index != self._gaze_full_index:
+                        self._gaze_full_index = origin.index
+                        out.append(RefusedInput(full, origin.input_kind or _input_kind(op), origin.index))
+                    continue
             try:
                 self._apply_one(op, out)
             except HelpcueError as exc:
@@ -212,10 +234,32 @@ class SessionDriver:
         else:  # pragma: no cover - the union is closed
             raise AssertionError(f"unknown op {op!r}")
 
+    def _no_room_for(self, op: GazeOp) -> LimitError | None:
+        """Why ``op`` is refused for want of room (module docstring), or None."""
+        limit, state, wm = self.max_pending_gaze_samples, self.session.state, self.watermark
+        waiting = state.pending_gaze_samples
+        if limit is None or waiting < limit:
+            return None
+        t = op.sample.t_s if wm.gaze_t is None else max(wm.gaze_t, op.sample.t_s)
+        w = watermark_s(t, wm.audio_t, lateness_budget_s=wm.lateness_budget_s, audio_stall_s=wm.audio_stall_s)
+        next_tick = state.next_tick_s()
+        if w is not None and w + 1e-9 >= next_tick and (wm.target_s is None or w > wm.target_s):
+            return None  # it makes ticks due, and they take the waiting samples
+        return LimitError(
+            f"max_pending_gaze_samples: already {waiting} gaze samples wait for the estimate at {next_tick:.3f} s "
+            "(held back by the lateness budget or the audio); a sample that lets no estimate fall due is refused "
+            "(this message's later samples without room are refused with this one)", field=f"{op.field}.capture_time_s")
+
     def _push_utterance(self, op: UtteranceOp, out: list[Output]) -> None:
         utt, state, wm = op.utterance, self.session.state, self.watermark
         known = [x for x in (wm.gaze_t, wm.audio_t) if x is not None]
         self._check_gap(utt.end_s, max(known) if known else None, "utterance.end_s")
+        limit = self.max_pending_utterances
+        if limit is not None and state.pending_utterances >= limit and not (
+                state.last_tick_s is not None and utt.end_s < state.last_tick_s):  # a late one waits for nothing
+            raise LimitError(f"max_pending_utterances: already {state.pending_utterances} utterances ahead of the "
+                             "gaze stream (ended after the last estimate); send the gaze samples up to them first",
+                             field="utterance.end_s")
         late_before = state.late_utterances
         p = op.p_help
         if p is None or op.scored_by is not self.engine:  # not scored yet, or before a migration

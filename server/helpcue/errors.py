@@ -11,6 +11,7 @@ maps the tree to gRPC status codes in one place (:mod:`helpcue.server.status`)::
     │                         engine, the server's or a command's configuration)
     ├── ProtocolError         a well-formed input at the wrong moment (e.g. no config first)
     ├── LimitError            an explicit, documented limit was reached
+    ├── AccessError           a caller asks for what belongs to another principal
     ├── BackendError          an optional backend (ASR engine, model folder) is unavailable
     └── DrainingError         the server is shutting down: no new sessions or calls
 
@@ -21,6 +22,7 @@ Errors carry a ``field`` (dotted path of the offending input field or parameter,
 from __future__ import annotations
 
 __all__ = [
+    "AccessError",
     "BackendError",
     "BundleError",
     "DrainingError",
@@ -66,6 +68,11 @@ class ProtocolError(HelpcueError):
 
 class LimitError(HelpcueError):
     """A documented limit (sessions, queue length, message size) was reached."""
+
+
+class AccessError(HelpcueError):
+    """What a call names belongs to another principal (token or client certificate): a
+    snapshot issued to another robot."""
 
 
 class BackendError(HelpcueError):

@@ -260,6 +260,11 @@ class SessionState:
         return self._last_gaze_t
 
     @property
+    def pending_gaze_samples(self) -> int:
+        """Gaze samples held for a tick not yet collected (newer than the next tick)."""
+        return len(self._pending)
+
+    @property
     def pending_utterances(self) -> int:
         """Utterances held ahead of the gaze stream (ended after the last tick)."""
         return len(self._lang)

@@ -6,9 +6,17 @@ between it and the engine:
 
 1. **The seal** (server side). The server hands snapshots out sealed with an HMAC-SHA256
    under its snapshot key and accepts only snapshots sealed under a key it holds, so a
-   hand-made or altered snapshot is refused before it is read::
+   hand-made or altered snapshot is refused before it is read. Inside the seal, beside
+   the payload, is its :class:`SnapshotBinding`: the session id, the principal it was
+   issued to, its expiry (wall-clock seconds since the epoch, given by the server: this
+   module reads no clock) and a single-use nonce, so that any server holding the key can
+   tell what the snapshot may be used for::
 
-       sealed = b"HCS1" | len(key_id) (1 byte) | key_id | HMAC-SHA256(key, b"HCS1" | key_id | payload) | payload
+       sealed = b"HCS2" | len(key_id) (1 byte) | key_id | mac (32 bytes) | len(binding) (2 bytes, big-endian)
+                | binding (JSON) | payload
+       mac = HMAC-SHA256(key, b"HCS2" | key_id | len(binding) | binding | payload)
+
+   A snapshot sealed before bindings existed (``HCS1``) is refused.
 
    The servers of one deployment share a key file (``snapshot_keys_file``, docs/server.md);
    its first key seals, every key in it opens, which is how keys are rotated. A server
@@ -46,6 +54,7 @@ __all__ = [
     "MAX_SNAPSHOT_BYTES",
     "SEAL_MAGIC",
     "Fields",
+    "SnapshotBinding",
     "SnapshotKeys",
     "decode_snapshot",
     "open_unchecked",
@@ -58,8 +67,12 @@ log = logging.getLogger(__name__)
 #: Largest snapshot accepted (bytes, sealed). A live session's is ~1 KB; the bound leaves
 #: room for the most a session may hold (1000 pending utterances of 2000 characters).
 MAX_SNAPSHOT_BYTES = 8 * 1024 * 1024
-SEAL_MAGIC = b"HCS1"
+SEAL_MAGIC = b"HCS2"
+#: The seal of snapshots made before they were bound to a session and a principal.
+_UNBOUND_MAGIC = b"HCS1"
 _MAC_BYTES = 32
+_MAX_BINDING_BYTES = 1024
+_NONCE = re.compile(r"^[0-9a-f]{32}$")
 _KEY_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 _MIN_KEY_BYTES = 32
 _FIELD = "snapshot"
@@ -129,49 +142,110 @@ class SnapshotKeys:
         return cls(tuple(keys))
 
 
-def _mac(key: bytes, key_id: bytes, payload: bytes) -> bytes:
-    return hmac.new(key, SEAL_MAGIC + key_id + payload, hashlib.sha256).digest()
+@dataclass(frozen=True, slots=True)
+class SnapshotBinding:
+    """What a sealed snapshot may be used for, sealed with it (module docstring).
+
+    The server that issues a snapshot says whose it is and until when; the server that
+    is given it back checks the principal and the expiry against its own clock, and
+    records the nonce as used (docs/server.md, Resume)."""
+
+    #: The session the snapshot continues (its id, 1-128 characters).
+    session_id: str
+    #: Who asked for it (a token's name, a client certificate's subject, or ``anonymous``).
+    principal: str
+    #: Wall-clock time (s since the epoch) after which it is refused.
+    expires_unix_s: float
+    #: 32 lowercase hexadecimal digits, fresh for every snapshot: it resumes once.
+    nonce: str
+
+    def to_json(self) -> bytes:
+        return json.dumps({"sid": self.session_id, "principal": self.principal, "exp": self.expires_unix_s,
+                           "nonce": self.nonce}, separators=(",", ":"), allow_nan=False).encode()
+
+    @classmethod
+    def from_json(cls, data: bytes) -> SnapshotBinding:
+        """The binding of a seal that matched (so written by a key holder), checked all the same."""
+        where = f"{_FIELD}.binding"
+        try:
+            raw = json.loads(data, parse_constant=_no_constants)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise InputError(f"not a snapshot binding: {exc}", field=where) from None
+        f = Fields(raw, where)
+        sid, principal, nonce = f.data.get("sid"), f.data.get("principal"), f.data.get("nonce")
+        if not isinstance(sid, str) or not 1 <= len(sid) <= 128:
+            raise InputError("expected a session id of 1-128 characters", field=f"{where}.sid")
+        if not isinstance(principal, str) or not 1 <= len(principal) <= 256:
+            raise InputError("expected a principal of 1-256 characters", field=f"{where}.principal")
+        if not isinstance(nonce, str) or not _NONCE.match(nonce):
+            raise InputError("expected 32 hexadecimal digits", field=f"{where}.nonce")
+        return cls(sid, principal, f.real("exp", 0.0, 1e12), nonce)
 
 
-def seal(payload: bytes, keys: SnapshotKeys) -> bytes:
-    """``payload`` sealed under the signing key (format in the module docstring)."""
+def _mac(key: bytes, key_id: bytes, signed: bytes) -> bytes:
+    return hmac.new(key, SEAL_MAGIC + key_id + signed, hashlib.sha256).digest()
+
+
+def seal(payload: bytes, keys: SnapshotKeys, binding: SnapshotBinding) -> bytes:
+    """``payload`` and its ``binding`` sealed under the signing key (format in the module
+    docstring)."""
     key_id = keys.signing_id.encode()
     key = keys.get(keys.signing_id)
     assert key is not None  # the signing id is always among the keys
-    return SEAL_MAGIC + bytes([len(key_id)]) + key_id + _mac(key, key_id, payload) + payload
+    bound = binding.to_json()
+    if len(bound) > _MAX_BINDING_BYTES:
+        raise InputError(f"a binding of {len(bound)} bytes, at most {_MAX_BINDING_BYTES}", field=f"{_FIELD}.binding")
+    signed = len(bound).to_bytes(2, "big") + bound + payload
+    return SEAL_MAGIC + bytes([len(key_id)]) + key_id + _mac(key, key_id, signed) + signed
 
 
 def _split(data: bytes) -> tuple[bytes, bytes, bytes]:
+    """The key id, the MAC and what they sign (the binding's length, the binding, the payload)."""
     if len(data) > MAX_SNAPSHOT_BYTES:
         raise InputError(f"snapshot of {len(data)} bytes, at most {MAX_SNAPSHOT_BYTES}", field=_FIELD)
+    if data.startswith(_UNBOUND_MAGIC):
+        raise InputError("a snapshot sealed without its session, principal and expiry (an older server's): ask "
+                         "GetSessionState for a new one", field=_FIELD)
     if not data.startswith(SEAL_MAGIC) or len(data) < len(SEAL_MAGIC) + 1:
         raise InputError("not a sealed snapshot: give back the bytes of GetSessionState unchanged", field=_FIELD)
     n = data[len(SEAL_MAGIC)]
     start = len(SEAL_MAGIC) + 1
     key_id, mac = data[start:start + n], data[start + n:start + n + _MAC_BYTES]
-    if n == 0 or len(mac) != _MAC_BYTES:
+    signed = data[start + n + _MAC_BYTES:]
+    if n == 0 or len(mac) != _MAC_BYTES or len(signed) < 2 or len(signed) < 2 + int.from_bytes(signed[:2], "big"):
         raise InputError("not a sealed snapshot: its seal is cut short", field=_FIELD)
-    return key_id, mac, data[start + n + _MAC_BYTES:]
+    return key_id, mac, signed
 
 
-def unseal(data: bytes, keys: SnapshotKeys) -> bytes:
-    """The payload of a snapshot sealed under one of ``keys``; InputError otherwise."""
-    key_id, mac, payload = _split(data)
+def _parts(signed: bytes) -> tuple[bytes, bytes]:
+    m = int.from_bytes(signed[:2], "big")
+    return signed[2:2 + m], signed[2 + m:]
+
+
+def unseal(data: bytes, keys: SnapshotKeys) -> tuple[SnapshotBinding, bytes]:
+    """The binding and the payload of a snapshot sealed under one of ``keys``; InputError
+    otherwise. Whether the binding allows its use here and now is the caller's to check."""
+    key_id, mac, signed = _split(data)
     key = keys.get(key_id.decode("ascii", errors="replace"))
     if key is None:
         raise InputError(f"snapshot sealed with key {key_id.decode('ascii', errors='replace')!r}, which this "
                          "server does not hold (snapshots resume on servers sharing a snapshot_keys_file)",
                          field=_FIELD)
-    if not hmac.compare_digest(mac, _mac(key, key_id, payload)):
+    if not hmac.compare_digest(mac, _mac(key, key_id, signed)):
         raise InputError("snapshot seal does not match: the snapshot was altered", field=_FIELD)
-    return payload
+    bound, payload = _parts(signed)
+    return SnapshotBinding.from_json(bound), payload
 
 
 def open_unchecked(data: bytes) -> bytes:
-    """The payload of a sealed snapshot without checking its seal (offline replay of a
-    recording the user trusts); an unsealed snapshot as it is."""
-    if data.startswith(SEAL_MAGIC):
-        return _split(data)[2]
+    """The payload of a sealed snapshot without checking its seal or binding (offline
+    replay of a recording the user trusts; sealed by this or an older server); an
+    unsealed snapshot as it is."""
+    for magic in (SEAL_MAGIC, _UNBOUND_MAGIC):
+        if data.startswith(magic) and len(data) > len(magic):
+            start = len(magic) + 1 + data[len(magic)] + _MAC_BYTES
+            rest = data[start:]
+            return _parts(rest)[1] if magic == SEAL_MAGIC else rest
     return data
 
 

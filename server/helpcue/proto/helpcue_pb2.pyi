@@ -329,7 +329,7 @@ class ServerMessage(_message.Message):
     def __init__(self, started: _Optional[_Union[SessionStarted, _Mapping]] = ..., estimate: _Optional[_Union[NeedEstimate, _Mapping]] = ..., transcript: _Optional[_Union[Transcript, _Mapping]] = ..., warning: _Optional[_Union[Warning, _Mapping]] = ..., input_rejected: _Optional[_Union[InputRejected, _Mapping]] = ..., frame_gaze: _Optional[_Union[FrameGaze, _Mapping]] = ..., ended: _Optional[_Union[SessionEnded, _Mapping]] = ..., migrated: _Optional[_Union[SessionMigrated, _Mapping]] = ...) -> None: ...
 
 class SessionStarted(_message.Message):
-    __slots__ = ("session_id", "resume_token", "bundle_name", "bundle_version", "fusion_rate_hz", "estimate_rate_hz", "window_len", "lateness_budget_s", "queue_policy", "resumed", "resumed_after_time_s", "max_frame_queue", "max_audio_queue_s", "idle_timeout_s", "audio_stall_s")
+    __slots__ = ("session_id", "resume_token", "bundle_name", "bundle_version", "fusion_rate_hz", "estimate_rate_hz", "window_len", "lateness_budget_s", "queue_policy", "resumed", "resumed_after_time_s", "max_frame_queue", "max_audio_queue_s", "idle_timeout_s", "audio_stall_s", "max_queued_inputs", "max_gaze_samples_per_message", "max_pending_gaze_samples", "max_pending_utterances")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     RESUME_TOKEN_FIELD_NUMBER: _ClassVar[int]
     BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
@@ -345,6 +345,10 @@ class SessionStarted(_message.Message):
     MAX_AUDIO_QUEUE_S_FIELD_NUMBER: _ClassVar[int]
     IDLE_TIMEOUT_S_FIELD_NUMBER: _ClassVar[int]
     AUDIO_STALL_S_FIELD_NUMBER: _ClassVar[int]
+    MAX_QUEUED_INPUTS_FIELD_NUMBER: _ClassVar[int]
+    MAX_GAZE_SAMPLES_PER_MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    MAX_PENDING_GAZE_SAMPLES_FIELD_NUMBER: _ClassVar[int]
+    MAX_PENDING_UTTERANCES_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     resume_token: str
     bundle_name: str
@@ -360,7 +364,11 @@ class SessionStarted(_message.Message):
     max_audio_queue_s: float
     idle_timeout_s: float
     audio_stall_s: float
-    def __init__(self, session_id: _Optional[str] = ..., resume_token: _Optional[str] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., fusion_rate_hz: _Optional[float] = ..., estimate_rate_hz: _Optional[float] = ..., window_len: _Optional[int] = ..., lateness_budget_s: _Optional[float] = ..., queue_policy: _Optional[_Union[QueuePolicy, str]] = ..., resumed: _Optional[bool] = ..., resumed_after_time_s: _Optional[float] = ..., max_frame_queue: _Optional[int] = ..., max_audio_queue_s: _Optional[float] = ..., idle_timeout_s: _Optional[float] = ..., audio_stall_s: _Optional[float] = ...) -> None: ...
+    max_queued_inputs: int
+    max_gaze_samples_per_message: int
+    max_pending_gaze_samples: int
+    max_pending_utterances: int
+    def __init__(self, session_id: _Optional[str] = ..., resume_token: _Optional[str] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., fusion_rate_hz: _Optional[float] = ..., estimate_rate_hz: _Optional[float] = ..., window_len: _Optional[int] = ..., lateness_budget_s: _Optional[float] = ..., queue_policy: _Optional[_Union[QueuePolicy, str]] = ..., resumed: _Optional[bool] = ..., resumed_after_time_s: _Optional[float] = ..., max_frame_queue: _Optional[int] = ..., max_audio_queue_s: _Optional[float] = ..., idle_timeout_s: _Optional[float] = ..., audio_stall_s: _Optional[float] = ..., max_queued_inputs: _Optional[int] = ..., max_gaze_samples_per_message: _Optional[int] = ..., max_pending_gaze_samples: _Optional[int] = ..., max_pending_utterances: _Optional[int] = ...) -> None: ...
 
 class Attribution(_message.Message):
     __slots__ = ("mutual_gaze", "confirmatory_gaze", "language")
@@ -533,7 +541,7 @@ class GetSessionStateRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., resume_token: _Optional[str] = ...) -> None: ...
 
 class GetSessionStateResponse(_message.Message):
-    __slots__ = ("session_id", "attached", "bundle_name", "bundle_version", "snapshot", "last_estimate_time_s", "resumable_for_s")
+    __slots__ = ("session_id", "attached", "bundle_name", "bundle_version", "snapshot", "last_estimate_time_s", "resumable_for_s", "snapshot_valid_for_s")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     ATTACHED_FIELD_NUMBER: _ClassVar[int]
     BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
@@ -541,6 +549,7 @@ class GetSessionStateResponse(_message.Message):
     SNAPSHOT_FIELD_NUMBER: _ClassVar[int]
     LAST_ESTIMATE_TIME_S_FIELD_NUMBER: _ClassVar[int]
     RESUMABLE_FOR_S_FIELD_NUMBER: _ClassVar[int]
+    SNAPSHOT_VALID_FOR_S_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     attached: bool
     bundle_name: str
@@ -548,4 +557,5 @@ class GetSessionStateResponse(_message.Message):
     snapshot: bytes
     last_estimate_time_s: float
     resumable_for_s: float
-    def __init__(self, session_id: _Optional[str] = ..., attached: _Optional[bool] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., snapshot: _Optional[bytes] = ..., last_estimate_time_s: _Optional[float] = ..., resumable_for_s: _Optional[float] = ...) -> None: ...
+    snapshot_valid_for_s: float
+    def __init__(self, session_id: _Optional[str] = ..., attached: _Optional[bool] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., snapshot: _Optional[bytes] = ..., last_estimate_time_s: _Optional[float] = ..., resumable_for_s: _Optional[float] = ..., snapshot_valid_for_s: _Optional[float] = ...) -> None: ...

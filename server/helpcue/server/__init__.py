@@ -8,6 +8,8 @@ One concept per module:
 - :mod:`~helpcue.server.wire`: proto messages → engine inputs and session options, events → proto;
 - :mod:`~helpcue.server.admission`: room for a call (unconfigured streams, unary calls);
 - :mod:`~helpcue.server.sessions`: the live sessions' registry, idle timeout, resume, drain;
+- :mod:`~helpcue.server.resumable`: the detached sessions kept for a resume, a quota per principal;
+- :mod:`~helpcue.server.snapshot_ledger`: the snapshots' single use, and sessions ended after one was taken;
 - :mod:`~helpcue.server.processor`: each session's inputs through perception to engine ops;
 - :mod:`~helpcue.server.live`: one attached session: options, pending ops, outputs;
 - :mod:`~helpcue.server.record`: recording a session to MCAP (``SessionConfig.record``);

@@ -126,11 +126,11 @@ class HelpcueServer:
             perception=self.perception,
             default_of=lambda name: models.resolve(name, 0, ""), snapshot_keys=snapshot_keys, observer=self.viewer,
         )
-        self.servicer = NeedServicer(config, self.registry, self.metrics, models)
+        tokens = load_tokens(config.tokens_file) if config.tokens_file is not None else None
+        self.servicer = NeedServicer(config, self.registry, self.metrics, models, tokens)
         self.admin = ModelAdminServicer(models, self.registry, self.metrics)
         interceptors = []
-        if config.tokens_file is not None:
-            tokens = load_tokens(config.tokens_file)
+        if tokens is not None:
             interceptors.append(
                 AuthInterceptor(tokens, on_denied=lambda _m, code: self.metrics.errors.labels(code.name).inc())
             )

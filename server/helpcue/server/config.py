@@ -21,12 +21,31 @@ from typing import Any, Literal
 
 from helpcue.bundle import check_bundle_name
 from helpcue.errors import HelpcueError, InputError, ParameterError
+from helpcue.inputs import MAX_TEXT_CHARS
 from helpcue.perception import PerceptionOptions
+from helpcue.session import MAX_PENDING_UTTERANCES, MAX_SNAPSHOT_PENDING_GAZE
+from helpcue.snapshots import MAX_SNAPSHOT_BYTES
 
-__all__ = ["ENV_PREFIX", "ServerConfig"]
+__all__ = ["ENV_PREFIX", "SNAPSHOT_BASE_BYTES", "SNAPSHOT_ENVELOPE_BYTES", "SNAPSHOT_GAZE_ROW_BYTES",
+           "SNAPSHOT_UTTERANCE_ROW_BYTES", "ServerConfig"]
 
 ENV_PREFIX = "HELPCUE_"
 _LOOPBACK = ("127.0.0.1", "::1", "localhost", "[::1]")
+
+
+#: What a snapshot holds besides its pending gaze and utterances, at most: the robot-speech
+#: intervals it keeps (1000 of ~48 bytes), the window, the gaze analyzer and models, and the
+#: calibration grid (up to ~3000 cells of ~29 bytes; the default bundle has 330).
+SNAPSHOT_BASE_BYTES = 192 * 1024
+#: One pending gaze sample in a snapshot's JSON, at most: four numbers of up to 23 characters
+#: and a boolean.
+SNAPSHOT_GAZE_ROW_BYTES = 104
+#: One pending utterance, at most: two numbers and a text of MAX_TEXT_CHARS characters, each
+#: of up to 12 bytes as JSON (a character outside the BMP is written as two \uXXXX escapes).
+SNAPSHOT_UTTERANCE_ROW_BYTES = 52 + 12 * MAX_TEXT_CHARS
+#: What a sealed snapshot adds, and its message around it, at most (magic, key id, MAC, the
+#: binding with session id and principal; the response's other fields).
+SNAPSHOT_ENVELOPE_BYTES = 4096
 
 
 def _default_threads() -> int:
@@ -44,6 +63,22 @@ class ServerConfig:
     #: Prometheus HTTP port; 0 picks a free one; None disables the metrics endpoint.
     metrics_port: int | None = 9464
     max_message_bytes: int = 4 * 1024 * 1024
+    #: Connections open at once (gRPC closes a connection beyond it as it is accepted, before
+    #: any handshake), and from one peer address (beyond it the connection guard closes the
+    #: peer's connections that have made no call, oldest first, then its newest).
+    max_connections: int = 512
+    max_connections_per_peer: int = 128
+    #: A new connection must make its first call within this time, or it is closed.
+    first_request_timeout_s: float = 10.0
+    #: A connection older than this is told to go away (GOAWAY: its calls in progress go on,
+    #: new ones open a new connection).
+    max_connection_age_s: float = 3600.0
+    #: HTTP/2 streams one connection may have open at once.
+    max_streams_per_connection: int = 100
+    #: A second listener for the health, reflection and ModelAdmin services only, with
+    #: connections of its own, so they answer when the main port is at its limits; None: off.
+    ops_host: str = "127.0.0.1"
+    ops_port: int | None = None
     # -- models
     models_dir: Path | None = None
     #: Folder for session recordings (MCAP, one file per session that asks with
@@ -57,10 +92,29 @@ class ServerConfig:
     # -- limits
     max_sessions: int = 256
     max_resumable_sessions: int = 1024
+    #: Detached sessions one principal (token, certificate) may keep for a resume; beyond
+    #: it its own oldest is forgotten, never another principal's.
+    max_resumable_sessions_per_principal: int = 64
+    #: How long a sealed snapshot from GetSessionState may be resumed from (its seal holds
+    #: the expiry, the session id and the principal).
+    snapshot_ttl_s: float = 300.0
     max_frame_queue: int = 2
     max_audio_queue_s: float = 10.0
+    #: Inputs queued per session (a gaze sample counts one, so a gaze_samples message its
+    #: samples), and their bytes on the wire; one message always fits an empty queue.
     max_queued_inputs: int = 512
+    max_queued_input_bytes: int = 16 * 1024 * 1024
+    #: Gaze samples in one gaze_samples message; a larger message is rejected in-band.
+    max_gaze_samples_per_message: int = 1000
+    #: Gaze samples a session's engine holds ahead of its next estimate (waiting for the
+    #: lateness budget or the audio); beyond it a sample that lets no estimate fall due is
+    #: rejected in-band (RESOURCE_EXHAUSTED). At most helpcue.session.MAX_SNAPSHOT_PENDING_GAZE.
+    max_pending_gaze_samples: int = 10_000
+    #: Utterances not yet used by an estimate (ahead of the gaze, or waiting for the
+    #: engine); one more is rejected in-band. At most helpcue.session.MAX_PENDING_UTTERANCES.
+    max_pending_utterances: int = 64
     max_output_queue: int = 4096
+    max_output_queue_bytes: int = 8 * 1024 * 1024
     idle_timeout_s: float = 30.0
     first_message_timeout_s: float = 10.0
     #: Streams that may wait for their SessionConfig at once (beyond: RESOURCE_EXHAUSTED), so
@@ -109,6 +163,15 @@ class ServerConfig:
     vad_threads: int = 1
     #: Threads that score utterances with the text model (sessions' and ScoreUtterance's).
     text_threads: int = 1
+    #: Threads of the speech-finding and text pools kept for real-time sessions (LIVE
+    #: sessions whose audio keeps to real time), beyond vad_threads and text_threads.
+    realtime_threads: int = 1
+    #: How far a LIVE session's audio may run ahead of real time (s) and still count as
+    #: real time; audio beyond it is bulk work (served after real-time work).
+    realtime_audio_burst_s: float = 2.0
+    #: Niceness of the vision threads (frame decoding, face models), so they cannot take the
+    #: CPU from speech, the engine and the event loop; 0: the process's own.
+    perception_nice: int = 10
     # -- shutdown
     drain_grace_s: float = 10.0
     # -- security
@@ -148,7 +211,26 @@ class ServerConfig:
         _int_range(self, "max_resumable_sessions", 0, 1_000_000)
         _int_range(self, "max_frame_queue", 1, 64)
         _int_range(self, "max_queued_inputs", 8, 1_000_000)
+        _int_range(self, "max_queued_input_bytes", self.max_message_bytes, 1 << 30)
+        _int_range(self, "max_gaze_samples_per_message", 1, 100_000)
+        _int_range(self, "max_pending_gaze_samples", 1, MAX_SNAPSHOT_PENDING_GAZE)
+        _int_range(self, "max_pending_utterances", 1, MAX_PENDING_UTTERANCES)
         _int_range(self, "max_output_queue", 16, 1_000_000)
+        _int_range(self, "max_output_queue_bytes", 64 * 1024, 1 << 30)
+        _int_range(self, "max_resumable_sessions_per_principal", 1, 1_000_000)
+        _float_range(self, "snapshot_ttl_s", 1.0, 7 * 24 * 3600.0)
+        _int_range(self, "max_connections", 1, 1_000_000)
+        _int_range(self, "max_connections_per_peer", 1, self.max_connections)
+        _float_range(self, "first_request_timeout_s", 0.5, 3600.0)
+        _float_range(self, "max_connection_age_s", 10.0, 30 * 24 * 3600.0)
+        _int_range(self, "max_streams_per_connection", 1, 100_000)
+        if self.ops_port is not None:
+            _int_range(self, "ops_port", 0, 65535)
+            if self.ops_port and self.ops_port == self.port:
+                raise ParameterError("the ops port must differ from the main port", field="ops_port")
+        _int_range(self, "realtime_threads", 0, 64)
+        _float_range(self, "realtime_audio_burst_s", 0.0, 60.0)
+        _int_range(self, "perception_nice", 0, 19)
         _int_range(self, "max_estimate_decimation", 1, 10_000)
         _int_range(self, "max_consecutive_rejections", 0, 1_000_000)
         _int_range(self, "max_unconfigured_streams", 1, 100_000)
@@ -176,6 +258,14 @@ class ServerConfig:
         _int_range(self, "viewer_memory_limit_mb", 16, 1_000_000)
         _float_range(self, "viewer_max_fps", 0.1, 120.0)
         _float_range(self, "viewer_max_gaze_hz", 0.1, 1000.0)
+        bound, room = self.snapshot_bound_bytes, self.snapshot_room_bytes
+        if bound > room:
+            raise ParameterError(
+                f"a session at the live limits (max_pending_gaze_samples={self.max_pending_gaze_samples}, "
+                f"max_pending_utterances={self.max_pending_utterances}) may have a snapshot of {bound} bytes, "
+                f"but one must fit in {room} bytes (max_message_bytes={self.max_message_bytes} less "
+                f"{SNAPSHOT_ENVELOPE_BYTES} for the seal and the message, and at most {MAX_SNAPSHOT_BYTES}): lower "
+                "them or raise max_message_bytes", field="max_pending_gaze_samples")
         if self.viewer and self.viewer_grpc_port and self.viewer_grpc_port == self.viewer_web_port:
             raise ParameterError("the viewer's gRPC and web ports must differ", field="viewer_web_port")
         if self.viewer and self.viewer_host not in _LOOPBACK and not self.insecure:
@@ -203,6 +293,20 @@ class ServerConfig:
                 "(tokens_file), or an explicit --insecure",
                 field="host",
             )
+
+    @property
+    def snapshot_bound_bytes(self) -> int:
+        """The largest snapshot a live session can have within this config's live limits
+        (see :data:`SNAPSHOT_BASE_BYTES` and the row sizes beside it)."""
+        return (SNAPSHOT_BASE_BYTES + self.max_pending_gaze_samples * SNAPSHOT_GAZE_ROW_BYTES
+                + (self.max_pending_utterances + 1) * SNAPSHOT_UTTERANCE_ROW_BYTES)
+
+    @property
+    def snapshot_room_bytes(self) -> int:
+        """Room for a sealed snapshot: it travels in one message either way
+        (GetSessionStateResponse, SessionConfig.resume_snapshot) and is read up to
+        :data:`~helpcue.snapshots.MAX_SNAPSHOT_BYTES`."""
+        return min(MAX_SNAPSHOT_BYTES, self.max_message_bytes) - SNAPSHOT_ENVELOPE_BYTES
 
     @property
     def perception(self) -> PerceptionOptions:

@@ -20,18 +20,45 @@ from helpcue.errors import BackendError, HelpcueError, InputError, LimitError
 from helpcue.observer import SessionWatch
 from helpcue.ops import GazeOp, MigrateOp, Op, RobotSpeechOp, UtteranceOp
 from helpcue.server.batcher import Batcher
-from helpcue.server.events import EndedEvent, EstimateEvent, Event, FatalEvent, RejectedEvent, TranscriptEvent
+from helpcue.server.events import (
+    EndedEvent,
+    EstimateEvent,
+    Event,
+    FatalEvent,
+    MigratedEvent,
+    RejectedEvent,
+    TranscriptEvent,
+    WarningEvent,
+)
 from helpcue.server.queues import InputQueue
 from helpcue.server.session_core import SessionCore
 from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
 from helpcue.watermark import DEFAULT_AUDIO_STALL_S
 
-__all__ = ["MAX_PENDING_OPS", "LiveSession", "SessionOptions", "rejection_run_error"]
+__all__ = ["MAX_PENDING_OPS", "OUTPUT_BASE_BYTES", "LiveSession", "SessionOptions", "output_bytes",
+           "rejection_run_error"]
 
 #: Engine ops a session may have waiting for the batcher before its processor waits.
 MAX_PENDING_OPS = 256
 #: The error class of an in-band rejection's status code (3, 8, 12), for ending a session.
 _REJECTION_ERRORS: dict[int, type[HelpcueError]] = {3: InputError, 8: LimitError, 12: BackendError}
+
+
+#: What an output counts in a session's unread bytes besides its texts (each text counts
+#: its characters): about the size of the largest message without text.
+OUTPUT_BASE_BYTES = 256
+
+
+def output_bytes(event: Event) -> int:
+    """What ``event`` counts against ``max_output_queue_bytes``: :data:`OUTPUT_BASE_BYTES`
+    and the characters of its texts (a transcript's, a warning's, a rejection's)."""
+    if isinstance(event, TranscriptEvent):
+        return OUTPUT_BASE_BYTES + len(event.utterance.text)
+    if isinstance(event, RejectedEvent):
+        return OUTPUT_BASE_BYTES + len(event.message) + len(event.field)
+    if isinstance(event, (WarningEvent, MigratedEvent)):
+        return OUTPUT_BASE_BYTES + len(event.message if isinstance(event, WarningEvent) else event.reason)
+    return OUTPUT_BASE_BYTES
 
 
 def rejection_run_error(run: int, last: RejectedEvent) -> HelpcueError:
@@ -69,6 +96,8 @@ class SessionOptions:
     explicit_version: bool = False
     #: How the version was chosen: "default", "canary" or "explicit".
     assignment: str = "default"
+    #: Who opened it (:func:`helpcue.server.security.principal_of`): its ids are this principal's own.
+    principal: str = "anonymous"
 
 
 @dataclass(eq=False)
@@ -110,6 +139,8 @@ class LiveSession:
     _ops_room: asyncio.Event = field(default_factory=asyncio.Event)
     _batcher: Batcher | None = None
     _max_out: int = 4096
+    _max_out_bytes: int = 8 * 1024 * 1024
+    _out_bytes: int = 0
     #: Messages rejected in a row after which the session ends (0: never; ServerConfig).
     _max_rejections: int = 100
     _rejected_run: int = 0
@@ -120,6 +151,17 @@ class LiveSession:
     tasks: list[asyncio.Task[Any]] = field(default_factory=list)
     #: The session's watch (:mod:`helpcue.observer`), None when it is not watched.
     watch: SessionWatch | None = None
+    #: Who opened it: the session is ``(principal, id)`` (its id is the principal's own).
+    principal: str = "anonymous"
+
+    @property
+    def key(self) -> tuple[str, str]:
+        return (self.principal, self.id)
+
+    @property
+    def pool_key(self) -> str:
+        """Its key in the shared thread pools (:class:`~helpcue.server.fair_pool.FairPool`)."""
+        return f"{self.principal}/{self.id}"
 
     @property
     def working(self) -> bool:
@@ -176,14 +218,27 @@ class LiveSession:
     def emit(self, event: Event) -> None:
         if self.closed:
             return
-        if self.out.qsize() >= self._max_out and not isinstance(event, (FatalEvent, EndedEvent)):
-            self.fail(LimitError(f"more than {self._max_out} outputs unread: the client is not reading",
-                                 field="max_output_queue"))
-            return
+        size = output_bytes(event)
+        if not isinstance(event, (FatalEvent, EndedEvent)):
+            if self.out.qsize() >= self._max_out:
+                self.fail(LimitError(f"more than {self._max_out} outputs unread: the client is not reading",
+                                     field="max_output_queue"))
+                return
+            if self._out_bytes + size > self._max_out_bytes:
+                self.fail(LimitError(f"more than {self._max_out_bytes} bytes of outputs unread: the client is not "
+                                     "reading", field="max_output_queue_bytes"))
+                return
+        self._out_bytes += size
         self.out.put_nowait(event)
         if isinstance(event, RejectedEvent):
             self.rejected += 1
             self._count_rejection(event)
+
+    async def next_output(self) -> Event:
+        """The oldest output not yet sent (waits for one)."""
+        event = await self.out.get()
+        self._out_bytes -= output_bytes(event)
+        return event
 
     def _count_rejection(self, event: RejectedEvent) -> None:
         """Messages rejected in a row (by message index: a message between two rejected

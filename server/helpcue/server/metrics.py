@@ -5,6 +5,10 @@ name                                   type       meaning
 =====================================  =========  ===========================================
 helpcue_active_sessions                gauge      sessions with a stream attached
 helpcue_resumable_sessions             gauge      detached sessions kept for a resume
+helpcue_resumable_evicted_total        counter    detached sessions forgotten before a resume, by
+  {reason}                                        reason: principal_quota, server_limit, expired
+helpcue_connections_closed_total       counter    connections the connection guard closed, by
+  {reason}                                        reason: first_request_timeout, per_peer
 helpcue_sessions_total{outcome}        counter    ended sessions by outcome (end, cancel, ...)
 helpcue_inputs_total{kind}             counter    inputs queued, by kind (may still be rejected)
 helpcue_inputs_rejected_total{kind}    counter    inputs rejected in-band
@@ -51,6 +55,10 @@ class Metrics:
         r = self.registry = CollectorRegistry()
         self.active_sessions = Gauge("helpcue_active_sessions", "Sessions with a stream attached", registry=r)
         self.resumable_sessions = Gauge("helpcue_resumable_sessions", "Detached sessions kept for resume", registry=r)
+        self.resumable_evicted = Counter("helpcue_resumable_evicted", "Detached sessions forgotten before a resume",
+                                         ["reason"], registry=r)
+        self.connections_closed = Counter("helpcue_connections_closed", "Connections closed by the connection guard",
+                                          ["reason"], registry=r)
         self.sessions = Counter("helpcue_sessions", "Ended sessions by outcome", ["outcome"], registry=r)
         self.inputs = Counter("helpcue_inputs", "Accepted inputs by kind", ["kind"], registry=r)
         self.inputs_rejected = Counter("helpcue_inputs_rejected", "Inputs rejected in-band", ["kind"], registry=r)

@@ -27,7 +27,6 @@ from helpcue.server.fair_pool import FairPool
 from helpcue.server.live import LiveSession
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import Item
-from helpcue.session import MAX_PENDING_UTTERANCES
 
 __all__ = ["SessionProcessor"]
 
@@ -40,6 +39,7 @@ class SessionProcessor:
                  text_pool: ThreadPoolExecutor) -> None:
         self.perception = perception
         self.metrics = metrics
+        self.max_pending_utterances = config.max_pending_utterances
         #: The pools' threads shared by used time between sessions (and ScoreUtterance clients).
         self.vision = FairPool(perception_pool, config.perception_threads)
         self.vad = FairPool(vad_pool, config.vad_threads)
@@ -66,7 +66,7 @@ class SessionProcessor:
                         if frames is None:
                             frames = FrameStage(self.perception, live.options.camera, watch=live.watch)
                         t0 = time.monotonic()
-                        sample, fg = await self.vision.run(live.id, frames.process, item.payload)
+                        sample, fg = await self.vision.run(live.pool_key, frames.process, item.payload)
                         self.metrics.child("stage_seconds", "frame").observe(time.monotonic() - t0)
                         if "frame_gaze" in live.options.outputs:
                             live.emit(fg)
@@ -77,9 +77,9 @@ class SessionProcessor:
                         t0 = time.monotonic()
                         utts = []
                         for piece in audio_slices(*item.payload):  # each its own turn
-                            utts += await self.vad.run(live.id, audio.feed, *piece)
+                            utts += await self.vad.run(live.pool_key, audio.feed, *piece)
                             if audio.pending:  # speech found: recognise it (the costly part)
-                                utts += await self.asr.run(live.id, audio.recognize)
+                                utts += await self.asr.run(live.pool_key, audio.recognize)
                         audio.end_chunk(*item.payload)
                         self.metrics.child("stage_seconds", "audio").observe(time.monotonic() - t0)
                         for u in utts:
@@ -88,16 +88,17 @@ class SessionProcessor:
                             await live.add_op(AudioMarkOp(audio.audio_end_s, _origin(item)))
                     elif item.kind == "utterance":
                         # Late ones count too: every utterance not yet consumed by a tick.
-                        if live.utterances_waiting() + live.core.pending_utterances >= MAX_PENDING_UTTERANCES:
-                            raise LimitError(f"already {MAX_PENDING_UTTERANCES} utterances ahead of the gaze stream "
-                                             "or waiting for the engine; send the gaze samples up to them first",
-                                             field="utterance.end_s")
+                        limit = self.max_pending_utterances
+                        if live.utterances_waiting() + live.core.pending_utterances >= limit:
+                            raise LimitError(f"max_pending_utterances: already {limit} utterances ahead of the gaze "
+                                             "stream or waiting for the engine; send the gaze samples up to them "
+                                             "first", field="utterance.end_s")
                         await self._add_utterance(live, "client", item.payload, item)
                     elif item.kind == "end":
                         if audio is not None:
-                            last = await self.vad.run(live.id, audio.finish)
+                            last = await self.vad.run(live.pool_key, audio.finish)
                             if audio.pending:
-                                last += await self.asr.run(live.id, audio.recognize)
+                                last += await self.asr.run(live.pool_key, audio.recognize)
                             for u in last:
                                 await self._add_utterance(live, "asr", u, item, "audio_chunk")
                         await live.add_op(FinishOp(_origin(item, "end")))
@@ -126,7 +127,7 @@ class SessionProcessor:
         """Score ``utt`` on the text threads (by the text model of the version the op
         stream will be on), then queue it for the engine."""
         engine = live.scoring_engine
-        p = await self.text.run(live.id, engine.score_texts, [utt.text])
+        p = await self.text.run(live.pool_key, engine.score_texts, [utt.text])
         await live.add_op(UtteranceOp(utt, source, float(p[0]), engine, _origin(item, input_kind)))
 
 

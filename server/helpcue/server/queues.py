@@ -13,9 +13,13 @@ video frame     keep the newest ``max_frames`` queued      wait for room (lossle
 audio chunk     lossless up to ``max_audio_s`` seconds     wait for room (lossless)
                 queued; beyond: LimitError (the session
                 ends with RESOURCE_EXHAUSTED)
-anything else   wait for room (lossless, at most           wait for room
-                ``max_items`` queued)
+anything else   wait for room (lossless)                   wait for room
 ==============  =========================================  ============================
+
+Room, whatever the kind: at most ``max_items`` inputs (an item's ``weight``: a gaze sample
+counts one, a ``gaze_samples`` message its samples, any other message one) and
+``max_bytes`` bytes (an item's ``size_bytes``, the message's size on the wire) are queued;
+one item always fits an empty queue (a message is at most ``max_message_bytes``).
 
 "Wait for room" means the server stops reading the stream, and gRPC flow control slows
 the client down. The queue lives on the event loop; it is not thread-safe.
@@ -42,14 +46,20 @@ class Item:
     arrival_s: float  # time.monotonic() when the message was read
     index: int  # position in the stream (0 = the config)
     audio_s: float = 0.0  # seconds of audio (audio chunks only)
+    weight: int = 1  # inputs it holds (a gaze_samples message: its samples)
+    size_bytes: int = 0  # the message's size on the wire
 
 
 class InputQueue:
     """See the module docstring for the policies."""
 
-    def __init__(self, *, lossless: bool, max_items: int, max_frames: int, max_audio_s: float) -> None:
+    def __init__(self, *, lossless: bool, max_items: int, max_frames: int, max_audio_s: float,
+                 max_bytes: int = 1 << 62) -> None:
         self.lossless = lossless
         self.max_items = max_items
+        self.max_bytes = max_bytes
+        self._weight = 0
+        self._bytes = 0
         self.max_frames = max_frames
         self.max_audio_s = max_audio_s
         self._items: deque[Item] = deque()
@@ -70,6 +80,15 @@ class InputQueue:
     @property
     def audio_queued_s(self) -> float:
         return self._audio_s
+
+    @property
+    def inputs_queued(self) -> int:
+        """Inputs queued (gaze samples one each)."""
+        return self._weight
+
+    @property
+    def bytes_queued(self) -> int:
+        return self._bytes
 
     async def put(self, item: Item, *, wait_for_room: bool = True) -> int:
         """Queue ``item``; returns how many frames were dropped to make room (LIVE only).
@@ -95,12 +114,15 @@ class InputQueue:
             if item.kind == "video_frame":
                 self._frames += 1
             self._audio_s += item.audio_s
+            self._weight += item.weight
+            self._bytes += item.size_bytes
             self._cond.notify_all()
         self.frames_dropped += dropped
         return dropped
 
     def _has_room(self, item: Item) -> bool:
-        if len(self._items) >= self.max_items:
+        if self._items and (self._weight + item.weight > self.max_items
+                            or self._bytes + item.size_bytes > self.max_bytes):
             return False
         if item.kind == "video_frame":
             return self._frames < self.max_frames
@@ -114,6 +136,8 @@ class InputQueue:
                 del self._items[i]
                 self._frames -= 1
                 self._kinds["video_frame"] -= 1
+                self._weight -= queued.weight
+                self._bytes -= queued.size_bytes
                 return
 
     async def get(self) -> Item | None:
@@ -124,6 +148,8 @@ class InputQueue:
                 return None
             item = self._items.popleft()
             self._kinds[item.kind] -= 1
+            self._weight -= item.weight
+            self._bytes -= item.size_bytes
             if item.kind == "video_frame":
                 self._frames -= 1
             self._audio_s = max(0.0, self._audio_s - item.audio_s)

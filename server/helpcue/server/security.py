@@ -17,6 +17,12 @@
   ``--insecure`` bind, a bind of every interface, a metrics endpoint off loopback.
 * **One token per call**: a call with more than one ``authorization`` header is
   UNAUTHENTICATED (which one counts would depend on the proxies in between).
+* **Principals** (:func:`principal_of`): who a call is, for what belongs to a caller
+  (session ids, resume tokens, snapshots, resumable quotas): ``token:NAME`` for a bearer
+  token (tokens with the same NAME are one principal, e.g. the old and the new token of
+  a robot during a rotation), else ``cert:SUBJECT`` for a client certificate (its first
+  subject alternative name, else its common name), else ``anonymous`` (no tokens and no
+  client certificates: every caller is the same principal).
 """
 
 from __future__ import annotations
@@ -36,11 +42,13 @@ from helpcue.errors import ParameterError
 from helpcue.server.config import ServerConfig
 
 __all__ = [
+    "ANONYMOUS",
     "SCOPES",
     "AuthInterceptor",
     "TokenTable",
     "exposure_warnings",
     "load_tokens",
+    "principal_of",
     "required_scope",
     "server_credentials",
 ]
@@ -78,6 +86,26 @@ class TokenTable:
             if hmac.compare_digest(t.digest, digest):
                 found = t
         return found
+
+
+ANONYMOUS = "anonymous"
+
+
+def principal_of(context: grpc.aio.ServicerContext[Any, Any], tokens: TokenTable | None) -> str:
+    """Who the caller of ``context`` is (see the module docstring). With ``tokens`` the
+    call has already passed :class:`AuthInterceptor`, so its one bearer token is known."""
+    if tokens is not None:
+        for key, value in context.invocation_metadata() or ():
+            if key == "authorization":
+                text = value.decode("latin-1") if isinstance(value, bytes) else str(value)
+                found = tokens.lookup(text.partition(" ")[2].strip())
+                if found is not None:
+                    return f"token:{found.name}"
+    auth = context.auth_context() or {}
+    for prop in ("x509_subject_alternative_name", "x509_common_name"):
+        for first in auth.get(prop) or ():
+            return f"cert:{first.decode('utf-8', 'replace') if isinstance(first, bytes) else first}"
+    return ANONYMOUS
 
 
 def load_tokens(path: Path) -> TokenTable:

@@ -50,6 +50,7 @@ from helpcue.server.metrics import Metrics
 from helpcue.server.queues import Item
 from helpcue.server.record import open_session_recorder
 from helpcue.server.registry import ModelRegistry
+from helpcue.server.security import TokenTable, principal_of
 from helpcue.server.sessions import SessionRegistry
 from helpcue.server.status import abort, code_number, status_for
 from helpcue.server.wire import (
@@ -85,8 +86,10 @@ def _not_a_message(index: int, exc: DecodeError, field: str) -> InputError:
 
 class NeedServicer(pb_grpc.NeedServiceServicer):
     def __init__(self, config: ServerConfig, registry: SessionRegistry, metrics: Metrics,
-                 models: ModelRegistry) -> None:
+                 models: ModelRegistry, tokens: TokenTable | None = None) -> None:
         self.config = config
+        #: The tokens that name the callers (:func:`~helpcue.server.security.principal_of`).
+        self.tokens = tokens
         self.registry = registry
         self.metrics = metrics
         self.models = models
@@ -163,6 +166,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         async for msg in requests:
             index += 1
             live.messages_read = index
+            live.last_input_s = time.monotonic()  # a message rejected in-band is activity too
             kind = msg.WhichOneof("kind")
             if recorder is not None and kind in INPUT_KINDS:
                 # Every input as sent, rejected ones too: a replay rejects them the same way.
@@ -196,20 +200,29 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 continue
             if kind == "gaze_samples":
                 now = time.monotonic()
+                samples = msg.gaze_samples.samples
+                if len(samples) > self.config.max_gaze_samples_per_message:
+                    live.emit(RejectedEvent(
+                        8, "gaze_samples.samples", f"max_gaze_samples_per_message: {len(samples)} samples in one "
+                        f"message, at most {self.config.max_gaze_samples_per_message}; send them in several",
+                        kind, index))
+                    continue
                 ops = []
-                for k, g in enumerate(msg.gaze_samples.samples):
+                for k, g in enumerate(samples):
                     try:
                         ops.append(gaze_op(g, index, now, input_kind=kind, field=f"gaze_samples.samples[{k}]"))
                     except InputError as exc:
                         live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind, index))
                 if ops:  # one item: the message's samples stay together in the op stream
-                    await reg.submit(live, Item("gaze_samples", tuple(ops), now, index))
+                    await reg.submit(live, Item("gaze_samples", tuple(ops), now, index, weight=len(ops),
+                                                size_bytes=msg.ByteSize()))
                 continue
             try:
                 item = input_item(msg, index, max_audio_chunk_s=self.config.max_audio_chunk_s)
             except HelpcueError as exc:
                 live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind or "", index))
                 continue
+            item.size_bytes = msg.ByteSize()
             await reg.submit(live, item)
         if not ended:
             # The request stream ended without End: a cancel (the session stays resumable)
@@ -227,7 +240,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             if self.registry.draining:
                 raise DrainingError("the server is shutting down; connect to another instance")
             first = await self._first_message(requests, context)
-            options = session_options(first.config, self.config, self.models)
+            options = session_options(first.config, self.config, self.models,
+                                      principal=principal_of(context, self.tokens))
             live = await self.registry.open(options)
             recorder = None
             if first.config.record and self.config.record_dir is not None:
@@ -269,12 +283,16 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 queue_policy=pb.QUEUE_POLICY_BACKPRESSURE if options.lossless else pb.QUEUE_POLICY_LIVE,
                 resumed=live.resumed, resumed_after_time_s=live.resumed_after_s,
                 max_frame_queue=self.config.max_frame_queue, max_audio_queue_s=self.config.max_audio_queue_s,
-                idle_timeout_s=self.config.idle_timeout_s, audio_stall_s=options.audio_stall_s))
+                idle_timeout_s=self.config.idle_timeout_s, audio_stall_s=options.audio_stall_s,
+                max_queued_inputs=self.config.max_queued_inputs,
+                max_gaze_samples_per_message=self.config.max_gaze_samples_per_message,
+                max_pending_gaze_samples=self.config.max_pending_gaze_samples,
+                max_pending_utterances=self.config.max_pending_utterances))
             if recorder is not None:
                 recorder.output(started)
             yield started
             while True:
-                ev = await live.out.get()
+                ev = await live.next_output()
                 if isinstance(ev, FatalEvent):
                     outcome = "error"
                     self.registry.close(live, outcome=outcome, resumable=True)
@@ -341,7 +359,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         try:
             with self._unary.slot(context.peer()):
                 try:
-                    st = await self.registry.state(request.session_id, request.resume_token)
+                    st = await self.registry.state(principal_of(context, self.tokens), request.session_id,
+                                                   request.resume_token)
                 except InputError:
                     # The token is the capability; the same answer whether or not the id exists.
                     raise InputError(f"no session {request.session_id!r} with this resume token",
@@ -356,4 +375,4 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         return pb.GetSessionStateResponse(
             session_id=request.session_id, attached=st["attached"], bundle_name=engine.name,
             bundle_version=engine.version, snapshot=st["snapshot"], last_estimate_time_s=st["last"],
-            resumable_for_s=st["left"])
+            resumable_for_s=st["left"], snapshot_valid_for_s=self.config.snapshot_ttl_s)

@@ -50,9 +50,12 @@ class SessionCore(SessionDriver):
         want_transcripts: bool,
         max_input_gap_s: float = 600.0,
         audio_stall_s: float = DEFAULT_AUDIO_STALL_S,
+        max_pending_gaze_samples: int | None = None,
+        max_pending_utterances: int | None = None,
     ) -> None:
         super().__init__(session, lateness_budget_s=lateness_budget_s, audio_stall_s=audio_stall_s,
-                         max_input_gap_s=max_input_gap_s)
+                         max_input_gap_s=max_input_gap_s, max_pending_gaze_samples=max_pending_gaze_samples,
+                         max_pending_utterances=max_pending_utterances)
         self.decimation = max(1, decimation)
         self.want_estimates = want_estimates
         self.want_transcripts = want_transcripts

@@ -11,15 +11,23 @@ Results come back as events on the session's output queue (at most
 Lifecycle and limits (all in :class:`~helpcue.server.config.ServerConfig`):
 
 * at most ``max_sessions`` attached sessions; one more is RESOURCE_EXHAUSTED;
+* session ids are the principal's own (:func:`~helpcue.server.security.principal_of`):
+  sessions are kept by ``(principal, session_id)``, so another token's session of the same
+  id is another session, and a resume token or snapshot works for its principal only;
 * a session id can be attached once; a second stream with it is FAILED_PRECONDITION;
 * no input for ``idle_timeout_s``: the session ends with RESOURCE_EXHAUSTED;
 * when a stream ends without ``End`` (cancel, disconnect, idle, error) the session is
   freed at once (it no longer counts as active) and its snapshot is kept for
-  ``idle_timeout_s`` (at most ``max_resumable_sessions``, oldest dropped first): a
-  ``SessionConfig`` with the same ``session_id`` and its ``resume_token`` continues it.
+  ``idle_timeout_s`` (:mod:`helpcue.server.resumable`: at most
+  ``max_resumable_sessions_per_principal`` per principal, ``max_resumable_sessions`` in
+  all): a ``SessionConfig`` with the same ``session_id`` and its ``resume_token`` continues it.
   Ops that had not reached the engine when the stream broke are lost;
   ``SessionStarted.resumed_after_time_s`` says up to which originating time the
   restored state has inputs, so the client resends from there;
+* snapshots (``GetSessionState``) are sealed with their session id, principal, expiry
+  (``snapshot_ttl_s``) and a nonce (:mod:`helpcue.snapshots`); one resumes that session,
+  for that principal, once, before it expires and not after the session ended
+  (:mod:`helpcue.server.snapshot_ledger`);
 * drain: no new sessions (UNAVAILABLE); each open session processes what it has queued,
   gets its last estimates (``End`` semantics) and ``SessionEnded(SERVER_DRAINING)``;
 * versions: a session is pinned to the engine (bundle version) it was opened on, and a
@@ -39,15 +47,13 @@ import contextlib
 import logging
 import secrets
 import time
-from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from typing import Any
 
 from helpcue.driver import BatchLimits
 from helpcue.engine import NeedEngine, Session
-from helpcue.errors import DrainingError, InputError, LimitError, ProtocolError
+from helpcue.errors import AccessError, DrainingError, InputError, LimitError, ProtocolError
 from helpcue.observer import SessionInfo, SessionObserver
 from helpcue.ops import MigrateOp, Op, Origin
 from helpcue.perception import FrameInput, PerceptionOptions
@@ -58,8 +64,10 @@ from helpcue.server.live import LiveSession, SessionOptions
 from helpcue.server.metrics import Metrics
 from helpcue.server.processor import SessionProcessor
 from helpcue.server.queues import InputQueue, Item
+from helpcue.server.resumable import Detached, ResumableStore, SessionKey
 from helpcue.server.session_core import SessionCore
-from helpcue.snapshots import SnapshotKeys, seal, unseal
+from helpcue.server.snapshot_ledger import SnapshotLedger
+from helpcue.snapshots import SnapshotBinding, SnapshotKeys, seal, unseal
 from helpcue.watermark import MAX_AUDIO_STALL_S
 
 __all__ = ["SessionRegistry"]
@@ -74,15 +82,6 @@ def _ops_of(item: Item) -> list[Op]:
     """The ops of an input that needs no perception (its payload: the op, or the ops of a
     ``gaze_samples`` message)."""
     return list(item.payload) if item.kind == "gaze_samples" else [item.payload]
-
-
-@dataclass
-class _Detached:
-    token: str
-    engine: NeedEngine
-    snapshot: asyncio.Future[bytes]
-    expires_s: float
-    last_estimate_s: float
 
 
 class SessionRegistry:
@@ -126,8 +125,11 @@ class SessionRegistry:
         self.text = self.processor.text
         limits = BatchLimits(max_ops=config.max_session_ops_per_batch, max_ticks=config.max_session_ticks_per_batch)
         self.batcher = Batcher(engine_pool, metrics, window_s=config.batch_window_ms / 1000.0, limits=limits)
-        self.active: dict[str, LiveSession] = {}
-        self.resumable: OrderedDict[str, _Detached] = OrderedDict()
+        self.active: dict[SessionKey, LiveSession] = {}
+        self.resumable = ResumableStore(config.max_resumable_sessions, config.max_resumable_sessions_per_principal,
+                                        on_evict=self._evicted)
+        #: What this server knows of the snapshots it issued and was given back.
+        self.ledger = SnapshotLedger()
         self.draining = False
         self._sweeper: asyncio.Task[None] | None = None
 
@@ -150,23 +152,27 @@ class SessionRegistry:
             for live in list(self.active.values()):
                 if now - live.last_input_s > self.config.idle_timeout_s and not live.ending and not live.working:
                     live.fail(LimitError(f"no input for {self.config.idle_timeout_s:g} s", field="idle_timeout_s"))
-            for sid, det in list(self.resumable.items()):
-                if det.expires_s < now:
-                    del self.resumable[sid]
+            self.resumable.expire(now)
             self.metrics.resumable_sessions.set(len(self.resumable))
+
+    def _evicted(self, reason: str) -> None:
+        self.metrics.resumable_evicted.labels(reason).inc()
+        if reason != "expired":
+            logger.info("resumable session forgotten", extra={"reason": reason})
 
     # ------------------------------------------------------------ open / close
     async def open(self, options: SessionOptions) -> LiveSession:
-        """Attach a session (new, or resumed by token or snapshot)."""
+        """Attach a session (new, or resumed by token or snapshot) of ``options.principal``."""
         if self.draining:
             raise DrainingError("the server is shutting down; connect to another instance")
+        principal = options.principal
         sid = options.session_id or secrets.token_hex(8)
-        self._check_free(sid, options)
         engine = options.engine
         resumed = False
         core: SessionCore
         if options.resume_token:
-            det = self.resumable.get(sid)
+            self._check_free((principal, sid), options)
+            det = self.resumable.get((principal, sid))
             if det is None or not secrets.compare_digest(det.token, options.resume_token):
                 raise InputError(f"no resumable session {sid!r} with this token (expired after "
                                  f"{self.config.idle_timeout_s:g} s, or never existed)", field="config.resume_token")
@@ -174,15 +180,26 @@ class SessionRegistry:
                 raise InputError(f"session {sid!r} runs bundle {det.engine.name} v{det.engine.version}",
                                  field="config.bundle_version")
             engine = det.engine  # pinned: the version it ran on, whatever the default is now
-            del self.resumable[sid]
+            self.resumable.pop((principal, sid))
             data = await det.snapshot
             core = await self._in_engine(self._restore, engine, data, options)
             resumed = True
         elif options.resume_snapshot:
-            data = unseal(options.resume_snapshot, self.snapshot_keys)
+            binding, data = unseal(options.resume_snapshot, self.snapshot_keys)
+            if binding.principal != principal:
+                raise AccessError("the snapshot was issued to another principal (token or client certificate); a "
+                                  "snapshot resumes for the one that asked GetSessionState for it",
+                                  field="config.resume_snapshot")
+            if options.session_id and options.session_id != binding.session_id:
+                raise InputError(f"the snapshot is of session {binding.session_id!r}: leave session_id empty or "
+                                 "give that one", field="config.session_id")
+            sid = binding.session_id
+            self._check_free((principal, sid), options)
+            self.ledger.use(binding, time.time())  # used from here on, whatever comes next
             core = await self._in_engine(self._restore, engine, data, options)
             resumed = True
         else:
+            self._check_free((principal, sid), options)
             data = b""
             core = self._core(engine.new_session(
                 start_s=options.start_s,
@@ -191,15 +208,19 @@ class SessionRegistry:
                 calibration=options.calibration,
             ), options)
         after = (core.session.state.last_input_s or 0.0) if resumed else 0.0
-        self._check_free(sid, options)  # again: another stream may have taken it while this one awaited
+        self._check_free((principal, sid), options)  # again: another stream may have taken it while this awaited
+        if options.resume_snapshot and not options.resume_token:
+            self.resumable.pop((principal, sid))  # its detached state, if any: the snapshot continues it instead
         cfg = self.config
         live = LiveSession(
             id=sid,
+            principal=principal,
             token=secrets.token_urlsafe(24),
             options=options,
             core=core,
             queue=InputQueue(lossless=options.lossless, max_items=cfg.max_queued_inputs,
-                             max_frames=cfg.max_frame_queue, max_audio_s=cfg.max_audio_queue_s),
+                             max_frames=cfg.max_frame_queue, max_audio_s=cfg.max_audio_queue_s,
+                             max_bytes=cfg.max_queued_input_bytes),
             out=asyncio.Queue(),
             resumed=resumed,
             resumed_after_s=after,
@@ -208,10 +229,11 @@ class SessionRegistry:
         )
         live._batcher = self.batcher
         live._max_out = cfg.max_output_queue
+        live._max_out_bytes = cfg.max_output_queue_bytes
         live._max_rejections = cfg.max_consecutive_rejections
         if self.observer is not None:
             live.watch = self.observer.watch(SessionInfo.of(sid, engine))
-        self.active[sid] = live
+        self.active[live.key] = live
         self.metrics.active_sessions.set(len(self.active))
         self.update_version_gauges()
         key = (engine.name, engine.version)
@@ -224,16 +246,18 @@ class SessionRegistry:
             self.batcher.notify(live)
         task = asyncio.get_running_loop().create_task(self.processor.run(live), name=f"helpcue-session-{sid}")
         live.tasks.append(task)
-        logger.info("session opened", extra={"session_id": sid, "resumed": resumed, "bundle": engine.name,
-                                             "bundle_version": engine.version})
+        logger.info("session opened", extra={"session_id": sid, "principal": principal, "resumed": resumed,
+                                             "bundle": engine.name, "bundle_version": engine.version})
         return live
 
-    def _check_free(self, sid: str, options: SessionOptions) -> None:
-        """A session may be opened as ``sid`` now: not attached, not detached (a detached
-        session's resumable state is changed only with its token), and room left."""
-        if sid in self.active:
+    def _check_free(self, key: SessionKey, options: SessionOptions) -> None:
+        """A session may be opened as ``key`` now: not attached, not detached (a detached
+        session's resumable state is changed only with its token or a snapshot of it, both
+        its principal's), and room left."""
+        sid = key[1]
+        if key in self.active:
             raise ProtocolError(f"session {sid!r} is already attached to another stream", field="config.session_id")
-        if not options.resume_token and sid in self.resumable:
+        if not (options.resume_token or options.resume_snapshot) and key in self.resumable:
             raise ProtocolError(f"session {sid!r} is detached and kept for a resume for up to "
                                 f"{self.config.idle_timeout_s:g} s: resume it with its resume_token, or use "
                                 "another id", field="config.session_id")
@@ -256,9 +280,9 @@ class SessionRegistry:
         live.tasks.clear()
         live._ops_room.set()
         for pool in (self.processor.vision, self.processor.vad, self.processor.asr, self.processor.text):
-            pool.forget(live.id)
-        if self.active.get(live.id) is live:
-            del self.active[live.id]
+            pool.forget(live.pool_key)
+        if self.active.get(live.key) is live:
+            del self.active[live.key]
         self.metrics.active_sessions.set(len(self.active))
         self.update_version_gauges()
         self.metrics.sessions.labels(outcome).inc()
@@ -266,12 +290,12 @@ class SessionRegistry:
             loop = asyncio.get_running_loop()
             snap = asyncio.wrap_future(self.engine_pool.submit(live.core.snapshot), loop=loop)
             snap.add_done_callback(lambda f: f.exception())  # retrieved here if nobody resumes
-            self.resumable[live.id] = _Detached(
+            self.resumable.put(live.key, Detached(
                 live.token, live.core.engine, snap, time.monotonic() + self.config.idle_timeout_s,
                 live.core.last_estimate_s,
-            )
-            while len(self.resumable) > self.config.max_resumable_sessions:
-                self.resumable.popitem(last=False)
+            ))
+        elif not resumable:  # ended (End or a drain): its snapshots no longer resume
+            self.ledger.ended(live.key, time.time())
         self.metrics.resumable_sessions.set(len(self.resumable))
         logger.info("session closed", extra={"session_id": live.id, "outcome": outcome, "resumable": resumable,
                                              "estimates_sent": live.estimates_sent})
@@ -299,7 +323,9 @@ class SessionRegistry:
         return SessionCore(session, lateness_budget_s=options.lateness_budget_s, audio_stall_s=options.audio_stall_s,
                            decimation=options.decimation, want_estimates="estimate" in options.outputs,
                            want_transcripts="transcript" in options.outputs,
-                           max_input_gap_s=self.config.max_input_gap_s)
+                           max_input_gap_s=self.config.max_input_gap_s,
+                           max_pending_gaze_samples=self.config.max_pending_gaze_samples,
+                           max_pending_utterances=self.config.max_pending_utterances)
 
     def _restore(self, engine: NeedEngine, data: bytes, options: SessionOptions) -> SessionCore:
         # A snapshot taken while ticks were still due from an op (the batch's tick budget)
@@ -314,19 +340,32 @@ class SessionRegistry:
         return await asyncio.get_running_loop().run_in_executor(self.engine_pool, fn, *args)
 
     # ------------------------------------------------------------ state
-    async def state(self, session_id: str, token: str) -> dict[str, Any]:
-        """What ``GetSessionState`` returns (the token is the session's capability)."""
-        live = self.active.get(session_id)
+    async def state(self, principal: str, session_id: str, token: str) -> dict[str, Any]:
+        """What ``GetSessionState`` returns (the token is the session's capability, within
+        ``principal``'s sessions): the snapshot sealed with its binding."""
+        key = (principal, session_id)
+        live = self.active.get(key)
         if live is not None and secrets.compare_digest(live.token, token or "-"):
             data = await self._in_engine(live.core.snapshot)
-            engine = live.core.engine
-            return {"attached": True, "engine": engine, "snapshot": seal(data, self.snapshot_keys),
+            return {"attached": True, "engine": live.core.engine, "snapshot": self._seal(key, data),
                     "last": live.core.last_estimate_s, "left": 0.0}
-        det = self.resumable.get(session_id)
+        det = self.resumable.get(key)
         if det is not None and secrets.compare_digest(det.token, token or "-"):
-            return {"attached": False, "engine": det.engine, "snapshot": seal(await det.snapshot, self.snapshot_keys),
+            data = await det.snapshot
+            return {"attached": False, "engine": det.engine, "snapshot": self._seal(key, data),
                     "last": det.last_estimate_s, "left": max(0.0, det.expires_s - time.monotonic())}
         raise InputError(f"no session {session_id!r} with this resume token", field="session_id")
+
+    def _seal(self, key: SessionKey, data: bytes) -> bytes:
+        """``data`` sealed for ``key``'s principal and session, valid for ``snapshot_ttl_s``."""
+        now = time.time()
+        binding = SnapshotBinding(key[1], key[0], now + self.config.snapshot_ttl_s, secrets.token_hex(16))
+        sealed = seal(data, self.snapshot_keys, binding)
+        if len(sealed) > self.config.snapshot_room_bytes:  # the live limits keep it within (ServerConfig)
+            raise LimitError(f"the session's snapshot has {len(sealed)} bytes, more than the "
+                             f"{self.config.snapshot_room_bytes} a message may carry", field="max_message_bytes")
+        self.ledger.issued(binding, now)
+        return sealed
 
     # ------------------------------------------------------------ processing
     async def submit(self, live: LiveSession, item: Item) -> None:

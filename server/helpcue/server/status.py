@@ -5,6 +5,7 @@ error                  status code          when
 =====================  ===================  ==========================================
 InputError (OrderError) INVALID_ARGUMENT    bad client input; the details name the field
 LimitError             RESOURCE_EXHAUSTED   a documented limit (sessions, queues, idle)
+AccessError            PERMISSION_DENIED    what the call names belongs to another principal
 ProtocolError          FAILED_PRECONDITION  a valid message at the wrong moment
 BackendError           UNIMPLEMENTED        an input kind this server has no backend for
 BundleError            FAILED_PRECONDITION  at run time; at start it fails the start
@@ -26,6 +27,7 @@ from typing import NoReturn
 import grpc
 
 from helpcue.errors import (
+    AccessError,
     BackendError,
     BundleError,
     DrainingError,
@@ -49,6 +51,8 @@ def status_for(exc: BaseException) -> grpc.StatusCode:
         return grpc.StatusCode.RESOURCE_EXHAUSTED
     if isinstance(exc, ProtocolError):
         return grpc.StatusCode.FAILED_PRECONDITION
+    if isinstance(exc, AccessError):
+        return grpc.StatusCode.PERMISSION_DENIED
     if isinstance(exc, BackendError):
         return grpc.StatusCode.UNIMPLEMENTED
     if isinstance(exc, DrainingError):

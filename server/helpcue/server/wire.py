@@ -29,9 +29,20 @@ from helpcue.vision.config import MAX_FOCAL_PX, MAX_PRINCIPAL_PX
 from helpcue.vocabulary import MAX_SESSION_ENTRIES, Vocabulary
 from helpcue.watermark import DEFAULT_AUDIO_STALL_S, MAX_AUDIO_STALL_S
 
-__all__ = ["END_REASONS", "client_field", "estimate_message", "event_message", "gaze_item", "gaze_op", "input_item",
-           "session_options"]
+__all__ = [
+    "END_REASONS",
+    "GAZE_SAMPLE_BYTES",
+    "client_field",
+    "estimate_message",
+    "event_message",
+    "gaze_item",
+    "gaze_op",
+    "input_item",
+    "session_options",
+]
 
+#: What a gaze_sample message counts in a session's queued bytes (its largest size on the wire).
+GAZE_SAMPLE_BYTES = 72
 _SESSION_ID = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
 #: Engine field names → the proto fields a client sent.
 _FIELDS = {
@@ -73,13 +84,16 @@ def client_field(name: str) -> str:
     return _FIELDS.get(name, name)
 
 
-def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegistry) -> SessionOptions:
-    """A validated :class:`SessionOptions` from a SessionConfig; errors name ``config.*``."""
+def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegistry, *,
+                    principal: str = "anonymous") -> SessionOptions:
+    """A validated :class:`SessionOptions` from a SessionConfig of ``principal``; errors
+    name ``config.*``."""
     if c.session_id and not _SESSION_ID.match(c.session_id):
         raise InputError("expected 1-128 characters of [A-Za-z0-9._:-]", field="config.session_id")
     if c.resume_token and not c.session_id:
         raise InputError("a resume needs the session_id the token belongs to", field="config.session_id")
-    session_id = c.session_id or secrets.token_hex(8)
+    # A snapshot names its session: the id is left empty for the registry to take it from there.
+    session_id = c.session_id or ("" if c.resume_snapshot and not c.resume_token else secrets.token_hex(8))
     if c.resume_token or c.resume_snapshot:
         engine, assignment = models.resolve(c.bundle_name, c.bundle_version, "config."), "resumed"
     else:
@@ -140,6 +154,7 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
         vocabulary=words.merged(engine.vocabulary),
         resume_token=c.resume_token,
         resume_snapshot=bytes(c.resume_snapshot),
+        principal=principal,
     )
 
 
@@ -156,7 +171,7 @@ def gaze_op(g: pb.GazeSample, index: int, now: float, *, input_kind: str = "gaze
 
 def gaze_item(g: pb.GazeSample, index: int, now: float) -> Item:
     """A ``gaze_sample`` message's sample as a queue item (:func:`gaze_op`)."""
-    return Item("gaze", gaze_op(g, index, now), now, index)
+    return Item("gaze", gaze_op(g, index, now), now, index, size_bytes=GAZE_SAMPLE_BYTES)
 
 
 def input_item(msg: pb.ClientMessage, index: int, *, max_audio_chunk_s: float = 10.0) -> Item:
