@@ -92,13 +92,16 @@ __all__ = [
     "DATA_DIR",
     "KINDS",
     "LEGO_HELDOUT_BATCHES",
+    "PROBES_PATH",
     "SOURCES",
     "WRITTEN_COLUMNS",
     "WRITTEN_HELDOUT_BATCHES",
     "WRITTEN_PATH",
     "LabelledUtterance",
+    "Probe",
     "build_utterances",
     "count_table",
+    "load_probes",
     "load_utterances",
     "load_written",
     "utterances_sha256",
@@ -424,6 +427,26 @@ def load_written(path: Path = WRITTEN_PATH) -> list[LabelledUtterance]:
                                                    split=split, kind=r["kind"]))
         return list(out.values())
 
+
+
+#: Probes (``data/text/probes.csv``, written for this project): never trained on.
+PROBES_PATH = DATA_DIR / "probes.csv"
+
+
+@dataclass(frozen=True)
+class Probe:
+    """One probe: its normalised text, the label it should get, and its kind."""
+
+    text: str
+    label: int
+    kind: str
+
+
+def load_probes(path: Path = PROBES_PATH) -> list[Probe]:
+    """The probes, texts normalised. A corpus may hold a probe's text ("okay will do" is a
+    TEACh row): training leaves such rows out, so the probes stay never trained on."""
+    with path.open(encoding="utf-8", newline="") as f:
+        return [Probe(normalize_text(r["text"]), int(r["label"]), r["kind"]) for r in csv.DictReader(f)]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

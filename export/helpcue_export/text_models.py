@@ -49,7 +49,7 @@ from sklearn.naive_bayes import MultinomialNB
 from sklearn.pipeline import FeatureUnion, Pipeline
 from sklearn.utils.class_weight import compute_sample_weight
 
-from helpcue_export.text_data import LabelledUtterance, load_utterances, load_written, utterances_sha256
+from helpcue_export.text_data import LabelledUtterance, load_probes, load_utterances, load_written, utterances_sha256
 
 __all__ = [
     "NB_ALPHA",
@@ -192,13 +192,15 @@ def training_rows(spec: TextModelSpec, utterances: Sequence[LabelledUtterance] |
     """What :func:`train_and_export_text_model` trains on: ``utterances`` when given, else
     the ``train`` split of ``utterances.csv`` plus (``spec.written_data``) the ``train``
     rows of the written set whose texts are in no row of ``utterances.csv`` (a corpus row
-    is trained on or held out as its split says). Held-out rows never are."""
+    is trained on or held out as its split says); never a held-out row, nor a row whose
+    text is a probe (``data/text/probes.csv``: a corpus may hold one)."""
     if utterances is not None:
         return list(utterances)
     corpora = load_utterances()
-    rows = [u for u in corpora if u.split == "train"]
+    probes = {p.text for p in load_probes()}
+    rows = [u for u in corpora if u.split == "train" and u.text not in probes]
     if spec.written_data:
-        seen = {r.text for r in corpora}
+        seen = {r.text for r in corpora} | probes
         rows += [w for w in load_written() if w.split == "train" and w.text not in seen]
     return rows
 

@@ -48,7 +48,6 @@ Variants (:data:`VARIANTS`, each a :class:`Variant`):
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import logging
 import math
@@ -60,13 +59,13 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from helpcue.text import normalize_text
 
 from helpcue_export.provenance import load_average, provenance
 from helpcue_export.text_data import (
-    DATA_DIR,
+    PROBES_PATH,
     WRITTEN_HELDOUT_BATCHES,
     LabelledUtterance,
+    load_probes,
     load_utterances,
     load_written,
 )
@@ -82,7 +81,6 @@ logger = logging.getLogger(__name__)
 CORPORA = ("msdc", "iglu", "lego", "teach", "cookdial", "written")
 #: The corpora of ``utterances.csv`` before TEACh and CookDial were added.
 OLD_CORPORA = ("msdc", "iglu", "lego")
-PROBES_PATH = DATA_DIR / "probes.csv"
 THRESHOLD = 0.5
 #: What the issue asks of every corpus left out: F1 at least always-help's + this.
 TARGET_MARGIN = 0.05
@@ -135,18 +133,6 @@ VARIANTS: dict[str, Variant] = {
 #: :data:`helpcue_export.text_minilm.HEAD_C`, ``TAIL_TOKENS``; a test keeps them equal).
 #: It is the one :func:`select_variant` picks from the leave-one-corpus-out figures.
 DEFAULT_VARIANT = "minilm_tail_written_srcbal"
-
-
-@dataclass(frozen=True)
-class Probe:
-    text: str
-    label: int
-    kind: str
-
-
-def load_probes(path: Path = PROBES_PATH) -> list[Probe]:
-    with path.open(encoding="utf-8", newline="") as f:
-        return [Probe(normalize_text(r["text"]), int(r["label"]), r["kind"]) for r in csv.DictReader(f)]
 
 
 def length_features(texts: Sequence[str]) -> npt.NDArray[np.float64]:
@@ -232,10 +218,11 @@ def _scored(rows: Sequence[LabelledUtterance], p: npt.NDArray[np.float64]) -> di
 
 def _train_rows(rows: Sequence[LabelledUtterance], sources: Sequence[str],
                 exclude: set[str]) -> list[LabelledUtterance]:
-    """The train split of ``sources``, without any text in ``exclude`` (a test set's) and one
-    row per text (the written set may repeat a corpus text: the corpus row is kept)."""
+    """The train split of ``sources``, without any text in ``exclude`` (a test set's) or of a
+    probe, and one row per text (the written set may repeat a corpus text: the corpus row is
+    kept)."""
     out: list[LabelledUtterance] = []
-    seen = set(exclude)
+    seen = set(exclude) | {p.text for p in load_probes()}
     for r in rows:
         if r.split == "train" and r.source in sources and r.text not in seen:
             seen.add(r.text)
@@ -323,7 +310,7 @@ def _cell(x: dict[str, Any], corpus: str) -> str:
 
 
 def _table(report: dict[str, Any], key: str) -> list[str]:
-    v = report["variants"]
+    v = _in_order(report["variants"])
     base = v[report["default_variant"]][key]
     lines = ["| variant | " + " | ".join(_NAMES[c] for c in CORPORA) + " |", "|---|" + "---|" * len(CORPORA),
              "| baseline: always help (F1 / help share) | " + " | ".join(
@@ -334,9 +321,15 @@ def _table(report: dict[str, Any], key: str) -> list[str]:
     return lines
 
 
+def _in_order(variants: dict[str, Any]) -> dict[str, Any]:
+    """The variants in :data:`VARIANTS`' order (the saved JSON sorts its keys)."""
+    return {n: variants[n] for n in [*[n for n in VARIANTS if n in variants],
+                                     *sorted(n for n in variants if n not in VARIANTS)]}
+
+
 def markdown_report(report: dict[str, Any]) -> str:
     """The report's tables (leave-one-corpus-out, its parts, in-corpus, probes) as markdown."""
-    v = report["variants"]
+    v = _in_order(report["variants"])
     default = report["default_variant"]
     first = v[default]
     lines = ["Leave one corpus out: trained on the train split of every other corpus (the `_old` variants: of "
