@@ -194,6 +194,7 @@ class SessionRegistry:
                 raise InputError(f"the snapshot is of session {binding.session_id!r}: leave session_id empty or "
                                  "give that one", field="config.session_id")
             sid = binding.session_id
+            self.ledger.check(binding, time.time())  # a used snapshot is refused as used, attached or not
             self._check_free((principal, sid), options)
             self.ledger.use(binding, time.time())  # used from here on, whatever comes next
             core = await self._in_engine(self._restore, engine, data, options)

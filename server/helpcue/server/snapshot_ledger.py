@@ -95,9 +95,17 @@ class SnapshotLedger:
             self._ended.add(key, until)
 
     def use(self, binding: SnapshotBinding, now_s: float) -> None:
-        """Check that ``binding`` may resume now (not expired, not used, its session not
-        ended) and record its nonce as used; InputError naming ``config.resume_snapshot``
-        otherwise. The binding's principal is the caller's to check first."""
+        """:meth:`check`, then record the nonce as used."""
+        self.check(binding, now_s)
+        if len(self._used) >= MAX_RECORDS:
+            raise LimitError(f"{MAX_RECORDS} snapshots were resumed from and have not expired yet; try again later",
+                             field="snapshot_ttl_s")
+        self._used.add(binding.nonce, binding.expires_unix_s)
+
+    def check(self, binding: SnapshotBinding, now_s: float) -> None:
+        """That ``binding`` may resume now (not expired, not used, its session not ended);
+        InputError naming ``config.resume_snapshot`` otherwise. The binding's principal is
+        the caller's to check first."""
         field = "snapshot"
         if binding.expires_unix_s < now_s:
             raise InputError(f"the snapshot expired {now_s - binding.expires_unix_s:.0f} s ago (a snapshot resumes "
@@ -110,7 +118,3 @@ class SnapshotLedger:
         if (binding.principal, binding.session_id) in self._ended.until:
             raise InputError(f"session {binding.session_id!r} ended (End) after the snapshot was taken: it no "
                              "longer resumes", field=field)
-        if len(self._used) >= MAX_RECORDS:
-            raise LimitError(f"{MAX_RECORDS} snapshots were resumed from and have not expired yet; try again later",
-                             field="snapshot_ttl_s")
-        self._used.add(binding.nonce, binding.expires_unix_s)
