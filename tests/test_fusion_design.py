@@ -206,3 +206,21 @@ def test_four_recordings_of_constant_need_are_refused(tmp_path: Path, default_bu
     assert m["components"]["fusion"]["kept_from"] == "default/1"
     assert any("too few to train a fusion model" in n for n in m["training"]["notes"])
     assert m["metrics"]["fusion_cv"]["kept_fusion"] == "default/1"
+
+
+def test_the_threshold_keeps_every_scenario_kind_within_the_budget() -> None:
+    """Calm ticks of one kind (dense talk) score higher than the rest: the pooled budget
+    alone would let that kind be interrupted far more often; with the kinds as groups, each
+    stays within it."""
+    rng = np.random.default_rng(4)
+    n = 6000
+    dense = np.arange(n) < 1500
+    need = rng.random(n) < 0.3
+    p = np.where(need, rng.beta(5, 2, n), np.where(dense, rng.beta(3, 3, n), rng.beta(1, 6, n)))
+    calm, everyone = ~need, np.ones(n, dtype=bool)
+    pooled = fusion_models.threshold_under_budget(p, need, calm, 0.10, everyone)
+    per_kind = fusion_models.threshold_under_budget(p, need, calm, 0.10, everyone, groups=[dense, ~dense])
+    assert (p[calm & dense] >= pooled).mean() > 0.10  # the pooled budget lets dense talk over it
+    for g in (dense, ~dense):
+        assert (p[calm & g] >= per_kind).mean() <= 0.10
+    assert per_kind > pooled

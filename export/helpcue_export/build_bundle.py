@@ -56,6 +56,7 @@ from helpcue.vocabulary import MAX_BUNDLE_ENTRIES, Vocabulary, check_entries, re
 from helpcue_export import evaluate, fusion_models, stage2, train_fusion
 from helpcue_export.bundle_evidence import gated_reports, golden, headline, scenario_summary
 from helpcue_export.fusion_models import FusionSpec
+from helpcue_export.scenarios import scenario_of
 from helpcue_export.task_vocabulary import load_task_vocabulary
 from helpcue_export.text_models import TextModelSpec, train_and_export_text_model
 from helpcue_export.training_sets import heldout_sets, select_sets
@@ -287,7 +288,8 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
 
     # Stage 2: cross-validation, calibration, threshold, then the final model.
     layout = FeatureLayout.of(params)
-    fusion_entry, cv_report = _stage2(spec, params, ds1_train, sets.train_sources, base, tmp, notes)
+    kinds = [scenario_of(r.metadata) for r in sets.train]
+    fusion_entry, cv_report = _stage2(spec, params, ds1_train, sets.train_sources, kinds, base, tmp, notes)
     threshold = float(cv_report["threshold"])
     params = dataclasses.replace(params, fusion=dataclasses.replace(params.fusion, threshold=threshold))
     x_held = np.vstack([train_fusion.stack(v, layout)[0] for v in ds1_held.values() if v] or
@@ -355,10 +357,12 @@ def build_bundle(spec: BuildSpec, models_dir: Path | None = None) -> Path:
 
 
 def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fusion.DS1], sources: Sequence[str],
-            base: tuple[Path, dict[str, Any]] | None, tmp: Path,
+            kinds: Sequence[str], base: tuple[Path, dict[str, Any]] | None, tmp: Path,
             notes: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
     """The fusion component of the manifest and the cross-validation report (folds used,
-    out-of-fold scores with baselines, calibration, threshold)."""
+    out-of-fold scores with baselines, calibration, threshold); ``kinds`` is each training
+    recording's scenario (``helpcue_export.scenarios``), whose calm ticks each keep within
+    the false-alarm budget."""
     layout = FeatureLayout.of(params)
     budget = spec.false_alarm_budget
     if base is not None:  # too few recordings: the base bundle's fusion, a threshold of our own
@@ -380,7 +384,7 @@ def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fus
         return entry, {"kept_fusion": entry["kept_from"], "threshold": threshold, "budget": budget,
                        "threshold_chosen_on": f"{len(ds1_train)} training recordings (in-sample)", "report": report}
     choices = ["gaze_and_language", "language"] if spec.fusion_inputs == "auto" else [spec.fusion_inputs]
-    cvs = {inputs: stage2.cross_validate(ds1_train, layout=layout, spec=spec.fusion,
+    cvs = {inputs: stage2.cross_validate(ds1_train, layout=layout, spec=spec.fusion, kinds=kinds,
                                          forest=spec.forest, target=spec.fusion_target, folds=spec.cv_folds,
                                          budget=budget, seed=spec.seed, sources=sources, inputs=inputs)
            for inputs in choices}

@@ -36,6 +36,7 @@ from helpcue.text import TextClassifier
 
 from helpcue_export import stage2, train_fusion
 from helpcue_export.fusion_models import FusionSpec
+from helpcue_export.scenarios import scenario_of
 from helpcue_export.text_models import TextModelSpec, train_and_export_text_model
 
 __all__ = ["CANDIDATES", "run_sweep"]
@@ -83,7 +84,8 @@ def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10, repeats: 
                 cvs = [stage2.cross_validate(ds1s, layout=FeatureLayout.of(params),
                                              spec=FusionSpec(kind=kind),  # type: ignore[arg-type]
                                              forest=train_fusion.ForestSpec(), target="binary", folds=folds,
-                                             budget=budget, seed=seed, sources=sources, repeat=r)
+                                             budget=budget, seed=seed, sources=sources, repeat=r,
+                                             kinds=[scenario_of(rec.metadata) for rec in recs])
                        for r in range(repeats)]
                 cv = cvs[0]
                 f1s = [c.report["by_source"]["real_input"]["fusion"]["f1"] or 0.0 for c in cvs]

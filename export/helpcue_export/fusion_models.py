@@ -23,6 +23,7 @@ P(need), so a robot can choose its own.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -106,14 +107,23 @@ def threshold_for_budget(p: np.ndarray, calm: np.ndarray, budget: float) -> floa
     return float(min(1.0, np.ceil(t * 1e4) / 1e4))
 
 
+#: A group needs at least this many calm ticks for its own false-alarm budget to bind.
+MIN_CALM_TICKS_PER_GROUP = 60
+
+
 def threshold_under_budget(p: np.ndarray, need: np.ndarray, calm: np.ndarray, budget: float,
-                           choose_on: np.ndarray) -> float:
+                           choose_on: np.ndarray, *, groups: Sequence[np.ndarray] = ()) -> float:
     """The threshold with the best F1 on the ``choose_on`` rows among those flagging at
-    most ``budget`` of the ``calm`` rows (ties: the higher threshold); never below the
-    budget's own :func:`threshold_for_budget`."""
+    most ``budget`` of the ``calm`` rows, and of the calm rows of each of ``groups`` (row
+    masks, e.g. the participants of one conversation scenario; a group with fewer than
+    :data:`MIN_CALM_TICKS_PER_GROUP` calm ticks sets no bound of its own) (ties: the higher
+    threshold); never below the budget's own :func:`threshold_for_budget`."""
     from helpcue.scoring.metrics import prf
 
     floor = threshold_for_budget(p, calm, budget)
+    for g in groups:
+        if int((calm & g).sum()) >= MIN_CALM_TICKS_PER_GROUP:
+            floor = max(floor, threshold_for_budget(p, calm & g, budget))
     grid = np.unique(np.concatenate([[floor], np.round(np.arange(0.01, 1.0, 0.005), 4)]))
     grid = grid[grid >= floor]
     best, best_f1 = floor, -1.0

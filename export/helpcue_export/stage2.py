@@ -64,15 +64,17 @@ def _calm(levels: np.ndarray) -> np.ndarray:
 
 def cross_validate(ds1s: Sequence[DS1], *, layout: FeatureLayout, spec: FusionSpec,
                    forest: ForestSpec, target: str, folds: int, budget: float, seed: int,
-                   sources: Sequence[str] | None = None, repeat: int = 0,
+                   sources: Sequence[str] | None = None, kinds: Sequence[str] | None = None, repeat: int = 0,
                    inputs: str = "gaze_and_language") -> CrossValidation:
     """Grouped K-fold out-of-fold P(need), then calibration and threshold fitted on them.
 
     The *calibration participants* are the real-input ones when ``sources`` names any
     (``"real_input"``), else all: Platt scaling is fitted on their out-of-fold predictions,
     and the threshold is the one with the best F1 on them among those that flag at most
-    ``budget`` of every training participant's calm ticks (ties: the higher threshold,
-    fewer interruptions). The simulator teaches the gaze models' mechanics; it is not
+    ``budget`` of every training participant's calm ticks, and of the calm ticks of the
+    calibration participants of each scenario kind (``kinds``, one per recording, e.g.
+    ``dense``: a robot must not interrupt dense talk more than sparse) (ties: the higher
+    threshold, fewer interruptions). The simulator teaches the gaze models' mechanics; it is not
     evidence of how often a real user is interrupted. The report (with baselines) is at
     that threshold, pooled and per source. ``repeat`` > 0 deals the participants to the
     folds in another (seeded) order, for repeated cross-validation. ``inputs``: what the
@@ -96,7 +98,10 @@ def cross_validate(ds1s: Sequence[DS1], *, layout: FeatureLayout, spec: FusionSp
     cal = src == "real_input" if np.any(src == "real_input") else np.ones(len(y), dtype=bool)
     a, b = fusion_models.fit_platt(oof[cal], y[cal])
     p = fusion_models.platt(oof, a, b)
-    threshold = fusion_models.threshold_under_budget(p, y.astype(bool), _calm(levels), budget, cal)
+    kind_of = np.asarray(list(kinds) if kinds is not None else [""] * len(ds1s))[groups]
+    kind_groups = [cal & (kind_of == k) for k in sorted(set(kind_of[cal].tolist())) if k]
+    threshold = fusion_models.threshold_under_budget(p, y.astype(bool), _calm(levels), budget, cal,
+                                                     groups=kind_groups)
     report = ds1_report(ds1s, p, threshold, layout)
     report["calibration_participants"] = "real_input" if np.any(src == "real_input") else "all"
     # The strongest language-only rival: the language component with a threshold of its
