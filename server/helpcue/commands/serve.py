@@ -57,7 +57,8 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser("serve", help="run the gRPC server", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", type=Path, help="TOML file with server options ([server] table)")
-    p.add_argument("--port-file", type=Path, help="write the bound gRPC and metrics ports here once serving")
+    p.add_argument("--port-file", type=Path,
+                   help="write the bound gRPC, metrics and ops ports here once serving (one a line, 0: none)")
     for f in dataclasses.fields(ServerConfig):
         flag = "--" + f.name.replace("_", "-")
         if f.type in ("bool", bool):  # --name / --no-name; unset: the file, the environment, the default

@@ -7,6 +7,7 @@ One concept per module:
 - :mod:`~helpcue.server.servicer`: ``helpcue.v1.NeedService``, proto ↔ engine translation only;
 - :mod:`~helpcue.server.wire`: proto messages → engine inputs and session options, events → proto;
 - :mod:`~helpcue.server.admission`: room for a call (unconfigured streams, unary calls);
+- :mod:`~helpcue.server.connections`: the connection guard (first-call deadline, per-peer limit);
 - :mod:`~helpcue.server.sessions`: the live sessions' registry, idle timeout, resume, drain;
 - :mod:`~helpcue.server.resumable`: the detached sessions kept for a resume, a quota per principal;
 - :mod:`~helpcue.server.snapshot_ledger`: the snapshots' single use, and sessions ended after one was taken;

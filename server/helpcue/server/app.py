@@ -13,6 +13,14 @@ Drain (:meth:`HelpcueServer.drain`): health goes NOT_SERVING, new calls get UNAV
 every open session is ended cleanly with its last estimates within ``drain_grace_s``,
 then the gRPC server stops.
 
+Connections (:func:`grpc_options`, :mod:`helpcue.server.connections`): gRPC closes a
+connection beyond ``max_connections`` as it is accepted, one that does not finish its
+handshake, one idle or too old; the connection guard closes one that makes no call in
+time and a peer's excess; the file-descriptor limit is raised to what the limits need.
+With ``ops_port`` a second gRPC server serves health, reflection and ``ModelAdmin`` only,
+on connections of its own (at most :data:`OPS_MAX_CONNECTIONS`), so they answer while the
+main port is at its limits.
+
 With ``config.viewer`` the server is also an observer's host (:mod:`helpcue.observer`): a
 :class:`helpcue.viewer.live.LiveViewer` watches the sessions it is told to, started
 before the server reports SERVING and stopped after the last session closed.
@@ -35,10 +43,12 @@ from typing import Any
 import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 
+from helpcue.errors import ParameterError
 from helpcue.perception import warm_up_perception
 from helpcue.proto import helpcue_pb2, helpcue_pb2_grpc, model_admin_pb2, model_admin_pb2_grpc
 from helpcue.server.admin import ModelAdminServicer
 from helpcue.server.config import ServerConfig
+from helpcue.server.connections import CallInterceptor, ConnectionGuard
 from helpcue.server.metrics import Metrics
 from helpcue.server.reflection import enable_reflection
 from helpcue.server.registry import ModelRegistry
@@ -47,8 +57,8 @@ from helpcue.server.servicer import NeedServicer
 from helpcue.server.sessions import SessionRegistry
 from helpcue.snapshots import SnapshotKeys
 
-__all__ = ["ADMIN_SERVICE_NAME", "SERVICE_NAME", "HelpcueServer", "bind_problem", "create_server", "load_models",
-           "serve"]
+__all__ = ["ADMIN_SERVICE_NAME", "OPS_MAX_CONNECTIONS", "SERVICE_NAME", "HelpcueServer", "bind_problem",
+           "create_server", "grpc_options", "load_models", "raise_fd_limit", "serve"]
 
 logger = logging.getLogger(__name__)
 
@@ -76,6 +86,51 @@ def bind_problem(host: str, port: int) -> tuple[str, int]:
 #: Calls beyond the sessions and the streams waiting for their config that the server
 #: takes at once (health checks, admin calls, ScoreUtterance, GetSessionState).
 OTHER_CALLS = 64
+#: Connections the ops port (health, reflection, ModelAdmin) takes at once.
+OPS_MAX_CONNECTIONS = 64
+#: File descriptors a server needs besides its connections (models, logs, pipes, threads' files).
+FD_RESERVE = 256
+#: HTTP/2 pings: the server pings an idle client every 20 s and drops one that does not answer
+#: within 10 s; a client may ping at most every 5 s without data, 2 strikes and it is dropped.
+KEEPALIVE_TIME_MS, KEEPALIVE_TIMEOUT_MS, MIN_PING_INTERVAL_MS, MAX_PING_STRIKES = 20_000, 10_000, 5_000, 2
+
+
+def grpc_options(config: ServerConfig, *, max_connections: int) -> list[tuple[str, Any]]:
+    """The gRPC server arguments of a port: messages, pings, handshake, connection limits
+    (a connection past its age is sent GOAWAY; its calls in progress go on, without limit)."""
+    return [
+        ("grpc.max_receive_message_length", config.max_message_bytes),
+        ("grpc.max_send_message_length", config.max_message_bytes),
+        ("grpc.keepalive_time_ms", KEEPALIVE_TIME_MS),
+        ("grpc.keepalive_timeout_ms", KEEPALIVE_TIMEOUT_MS),
+        ("grpc.http2.min_ping_interval_without_data_ms", MIN_PING_INTERVAL_MS),
+        ("grpc.http2.max_ping_strikes", MAX_PING_STRIKES),
+        ("grpc.keepalive_permit_without_calls", 1),
+        ("grpc.so_reuseport", 0),
+        ("grpc.server_handshake_timeout_ms", round(config.handshake_timeout_s * 1000)),
+        ("grpc.max_connection_idle_ms", round(config.max_connection_idle_s * 1000)),
+        ("grpc.max_connection_age_ms", round(config.max_connection_age_s * 1000)),
+        ("grpc.max_allowed_incoming_connections", max_connections),
+        ("grpc.max_concurrent_streams", config.max_streams_per_connection),
+    ]
+
+
+def raise_fd_limit(config: ServerConfig) -> int:
+    """Raise this process's soft limit of open files to what the connection limits need
+    (up to the hard limit); ParameterError naming ``max_connections`` if the hard limit is
+    lower. Returns the soft limit now."""
+    import resource
+
+    need = config.max_connections + (OPS_MAX_CONNECTIONS if config.ops_port is not None else 0) + FD_RESERVE
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard != resource.RLIM_INFINITY and hard < need:
+        raise ParameterError(f"this process may open at most {hard} files (ulimit -Hn); max_connections="
+                             f"{config.max_connections} needs {need}: lower it or raise the limit",
+                             field="max_connections")
+    if soft != resource.RLIM_INFINITY and soft < need:
+        soft = need if hard == resource.RLIM_INFINITY else min(hard, max(need, 4096))
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+    return int(soft)
 
 
 def max_concurrent_rpcs(config: ServerConfig) -> int:
@@ -126,33 +181,35 @@ class HelpcueServer:
             perception=self.perception,
             default_of=lambda name: models.resolve(name, 0, ""), snapshot_keys=snapshot_keys, observer=self.viewer,
         )
+        self.fd_limit = raise_fd_limit(config)
         tokens = load_tokens(config.tokens_file) if config.tokens_file is not None else None
-        self.servicer = NeedServicer(config, self.registry, self.metrics, models, tokens)
+        self.guard = ConnectionGuard(0, per_peer=config.max_connections_per_peer,
+                                     first_request_timeout_s=config.first_request_timeout_s,
+                                     on_close=lambda reason: self.metrics.connections_closed.labels(reason).inc())
+        self.servicer = NeedServicer(config, self.registry, self.metrics, models, tokens, on_call=self.guard.seen)
         self.admin = ModelAdminServicer(models, self.registry, self.metrics)
-        interceptors = []
+        auth: list[grpc.aio.ServerInterceptor] = []
         if tokens is not None:
-            interceptors.append(
+            auth.append(
                 AuthInterceptor(tokens, on_denied=lambda _m, code: self.metrics.errors.labels(code.name).inc())
             )
-        opts = [
-            ("grpc.max_receive_message_length", config.max_message_bytes),
-            ("grpc.max_send_message_length", config.max_message_bytes),
-            ("grpc.keepalive_time_ms", 20_000),
-            ("grpc.keepalive_timeout_ms", 10_000),
-            ("grpc.http2.min_ping_interval_without_data_ms", 5_000),
-            ("grpc.keepalive_permit_without_calls", 1),
-            ("grpc.so_reuseport", 0),
-            ("grpc.server_handshake_timeout_ms", round(config.handshake_timeout_s * 1000)),
-            ("grpc.max_connection_idle_ms", round(config.max_connection_idle_s * 1000)),
-        ]
-        self.grpc = grpc.aio.server(interceptors=interceptors, options=opts,
+        calls = CallInterceptor(self.guard, marked_by_servicer=frozenset({f"/{SERVICE_NAME}/Session"}))
+        self.grpc = grpc.aio.server(interceptors=[*auth, calls],
+                                    options=grpc_options(config, max_connections=config.max_connections),
                                     maximum_concurrent_rpcs=max_concurrent_rpcs(config))
         helpcue_pb2_grpc.add_NeedServiceServicer_to_server(self.servicer, self.grpc)  # type: ignore[no-untyped-call]
-        model_admin_pb2_grpc.add_ModelAdminServicer_to_server(self.admin, self.grpc)  # type: ignore[no-untyped-call]
         self.health = health.aio.HealthServicer()
-        health_pb2_grpc.add_HealthServicer_to_server(self.health, self.grpc)
-        enable_reflection(
-            self.grpc, (SERVICE_NAME, ADMIN_SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name))
+        services = (SERVICE_NAME, ADMIN_SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name)
+        self.ops: grpc.aio.Server | None = None
+        if config.ops_port is not None:
+            self.ops = grpc.aio.server(interceptors=auth, options=grpc_options(
+                config, max_connections=OPS_MAX_CONNECTIONS), maximum_concurrent_rpcs=OTHER_CALLS)
+        for server in (self.grpc, self.ops):
+            if server is None:
+                continue
+            model_admin_pb2_grpc.add_ModelAdminServicer_to_server(self.admin, server)  # type: ignore[no-untyped-call]
+            health_pb2_grpc.add_HealthServicer_to_server(self.health, server)
+            enable_reflection(server, services if server is self.grpc else services[1:])
         creds = server_credentials(config)
         try:
             if creds is None:
@@ -164,6 +221,21 @@ class HelpcueServer:
         if self.port == 0:
             reason, code = bind_problem(config.host, config.port)
             raise OSError(code, f"cannot listen on {config.address}: {reason}")
+        self.guard.port = self.port
+        self.ops_port: int | None = None
+        if self.ops is not None:
+            assert config.ops_port is not None
+            host = f"[{config.ops_host}]" if ":" in config.ops_host and not config.ops_host.startswith("[") \
+                else config.ops_host
+            address = f"{host}:{config.ops_port}"
+            try:
+                self.ops_port = (self.ops.add_insecure_port(address) if creds is None
+                                 else self.ops.add_secure_port(address, creds))
+            except RuntimeError:
+                self.ops_port = 0
+            if not self.ops_port:
+                reason, code = bind_problem(config.ops_host, config.ops_port)
+                raise OSError(code, f"cannot listen on {address} (ops_port): {reason}")
         self.metrics_port: int | None = None
         self._stopped = asyncio.Event()
 
@@ -176,6 +248,9 @@ class HelpcueServer:
         as they were loaded), then SERVING."""
         await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
         await self.grpc.start()
+        if self.ops is not None:
+            await self.ops.start()
+        self.guard.start()
         loop = asyncio.get_running_loop()
         t0 = time.monotonic()
         if self.config.warm_up_perception:
@@ -190,6 +265,7 @@ class HelpcueServer:
         for warning in exposure_warnings(self.config):
             logger.warning("%s", warning)
         logger.info("serving", extra={"address": f"{self.config.host}:{self.port}", "metrics_port": self.metrics_port,
+                                      "ops_port": self.ops_port, "fd_limit": self.fd_limit,
                                       "bundles": [f"{n}:{v}" for n, v in self.engines],
                                       "warm_up_s": round(time.monotonic() - t0, 3),
                                       "tls": self.config.tls_cert_file is not None,
@@ -209,6 +285,9 @@ class HelpcueServer:
         if self._stopped.is_set():
             return
         self._stopped.set()
+        await self.guard.stop()
+        if self.ops is not None:
+            await self.ops.stop(grace_s)
         await self.grpc.stop(grace_s)
         await self.registry.stop()
         if self.viewer is not None:
@@ -260,7 +339,7 @@ async def serve(config: ServerConfig, *, port_file: Path | None = None,
     await server.start()
     if port_file is not None:
         tmp = port_file.with_suffix(port_file.suffix + ".tmp")
-        tmp.write_text(f"{port}\n{server.metrics_port or 0}\n", encoding="utf-8")
+        tmp.write_text(f"{port}\n{server.metrics_port or 0}\n{server.ops_port or 0}\n", encoding="utf-8")
         tmp.replace(port_file)
     if on_ready is not None:
         on_ready(server)

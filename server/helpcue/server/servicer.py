@@ -21,7 +21,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import AsyncIterable, AsyncIterator
+from collections.abc import AsyncIterable, AsyncIterator, Callable
 from typing import TYPE_CHECKING, Any
 
 import grpc
@@ -86,8 +86,11 @@ def _not_a_message(index: int, exc: DecodeError, field: str) -> InputError:
 
 class NeedServicer(pb_grpc.NeedServiceServicer):
     def __init__(self, config: ServerConfig, registry: SessionRegistry, metrics: Metrics,
-                 models: ModelRegistry, tokens: TokenTable | None = None) -> None:
+                 models: ModelRegistry, tokens: TokenTable | None = None,
+                 on_call: Callable[[str], None] | None = None) -> None:
         self.config = config
+        #: Told the peer of every Session call (the connection guard: this connection made a call).
+        self.on_call = on_call
         #: The tokens that name the callers (:func:`~helpcue.server.security.principal_of`).
         self.tokens = tokens
         self.registry = registry
@@ -236,6 +239,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         self, request_iterator: AsyncIterable[pb.ClientMessage], context: Context
     ) -> AsyncIterator[pb.ServerMessage]:
         requests = aiter(request_iterator)
+        if self.on_call is not None:
+            self.on_call(context.peer())
         try:
             if self.registry.draining:
                 raise DrainingError("the server is shutting down; connect to another instance")
