@@ -25,7 +25,7 @@ MEASURED_SECTIONS: dict[str, list[str]] = {
     "docs/viewer.md": ["### What runs where, and what it costs"],
     "docs/simulator.md": ["", "## 6. How close it comes to the paper"],
     "docs/perception.md": ["## Vision (`helpcue.vision`)", "## Audio (`helpcue.audio`)"],
-    "docs/text_model.md": ["## Models",
+    "docs/text_model.md": ["## Models", "## Carrying to new tasks: leave one corpus out, probes, ablation",
                            "## Results of the corpus-only models (before the written set and source weights)",
                            "## Recommendation"],
 }

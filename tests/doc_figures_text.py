@@ -176,3 +176,122 @@ _B5 = "15 s window, beam 5"
 _add("docs/perception.md", _ASR, pct1, "gains on task speech ({} at beam 5), but loses on the real\nclips without the "
      "vocabulary ({} against {})", lambda d: d[_FWS][_B5]["wer_synthetic_task_speech_vocabulary"],
      lambda d: d[_FWS][_B5]["wer_real"], f"{_FW}.wer_real")
+
+# ---------------------------------------------------------------- docs/text_model.md: carrying to new tasks
+# python -m helpcue_export.text_transfer --out reports/text_transfer.json
+_TT = "reports/text_transfer.json"
+_TTD = "docs/text_model.md"
+_CORPORA = ("msdc", "iglu", "lego", "teach", "cookdial", "written")
+_NOT_IGLU = tuple(c for c in _CORPORA if c != "iglu")
+#: The rows the doc's tables show: its label there, and the report's variant.
+TRANSFER_ROWS = (
+    ("Naive Bayes (the paper's), corpora before", "nb_both_old"),
+    ("MiniLM, written set, source weights: the default before, on the corpora before", "minilm_written_srcbal_old"),
+    ("Naive Bayes, written set, source weights", "nb_both_written_srcbal"),
+    ("MiniLM (mean only), written set, source weights", "minilm_written_srcbal"),
+    ("MiniLM + tail, source weights, no written set (C=3)", "minilm_tail_srcbal_c3"),
+    ("**MiniLM + tail, written set, source weights (default)**", "minilm_tail_written_srcbal"),
+    ("MiniLM + tail, written set, source weights, C=3", "minilm_tail_written_srcbal_c3"),
+)
+
+
+def signed3(x: float) -> str:
+    """-0.071 → "−.071", 0.244 → "+.244" (margins)."""
+    return f"{x:+.3f}".replace("0.", ".", 1).replace("-", "−")
+
+
+def _tv(variant: str, *path: str) -> Callable[[Any], Any]:
+    def value(report: Any) -> Any:
+        x = report["variants"][variant]
+        for part in path:
+            x = x[part]
+        return x
+
+    return value
+
+
+def _cells(variant: str, part: str) -> tuple[list[str], list[Any]]:
+    cells, keys = [], []
+    for c in _CORPORA:
+        if c == "iglu":
+            cells.append("{} (R {})")
+            keys += [(_tv(variant, part, c, "f1"), dot3), (_tv(variant, part, c, "recall"), dot2)]
+        else:
+            cells.append("{} / {}")
+            keys += [(_tv(variant, part, c, "f1"), dot3), (_tv(variant, part, c, "calm_flagged"), dot2)]
+    return cells, keys
+
+
+for _part in ("leave_one_corpus_out", "in_corpus"):
+    _base = "minilm_tail_written_srcbal"
+    _add(_TTD, _TT, dot3, "| always help: F1 (help share) | " + " | ".join(["{} ({})"] * 6) + " |",
+         *[k for c in _CORPORA for k in ((_tv(_base, _part, c, "always_help_f1"), dot3),
+                                         (_tv(_base, _part, c, "help_share"), dot2))])
+    for _label, _variant in TRANSFER_ROWS:
+        _tcells, _tkeys = _cells(_variant, _part)
+        _add(_TTD, _TT, dot3, f"| {_label} | " + " | ".join(_tcells) + " |", *_tkeys)
+for _label, _variant in TRANSFER_ROWS:
+    _add(_TTD, _TT, signed3, f"| {_label} | " + " | ".join(["{}"] * 5) + " | {} of 5 |",
+         *[_tv(_variant, "leave_one_corpus_out", c, "margin_over_always_help") for c in _NOT_IGLU],
+         (lambda r, v=_variant: len(r["variants"][v]["loco_corpora_meeting_target"]), f0))
+    _add(_TTD, _TT, dot2, f"| {_label} | " + " | ".join(["{} ({})"] * 4) + " | {} |",
+         *[k for kind in ("fragment", "backchannel", "acknowledgement", "indirect_request")
+           for k in (_tv(_variant, "probes", "kinds", kind, "share_right"), _tv(_variant, "probes", "kinds", kind,
+                                                                                "mean_p"))],
+         _tv(_variant, "probes", "share_right"))
+_DP = ("minilm_tail_written_srcbal", "leave_one_corpus_out")
+_add(_TTD, _TT, dot3, "| TEACh | commander (descriptions, answers, acknowledgements) | — | {} | — | {} |",
+     (_tv(*_DP, "teach", "parts", "commander", "calm_flagged"), dot2),
+     (_tv(*_DP, "teach", "parts", "commander", "n"), f0))
+for _corpus, _name, _part in (("teach", "TEACh", "follower"), ("written", "written", "typed"),
+                              ("written", "written", "asr")):
+    _add(_TTD, _TT, dot3, f"| {_name} | {_part} | {{}} | {{}} | {{}} | {{}} ({{}}) |",
+         _tv(*_DP, _corpus, "parts", _part, "f1"), (_tv(*_DP, _corpus, "parts", _part, "calm_flagged"), dot2),
+         _tv(*_DP, _corpus, "parts", _part, "always_help_f1"), (_tv(*_DP, _corpus, "parts", _part, "n"), f0),
+         (_tv(*_DP, _corpus, "parts", _part, "n_calm"), f0))
+_L = ("minilm_tail_written_srcbal", "leave_one_corpus_out")
+_O = ("minilm_written_srcbal_old", "leave_one_corpus_out")
+_add(_TTD, _TT, dot3,
+     "Left out, the default beats always-help + .05 on Lego (F1 {} vs {}), TEACh ({} vs {}) and the written set\n"
+     "  ({} vs {}); it stays below always-help on MSDC ({} vs {}) and CookDial ({} vs {}).",
+     *[k for c in ("lego", "teach", "written", "msdc", "cookdial")
+       for k in (_tv(*_L, c, "f1"), _tv(*_L, c, "always_help_f1"))])
+_add(_TTD, _TT, dot2, "so always-help scores 1.0 there and what is\n  measured is recall: {} of its questions are "
+     "recognised", _tv(*_L, "iglu", "recall"))
+_add(_TTD, _TT, dot2,
+     "with the written set left out, {} of its calm rows are flagged\n  ({} with the recipe of before on the corpora "
+     "of before), {} of the typed ones and {} of\n  their transcripts; {} of TEACh's commander descriptions when TEACh "
+     "is left out ({}\n  before); in corpus, {} of the calm rows of the written held-out batches ({} before).",
+     _tv(*_L, "written", "calm_flagged"), _tv(*_O, "written", "calm_flagged"),
+     _tv(*_L, "written", "parts", "typed", "calm_flagged"), _tv(*_L, "written", "parts", "asr", "calm_flagged"),
+     _tv(*_L, "teach", "parts", "commander", "calm_flagged"),
+     _tv(*_O, "teach", "parts", "commander", "calm_flagged"),
+     _tv("minilm_tail_written_srcbal", "in_corpus", "written", "calm_flagged"),
+     _tv("minilm_written_srcbal_old", "in_corpus", "written", "calm_flagged"))
+_add(_TTD, _TT, dot3,
+     "CookDial, whose help turns narrate and then ask, left out: F1 {} against {} for the\n  mean alone "
+     "(and {} with the recipe of before on the corpora of before). Its bar is high: {} of\n  its rows are "
+     "help-seeking, so always-help has F1 {}.",
+     _tv(*_L, "cookdial", "f1"), _tv("minilm_written_srcbal", "leave_one_corpus_out", "cookdial", "f1"),
+     _tv(*_O, "cookdial", "f1"), (_tv(*_L, "cookdial", "help_share"), pct0), _tv(*_L, "cookdial", "always_help_f1"))
+_add(_TTD, _TT, signed3,
+     "No variant beats always-help on MSDC (the\n  closest, Naive Bayes with the written set and source weights, {}; "
+     "the default {})",
+     _tv("nb_both_written_srcbal", "leave_one_corpus_out", "msdc", "margin_over_always_help"),
+     _tv(*_L, "msdc", "margin_over_always_help"))
+
+
+def _right(variant: str, kind: str) -> Callable[[Any], float]:
+    return lambda r: round(r["variants"][variant]["probes"]["kinds"][kind]["share_right"]
+                           * r["variants"][variant]["probes"]["kinds"][kind]["n"])
+
+
+_add(_TTD, _TT, f0,
+     "{} of 20 fragments and {} of 30 indirect requests are on the right side, fewer than with\n  the default "
+     "before on the corpora before ({} and {})",
+     _right("minilm_tail_written_srcbal", "fragment"), _right("minilm_tail_written_srcbal", "indirect_request"),
+     _right("minilm_written_srcbal_old", "fragment"), _right("minilm_written_srcbal_old", "indirect_request"))
+_add(_TTD, _TT, signed3,
+     "C=3 does better on Lego and TEACh and worse on MSDC: its worst margin is {}, the\n  default's {}",
+     _tv("minilm_tail_written_srcbal_c3", "loco_min_margin_without_iglu"), _tv("minilm_tail_written_srcbal",
+                                                                              "loco_min_margin_without_iglu"))

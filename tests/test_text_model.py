@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 from helpcue.errors import BundleError, InputError
 from helpcue.text import NEGATIONS, QUESTION_WORDS, TextClassifier, normalize_text
-from helpcue_export.text_data import LabelledUtterance, load_utterances, utterances_sha256
+from helpcue_export.text_data import LabelledUtterance, load_probes, load_utterances, utterances_sha256
 from helpcue_export.text_models import (
     TextModelSpec,
     build_nb_pipeline,
     fit_nb,
     train_and_export_text_model,
+    training_rows,
 )
 
 ACKS = ("okay", "right", "mm hmm", "yeah", "ok", "yep", "got it")
@@ -83,7 +84,7 @@ def test_onnx_aggregate_counts_match_sklearn(tmp_path: Path) -> None:
 def test_onnx_equals_sklearn_on_heldout(nb_bundle: tuple[Path, dict[str, Any]],
                                         utterances: list[LabelledUtterance]) -> None:
     out, entry = nb_bundle
-    train = [u for u in utterances if u.split == "train"]
+    train = training_rows(CORPORA_CLASS_BALANCED)
     held = [u.text for u in utterances if u.split == "heldout"]
     pipe = fit_nb([u.text for u in train], [u.label for u in train])
     clf = TextClassifier.load(out, entry)
@@ -98,15 +99,21 @@ def test_entry_is_the_documented_contract(nb_bundle: tuple[Path, dict[str, Any]]
     assert json.loads(json.dumps(entry)) == entry
     assert entry["kind"] == "naive_bayes" and entry["files"] == {"model": "text.onnx"}
     assert all((out / f).is_file() for f in entry["files"].values())
-    assert entry["train_data_sha256"] == utterances_sha256([u for u in utterances if u.split == "train"])
+    assert entry["train_data_sha256"] == utterances_sha256(training_rows(CORPORA_CLASS_BALANCED))
+    probes = {p.text for p in load_probes()}
+    assert training_rows(CORPORA_CLASS_BALANCED) == [u for u in utterances if u.split == "train"
+                                                     and u.text not in probes]
     assert entry["options"]["question_words"] and entry["options"]["negations"]
     clf = TextClassifier.load(out, entry)
     assert clf.neutral_p == pytest.approx(0.5, abs=1e-6)  # balanced prior, no words
     assert clf.predict(["?!"])[0] == pytest.approx(clf.neutral_p, abs=1e-6)
 
 
-def test_acknowledgements_get_low_p(nb_bundle: tuple[Path, dict[str, Any]]) -> None:
-    clf = TextClassifier.load(*nb_bundle)
+def test_acknowledgements_get_low_p(tmp_path: Path) -> None:
+    """Naive Bayes as ``--text-model naive_bayes`` trains it (written set, source weights).
+    With class-balanced weights over the corpora alone it learns "ok" as help: CookDial's
+    help turns mostly open with it ("ok i did that what's next")."""
+    clf = TextClassifier.load(tmp_path, train_and_export_text_model(TextModelSpec(), tmp_path))
     p = clf.predict(list(ACKS))
     assert p.max() < 0.5 and p.mean() < 0.2, dict(zip(ACKS, p, strict=True))
     assert clf.predict(["I need help"])[0] > 0.5

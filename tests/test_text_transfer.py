@@ -131,7 +131,8 @@ def test_the_new_written_rows_copy_no_corpus_text() -> None:
 
 @pytest.fixture(scope="module")
 def transfer() -> dict[str, Any]:
-    return json.loads((REPO / "reports" / "text_transfer.json").read_text(encoding="utf-8"))
+    report: dict[str, Any] = json.loads((REPO / "reports" / "text_transfer.json").read_text(encoding="utf-8"))
+    return report
 
 
 def test_the_loco_report_covers_every_corpus_beside_always_help(transfer: dict[str, Any]) -> None:
@@ -208,8 +209,9 @@ def default_text_model(tmp_path_factory: pytest.TempPathFactory) -> TextClassifi
     return TextClassifier.load(out, entry)
 
 
-#: The one statement above the default model scores as help (0.74 when this test was
-#: written, before the model was trained): a known miss, reported in docs/text_model.md.
+#: The one statement above that the default model scores as help (0.74 the first time it
+#: was measured; the sentences were written before the model was trained): a known miss,
+#: reported in docs/text_model.md, not a sentence to replace with one that passes.
 _KNOWN_MISSES = {"I can see three of Jupiter's moons."}
 
 
