@@ -69,6 +69,9 @@ REPO = Path(__file__).resolve().parents[2]
 #: Sources whose content decides whether the default bundle is up to date.
 _INPUT_FILES = (
     "data/text/utterances.csv",
+    "data/text/help_talk.csv",
+    "data/text/probes.csv",
+    "data/text/closers.csv",
     "data/text/task_vocabulary.txt",
     "export/helpcue_export/build_bundle.py",
     "export/helpcue_export/bundle_evidence.py",
@@ -88,9 +91,14 @@ _INPUT_FILES = (
     "export/helpcue_export/simulate_params.py",
     "export/helpcue_export/simulate_speech.py",
     "export/helpcue_export/evaluate.py",
+    "export/helpcue_export/evaluate_scenarios.py",
+    "export/helpcue_export/simulate_conversation.py",
+    "export/helpcue_export/real_input_scripts.py",
+    "export/helpcue_export/scenarios.py",
     "export/helpcue_export/metrics.py",
     "export/helpcue_export/text_report.py",
     "server/helpcue/fusion.py",
+    "server/helpcue/fusion_input.py",
     "server/helpcue/engine.py",
     "server/helpcue/session.py",
     "server/helpcue/gaze_analyzer.py",
@@ -101,8 +109,6 @@ _INPUT_FILES = (
     "server/helpcue/params.py",
     "server/helpcue/text.py",
     "server/helpcue/vocabulary.py",
-    "server/helpcue/audio/asr.py",
-    "server/helpcue/audio/whisper.py",
 )
 
 
