@@ -21,12 +21,12 @@ from server_testing import DATA, RunningServer, run_session
 
 
 def test_the_config_carries_the_perception_options_from_flags_and_environment(tmp_path: Path) -> None:
-    assert ServerConfig().perception == PerceptionOptions()
+    assert ServerConfig().perception == PerceptionOptions(asr_workers=2)  # asr_threads + realtime_threads
     cfg = ServerConfig.from_sources(env={"HELPCUE_ASR_BACKEND": "pocketsphinx"},
                                     overrides={"vision_models_dir": str(tmp_path)})
-    assert cfg.perception == PerceptionOptions(vision_models_dir=tmp_path, asr_backend="pocketsphinx")
+    assert cfg.perception == PerceptionOptions(vision_models_dir=tmp_path, asr_backend="pocketsphinx", asr_workers=2)
     cfg = ServerConfig.from_sources(overrides={"asr_backend": "vosk", "asr_model_dir": str(tmp_path)})
-    assert cfg.perception == PerceptionOptions(asr_backend="vosk", asr_model_dir=str(tmp_path))
+    assert cfg.perception == PerceptionOptions(asr_backend="vosk", asr_model_dir=str(tmp_path), asr_workers=2)
 
 
 @pytest.mark.parametrize(("overrides", "field", "message"), [

@@ -102,12 +102,16 @@ class AsrOptions:
     vosk_grammar: bool = False
     #: Check the default model's files against their pinned sha256.
     verify_model_hash: bool = True
+    #: Recognitions a shared recognizer runs at once (faster_whisper: model replicas, each
+    #: ~40 MB for tiny.en); more calls at once wait for one to finish.
+    workers: int = 1
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ParameterError(f"unknown backend {self.backend!r}; expected one of {', '.join(BACKENDS)}",
                                  field="asr.backend")
-        for name, lo, hi in (("cpu_threads", 1, 64), ("beam_size", 1, 16), ("max_prompt_tokens", 0, 200)):
+        for name, lo, hi in (("cpu_threads", 1, 64), ("beam_size", 1, 16), ("max_prompt_tokens", 0, 200),
+                             ("workers", 1, 512)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
                 raise ParameterError(f"expected an integer in [{lo}, {hi}], got {v!r}", field=f"asr.{name}")

@@ -103,14 +103,15 @@ def verify_model_dir(path: str) -> None:
 
 
 @lru_cache(maxsize=4)
-def _load_whisper(path: str, cpu_threads: int, compute_type: str) -> Any:
+def _load_whisper(path: str, cpu_threads: int, compute_type: str, workers: int = 1) -> Any:
     try:
         from faster_whisper import WhisperModel  # type: ignore[import-untyped]
     except ImportError as exc:
         raise BackendError("the faster-whisper package is not installed", field="asr.backend") from exc
-    logger.info("loading faster-whisper model from %s (%s, %d thread(s))", path, compute_type, cpu_threads)
+    logger.info("loading faster-whisper model from %s (%s, %d thread(s), %d replica(s))", path, compute_type,
+                cpu_threads, workers)
     return WhisperModel(path, device="cpu", compute_type=compute_type, cpu_threads=cpu_threads,
-                        num_workers=1, local_files_only=True)
+                        num_workers=workers, local_files_only=True)
 
 
 def _compression_ratio(text: str) -> float:
@@ -153,7 +154,7 @@ class FasterWhisperRecognizer(Recognizer):
         from faster_whisper.transcribe import get_suppressed_tokens  # type: ignore[import-untyped]
 
         self._options = options
-        self._model = _load_whisper(str(path), options.cpu_threads, options.compute_type)
+        self._model = _load_whisper(str(path), options.cpu_threads, options.compute_type, options.workers)
         self._tokenizer = Tokenizer(self._model.hf_tokenizer, self._model.model.is_multilingual,
                                     task="transcribe", language="en")
         self._suppress = list(get_suppressed_tokens(self._tokenizer, [-1]))

@@ -43,13 +43,16 @@ class PerceptionOptions:
     vision_models_dir: Path | None = None
     asr_backend: str = "faster_whisper"
     asr_model_dir: str | None = None
+    #: Recognitions the shared recogniser runs at once (:attr:`~helpcue.audio.asr.AsrOptions.workers`;
+    #: the server: its ASR threads, those kept for real-time sessions included).
+    asr_workers: int = 1
 
     def __post_init__(self) -> None:
         """The recogniser's own checks (fields ``asr.backend``, ``asr.model_dir``), and vosk
         needs a model folder (no English vosk model ships with a package)."""
         from helpcue.audio.asr import AsrOptions
 
-        AsrOptions(backend=self.asr_backend, model_dir=self.asr_model_dir)
+        AsrOptions(backend=self.asr_backend, model_dir=self.asr_model_dir, workers=self.asr_workers)
         if self.asr_backend == "vosk" and self.asr_model_dir is None:
             raise ParameterError("the vosk backend needs a model folder", field="asr.model_dir")
 
@@ -201,7 +204,7 @@ class AudioStage:
     #: backends whose recogniser says it is ``shareable``
     #: (:class:`~helpcue.audio.asr.Recognizer`). A session of another backend builds its
     #: own, so that what it is told depends on its own audio only.
-    _recognizers: ClassVar[dict[tuple[str, str | None], Any]] = {}
+    _recognizers: ClassVar[dict[tuple[str, str | None, int], Any]] = {}
     _lock = threading.Lock()
 
     def __init__(self, options: PerceptionOptions, vocabulary: Vocabulary = NO_VOCABULARY, *,
@@ -219,7 +222,7 @@ class AudioStage:
         self.audio_end_s: float | None = None
 
     def _recognizer(self) -> Any:
-        key = (self._options.asr_backend, self._options.asr_model_dir)
+        key = (self._options.asr_backend, self._options.asr_model_dir, self._options.asr_workers)
         if not self._shareable(key[0]):
             if self._own_recognizer is None:
                 self._own_recognizer = self._load(key)
@@ -240,11 +243,11 @@ class AudioStage:
             raise BackendError(f"speech recognition is not installed: {exc}", field="audio_chunk") from None
 
     @staticmethod
-    def _load(key: tuple[str, str | None]) -> Any:
+    def _load(key: tuple[str, str | None, int]) -> Any:
         try:
             from helpcue.audio.asr import AsrOptions, create_recognizer
 
-            return create_recognizer(AsrOptions(backend=key[0], model_dir=key[1]))
+            return create_recognizer(AsrOptions(backend=key[0], model_dir=key[1], workers=key[2]))
         except ImportError as exc:
             raise BackendError(f"speech recognition is not installed: {exc}", field="audio_chunk") from None
         except HelpcueError as exc:

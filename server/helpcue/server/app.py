@@ -32,8 +32,10 @@ import asyncio
 import errno
 import gc
 import logging
+import os
 import signal
 import socket
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -58,7 +60,7 @@ from helpcue.server.sessions import SessionRegistry
 from helpcue.snapshots import SnapshotKeys
 
 __all__ = ["ADMIN_SERVICE_NAME", "OPS_MAX_CONNECTIONS", "SERVICE_NAME", "HelpcueServer", "bind_problem",
-           "create_server", "grpc_options", "load_models", "raise_fd_limit", "serve"]
+           "create_server", "grpc_options", "load_models", "lower_thread_priority", "raise_fd_limit", "serve"]
 
 logger = logging.getLogger(__name__)
 
@@ -133,6 +135,18 @@ def raise_fd_limit(config: ServerConfig) -> int:
     return int(soft)
 
 
+def lower_thread_priority(nice: int) -> None:
+    """Make the calling thread ``nice`` (Linux: a thread's own niceness; raising it needs no
+    privilege). Elsewhere, or if it cannot, the thread keeps the process's priority."""
+    if nice <= 0 or not hasattr(os, "setpriority"):
+        return
+    tid = threading.get_native_id()
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, max(nice, os.getpriority(os.PRIO_PROCESS, tid)))
+    except OSError as exc:  # pragma: no cover - a sandbox that forbids it
+        logger.warning("cannot lower the vision threads' priority: %s", exc)
+
+
 def max_concurrent_rpcs(config: ServerConfig) -> int:
     """gRPC's limit of calls in progress: every session, every stream waiting for its
     config, and :data:`OTHER_CALLS` more, so health and admin calls always find room."""
@@ -155,10 +169,16 @@ class HelpcueServer:
         self.metrics = Metrics()
         models.attach_metrics(self.metrics)
         self.engine_pool = ThreadPoolExecutor(1, thread_name_prefix="helpcue-engine")
-        self.perception_pool = ThreadPoolExecutor(config.perception_threads, thread_name_prefix="helpcue-vision")
-        self.asr_pool = ThreadPoolExecutor(config.asr_threads, thread_name_prefix="helpcue-asr")
-        self.vad_pool = ThreadPoolExecutor(config.vad_threads, thread_name_prefix="helpcue-vad")
-        self.text_pool = ThreadPoolExecutor(config.text_threads, thread_name_prefix="helpcue-text")
+        # Vision runs at a lower CPU priority: decoding and face models cannot take the cores
+        # from speech, the engine and the event loop (docs/server.md, Fair share).
+        self.perception_pool = ThreadPoolExecutor(config.perception_threads, thread_name_prefix="helpcue-vision",
+                                                  initializer=lower_thread_priority, initargs=(config.perception_nice,))
+        self.asr_pool = ThreadPoolExecutor(config.asr_threads + config.realtime_threads,
+                                           thread_name_prefix="helpcue-asr")
+        self.vad_pool = ThreadPoolExecutor(config.vad_threads + config.realtime_threads,
+                                           thread_name_prefix="helpcue-vad")
+        self.text_pool = ThreadPoolExecutor(config.text_threads + config.realtime_threads,
+                                            thread_name_prefix="helpcue-text")
         self.perception = config.perception
         if config.snapshot_keys_file is not None:
             snapshot_keys = SnapshotKeys.from_file(config.snapshot_keys_file)

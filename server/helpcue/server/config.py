@@ -312,7 +312,8 @@ class ServerConfig:
     def perception(self) -> PerceptionOptions:
         """The perception settings every session's frame and audio stages use."""
         return PerceptionOptions(vision_models_dir=self.vision_models_dir, asr_backend=self.asr_backend,
-                                 asr_model_dir=None if self.asr_model_dir is None else str(self.asr_model_dir))
+                                 asr_model_dir=None if self.asr_model_dir is None else str(self.asr_model_dir),
+                                 asr_workers=self.asr_threads + self.realtime_threads)
 
     @property
     def is_loopback(self) -> bool:

@@ -14,6 +14,14 @@ another) delays another session's job by at most the job that is running when it
 arrives, per thread; it never waits behind the flood's queue. Jobs run in submission
 order within a key. Nothing here looks at what a job computes: results are the same as
 running the jobs directly, only their timing changes.
+
+**Classes.** Each job has a class: :data:`REALTIME` (a live robot's speech, within its
+real-time budget), :data:`BULK` (a recording streamed as fast as possible, or a live
+session over its budget) or :data:`OFFLINE` (``ScoreUtterance``). A free thread takes the
+waiting key whose oldest job has the best class, and of those the least used time. With
+``reserved`` threads, only real-time jobs may run once ``workers`` jobs are running: a
+real-time job then waits for no other class's job at all, while bulk and offline work
+share ``workers`` threads.
 """
 
 from __future__ import annotations
@@ -26,7 +34,10 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
-__all__ = ["FairPool"]
+__all__ = ["BULK", "OFFLINE", "REALTIME", "FairPool"]
+
+#: Job classes, best first (module docstring).
+REALTIME, BULK, OFFLINE = 0, 1, 2
 
 T = TypeVar("T")
 
@@ -38,11 +49,13 @@ _PRUNE_AT = 4096
 class FairPool:
     """See the module docstring. Lives on one event loop; not thread-safe."""
 
-    def __init__(self, executor: ThreadPoolExecutor, workers: int) -> None:
+    def __init__(self, executor: ThreadPoolExecutor, workers: int, *, reserved: int = 0) -> None:
+        """``executor`` must have ``workers + reserved`` threads."""
         self._executor = executor
         self._workers = max(1, workers)
+        self._reserved = max(0, reserved)
         self._running = 0
-        self._queues: dict[str, deque[tuple[Callable[[], Any], asyncio.Future[Any]]]] = {}
+        self._queues: dict[str, deque[tuple[Callable[[], Any], asyncio.Future[Any], int]]] = {}
         self._used: dict[str, float] = {}
         self._vtime = 0.0
 
@@ -55,14 +68,15 @@ class FairPool:
         """The virtual time of ``key`` (seconds of thread time, plus where it joined)."""
         return self._used.get(key, self._vtime)
 
-    async def run(self, key: str, fn: Callable[..., T], *args: Any) -> T:
-        """Run ``fn(*args)`` on a thread when ``key``'s turn comes; its result or error."""
+    async def run(self, key: str, fn: Callable[..., T], *args: Any, job_class: int = BULK) -> T:
+        """Run ``fn(*args)`` on a thread when ``key``'s turn comes (``job_class``: module
+        docstring); its result or error."""
         fut: asyncio.Future[T] = asyncio.get_running_loop().create_future()
         queue = self._queues.get(key)
         if queue is None:
             queue = self._queues[key] = deque()
             self._used[key] = max(self._used.get(key, 0.0), self._vtime)
-        queue.append((lambda: fn(*args), fut))
+        queue.append((lambda: fn(*args), fut, job_class))
         self._dispatch()
         return await fut
 
@@ -72,10 +86,13 @@ class FairPool:
             self._used.pop(key, None)
 
     def _dispatch(self) -> None:
-        while self._running < self._workers and self._queues:
-            key = min(self._queues, key=self._used.__getitem__)
-            queue = self._queues[key]
-            call, fut = queue.popleft()
+        while self._queues and self._running < self._workers + self._reserved:
+            queues, used = self._queues, self._used
+            key = min(queues, key=lambda k: (queues[k][0][2], used[k]))
+            queue = queues[key]
+            if self._running >= self._workers and queue[0][2] != REALTIME:
+                return  # the reserved threads are for real-time jobs only
+            call, fut, _class = queue.popleft()
             if not queue:
                 del self._queues[key]
             if fut.cancelled():  # its caller went away (a cancelled session)

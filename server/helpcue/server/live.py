@@ -30,6 +30,7 @@ from helpcue.server.events import (
     TranscriptEvent,
     WarningEvent,
 )
+from helpcue.server.fair_pool import BULK, REALTIME
 from helpcue.server.queues import InputQueue
 from helpcue.server.session_core import SessionCore
 from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
@@ -153,6 +154,34 @@ class LiveSession:
     watch: SessionWatch | None = None
     #: Who opened it: the session is ``(principal, id)`` (its id is the principal's own).
     principal: str = "anonymous"
+    #: Seconds of audio received, and when the first chunk arrived (monotonic): the
+    #: real-time budget of its speech work (:meth:`speech_class`).
+    audio_received_s: float = 0.0
+    audio_first_s: float | None = None
+    #: How far its audio may run ahead of real time and still be real-time work (ServerConfig).
+    _realtime_burst_s: float = 2.0
+
+    def note_audio(self, seconds: float, now_s: float) -> None:
+        """A chunk of ``seconds`` of audio arrived at ``now_s``."""
+        if self.audio_first_s is None:
+            self.audio_first_s = now_s
+        self.audio_received_s += seconds
+
+    def speech_class(self, now_s: float) -> int:
+        """The class of its speech and text jobs (:mod:`helpcue.server.fair_pool`):
+        REALTIME for a LIVE session whose audio keeps within ``realtime_audio_burst_s`` of
+        real time, BULK for a BACKPRESSURE session or one whose audio runs further ahead."""
+        if self.options.lossless:
+            return BULK
+        if self.audio_first_s is None:
+            return REALTIME
+        ahead = self.audio_received_s - (now_s - self.audio_first_s)
+        return REALTIME if ahead <= self._realtime_burst_s else BULK
+
+    @property
+    def input_class(self) -> int:
+        """The class of its vision jobs: REALTIME for LIVE, BULK for BACKPRESSURE."""
+        return BULK if self.options.lossless else REALTIME
 
     @property
     def key(self) -> tuple[str, str]:

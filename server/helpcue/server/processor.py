@@ -42,9 +42,9 @@ class SessionProcessor:
         self.max_pending_utterances = config.max_pending_utterances
         #: The pools' threads shared by used time between sessions (and ScoreUtterance clients).
         self.vision = FairPool(perception_pool, config.perception_threads)
-        self.vad = FairPool(vad_pool, config.vad_threads)
-        self.asr = FairPool(asr_pool, config.asr_threads)
-        self.text = FairPool(text_pool, config.text_threads)
+        self.vad = FairPool(vad_pool, config.vad_threads, reserved=config.realtime_threads)
+        self.asr = FairPool(asr_pool, config.asr_threads, reserved=config.realtime_threads)
+        self.text = FairPool(text_pool, config.text_threads, reserved=config.realtime_threads)
 
     async def run(self, live: LiveSession) -> None:
         """Run the session's inputs in order: perception in the pools, ops to the batcher."""
@@ -66,7 +66,8 @@ class SessionProcessor:
                         if frames is None:
                             frames = FrameStage(self.perception, live.options.camera, watch=live.watch)
                         t0 = time.monotonic()
-                        sample, fg = await self.vision.run(live.pool_key, frames.process, item.payload)
+                        sample, fg = await self.vision.run(live.pool_key, frames.process, item.payload,
+                                                           job_class=live.input_class)
                         self.metrics.child("stage_seconds", "frame").observe(time.monotonic() - t0)
                         if "frame_gaze" in live.options.outputs:
                             live.emit(fg)
@@ -76,10 +77,11 @@ class SessionProcessor:
                             audio = AudioStage(self.perception, live.options.vocabulary, defer_recognition=True)
                         t0 = time.monotonic()
                         utts = []
-                        for piece in audio_slices(*item.payload):  # each its own turn
-                            utts += await self.vad.run(live.pool_key, audio.feed, *piece)
+                        for piece in audio_slices(*item.payload):  # each its own turn, in its class now
+                            cls = live.speech_class(time.monotonic())
+                            utts += await self.vad.run(live.pool_key, audio.feed, *piece, job_class=cls)
                             if audio.pending:  # speech found: recognise it (the costly part)
-                                utts += await self.asr.run(live.pool_key, audio.recognize)
+                                utts += await self.asr.run(live.pool_key, audio.recognize, job_class=cls)
                         audio.end_chunk(*item.payload)
                         self.metrics.child("stage_seconds", "audio").observe(time.monotonic() - t0)
                         for u in utts:
@@ -96,9 +98,10 @@ class SessionProcessor:
                         await self._add_utterance(live, "client", item.payload, item)
                     elif item.kind == "end":
                         if audio is not None:
-                            last = await self.vad.run(live.pool_key, audio.finish)
+                            cls = live.speech_class(time.monotonic())
+                            last = await self.vad.run(live.pool_key, audio.finish, job_class=cls)
                             if audio.pending:
-                                last += await self.asr.run(live.pool_key, audio.recognize)
+                                last += await self.asr.run(live.pool_key, audio.recognize, job_class=cls)
                             for u in last:
                                 await self._add_utterance(live, "asr", u, item, "audio_chunk")
                         await live.add_op(FinishOp(_origin(item, "end")))
@@ -127,7 +130,8 @@ class SessionProcessor:
         """Score ``utt`` on the text threads (by the text model of the version the op
         stream will be on), then queue it for the engine."""
         engine = live.scoring_engine
-        p = await self.text.run(live.pool_key, engine.score_texts, [utt.text])
+        p = await self.text.run(live.pool_key, engine.score_texts, [utt.text],
+                                job_class=live.speech_class(time.monotonic()))
         await live.add_op(UtteranceOp(utt, source, float(p[0]), engine, _origin(item, input_kind)))
 
 

@@ -45,6 +45,7 @@ from helpcue.server.events import (
     RejectedEvent,
     WarningEvent,
 )
+from helpcue.server.fair_pool import OFFLINE
 from helpcue.server.live import LiveSession
 from helpcue.server.metrics import Metrics
 from helpcue.server.queues import Item
@@ -349,7 +350,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             except InputError as exc:
                 raise InputError(exc.detail, field="text") from None
             with self._unary.slot(context.peer()) as client:
-                p = await self.registry.text.run(client, engine.score_texts, [request.text])
+                p = await self.registry.text.run(client, engine.score_texts, [request.text], job_class=OFFLINE)
         except HelpcueError as exc:
             await self._fail(context, exc)
         except grpc.aio.AbortError:

@@ -231,6 +231,7 @@ class SessionRegistry:
         live._batcher = self.batcher
         live._max_out = cfg.max_output_queue
         live._max_out_bytes = cfg.max_output_queue_bytes
+        live._realtime_burst_s = cfg.realtime_audio_burst_s
         live._max_rejections = cfg.max_consecutive_rejections
         if self.observer is not None:
             live.watch = self.observer.watch(SessionInfo.of(sid, engine))
@@ -372,6 +373,8 @@ class SessionRegistry:
     async def submit(self, live: LiveSession, item: Item) -> None:
         """Queue one input of an attached session (called by the servicer's reader)."""
         live.last_input_s = time.monotonic()
+        if item.kind == "audio_chunk":
+            live.note_audio(item.audio_s, live.last_input_s)
         # The ClientMessage field (a queue item "gaze" is one gaze_sample), per sample for gaze_samples.
         label = "gaze_sample" if item.kind == "gaze" else item.kind
         count = len(item.payload) if item.kind == "gaze_samples" else 1
