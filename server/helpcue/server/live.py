@@ -36,11 +36,24 @@ from helpcue.server.session_core import SessionCore
 from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
 from helpcue.watermark import DEFAULT_AUDIO_STALL_S
 
-__all__ = ["MAX_PENDING_OPS", "OUTPUT_BASE_BYTES", "LiveSession", "SessionOptions", "output_bytes",
-           "rejection_run_error"]
+__all__ = [
+    "MAX_PENDING_OPS",
+    "OUTPUT_BASE_BYTES",
+    "REALTIME_UTTERANCES_PER_S",
+    "REALTIME_UTTERANCE_BURST",
+    "LiveSession",
+    "SessionOptions",
+    "output_bytes",
+    "rejection_run_error",
+]
 
 #: Engine ops a session may have waiting for the batcher before its processor waits.
 MAX_PENDING_OPS = 256
+#: Client utterances a LIVE session may send per second (after a first burst) and still
+#: have them scored as real-time work; beyond, they are bulk work (a robot's own ASR makes
+#: far fewer).
+REALTIME_UTTERANCES_PER_S = 2.0
+REALTIME_UTTERANCE_BURST = 10
 #: The error class of an in-band rejection's status code (3, 8, 12), for ending a session.
 _REJECTION_ERRORS: dict[int, type[HelpcueError]] = {3: InputError, 8: LimitError, 12: BackendError}
 
@@ -160,6 +173,9 @@ class LiveSession:
     audio_first_s: float | None = None
     #: How far its audio may run ahead of real time and still be real-time work (ServerConfig).
     _realtime_burst_s: float = 2.0
+    #: Client utterances received, and when the first arrived (monotonic).
+    utterances_received: int = 0
+    utterances_first_s: float | None = None
 
     def note_audio(self, seconds: float, now_s: float) -> None:
         """A chunk of ``seconds`` of audio arrived at ``now_s``."""
@@ -177,6 +193,23 @@ class LiveSession:
             return REALTIME
         ahead = self.audio_received_s - (now_s - self.audio_first_s)
         return REALTIME if ahead <= self._realtime_burst_s else BULK
+
+    def note_utterance(self, now_s: float) -> None:
+        """A client utterance arrived at ``now_s``."""
+        if self.utterances_first_s is None:
+            self.utterances_first_s = now_s
+        self.utterances_received += 1
+
+    def text_class(self, source: str, now_s: float) -> int:
+        """The class of scoring an utterance: a server-ASR one has its audio's class
+        (:meth:`speech_class`); a client one is REALTIME for a LIVE session within
+        :data:`REALTIME_UTTERANCES_PER_S` (after a burst of :data:`REALTIME_UTTERANCE_BURST`)."""
+        if source == "asr":
+            return self.speech_class(now_s)
+        if self.options.lossless or self.utterances_first_s is None:
+            return BULK if self.options.lossless else REALTIME
+        allowed = REALTIME_UTTERANCE_BURST + REALTIME_UTTERANCES_PER_S * (now_s - self.utterances_first_s)
+        return REALTIME if self.utterances_received <= allowed else BULK
 
     @property
     def input_class(self) -> int:

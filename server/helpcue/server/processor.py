@@ -131,7 +131,7 @@ class SessionProcessor:
         stream will be on), then queue it for the engine."""
         engine = live.scoring_engine
         p = await self.text.run(live.pool_key, engine.score_texts, [utt.text],
-                                job_class=live.speech_class(time.monotonic()))
+                                job_class=live.text_class(source, time.monotonic()))
         await live.add_op(UtteranceOp(utt, source, float(p[0]), engine, _origin(item, input_kind)))
 
 

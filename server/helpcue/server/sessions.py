@@ -375,6 +375,8 @@ class SessionRegistry:
         live.last_input_s = time.monotonic()
         if item.kind == "audio_chunk":
             live.note_audio(item.audio_s, live.last_input_s)
+        elif item.kind == "utterance":
+            live.note_utterance(live.last_input_s)
         # The ClientMessage field (a queue item "gaze" is one gaze_sample), per sample for gaze_samples.
         label = "gaze_sample" if item.kind == "gaze" else item.kind
         count = len(item.payload) if item.kind == "gaze_samples" else 1
