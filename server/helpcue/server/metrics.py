@@ -20,6 +20,8 @@ helpcue_stage_seconds{stage}           histogram  time per stage: frame, audio, 
 helpcue_estimate_lag_seconds           histogram  now − originating time of an estimate, on the
                                                   session clock aligned at its first input
 helpcue_batch_sessions                 histogram  sessions per fusion call
+helpcue_audio_queue_seconds            histogram  seconds of audio a session has queued, after
+                                                  each chunk is queued
 helpcue_bundle_info{name,version}      gauge      1 for each loaded bundle version
 helpcue_default_version{name}          gauge      the version new sessions of a bundle get
 helpcue_canary_percent{name,version}   gauge      share of new sessions routed to a candidate
@@ -73,6 +75,10 @@ class Metrics:
             "Now minus the estimate's originating time (session clock aligned at its first input)",
             buckets=_LATENCY_BUCKETS_S,
             registry=r,
+        )
+        self.audio_queue_seconds = Histogram(
+            "helpcue_audio_queue_seconds", "Seconds of audio a session has queued, after each chunk is queued",
+            buckets=(0.1, 0.25, 0.5, 1.0, 2.0, 3.0, 5.0, 7.5, 10.0, 20.0, 60.0), registry=r,
         )
         self.batch_sessions = Histogram(
             "helpcue_batch_sessions", "Sessions per fusion call", buckets=_BATCH_BUCKETS, registry=r

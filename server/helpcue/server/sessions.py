@@ -393,6 +393,8 @@ class SessionRegistry:
             return
         live.messages_handled = item.index
         self.metrics.child("inputs", label).inc(count)
+        if item.kind == "audio_chunk":
+            self.metrics.audio_queue_seconds.observe(live.queue.audio_queued_s)
         if dropped:
             live.frames_dropped += dropped
             self.metrics.frames_dropped.inc(dropped)
