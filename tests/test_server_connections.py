@@ -3,7 +3,8 @@
 SETTINGS, then nothing) once used up the descriptors: health hit DEADLINE_EXCEEDED, every
 new client got UNAVAILABLE, and the connections were still open 35 s later.
 
-Now gRPC takes at most ``max_connections`` (512) and closes the rest as they come, the
+Now gRPC takes at most ``max_connections`` (here what the descriptor limit leaves: 704)
+and closes the rest as they come, the
 connection guard closes a peer's excess over ``max_connections_per_peer`` and every
 connection that makes no call within ``first_request_timeout_s``; the ops port answers
 health and ModelAdmin whatever the main port's state, and a new robot session works.

@@ -49,7 +49,7 @@ from helpcue.errors import ParameterError
 from helpcue.perception import warm_up_perception
 from helpcue.proto import helpcue_pb2, helpcue_pb2_grpc, model_admin_pb2, model_admin_pb2_grpc
 from helpcue.server.admin import ModelAdminServicer
-from helpcue.server.config import ServerConfig
+from helpcue.server.config import LOOPBACK_HOSTS, ServerConfig
 from helpcue.server.connections import CallInterceptor, ConnectionGuard
 from helpcue.server.metrics import Metrics
 from helpcue.server.reflection import enable_reflection
@@ -60,7 +60,7 @@ from helpcue.server.sessions import SessionRegistry
 from helpcue.snapshots import SnapshotKeys
 
 __all__ = ["ADMIN_SERVICE_NAME", "OPS_MAX_CONNECTIONS", "SERVICE_NAME", "HelpcueServer", "bind_problem",
-           "create_server", "grpc_options", "load_models", "lower_thread_priority", "raise_fd_limit", "serve"]
+           "connection_limit", "create_server", "grpc_options", "load_models", "lower_thread_priority", "serve"]
 
 logger = logging.getLogger(__name__)
 
@@ -117,22 +117,29 @@ def grpc_options(config: ServerConfig, *, max_connections: int) -> list[tuple[st
     ]
 
 
-def raise_fd_limit(config: ServerConfig) -> int:
-    """Raise this process's soft limit of open files to what the connection limits need
-    (up to the hard limit); ParameterError naming ``max_connections`` if the hard limit is
-    lower. Returns the soft limit now."""
+#: The most connections a derived ``max_connections`` (None) allows.
+MAX_DERIVED_CONNECTIONS = 16_384
+
+
+def connection_limit(config: ServerConfig) -> tuple[int, int]:
+    """The main port's connection limit and this process's soft open-file limit, raised to
+    what the limit needs (up to the hard limit). ``max_connections`` None: the hard limit
+    less :data:`FD_RESERVE` (and the ops port's), at most :data:`MAX_DERIVED_CONNECTIONS`;
+    a set value the hard limit cannot hold is a ParameterError naming it."""
     import resource
 
-    need = config.max_connections + (OPS_MAX_CONNECTIONS if config.ops_port is not None else 0) + FD_RESERVE
+    extra = FD_RESERVE + (OPS_MAX_CONNECTIONS if config.ops_port is not None else 0)
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    room = MAX_DERIVED_CONNECTIONS if hard == resource.RLIM_INFINITY else max(1, hard - extra)
+    limit = config.max_connections if config.max_connections is not None else min(MAX_DERIVED_CONNECTIONS, room)
+    need = limit + extra
     if hard != resource.RLIM_INFINITY and hard < need:
         raise ParameterError(f"this process may open at most {hard} files (ulimit -Hn); max_connections="
-                             f"{config.max_connections} needs {need}: lower it or raise the limit",
-                             field="max_connections")
+                             f"{limit} needs {need}: lower it or raise the limit", field="max_connections")
     if soft != resource.RLIM_INFINITY and soft < need:
-        soft = need if hard == resource.RLIM_INFINITY else min(hard, max(need, 4096))
+        soft = need
         resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
-    return int(soft)
+    return limit, int(soft)
 
 
 def lower_thread_priority(nice: int) -> None:
@@ -187,13 +194,17 @@ class HelpcueServer:
             logger.info("no snapshot_keys_file: snapshots from GetSessionState resume on this process only")
         self.viewer: Any = None
         if config.viewer:
-            from helpcue.viewer.live import LiveViewer, ViewerOptions
+            from helpcue.viewer.live import LiveViewer, ViewerOptions, isolation_problem
 
+            isolate = not (config.insecure and isolation_problem() is not None)
+            if not isolate:
+                logger.warning("viewer: no user namespaces here (--insecure): its gRPC port takes writes from any "
+                               "local user")
             self.viewer = LiveViewer(ViewerOptions(
                 host=config.viewer_host, grpc_port=config.viewer_grpc_port, web_port=config.viewer_web_port,
                 sessions=config.viewer_sessions, max_fps=config.viewer_max_fps,
                 max_gaze_hz=config.viewer_max_gaze_hz, server_memory_limit_mb=config.viewer_memory_limit_mb,
-                rrd_dir=config.viewer_rrd_dir))
+                rrd_dir=config.viewer_rrd_dir, any_user=config.viewer_host not in LOOPBACK_HOSTS, isolate=isolate))
         self.registry = SessionRegistry(
             config, models.engines, metrics=self.metrics, engine_pool=self.engine_pool,
             perception_pool=self.perception_pool, asr_pool=self.asr_pool, vad_pool=self.vad_pool,
@@ -201,7 +212,7 @@ class HelpcueServer:
             perception=self.perception,
             default_of=lambda name: models.resolve(name, 0, ""), snapshot_keys=snapshot_keys, observer=self.viewer,
         )
-        self.fd_limit = raise_fd_limit(config)
+        self.max_connections, self.fd_limit = connection_limit(config)
         tokens = load_tokens(config.tokens_file) if config.tokens_file is not None else None
         self.guard = ConnectionGuard(0, per_peer=config.max_connections_per_peer,
                                      first_request_timeout_s=config.first_request_timeout_s,
@@ -215,7 +226,7 @@ class HelpcueServer:
             )
         calls = CallInterceptor(self.guard, marked_by_servicer=frozenset({f"/{SERVICE_NAME}/Session"}))
         self.grpc = grpc.aio.server(interceptors=[*auth, calls],
-                                    options=grpc_options(config, max_connections=config.max_connections),
+                                    options=grpc_options(config, max_connections=self.max_connections),
                                     maximum_concurrent_rpcs=max_concurrent_rpcs(config))
         helpcue_pb2_grpc.add_NeedServiceServicer_to_server(self.servicer, self.grpc)  # type: ignore[no-untyped-call]
         self.health = health.aio.HealthServicer()
@@ -286,6 +297,7 @@ class HelpcueServer:
             logger.warning("%s", warning)
         logger.info("serving", extra={"address": f"{self.config.host}:{self.port}", "metrics_port": self.metrics_port,
                                       "ops_port": self.ops_port, "fd_limit": self.fd_limit,
+                                      "max_connections": self.max_connections,
                                       "bundles": [f"{n}:{v}" for n, v in self.engines],
                                       "warm_up_s": round(time.monotonic() - t0, 3),
                                       "tls": self.config.tls_cert_file is not None,

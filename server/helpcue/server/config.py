@@ -26,11 +26,13 @@ from helpcue.perception import PerceptionOptions
 from helpcue.session import MAX_PENDING_UTTERANCES, MAX_SNAPSHOT_PENDING_GAZE
 from helpcue.snapshots import MAX_SNAPSHOT_BYTES
 
-__all__ = ["ENV_PREFIX", "SNAPSHOT_BASE_BYTES", "SNAPSHOT_ENVELOPE_BYTES", "SNAPSHOT_GAZE_ROW_BYTES",
+__all__ = ["ENV_PREFIX", "LOOPBACK_HOSTS", "SNAPSHOT_BASE_BYTES", "SNAPSHOT_ENVELOPE_BYTES", "SNAPSHOT_GAZE_ROW_BYTES",
            "SNAPSHOT_UTTERANCE_ROW_BYTES", "ServerConfig"]
 
 ENV_PREFIX = "HELPCUE_"
 _LOOPBACK = ("127.0.0.1", "::1", "localhost", "[::1]")
+#: The host names and addresses of loopback.
+LOOPBACK_HOSTS = _LOOPBACK
 
 
 #: What a snapshot holds besides its pending gaze and utterances, at most: the robot-speech
@@ -64,9 +66,11 @@ class ServerConfig:
     metrics_port: int | None = 9464
     max_message_bytes: int = 4 * 1024 * 1024
     #: Connections open at once (gRPC closes a connection beyond it as it is accepted, before
-    #: any handshake), and from one peer address (beyond it the connection guard closes the
-    #: peer's connections that have made no call, oldest first, then its newest).
-    max_connections: int = 512
+    #: any handshake); None: as many as the process's open-file limit allows (its hard limit
+    #: less what the server needs besides, at most 16 384). And from one peer address (beyond
+    #: it the connection guard closes the peer's connections that have made no call, oldest
+    #: first, then its newest).
+    max_connections: int | None = None
     max_connections_per_peer: int = 128
     #: A new connection must make its first call within this time, or it is closed.
     first_request_timeout_s: float = 10.0
@@ -219,8 +223,9 @@ class ServerConfig:
         _int_range(self, "max_output_queue_bytes", 64 * 1024, 1 << 30)
         _int_range(self, "max_resumable_sessions_per_principal", 1, 1_000_000)
         _float_range(self, "snapshot_ttl_s", 1.0, 7 * 24 * 3600.0)
-        _int_range(self, "max_connections", 1, 1_000_000)
-        _int_range(self, "max_connections_per_peer", 1, self.max_connections)
+        if self.max_connections is not None:
+            _int_range(self, "max_connections", 1, 1_000_000)
+        _int_range(self, "max_connections_per_peer", 1, self.max_connections or 1_000_000)
         _float_range(self, "first_request_timeout_s", 0.5, 3600.0)
         _float_range(self, "max_connection_age_s", 10.0, 30 * 24 * 3600.0)
         _int_range(self, "max_streams_per_connection", 1, 100_000)

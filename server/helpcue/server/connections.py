@@ -126,12 +126,15 @@ class ConnectionGuard:
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
+        closed: list[str] = []
         while True:
-            await asyncio.sleep(self.interval_s)
+            # Under a flood (the last sweep closed some) sweep four times as often.
+            await asyncio.sleep(self.interval_s / 4 if closed else self.interval_s)
             try:
                 closed = await loop.run_in_executor(None, self.sweep, time.monotonic())
             except OSError as exc:  # pragma: no cover - /proc went away
                 logger.warning("connection guard: %s", exc)
+                closed = []
                 continue
             for reason in closed:
                 if self._on_close is not None:

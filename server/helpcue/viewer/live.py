@@ -24,8 +24,10 @@ import contextlib
 import errno
 import logging
 import math
+import os
 import pickle
 import queue
+import shutil
 import struct
 import subprocess
 import sys
@@ -39,12 +41,14 @@ import numpy as np
 
 from helpcue.inputs import GazeSample, NeedEstimate, RobotSpeech, Utterance
 from helpcue.observer import SessionInfo
+from helpcue.viewer.gate import listen
 from helpcue.viewer.rerun_app import free_port, require_rerun
 
 if TYPE_CHECKING:
     from helpcue.vision.pipeline import FrameGaze
 
-__all__ = ["DROP_LOG_EVERY", "MAX_QUEUED", "MAX_QUEUED_FRAMES", "LiveViewer", "ViewerOptions", "write_message"]
+__all__ = ["DROP_LOG_EVERY", "MAX_QUEUED", "MAX_QUEUED_FRAMES", "UNSHARE", "LiveViewer", "ViewerOptions",
+           "isolation_problem", "write_message"]
 
 logger = logging.getLogger(__name__)
 
@@ -86,6 +90,32 @@ class ViewerOptions:
     server_memory_limit_mb: int = 512
     #: Also write each session to ``<rrd_dir>/<session_id>.rrd`` (None: no files).
     rrd_dir: Path | None = None
+    #: Run the viewer server out of reach, behind the gate that lets in the server's own
+    #: user only (:mod:`helpcue.viewer.gate`); False (``--insecure`` without user
+    #: namespaces): the viewer server listens on ``host`` itself, for anyone.
+    isolate: bool = True
+    #: Let every connection through the gate (``host`` off loopback, ``--insecure``: the
+    #: far end's user is not known).
+    any_user: bool = False
+
+
+#: How the logger process is put in a user and network namespace of its own (util-linux).
+UNSHARE = ("unshare", "--user", "--map-root-user", "--net", "--")
+
+
+def isolation_problem() -> str | None:
+    """Why the logger process cannot be isolated here (None: it can): no ``unshare``
+    program, or no unprivileged user namespaces."""
+    exe = shutil.which("unshare")
+    if exe is None:
+        return "no unshare program (util-linux)"
+    try:
+        done = subprocess.run([*UNSHARE, "true"], capture_output=True, timeout=10, check=False)
+    except (OSError, subprocess.SubprocessError) as exc:
+        return str(exc)
+    if done.returncode != 0:
+        return done.stderr.decode("utf-8", "replace").strip() or f"unshare exited with {done.returncode}"
+    return None
 
 
 def _first_line(proc: subprocess.Popen[bytes], timeout_s: float) -> str:
@@ -155,16 +185,44 @@ class LiveViewer:
 
     # ------------------------------------------------------------ life cycle
     def start(self, timeout_s: float = 60.0) -> None:
-        """Start the logger process (which starts the viewer server) and the writer thread;
-        OSError when the viewer cannot listen."""
+        """Start the logger process (which starts the viewer server; isolated, behind the
+        gate: :mod:`helpcue.viewer.gate`) and the writer thread; OSError when the viewer
+        cannot listen, or cannot be isolated."""
         o = self.options
-        cmd = [sys.executable, "-m", "helpcue.viewer.logger_process", "--host", o.host,
-               "--grpc-port", str(o.grpc_port or free_port(o.host)), "--web-port", str(o.web_port or free_port(o.host)),
-               "--memory-limit-mb", str(o.server_memory_limit_mb), "--max-fps", repr(o.max_fps),
-               "--max-gaze-hz", repr(o.max_gaze_hz)]
+        common = ["--memory-limit-mb", str(o.server_memory_limit_mb), "--max-fps", repr(o.max_fps),
+                  "--max-gaze-hz", repr(o.max_gaze_hz)]
         if o.rrd_dir is not None:
-            cmd += ["--rrd-dir", str(o.rrd_dir)]
-        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+            common += ["--rrd-dir", str(o.rrd_dir)]
+        module = [sys.executable, "-m", "helpcue.viewer.logger_process", "--host", o.host]
+        if o.isolate:
+            problem = isolation_problem()
+            if problem is not None:
+                raise OSError(errno.EPERM, f"the viewer cannot be isolated ({problem}): its gRPC port would take "
+                                           "writes from any local user; allow user namespaces, or say --insecure")
+            socks = []
+            for what, port in (("gRPC", o.grpc_port), ("web", o.web_port)):
+                try:
+                    socks.append(listen(o.host, port))
+                except OSError as exc:
+                    for s in socks:
+                        s.close()
+                    why = "address in use" if exc.errno == errno.EADDRINUSE else str(exc.strerror or exc)
+                    raise OSError(exc.errno, f"cannot start the viewer on {o.host} (gRPC {o.grpc_port}, web "
+                                             f"{o.web_port}): {what} port {port}: {why}") from None
+            ports = [s.getsockname()[1] for s in socks]
+            cmd = [*UNSHARE, *module, "--grpc-port", str(ports[0]), "--web-port", str(ports[1]),
+                   "--grpc-fd", str(socks[0].fileno()), "--web-fd", str(socks[1].fileno()),
+                   "--server-pid", str(os.getpid()), *(["--any-user"] if o.any_user else []), *common]
+            try:
+                proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                        pass_fds=[s.fileno() for s in socks])
+            finally:
+                for s in socks:  # the logger holds them now
+                    s.close()
+        else:
+            cmd = [*module, "--grpc-port", str(o.grpc_port or free_port(o.host)),
+                   "--web-port", str(o.web_port or free_port(o.host)), *common]
+            proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         self._logger = proc
         said = _first_line(proc, timeout_s)
         if not said.startswith("ready "):

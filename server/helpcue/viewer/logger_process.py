@@ -1,11 +1,15 @@
 """The viewer's logger process: watched sessions' data from the server → Rerun.
 
 Started by :class:`helpcue.viewer.live.LiveViewer` as ``python -m
-helpcue.viewer.logger_process --host H --grpc-port G --web-port W [--rrd-dir DIR] ...``. It
-starts the viewer server (:class:`~helpcue.viewer.rerun_app.RerunServer`, its own child),
-says ``ready GRPC_URL WEB_URL`` (or ``error MESSAGE``, then exits 2) on one line of standard
-output, then reads messages from standard input (:func:`helpcue.viewer.live.write_message`:
-a 4-byte length, then a pickled list of items from its parent, the server) and calls the
+helpcue.viewer.logger_process --host H --grpc-port G --web-port W [--rrd-dir DIR] ...``, or,
+isolated (:mod:`helpcue.viewer.gate`), in a network namespace of its own with the server's
+two listening sockets (``--grpc-fd``, ``--web-fd``, ``--server-pid``): it then brings up its
+loopback, starts the viewer server on it and lets the server's user's connections through
+the gate. It starts the viewer server (:class:`~helpcue.viewer.rerun_app.RerunServer`, its
+own child), says ``ready GRPC_URL WEB_URL`` (the addresses viewers use; or ``error
+MESSAGE``, then exits 2) on one line of standard output, then reads messages from
+standard input (:func:`helpcue.viewer.live.write_message`: a 4-byte length, then a pickled
+list of items from its parent, the server) and calls the
 :class:`~helpcue.viewer.session_log.SessionLog` method each item names. Each session's
 recording goes to the viewer server and, with ``--rrd-dir``, to ``DIR/<session_id>.rrd``
 (``.1.rrd``, ... when a resumed session opens it again). At the end of input — the server
@@ -18,14 +22,17 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import pickle
+import socket
 import struct
 import sys
 from pathlib import Path
 from typing import IO, Any
 
 from helpcue.observer import SessionInfo
-from helpcue.viewer.rerun_app import RerunServer
+from helpcue.viewer.gate import Gate, loopback_up
+from helpcue.viewer.rerun_app import RerunServer, grpc_url, web_url
 from helpcue.viewer.session_log import SessionLog
 
 __all__ = ["main", "read_messages", "rrd_path"]
@@ -69,21 +76,39 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rrd-dir", type=Path, default=None)
     parser.add_argument("--max-fps", type=float, default=5.0)
     parser.add_argument("--max-gaze-hz", type=float, default=10.0)
+    parser.add_argument("--grpc-fd", type=int, default=None, help="isolated: the server's listening gRPC socket")
+    parser.add_argument("--web-fd", type=int, default=None, help="isolated: the server's listening web socket")
+    parser.add_argument("--server-pid", type=int, default=None, help="isolated: whose socket table names users")
+    parser.add_argument("--any-user", action="store_true", help="isolated: let every connection through")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     import rerun as rr
 
+    gate = None
     try:
-        server = RerunServer.start(host=args.host, grpc_port=args.grpc_port, web_port=args.web_port,
-                                   server_memory_limit_mb=args.memory_limit_mb)
+        if args.grpc_fd is None:
+            server = RerunServer.start(host=args.host, grpc_port=args.grpc_port, web_port=args.web_port,
+                                       server_memory_limit_mb=args.memory_limit_mb)
+            urls = (server.grpc_url, server.web_url)
+        else:
+            loopback_up()
+            server = RerunServer.start(host="127.0.0.1", server_memory_limit_mb=args.memory_limit_mb)
+            listeners = [socket.socket(fileno=args.grpc_fd), socket.socket(fileno=args.web_fd)]
+            gate = Gate([(listeners[0], ("127.0.0.1", server.grpc_port)),
+                         (listeners[1], ("127.0.0.1", server.web_port))],
+                        table_pid=args.server_pid or os.getppid(), check_user=not args.any_user)
+            gate.start()
+            urls = (grpc_url(args.host, args.grpc_port), web_url(args.host, args.web_port, args.grpc_port))
     except OSError as exc:
         print(f"error {exc.strerror or exc}", flush=True)
         return 2
-    print(f"ready {server.grpc_url} {server.web_url}", flush=True)
+    print(f"ready {urls[0]} {urls[1]}", flush=True)
     try:
-        _log_all(args, rr, server.grpc_url)
+        _log_all(args, rr, server.grpc_url)  # the viewer server's own address (inside, when isolated)
     finally:
+        if gate is not None:
+            gate.close()
         server.stop()
     return 0
 

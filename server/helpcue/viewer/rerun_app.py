@@ -30,7 +30,7 @@ from urllib.parse import quote
 
 from helpcue.errors import BackendError
 
-__all__ = ["INSTALL_HINT", "RerunServer", "free_port", "require_rerun", "rerun_executable", "web_url"]
+__all__ = ["INSTALL_HINT", "RerunServer", "free_port", "grpc_url", "require_rerun", "rerun_executable", "web_url"]
 
 logger = logging.getLogger(__name__)
 
