@@ -136,9 +136,12 @@ class BuildSpec:
     """What to build. ``recordings`` (labelled recording folders) replace the default sets.
 
     ``false_alarm_budget``: the threshold flags at most this share of the training
-    participants' calm ticks (out of fold). ``force``: write the bundle even when a guard
-    rail refuses it (the manifest records why). ``base_bundle``: the bundle (NAME,
-    NAME:VERSION or a folder) whose fusion a lab with fewer than
+    participants' calm ticks (out of fold); with ``per_kind_budget``, of each scenario
+    kind's calm ticks too (a guarantee per conversation style, paid for in recall where
+    the text model over-fires on one style's calm remarks: ``reports/design_sweep.md``).
+    ``force``: write the bundle even when a guard rail refuses it (the manifest records
+    why). ``base_bundle``: the bundle (NAME, NAME:VERSION or a folder) whose fusion a lab
+    with fewer than
     ``MIN_FUSION_PARTICIPANTS`` training recordings keeps. ``fusion_inputs``: what the
     fusion reads (``stage2.FUSION_INPUTS``); ``"auto"`` cross-validates both on the training
     participants and keeps the gaze inputs unless the language-only model's out-of-fold F1
@@ -163,6 +166,7 @@ class BuildSpec:
     heldout_share: float = 0.3
     cv_folds: int = 10
     false_alarm_budget: float = 0.10
+    per_kind_budget: bool = False
     force: bool = False
     base_bundle: str = "default"
     text_report: bool = True
@@ -390,7 +394,8 @@ def _stage2(spec: BuildSpec, params: EngineParams, ds1_train: Sequence[train_fus
         return entry, {"kept_fusion": entry["kept_from"], "threshold": threshold, "budget": budget,
                        "threshold_chosen_on": f"{len(ds1_train)} training recordings (in-sample)", "report": report}
     choices = ["gaze_and_language", "language"] if spec.fusion_inputs == "auto" else [spec.fusion_inputs]
-    cvs = {inputs: stage2.cross_validate(ds1_train, layout=layout, spec=spec.fusion, kinds=kinds,
+    cvs = {inputs: stage2.cross_validate(ds1_train, layout=layout, spec=spec.fusion,
+                                         kinds=kinds if spec.per_kind_budget else None,
                                          forest=spec.forest, target=spec.fusion_target, folds=spec.cv_folds,
                                          budget=budget, seed=spec.seed, sources=sources, inputs=inputs)
            for inputs in choices}
@@ -453,6 +458,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--false-alarm-budget", type=float, default=0.10,
                     help="the threshold flags at most this share of the training participants' calm ticks "
                          "(default: %(default)s)")
+    ap.add_argument("--per-kind-budget", action="store_true",
+                    help="hold the false-alarm budget on each scenario kind of the training participants, not only "
+                         "on all of them (fewer interruptions in the chattiest kind, at a cost in recall)")
     ap.add_argument("--force", action="store_true", help="write the bundle even when a guard rail refuses it")
     ap.add_argument("--base-bundle", default="default",
                     help="NAME[:VERSION] whose fusion a lab with too few recordings keeps (default: %(default)s)")
@@ -492,6 +500,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             fusion_target=args.fusion_target,
             fusion_inputs=args.fusion_inputs,
             false_alarm_budget=args.false_alarm_budget,
+            per_kind_budget=args.per_kind_budget,
             force=args.force,
             base_bundle=args.base_bundle,
             real_input=not args.no_real_input,

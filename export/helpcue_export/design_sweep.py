@@ -44,14 +44,22 @@ __all__ = ["CANDIDATES", "run_sweep"]
 logger = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
-#: (layout, interpolation, horizon_s): what the fusion reads and how the language output decays.
-CANDIDATES: tuple[tuple[str, str, float], ...] = (
-    ("window", "linear", 30.0), ("window", "hold", 20.0),
-    ("conversation", "hold", 10.0), ("conversation", "hold", 15.0), ("conversation", "hold", 20.0),
-    ("conversation", "hold", 30.0), ("conversation", "linear", 20.0), ("conversation", "linear", 30.0),
-    ("conversation", "exponential", 30.0),
+#: (layout, interpolation, horizon_s, inputs, fusion model): what the fusion reads, how the
+#: language output decays without new speech, and the model. ``inputs`` ``language`` holds
+#: the gaze columns at 0 (``stage2.inputs_of``): on real people with real need labels gaze
+#: did not beat the controls (``reports/gaze_real_labels.md``), so the gaze may keep or end
+#: a need only where it is given the weight; the paper's layout is kept with both inputs.
+CANDIDATES: tuple[tuple[str, str, float, str, str], ...] = (
+    ("window", "linear", 30.0, "gaze_and_language", "monotone_gbt"),
+    ("window", "linear", 30.0, "gaze_and_language", "forest"),
+    ("window", "hold", 20.0, "language", "monotone_gbt"),
+    ("conversation", "hold", 20.0, "gaze_and_language", "monotone_gbt"),
+    ("conversation", "hold", 15.0, "language", "monotone_gbt"),
+    ("conversation", "hold", 20.0, "language", "monotone_gbt"),
+    ("conversation", "hold", 30.0, "language", "monotone_gbt"),
+    ("conversation", "linear", 30.0, "language", "monotone_gbt"),
+    ("conversation", "exponential", 30.0, "language", "monotone_gbt"),
 )
-FUSION_KINDS = ("monotone_gbt", "forest")
 
 
 def training_recordings(seed: int) -> tuple[list[Recording], list[str]]:
@@ -64,7 +72,8 @@ def training_recordings(seed: int) -> tuple[list[Recording], list[str]]:
     return sim + real, ["simulated"] * len(sim) + ["real_input"] * len(real)
 
 
-def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10, repeats: int = 3) -> dict[str, Any]:
+def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10, repeats: int = 3,
+              per_kind: bool = False) -> dict[str, Any]:
     from helpcue_export.build_bundle import default_engine_params
 
     t0 = time.perf_counter()
@@ -74,40 +83,45 @@ def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10, repeats: 
         text = TextClassifier.load(Path(tmp), entry)
         rows: list[dict[str, Any]] = []
         base = default_engine_params()
-        for layout, interpolation, horizon in CANDIDATES:
+        ds1_cache: dict[tuple[str, str, float], list[train_fusion.DS1]] = {}
+        for layout, interpolation, horizon, inputs, kind in CANDIDATES:
             lang = dataclasses.replace(base.language, interpolation=interpolation,  # type: ignore[arg-type]
                                        horizon_s=horizon)
             params = dataclasses.replace(base, language=lang,
                                          fusion=dataclasses.replace(base.fusion, layout=layout))  # type: ignore[arg-type]
-            ds1s = [train_fusion.compute_ds1(r, params, text) for r in recs]
-            for kind in FUSION_KINDS:
-                cvs = [stage2.cross_validate(ds1s, layout=FeatureLayout.of(params),
-                                             spec=FusionSpec(kind=kind),  # type: ignore[arg-type]
-                                             forest=train_fusion.ForestSpec(), target="binary", folds=folds,
-                                             budget=budget, seed=seed, sources=sources, repeat=r,
-                                             kinds=[scenario_of(rec.metadata) for rec in recs])
-                       for r in range(repeats)]
-                cv = cvs[0]
-                f1s = [c.report["by_source"]["real_input"]["fusion"]["f1"] or 0.0 for c in cvs]
-                row: dict[str, Any] = {
-                       "real_input_f1_repeats": f1s, "real_input_f1_mean": float(sum(f1s) / len(f1s)),
-                       "layout": layout, "interpolation": interpolation, "horizon_s": horizon, "fusion": kind,
-                       "folds": cv.folds,
-                       "threshold": cv.threshold, "calibration": list(cv.calibration), "all": cv.report,
-                       "simulated": cv.report["by_source"]["simulated"],
-                       "real_input": cv.report["by_source"]["real_input"],
-                       "language_tuned": cv.report["language_tuned"]}
-                rows.append(row)
-                f = row["all"]["fusion"]
-                logger.info("%s, %s %.0f s, %s: OOF F1 %.3f (language %.3f), FA %.3f (%.0f s)", layout, interpolation,
-                            horizon, kind, f["f1"] or 0.0, row["all"]["language_alone"]["f1"] or 0.0,
-                            f["false_alarm_rate"] or 0.0, time.perf_counter() - t0)
+            key = (layout, interpolation, horizon)
+            if key not in ds1_cache:
+                ds1_cache[key] = [train_fusion.compute_ds1(r, params, text) for r in recs]
+            ds1s = ds1_cache[key]
+            cvs = [stage2.cross_validate(ds1s, layout=FeatureLayout.of(params),
+                                         spec=FusionSpec(kind=kind),  # type: ignore[arg-type]
+                                         forest=train_fusion.ForestSpec(), target="binary", folds=folds,
+                                         budget=budget, seed=seed, sources=sources, repeat=r, inputs=inputs,
+                                         kinds=[scenario_of(rec.metadata) for rec in recs] if per_kind else None)
+                   for r in range(repeats)]
+            cv = cvs[0]
+            f1s = [c.report["by_source"]["real_input"]["fusion"]["f1"] or 0.0 for c in cvs]
+            row: dict[str, Any] = {
+                   "real_input_f1_repeats": f1s, "real_input_f1_mean": float(sum(f1s) / len(f1s)),
+                   "layout": layout, "interpolation": interpolation, "horizon_s": horizon, "fusion": kind,
+                   "inputs": inputs,
+                   "folds": cv.folds,
+                   "threshold": cv.threshold, "calibration": list(cv.calibration), "all": cv.report,
+                   "simulated": cv.report["by_source"]["simulated"],
+                   "real_input": cv.report["by_source"]["real_input"],
+                   "language_tuned": cv.report["language_tuned"]}
+            rows.append(row)
+            f = row["all"]["fusion"]
+            logger.info("%s, %s %.0f s, %s, %s: OOF F1 %.3f (language %.3f), FA %.3f (%.0f s)", layout, interpolation,
+                        horizon, inputs, kind, f["f1"] or 0.0, row["all"]["language_alone"]["f1"] or 0.0,
+                        f["false_alarm_rate"] or 0.0, time.perf_counter() - t0)
     # The choice: the best out-of-fold F1 of the fusion on the real-input training
     # participants (the simulator proves mechanics, not usefulness).
     best = max(rows, key=lambda r: r["real_input_f1_mean"])
-    return {"seed": seed, "budget": budget, "folds": folds,
+    return {"seed": seed, "budget": budget, "per_kind_budget": per_kind, "folds": folds,
             "training": {"simulated": sources.count("simulated"), "real_input": sources.count("real_input")},
-            "rows": rows, "chosen": {k: best[k] for k in ("layout", "interpolation", "horizon_s", "fusion")},
+            "rows": rows,
+            "chosen": {k: best[k] for k in ("layout", "interpolation", "horizon_s", "inputs", "fusion")},
             "seconds": round(time.perf_counter() - t0, 1)}
 
 
@@ -117,12 +131,13 @@ def markdown(result: dict[str, Any]) -> str:
 
     lines = ["Out-of-fold, training participants only. Real-input columns: F1 of the fusion, of language "
              "alone at 0.5, of language alone at its own threshold, of always-help; false alarms on calm ticks.",
-             "", "| layout | language | fusion | threshold | real-input F1 (mean of repeats) | language 0.5 | "
+             "", "| layout | language | fusion (inputs) | threshold | real-input F1 (mean of repeats) | language 0.5 | "
              "language tuned | always-help | false alarms | simulated F1 | simulated false alarms |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         ri, si, lt = r["real_input"], r["simulated"], r["language_tuned"]
-        lines.append(f"| {r.get('layout', 'window')} | {r['interpolation']} {r['horizon_s']:g} s | {r['fusion']} | "
+        lines.append(f"| {r.get('layout', 'window')} | {r['interpolation']} {r['horizon_s']:g} s | "
+                     f"{r['fusion']} ({r.get('inputs', 'gaze_and_language')}) | "
                      f"{r['threshold']:.3f} | "
                      f"{f(ri['fusion']['f1'])} ({f(r['real_input_f1_mean'])}) | {f(ri['language_alone']['f1'])} | "
                      f"{f(lt['f1'])} | "
@@ -130,7 +145,7 @@ def markdown(result: dict[str, Any]) -> str:
                      f"{f(si['fusion']['f1'])} | {f(si['fusion']['false_alarm_rate'])} |")
     c = result["chosen"]
     lines += ["", f"Chosen: {c.get('layout', 'window')} layout, {c['interpolation']} {c['horizon_s']:g} s, "
-                  f"{c['fusion']}."]
+                  f"{c['fusion']} reading {c.get('inputs', 'gaze_and_language')}."]
     return "\n".join(lines) + "\n"
 
 
@@ -140,9 +155,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=REPO / "reports" / "design_sweep.json")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--budget", type=float, default=0.10)
+    ap.add_argument("--per-kind-budget", action="store_true", help="hold the budget on each scenario kind too")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    result = run_sweep(seed=args.seed, budget=args.budget)
+    result = run_sweep(seed=args.seed, budget=args.budget, per_kind=args.per_kind_budget)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n", encoding="utf-8")
     args.out.with_suffix(".md").write_text(markdown(result), encoding="utf-8")

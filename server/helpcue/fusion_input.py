@@ -4,7 +4,7 @@ Per fusion tick the component stage (:mod:`helpcue.session`) gives five channels
 
     mutual_gaze, confirmatory_gaze      the gaze models' outputs (0 = no pattern)
     language                            the interpolated language value (helpcue.interpolation)
-    language_p                          P(help) of the utterance in force (neutral: none)
+    language_p                          P(help) of the utterance in force (neutral: none, or past the horizon)
     language_recency                    how recently it ended: 1 - dt/H, 0 past the horizon or none
 
 :class:`FeatureLayout` turns them into the model's input row (``FusionParams.layout``):
@@ -20,7 +20,9 @@ Before the window is full it is padded with the neutral values (0 for the gaze m
 The server's sessions build one row at a time (:meth:`FeatureLayout.row`), training
 builds every row of a recording at once (:meth:`FeatureLayout.rows`); a test holds them
 equal. Every feature is evidence of need (more of it never lowers P(need): the default
-fusion is monotone increasing in each), and none counts from the session's start.
+fusion is monotone increasing in each), and none counts from the session's start. Past
+the language horizon (``LanguageParams.horizon_s``) every language feature is neutral: an
+utterance's evidence lasts that long at most, however the fusion was trained.
 """
 
 from __future__ import annotations

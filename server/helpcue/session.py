@@ -85,7 +85,8 @@ class Tick:
     center: tuple[float, float] | None = None
     #: How Center was found: ``fixed``, ``auto`` or ``searching``.
     center_source: str = "fixed"
-    #: P(help) of the utterance in force (the language neutral before the first).
+    #: P(help) of the utterance in force (the language neutral before the first and once
+    #: it is past the horizon).
     language_p: float = 0.0
     #: How recently it ended (:func:`helpcue.interpolation.recency`).
     language_recency: float = 0.0
@@ -300,7 +301,8 @@ class SessionState:
             cur = self._lang_cur
             if cur is not None:
                 lv = language_value(cur[1], t_tick - cur[0], lang_p)
-                lp, lr = cur[1], recency(t_tick - cur[0], lang_p)
+                lr = recency(t_tick - cur[0], lang_p)
+                lp = cur[1] if lr > 0.0 else lang_p.neutral  # past the horizon the utterance is spent
             else:
                 lv, lp, lr = lang_p.neutral, lang_p.neutral, 0.0
             pos = self._wpos
