@@ -531,6 +531,7 @@ def main() -> int:
     parser.add_argument("--failed-loads", type=int, default=50)
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--server-root", type=Path, help="run the server of this checkout (a before/after run)")
+    parser.add_argument("--server-commit", default="", help="the commit --server-root was exported from (recorded)")
     args = parser.parse_args()
     parts = args.parts.split(",")
     result: dict[str, Any] = {
@@ -544,6 +545,7 @@ def main() -> int:
     proc, port, metrics_port, ops_port = start_server(workdir, args.server_root)
     if args.server_root is not None:
         result["server_root"] = str(args.server_root)
+        result["server_commit"] = args.server_commit
     server = Server(proc.pid, port, metrics_port, ops_port)
     target = server.target
     result["noisy"] = os.getloadavg()[0] > NOISY_LOAD

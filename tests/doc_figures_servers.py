@@ -103,14 +103,14 @@ def mb(x: float) -> str:
     return text.replace("-", "−")
 
 
-_ROWS = (("none", "none"), ("late utterances of 128 tokens, as fast as taken", "late_utterances"),
-         ("gaze jumps of 599 s to the one-week limit", "gaze_jumps"),
-         ("ScoreUtterance from 8 threads", "score_utterance"),
-         ("10 s chunks of speech, without pause (BACKPRESSURE)", "audio_flood"),
-         ("PNG frames of 8192 × 8192 pixels (71 KB) at 30 fps", "png_bombs"))
-for _label, _k in _ROWS:
+_ROWS = (("none", "none", ""), ("late utterances of 128 tokens, as fast as taken", "late_utterances", ""),
+         ("gaze jumps of 599 s to the one-week limit", "gaze_jumps", ""),
+         ("ScoreUtterance from 8 threads", "score_utterance", "**"),  # its p99 over the target: in bold
+         ("10 s chunks of speech, without pause (BACKPRESSURE)", "audio_flood", ""),
+         ("PNG frames of 8192 × 8192 pixels (71 KB) at 30 fps", "png_bombs", ""))
+for _label, _k, _bold in _ROWS:
     _v = f"{_k}.victim"
-    _add("docs/server.md", _ATT, lat, f"| {_label} | {{}} / {{}} | {{}} / {{}} | {{}} |",
+    _add("docs/server.md", _ATT, lat, f"| {_label} | {{}} / {{}} | {{}} / {_bold}{{}}{_bold} | {{}} |",
          f"{_BEFORE}#{_v}.client_latency.p50_ms", f"{_BEFORE}#{_v}.client_latency.p99_ms",
          f"{_v}.client_latency.p50_ms", f"{_v}.client_latency.p99_ms", f"{_v}.server_latency.p99_ms")
 
@@ -127,17 +127,59 @@ _add("docs/server.md", _ATT, mb, "| 200 cancelled video sessions | {} MB | {} MB
 _add("docs/server.md", _ATT, mb, "| 50 failed loads | {} MB | {} MB |",
      f"{_BEFORE}#load_memory.grown_mb", "load_memory.grown_mb")
 _add("docs/server.md", _ATT, f2,
-     "each part; a 2-core machine shared with other jobs, load average {} at the start and {} at the\nend)",
-     "machine.load_average.0", "load_average_end.0")
+     "a 2-core machine shared with other jobs, load\naverage {} at the start and {} at the\nend, so every part is "
+     "marked noisy)", "machine.load_average.0", "load_average_end.0")
 _add("docs/server.md", _ATT, f0, "floods it for {} s while four victim sessions stream gaze",
      lambda r: r["duration_s"] + 2)
-_add("docs/server.md", _ATT, f0, "over their {} estimates; p50 / p99 in\nms)", ("none.victim.estimates", f0))
+_add("docs/server.md", _ATT, f0, "over their {} estimates; p50 / p99 in\nms;", ("none.victim.estimates", f0))
 _add("docs/server.md", _ATT, f0, "(commit {}, one victim session, {} estimates)",
      (f"{_BEFORE}#commit", lambda c: str(c)[:7]), f"{_BEFORE}#none.victim.estimates")
-_add("docs/server.md", _ATT, lat, "(about {} a second from\none process on the same two cores) the victims' p99 at the "
-     "client is {} ms, while the\nserver's own p99 from a message's arrival to its estimate is {} ms",
-     (lambda r: r["unconfigured_streams"]["attack"]["sent"] / (r["duration_s"] + 2), lambda x: f"{x:.0f}"),
-     "unconfigured_streams.victim.client_latency.p99_ms", "unconfigured_streams.victim.server_latency.p99_ms")
+_add("docs/server.md", _ATT, lat, "(about {} a second from one\nprocess)",
+     (lambda r: r["unconfigured_streams"]["attack"]["sent"] / (r["duration_s"] + 2), lambda x: f"{x:.0f}"))
+
+# The classes of issue 25: attacks_round2_before.json is the same script against commit 8f6291c's server.
+_R2B = "benchmarks/results/attacks_round2_before.json"
+
+
+def _add_round2(template: str, *keys: Any) -> None:
+    _add("docs/server.md", _ATT, lat, template, *keys)
+
+
+def _before(path: str) -> str:
+    return f"{_R2B}#{path}"
+
+
+_add_round2("| 2 M gaze samples 1e-7 s apart, then more as fast as taken | {} / {}, server memory {} → {} MB | {} / "
+            "**{}**, server memory {} → {} MB | {} |",
+            _before("dense_gaze.victim.client_latency.p50_ms"), _before("dense_gaze.victim.client_latency.p99_ms"),
+            _before("dense_gaze.server_rss_mb.0"), _before("dense_gaze.server_rss_mb.1"),
+            "dense_gaze.victim.client_latency.p50_ms", "dense_gaze.victim.client_latency.p99_ms",
+            "dense_gaze.server_rss_mb.0", "dense_gaze.server_rss_mb.1", "dense_gaze.victim.server_latency.p99_ms")
+_add_round2("| two 48 kHz stereo speech floods, two 4K JPEG streams at 30 fps and ScoreUtterance at once | {} / {} | "
+            "{} / **{}** | {} |",
+            _before("mixed.victim.client_latency.p50_ms"), _before("mixed.victim.client_latency.p99_ms"),
+            "mixed.victim.client_latency.p50_ms", "mixed.victim.client_latency.p99_ms",
+            "mixed.victim.server_latency.p99_ms")
+_add_round2("| … a LIVE robot that speaks in real time (budget 0.5 s) | {} / {} | {} / {} | {} |",
+            _before("mixed.victim_speaking.client_latency.p50_ms"),
+            _before("mixed.victim_speaking.client_latency.p99_ms"),
+            "mixed.victim_speaking.client_latency.p50_ms", "mixed.victim_speaking.client_latency.p99_ms",
+            "mixed.victim_speaking.server_latency.p99_ms")
+_add_round2("| 1024 idle HTTP/2 connections, each reopened as it is closed | {} / {}; health {} ms | {} / {}; "
+            "health {} ms, on the ops port {} ms | {} |",
+            _before("idle_connections.victim.client_latency.p50_ms"),
+            _before("idle_connections.victim.client_latency.p99_ms"), _before("idle_connections.health_ms_main_port"),
+            "idle_connections.victim.client_latency.p50_ms", "idle_connections.victim.client_latency.p99_ms",
+            "idle_connections.health_ms_main_port", "idle_connections.health_ms_ops_port",
+            "idle_connections.victim.server_latency.p99_ms")
+_add_round2("| the victims' session ids taken first by another robot token | every victim refused (`... is detached "
+            "and kept for a resume`) | {} / {} | {} |",
+            "id_squat.victim.client_latency.p50_ms", "id_squat.victim.client_latency.p99_ms",
+            "id_squat.victim.server_latency.p99_ms")
+_add_round2("| sessions broken off by another token as fast as taken | a detached victim's token refused afterwards "
+            "| the detached victim resumed; {} evictions, all the attacker's own | {} |",
+            lambda r: r["resumable_churn"]["evicted"]['{reason="principal_quota"}'],
+            "resumable_churn.victim.server_latency.p99_ms")
 
 
 # ---------------------------------------------------------------- docs/models.md
