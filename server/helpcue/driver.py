@@ -28,7 +28,8 @@ fall due (one that does is taken: the ticks it makes due take the waiting sample
 session can always go on); it is reported once per message, the message's later samples
 that find no room are refused with it. With ``max_pending_utterances``, an utterance that
 would wait ahead of the gaze stream beyond that many is refused likewise. Both depend
-only on the inputs (not on when they arrived), so a replay refuses the same ones.
+only on the inputs (not on when they arrived), so a replay with the same limits (those a
+session recording's ``SessionStarted`` reports) refuses the same ones.
 In one call the driver applies at most ``limits.max_ops`` ops and collects at most
 ``limits.max_ticks`` ticks (:class:`BatchLimits`); ticks still due when the budget runs out
 are collected first on the next call, before any op, so what each tick sees is unchanged,
@@ -362,11 +363,14 @@ class SessionDriver:
         max_input_gap_s: float = math.inf,
         max_lead_s: float = MAX_SNAPSHOT_LEAD_S,
         arrival_s: float = 0.0,
+        max_pending_gaze_samples: int | None = None,
+        max_pending_utterances: int | None = None,
     ) -> SessionDriver:
         """A driver continued from :meth:`snapshot` bytes of ``engine``'s bundle, with the
         session's settings now (see :meth:`load_state`)."""
         driver = cls(engine.restore_session(data, max_lead_s=max_lead_s), lateness_budget_s=lateness_budget_s,
-                     audio_stall_s=audio_stall_s, max_input_gap_s=max_input_gap_s)
+                     audio_stall_s=audio_stall_s, max_input_gap_s=max_input_gap_s,
+                     max_pending_gaze_samples=max_pending_gaze_samples, max_pending_utterances=max_pending_utterances)
         driver.load_state(data, max_lead_s=max_lead_s, arrival_s=arrival_s)
         return driver
 

@@ -173,7 +173,12 @@ def replay_ops(
     # setting existed (their SessionStarted lacks it) waited for the audio for ever. Without
     # a SessionStarted, the value asked for, else the server's default.
     stall = cfg.audio_stall_s if cfg.HasField("audio_stall_s") else DEFAULT_AUDIO_STALL_S
+    # The server's limits on what a session holds ahead of its ticks, as it reported them
+    # (0 in recordings made before it did: none), so the replay refuses what it refused.
+    gaze_limit = utterance_limit = None
     if rec.started is not None:
+        gaze_limit = rec.started.max_pending_gaze_samples or None
+        utterance_limit = rec.started.max_pending_utterances or None
         budget = rec.started.lateness_budget_s
         stall = rec.started.audio_stall_s if rec.started.HasField("audio_stall_s") else math.inf
         if (rec.started.bundle_name, rec.started.bundle_version) != (engine.name, engine.version):
@@ -193,14 +198,16 @@ def replay_ops(
     if cfg.resume_snapshot:
         # A file the user replays is trusted: its times are checked, but not held to a server's lead.
         driver = SessionDriver.restore(engine, open_unchecked(bytes(cfg.resume_snapshot)), max_lead_s=MAX_TIME_S,
-                                       lateness_budget_s=budget, audio_stall_s=stall)
+                                       lateness_budget_s=budget, audio_stall_s=stall,
+                                       max_pending_gaze_samples=gaze_limit, max_pending_utterances=utterance_limit)
     else:
         driver = SessionDriver(engine.new_session(
             start_s=cfg.start_s if cfg.HasField("start_s") else 0.0,
             center_offset_x_rad=cfg.calibration.center_offset_x_rad,
             center_offset_y_rad=cfg.calibration.center_offset_y_rad,
             calibration=CALIBRATION_MODES.get(cfg.calibration.mode),
-        ), lateness_budget_s=budget, audio_stall_s=stall)
+        ), lateness_budget_s=budget, audio_stall_s=stall, max_pending_gaze_samples=gaze_limit,
+            max_pending_utterances=utterance_limit)
     run = OfflineRun(driver, watch=watch)
     ended = any(kind == "end" for _s, kind, _m in rec.inputs)
     inputs = rec.inputs
