@@ -31,7 +31,8 @@ The attacker runs in another process, one class at a time:
 The server runs with a tokens file: the victims and the attacker are two principals
 (``robot`` tokens of their own; ``admin`` for the failed loads). Each part records the
 server's resident memory before and after it, the load average around it and ``noisy``
-(the 1-minute load average above 1.5 at its start: other jobs shared the cores). A victim's
+(the 1-minute load average above the load guard's bound at its start, 1.0: other jobs
+shared the cores; the whole run is judged by :mod:`load_guard`). A victim's
 latency is reported at the client and as the server's own share (``server_latency_s``, from
 a message's arrival to its estimate); the audio victim's client latency is measured from
 sending the later of the gaze sample and the audio chunk that make an estimate due.
@@ -69,7 +70,8 @@ from typing import Any
 import attacks_round2
 import grpc
 from attacks_round2 import MIXED_PARTS, ROUND2
-from provenance import load_average, provenance
+from load_guard import QUIET_LOAD_1MIN, add_arguments, guard_from_args
+from provenance import provenance
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "attacks.json"
@@ -79,7 +81,7 @@ LONG_TEXT = " ".join(f"word{i}" for i in range(200))  # the MiniLM model truncat
 ATTACKS = ("late_utterances", "gaze_jumps", "score_utterance", "audio_flood", "unconfigured_streams", "png_bombs",
            *ROUND2)
 VICTIM_TOKEN, ATTACK_TOKEN, ADMIN_TOKEN = "victim-token-0123456789", "attack-token-0123456789", "admin-token-0123456789"
-NOISY_LOAD = 1.5
+NOISY_LOAD = QUIET_LOAD_1MIN
 
 
 # ---------------------------------------------------------------- the server
@@ -532,7 +534,9 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--server-root", type=Path, help="run the server of this checkout (a before/after run)")
     parser.add_argument("--server-commit", default="", help="the commit --server-root was exported from (recorded)")
+    add_arguments(parser)
     args = parser.parse_args()
+    guard = guard_from_args("attacks", args)
     parts = args.parts.split(",")
     result: dict[str, Any] = {
         "machine": {**provenance(), "platform": platform.platform()},
@@ -548,14 +552,14 @@ def main() -> int:
         result["server_commit"] = args.server_commit
     server = Server(proc.pid, port, metrics_port, ops_port)
     target = server.target
-    result["noisy"] = os.getloadavg()[0] > NOISY_LOAD
+    parts_noisy = False
     try:
         time.sleep(1.0)
         result["server_rss_at_start_mb"] = round(rss_mb(proc.pid), 1)
         for kind in parts:
             if kind in ("none", *ATTACKS):
                 result[kind] = run_attack(kind, server, args.duration_s, args.victims)
-                result["noisy"] = result["noisy"] or result[kind]["noisy"]
+                parts_noisy = parts_noisy or result[kind]["noisy"]
             elif kind == "video_memory":
                 load0 = os.getloadavg()[0]
                 result[kind] = cancelled_video_sessions(target, proc.pid, args.video_sessions)
@@ -573,10 +577,8 @@ def main() -> int:
         proc.terminate()
         proc.wait(30)
         shutil.rmtree(workdir, ignore_errors=True)
-    result["load_average_end"] = load_average()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    result["parts_noisy"] = parts_noisy
+    guard.save(result, args.out)
     return 0
 
 

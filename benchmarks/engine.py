@@ -5,7 +5,7 @@
 1. Gaze samples per second through the engine (validation of each ``GazeSample``,
    Gaze Analyzer, gaze models, language interpolation, window, fusion with attribution)
    for a simulated 30 Hz stream, advancing once per second of session time, with the
-   fusion at 10 Hz (target: >= 50,000 samples/s). The default bundle fuses at 1 Hz; the
+   fusion at 10 Hz (target: >= 60,000 samples/s). The default bundle fuses at 1 Hz; the
    run overrides its rate (``--rate-hz``), which changes the cost, not the model.
 2. One fusion call for 1, 8 and 64 sessions' windows (4 rows each, with attribution):
    onnxruntime (the served model) vs scikit-learn ``predict_proba`` of the same forest
@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import statistics
 import time
@@ -31,7 +30,8 @@ from helpcue.engine import NeedEngine
 from helpcue.inputs import GazeSample
 from helpcue_export import train_fusion
 from helpcue_export.simulate import simulate_participants
-from provenance import load_average, provenance
+from load_guard import add_arguments, guard_from_args
+from provenance import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -110,7 +110,9 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=200)
     ap.add_argument("--rate-hz", type=float, default=10.0, help="fusion rate for the throughput run")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "engine.json")
+    add_arguments(ap)
     args = ap.parse_args()
+    guard = guard_from_args("engine", args)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     bundle_dir = resolve_bundle("default")
@@ -126,15 +128,13 @@ def main() -> int:
         "machine": {**provenance(), "cores_used": 1},
         "throughput": engine_throughput(fast, args.seconds),
         "fusion_cost": fusion_cost(engine, bundle_dir, args.repeats),
-        "target_gaze_samples_per_s": 50_000,
+        "target_gaze_samples_per_s": 60_000,
     }
-    result["load_average_end"] = load_average()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    out = guard.save(result, args.out)
     tp = result["throughput"]
     print(
         f"engine: {tp['gaze_samples_per_s']:,.0f} gaze samples/s on one core "
-        f"(target 50,000), {tp['estimates_per_s']:,.0f} estimates/s at {args.rate_hz:g} Hz"
+        f"(target 60,000), {tp['estimates_per_s']:,.0f} estimates/s at {args.rate_hz:g} Hz"
     )
     print("fusion call (windows of N sessions, 4 rows each with attribution):")
     print("  sessions  onnxruntime ms  sklearn ms  speedup")
@@ -142,7 +142,7 @@ def main() -> int:
         print(
             f"  {k:>8}  {v['onnxruntime_ms_per_call']:>14.3f}  {v['sklearn_ms_per_call']:>10.3f}  {v['speedup']:>7.1f}x"
         )
-    print(f"written: {args.out}")
+    print(f"written: {out}")
     return 0
 
 

@@ -37,7 +37,8 @@ from helpcue.recordings.folders import write_recording_dir
 from helpcue.scoring import ScoreOptions, parse_input, score_input
 from helpcue.scoring.outputs import pooled_scores, write_recording
 from helpcue_export.simulate import simulate_participants
-from provenance import load_average, provenance
+from load_guard import add_arguments, guard_from_args
+from provenance import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 VIDEO = ROOT / "tests" / "data" / "vision" / "pyfeat_WolfgangLanger_Pexels.mp4"
@@ -141,7 +142,9 @@ def main() -> None:
     ap.add_argument("--participants", type=int, default=21)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "score.json")
+    add_arguments(ap)
     args = ap.parse_args()
+    guard = guard_from_args("score", args)
     engine = NeedEngine.load()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -154,10 +157,8 @@ def main() -> None:
         }
         if shutil.which("espeak-ng") and shutil.which("ffmpeg"):
             result["video_audio"] = video_audio(engine, work / "video", args.repeats)
-    result["load_average_end"] = load_average()
     print(json.dumps(result, indent=2))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    guard.save(result, args.out)
 
 
 if __name__ == "__main__":

@@ -35,7 +35,8 @@ from pathlib import Path
 from typing import Any
 
 import grpc
-from provenance import load_average, provenance
+from load_guard import add_arguments, guard_from_args
+from provenance import provenance
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "server.json"
@@ -265,7 +266,9 @@ def main() -> int:
     parser.add_argument("--parts", default="gaze,gaze3,staggered,memory,cost,video",
                         help="what to run, comma-separated (default: everything)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="where the JSON goes")
+    add_arguments(parser)
     args = parser.parse_args()
+    guard = guard_from_args("server", args)
     duration = 5.0 if args.quick else args.duration_s
     levels = [25, 50] if args.quick else [25, 50, 100, 150, 200, 300, 400, 500]
     if args.levels:
@@ -297,10 +300,7 @@ def main() -> int:
     finally:
         proc.terminate()
         proc.wait(30)
-    result["load_average_end"] = load_average()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    guard.save(result, args.out)
     return 0
 
 

@@ -41,7 +41,8 @@ import cv2
 import numpy as np
 from helpcue.vision import FaceGazePipeline, VisionConfig, decode_image_bytes
 from helpcue_export.mediapipe_models import ensure_perception_models
-from provenance import load_average, provenance
+from load_guard import add_arguments, guard_from_args
+from provenance import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 VIDEO = ROOT / "tests" / "data" / "vision" / "pyfeat_WolfgangLanger_Pexels.mp4"
@@ -196,7 +197,10 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=None, help="use only the first N frames")
     parser.add_argument("--rounds", type=int, default=3, help="alternating rounds of ours and mediapipe")
     parser.add_argument("--skip-mediapipe", action="store_true", help="measure ours only")
+    parser.add_argument("--out", type=Path, default=OUT, help="where the JSON goes")
+    add_arguments(parser)
     args = parser.parse_args()
+    guard = guard_from_args("vision", args)
     os.sched_setaffinity(0, {CORE})
     ensure_perception_models()
     frames = load_frames(args.frames)
@@ -251,10 +255,8 @@ def main() -> int:
             pts["attention"], refine_pts, slice(468, 478))  # type: ignore[arg-type]
     result["mirror_consistency"] = {key: mirror_consistency(variant)
                                     for key, variant in (("mesh_iris", "mesh+iris"), ("attention", "attention"))}
-    result["load_average_end"] = load_average()
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
+    guard.save(result, args.out)
     return 0
 
 
