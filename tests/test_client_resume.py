@@ -8,7 +8,7 @@ import grpc
 import pytest
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
-from helpcue_client.resume import LOCAL_WRITE_FAILURE, STARTED_TIMEOUT_S, ResumeState, is_broken_stream
+from helpcue_client.resume import LOCAL_WRITE_FAILURE, STARTED_TIMEOUT_S, ResendPoint, ResumeState, is_broken_stream
 
 C = grpc.StatusCode
 
@@ -26,7 +26,7 @@ def test_the_first_stream_sends_the_config_as_given_and_later_ones_resume_it() -
     again = state.first_message()
     assert (again.config.session_id, again.config.resume_token) == ("server-chosen", "t1")
     assert config.config.resume_token == ""  # the caller's config is left as it was
-    assert state.on_started(_started("server-chosen", "t2", after_s=1.25)) == 1.25
+    assert state.on_started(_started("server-chosen", "t2", after_s=1.25)) == ResendPoint(1.25)
     assert state.first_message().config.resume_token == "t2"
 
 
@@ -35,6 +35,37 @@ def test_a_resumed_stream_resends_the_inputs_after_the_servers_newest() -> None:
     got = [msg for msg in inputs if ResumeState.resend(msg, 1.25)]
     assert got == [inputs[3], inputs[4]]
     assert all(ResumeState.resend(msg, None) for msg in inputs)
+
+
+def test_each_stream_is_resent_after_its_own_point_of_the_servers_state() -> None:
+    audio = m.audio_chunk(5.5, b"\0\0" * 1600)  # 5.5 .. 5.6 s
+    inputs = [m.gaze_sample(8.0, 0.0, 0.3), m.gaze_sample(8.1, 0.0, 0.3), audio, m.audio_chunk(5.0, b"\0\0" * 1600),
+              m.utterance(6.0, 7.5, "help"), m.migrate(2), m.robot_speech(6.5, 7.0), m.migrate(3),
+              pb.ClientMessage(gaze_samples=pb.GazeSamples(samples=[m.gaze_sample(t, 0.0, 0.3).gaze_sample
+                                                                    for t in (7.9, 8.2)]))]
+    point = ResendPoint(8.0, pb.ResumePoint(gaze_time_s=8.0, audio_time_s=5.55, utterance_time_s=7.0,
+                                            robot_speech_time_s=7.0, migrations=1))
+    migrations, got = 0, []
+    for msg in inputs:
+        migrations += msg.HasField("migrate")
+        got.append(ResumeState.resend(msg, point, migrations))
+    # Gaze after 8.0 s; audio that ends after 5.55 s, though older than the gaze (the single
+    # resumed_after_time_s = 8.0 dropped it, and its speech with it); the utterance ending
+    # after 7.0 s; the second migration, the first having been applied; the later sample
+    # of a gaze_samples message.
+    assert got[:5] == [None, inputs[1], audio, None, inputs[4]]
+    assert got[5:8] == [None, None, inputs[7]]
+    last = got[8]
+    assert last is not None and [g.capture_time_s for g in last.gaze_samples.samples] == [pytest.approx(8.2)]
+    # from a server without resume_point: everything after resumed_after_time_s, as before
+    assert [ResumeState.resend(msg, ResendPoint(8.0)) is not None for msg in inputs[:3]] == [False, True, False]
+
+
+def test_estimates_made_again_after_a_resume_are_not_yielded_twice() -> None:
+    state = ResumeState(m.session_config(session_id="s"))
+    est = [pb.ServerMessage(estimate=pb.NeedEstimate(time_s=t)) for t in (1.0, 2.0, 3.0, 2.0, 3.0, 4.0)]
+    assert [state.fresh(o) for o in est] == [True, True, True, False, False, True]
+    assert state.fresh(pb.ServerMessage(started=pb.SessionStarted()))
 
 
 @pytest.mark.parametrize(("code", "details", "broken"), [

@@ -39,7 +39,10 @@ callers pass :data:`UNLIMITED`.
 Snapshots. :meth:`SessionDriver.snapshot` is the session's snapshot with the driver's
 own state in it (the watermark, ticks still due, the stall state); :meth:`SessionDriver.restore`
 continues from it exactly, so a session that was detached, migrated or moved to another
-server continues as if it had not been.
+server continues as if it had not been. It also holds where each input stream stands
+(:class:`ResumeMarks`: the newest gaze, the audio whose speech has all been given out, the
+newest client utterance and robot speech, the client's migrations applied), which a
+resumed session reports so that its client resends each stream from its own point.
 """
 
 from __future__ import annotations
@@ -73,7 +76,7 @@ from helpcue.session import MAX_SNAPSHOT_LEAD_S, SessionState
 from helpcue.snapshots import Fields
 from helpcue.watermark import DEFAULT_AUDIO_STALL_S, Watermark, watermark_s
 
-__all__ = ["UNLIMITED", "BatchLimits", "SessionDriver"]
+__all__ = ["UNLIMITED", "BatchLimits", "ResumeMarks", "SessionDriver"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,6 +90,32 @@ class BatchLimits:
 
 #: No limit: apply every op and collect every tick due (offline).
 UNLIMITED = BatchLimits(max_ops=2**62, max_ticks=2**62)
+
+
+@dataclass(slots=True)
+class ResumeMarks:
+    """Where each input stream of a session stands in its state (bookkeeping only: nothing
+    here changes what a tick sees). A resumed session's client resends each stream after
+    its mark (``helpcue.v1.ResumePoint``); None: nothing of that stream yet."""
+
+    #: The newest time audio's utterances have all been given out up to (``AudioMarkOp.settled_s``).
+    audio_settled_s: float | None = None
+    #: The newest end of a client utterance applied, and of robot speech.
+    utterance_s: float | None = None
+    robot_speech_s: float | None = None
+    #: The client's own ``migrate`` requests applied (not those the server made).
+    migrations: int = 0
+
+    def state(self) -> dict[str, Any]:
+        return {"audio_settled_s": self.audio_settled_s, "utterance_s": self.utterance_s,
+                "robot_speech_s": self.robot_speech_s, "migrations": self.migrations}
+
+    @classmethod
+    def restore(cls, f: Fields, hi_s: float) -> ResumeMarks:
+        return cls(audio_settled_s=f.number("audio_settled_s", 0.0, hi_s, optional=True),
+                   utterance_s=f.number("utterance_s", 0.0, hi_s, optional=True),
+                   robot_speech_s=f.number("robot_speech_s", 0.0, hi_s, optional=True),
+                   migrations=f.integer("migrations", 0, 2**53))
 
 
 class SessionDriver:
@@ -120,6 +149,8 @@ class SessionDriver:
         #: Ticks still due from an op when the tick budget ran out: collect up to this
         #: time (for the op that arrived then; True: it was a finish) first.
         self._backlog: tuple[float, float, bool] | None = None
+        #: Where each input stream stands (:class:`ResumeMarks`).
+        self.marks = ResumeMarks()
 
     @property
     def engine(self) -> NeedEngine:
@@ -225,13 +256,20 @@ class SessionDriver:
             wm.gaze_t = float(op.t_s[-1])
         elif isinstance(op, UtteranceOp):
             self._push_utterance(op, out)
+            if op.source == "client":
+                self.marks.utterance_s = _later(self.marks.utterance_s, op.utterance.end_s)
         elif isinstance(op, RobotSpeechOp):
             session.push_robot_speech(op.speech)
+            self.marks.robot_speech_s = _later(self.marks.robot_speech_s, op.speech.end_s)
         elif isinstance(op, AudioMarkOp):
             self._check_gap(op.end_s, wm.audio_t, "audio_chunk.capture_time_s", what="audio up to")
             wm.audio_t = float(op.end_s)
+            if op.settled_s is not None:
+                self.marks.audio_settled_s = _later(self.marks.audio_settled_s, op.settled_s)
         elif isinstance(op, MigrateOp):
             out.append(self._migrate(op))
+            if op.origin.index > 0:  # the client's own request (a server-made one has index 0)
+                self.marks.migrations += 1
         else:  # pragma: no cover - the union is closed
             raise AssertionError(f"unknown op {op!r}")
 
@@ -350,6 +388,7 @@ class SessionDriver:
             "finished": self.finished,
             "audio_stalled": self.audio_stalled,
             "audio_stalls": self.audio_stalls,
+            "resume": self.marks.state(),
         })
 
     @classmethod
@@ -394,9 +433,15 @@ class SessionDriver:
         backlog = None if due is None else (due, arrival_s, f.boolean("due_finish"))
         finished, stalled = f.boolean("finished"), f.boolean("audio_stalled")
         stalls = f.integer("audio_stalls", 0, 2**53)
+        marks = ResumeMarks.restore(f.child("resume"), hi) if "resume" in f.data else ResumeMarks()
         # All checked: now take them.
         self.watermark, self._backlog, self.finished = watermark, backlog, finished
         self.audio_stalled, self.audio_stalls = stalled, stalls
+        self.marks = marks
+
+
+def _later(a: float | None, b: float) -> float:
+    return float(b) if a is None or b > a else a
 
 
 def _input_kind(op: Op) -> str:

@@ -59,7 +59,8 @@ __all__ = [
 ]
 
 #: What a warning is about (``helpcue.v1.WarningKind``).
-WarningKind = Literal["audio_stalled", "late_utterance", "frames_dropped", "recording_stopped"]
+WarningKind = Literal["audio_stalled", "late_utterance", "frames_dropped", "recording_stopped", "checkpoints_stopped",
+                      "checkpoints_resumed"]
 #: How a session moved to another version (:mod:`helpcue.migration`).
 MigrationMode = Literal["restored", "fresh", "unchanged"]
 
@@ -139,10 +140,13 @@ class RobotSpeechOp:
 
 @dataclass(frozen=True, slots=True)
 class AudioMarkOp:
-    """The session's audio has been processed up to ``end_s`` (the end of a chunk)."""
+    """The session's audio has been processed up to ``end_s`` (the end of a chunk), and
+    every utterance of it up to ``settled_s`` has been given out (None: not known; a
+    resumed session hears its audio again from there)."""
 
     end_s: float
     origin: Origin = NO_ORIGIN
+    settled_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)

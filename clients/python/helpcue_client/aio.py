@@ -13,16 +13,17 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import AsyncIterable, AsyncIterator, Iterable
+from collections.abc import AsyncIterable, AsyncIterator, Iterable, Sequence
 from types import TracebackType
 
 import grpc
 
-from helpcue_client.client import ConnectOptions, channel_args
+from helpcue_client.client import ConnectOptions, channel_args, session_metadata
 from helpcue_client.messages import end
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
-from helpcue_client.resume import STARTED_TIMEOUT_S, ResumeState, ResumeTimeoutError
+from helpcue_client.resume import STARTED_TIMEOUT_S, ResendPoint, ResumeState, ResumeTimeoutError
+from helpcue_client.targets import channel_target, parse_targets, with_session_id
 
 __all__ = ["AsyncClient"]
 
@@ -44,7 +45,7 @@ class _Resumed:
     ended first), its call, and whether it was cancelled for a late ``SessionStarted``."""
 
     def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
-        self.after: asyncio.Future[float | None] = loop.create_future()
+        self.after: asyncio.Future[ResendPoint | None] = loop.create_future()
         self.call: grpc.aio.StreamStreamCall[pb.ClientMessage, pb.ServerMessage] | None = None
         self.timed_out = False
 
@@ -52,13 +53,15 @@ class _Resumed:
 class AsyncClient:
     """A ``grpc.aio`` channel to one helpcue server."""
 
-    def __init__(self, target: str, options: ConnectOptions | None = None) -> None:
-        self.target = target
+    def __init__(self, target: str | Sequence[str], options: ConnectOptions | None = None) -> None:
+        self.targets = parse_targets(target)
+        self.target, lb_args = channel_target(self.targets)
+        self.sticky = len(self.targets) > 1
         self.options = options or ConnectOptions()
         creds = self.options.credentials()
-        args = channel_args(self.options)
-        self.channel = (grpc.aio.secure_channel(target, creds, options=args) if creds is not None
-                        else grpc.aio.insecure_channel(target, options=args))
+        args = channel_args(self.options) + lb_args
+        self.channel = (grpc.aio.secure_channel(self.target, creds, options=args) if creds is not None
+                        else grpc.aio.insecure_channel(self.target, options=args))
         self.stub = pb_grpc.NeedServiceStub(self.channel)  # type: ignore[no-untyped-call]
 
     async def __aenter__(self) -> AsyncClient:
@@ -81,6 +84,8 @@ class AsyncClient:
         send_end: bool = True,
     ) -> AsyncIterator[pb.ServerMessage]:
         """Run one session; yields server messages; a call error raises ``grpc.aio.AioRpcError``."""
+        if self.sticky:
+            config = with_session_id(config)
 
         async def requests() -> AsyncIterator[pb.ClientMessage]:
             yield config
@@ -89,7 +94,7 @@ class AsyncClient:
             if send_end:
                 yield end()
 
-        call = self.stub.Session(requests(), metadata=self.options.metadata())
+        call = self.stub.Session(requests(), metadata=session_metadata(self.options, config))
         try:
             async for out in call:
                 yield out
@@ -107,8 +112,8 @@ class AsyncClient:
     ) -> AsyncIterator[pb.ServerMessage]:
         """:meth:`Client.session_with_resume <helpcue_client.Client.session_with_resume>`
         on asyncio: the same rules (:mod:`helpcue_client.resume`), the same parameters."""
-        resume = ResumeState(config, max_attempts=max_attempts, backoff_s=backoff_s,
-                             started_timeout_s=started_timeout_s)
+        resume = ResumeState(with_session_id(config) if self.sticky else config, max_attempts=max_attempts,
+                             backoff_s=backoff_s, started_timeout_s=started_timeout_s)
         source = _aiter(inputs)
         lock = asyncio.Lock()
         done = False
@@ -127,7 +132,7 @@ class AsyncClient:
                     return
                 if after is None:  # the call ended before its SessionStarted
                     return
-            i = 0
+            i = migrations = 0
             while True:
                 async with lock:  # a broken call's request task may still be pulling
                     if i == len(resume.sent) and not done:
@@ -140,12 +145,14 @@ class AsyncClient:
                     yield end()
                     return
                 i += 1
-                if resume.resend(msg, after):
-                    yield msg
+                migrations += msg.HasField("migrate")
+                again = resume.resend(msg, after, migrations)
+                if again is not None:
+                    yield again
 
         held: _Resumed | None = None
         while True:
-            call = self.stub.Session(stream(held), metadata=self.options.metadata())
+            call = self.stub.Session(stream(held), metadata=session_metadata(self.options, resume.config))
             if held is not None:
                 held.call = call
             try:
@@ -155,7 +162,8 @@ class AsyncClient:
                             after = resume.on_started(out.started)
                             if held is not None and not held.after.done():
                                 held.after.set_result(after)
-                        yield out
+                        if resume.fresh(out):
+                            yield out
                 finally:
                     call.cancel()
                     if held is not None and not held.after.done():

@@ -54,7 +54,9 @@ __all__ = ["build_parser", "main"]
 
 
 def _connect_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--target", default="127.0.0.1:50051", help="HOST:PORT of the server")
+    p.add_argument("--target", default="127.0.0.1:50051",
+                   help="HOST:PORT of the server, or HOST:PORT,HOST:PORT,... of several: each session id stays on "
+                        "one of them (gRPC ring_hash on the session-id header) and moves to the next when it fails")
     p.add_argument("--token", help="bearer token (prefer --token-file)")
     p.add_argument("--token-file", type=Path, help="file whose first line is the bearer token")
     p.add_argument("--tls", action="store_true", help="use TLS with the system's CA certificates")

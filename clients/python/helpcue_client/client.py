@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Generator, Iterable, Iterator
+from collections.abc import Generator, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -29,9 +29,10 @@ import grpc
 from helpcue_client.messages import end
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
-from helpcue_client.resume import STARTED_TIMEOUT_S, ResumeState, ResumeTimeoutError
+from helpcue_client.resume import STARTED_TIMEOUT_S, ResendPoint, ResumeState, ResumeTimeoutError
+from helpcue_client.targets import SESSION_ID_HEADER, channel_target, parse_targets, with_session_id
 
-__all__ = ["Client", "ConnectOptions", "channel_args"]
+__all__ = ["Client", "ConnectOptions", "channel_args", "session_metadata"]
 
 logger = logging.getLogger(__name__)
 
@@ -75,7 +76,7 @@ class _Gate:
 
     def __init__(self) -> None:
         self.ready = threading.Event()
-        self.after: float | None = None
+        self.after: ResendPoint | None = None
         #: The stream's call, which the request thread cancels when ``SessionStarted`` is late
         #: (``has_call``: it is set; grpc starts the request thread before it returns the call).
         self.call: grpc.Future[object] | None = None
@@ -83,16 +84,28 @@ class _Gate:
         self.timed_out = False
 
 
-class Client:
-    """A channel to one helpcue server (see module docstring)."""
+def session_metadata(options: ConnectOptions, config: pb.ClientMessage) -> tuple[tuple[str, str], ...]:
+    """A session call's metadata: the token, and the session id the ring hash is keyed by
+    (:mod:`helpcue_client.targets`)."""
+    sid = config.config.session_id
+    return options.metadata() + (((SESSION_ID_HEADER, sid),) if sid else ())
 
-    def __init__(self, target: str, options: ConnectOptions | None = None) -> None:
-        self.target = target
+
+class Client:
+    """A channel to one helpcue server, or to several with each session id kept on one of
+    them (``target``: ``"HOST:PORT"``, ``"HOST:PORT,HOST:PORT,..."`` or a list;
+    :mod:`helpcue_client.targets`)."""
+
+    def __init__(self, target: str | Sequence[str], options: ConnectOptions | None = None) -> None:
+        self.targets = parse_targets(target)
+        self.target, lb_args = channel_target(self.targets)
+        #: Several servers: each session gets an id before its first call (the hash key).
+        self.sticky = len(self.targets) > 1
         self.options = options or ConnectOptions()
         creds = self.options.credentials()
-        args = channel_args(self.options)
-        self.channel = (grpc.secure_channel(target, creds, options=args) if creds is not None
-                        else grpc.insecure_channel(target, options=args))
+        args = channel_args(self.options) + lb_args
+        self.channel = (grpc.secure_channel(self.target, creds, options=args) if creds is not None
+                        else grpc.insecure_channel(self.target, options=args))
         self.stub = pb_grpc.NeedServiceStub(self.channel)  # type: ignore[no-untyped-call]
 
     def __enter__(self) -> Client:
@@ -116,13 +129,16 @@ class Client:
         generator (``.close()``) before the end cancels the call.
         """
 
+        if self.sticky:
+            config = with_session_id(config)
+
         def requests() -> Iterator[pb.ClientMessage]:
             yield config
             yield from inputs
             if send_end:
                 yield end()
 
-        call = self.stub.Session(requests(), metadata=self.options.metadata())
+        call = self.stub.Session(requests(), metadata=session_metadata(self.options, config))
         try:
             yield from call
         finally:
@@ -140,8 +156,8 @@ class Client:
         the same for :class:`~helpcue_client.AsyncClient`. Estimates the server computed
         but could not deliver before a break are not sent again.
         """
-        resume = ResumeState(config, max_attempts=max_attempts, backoff_s=backoff_s,
-                             started_timeout_s=started_timeout_s)
+        resume = ResumeState(with_session_id(config) if self.sticky else config, max_attempts=max_attempts,
+                             backoff_s=backoff_s, started_timeout_s=started_timeout_s)
         source = iter(inputs)
         lock = threading.Lock()
 
@@ -158,7 +174,7 @@ class Client:
                 if gate.after is None:  # the call ended before its SessionStarted
                     return
                 after = gate.after
-            i = 0
+            i = migrations = 0
             while True:
                 with lock:  # the request thread of a broken call may still be pulling
                     if i == len(resume.sent):
@@ -170,12 +186,14 @@ class Client:
                     yield end()
                     return
                 i += 1
-                if resume.resend(msg, after):
-                    yield msg
+                migrations += msg.HasField("migrate")
+                again = resume.resend(msg, after, migrations)
+                if again is not None:
+                    yield again
 
         gate: _Gate | None = None
         while True:
-            call = self.stub.Session(stream(gate), metadata=self.options.metadata())
+            call = self.stub.Session(stream(gate), metadata=session_metadata(self.options, resume.config))
             if gate is not None:
                 gate.call = call
                 gate.has_call.set()
@@ -187,7 +205,8 @@ class Client:
                             if gate is not None:
                                 gate.after = after
                                 gate.ready.set()
-                        yield out
+                        if resume.fresh(out):
+                            yield out
                 finally:
                     call.cancel()
                     if gate is not None:

@@ -6,13 +6,23 @@ A session's streams, in order: the first sends the config as given; after
 ``SessionStarted`` every later stream's first message is that config with the session's
 id and resume token. Every input pulled from the caller's iterable is kept
 (:attr:`ResumeState.sent`) until the session ends. A resumed stream holds its inputs
-until its own ``SessionStarted`` and then resends those after ``resumed_after_time_s``,
-the newest input the server still had, then goes on with new inputs; ``End`` goes last,
+until its own ``SessionStarted`` and then resends what the server's restored state lacks
+(:class:`ResendPoint`), then goes on with new inputs; ``End`` goes last,
 once the caller's inputs are exhausted, never before. A resumed stream with no
 ``SessionStarted`` within :data:`STARTED_TIMEOUT_S` (``started_timeout_s``) is cancelled,
 not ended, and the call raises :class:`ResumeTimeoutError`: the server keeps the session
 for its idle timeout, but a server that did resume it gave it a new resume token the
 client never received.
+
+What is resent: with the server's ``SessionStarted.resume_point``, each stream after its
+own point — gaze samples and frames after ``gaze_time_s`` (a ``gaze_samples`` message cut
+to its later samples), audio chunks that end after ``audio_time_s``, utterances and robot
+speech ending after theirs, and the ``migrate`` requests after the first ``migrations`` —
+so no stream is cut short by another's newer time, and a migration the server had not
+applied is made again in its place. From a server without it, every input after
+``resumed_after_time_s`` (``migrate`` requests are then not resent). Estimates the
+restored session makes again for ticks already received (a resume from a checkpoint
+older than the break) are not yielded twice (:meth:`ResumeState.fresh`).
 
 A stream that breaks is resumed when it broke (:func:`is_broken_stream`: UNAVAILABLE,
 or grpc's own INTERNAL for a write on a dropped connection, never a server's refusal), a
@@ -23,13 +33,15 @@ backoff_s`` before it reconnects.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import grpc
 
 from helpcue_client.messages import input_time
 from helpcue_client.proto import helpcue_pb2 as pb
 
-__all__ = ["LOCAL_WRITE_FAILURE", "RETRYABLE", "STARTED_TIMEOUT_S", "ResumeState", "ResumeTimeoutError",
-           "is_broken_stream"]
+__all__ = ["LOCAL_WRITE_FAILURE", "RETRYABLE", "STARTED_TIMEOUT_S", "ResendPoint", "ResumeState",
+           "ResumeTimeoutError", "is_broken_stream"]
 
 #: Status codes of a stream that broke (the server went away): worth resuming.
 RETRYABLE = (grpc.StatusCode.UNAVAILABLE,)
@@ -60,6 +72,44 @@ def is_broken_stream(code: grpc.StatusCode | None, details: str | None) -> bool:
     return code in RETRYABLE or (code == grpc.StatusCode.INTERNAL and details == LOCAL_WRITE_FAILURE)
 
 
+@dataclass(frozen=True, slots=True)
+class ResendPoint:
+    """Where a resumed stream resends from: the server's ``resumed_after_time_s`` and, when
+    it sent one, its per-stream ``resume_point``."""
+
+    after_s: float
+    point: pb.ResumePoint | None = None
+
+    def resend(self, msg: pb.ClientMessage, migrations: int) -> pb.ClientMessage | None:
+        """``msg`` (or the part of it) the restored state lacks; None when it has it all.
+        ``migrations``: the ``migrate`` requests among the inputs so far, this one included."""
+        p = self.point
+        if p is None:
+            return msg if (input_time(msg) or 0.0) > self.after_s else None
+        kind = msg.WhichOneof("kind")
+        if kind in ("gaze_sample", "video_frame"):
+            return msg if not p.HasField("gaze_time_s") or getattr(msg, kind).capture_time_s > p.gaze_time_s else None
+        if kind == "gaze_samples":
+            if not p.HasField("gaze_time_s"):
+                return msg
+            later = [g for g in msg.gaze_samples.samples if g.capture_time_s > p.gaze_time_s]
+            if len(later) == len(msg.gaze_samples.samples):
+                return msg
+            return pb.ClientMessage(gaze_samples=pb.GazeSamples(samples=later)) if later else None
+        if kind == "audio_chunk":
+            a = msg.audio_chunk
+            seconds = len(a.pcm16) / (2 * max(1, a.channels) * max(1, a.sample_rate_hz))
+            return msg if not p.HasField("audio_time_s") or a.capture_time_s + seconds > p.audio_time_s else None
+        if kind == "utterance":
+            return msg if not p.HasField("utterance_time_s") or msg.utterance.end_s > p.utterance_time_s else None
+        if kind == "robot_speech":
+            late = not p.HasField("robot_speech_time_s") or msg.robot_speech.end_s > p.robot_speech_time_s
+            return msg if late else None
+        if kind == "migrate":
+            return msg if migrations > p.migrations else None
+        return msg
+
+
 class ResumeState:
     """One ``session_with_resume`` session: what to send on each stream, whether to retry
     a broken one and how long to wait first (module docstring)."""
@@ -87,6 +137,8 @@ class ResumeState:
         #: Whether the current stream resumes the session (its inputs wait for its
         #: ``SessionStarted``).
         self.resuming = False
+        #: The newest estimate time yielded to the caller (None: none yet).
+        self.newest_estimate_s: float | None = None
 
     def first_message(self) -> pb.ClientMessage:
         """The first message of the next stream: the config, with the session's id and
@@ -99,16 +151,35 @@ class ResumeState:
         msg.config.resume_token = self.started.resume_token
         return msg
 
-    def on_started(self, started: pb.SessionStarted) -> float | None:
+    def on_started(self, started: pb.SessionStarted) -> ResendPoint | None:
         """The current stream's ``SessionStarted``; returns where a resumed stream resends
-        from (``resumed_after_time_s``), None for the first stream (it sends everything)."""
+        from, None for the first stream (it sends everything)."""
         self.started = started
-        return started.resumed_after_time_s if self.resuming else None
+        if not self.resuming:
+            return None
+        return ResendPoint(started.resumed_after_time_s,
+                           started.resume_point if started.HasField("resume_point") else None)
 
     @staticmethod
-    def resend(msg: pb.ClientMessage, after_s: float | None) -> bool:
-        """Whether input ``msg`` goes on a stream that resends after ``after_s`` (None: all)."""
-        return after_s is None or (input_time(msg) or 0.0) > after_s
+    def resend(msg: pb.ClientMessage, after: ResendPoint | float | None,
+               migrations: int = 0) -> pb.ClientMessage | None:
+        """What of input ``msg`` goes on a stream that resends after ``after`` (None: all
+        of it; a float: ``resumed_after_time_s`` alone); None when nothing does."""
+        if after is None:
+            return msg
+        point = after if isinstance(after, ResendPoint) else ResendPoint(after)
+        return point.resend(msg, migrations)
+
+    def fresh(self, out: pb.ServerMessage) -> bool:
+        """Whether ``out`` is news to the caller: not an estimate for a tick already yielded
+        (a session resumed from a checkpoint older than the break makes those again)."""
+        if not out.HasField("estimate"):
+            return True
+        t = out.estimate.time_s
+        if self.newest_estimate_s is not None and t <= self.newest_estimate_s + 1e-9:
+            return False
+        self.newest_estimate_s = t
+        return True
 
     def on_break(self, code: grpc.StatusCode | None, details: str | None) -> float | None:
         """The current stream ended with an error: the seconds to wait before the next

@@ -126,6 +126,22 @@ class StreamingTranscriber:
         """True while the VAD hears an utterance that has not ended yet."""
         return self._vad.speech_active
 
+    @property
+    def settled_s(self) -> float | None:
+        """The time up to which every utterance heard has been given out: the start of the
+        open segment's padded audio while one is open (or of the first segment found and
+        not yet recognised), else the end of the audio fed (None: none fed). Audio before
+        it needs no second hearing: a resumed session hears again only what comes after
+        (docs/server.md, Resume)."""
+        vad = self._vad
+        if self._run_start_s is None and not vad.samples_seen:
+            return None
+        if self._ready:
+            return float(self._ready[0][0].start_s)
+        if vad.speech_active:
+            return float(vad.time_of(vad.active_start_index))
+        return float(vad.time_of(vad.samples_seen))
+
     # -- internals --------------------------------------------------------------------
     def _advance_clock(self, start_s: float | None, out: list[Utterance]) -> float | None:
         """Check ``start_s`` against the frames so far; return the VAD start for a new run."""

@@ -298,6 +298,15 @@ class AudioStage:
         return out
 
     @property
+    def settled_s(self) -> float | None:
+        """Every utterance of the audio up to this time has been given out (None: no audio
+        yet): :attr:`helpcue.audio.transcriber.StreamingTranscriber.settled_s`."""
+        if self._transcriber is None:
+            return None
+        settled: float | None = self._transcriber.settled_s
+        return settled
+
+    @property
     def pending(self) -> bool:
         """Speech found and not yet recognised (``defer_recognition``)."""
         return self._transcriber is not None and bool(self._transcriber.pending)

@@ -49,6 +49,8 @@ class WarningKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     WARNING_KIND_LATE_UTTERANCE: _ClassVar[WarningKind]
     WARNING_KIND_AUDIO_STALLED: _ClassVar[WarningKind]
     WARNING_KIND_RECORDING_STOPPED: _ClassVar[WarningKind]
+    WARNING_KIND_CHECKPOINTS_STOPPED: _ClassVar[WarningKind]
+    WARNING_KIND_CHECKPOINTS_RESUMED: _ClassVar[WarningKind]
 
 class GazeDirection(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -106,6 +108,8 @@ WARNING_KIND_FRAMES_DROPPED: WarningKind
 WARNING_KIND_LATE_UTTERANCE: WarningKind
 WARNING_KIND_AUDIO_STALLED: WarningKind
 WARNING_KIND_RECORDING_STOPPED: WarningKind
+WARNING_KIND_CHECKPOINTS_STOPPED: WarningKind
+WARNING_KIND_CHECKPOINTS_RESUMED: WarningKind
 GAZE_DIRECTION_UNSPECIFIED: GazeDirection
 GAZE_DIRECTION_NO_FACE: GazeDirection
 GAZE_DIRECTION_UP: GazeDirection
@@ -329,7 +333,7 @@ class ServerMessage(_message.Message):
     def __init__(self, started: _Optional[_Union[SessionStarted, _Mapping]] = ..., estimate: _Optional[_Union[NeedEstimate, _Mapping]] = ..., transcript: _Optional[_Union[Transcript, _Mapping]] = ..., warning: _Optional[_Union[Warning, _Mapping]] = ..., input_rejected: _Optional[_Union[InputRejected, _Mapping]] = ..., frame_gaze: _Optional[_Union[FrameGaze, _Mapping]] = ..., ended: _Optional[_Union[SessionEnded, _Mapping]] = ..., migrated: _Optional[_Union[SessionMigrated, _Mapping]] = ...) -> None: ...
 
 class SessionStarted(_message.Message):
-    __slots__ = ("session_id", "resume_token", "bundle_name", "bundle_version", "fusion_rate_hz", "estimate_rate_hz", "window_len", "lateness_budget_s", "queue_policy", "resumed", "resumed_after_time_s", "max_frame_queue", "max_audio_queue_s", "idle_timeout_s", "audio_stall_s", "max_queued_inputs", "max_gaze_samples_per_message", "max_pending_gaze_samples", "max_pending_utterances")
+    __slots__ = ("session_id", "resume_token", "bundle_name", "bundle_version", "fusion_rate_hz", "estimate_rate_hz", "window_len", "lateness_budget_s", "queue_policy", "resumed", "resumed_after_time_s", "max_frame_queue", "max_audio_queue_s", "idle_timeout_s", "audio_stall_s", "max_queued_inputs", "max_gaze_samples_per_message", "max_pending_gaze_samples", "max_pending_utterances", "resume_point")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     RESUME_TOKEN_FIELD_NUMBER: _ClassVar[int]
     BUNDLE_NAME_FIELD_NUMBER: _ClassVar[int]
@@ -349,6 +353,7 @@ class SessionStarted(_message.Message):
     MAX_GAZE_SAMPLES_PER_MESSAGE_FIELD_NUMBER: _ClassVar[int]
     MAX_PENDING_GAZE_SAMPLES_FIELD_NUMBER: _ClassVar[int]
     MAX_PENDING_UTTERANCES_FIELD_NUMBER: _ClassVar[int]
+    RESUME_POINT_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     resume_token: str
     bundle_name: str
@@ -368,7 +373,22 @@ class SessionStarted(_message.Message):
     max_gaze_samples_per_message: int
     max_pending_gaze_samples: int
     max_pending_utterances: int
-    def __init__(self, session_id: _Optional[str] = ..., resume_token: _Optional[str] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., fusion_rate_hz: _Optional[float] = ..., estimate_rate_hz: _Optional[float] = ..., window_len: _Optional[int] = ..., lateness_budget_s: _Optional[float] = ..., queue_policy: _Optional[_Union[QueuePolicy, str]] = ..., resumed: _Optional[bool] = ..., resumed_after_time_s: _Optional[float] = ..., max_frame_queue: _Optional[int] = ..., max_audio_queue_s: _Optional[float] = ..., idle_timeout_s: _Optional[float] = ..., audio_stall_s: _Optional[float] = ..., max_queued_inputs: _Optional[int] = ..., max_gaze_samples_per_message: _Optional[int] = ..., max_pending_gaze_samples: _Optional[int] = ..., max_pending_utterances: _Optional[int] = ...) -> None: ...
+    resume_point: ResumePoint
+    def __init__(self, session_id: _Optional[str] = ..., resume_token: _Optional[str] = ..., bundle_name: _Optional[str] = ..., bundle_version: _Optional[int] = ..., fusion_rate_hz: _Optional[float] = ..., estimate_rate_hz: _Optional[float] = ..., window_len: _Optional[int] = ..., lateness_budget_s: _Optional[float] = ..., queue_policy: _Optional[_Union[QueuePolicy, str]] = ..., resumed: _Optional[bool] = ..., resumed_after_time_s: _Optional[float] = ..., max_frame_queue: _Optional[int] = ..., max_audio_queue_s: _Optional[float] = ..., idle_timeout_s: _Optional[float] = ..., audio_stall_s: _Optional[float] = ..., max_queued_inputs: _Optional[int] = ..., max_gaze_samples_per_message: _Optional[int] = ..., max_pending_gaze_samples: _Optional[int] = ..., max_pending_utterances: _Optional[int] = ..., resume_point: _Optional[_Union[ResumePoint, _Mapping]] = ...) -> None: ...
+
+class ResumePoint(_message.Message):
+    __slots__ = ("gaze_time_s", "audio_time_s", "utterance_time_s", "robot_speech_time_s", "migrations")
+    GAZE_TIME_S_FIELD_NUMBER: _ClassVar[int]
+    AUDIO_TIME_S_FIELD_NUMBER: _ClassVar[int]
+    UTTERANCE_TIME_S_FIELD_NUMBER: _ClassVar[int]
+    ROBOT_SPEECH_TIME_S_FIELD_NUMBER: _ClassVar[int]
+    MIGRATIONS_FIELD_NUMBER: _ClassVar[int]
+    gaze_time_s: float
+    audio_time_s: float
+    utterance_time_s: float
+    robot_speech_time_s: float
+    migrations: int
+    def __init__(self, gaze_time_s: _Optional[float] = ..., audio_time_s: _Optional[float] = ..., utterance_time_s: _Optional[float] = ..., robot_speech_time_s: _Optional[float] = ..., migrations: _Optional[int] = ...) -> None: ...
 
 class Attribution(_message.Message):
     __slots__ = ("mutual_gaze", "confirmatory_gaze", "language")

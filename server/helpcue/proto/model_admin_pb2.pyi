@@ -115,14 +115,36 @@ class ListRequest(_message.Message):
     def __init__(self, bundle_name: _Optional[str] = ...) -> None: ...
 
 class ListResponse(_message.Message):
-    __slots__ = ("versions", "server_default_bundle", "server_default")
+    __slots__ = ("versions", "server_default_bundle", "server_default", "workers", "workers_differ")
     VERSIONS_FIELD_NUMBER: _ClassVar[int]
     SERVER_DEFAULT_BUNDLE_FIELD_NUMBER: _ClassVar[int]
     SERVER_DEFAULT_FIELD_NUMBER: _ClassVar[int]
+    WORKERS_FIELD_NUMBER: _ClassVar[int]
+    WORKERS_DIFFER_FIELD_NUMBER: _ClassVar[int]
     versions: _containers.RepeatedCompositeFieldContainer[VersionInfo]
     server_default_bundle: str
     server_default: ServerDefault
-    def __init__(self, versions: _Optional[_Iterable[_Union[VersionInfo, _Mapping]]] = ..., server_default_bundle: _Optional[str] = ..., server_default: _Optional[_Union[ServerDefault, _Mapping]] = ...) -> None: ...
+    workers: _containers.RepeatedCompositeFieldContainer[WorkerView]
+    workers_differ: bool
+    def __init__(self, versions: _Optional[_Iterable[_Union[VersionInfo, _Mapping]]] = ..., server_default_bundle: _Optional[str] = ..., server_default: _Optional[_Union[ServerDefault, _Mapping]] = ..., workers: _Optional[_Iterable[_Union[WorkerView, _Mapping]]] = ..., workers_differ: _Optional[bool] = ...) -> None: ...
+
+class WorkerView(_message.Message):
+    __slots__ = ("worker", "pid", "versions", "server_default_bundle", "server_default", "reachable", "problem")
+    WORKER_FIELD_NUMBER: _ClassVar[int]
+    PID_FIELD_NUMBER: _ClassVar[int]
+    VERSIONS_FIELD_NUMBER: _ClassVar[int]
+    SERVER_DEFAULT_BUNDLE_FIELD_NUMBER: _ClassVar[int]
+    SERVER_DEFAULT_FIELD_NUMBER: _ClassVar[int]
+    REACHABLE_FIELD_NUMBER: _ClassVar[int]
+    PROBLEM_FIELD_NUMBER: _ClassVar[int]
+    worker: int
+    pid: int
+    versions: _containers.RepeatedCompositeFieldContainer[VersionInfo]
+    server_default_bundle: str
+    server_default: ServerDefault
+    reachable: bool
+    problem: str
+    def __init__(self, worker: _Optional[int] = ..., pid: _Optional[int] = ..., versions: _Optional[_Iterable[_Union[VersionInfo, _Mapping]]] = ..., server_default_bundle: _Optional[str] = ..., server_default: _Optional[_Union[ServerDefault, _Mapping]] = ..., reachable: _Optional[bool] = ..., problem: _Optional[str] = ...) -> None: ...
 
 class LoadRequest(_message.Message):
     __slots__ = ("source",)

@@ -11,6 +11,8 @@ One concept per module:
 - :mod:`~helpcue.server.sessions`: the live sessions' registry, idle timeout, resume, drain;
 - :mod:`~helpcue.server.resumable`: the detached sessions kept for a resume, a quota per principal;
 - :mod:`~helpcue.server.snapshot_ledger`: the snapshots' single use, and sessions ended after one was taken;
+- :mod:`~helpcue.server.state_store`: the session state store (Redis): sealed records, claims, the shared ledger;
+- :mod:`~helpcue.server.checkpoints`: each session's checkpoints in the store, and resumes from them;
 - :mod:`~helpcue.server.processor`: each session's inputs through perception to engine ops;
 - :mod:`~helpcue.server.live`: one attached session: options, pending ops, outputs;
 - :mod:`~helpcue.server.record`: recording a session to MCAP (``SessionConfig.record``);

@@ -49,6 +49,7 @@ from helpcue.errors import ParameterError
 from helpcue.perception import warm_up_perception
 from helpcue.proto import helpcue_pb2, helpcue_pb2_grpc, model_admin_pb2, model_admin_pb2_grpc
 from helpcue.server.admin import ModelAdminServicer
+from helpcue.server.checkpoints import Checkpoints
 from helpcue.server.config import LOOPBACK_HOSTS, ServerConfig
 from helpcue.server.connections import CallInterceptor, ConnectionGuard
 from helpcue.server.metrics import Metrics
@@ -57,6 +58,7 @@ from helpcue.server.registry import ModelRegistry
 from helpcue.server.security import AuthInterceptor, exposure_warnings, load_tokens, server_credentials
 from helpcue.server.servicer import NeedServicer
 from helpcue.server.sessions import SessionRegistry
+from helpcue.server.state_store import RedisStateStore
 from helpcue.snapshots import SnapshotKeys
 
 __all__ = ["ADMIN_SERVICE_NAME", "OPS_MAX_CONNECTIONS", "SERVICE_NAME", "HelpcueServer", "bind_problem",
@@ -192,6 +194,16 @@ class HelpcueServer:
         else:
             snapshot_keys = SnapshotKeys.random()
             logger.info("no snapshot_keys_file: snapshots from GetSessionState resume on this process only")
+        #: The session state store and each session's checkpoints in it (None: no store).
+        self.store: RedisStateStore | None = None
+        checkpoints = None
+        if config.state_store is not None:
+            self.store = RedisStateStore(config.state_store, ttl_s=config.state_store_ttl_s,
+                                         on_up=lambda up: self.metrics.state_store_up.set(1 if up else 0))
+            self.metrics.state_store_up.set(1)
+            checkpoints = Checkpoints(self.store, engine_pool=self.engine_pool, keys=snapshot_keys,
+                                      interval_s=config.checkpoint_interval_s, max_bytes=config.max_checkpoint_bytes,
+                                      snapshot_ttl_s=config.snapshot_ttl_s, metrics=self.metrics)
         self.viewer: Any = None
         if config.viewer:
             from helpcue.viewer.live import LiveViewer, ViewerOptions, isolation_problem
@@ -211,6 +223,7 @@ class HelpcueServer:
             text_pool=self.text_pool,
             perception=self.perception,
             default_of=lambda name: models.resolve(name, 0, ""), snapshot_keys=snapshot_keys, observer=self.viewer,
+            checkpoints=checkpoints,
         )
         self.max_connections, self.fd_limit = connection_limit(config)
         tokens = load_tokens(config.tokens_file) if config.tokens_file is not None else None
@@ -290,6 +303,9 @@ class HelpcueServer:
         if self.viewer is not None:
             await loop.run_in_executor(None, self.viewer.start)
         self.registry.start()
+        if self.store is not None and not await self.store.ping():
+            logger.warning("state store %s not reachable at start: sessions are not checkpointed until it is",
+                           self.store.url)
         if self.config.metrics_port is not None:
             self.metrics_port = self.metrics.serve_http(self.config.metrics_host, self.config.metrics_port)
         await self._set_health(health_pb2.HealthCheckResponse.SERVING)
@@ -322,6 +338,8 @@ class HelpcueServer:
             await self.ops.stop(grace_s)
         await self.grpc.stop(grace_s)
         await self.registry.stop()
+        if self.store is not None:
+            await self.store.close()
         if self.viewer is not None:
             await asyncio.get_running_loop().run_in_executor(None, self.viewer.stop)
         self.metrics.close()

@@ -23,6 +23,7 @@ from helpcue.bundle import check_bundle_name
 from helpcue.errors import HelpcueError, InputError, ParameterError
 from helpcue.inputs import MAX_TEXT_CHARS
 from helpcue.perception import PerceptionOptions
+from helpcue.server.state_store import check_store_url
 from helpcue.session import MAX_PENDING_UTTERANCES, MAX_SNAPSHOT_PENDING_GAZE
 from helpcue.snapshots import MAX_SNAPSHOT_BYTES
 
@@ -188,6 +189,16 @@ class ServerConfig:
     #: a random key per process, so snapshots resume on this process only.
     snapshot_keys_file: Path | None = None
     insecure: bool = False
+    # -- state store (docs/deploy.md)
+    #: Redis URL of the session state store (redis://HOST:PORT/DB): every session's sealed
+    #: snapshot is written there, so that it resumes on another server; None: no store.
+    state_store: str | None = None
+    #: Session time between a session's checkpoints; 0: after every estimate (each window boundary).
+    checkpoint_interval_s: float = 0.0
+    #: How long a session's record stays in the store after its last checkpoint.
+    state_store_ttl_s: float = 60.0
+    #: A sealed snapshot larger than this is not written (its session is warned).
+    max_checkpoint_bytes: int = 1024 * 1024
     # -- logs
     log_format: Literal["text", "json"] = "text"
     # -- viewer (docs/viewer.md; needs the viewer extra)
@@ -223,6 +234,15 @@ class ServerConfig:
         _int_range(self, "max_output_queue_bytes", 64 * 1024, 1 << 30)
         _int_range(self, "max_resumable_sessions_per_principal", 1, 1_000_000)
         _float_range(self, "snapshot_ttl_s", 1.0, 7 * 24 * 3600.0)
+        _float_range(self, "checkpoint_interval_s", 0.0, 3600.0)
+        _float_range(self, "state_store_ttl_s", 1.0, 7 * 24 * 3600.0)
+        _int_range(self, "max_checkpoint_bytes", 4096, MAX_SNAPSHOT_BYTES)
+        if self.state_store is not None:
+            check_store_url(self.state_store)
+            if self.snapshot_keys_file is None:
+                raise ParameterError("the servers that share a state store must share a snapshot_keys_file (a "
+                                     "session's checkpoint is sealed with it and opened by the server that resumes "
+                                     "it)", field="snapshot_keys_file")
         if self.max_connections is not None:
             _int_range(self, "max_connections", 1, 1_000_000)
         _int_range(self, "max_connections_per_peer", 1, self.max_connections or 1_000_000)

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from helpcue.driver import ResumeMarks
 from helpcue.engine import NeedEngine
 from helpcue.errors import BackendError, HelpcueError, InputError, LimitError
 from helpcue.observer import SessionWatch
@@ -176,6 +177,13 @@ class LiveSession:
     #: Client utterances received, and when the first arrived (monotonic).
     utterances_received: int = 0
     utterances_first_s: float | None = None
+    #: A resumed session: where its restored state ends per stream (SessionStarted.resume_point;
+    #: the gaze time and :class:`helpcue.driver.ResumeMarks`), and the audio its processor
+    #: skips before it hears the resent chunks (already heard before the break).
+    resume_marks: tuple[float | None, ResumeMarks] | None = None
+    audio_skip_until_s: float | None = None
+    #: The resume token this stream was opened with ("" for a new session).
+    resumed_with: str = ""
 
     def note_audio(self, seconds: float, now_s: float) -> None:
         """A chunk of ``seconds`` of audio arrived at ``now_s``."""

@@ -34,6 +34,10 @@ helpcue_version_active_sessions        gauge      attached sessions running a ve
   {name,version}
 helpcue_version_estimates_total        counter    estimates sent, by the version that made them
   {name,version}
+helpcue_checkpoints_total{outcome}     counter    session checkpoints to the state store: written,
+                                                  store_down, too_large, taken (resumed elsewhere)
+helpcue_state_store_up                 gauge      1 while the state store answers (0: down)
+helpcue_store_resumes_total{how}       counter    sessions resumed from the state store: claimed
 =====================================  =========  ===========================================
 """
 
@@ -104,6 +108,11 @@ class Metrics:
         self.version_estimates = Counter(
             "helpcue_version_estimates", "Estimates sent per version", ["name", "version"], registry=r
         )
+        self.checkpoints = Counter("helpcue_checkpoints", "Session checkpoints to the state store by outcome",
+                                   ["outcome"], registry=r)
+        self.state_store_up = Gauge("helpcue_state_store_up", "1 while the state store answers", registry=r)
+        self.store_resumes = Counter("helpcue_store_resumes", "Sessions resumed from the state store", ["how"],
+                                     registry=r)
         self._http: WSGIServer | None = None
         self._children: dict[tuple[str, tuple[str, ...]], Any] = {}
 

@@ -75,19 +75,22 @@ class SessionProcessor:
                     elif item.kind == "audio_chunk":
                         if audio is None:
                             audio = AudioStage(self.perception, live.options.vocabulary, defer_recognition=True)
+                        chunk = skip_heard_audio(live, item.payload)
+                        if chunk is None:  # resent after a resume, all of it heard before the break
+                            continue
                         t0 = time.monotonic()
                         utts = []
-                        for piece in audio_slices(*item.payload):  # each its own turn, in its class now
+                        for piece in audio_slices(*chunk):  # each its own turn, in its class now
                             cls = live.speech_class(time.monotonic())
                             utts += await self.vad.run(live.pool_key, audio.feed, *piece, job_class=cls)
                             if audio.pending:  # speech found: recognise it (the costly part)
                                 utts += await self.asr.run(live.pool_key, audio.recognize, job_class=cls)
-                        audio.end_chunk(*item.payload)
+                        audio.end_chunk(*chunk)
                         self.metrics.child("stage_seconds", "audio").observe(time.monotonic() - t0)
                         for u in utts:
                             await self._add_utterance(live, "asr", u, item)
                         if audio.audio_end_s is not None:  # set by end_chunk
-                            await live.add_op(AudioMarkOp(audio.audio_end_s, _origin(item)))
+                            await live.add_op(AudioMarkOp(audio.audio_end_s, _origin(item), audio.settled_s))
                     elif item.kind == "utterance":
                         # Late ones count too: every utterance not yet consumed by a tick.
                         limit = self.max_pending_utterances
@@ -133,6 +136,25 @@ class SessionProcessor:
         p = await self.text.run(live.pool_key, engine.score_texts, [utt.text],
                                 job_class=live.text_class(source, time.monotonic()))
         await live.add_op(UtteranceOp(utt, source, float(p[0]), engine, _origin(item, input_kind)))
+
+
+AudioChunk = tuple[float, int, int, bytes]
+
+
+def skip_heard_audio(live: LiveSession, chunk: AudioChunk) -> AudioChunk | None:
+    """A resumed session's audio from :attr:`LiveSession.audio_skip_until_s` on (its speech
+    before that was heard before the break): the chunk cut there, None when all of it
+    lies before; every later chunk as it is."""
+    skip = live.audio_skip_until_s
+    if skip is None:
+        return chunk
+    t, rate, channels, pcm = chunk
+    frame = 2 * channels
+    cut = max(0, round((skip - t) * rate)) * frame
+    if cut >= len(pcm):
+        return None
+    live.audio_skip_until_s = None
+    return (t + cut // frame / rate, rate, channels, pcm[cut:]) if cut else chunk
 
 
 def _origin(item: Item, input_kind: str = "") -> Origin:

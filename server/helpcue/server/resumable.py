@@ -19,6 +19,7 @@ Each forgetting is counted by its reason (``on_evict``: the server's
 from __future__ import annotations
 
 import asyncio
+import secrets
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -40,6 +41,14 @@ class Detached:
     snapshot: asyncio.Future[bytes]
     expires_s: float  # time.monotonic() after which it is forgotten
     last_estimate_s: float
+    #: The token its stream was resumed with: accepted once more beside ``token``, whose
+    #: SessionStarted its client may never have received.
+    prev_token: str = ""
+
+    def takes(self, token: str) -> bool:
+        """Whether ``token`` resumes it (compared in constant time)."""
+        return bool(token) and (secrets.compare_digest(self.token, token)
+                                or (bool(self.prev_token) and secrets.compare_digest(self.prev_token, token)))
 
 
 class ResumableStore:

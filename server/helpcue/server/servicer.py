@@ -62,6 +62,7 @@ from helpcue.server.wire import (
     gaze_item,
     gaze_op,
     input_item,
+    resume_point_message,
     session_options,
 )
 
@@ -293,7 +294,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                 max_queued_inputs=self.config.max_queued_inputs,
                 max_gaze_samples_per_message=self.config.max_gaze_samples_per_message,
                 max_pending_gaze_samples=self.config.max_pending_gaze_samples,
-                max_pending_utterances=self.config.max_pending_utterances))
+                max_pending_utterances=self.config.max_pending_utterances,
+                resume_point=resume_point_message(live.resume_marks)))
             if recorder is not None:
                 recorder.output(started)
             yield started
@@ -325,6 +327,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
                         recorder.output(msg)
                     if kind == "estimate":
                         live.estimates_sent += 1
+                        if self.registry.checkpoints is not None:  # a window boundary
+                            self.registry.checkpoints.estimate(live, msg.estimate.time_s)
                     yield msg
         except grpc.aio.AbortError:
             raise

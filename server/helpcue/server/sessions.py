@@ -49,6 +49,7 @@ import secrets
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from typing import Any
 
 from helpcue.driver import BatchLimits
@@ -58,6 +59,7 @@ from helpcue.observer import SessionInfo, SessionObserver
 from helpcue.ops import MigrateOp, Op, Origin
 from helpcue.perception import FrameInput, PerceptionOptions
 from helpcue.server.batcher import Batcher
+from helpcue.server.checkpoints import Checkpoints
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import WarningEvent
 from helpcue.server.live import LiveSession, SessionOptions
@@ -102,8 +104,11 @@ class SessionRegistry:
         default_of: Callable[[str], NeedEngine] | None = None,
         snapshot_keys: SnapshotKeys | None = None,
         observer: SessionObserver | None = None,
+        checkpoints: Checkpoints | None = None,
     ) -> None:
         self.config = config
+        #: The sessions' checkpoints in the state store (None: no store; docs/deploy.md).
+        self.checkpoints = checkpoints
         #: Seal the snapshots handed out and open those given back (helpcue.snapshots).
         self.snapshot_keys = snapshot_keys if snapshot_keys is not None else SnapshotKeys.random()
         #: Offered every session as it opens (None: no session is watched).
@@ -132,6 +137,8 @@ class SessionRegistry:
         self.ledger = SnapshotLedger()
         self.draining = False
         self._sweeper: asyncio.Task[None] | None = None
+        #: Ends being recorded in the state store (kept until done).
+        self._store_tasks: set[asyncio.Task[None]] = set()
 
     # ------------------------------------------------------------ life cycle
     def start(self) -> None:
@@ -173,15 +180,17 @@ class SessionRegistry:
         if options.resume_token:
             self._check_free((principal, sid), options)
             det = self.resumable.get((principal, sid))
-            if det is None or not secrets.compare_digest(det.token, options.resume_token):
-                raise InputError(f"no resumable session {sid!r} with this token (expired after "
-                                 f"{self.config.idle_timeout_s:g} s, or never existed)", field="config.resume_token")
-            if options.explicit_version and det.engine is not engine:
-                raise InputError(f"session {sid!r} runs bundle {det.engine.name} v{det.engine.version}",
+            if det is not None and det.takes(options.resume_token):
+                pinned: NeedEngine = det.engine
+                self.resumable.pop((principal, sid))
+                data = await det.snapshot
+            else:  # another server's (or this one's, restarted): from the state store
+                pinned, data = await self._claim_stored(principal, sid, options.resume_token)
+                self.resumable.pop((principal, sid))
+            if options.explicit_version and pinned is not engine:
+                raise InputError(f"session {sid!r} runs bundle {pinned.name} v{pinned.version}",
                                  field="config.bundle_version")
-            engine = det.engine  # pinned: the version it ran on, whatever the default is now
-            self.resumable.pop((principal, sid))
-            data = await det.snapshot
+            engine = pinned  # pinned: the version it ran on, whatever the default is now
             core = await self._in_engine(self._restore, engine, data, options)
             resumed = True
         elif options.resume_snapshot:
@@ -196,11 +205,17 @@ class SessionRegistry:
             sid = binding.session_id
             self.ledger.check(binding, time.time())  # a used snapshot is refused as used, attached or not
             self._check_free((principal, sid), options)
+            if self.checkpoints is not None:  # the deployment's record of used snapshots and ended sessions
+                await self.checkpoints.use_snapshot(binding)
             self.ledger.use(binding, time.time())  # used from here on, whatever comes next
             core = await self._in_engine(self._restore, engine, data, options)
             resumed = True
         else:
             self._check_free((principal, sid), options)
+            if self.checkpoints is not None and options.session_id and await self.checkpoints.held(principal, sid):
+                raise ProtocolError(f"session {sid!r} is attached or kept for a resume on a server that shares this "
+                                    "state store: resume it with its resume_token, or use another id",
+                                    field="config.session_id")
             data = b""
             core = self._core(engine.new_session(
                 start_s=options.start_s,
@@ -227,7 +242,11 @@ class SessionRegistry:
             resumed_after_s=after,
             opened_engine=engine,
             resumed_from=data,
+            resumed_with=options.resume_token,
         )
+        if resumed:  # where each stream stands: the client resends from there (SessionStarted.resume_point)
+            live.resume_marks = (core.watermark.gaze_t, replace(core.marks))
+            live.audio_skip_until_s = core.marks.audio_settled_s
         live._batcher = self.batcher
         live._max_out = cfg.max_output_queue
         live._max_out_bytes = cfg.max_output_queue_bytes
@@ -238,6 +257,8 @@ class SessionRegistry:
         self.active[live.key] = live
         self.metrics.active_sessions.set(len(self.active))
         self.update_version_gauges()
+        if self.checkpoints is not None:
+            self.checkpoints.opened(live, options.resume_token)
         key = (engine.name, engine.version)
         if resumed and self.engines.get(key) is not engine and self.default_of is not None:
             target = self.default_of(engine.name)
@@ -251,6 +272,27 @@ class SessionRegistry:
         logger.info("session opened", extra={"session_id": sid, "principal": principal, "resumed": resumed,
                                              "bundle": engine.name, "bundle_version": engine.version})
         return live
+
+    async def _claim_stored(self, principal: str, sid: str, token: str) -> tuple[NeedEngine, bytes]:
+        """A session detached elsewhere (or before this server restarted), taken from the
+        state store with ``token``: its version here and its snapshot (checked as any
+        sealed snapshot is: this session, this principal, not expired)."""
+        missing = InputError(f"no resumable session {sid!r} with this token (expired after "
+                             f"{self.config.idle_timeout_s:g} s, or never existed)", field="config.resume_token")
+        stored = None if self.checkpoints is None else await self.checkpoints.claim(principal, sid, token)
+        if stored is None:
+            raise missing
+        binding, data = unseal(stored.sealed, self.snapshot_keys)
+        if binding.principal != principal or binding.session_id != sid:
+            raise missing
+        if binding.expires_unix_s < time.time():
+            raise InputError(f"session {sid!r}: its stored state expired (state_store_ttl_s)",
+                             field="config.resume_token")
+        engine = self.engines.get((stored.bundle_name, stored.bundle_version))
+        if engine is None:
+            raise InputError(f"session {sid!r} runs bundle {stored.bundle_name} v{stored.bundle_version}, which "
+                             "this server has not loaded", field="config.resume_token")
+        return engine, data
 
     def _check_free(self, key: SessionKey, options: SessionOptions) -> None:
         """A session may be opened as ``key`` now: not attached, not detached (a detached
@@ -294,10 +336,17 @@ class SessionRegistry:
             snap.add_done_callback(lambda f: f.exception())  # retrieved here if nobody resumes
             self.resumable.put(live.key, Detached(
                 live.token, live.core.engine, snap, time.monotonic() + self.config.idle_timeout_s,
-                live.core.last_estimate_s,
+                live.core.last_estimate_s, prev_token=live.resumed_with,
             ))
         elif not resumable:  # ended (End or a drain): its snapshots no longer resume
             self.ledger.ended(live.key, time.time())
+        if self.checkpoints is not None:
+            if resumable:
+                self.checkpoints.detached(live)
+            else:
+                task = asyncio.get_running_loop().create_task(self.checkpoints.ended(live))
+                self._store_tasks.add(task)
+                task.add_done_callback(self._store_tasks.discard)
         self.metrics.resumable_sessions.set(len(self.resumable))
         logger.info("session closed", extra={"session_id": live.id, "outcome": outcome, "resumable": resumable,
                                              "estimates_sent": live.estimates_sent})

@@ -14,6 +14,7 @@ import secrets
 import time
 
 from helpcue.audio.pcm import check_format
+from helpcue.driver import ResumeMarks
 from helpcue.errors import BackendError, InputError, LimitError, ProtocolError
 from helpcue.inputs import MAX_TIME_S, NeedEstimate
 from helpcue.ops import GazeOp, Origin, RobotSpeechOp
@@ -38,6 +39,7 @@ __all__ = [
     "gaze_item",
     "gaze_op",
     "input_item",
+    "resume_point_message",
     "session_options",
 ]
 
@@ -69,7 +71,9 @@ _CENTER_SOURCES = {"fixed": pb.CENTER_SOURCE_FIXED, "auto": pb.CENTER_SOURCE_AUT
 _OUTPUTS = {pb.OUTPUT_KIND_NEED_ESTIMATE: "estimate", pb.OUTPUT_KIND_TRANSCRIPT: "transcript",
             pb.OUTPUT_KIND_FRAME_GAZE: "frame_gaze"}
 _WARNINGS = {"frames_dropped": pb.WARNING_KIND_FRAMES_DROPPED, "late_utterance": pb.WARNING_KIND_LATE_UTTERANCE,
-             "audio_stalled": pb.WARNING_KIND_AUDIO_STALLED, "recording_stopped": pb.WARNING_KIND_RECORDING_STOPPED}
+             "audio_stalled": pb.WARNING_KIND_AUDIO_STALLED, "recording_stopped": pb.WARNING_KIND_RECORDING_STOPPED,
+             "checkpoints_stopped": pb.WARNING_KIND_CHECKPOINTS_STOPPED,
+             "checkpoints_resumed": pb.WARNING_KIND_CHECKPOINTS_RESUMED}
 #: How the encoded images begin (a frame whose bytes do not is rejected before decoding).
 END_REASONS = {"client_end": pb.END_REASON_CLIENT_END, "server_draining": pb.END_REASON_SERVER_DRAINING}
 _MODES = {"restored": pb.MIGRATION_MODE_STATE_RESTORED, "fresh": pb.MIGRATION_MODE_FRESH_WINDOW,
@@ -266,3 +270,17 @@ def event_message(ev: Event) -> pb.ServerMessage | None:
             gaze_angle_y_rad=ev.gaze_angle_y_rad, pose_rx_rad=ev.pose_rx_rad, pose_ry_rad=ev.pose_ry_rad,
             pose_rz_rad=ev.pose_rz_rad, confidence=ev.confidence))
     return None
+
+
+def resume_point_message(marks: tuple[float | None, ResumeMarks] | None) -> pb.ResumePoint | None:
+    """``SessionStarted.resume_point`` of a resumed session (None for a new one): the
+    newest gaze time and the :class:`~helpcue.driver.ResumeMarks` of its restored state."""
+    if marks is None:
+        return None
+    gaze_t, m = marks
+    point = pb.ResumePoint(migrations=m.migrations)
+    for name, value in (("gaze_time_s", gaze_t), ("audio_time_s", m.audio_settled_s),
+                        ("utterance_time_s", m.utterance_s), ("robot_speech_time_s", m.robot_speech_s)):
+        if value is not None:
+            setattr(point, name, value)
+    return point

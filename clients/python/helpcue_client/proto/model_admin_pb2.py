@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1chelpcue/v1/model_admin.proto\x12\nhelpcue.v1\"I\n\x0c\x42undleSource\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\x12\x0c\n\x04path\x18\x03 \x01(\t\"\x8c\x05\n\x0bVersionInfo\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\x12)\n\x06status\x18\x03 \x01(\x0e\x32\x19.helpcue.v1.VersionStatus\x12\x0c\n\x04path\x18\x04 \x01(\t\x12\x14\n\x0c\x66iles_sha256\x18\x05 \x01(\t\x12\x17\n\x0f\x61\x63tive_sessions\x18\x06 \x01(\r\x12\x1a\n\x12resumable_sessions\x18\x07 \x01(\r\x12\x18\n\x10sessions_default\x18\x08 \x01(\x04\x12\x17\n\x0fsessions_canary\x18\t \x01(\x04\x12\x19\n\x11sessions_explicit\x18\n \x01(\x04\x12\x19\n\x11sessions_migrated\x18\x0b \x01(\x04\x12\x11\n\testimates\x18\x0c \x01(\x04\x12\x16\n\x0e\x63\x61nary_percent\x18\r \x01(\x01\x12\x35\n\x07metrics\x18\x0e \x03(\x0b\x32$.helpcue.v1.VersionInfo.MetricsEntry\x12\x16\n\x0e\x66usion_rate_hz\x18\x0f \x01(\x01\x12\x12\n\nwindow_len\x18\x10 \x01(\r\x12\x17\n\x0ftext_model_kind\x18\x11 \x01(\t\x12\x11\n\tthreshold\x18\x12 \x01(\x01\x12\x13\n\x0bload_time_s\x18\x13 \x01(\x01\x12\x13\n\x0bwarm_time_s\x18\x14 \x01(\x01\x12\x18\n\x10loaded_at_unix_s\x18\x15 \x01(\x01\x12\x16\n\x0eserver_default\x18\x16 \x01(\x08\x12\x1d\n\x15server_canary_percent\x18\x17 \x01(\x01\x1a.\n\x0cMetricsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"<\n\rBundleVersion\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\"\xab\x01\n\rServerDefault\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\x12)\n\x06\x63\x61nary\x18\x03 \x01(\x0b\x32\x19.helpcue.v1.BundleVersion\x12\x16\n\x0e\x63\x61nary_percent\x18\x04 \x01(\x01\x12*\n\x07history\x18\x05 \x03(\x0b\x32\x19.helpcue.v1.BundleVersion\"\"\n\x0bListRequest\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\"\x8b\x01\n\x0cListResponse\x12)\n\x08versions\x18\x01 \x03(\x0b\x32\x17.helpcue.v1.VersionInfo\x12\x1d\n\x15server_default_bundle\x18\x02 \x01(\t\x12\x31\n\x0eserver_default\x18\x03 \x01(\x0b\x32\x19.helpcue.v1.ServerDefault\"7\n\x0bLoadRequest\x12(\n\x06source\x18\x01 \x01(\x0b\x32\x18.helpcue.v1.BundleSource\"}\n\x0cLoadResponse\x12(\n\x07version\x18\x01 \x01(\x0b\x32\x17.helpcue.v1.VersionInfo\x12+\n\x06\x63hecks\x18\x02 \x03(\x0b\x32\x1b.helpcue.v1.ValidationCheck\x12\x16\n\x0e\x61lready_loaded\x18\x03 \x01(\x08\"/\n\x0fValidationCheck\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0e\n\x06\x64\x65tail\x18\x02 \x01(\t\";\n\x0fValidateRequest\x12(\n\x06source\x18\x01 \x01(\x0b\x32\x18.helpcue.v1.BundleSource\"\x8c\x01\n\x10ValidateResponse\x12\r\n\x05valid\x18\x01 \x01(\x08\x12\x13\n\x0b\x62undle_name\x18\x02 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x03 \x01(\r\x12+\n\x06\x63hecks\x18\x04 \x03(\x0b\x32\x1b.helpcue.v1.ValidationCheck\x12\x0f\n\x07problem\x18\x05 \x01(\t\"X\n\x11SetDefaultRequest\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\x12\x16\n\x0eserver_default\x18\x03 \x01(\x08\"\xc7\x01\n\x12SetDefaultResponse\x12\x18\n\x10previous_version\x18\x01 \x01(\r\x12(\n\x07version\x18\x02 \x01(\x0b\x32\x17.helpcue.v1.VersionInfo\x12:\n\x17previous_server_default\x18\x03 \x01(\x0b\x32\x19.helpcue.v1.BundleVersion\x12\x31\n\x0eserver_default\x18\x04 \x01(\x0b\x32\x19.helpcue.v1.ServerDefault\"K\n\rUnloadRequest\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\x12\r\n\x05\x66orce\x18\x03 \x01(\x08\"+\n\x0eUnloadResponse\x12\x19\n\x11sessions_migrated\x18\x01 \x01(\r\">\n\x0fRollbackRequest\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0eserver_default\x18\x02 \x01(\x08\"n\n\x10RollbackResponse\x12\x14\n\x0c\x66rom_version\x18\x01 \x01(\r\x12\x12\n\nto_version\x18\x02 \x01(\r\x12\x18\n\x10\x66rom_bundle_name\x18\x03 \x01(\t\x12\x16\n\x0eto_bundle_name\x18\x04 \x01(\t\"o\n\x10SetCanaryRequest\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\x12\x16\n\x0e\x63\x61nary_percent\x18\x03 \x01(\x01\x12\x16\n\x0eserver_default\x18\x04 \x01(\x08\",\n\x11SetCanaryResponse\x12\x17\n\x0f\x61ssignment_rule\x18\x01 \x01(\t*\x81\x01\n\rVersionStatus\x12\x1e\n\x1aVERSION_STATUS_UNSPECIFIED\x10\x00\x12\x19\n\x15VERSION_STATUS_LOADED\x10\x01\x12\x1a\n\x16VERSION_STATUS_DEFAULT\x10\x02\x12\x19\n\x15VERSION_STATUS_CANARY\x10\x03\x32\xe8\x03\n\nModelAdmin\x12\x39\n\x04List\x12\x17.helpcue.v1.ListRequest\x1a\x18.helpcue.v1.ListResponse\x12\x39\n\x04Load\x12\x17.helpcue.v1.LoadRequest\x1a\x18.helpcue.v1.LoadResponse\x12\x45\n\x08Validate\x12\x1b.helpcue.v1.ValidateRequest\x1a\x1c.helpcue.v1.ValidateResponse\x12K\n\nSetDefault\x12\x1d.helpcue.v1.SetDefaultRequest\x1a\x1e.helpcue.v1.SetDefaultResponse\x12?\n\x06Unload\x12\x19.helpcue.v1.UnloadRequest\x1a\x1a.helpcue.v1.UnloadResponse\x12\x45\n\x08Rollback\x12\x1b.helpcue.v1.RollbackRequest\x1a\x1c.helpcue.v1.RollbackResponse\x12H\n\tSetCanary\x12\x1c.helpcue.v1.SetCanaryRequest\x1a\x1d.helpcue.v1.SetCanaryResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1chelpcue/v1/model_admin.proto\x12\nhelpcue.v1\"I\n\x0c\x42undleSource\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\x12\x0c\n\x04path\x18\x03 \x01(\t\"\x8c\x05\n\x0bVersionInfo\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\x12)\n\x06status\x18\x03 \x01(\x0e\x32\x19.helpcue.v1.VersionStatus\x12\x0c\n\x04path\x18\x04 \x01(\t\x12\x14\n\x0c\x66iles_sha256\x18\x05 \x01(\t\x12\x17\n\x0f\x61\x63tive_sessions\x18\x06 \x01(\r\x12\x1a\n\x12resumable_sessions\x18\x07 \x01(\r\x12\x18\n\x10sessions_default\x18\x08 \x01(\x04\x12\x17\n\x0fsessions_canary\x18\t \x01(\x04\x12\x19\n\x11sessions_explicit\x18\n \x01(\x04\x12\x19\n\x11sessions_migrated\x18\x0b \x01(\x04\x12\x11\n\testimates\x18\x0c \x01(\x04\x12\x16\n\x0e\x63\x61nary_percent\x18\r \x01(\x01\x12\x35\n\x07metrics\x18\x0e \x03(\x0b\x32$.helpcue.v1.VersionInfo.MetricsEntry\x12\x16\n\x0e\x66usion_rate_hz\x18\x0f \x01(\x01\x12\x12\n\nwindow_len\x18\x10 \x01(\r\x12\x17\n\x0ftext_model_kind\x18\x11 \x01(\t\x12\x11\n\tthreshold\x18\x12 \x01(\x01\x12\x13\n\x0bload_time_s\x18\x13 \x01(\x01\x12\x13\n\x0bwarm_time_s\x18\x14 \x01(\x01\x12\x18\n\x10loaded_at_unix_s\x18\x15 \x01(\x01\x12\x16\n\x0eserver_default\x18\x16 \x01(\x08\x12\x1d\n\x15server_canary_percent\x18\x17 \x01(\x01\x1a.\n\x0cMetricsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"<\n\rBundleVersion\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\"\xab\x01\n\rServerDefault\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\x12)\n\x06\x63\x61nary\x18\x03 \x01(\x0b\x32\x19.helpcue.v1.BundleVersion\x12\x16\n\x0e\x63\x61nary_percent\x18\x04 \x01(\x01\x12*\n\x07history\x18\x05 \x03(\x0b\x32\x19.helpcue.v1.BundleVersion\"\"\n\x0bListRequest\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\"\xcc\x01\n\x0cListResponse\x12)\n\x08versions\x18\x01 \x03(\x0b\x32\x17.helpcue.v1.VersionInfo\x12\x1d\n\x15server_default_bundle\x18\x02 \x01(\t\x12\x31\n\x0eserver_default\x18\x03 \x01(\x0b\x32\x19.helpcue.v1.ServerDefault\x12\'\n\x07workers\x18\x04 \x03(\x0b\x32\x16.helpcue.v1.WorkerView\x12\x16\n\x0eworkers_differ\x18\x05 \x01(\x08\"\xca\x01\n\nWorkerView\x12\x0e\n\x06worker\x18\x01 \x01(\r\x12\x0b\n\x03pid\x18\x02 \x01(\r\x12)\n\x08versions\x18\x03 \x03(\x0b\x32\x17.helpcue.v1.VersionInfo\x12\x1d\n\x15server_default_bundle\x18\x04 \x01(\t\x12\x31\n\x0eserver_default\x18\x05 \x01(\x0b\x32\x19.helpcue.v1.ServerDefault\x12\x11\n\treachable\x18\x06 \x01(\x08\x12\x0f\n\x07problem\x18\x07 \x01(\t\"7\n\x0bLoadRequest\x12(\n\x06source\x18\x01 \x01(\x0b\x32\x18.helpcue.v1.BundleSource\"}\n\x0cLoadResponse\x12(\n\x07version\x18\x01 \x01(\x0b\x32\x17.helpcue.v1.VersionInfo\x12+\n\x06\x63hecks\x18\x02 \x03(\x0b\x32\x1b.helpcue.v1.ValidationCheck\x12\x16\n\x0e\x61lready_loaded\x18\x03 \x01(\x08\"/\n\x0fValidationCheck\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x0e\n\x06\x64\x65tail\x18\x02 \x01(\t\";\n\x0fValidateRequest\x12(\n\x06source\x18\x01 \x01(\x0b\x32\x18.helpcue.v1.BundleSource\"\x8c\x01\n\x10ValidateResponse\x12\r\n\x05valid\x18\x01 \x01(\x08\x12\x13\n\x0b\x62undle_name\x18\x02 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x03 \x01(\r\x12+\n\x06\x63hecks\x18\x04 \x03(\x0b\x32\x1b.helpcue.v1.ValidationCheck\x12\x0f\n\x07problem\x18\x05 \x01(\t\"X\n\x11SetDefaultRequest\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\x12\x16\n\x0eserver_default\x18\x03 \x01(\x08\"\xc7\x01\n\x12SetDefaultResponse\x12\x18\n\x10previous_version\x18\x01 \x01(\r\x12(\n\x07version\x18\x02 \x01(\x0b\x32\x17.helpcue.v1.VersionInfo\x12:\n\x17previous_server_default\x18\x03 \x01(\x0b\x32\x19.helpcue.v1.BundleVersion\x12\x31\n\x0eserver_default\x18\x04 \x01(\x0b\x32\x19.helpcue.v1.ServerDefault\"K\n\rUnloadRequest\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\x12\r\n\x05\x66orce\x18\x03 \x01(\x08\"+\n\x0eUnloadResponse\x12\x19\n\x11sessions_migrated\x18\x01 \x01(\r\">\n\x0fRollbackRequest\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0eserver_default\x18\x02 \x01(\x08\"n\n\x10RollbackResponse\x12\x14\n\x0c\x66rom_version\x18\x01 \x01(\r\x12\x12\n\nto_version\x18\x02 \x01(\r\x12\x18\n\x10\x66rom_bundle_name\x18\x03 \x01(\t\x12\x16\n\x0eto_bundle_name\x18\x04 \x01(\t\"o\n\x10SetCanaryRequest\x12\x13\n\x0b\x62undle_name\x18\x01 \x01(\t\x12\x16\n\x0e\x62undle_version\x18\x02 \x01(\r\x12\x16\n\x0e\x63\x61nary_percent\x18\x03 \x01(\x01\x12\x16\n\x0eserver_default\x18\x04 \x01(\x08\",\n\x11SetCanaryResponse\x12\x17\n\x0f\x61ssignment_rule\x18\x01 \x01(\t*\x81\x01\n\rVersionStatus\x12\x1e\n\x1aVERSION_STATUS_UNSPECIFIED\x10\x00\x12\x19\n\x15VERSION_STATUS_LOADED\x10\x01\x12\x1a\n\x16VERSION_STATUS_DEFAULT\x10\x02\x12\x19\n\x15VERSION_STATUS_CANARY\x10\x03\x32\xe8\x03\n\nModelAdmin\x12\x39\n\x04List\x12\x17.helpcue.v1.ListRequest\x1a\x18.helpcue.v1.ListResponse\x12\x39\n\x04Load\x12\x17.helpcue.v1.LoadRequest\x1a\x18.helpcue.v1.LoadResponse\x12\x45\n\x08Validate\x12\x1b.helpcue.v1.ValidateRequest\x1a\x1c.helpcue.v1.ValidateResponse\x12K\n\nSetDefault\x12\x1d.helpcue.v1.SetDefaultRequest\x1a\x1e.helpcue.v1.SetDefaultResponse\x12?\n\x06Unload\x12\x19.helpcue.v1.UnloadRequest\x1a\x1a.helpcue.v1.UnloadResponse\x12\x45\n\x08Rollback\x12\x1b.helpcue.v1.RollbackRequest\x1a\x1c.helpcue.v1.RollbackResponse\x12H\n\tSetCanary\x12\x1c.helpcue.v1.SetCanaryRequest\x1a\x1d.helpcue.v1.SetCanaryResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -34,8 +34,8 @@ if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_VERSIONINFO_METRICSENTRY']._loaded_options = None
   _globals['_VERSIONINFO_METRICSENTRY']._serialized_options = b'8\001'
-  _globals['_VERSIONSTATUS']._serialized_start=2375
-  _globals['_VERSIONSTATUS']._serialized_end=2504
+  _globals['_VERSIONSTATUS']._serialized_start=2645
+  _globals['_VERSIONSTATUS']._serialized_end=2774
   _globals['_BUNDLESOURCE']._serialized_start=44
   _globals['_BUNDLESOURCE']._serialized_end=117
   _globals['_VERSIONINFO']._serialized_start=120
@@ -49,33 +49,35 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_LISTREQUEST']._serialized_start=1010
   _globals['_LISTREQUEST']._serialized_end=1044
   _globals['_LISTRESPONSE']._serialized_start=1047
-  _globals['_LISTRESPONSE']._serialized_end=1186
-  _globals['_LOADREQUEST']._serialized_start=1188
-  _globals['_LOADREQUEST']._serialized_end=1243
-  _globals['_LOADRESPONSE']._serialized_start=1245
-  _globals['_LOADRESPONSE']._serialized_end=1370
-  _globals['_VALIDATIONCHECK']._serialized_start=1372
-  _globals['_VALIDATIONCHECK']._serialized_end=1419
-  _globals['_VALIDATEREQUEST']._serialized_start=1421
-  _globals['_VALIDATEREQUEST']._serialized_end=1480
-  _globals['_VALIDATERESPONSE']._serialized_start=1483
-  _globals['_VALIDATERESPONSE']._serialized_end=1623
-  _globals['_SETDEFAULTREQUEST']._serialized_start=1625
-  _globals['_SETDEFAULTREQUEST']._serialized_end=1713
-  _globals['_SETDEFAULTRESPONSE']._serialized_start=1716
-  _globals['_SETDEFAULTRESPONSE']._serialized_end=1915
-  _globals['_UNLOADREQUEST']._serialized_start=1917
-  _globals['_UNLOADREQUEST']._serialized_end=1992
-  _globals['_UNLOADRESPONSE']._serialized_start=1994
-  _globals['_UNLOADRESPONSE']._serialized_end=2037
-  _globals['_ROLLBACKREQUEST']._serialized_start=2039
-  _globals['_ROLLBACKREQUEST']._serialized_end=2101
-  _globals['_ROLLBACKRESPONSE']._serialized_start=2103
-  _globals['_ROLLBACKRESPONSE']._serialized_end=2213
-  _globals['_SETCANARYREQUEST']._serialized_start=2215
-  _globals['_SETCANARYREQUEST']._serialized_end=2326
-  _globals['_SETCANARYRESPONSE']._serialized_start=2328
-  _globals['_SETCANARYRESPONSE']._serialized_end=2372
-  _globals['_MODELADMIN']._serialized_start=2507
-  _globals['_MODELADMIN']._serialized_end=2995
+  _globals['_LISTRESPONSE']._serialized_end=1251
+  _globals['_WORKERVIEW']._serialized_start=1254
+  _globals['_WORKERVIEW']._serialized_end=1456
+  _globals['_LOADREQUEST']._serialized_start=1458
+  _globals['_LOADREQUEST']._serialized_end=1513
+  _globals['_LOADRESPONSE']._serialized_start=1515
+  _globals['_LOADRESPONSE']._serialized_end=1640
+  _globals['_VALIDATIONCHECK']._serialized_start=1642
+  _globals['_VALIDATIONCHECK']._serialized_end=1689
+  _globals['_VALIDATEREQUEST']._serialized_start=1691
+  _globals['_VALIDATEREQUEST']._serialized_end=1750
+  _globals['_VALIDATERESPONSE']._serialized_start=1753
+  _globals['_VALIDATERESPONSE']._serialized_end=1893
+  _globals['_SETDEFAULTREQUEST']._serialized_start=1895
+  _globals['_SETDEFAULTREQUEST']._serialized_end=1983
+  _globals['_SETDEFAULTRESPONSE']._serialized_start=1986
+  _globals['_SETDEFAULTRESPONSE']._serialized_end=2185
+  _globals['_UNLOADREQUEST']._serialized_start=2187
+  _globals['_UNLOADREQUEST']._serialized_end=2262
+  _globals['_UNLOADRESPONSE']._serialized_start=2264
+  _globals['_UNLOADRESPONSE']._serialized_end=2307
+  _globals['_ROLLBACKREQUEST']._serialized_start=2309
+  _globals['_ROLLBACKREQUEST']._serialized_end=2371
+  _globals['_ROLLBACKRESPONSE']._serialized_start=2373
+  _globals['_ROLLBACKRESPONSE']._serialized_end=2483
+  _globals['_SETCANARYREQUEST']._serialized_start=2485
+  _globals['_SETCANARYREQUEST']._serialized_end=2596
+  _globals['_SETCANARYRESPONSE']._serialized_start=2598
+  _globals['_SETCANARYRESPONSE']._serialized_end=2642
+  _globals['_MODELADMIN']._serialized_start=2777
+  _globals['_MODELADMIN']._serialized_end=3265
 # @@protoc_insertion_point(module_scope)
