@@ -152,7 +152,7 @@ class ServeProcess:
         self.stop()
 
 
-def metric(text: str, name: str, **labels: str) -> float:
+def metric(text: str, name: str, /, **labels: str) -> float:
     """The sum of the samples of ``name`` with ``labels`` in Prometheus text (0 if none)."""
     total = 0.0
     for family in text_string_to_metric_families(text):

@@ -299,11 +299,30 @@ def _server_line(sd: Any) -> str:
     return line
 
 
+def _print_workers(resp: Any) -> None:
+    """A server of several workers: whether their registries agree (sessions above are all
+    of theirs), each one's sessions, and each one's own table when they differ."""
+    if not resp.workers:
+        return
+    counts = ", ".join(f"worker {w.worker} (pid {w.pid}): {sum(v.active_sessions for v in w.versions)} attached"
+                       if w.reachable else f"worker {w.worker}: not answering ({w.problem})" for w in resp.workers)
+    if not resp.workers_differ:
+        print(f"workers: {len(resp.workers)}, their registries agree; {counts}")
+        return
+    print(f"workers: {len(resp.workers)}, THEIR REGISTRIES DIFFER (a change reached some workers only, or one was "
+          f"restarted from an older state); {counts}")
+    for w in resp.workers:
+        if w.reachable:
+            print(f"-- worker {w.worker} (pid {w.pid}): {_server_line(w.server_default)}")
+            _print_versions(w.versions)
+
+
 def _print(args: argparse.Namespace, resp: Any) -> int:
     action = args.action
     if action == "list":
         print(_server_line(resp.server_default))
         _print_versions(resp.versions)
+        _print_workers(resp)
     elif action == "load":
         v = resp.version
         for c in resp.checks:

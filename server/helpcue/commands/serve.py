@@ -24,6 +24,10 @@ __all__ = ["add_parser", "run"]
 
 _HELP = {
     "host": "address to bind (default 127.0.0.1; any other needs TLS + tokens, or --insecure)",
+    "workers": "server processes behind the one port (SO_REUSEPORT), or 'auto' (one per core); default 1 "
+               "(docs/deploy.md)",
+    "state_store": "redis://HOST:PORT[/DB]: write each session's sealed state there, so that it resumes on another "
+                   "server when this one dies (needs --snapshot-keys-file shared by the servers; docs/deploy.md)",
     "port": "gRPC port (0: a free one)",
     "metrics_port": "Prometheus port (0: a free one; 'off': none)",
     "bundles": "comma-separated bundles to load, 'name' or 'name:version'; the first is the default",
@@ -74,7 +78,14 @@ def add_parser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(ServerConfig)
                  if getattr(args, f.name, None) is not None}
-    config = ServerConfig.from_sources(file=args.config, env=os.environ, overrides=overrides)
+    env = dict(os.environ)
+    from helpcue.server.workers import resolve_workers
+
+    if str(overrides.get("workers", "")).strip().lower() == "auto":
+        overrides["workers"] = resolve_workers("auto")
+    if env.get("HELPCUE_WORKERS", "").strip().lower() == "auto":
+        env["HELPCUE_WORKERS"] = str(resolve_workers("auto"))
+    config = ServerConfig.from_sources(file=args.config, env=env, overrides=overrides)
     if config.viewer:  # before the models load: a missing viewer is one message, at once
         from helpcue.viewer.rerun_app import require_rerun
 
@@ -84,6 +95,11 @@ def run(args: argparse.Namespace) -> int:
     from helpcue.server.app import serve
 
     try:
+        if config.workers > 1:
+            from helpcue.server.workers import serve_workers
+
+            return serve_workers(config, port_file=args.port_file, log_format=config.log_format,
+                                 level=min(level, logging.INFO))
         asyncio.run(serve(config, port_file=args.port_file))
     except OSError as exc:  # an address cannot be bound (its message says which), a file not written
         print(f"helpcue serve: error: {exc.strerror if exc.filename is None else exc}", file=sys.stderr)

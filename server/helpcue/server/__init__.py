@@ -4,6 +4,8 @@ One concept per module:
 
 - :mod:`~helpcue.server.config`: the frozen :class:`ServerConfig` (file, environment, flags);
 - :mod:`~helpcue.server.app`: :func:`~helpcue.server.app.create_server`, :func:`~helpcue.server.app.serve`, drain;
+- :mod:`~helpcue.server.workers`: ``--workers N``: N server processes behind one port, one metrics endpoint;
+- :mod:`~helpcue.server.worker_peers`: inside a worker: the admin on every worker, health over all, hand-overs;
 - :mod:`~helpcue.server.servicer`: ``helpcue.v1.NeedService``, proto ↔ engine translation only;
 - :mod:`~helpcue.server.wire`: proto messages → engine inputs and session options, events → proto;
 - :mod:`~helpcue.server.admission`: room for a call (unconfigured streams, unary calls);

@@ -59,6 +59,7 @@ from helpcue.server.security import AuthInterceptor, exposure_warnings, load_tok
 from helpcue.server.servicer import NeedServicer
 from helpcue.server.sessions import SessionRegistry
 from helpcue.server.state_store import RedisStateStore
+from helpcue.server.worker_peers import WorkerAdmin, WorkerContext, WorkerPeers
 from helpcue.snapshots import SnapshotKeys
 
 __all__ = ["ADMIN_SERVICE_NAME", "OPS_MAX_CONNECTIONS", "SERVICE_NAME", "HelpcueServer", "bind_problem",
@@ -99,9 +100,10 @@ FD_RESERVE = 256
 KEEPALIVE_TIME_MS, KEEPALIVE_TIMEOUT_MS, MIN_PING_INTERVAL_MS, MAX_PING_STRIKES = 20_000, 10_000, 5_000, 2
 
 
-def grpc_options(config: ServerConfig, *, max_connections: int) -> list[tuple[str, Any]]:
+def grpc_options(config: ServerConfig, *, max_connections: int, reuse_port: bool = False) -> list[tuple[str, Any]]:
     """The gRPC server arguments of a port: messages, pings, handshake, connection limits
-    (a connection past its age is sent GOAWAY; its calls in progress go on, without limit)."""
+    (a connection past its age is sent GOAWAY; its calls in progress go on, without limit);
+    ``reuse_port``: the port is shared with the other workers (SO_REUSEPORT)."""
     return [
         ("grpc.max_receive_message_length", config.max_message_bytes),
         ("grpc.max_send_message_length", config.max_message_bytes),
@@ -110,7 +112,7 @@ def grpc_options(config: ServerConfig, *, max_connections: int) -> list[tuple[st
         ("grpc.http2.min_ping_interval_without_data_ms", MIN_PING_INTERVAL_MS),
         ("grpc.http2.max_ping_strikes", MAX_PING_STRIKES),
         ("grpc.keepalive_permit_without_calls", 1),
-        ("grpc.so_reuseport", 0),
+        ("grpc.so_reuseport", 1 if reuse_port else 0),
         ("grpc.server_handshake_timeout_ms", round(config.handshake_timeout_s * 1000)),
         ("grpc.max_connection_idle_ms", round(config.max_connection_idle_s * 1000)),
         ("grpc.max_connection_age_ms", round(config.max_connection_age_s * 1000)),
@@ -171,8 +173,10 @@ def load_models(config: ServerConfig) -> ModelRegistry:
 class HelpcueServer:
     """The running pieces of one server (see module docstring)."""
 
-    def __init__(self, config: ServerConfig, models: ModelRegistry) -> None:
+    def __init__(self, config: ServerConfig, models: ModelRegistry, worker: WorkerContext | None = None) -> None:
         self.config = config
+        #: Which worker of ``helpcue serve --workers N`` this is (None: the only process).
+        self.worker = worker
         self.models = models
         self.engines = models.engines  # the registry's live dict of loaded versions
         self.metrics = Metrics()
@@ -232,6 +236,13 @@ class HelpcueServer:
                                      on_close=lambda reason: self.metrics.connections_closed.labels(reason).inc())
         self.servicer = NeedServicer(config, self.registry, self.metrics, models, tokens, on_call=self.guard.seen)
         self.admin = ModelAdminServicer(models, self.registry, self.metrics)
+        public_admin: ModelAdminServicer | WorkerAdmin = self.admin
+        self.peers: WorkerPeers | None = None
+        if worker is not None:  # the admin acts on every worker; resumes find sessions on the others
+            self.peers = WorkerPeers(worker, models=models, sessions=self.registry, local_admin=self.admin,
+                                     keys=snapshot_keys)
+            self.registry.elsewhere = self.registry.checkpoints or self.peers
+            public_admin = WorkerAdmin(self.peers, self.admin)
         auth: list[grpc.aio.ServerInterceptor] = []
         if tokens is not None:
             auth.append(
@@ -239,7 +250,8 @@ class HelpcueServer:
             )
         calls = CallInterceptor(self.guard, marked_by_servicer=frozenset({f"/{SERVICE_NAME}/Session"}))
         self.grpc = grpc.aio.server(interceptors=[*auth, calls],
-                                    options=grpc_options(config, max_connections=self.max_connections),
+                                    options=grpc_options(config, max_connections=self.max_connections,
+                                                         reuse_port=worker is not None),
                                     maximum_concurrent_rpcs=max_concurrent_rpcs(config))
         helpcue_pb2_grpc.add_NeedServiceServicer_to_server(self.servicer, self.grpc)  # type: ignore[no-untyped-call]
         self.health = health.aio.HealthServicer()
@@ -247,11 +259,12 @@ class HelpcueServer:
         self.ops: grpc.aio.Server | None = None
         if config.ops_port is not None:
             self.ops = grpc.aio.server(interceptors=auth, options=grpc_options(
-                config, max_connections=OPS_MAX_CONNECTIONS), maximum_concurrent_rpcs=OTHER_CALLS)
+                config, max_connections=OPS_MAX_CONNECTIONS, reuse_port=worker is not None),
+                maximum_concurrent_rpcs=OTHER_CALLS)
         for server in (self.grpc, self.ops):
             if server is None:
                 continue
-            model_admin_pb2_grpc.add_ModelAdminServicer_to_server(self.admin, server)  # type: ignore[no-untyped-call]
+            model_admin_pb2_grpc.add_ModelAdminServicer_to_server(public_admin, server)  # type: ignore[no-untyped-call]
             health_pb2_grpc.add_HealthServicer_to_server(self.health, server)
             enable_reflection(server, services if server is self.grpc else services[1:])
         creds = server_credentials(config)
@@ -291,6 +304,8 @@ class HelpcueServer:
         """Start serving: NOT_SERVING while perception warms up (the bundles were warmed up
         as they were loaded), then SERVING."""
         await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
+        if self.peers is not None:
+            await self.peers.start(self._set_serving)
         await self.grpc.start()
         if self.ops is not None:
             await self.ops.start()
@@ -308,7 +323,10 @@ class HelpcueServer:
                            self.store.url)
         if self.config.metrics_port is not None:
             self.metrics_port = self.metrics.serve_http(self.config.metrics_host, self.config.metrics_port)
-        await self._set_health(health_pb2.HealthCheckResponse.SERVING)
+        if self.peers is not None:  # SERVING once every worker serves (WorkerPeers watches them)
+            self.peers.serving = True
+        else:
+            await self._set_health(health_pb2.HealthCheckResponse.SERVING)
         for warning in exposure_warnings(self.config):
             logger.warning("%s", warning)
         logger.info("serving", extra={"address": f"{self.config.host}:{self.port}", "metrics_port": self.metrics_port,
@@ -325,6 +343,8 @@ class HelpcueServer:
         if self._stopped.is_set():
             return
         logger.info("draining", extra={"active_sessions": len(self.registry.active)})
+        if self.peers is not None:
+            self.peers.serving = False
         await self.health.enter_graceful_shutdown()
         await self.registry.drain(self.config.drain_grace_s)
         await self.stop(grace_s=1.0)
@@ -338,6 +358,8 @@ class HelpcueServer:
             await self.ops.stop(grace_s)
         await self.grpc.stop(grace_s)
         await self.registry.stop()
+        if self.peers is not None:
+            await self.peers.stop()
         if self.store is not None:
             await self.store.close()
         if self.viewer is not None:
@@ -348,15 +370,19 @@ class HelpcueServer:
         self.models.close()
         logger.info("stopped")
 
+    async def _set_serving(self, serving: bool) -> None:
+        await self._set_health(health_pb2.HealthCheckResponse.SERVING if serving
+                               else health_pb2.HealthCheckResponse.NOT_SERVING)
+
     async def wait_for_termination(self) -> None:
         await self._stopped.wait()
 
 
-async def create_server(config: ServerConfig) -> tuple[HelpcueServer, int]:
+async def create_server(config: ServerConfig, worker: WorkerContext | None = None) -> tuple[HelpcueServer, int]:
     """Load the bundles and build the server (not started); returns it and its port."""
     loop = asyncio.get_running_loop()
     models = await loop.run_in_executor(None, load_models, config)
-    server = HelpcueServer(config, models)
+    server = HelpcueServer(config, models, worker)
     return server, server.port
 
 
@@ -381,10 +407,11 @@ def settle_gc() -> None:
 
 
 async def serve(config: ServerConfig, *, port_file: Path | None = None,
-                on_ready: Callable[[HelpcueServer], None] | None = None) -> None:
+                on_ready: Callable[[HelpcueServer], None] | None = None, worker: WorkerContext | None = None) -> None:
     """Run until SIGTERM or SIGINT, then drain and exit (the process is the server:
-    its garbage collector is settled with :func:`settle_gc` before it serves)."""
-    server, port = await create_server(config)
+    its garbage collector is settled with :func:`settle_gc` before it serves). ``worker``:
+    one of ``helpcue serve --workers N`` (:mod:`helpcue.server.workers`)."""
+    server, port = await create_server(config, worker)
     settle_gc()
     await server.start()
     if port_file is not None:

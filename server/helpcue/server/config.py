@@ -62,6 +62,9 @@ class ServerConfig:
     # -- network
     host: str = "127.0.0.1"
     port: int = 50051
+    #: Server processes behind the one port (SO_REUSEPORT; helpcue serve --workers N, or
+    #: auto: one per core): docs/deploy.md.
+    workers: int = 1
     metrics_host: str = "127.0.0.1"
     #: Prometheus HTTP port; 0 picks a free one; None disables the metrics endpoint.
     metrics_port: int | None = 9464
@@ -219,6 +222,9 @@ class ServerConfig:
 
     def __post_init__(self) -> None:
         _int_range(self, "port", 0, 65535)
+        _int_range(self, "workers", 1, 256)
+        if self.workers > 1 and self.viewer:
+            raise ParameterError("the viewer runs in one server process: serve it with --workers 1", field="viewer")
         if self.metrics_port is not None:
             _int_range(self, "metrics_port", 0, 65535)
         _int_range(self, "max_message_bytes", 1024, 64 * 1024 * 1024)

@@ -23,13 +23,31 @@ import secrets
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Protocol
 
 from helpcue.engine import NeedEngine
+from helpcue.server.state_store import StoredSession
+from helpcue.snapshots import SnapshotBinding
 
-__all__ = ["Detached", "ResumableStore", "SessionKey"]
+__all__ = ["Detached", "ResumableStore", "SessionKey", "SessionsElsewhere"]
 
 #: A session's key: (principal, session id).
 SessionKey = tuple[str, str]
+
+
+class SessionsElsewhere(Protocol):
+    """Where a session this server does not hold may be: the state store
+    (:class:`helpcue.server.checkpoints.Checkpoints`) or the other workers of this host
+    (:class:`helpcue.server.worker_peers.WorkerPeers`)."""
+
+    async def claim(self, principal: str, session_id: str, token: str) -> StoredSession | None:
+        """Its record, taken over with ``token`` (None: none with that token)."""
+
+    async def held(self, principal: str, session_id: str) -> bool:
+        """Whether some other server or worker holds the id (attached or detached)."""
+
+    async def use_snapshot(self, binding: SnapshotBinding) -> None:
+        """The single-use and not-after-End rules beyond this server (InputError if refused)."""
 
 
 @dataclass

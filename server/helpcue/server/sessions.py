@@ -66,7 +66,7 @@ from helpcue.server.live import LiveSession, SessionOptions
 from helpcue.server.metrics import Metrics
 from helpcue.server.processor import SessionProcessor
 from helpcue.server.queues import InputQueue, Item
-from helpcue.server.resumable import Detached, ResumableStore, SessionKey
+from helpcue.server.resumable import Detached, ResumableStore, SessionKey, SessionsElsewhere
 from helpcue.server.session_core import SessionCore
 from helpcue.server.snapshot_ledger import SnapshotLedger
 from helpcue.snapshots import SnapshotBinding, SnapshotKeys, seal, unseal
@@ -109,6 +109,9 @@ class SessionRegistry:
         self.config = config
         #: The sessions' checkpoints in the state store (None: no store; docs/deploy.md).
         self.checkpoints = checkpoints
+        #: Where a session this server does not hold may be (the store, or this host's other
+        #: workers: set by helpcue.server.worker_peers); None: nowhere.
+        self.elsewhere: SessionsElsewhere | None = checkpoints
         #: Seal the snapshots handed out and open those given back (helpcue.snapshots).
         self.snapshot_keys = snapshot_keys if snapshot_keys is not None else SnapshotKeys.random()
         #: Offered every session as it opens (None: no session is watched).
@@ -205,16 +208,16 @@ class SessionRegistry:
             sid = binding.session_id
             self.ledger.check(binding, time.time())  # a used snapshot is refused as used, attached or not
             self._check_free((principal, sid), options)
-            if self.checkpoints is not None:  # the deployment's record of used snapshots and ended sessions
-                await self.checkpoints.use_snapshot(binding)
+            if self.elsewhere is not None:  # the deployment's record of used snapshots and ended sessions
+                await self.elsewhere.use_snapshot(binding)
             self.ledger.use(binding, time.time())  # used from here on, whatever comes next
             core = await self._in_engine(self._restore, engine, data, options)
             resumed = True
         else:
             self._check_free((principal, sid), options)
-            if self.checkpoints is not None and options.session_id and await self.checkpoints.held(principal, sid):
-                raise ProtocolError(f"session {sid!r} is attached or kept for a resume on a server that shares this "
-                                    "state store: resume it with its resume_token, or use another id",
+            if self.elsewhere is not None and options.session_id and await self.elsewhere.held(principal, sid):
+                raise ProtocolError(f"session {sid!r} is attached or kept for a resume on another server (or worker) "
+                                    "of this deployment: resume it with its resume_token, or use another id",
                                     field="config.session_id")
             data = b""
             core = self._core(engine.new_session(
@@ -279,7 +282,7 @@ class SessionRegistry:
         sealed snapshot is: this session, this principal, not expired)."""
         missing = InputError(f"no resumable session {sid!r} with this token (expired after "
                              f"{self.config.idle_timeout_s:g} s, or never existed)", field="config.resume_token")
-        stored = None if self.checkpoints is None else await self.checkpoints.claim(principal, sid, token)
+        stored = None if self.elsewhere is None else await self.elsewhere.claim(principal, sid, token)
         if stored is None:
             raise missing
         binding, data = unseal(stored.sealed, self.snapshot_keys)
