@@ -118,6 +118,10 @@ def add_parser(sub: Any) -> None:
                    help="ROS bags: channel count of AudioData when the bag has no AudioInfo topic")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="score on a Ray cluster: ADDRESS of its head (HOST:PORT, as 'ray start --head' prints), or "
+                        "without it RAY_ADDRESS's, else a Ray started here; one bundle load per Ray worker, the same "
+                        "files as local scoring (docs/scoring.md; needs the cluster extra)")
     p.add_argument("--rrd", action="store_true",
                    help="also write DIR/<name>/<name>.rrd for the Rerun viewer (needs the viewer extra)")
     p.add_argument("--view", action="store_true",
@@ -328,6 +332,12 @@ def run(args: argparse.Namespace) -> int:
     with tqdm(total=len(specs), desc="recordings", unit="rec", disable=not show, dynamic_ncols=True) as bar:
         if jobs == 0:
             pass
+        elif args.ray is not None:
+            from helpcue.scoring.on_ray import score_on_ray
+
+            done.update(score_on_ray(specs, options, bundle_folder=folder, out=out, plot=not args.no_plot,
+                                     address=args.ray or None, verbose=args.verbose,
+                                     done=lambda _spec, _outcome: bar.update(1)))
         elif jobs == 1:
             _ENGINE = load_engine(bundle, args.models_dir)
             for spec in specs:

@@ -9,7 +9,7 @@ driver), :mod:`~helpcue.scoring.stages` (vision and speech on their own threads)
 :mod:`~helpcue.scoring.replay` (MCAP session recordings), :mod:`~helpcue.scoring.outputs`
 (timelines, summaries, scores),
 :mod:`~helpcue.scoring.plot` (the PNG), :mod:`~helpcue.scoring.metrics` (precision,
-recall, F1). See ``docs/scoring.md``.
+recall, F1), :mod:`~helpcue.scoring.on_ray` (``--ray``: the same on a Ray cluster). See ``docs/scoring.md``.
 """
 
 from __future__ import annotations
