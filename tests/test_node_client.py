@@ -118,3 +118,37 @@ def test_reflection_from_node(server: RunningServer, version: str) -> None:
               f"grpc.reflection.{version}.ServerReflection")
     assert js.returncode == 0, js.stderr
     assert json.loads(js.stdout)["file"]["package"] == f"grpc.reflection.{version}"
+
+
+def test_a_list_of_targets_keeps_a_session_id_on_one_server_and_skips_one_that_is_down(tmp_path: Path) -> None:
+    """``--target A,B,C``: the same session id goes to the same server each time (rendezvous
+    hashing of the id), ids spread, and the id's server down, it goes to the next."""
+    gaze, _ = write_recording(tmp_path, rows=60)
+
+    def ended(srv: RunningServer) -> float:
+        assert srv.server is not None
+        return srv.server.metrics.registry.get_sample_value("helpcue_sessions_total", {"outcome": "client_end"}) or 0
+
+    config = repository_config(small_repository())
+    with RunningServer(config) as a, RunningServer(config) as b, RunningServer(config) as c:
+        servers = [a, b, c]
+        targets = ",".join(s.target for s in servers)
+        homes: dict[str, set[int]] = {}
+        for n in range(8):
+            for _ in range(2):
+                before = [ended(s) for s in servers]
+                got = node("stream.js", "--target", targets, "--openface", str(gaze), "--bundle", BUNDLE,
+                           "--session-id", f"node-{n}")
+                assert got.returncode == 0, got.stderr
+                after = [ended(s) for s in servers]
+                homes.setdefault(f"node-{n}", set()).update(k for k in range(3) if after[k] > before[k])
+        assert all(len(h) == 1 for h in homes.values()) and len(set().union(*homes.values())) >= 2
+        home = homes["node-0"].pop()
+        down = servers[home]
+        assert down.server is not None
+        down.call(down.server.stop(0.5))  # its server stops: the id goes to the next in its order
+        got = node("stream.js", "--target", targets, "--openface", str(gaze), "--bundle", BUNDLE, "--session-id",
+                   "node-0")
+        assert got.returncode == 0, got.stderr
+        assert f"{down.target} does not answer" in got.stderr
+        assert node_lines(got.stdout)[-1]["kind"] == "ended"

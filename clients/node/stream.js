@@ -3,6 +3,14 @@
 //
 //   node stream.js --target 127.0.0.1:50051 --openface run.csv [--utterances asr.csv]
 //                  [--bundle NAME] [--session-id ID]
+//   node stream.js --target 10.0.0.1:50051,10.0.0.2:50051,10.0.0.3:50051 ...
+//
+// Several targets: each session id goes to one of them, always the same while it is up,
+// chosen by rendezvous hashing of the id (grpc-js has no ring_hash policy outside xDS; the
+// Python client lets gRPC's ring_hash choose), and to the next in its order when that one
+// does not answer; every call carries the session id in a 'session-id' header, which a
+// proxy in front (Envoy's ring hash, docs/deploy.md) can hash on too. A session without
+// --session-id gets a random one.
 //
 // Reads an OpenFace CSV (gaze) and a start_s,end_s,text CSV (the robot's own speech
 // recognition), merges them by originating time, streams them as one session as fast as
@@ -13,6 +21,7 @@
 // or file problem.
 'use strict';
 
+const crypto = require('node:crypto');
 const fs = require('node:fs');
 const path = require('node:path');
 const grpc = require('@grpc/grpc-js');
@@ -146,12 +155,40 @@ function merge(...streams) {
   }
 }
 
+// The targets in the order a session id tries them: highest rendezvous weight first
+// (sha256 of id and target), so every client puts an id on the same server, and removing
+// a server moves only the ids that were on it.
+function targetOrder(targets, sessionId) {
+  const weight = (t) => crypto.createHash('sha256').update(`${sessionId}\0${t}`).digest().readBigUInt64BE(0);
+  return [...targets].sort((a, b) => (weight(b) > weight(a) ? 1 : weight(b) < weight(a) ? -1 : 0));
+}
+
+// The first target whose channel connects within 5 s (the session goes there).
+async function firstReady(NeedService, order) {
+  for (const target of order) {
+    const client = new NeedService(target, grpc.credentials.createInsecure());
+    const ready = await new Promise((resolve) => {
+      client.waitForReady(Date.now() + 5000, (err) => resolve(!err));
+    });
+    if (ready) return { client, target };
+    client.close();
+    process.stderr.write(`helpcue: ${target} does not answer; trying the next\n`);
+  }
+  throw new Error(`no server answered (${order.join(', ')})`);
+}
+
 async function main() {
   const args = parseArgs(process.argv.slice(2));
   const { NeedService, enums } = loadService();
   const inputs = merge(openfaceGaze(args.openface), args.utterances ? utterances(args.utterances) : []);
-  const client = new NeedService(args.target, grpc.credentials.createInsecure());
-  const call = client.Session();
+  const targets = args.target.split(',').map((t) => t.trim()).filter((t) => t);
+  if (!args.sessionId && targets.length > 1) args.sessionId = crypto.randomBytes(8).toString('hex');
+  const { client } = targets.length > 1
+    ? await firstReady(NeedService, targetOrder(targets, args.sessionId))
+    : { client: new NeedService(targets[0], grpc.credentials.createInsecure()) };
+  const metadata = new grpc.Metadata();
+  if (args.sessionId) metadata.set('session-id', args.sessionId);
+  const call = client.Session(metadata);
   let done = false;
   const status = new Promise((resolve) => {
     call.on('status', (s) => { done = true; resolve(s); });
