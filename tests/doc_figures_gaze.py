@@ -91,8 +91,6 @@ def _row(i: int) -> Callable[[Any], str]:
 for _i in range(12):
     _add(_D, _GR, str, "{}", _row(_i))
 _add(_D, _GR, f0, "Center is found {}–{} s\n  in", _center_found(min), _center_found(max))
-_add(_D, _GR, f2, "The bundle's whole-session AUC of {} is the session's start",
-     f"{_pooled('whole', 'bundle_p_need')}.auc")
 _add(_D, _GR, f2, "After the first 20 s it is {}, and at the same time of the\n  session {} [{}, {}], an interval that "
      "holds chance.", f"{_pooled('after', 'bundle_p_need')}.auc", f"{_pooled(_TM, 'bundle_p_need')}.auc",
      f"{_pooled(_TM, 'bundle_p_need')}.auc_ci95.0", f"{_pooled(_TM, 'bundle_p_need')}.auc_ci95.1")

@@ -19,7 +19,9 @@ from helpcue.params import LanguageParams
 REPO = Path(__file__).resolve().parents[1]
 TRACK = REPO / "data" / "real_input" / "tracks" / "pexels_woman.csv"
 
-REQUESTS = ("which screwdriver do i use for the hinge", "can you show me where the drain plug is",
+#: Requests the text model reads as requests (P(help) >= 0.9, checked): these tests are of how
+#: the estimate follows the conversation, not of the text model (tests/test_text_model.py).
+REQUESTS = ("im stuck which screw goes here", "i need help with the lid",
             "i dont know what to do with this cable", "how much flour goes in here")
 CALM = ("ok got it thanks", "right the red wire goes on top", "thats done now", "never mind i found it")
 
@@ -51,6 +53,7 @@ def _first(estimates: Sequence[NeedEstimate], after_s: float, flagged: bool) -> 
 @pytest.mark.parametrize("calm_text", CALM)
 def test_a_request_flags_within_1_s_and_a_calm_remark_2_s_later_clears_within_1_5_s(
         engine: NeedEngine, request_text: str, calm_text: str) -> None:
+    assert engine.text.predict([request_text])[0] >= 0.9
     said = [(30.0, 31.6, request_text), (33.6, 34.7, calm_text)]
     ests = _session(engine, said, 60.0)
     flagged = _first(ests, 31.6, True)

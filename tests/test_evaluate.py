@@ -12,6 +12,7 @@ import pytest
 from helpcue.bundle import bundle_digest
 from helpcue.engine import NeedEngine
 from helpcue_export.evaluate import baseline_table, evaluate_engine, paper_table, render_markdown
+from helpcue_export.evaluate_scenarios import render_scenarios
 from helpcue_export.real_input import load_track
 from helpcue_export.training_sets import heldout_sets
 
@@ -65,6 +66,22 @@ def test_readme_quotes_the_saved_evaluation(saved: dict[str, Any]) -> None:
         assert readme_sim[name] == saved_sim[name], name
 
 
+@pytest.mark.parametrize(("heading", "where"), [("### Real-input sessions by scenario", ("real_input",)),
+                                                 ("### Simulated sessions by scenario", ("heldout", "simulated"))])
+def test_readme_quotes_every_scenario_kind(saved: dict[str, Any], heading: str, where: tuple[str, ...]) -> None:
+    """The README's per-scenario tables are the saved evaluation's, row for row, every kind
+    and the pooled rows with and without the collar."""
+    rep: dict[str, Any] = saved
+    for key in where:
+        rep = rep[key]
+    want = _rows("\n".join(render_scenarios(rep["scenarios"])))
+    section = _readme_evaluation().split(heading, 1)[1].split("\n#", 1)[0]
+    got = _rows(section)
+    assert set(rep["scenarios"]["kinds"]) <= set(got)
+    for name, cells in want.items():
+        assert got.get(name) == cells, name
+
+
 def _within_kernel_bounds(now: dict[str, Any], saved: dict[str, Any], key: str, where: str) -> None:
     """``saved[key]`` equals ``now[key]``, or lies within what flipping ``now``'s borderline
     ticks could give (``kernel_bounds``: every tick whose score is within KERNEL_DRIFT of
@@ -111,3 +128,20 @@ def test_the_text_report_shows_its_baseline(engine: NeedEngine) -> None:
     held = text["report"]["baselines"]["always_help"]["heldout"]
     share = held["n_pos"] / held["n"]
     assert held["recall"] == 1.0 and held["f1"] == pytest.approx(2 * share / (1 + share))
+
+
+def test_readme_quotes_the_gaze_check_with_its_controls() -> None:
+    """The README's table of gaze on real need labels is the saved report's, its controls
+    (time-only, shuffled labels) beside every gaze score."""
+    from helpcue_export.gaze_real_labels_report import render_markdown as render_gaze
+
+    report = json.loads((REPO / "reports" / "gaze_real_labels.json").read_text(encoding="utf-8"))
+    pooled = render_gaze(report).split("## Pooled AUC", 1)[1].split("\n## ", 1)[0]
+    first_table = pooled.split("\n|", 1)[1].split("\n\n", 1)[0]  # the AUC table, not the later ones
+    want = _rows("|" + first_table)
+    section = _readme_evaluation().split("### Gaze on real need labels", 1)[1].split("\n#", 1)[0]
+    got = _rows(section)
+    assert {"control: elapsed time", "control: time-only model (LOPO)", "bundle P(need), gaze alone"} <= set(got)
+    for name, cells in want.items():
+        if name != "score":
+            assert got.get(name) == cells, name

@@ -158,7 +158,9 @@ def test_a_shuffled_control_of_a_real_signal_is_about_chance(report: dict[str, A
     for s in ("bundle_p_need", "mutual_gaze", "confirmatory_gaze", "gaze_model"):
         sh = report["pooled"]["whole"][s]["shuffled"]
         assert abs(sh["mean"] - 0.5) < 0.1, (s, sh)
-        assert 0.0 < sh["sd"] < 0.25
+        # the default bundle's fusion reads language only: with gaze alone its P(need) is one
+        # value, whose AUC is 0.5 under every shift
+        assert (0.0 < sh["sd"] < 0.25) if s != "bundle_p_need" else sh["sd"] < 0.25
     # Matching ticks on elapsed time removes what time alone can rank.
     assert abs(report["pooled"]["time_matched"]["elapsed_time"]["auc"] - 0.5) < 0.05
 

@@ -19,7 +19,7 @@ from helpcue_export.simulate import simulate_participants
 @pytest.fixture(scope="module")
 def ds1_train(default_bundle_dir: Path) -> list[train_fusion.DS1]:
     files = sorted((default_bundle_dir / "ds1" / "train").glob("*.csv"))
-    assert len(files) == 41  # 21 simulated and 20 real-input training participants
+    assert len(files) == 61  # 21 simulated and 40 real-input training participants
     return [train_fusion.read_ds1(p) for p in files]
 
 

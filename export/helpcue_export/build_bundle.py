@@ -119,14 +119,15 @@ def default_engine_params() -> EngineParams:
     the fusion runs at 1 Hz and its window spans 20 s of gaze. The fusion reads the
     ``conversation`` layout (``helpcue.fusion_input``): the gaze window and the language
     evidence of the utterance in force now, so a calm remark ends a request as soon as it
-    is heard; hesitation sounds do not replace the utterance in force. The language
-    interpolation (how the need of a request decays without new speech) and the fusion
-    model were chosen by ``helpcue_export.design_sweep`` on training participants only
+    is heard; hesitation sounds do not replace the utterance in force. The layout, the
+    language interpolation (how the need of a request decays without new speech: ramped
+    down over 30 s), the inputs (language only, :class:`BuildSpec`) and the fusion model
+    were chosen by ``helpcue_export.design_sweep`` on training participants only
     (``reports/design_sweep.md``).
     """
     return EngineParams(
         gaze_analyzer=GazeAnalyzerParams(),
-        language=LanguageParams(interpolation="hold", horizon_s=20.0, neutral=0.0, skip_fillers=True),
+        language=LanguageParams(interpolation="linear", horizon_s=30.0, neutral=0.0, skip_fillers=True),
         fusion=FusionParams(rate_hz=1.0, window_len=20, threshold=0.5, layout="conversation"),
     )
 
@@ -145,9 +146,12 @@ class BuildSpec:
     ``MIN_FUSION_PARTICIPANTS`` training recordings keeps. ``fusion_inputs``: what the
     fusion reads (``stage2.FUSION_INPUTS``); ``"auto"`` cross-validates both on the training
     participants and keeps the gaze inputs unless the language-only model's out-of-fold F1
-    on the calibration participants is higher. The default keeps the gaze: the default
-    bundle's real-input participants pair real gaze with scripted speech and labels, so
-    their gaze says nothing about their need by construction and cannot judge it.
+    on the calibration participants is higher. The default reads language only: on real
+    people with real need labels gaze did not beat a time-only and a shuffled-label
+    control (``reports/gaze_real_labels.md``), and the default bundle's real-input
+    participants pair real gaze with scripted speech, so nothing it is trained on shows
+    that gaze can keep or end a need; a lab whose recordings pair its users' gaze with
+    their own labels gives it the weight its data supports with ``auto``.
     """
 
     name: str = "default"
@@ -158,7 +162,7 @@ class BuildSpec:
     fusion: FusionSpec = field(default_factory=FusionSpec)
     forest: train_fusion.ForestSpec = field(default_factory=train_fusion.ForestSpec)
     fusion_target: Literal["binary", "levels"] = "binary"
-    fusion_inputs: Literal["auto", "gaze_and_language", "language"] = "gaze_and_language"
+    fusion_inputs: Literal["auto", "gaze_and_language", "language"] = "language"
     n_train_participants: int = 21
     n_heldout_participants: int = 21
     real_input: bool = True
@@ -449,10 +453,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--fusion-model", choices=("monotone_gbt", "forest"), default="monotone_gbt",
                     help="monotone gradient-boosted trees (default) or the paper's random forest")
     ap.add_argument("--fusion-inputs", choices=("auto", "gaze_and_language", "language"),
-                    default="gaze_and_language",
-                    help="what the fusion reads; auto: both cross-validated on the training participants, "
-                    "language only when it scores higher out of fold (for recordings whose gaze and labels "
-                    "come from the same people)")
+                    default=BuildSpec.fusion_inputs,
+                    help="what the fusion reads (default: %(default)s; gaze did not beat the controls on real "
+                    "labels); auto: both cross-validated on the training participants, language only when it "
+                    "scores higher out of fold (for recordings whose gaze and labels come from the same people)")
     ap.add_argument("--fusion-target", choices=("binary", "levels"), default="binary",
                     help="levels: the forest on the five levels (estimates then carry the level distribution)")
     ap.add_argument("--false-alarm-budget", type=float, default=0.10,

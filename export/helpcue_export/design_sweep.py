@@ -11,10 +11,13 @@ and real-input sessions, :mod:`helpcue_export.real_input`), and participant-grou
 cross-validation gives out-of-fold P(need) for each of them. Calibration and the
 threshold for the false-alarm budget are fitted on those, and the candidate is scored at
 that threshold, beside language alone and always-help. The held-out participants are not
-touched. The choice: the best out-of-fold F1 of the fusion on the real-input training
-participants (the simulator proves mechanics, not usefulness), averaged over
-``repeats`` cross-validations that deal the participants to the folds in other orders; its false alarms are
-within the budget by construction. Beside it: language alone at 0.5, language alone with
+touched. The choice, on the real-input training participants out of fold (the simulator proves
+mechanics, not usefulness): the most conversation scenario kinds on which the fusion is
+no worse than language alone and within the false-alarm budget, scored with the collar
+around label changes as the evaluation is; then the best pooled F1 with the collar. The
+every-tick F1 averaged over ``repeats`` cross-validations that deal the participants to
+the folds in other orders is shown beside it; pooled false alarms are within the budget
+by construction. Beside it: language alone at 0.5, language alone with
 a threshold of its own chosen the same way, and always-help. Written as JSON and markdown.
 """
 
@@ -34,7 +37,7 @@ from helpcue.fusion_input import FeatureLayout
 from helpcue.recordings.folders import Recording, read_recording_dir
 from helpcue.text import TextClassifier
 
-from helpcue_export import stage2, train_fusion
+from helpcue_export import fusion_models, stage2, train_fusion
 from helpcue_export.fusion_models import FusionSpec
 from helpcue_export.scenarios import scenario_of
 from helpcue_export.text_models import TextModelSpec, train_and_export_text_model
@@ -100,6 +103,7 @@ def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10, repeats: 
                                          kinds=[scenario_of(rec.metadata) for rec in recs] if per_kind else None)
                    for r in range(repeats)]
             cv = cvs[0]
+            scen = oof_scenarios(recs, sources, ds1s, cv, budget)
             f1s = [c.report["by_source"]["real_input"]["fusion"]["f1"] or 0.0 for c in cvs]
             row: dict[str, Any] = {
                    "real_input_f1_repeats": f1s, "real_input_f1_mean": float(sum(f1s) / len(f1s)),
@@ -109,15 +113,18 @@ def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10, repeats: 
                    "threshold": cv.threshold, "calibration": list(cv.calibration), "all": cv.report,
                    "simulated": cv.report["by_source"]["simulated"],
                    "real_input": cv.report["by_source"]["real_input"],
-                   "language_tuned": cv.report["language_tuned"]}
+                   "language_tuned": cv.report["language_tuned"], "scenarios": scen,
+                   "kinds_met": scen["kinds_met"], "real_input_collar_f1": scen["pooled_collar_f1"]}
             rows.append(row)
             f = row["all"]["fusion"]
             logger.info("%s, %s %.0f s, %s, %s: OOF F1 %.3f (language %.3f), FA %.3f (%.0f s)", layout, interpolation,
                         horizon, inputs, kind, f["f1"] or 0.0, row["all"]["language_alone"]["f1"] or 0.0,
                         f["false_alarm_rate"] or 0.0, time.perf_counter() - t0)
-    # The choice: the best out-of-fold F1 of the fusion on the real-input training
-    # participants (the simulator proves mechanics, not usefulness).
-    best = max(rows, key=lambda r: r["real_input_f1_mean"])
+    # The choice, on the real-input training participants out of fold (the simulator proves
+    # mechanics, not usefulness): the most scenario kinds on which the fusion is no worse
+    # than language alone and within the false-alarm budget, then the best pooled F1 with
+    # the collar around label changes (what the evaluation scores).
+    best = max(rows, key=lambda r: (r["kinds_met"], r["real_input_collar_f1"]))
     return {"seed": seed, "budget": budget, "per_kind_budget": per_kind, "folds": folds,
             "training": {"simulated": sources.count("simulated"), "real_input": sources.count("real_input")},
             "rows": rows,
@@ -125,20 +132,57 @@ def run_sweep(*, seed: int = 0, budget: float = 0.10, folds: int = 10, repeats: 
             "seconds": round(time.perf_counter() - t0, 1)}
 
 
+def oof_scenarios(recs: Sequence[Recording], sources: Sequence[str], ds1s: Sequence[train_fusion.DS1],
+                  cv: stage2.CrossValidation, budget: float) -> dict[str, Any]:
+    """The per-scenario report (:func:`helpcue_export.evaluate_scenarios.scenario_report`, with
+    the collar) of the out-of-fold P(need) of the real-input training participants at the
+    candidate's threshold, and how many kinds it meets: fusion F1 no worse than language
+    alone (where a kind has needs) and false alarms within ``budget``."""
+    from helpcue_export.evaluate_scenarios import ScenarioSession, scenario_report
+
+    p = fusion_models.platt(cv.p_raw, *cv.calibration)
+    sessions, start = [], 0
+    for rec, src, d in zip(recs, sources, ds1s, strict=True):
+        keep = d.labelled
+        n = int(keep.sum())
+        if src == "real_input":
+            pi = p[start:start + n]
+            run = {"t_s": d.t_s[keep], "p_need": pi, "needs_help": pi >= cv.threshold,
+                   "language": d.components[keep, 2], "level": d.level[keep]}
+            sessions.append(ScenarioSession(rec, run))
+        start += n
+    rep = scenario_report(sessions, threshold=cv.threshold)
+    met = 0
+    for k in rep["kinds"].values():
+        f, lang, fa = k["fusion"]["f1"], k["language_alone"]["f1"], k["fusion"]["false_alarm_rate"]
+        met += int((f is None or lang is None or f >= lang) and (fa is None or fa <= budget))
+    summary = {kind: {"fusion_f1": k["fusion"]["f1"], "language_f1": k["language_alone"]["f1"],
+                      "false_alarm_rate": k["fusion"]["false_alarm_rate"],
+                      "language_false_alarm_rate": k["language_alone"]["false_alarm_rate"]}
+               for kind, k in rep["kinds"].items()}
+    return {"kinds": summary, "kinds_met": met, "kinds_total": len(rep["kinds"]),
+            "pooled_collar_f1": rep["pooled"]["collar"]["fusion"]["f1"] or 0.0,
+            "pooled_collar_language_f1": rep["pooled"]["collar"]["language_alone"]["f1"] or 0.0}
+
+
 def markdown(result: dict[str, Any]) -> str:
     def f(v: Any) -> str:
         return "n/a" if v is None else f"{v:.3f}"
 
-    lines = ["Out-of-fold, training participants only. Real-input columns: F1 of the fusion, of language "
-             "alone at 0.5, of language alone at its own threshold, of always-help; false alarms on calm ticks.",
-             "", "| layout | language | fusion (inputs) | threshold | real-input F1 (mean of repeats) | language 0.5 | "
-             "language tuned | always-help | false alarms | simulated F1 | simulated false alarms |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["Out-of-fold, training participants only. Kinds met: real-input scenario kinds on which the "
+             "fusion is no worse than language alone and within the false-alarm budget, with the collar around "
+             "label changes; then real-input columns, every tick: F1 of the fusion, of language alone at 0.5, of "
+             "language alone at its own threshold, of always-help; false alarms on calm ticks.",
+             "", "| layout | language | fusion (inputs) | threshold | kinds met | F1 with the collar (language) | "
+             "real-input F1 (mean of repeats) | language 0.5 | language tuned | always-help | false alarms | "
+             "simulated F1 | simulated false alarms |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         ri, si, lt = r["real_input"], r["simulated"], r["language_tuned"]
         lines.append(f"| {r.get('layout', 'window')} | {r['interpolation']} {r['horizon_s']:g} s | "
                      f"{r['fusion']} ({r.get('inputs', 'gaze_and_language')}) | "
-                     f"{r['threshold']:.3f} | "
+                     f"{r['threshold']:.3f} | {r['kinds_met']} of {r['scenarios']['kinds_total']} | "
+                     f"{f(r['real_input_collar_f1'])} ({f(r['scenarios']['pooled_collar_language_f1'])}) | "
                      f"{f(ri['fusion']['f1'])} ({f(r['real_input_f1_mean'])}) | {f(ri['language_alone']['f1'])} | "
                      f"{f(lt['f1'])} | "
                      f"{f(ri['always_help']['f1'])} | {f(ri['fusion']['false_alarm_rate'])} | "
