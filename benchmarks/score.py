@@ -14,6 +14,12 @@
    (faster-whisper tiny.en, one thread) on another. At ``--max-fps`` 15 (the default) and
    at every frame. Model loading (once per process) is timed apart.
 
+3. **On Ray** (``--ray``): the recordings of part 1 scored by ``helpcue score`` as a user runs
+   it (files and plots, model loading included), locally with ``-j 1`` and ``-j 2`` and with
+   ``--ray`` on a two-node Ray cluster of one CPU each on this machine (``tests/ray_cluster.py``,
+   in a network namespace of its own; the cluster's start is not timed), in one run: the
+   overhead of Ray against local scoring on the same cores.
+
 ``cpu_s`` is the process's CPU time, so ``2 * duration / cpu_s`` bounds what two
 otherwise idle cores give; the wall-clock figure depends on what else the machine runs
 (its load average is recorded). The split of time between decode, vision, ASR (VAD + recognition), text and fusion is
@@ -137,10 +143,44 @@ def video_audio(engine: NeedEngine, work: Path, repeats: int) -> dict[str, Any]:
     return out
 
 
+_TIMED = ("import subprocess, sys, time; t = time.perf_counter(); r = subprocess.run(sys.argv[1:]); "
+          "print('elapsed_s', time.perf_counter() - t, flush=True); sys.exit(r.returncode)")
+
+
+def ray_vs_local(folders: list[Path], work: Path, total_s: float) -> dict[str, Any]:
+    """``helpcue score`` of ``folders`` locally (-j 1, -j 2) and on a two-node Ray cluster."""
+    import sys
+
+    def timed(args: list[str], wrap: list[str] | None = None) -> float:
+        done = subprocess.run([*(wrap or []), sys.executable, "-c", _TIMED, sys.executable, "-m", "helpcue.cli",
+                               "score", *map(str, folders), "--no-progress", *args],
+                              cwd=ROOT, capture_output=True, text=True, timeout=3600, check=True)
+        return float(next(line.split()[1] for line in done.stdout.splitlines() if line.startswith("elapsed_s")))
+
+    cluster = ["unshare", "--user", "--map-root-user", "--net", "--pid", "--fork", "--mount-proc", sys.executable,
+               str(ROOT / "tests" / "ray_cluster.py"), "--"]
+    local_1 = timed(["--out", str(work / "j1")])
+    local_2 = timed(["--out", str(work / "j2"), "-j", "2"])
+    on_ray = timed(["--out", str(work / "ray"), "--ray", "{RAY_HEAD}"], cluster)
+    same = all((work / "j1" / f.name / n).read_bytes() == (work / "ray" / f.name / n).read_bytes()
+               for f in folders for n in ("timeline.csv", "timeline.jsonl", "utterances.csv", "timeline.png"))
+    return {
+        "recordings": len(folders), "recorded_s": round(total_s, 1),
+        "local_j1_s": round(local_1, 2), "local_j2_s": round(local_2, 2), "ray_2_nodes_1_cpu_each_s": round(on_ray, 2),
+        "x_real_time": {"local_j1": round(total_s / local_1, 1), "local_j2": round(total_s / local_2, 1),
+                        "ray": round(total_s / on_ray, 1)},
+        "ray_overhead_vs_local_j2_s": round(on_ray - local_2, 2),
+        "ray_overhead_vs_local_j2_percent": round(100 * (on_ray - local_2) / local_2, 1),
+        "outputs_identical_to_local": same,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--participants", type=int, default=21)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--ray", action="store_true", help="also part 3: helpcue score on Ray against local scoring")
+    ap.add_argument("--parts", default="openface,video", help="parts 1 and 2 to run (openface, video)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "score.json")
     add_arguments(ap)
     args = ap.parse_args()
@@ -150,13 +190,17 @@ def main() -> None:
         work = Path(tmp)
         (work / "of").mkdir()
         (work / "video").mkdir()
+        parts = set(args.parts.split(","))
         result: dict[str, Any] = {
             "machine": provenance(), "repeats": args.repeats,
             "bundle": f"{engine.name} v{engine.version}",
             "openface_transcript": openface_transcript(engine, args.participants, work / "of"),
         }
-        if shutil.which("espeak-ng") and shutil.which("ffmpeg"):
+        if "video" in parts and shutil.which("espeak-ng") and shutil.which("ffmpeg"):
             result["video_audio"] = video_audio(engine, work / "video", args.repeats)
+        if args.ray:
+            folders = sorted(p for p in (work / "of").iterdir() if p.is_dir() and not p.name.startswith("out"))
+            result["ray_vs_local"] = ray_vs_local(folders, work / "ray", result["openface_transcript"]["recorded_s"])
     print(json.dumps(result, indent=2))
     guard.save(result, args.out)
 
