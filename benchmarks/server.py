@@ -27,6 +27,7 @@ import json
 import math
 import multiprocessing as mp
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -46,13 +47,18 @@ ECHO_METHOD = "/bench.Echo/Echo"
 
 
 # ---------------------------------------------------------------- server processes
-def start_helpcue(max_sessions: int) -> tuple[subprocess.Popen[bytes], int]:
+def start_helpcue(max_sessions: int, root: Path | None = None) -> tuple[subprocess.Popen[bytes], int]:
+    """``helpcue serve`` of this checkout, or of the checkout at ``root`` (``git archive COMMIT
+    server clients export``: a baseline measured in the same run, with this checkout's models)."""
     port_file = Path(tempfile.mkdtemp()) / "ports"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "helpcue.cli", "serve", "--port", "0", "--metrics-port", "off", "--port-file",
-         str(port_file), "--max-sessions", str(max_sessions), "--idle-timeout-s", "60"],
-        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )
+    cmd = [sys.executable, "-m", "helpcue.cli", "serve", "--port", "0", "--metrics-port", "off", "--port-file",
+           str(port_file), "--max-sessions", str(max_sessions), "--idle-timeout-s", "60"]
+    env = dict(os.environ)
+    if root is not None:
+        env["PYTHONPATH"] = os.pathsep.join(str(root / d) for d in ("server", "clients/python", "export"))
+        env["HELPCUE_MODELS"] = str(REPO / "models")
+        cmd += ["--vision-models-dir", str(REPO / "models" / "perception")]
+    proc = subprocess.Popen(cmd, cwd=root or REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     while not port_file.exists():
         if proc.poll() is not None:
             raise RuntimeError("helpcue serve did not start")
@@ -266,6 +272,13 @@ def main() -> int:
     parser.add_argument("--parts", default="gaze,gaze3,staggered,memory,cost,video",
                         help="what to run, comma-separated (default: everything)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="where the JSON goes")
+    parser.add_argument("--cost-rounds", type=int, default=3, help="alternating rounds of the cost part")
+    parser.add_argument("--baseline-root", type=Path,
+                        help="also measure the cost part on the server of this checkout (git archive COMMIT server "
+                             "clients export), in the same rounds")
+    parser.add_argument("--baseline-commit", default="", help="the commit --baseline-root was exported from")
+    parser.add_argument("--server-root", type=Path,
+                        help="run every part against the server of this checkout instead (a before/after run)")
     add_arguments(parser)
     args = parser.parse_args()
     guard = guard_from_args("server", args)
@@ -275,8 +288,12 @@ def main() -> int:
         levels = [int(x) for x in args.levels.split(",")]
     parts = set(args.parts.split(","))
     result: dict[str, Any] = {"machine": {**provenance(), "grpcio": grpc.__version__}, "duration_s": duration}
+    if args.baseline_root is not None:
+        result["baseline_commit"] = args.baseline_commit
 
-    proc, port = start_helpcue(max(levels) + 16)
+    proc, port = start_helpcue(max(levels) + 16, args.server_root)
+    if args.server_root is not None:
+        result["server_root"] = str(args.server_root)
     target = f"127.0.0.1:{port}"
     try:
         time.sleep(1.0)
@@ -293,7 +310,8 @@ def main() -> int:
             result["memory"] = measure_memory(target, proc.pid, 500 if not args.quick else 20, base_rss)
             print(json.dumps(result["memory"]), flush=True)
         if "cost" in parts:  # cost per message at a fixed load, helpcue vs a bare echo server
-            result["cost_per_message"] = measure_cost(proc.pid, target, duration, args.processes)
+            result["cost_per_message"] = measure_cost(proc.pid, target, duration, args.processes, args.cost_rounds,
+                                                      args.baseline_root)
             print(json.dumps(result["cost_per_message"]), flush=True)
         if "video" in parts:
             result["video_15fps"] = video_steps(proc.pid, target, duration, args.processes, args.quick)
@@ -304,22 +322,50 @@ def main() -> int:
     return 0
 
 
-def measure_cost(pid: int, target: str, duration: float, processes: int) -> dict[str, Any]:
-    """Server CPU per input message at 50 sessions, against a bare grpc.aio echo server."""
+def measure_cost(pid: int, target: str, duration: float, processes: int, rounds: int = 3,
+                 baseline_root: Path | None = None) -> dict[str, Any]:
+    """Server CPU per input message at 50 sessions, against a bare grpc.aio echo server
+    (and, with ``baseline_root``, the server of another checkout), in alternating rounds."""
     n_cost = 50
-    c0 = cpu_s(pid)
-    r = run_load("gaze", target, n_cost, duration, processes)
-    helpcue_cost = (cpu_s(pid) - c0) / max(1, r["sent"])
-    echo, echo_port = start_echo()
-    try:
-        e0 = cpu_s(echo.pid)
-        re = run_load("echo", f"127.0.0.1:{echo_port}", n_cost, duration, processes)
-        echo_cost = (cpu_s(echo.pid) - e0) / max(1, re["sent"])
-    finally:
-        echo.kill()
-        echo.wait()
-    return {"sessions": n_cost, "helpcue_cpu_us_per_input": 1e6 * helpcue_cost,
-            "echo_cpu_us_per_message": 1e6 * echo_cost, "ratio": helpcue_cost / echo_cost if echo_cost else math.nan}
+
+    def cost_of(server_pid: int, server_target: str, kind: str) -> float:
+        c0 = cpu_s(server_pid)
+        r = run_load(kind, server_target, n_cost, duration, processes)
+        return (cpu_s(server_pid) - c0) / max(1, r["sent"])
+
+    per_round: dict[str, list[float]] = {"helpcue": [], "echo": []}
+    if baseline_root is not None:
+        per_round["baseline"] = []
+    for _ in range(max(1, rounds)):
+        per_round["helpcue"].append(cost_of(pid, target, "gaze"))
+        if baseline_root is not None:
+            base, base_port = start_helpcue(n_cost + 16, baseline_root)
+            try:
+                time.sleep(1.0)
+                per_round["baseline"].append(cost_of(base.pid, f"127.0.0.1:{base_port}", "gaze"))
+            finally:
+                base.terminate()
+                base.wait(30)
+        echo, echo_port = start_echo()
+        try:
+            per_round["echo"].append(cost_of(echo.pid, f"127.0.0.1:{echo_port}", "echo"))
+        finally:
+            echo.kill()
+            echo.wait()
+    ratios = [h / e for h, e in zip(per_round["helpcue"], per_round["echo"], strict=True)]
+    out: dict[str, Any] = {
+        "sessions": n_cost, "rounds": len(ratios),
+        "helpcue_cpu_us_per_input": 1e6 * statistics.median(per_round["helpcue"]),
+        "echo_cpu_us_per_message": 1e6 * statistics.median(per_round["echo"]),
+        "ratio": statistics.median(ratios), "ratio_per_round": ratios,
+        "per_round_us": {k: [1e6 * v for v in vs] for k, vs in per_round.items()},
+    }
+    if baseline_root is not None:
+        base_ratios = [h / b for h, b in zip(per_round["helpcue"], per_round["baseline"], strict=True)]
+        out["baseline_cpu_us_per_input"] = 1e6 * statistics.median(per_round["baseline"])
+        out["ratio_to_baseline"] = statistics.median(base_ratios)
+        out["ratio_to_baseline_per_round"] = base_ratios
+    return out
 
 
 def video_steps(pid: int, target: str, duration: float, processes: int, quick: bool) -> dict[str, Any]:

@@ -7,9 +7,18 @@ call on the engine thread applies them session by session
 fuses the ticks of all sessions of one loaded (bundle, version) in one fusion call
 (:meth:`NeedEngine.estimates`, the second half of :meth:`NeedEngine.advance_many`):
 sessions pinned to different versions of a bundle are fused by their own versions, side
-by side. A batch starts ``batch_window_ms`` after the first session has ops (so that
-sessions arriving together share one call); under load a batch takes longer and the next
-one holds more sessions.
+by side. A batch starts ``batch_window_ms`` after the first session has an op that may
+make an estimate due (so that sessions arriving together share one call); under load a
+batch takes longer and the next one holds more sessions.
+
+Ops that cannot make an estimate due (a gaze sample before the time its session's next
+tick waits for: :attr:`~helpcue.server.session_core.SessionCore.due_gaze_s`) are *lazy*:
+they wait up to :data:`LAZY_WINDOW_S` for such an op of any session (or for
+:data:`LAZY_MAX_OPS` of one session) and go in its batch. Most samples of a 30 Hz stream
+are lazy, so the engine thread is handed a few dozen batches a second instead of one per
+couple of samples (each hand-over costs the event loop and the engine thread a wake-up),
+and the estimates come as soon as before. Only the timing changes, never a result: every
+session's ops are applied in their order whatever the batches.
 
 The engine thread is a single worker, so a session's engine state is only ever touched
 by one thread; snapshots run on the same worker, and so do migrations. In one batch a
@@ -34,9 +43,14 @@ from helpcue.server.metrics import Metrics
 from helpcue.server.session_core import SessionCore
 from helpcue.session import Tick
 
-__all__ = ["BatchedSession", "Batcher", "run_batch"]
+__all__ = ["LAZY_MAX_OPS", "LAZY_WINDOW_S", "BatchedSession", "Batcher", "run_batch"]
 
 logger = logging.getLogger(__name__)
+
+#: The longest a lazy op (module docstring) waits for a batch (s).
+LAZY_WINDOW_S = 0.02
+#: A session with this many ops waiting makes a batch at once, lazy or not.
+LAZY_MAX_OPS = 64
 
 
 def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]],
@@ -115,6 +129,7 @@ class Batcher:
         self._metrics = metrics
         self._due: dict[int, BatchedSession] = {}
         self._wake = asyncio.Event()
+        self._urgent = asyncio.Event()  # a session has an op that may make an estimate due
         self._task: asyncio.Task[None] | None = None
 
     def start(self) -> None:
@@ -127,18 +142,25 @@ class Batcher:
                 await self._task
             self._task = None
 
-    def notify(self, live: BatchedSession) -> None:
-        """``live`` (a :class:`~helpcue.server.live.LiveSession`) has ops pending."""
+    def notify(self, live: BatchedSession, *, urgent: bool = True) -> None:
+        """``live`` (a :class:`~helpcue.server.live.LiveSession`) has ops pending; ``urgent``:
+        one of them may make an estimate due (else they are lazy: module docstring)."""
         self._due[id(live)] = live
         self._wake.set()
+        if urgent:
+            self._urgent.set()
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
         while True:
             await self._wake.wait()
+            if not self._urgent.is_set():  # only lazy ops: wait for an urgent one, or the lazy window
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._urgent.wait(), LAZY_WINDOW_S)
             if self._window_s > 0:
                 await asyncio.sleep(self._window_s)  # let more sessions join this fusion call
             self._wake.clear()
+            self._urgent.clear()
             due = list(self._due.values())
             self._due.clear()
             lives, work = [], []

@@ -9,9 +9,11 @@ so it cannot tell a robot's connection from one that finished its HTTP/2 handsha
 nothing since (free before authentication: 1024 of them once used up the file descriptors).
 The :class:`ConnectionGuard` does, on Linux, from the kernel's socket table:
 
-* every ``interval_s`` it lists the established TCP connections of the main port
-  (``/proc/self/net/tcp`` and ``tcp6``) and the descriptors that hold them
-  (``/proc/self/fd``);
+* every ``interval_s`` it lists the process's own TCP connections of the main port: the
+  socket descriptors of ``/proc/self/fd``, each new socket's local and peer address read
+  once (``getsockname``/``getpeername`` on a duplicate of its descriptor) and kept by its
+  inode. (The kernel's socket table, ``/proc/self/net/tcp*``, walks every bucket of the
+  machine's TCP hash table on each read: ~20 ms a sweep, whatever this process holds.);
 * a connection counts as *called* once a call of it reached a handler (the servicer, or
   a handler wrapped by :class:`CallInterceptor`; a call refused by the token check does
   not count);
@@ -24,7 +26,7 @@ The :class:`ConnectionGuard` does, on Linux, from the kernel's socket table:
 A connection is closed by shutting down a duplicate of its descriptor (checked to be the
 same socket): gRPC sees the connection end and frees it as for a peer that went away.
 Each closing is counted (``on_close(reason)``: ``helpcue_connections_closed_total``). On a
-system without ``/proc`` the guard does nothing (logged once).
+system without ``/proc/self/fd`` the guard does nothing (logged once).
 """
 
 from __future__ import annotations
@@ -48,8 +50,7 @@ __all__ = ["CallInterceptor", "ConnectionGuard", "peer_key"]
 
 logger = logging.getLogger(__name__)
 
-_ESTABLISHED = "01"
-#: (peer IP, peer port): one connection, as gRPC's peer string and the socket table name it.
+#: (peer IP, peer port): one connection, as gRPC's peer string and the socket's peer name give it.
 PeerKey = tuple[str, int]
 
 
@@ -67,17 +68,6 @@ def peer_key(peer: str) -> PeerKey | None:
         return str(ip), int(port)
     except ValueError:
         return None
-
-
-def _address(hex_addr: str) -> tuple[str, int]:
-    """``/proc/net/tcp*``'s ``HEXIP:HEXPORT`` (the IP in 32-bit words of host order)."""
-    addr, _, port = hex_addr.partition(":")
-    raw = bytes.fromhex(addr)
-    words = b"".join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))
-    ip: ipaddress.IPv4Address | ipaddress.IPv6Address = ipaddress.ip_address(words)
-    if isinstance(ip, ipaddress.IPv6Address) and ip.ipv4_mapped is not None:
-        ip = ip.ipv4_mapped
-    return str(ip), int(port, 16)
 
 
 @dataclass(slots=True)
@@ -101,8 +91,11 @@ class ConnectionGuard:
         self._on_close = on_close
         self._called: set[PeerKey] = set()
         self._conns: dict[int, _Conn] = {}  # by inode
+        #: Every socket inode of this process seen so far: its peer when it is a connection
+        #: of the port, None when not (a listener, another port, not TCP).
+        self._sockets: dict[int, PeerKey | None] = {}
         self._task: asyncio.Task[None] | None = None
-        self.available = Path("/proc/self/net/tcp").exists() and Path("/proc/self/fd").is_dir()
+        self.available = Path("/proc/self/fd").is_dir()
 
     def seen(self, peer: str) -> None:
         """A call of the connection ``peer`` (gRPC's peer string) reached a handler."""
@@ -112,7 +105,7 @@ class ConnectionGuard:
 
     def start(self) -> None:
         if not self.available:
-            logger.warning("no /proc socket table: first_request_timeout_s and max_connections_per_peer are not "
+            logger.warning("no /proc/self/fd: first_request_timeout_s and max_connections_per_peer are not "
                            "enforced on this system (max_connections still is)")
             return
         self._task = asyncio.get_running_loop().create_task(self._run(), name="helpcue-connection-guard")
@@ -141,48 +134,31 @@ class ConnectionGuard:
                     self._on_close(reason)
 
     # ------------------------------------------------------------ one sweep
-    def _table(self) -> dict[int, PeerKey]:
-        """The established connections of the port: inode → peer."""
-        out: dict[int, PeerKey] = {}
-        for name in ("tcp", "tcp6"):
-            try:
-                lines = Path(f"/proc/self/net/{name}").read_text().splitlines()[1:]
-            except OSError:
-                continue
-            for line in lines:
-                parts = line.split()
-                if len(parts) < 10 or parts[3] != _ESTABLISHED:
-                    continue
-                if int(parts[1].rpartition(":")[2], 16) != self.port:
-                    continue
-                out[int(parts[9])] = _address(parts[2])
-        return out
-
-    @staticmethod
-    def _descriptors(inodes: set[int]) -> dict[int, int]:
-        """inode → a descriptor of this process that holds it."""
-        out: dict[int, int] = {}
+    def _table(self) -> dict[int, tuple[PeerKey, int]]:
+        """The connections of the port: inode → (peer, a descriptor of this process that holds it)."""
+        out: dict[int, tuple[PeerKey, int]] = {}
+        known = self._sockets
+        now: dict[int, PeerKey | None] = {}
         with os.scandir("/proc/self/fd") as entries:
             for entry in entries:
                 try:
                     target = os.readlink(entry.path)
                 except OSError:
                     continue
-                if target.startswith("socket:["):
-                    inode = int(target[8:-1])
-                    if inode in inodes:
-                        out[inode] = int(entry.name)
+                if not target.startswith("socket:["):
+                    continue
+                inode, fd = int(target[8:-1]), int(entry.name)
+                peer = known[inode] if inode in known else _peer_of(fd, inode, self.port)
+                now[inode] = peer
+                if peer is not None:
+                    out[inode] = (peer, fd)
+        self._sockets = now  # sockets closed since are forgotten
         return out
 
     def sweep(self, now_s: float) -> list[str]:
         """Apply the rules once (module docstring); the reasons of the connections closed."""
-        table = self._table()
-        fds = self._descriptors(set(table))
         conns: dict[int, _Conn] = {}
-        for inode, peer in table.items():
-            fd = fds.get(inode)
-            if fd is None:
-                continue
+        for inode, (peer, fd) in self._table().items():
             old = self._conns.get(inode)
             conns[inode] = _Conn(peer, inode, fd, old.first_seen_s if old is not None else now_s)
         self._conns = conns
@@ -214,6 +190,28 @@ class ConnectionGuard:
         if done:
             logger.info("connections closed", extra={"closed": len(done), "reasons": sorted(set(done))})
         return done
+
+
+def _peer_of(fd: int, inode: int, port: int) -> PeerKey | None:
+    """The peer of the TCP connection on local ``port`` that descriptor ``fd`` holds (still
+    socket ``inode``), or None (not such a connection, or the descriptor went away)."""
+    try:
+        dup = os.dup(fd)
+    except OSError:
+        return None
+    try:
+        with socket.socket(fileno=dup) as s:
+            if os.fstat(s.fileno()).st_ino != inode or s.type != socket.SOCK_STREAM:
+                return None
+            if s.family not in (socket.AF_INET, socket.AF_INET6) or s.getsockname()[1] != port:
+                return None
+            host, peer_port = s.getpeername()[:2]
+    except OSError:  # a listener (not connected), or closed meanwhile
+        return None
+    ip: ipaddress.IPv4Address | ipaddress.IPv6Address = ipaddress.ip_address(host.split("%", 1)[0])
+    if isinstance(ip, ipaddress.IPv6Address) and ip.ipv4_mapped is not None:
+        ip = ip.ipv4_mapped
+    return str(ip), int(peer_port)
 
 
 def _shut(conn: _Conn) -> bool:

@@ -20,7 +20,7 @@ from helpcue.engine import NeedEngine
 from helpcue.errors import BackendError, HelpcueError, InputError, LimitError
 from helpcue.observer import SessionWatch
 from helpcue.ops import GazeOp, MigrateOp, Op, RobotSpeechOp, UtteranceOp
-from helpcue.server.batcher import Batcher
+from helpcue.server.batcher import LAZY_MAX_OPS, Batcher
 from helpcue.server.events import (
     EndedEvent,
     EstimateEvent,
@@ -257,22 +257,24 @@ class LiveSession:
         while len(self._ops) >= MAX_PENDING_OPS and not self.closed:
             self._ops_room.clear()
             await self._ops_room.wait()
-        self._append(op)
         assert self._batcher is not None
-        self._batcher.notify(self)
+        self._batcher.notify(self, urgent=self._append(op))
 
     def try_add_ops(self, ops: Sequence[Op]) -> bool:
         """Queue all of ``ops`` at once, without waiting, if there is room for them (else
         none, and False): the ops of one message then stand together in the op stream."""
         if len(self._ops) + len(ops) > MAX_PENDING_OPS or self.closed:
             return False
+        urgent = False
         for op in ops:
-            self._append(op)
+            urgent = self._append(op) or urgent
         assert self._batcher is not None
-        self._batcher.notify(self)
+        self._batcher.notify(self, urgent=urgent)
         return True
 
-    def _append(self, op: Op) -> None:
+    def _append(self, op: Op) -> bool:
+        """Queue ``op``; whether it may make an estimate due (else the batcher lets it wait
+        for others: :mod:`helpcue.server.batcher`)."""
         self._ops.append(op)
         if isinstance(op, GazeOp):
             t = op.sample.t_s
@@ -280,10 +282,12 @@ class LiveSession:
                 self.newest_gaze_s = t
             if self.watch is not None:
                 self.watch.gaze(op.sample)
-        elif isinstance(op, RobotSpeechOp) and self.watch is not None:
+            return t >= self.core.due_gaze_s or len(self._ops) >= LAZY_MAX_OPS
+        if isinstance(op, RobotSpeechOp) and self.watch is not None:
             self.watch.robot_speech(op.speech)
         elif isinstance(op, MigrateOp):
             self._scoring_engine = op.engine
+        return True
 
     def emit(self, event: Event) -> None:
         if self.closed:

@@ -24,6 +24,7 @@ thread), so an op is a few microseconds and a tick ~50 (collect and fusion).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from helpcue.driver import BatchLimits, SessionDriver
@@ -62,6 +63,10 @@ class SessionCore(SessionDriver):
         self.last_estimate_s = session.state.last_tick_s or 0.0
         #: Utterances the engine holds ahead of the gaze stream (after the last batch).
         self.pending_utterances = session.state.pending_utterances
+        #: A gaze sample before this time cannot make an estimate due (its session's next
+        #: tick plus the lateness budget, as of the last batch; -inf: any may). The event
+        #: loop reads it to let such samples wait for a batch (:mod:`helpcue.server.batcher`).
+        self.due_gaze_s = -math.inf
 
     def apply_batch(self, ops: Sequence[Op], limits: BatchLimits) -> tuple[list[Event | DueTick], int]:
         """:meth:`~helpcue.driver.SessionDriver.apply`, its outputs as the server sends them
@@ -78,6 +83,8 @@ class SessionCore(SessionDriver):
             else:
                 items.append(o)
         self.pending_utterances = self.session.state.pending_utterances
+        self.due_gaze_s = (-math.inf if self.backlogged
+                           else self.session.state.next_tick_s() + self.lateness_budget_s - 1e-6)
         return items, done
 
     def keep(self, tick: Tick, engine: NeedEngine | None = None) -> bool:
