@@ -5,18 +5,19 @@ from __future__ import annotations
 
 from doc_figures import Figure
 from doc_figures_gaze import FIGURES as GAZE_FIGURES
+from doc_figures_readme import FIGURES as README_FIGURES
 from doc_figures_servers import FIGURES as SERVER_FIGURES
 from doc_figures_text import FIGURES as TEXT_FIGURES
 
 __all__ = ["FIGURES", "MEASURED_SECTIONS", "NOT_MEASURED", "NO_PROVENANCE"]
 
-FIGURES: list[Figure] = [*TEXT_FIGURES, *SERVER_FIGURES, *GAZE_FIGURES]
+FIGURES: list[Figure] = [*TEXT_FIGURES, *SERVER_FIGURES, *GAZE_FIGURES, *README_FIGURES]
 
 #: Sections of each doc holding measurements; the scan reads these ("" = before the first ``##``).
 MEASURED_SECTIONS: dict[str, list[str]] = {
     # README.md's "## Evaluation" is checked against reports/evaluation.json by test_evaluate.py.
-    "README.md": ["", "## Quick tour", "## The pipeline, one module per stage", "## Commands", "## Model versions",
-                  "## Documentation", "## Licence and data"],
+    "README.md": ["", "## Quick tour", "## The pipeline, one module per stage", "## Commands", "## Performance",
+                  "## Model versions", "## Documentation", "## Licence and data"],
     "docs/calibration.md": ["## Checked"],
     "docs/gaze_real_labels.md": ["## Results", "## What it means"],
     "docs/models.md": ["## Speed"],

@@ -278,13 +278,3 @@ _add("docs/viewer.md", _VWR, pct0, "video sessions dropped {} to {} of their\nfr
 _add("docs/viewer.md", _VWR, f3, "Per frame processed the server's CPU is {} times\nits cost without the viewer",
      "summary.video_10.per_frame_ratio_of_means")
 _add("docs/viewer.md", _VWR, f3, "for 100 gaze sessions {} (", "summary.gaze_100.ratio_of_means")
-
-# ---------------------------------------------------------------- README.md: engine speed
-# benchmarks/engine.py → benchmarks/results/engine.json
-_EN = "benchmarks/results/engine.json"
-_add("README.md", _EN, f2, "one core, `benchmarks/results/engine.json`): {}\ngaze samples/s through the whole "
-     "engine with fusion at 10 Hz, measured under a load\naverage of {} on the two cores",
-     ("throughput.gaze_samples_per_s", thousands), "machine.load_average.0")
-_add("README.md", _EN, f2, "costs {} ms for one\nsession in onnxruntime vs {} ms in scikit-learn, {} ms vs {} ms "
-     "for 64 sessions batched.", "fusion_cost.1.onnxruntime_ms_per_call", ("fusion_cost.1.sklearn_ms_per_call", f0),
-     ("fusion_cost.64.onnxruntime_ms_per_call", f1), ("fusion_cost.64.sklearn_ms_per_call", f0))
