@@ -123,3 +123,49 @@ def _two_gates(msgs: list[pb.ClientMessage], down: threading.Event,
             assert back.wait(60)
         time.sleep(1 / 150)
         yield msg
+
+
+def _detach(client: Client, config: pb.ClientMessage, gaze_to_s: float, after_s: float) -> pb.SessionStarted:
+    """A stream with ``config`` and gaze after ``after_s`` up to ``gaze_to_s``, cancelled once
+    the estimate at ``gaze_to_s`` is in (the session detaches); its SessionStarted."""
+    stop = threading.Event()
+
+    def inputs() -> Iterator[pb.ClientMessage]:
+        yield from (m.gaze_sample(i / 30, 0.0, 0.3) for i in range(round(gaze_to_s * 30) + 1) if i / 30 > after_s)
+        stop.wait(30)
+
+    stream = client.session(config, inputs(), send_end=False)
+    started = next(stream).started
+    for out in stream:
+        if out.HasField("estimate") and out.estimate.time_s >= gaze_to_s:
+            break
+    stream.close()  # cancels the call
+    stop.set()
+    return started
+
+
+def test_a_session_resumed_elsewhere_is_not_resumed_from_a_stale_copy(tmp_path: Path) -> None:
+    """Detached on A, resumed on B and detached there, then back on A with A's old token: A
+    drops its own (older) copy and continues from B's checkpoint."""
+    from dataclasses import replace
+
+    from helpcue.server.config import ServerConfig
+    from server_testing import RunningServer
+
+    keys = write_snapshot_keys(tmp_path / "keys")
+    with RedisServer(tmp_path / "redis") as redis:
+        config = ServerConfig(port=0, metrics_port=None, warm_up_perception=False, state_store=redis.url,
+                              snapshot_keys_file=keys)
+        with RunningServer(config) as a, RunningServer(replace(config)) as b:
+            base = m.session_config(session_id="wanders", lateness_budget_s=0)
+            with a.client() as ca, b.client() as cb:
+                first = _detach(ca, base, 2.0, -1.0)
+                time.sleep(0.3)  # A writes the state it detached with to the store
+                again = m.session_config(session_id="wanders", lateness_budget_s=0, resume_token=first.resume_token)
+                on_b = _detach(cb, again, 4.0, 2.0)
+                assert on_b.resumed and on_b.resumed_after_time_s == pytest.approx(2.0)
+                time.sleep(0.3)  # and so does B
+                # back to A, with the token A gave (the one B was resumed with: still good once more)
+                out = list(ca.session(again, [m.gaze_sample(4.5, 0.0, 0.3)]))
+    assert out[0].started.resumed and out[0].started.resumed_after_time_s == pytest.approx(4.0)  # B's state
+    assert out[-1].HasField("ended")

@@ -23,6 +23,7 @@ snapshots; when it detaches its record stays, for a resume here or on any server
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import secrets
 import time
@@ -70,6 +71,8 @@ class Checkpoints:
         self.snapshot_ttl_s = snapshot_ttl_s
         self.metrics = metrics
         self._sessions: dict[int, _State] = {}
+        #: Last writes of detached sessions in flight (kept until done).
+        self._last: set[asyncio.Task[None]] = set()
 
     # ------------------------------------------------------------ resume
     async def claim(self, principal: str, session_id: str, token: str) -> StoredSession | None:
@@ -83,6 +86,15 @@ class Checkpoints:
         if got is not None:
             self.metrics.child("store_resumes", "claimed").inc()
         return got
+
+    async def owned_elsewhere(self, principal: str, session_id: str) -> bool:
+        """The session's record is another server's (it was resumed there); False when the
+        store has none, or is down."""
+        try:
+            owner = await self.store.owner_of(principal, session_id)
+        except StoreUnavailableError:
+            return False
+        return owner is not None and owner != self.store.owner
 
     async def held(self, principal: str, session_id: str) -> bool:
         """Some server holds a record of the session (attached or detached there); False
@@ -124,11 +136,29 @@ class Checkpoints:
         st.last_t_s = t_s
         self._schedule(live, t_s)
 
-    def detached(self, live: LiveSession) -> None:
-        """``live``'s stream is gone; its record stays for a resume (here or elsewhere)."""
+    def detached(self, live: LiveSession, snapshot: asyncio.Future[bytes] | None) -> None:
+        """``live``'s stream is gone; its record stays for a resume (here or elsewhere),
+        written once more from ``snapshot`` (the state it detached with) after any write
+        in flight, so that another server resumes it from there."""
         st = self._sessions.pop(id(live), None)
-        if st is not None and st.task is not None:
-            st.task.cancel()
+        if st is None or snapshot is None:
+            return
+        task = asyncio.get_running_loop().create_task(self._last_write(live, st, snapshot),
+                                                      name=f"helpcue-checkpoint-last-{live.id}")
+        self._last.add(task)
+        task.add_done_callback(self._last.discard)
+
+    async def _last_write(self, live: LiveSession, st: _State, snapshot: asyncio.Future[bytes]) -> None:
+        if st.task is not None:
+            with contextlib.suppress(asyncio.CancelledError):
+                await asyncio.shield(st.task)
+        try:
+            data = await snapshot
+            await self._put(live, st, data)
+        except StoreUnavailableError as exc:
+            logger.info("detached session not written to the state store: %s", exc)
+        except Exception:  # the snapshot failed: the record keeps the last checkpoint
+            logger.exception("detached session not written to the state store")
 
     async def ended(self, live: LiveSession) -> None:
         """``live`` ended (End, drain): its record goes, and its snapshots no longer resume."""
@@ -167,12 +197,8 @@ class Checkpoints:
                     self._outcome(live, st, "too_large", t_s, f"the session's sealed snapshot has {len(sealed)} "
                                   f"bytes, more than max_checkpoint_bytes={self.max_bytes}")
                 else:
-                    engine = live.core.engine
                     try:
-                        ok = await self.store.put(
-                            live.principal, live.id, sealed=sealed, token=live.token,
-                            prev_token=st.presented_token, bundle_name=engine.name, bundle_version=engine.version,
-                            last_estimate_s=live.core.last_estimate_s)
+                        ok = await self._put(live, st, data, sealed)
                     except StoreUnavailableError as exc:
                         self._outcome(live, st, "store_down", t_s, str(exc))
                     else:
@@ -186,6 +212,18 @@ class Checkpoints:
                     return
         finally:
             st.task = None
+
+    async def _put(self, live: LiveSession, st: _State, data: bytes, sealed: bytes | None = None) -> bool:
+        """Write ``data`` (sealed here unless ``sealed``) as the session's record."""
+        if sealed is None:
+            binding = SnapshotBinding(live.id, live.principal, time.time() + self.store.ttl_s, secrets.token_hex(16))
+            sealed = seal(data, self.keys, binding)
+            if len(sealed) > self.max_bytes:
+                return True
+        engine = live.core.engine
+        return await self.store.put(live.principal, live.id, sealed=sealed, token=live.token,
+                                    prev_token=st.presented_token, bundle_name=engine.name,
+                                    bundle_version=engine.version, last_estimate_s=live.core.last_estimate_s)
 
     def _outcome(self, live: LiveSession, st: _State, outcome: str, t_s: float | None, why: str) -> None:
         self.metrics.child("checkpoints", outcome).inc()

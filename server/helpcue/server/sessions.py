@@ -69,6 +69,7 @@ from helpcue.server.queues import InputQueue, Item
 from helpcue.server.resumable import Detached, ResumableStore, SessionKey, SessionsElsewhere
 from helpcue.server.session_core import SessionCore
 from helpcue.server.snapshot_ledger import SnapshotLedger
+from helpcue.session import SessionState
 from helpcue.snapshots import SnapshotBinding, SnapshotKeys, seal, unseal
 from helpcue.watermark import MAX_AUDIO_STALL_S
 
@@ -183,7 +184,8 @@ class SessionRegistry:
         if options.resume_token:
             self._check_free((principal, sid), options)
             det = self.resumable.get((principal, sid))
-            if det is not None and det.takes(options.resume_token):
+            if det is not None and det.takes(options.resume_token) and not await self._taken_over(
+                    principal, sid, options.resume_token):
                 pinned: NeedEngine = det.engine
                 self.resumable.pop((principal, sid))
                 data = await det.snapshot
@@ -276,6 +278,14 @@ class SessionRegistry:
                                              "bundle": engine.name, "bundle_version": engine.version})
         return live
 
+    async def _taken_over(self, principal: str, sid: str, token: str) -> bool:
+        """Whether a session detached here was resumed on another server since (the state
+        store's record of it is another server's): this copy is stale and goes."""
+        if self.checkpoints is None or not await self.checkpoints.owned_elsewhere(principal, sid):
+            return False
+        self.resumable.pop((principal, sid))
+        return True
+
     async def _claim_stored(self, principal: str, sid: str, token: str) -> tuple[NeedEngine, bytes]:
         """A session detached elsewhere (or before this server restarted), taken from the
         state store with ``token``: its version here and its snapshot (checked as any
@@ -333,6 +343,7 @@ class SessionRegistry:
         self.metrics.active_sessions.set(len(self.active))
         self.update_version_gauges()
         self.metrics.sessions.labels(outcome).inc()
+        snap: asyncio.Future[bytes] | None = None
         if resumable and self.config.max_resumable_sessions > 0 and not self.draining:
             loop = asyncio.get_running_loop()
             snap = asyncio.wrap_future(self.engine_pool.submit(live.core.snapshot), loop=loop)
@@ -345,7 +356,7 @@ class SessionRegistry:
             self.ledger.ended(live.key, time.time())
         if self.checkpoints is not None:
             if resumable:
-                self.checkpoints.detached(live)
+                self.checkpoints.detached(live, snap)
             else:
                 task = asyncio.get_running_loop().create_task(self.checkpoints.ended(live))
                 self._store_tasks.add(task)
@@ -386,8 +397,9 @@ class SessionRegistry:
         # has its newest input up to an input gap, plus the budget and the audio stall
         # the watermark lags by, past its next tick.
         lead = self.config.max_input_gap_s + self.config.max_lateness_budget_s + MAX_AUDIO_STALL_S + 1.0
-        core = self._core(engine.restore_session(data, max_lead_s=lead), options)
-        core.load_state(data, max_lead_s=lead, arrival_s=time.monotonic())
+        state = SessionState.read_snapshot(data)  # decoded once, handed on
+        core = self._core(engine.restore_session(state, max_lead_s=lead), options)
+        core.load_state(state, max_lead_s=lead, arrival_s=time.monotonic())
         return core
 
     async def _in_engine(self, fn: Callable[..., Any], *args: Any) -> Any:

@@ -198,6 +198,11 @@ class RedisStateStore:
         """A record exists (the session is attached or detached on some server)."""
         return bool(await self._call(self._client.exists, _key("s", principal, session_id)))
 
+    async def owner_of(self, principal: str, session_id: str) -> str | None:
+        """The server that owns the session's record (None: no record)."""
+        got = await self._call(self._client.hget, _key("s", principal, session_id), "owner")
+        return None if got is None else bytes(got).decode()
+
     async def drop(self, principal: str, session_id: str) -> None:
         """Remove the record of a session that ended here (only its owner's)."""
         await self._call(self._drop, keys=[_key("s", principal, session_id)], args=[self.owner])
