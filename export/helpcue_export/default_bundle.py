@@ -96,11 +96,12 @@ def stale_reason(folder: Path = SHIPPED) -> str | None:
 
 def _assemble(folder: Path, manifest: dict[str, Any]) -> None:
     """Make the missing or differing :data:`ASSEMBLED_FILES` of ``folder``."""
-    from helpcue_export.text_minilm import assemble_minilm
-
     files = manifest["files"]
     if all((folder / f).is_file() and file_sha256(folder / f) == files[f] for f in ASSEMBLED_FILES):
         return
+    # Imported only to assemble: it loads torch (seconds), which a check of files already
+    # made (set-up's second run, the tests' fixture) does not need.
+    from helpcue_export.text_minilm import assemble_minilm
     text = manifest["components"]["text"]
     head = text.get("options", {}).get("head_weights")
     if text.get("kind") != "minilm" or head is None:

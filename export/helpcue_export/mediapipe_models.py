@@ -32,8 +32,6 @@ from pathlib import Path
 
 from helpcue.bundle import file_sha256
 
-from helpcue_export.tflite_to_onnx import convert_file
-
 __all__ = ["CUSTOM_OP_MODELS", "KEPT_OUTPUTS", "MODELS", "WHEEL_SHA256", "ensure_perception_models"]
 
 log = logging.getLogger(__name__)
@@ -132,6 +130,10 @@ def ensure_perception_models(out_dir: Path | None = None, cache_dir: Path | None
     if _up_to_date(out_dir):
         log.info("perception models in %s are up to date", out_dir)
         return out_dir
+    # Imported here: the converter needs onnx (seconds to import), which an up-to-date
+    # check (set-up's second run, the tests) does not.
+    from helpcue_export.tflite_to_onnx import convert_file
+
     out_dir.mkdir(parents=True, exist_ok=True)
     tflites = extract_tflite(cache_dir)
     for name, src in tflites.items():
