@@ -32,7 +32,7 @@ import os
 import subprocess
 import tempfile
 import time
-from collections import Counter, defaultdict
+from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
@@ -149,13 +149,18 @@ def bursts(engine_spans: list[tuple[float, float, tuple[str, ...]]],
     return out
 
 
+def _top(values: dict[str, float], n: int | None = None) -> list[tuple[str, float]]:
+    """The largest ``n`` entries (all when None), largest first."""
+    return sorted(values.items(), key=lambda kv: -kv[1])[:n]
+
+
 def summarise(spans_by_role: dict[str, list[tuple[float, float, tuple[str, ...]]]],
               windows: list[tuple[float, float]], inside: bool, span_s: float) -> dict[str, Any]:
     """CPU seconds per role and stage, top self functions and stacks, in (or outside) ``windows``."""
-    role_s: Counter[str] = Counter()
-    stage_s: dict[str, Counter[str]] = defaultdict(Counter)
-    self_s: Counter[str] = Counter()
-    stacks: Counter[str] = Counter()
+    role_s: dict[str, float] = defaultdict(float)
+    stage_s: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
+    self_s: dict[str, float] = defaultdict(float)
+    stacks: dict[str, float] = defaultdict(float)
     for role, spans in spans_by_role.items():
         k = 0
         for a, b, st in spans:
@@ -171,10 +176,10 @@ def summarise(spans_by_role: dict[str, list[tuple[float, float, tuple[str, ...]]
             stacks[";".join(st[-12:])] += d
     return {
         "seconds_of_wall_time": round(span_s, 3),
-        "cpu_s_per_thread": {r: round(v, 3) for r, v in role_s.most_common()},
-        "cpu_s_per_stage": {r: {k: round(v, 3) for k, v in c.most_common()} for r, c in stage_s.items()},
-        "top_self_functions_s": {k: round(v, 4) for k, v in self_s.most_common(30)},
-        "top_stacks_s": {k: round(v, 4) for k, v in stacks.most_common(15)},
+        "cpu_s_per_thread": {r: round(v, 3) for r, v in _top(role_s)},
+        "cpu_s_per_stage": {r: {k: round(v, 3) for k, v in _top(c)} for r, c in stage_s.items()},
+        "top_self_functions_s": {k: round(v, 4) for k, v in _top(self_s, 30)},
+        "top_stacks_s": {k: round(v, 4) for k, v in _top(stacks, 15)},
     }
 
 
@@ -186,11 +191,14 @@ def main() -> int:
     parser.add_argument("--processes", type=int, default=2, help="load processes")
     parser.add_argument("--rate", type=int, default=250, help="py-spy samples per second")
     parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--server-root", type=Path,
+                        help="profile the server of this checkout (git archive COMMIT server clients export)")
+    parser.add_argument("--server-commit", default="", help="the commit --server-root was exported from")
     add_arguments(parser)
     args = parser.parse_args()
     guard = guard_from_args("profile_burst", args)
     version = subprocess.run([args.py_spy, "--version"], capture_output=True, text=True, check=True).stdout.strip()
-    proc, port = start_helpcue(args.sessions + 16)
+    proc, port = start_helpcue(args.sessions + 16, args.server_root)
     trace_file = Path(tempfile.mkdtemp()) / "trace.json"
     try:
         time.sleep(1.0)
@@ -209,7 +217,7 @@ def main() -> int:
     trace = json.loads(trace_file.read_text())
     by_name = intervals(trace)
     by_role: dict[str, list[tuple[float, float, tuple[str, ...]]]] = defaultdict(list)
-    role_cpu: Counter[str] = Counter()
+    role_cpu: dict[str, float] = defaultdict(float)
     for name, spans in by_name.items():
         role = thread_role(spans, name, proc.pid)
         by_role[role].extend(spans)
@@ -225,6 +233,7 @@ def main() -> int:
     durations = [1000 * (b - a) for a, b in windows]
     result: dict[str, Any] = {
         "machine": provenance(),
+        "server_commit": args.server_commit or "this checkout",
         "py_spy": version,
         "sampling_rate_hz": args.rate,
         "sessions": args.sessions,
@@ -235,7 +244,7 @@ def main() -> int:
                    "p50_latency_ms": 1000 * pct(load["latency_s"], 50),
                    "p99_latency_ms": 1000 * pct(load["latency_s"], 99),
                    "p99_server_latency_ms": 1000 * pct(load["server_latency_s"], 99)},
-        "server_cpu_s_per_thread_during_load": {k: round(v, 3) for k, v in role_cpu.most_common()},
+        "server_cpu_s_per_thread_during_load": {k: round(v, 3) for k, v in _top(role_cpu)},
         "bursts": {"count": len(windows), "median_ms": round(pct(durations, 50), 1),
                    "max_ms": round(max(durations, default=0.0), 1)},
         "burst": summarise(by_role, windows, True, in_burst),

@@ -48,7 +48,8 @@ def timed_setup(clone: Path, log: Path) -> tuple[float, int, list[dict[str, Any]
                 marks.append((float(stamp), cmd[:160]))
             except ValueError:
                 continue
-    steps = [{"command": cmd, "s": round(b - a, 2)} for (a, cmd), (b, _) in itertools.pairwise(marks)]
+    steps: list[dict[str, Any]] = [{"command": cmd, "s": round(b - a, 2)}
+                                   for (a, cmd), (b, _) in itertools.pairwise(marks)]
     steps.sort(key=lambda s: -s["s"])
     return wall, rc, steps[:12]
 

@@ -16,7 +16,7 @@ import sys
 import tempfile
 import time
 import xml.etree.ElementTree as ET
-from collections import Counter
+from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +42,7 @@ def main() -> int:
     (REPO / "build").mkdir(exist_ok=True)
     (REPO / "build" / "suite.log").write_text(done.stdout + done.stderr)
     counts: Counter[str] = Counter()
-    per_file: Counter[str] = Counter()
+    per_file: dict[str, float] = defaultdict(float)
     slowest: list[tuple[float, str]] = []
     if junit.is_file():
         for case in ET.parse(junit).getroot().iter("testcase"):
@@ -63,7 +63,7 @@ def main() -> int:
         "passed": counts["passed"], "failed": counts["failed"], "skipped": counts["skipped"],
         "errors": counts["error"],
         "slowest_tests_s": [{"test": n, "s": round(t, 1)} for t, n in slowest[:40]],
-        "files_s": {k: round(v, 1) for k, v in per_file.most_common(40)},
+        "files_s": {k: round(v, 1) for k, v in sorted(per_file.items(), key=lambda kv: -kv[1])[:40]},
         "summary_line": (done.stdout.strip().splitlines() or [""])[-1],
         "target_s": 600,
     }

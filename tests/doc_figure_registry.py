@@ -4,6 +4,7 @@ sections it scans for unregistered ones, and what in them is not a measurement."
 from __future__ import annotations
 
 from doc_figures import Figure
+from doc_figures_cluster import FIGURES as CLUSTER_FIGURES
 from doc_figures_gaze import FIGURES as GAZE_FIGURES
 from doc_figures_readme import FIGURES as README_FIGURES
 from doc_figures_servers import FIGURES as SERVER_FIGURES
@@ -11,7 +12,7 @@ from doc_figures_text import FIGURES as TEXT_FIGURES
 
 __all__ = ["FIGURES", "MEASURED_SECTIONS", "NOT_MEASURED", "NO_PROVENANCE"]
 
-FIGURES: list[Figure] = [*TEXT_FIGURES, *SERVER_FIGURES, *GAZE_FIGURES, *README_FIGURES]
+FIGURES: list[Figure] = [*TEXT_FIGURES, *SERVER_FIGURES, *GAZE_FIGURES, *README_FIGURES, *CLUSTER_FIGURES]
 
 #: Sections of each doc holding measurements; the scan reads these ("" = before the first ``##``).
 MEASURED_SECTIONS: dict[str, list[str]] = {
@@ -19,6 +20,7 @@ MEASURED_SECTIONS: dict[str, list[str]] = {
     "README.md": ["", "## Quick tour", "## The pipeline, one module per stage", "## Commands", "## Performance",
                   "## Model versions", "## Documentation", "## Licence and data"],
     "docs/calibration.md": ["## Checked"],
+    "docs/deploy.md": ["## Measured"],
     "docs/gaze_real_labels.md": ["## Results", "## What it means"],
     "docs/models.md": ["## Speed"],
     "docs/scoring.md": ["## Speed"],
@@ -34,6 +36,12 @@ MEASURED_SECTIONS: dict[str, list[str]] = {
 #: Text in those sections whose figures are not measurements: definitions, limits, targets,
 #: configuration, and the paper's own numbers.
 NOT_MEASURED: list[tuple[str, str]] = [
+    # docs/deploy.md: the benchmarks' loads, the kill's moment, the targets (configuration)
+    ("docs/deploy.md", "aligned 30 Hz gaze sessions"),
+    ("docs/deploy.md", "its first step over 50 ms"),
+    ("docs/deploy.md", "| gaze sessions at 30 Hz, aligned |"),
+    ("docs/deploy.md", "the session's estimate at 5 s)"),
+    ("docs/deploy.md", "(target 2 s)"),
     # docs/server.md: the batcher's limits and the benchmarks' loads (configuration)
     ("docs/server.md", "A gaze jump of 599 s\n  (599 ticks at 1 Hz)"),
     ("docs/server.md", "of at most 1 s of audio"),
