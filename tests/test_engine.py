@@ -106,10 +106,10 @@ def test_attribution_is_the_drop_when_a_modality_is_neutral(engine: NeedEngine, 
     ticks = session.state.collect(recording.duration_s)
     windows = np.stack([t.window for t in ticks])
     out = engine.fusion.predict(windows)
-    neutral = [0.0, 0.0, engine.params.language.neutral]
-    for m in range(3):
+    layout = engine.fusion.layout
+    for m, cols in enumerate(layout.modality_columns):
         w = windows.copy()
-        w[:, m::3] = neutral[m]
+        w[:, cols] = layout.neutral_row[cols]  # the modality's features at their neutral values
         p_neutral = engine.fusion.predict(w).p_need
         np.testing.assert_allclose(out.p_need - p_neutral, out.attribution[:, m], atol=1e-6)
 

@@ -25,7 +25,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-
 #: The paper's layout of a 20-tick window (60 features), for the models built here.
 _WINDOW = FeatureLayout(FusionParams(window_len=20), language_neutral=0.0)
 #: Wider than any layout the default bundle may have (hypothesis draws this many values).

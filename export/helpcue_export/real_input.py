@@ -38,7 +38,8 @@ utterance every ~18 s), ``calm_then_help``, ``help_then_calm``, ``silent_stretch
 without rendering anything. Rendering is deterministic given the seed, the
 versions of espeak-ng and the speech recogniser, and the CPU's kernels; so each set is
 rendered once and frozen as data (:mod:`helpcue_export.real_input_data`), and builds and
-evaluations read the frozen sets (:func:`cached_sessions`), the same on every machine.
+evaluations read the frozen sets (:func:`helpcue_export.real_input_data.frozen_sessions`),
+the same on every machine.
 """
 
 from __future__ import annotations
@@ -322,14 +323,6 @@ def build_sessions(out: Path, *, split: str, tracks: Sequence[str], per_track: i
                 folders.append(_one_session(spec, track, out, pools, tmp))
                 logger.info("rendered %s (%s, %d wpm)", spec.name, spec.voice, spec.rate_wpm)
     return folders
-
-
-def cached_sessions(cache: Path, *, split: str, tracks: Sequence[str], per_track: int, seed: int) -> list[Path]:
-    """The frozen set of these arguments (:func:`helpcue_export.real_input_data.frozen_sessions`)
-    as recording folders under ``cache``; :func:`build_sessions` renders a set anew."""
-    from helpcue_export.real_input_data import frozen_sessions
-
-    return frozen_sessions(cache, {"split": split, "tracks": tuple(tracks), "per_track": per_track, "seed": seed})
 
 
 def describe(folders: Sequence[Path]) -> dict[str, Any]:

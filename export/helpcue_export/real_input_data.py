@@ -49,7 +49,7 @@ from helpcue.openface import write_openface_csv
 
 from helpcue_export import real_input
 
-__all__ = ["DATA", "FROZEN_FILES", "GENERATOR_VERSION", "StaleDataError", "freeze", "freeze_track",
+__all__ = ["DATA", "FROZEN_FILES", "GENERATOR_VERSION", "REAL_INPUT", "StaleDataError", "freeze", "freeze_track",
            "frozen_sessions", "frozen_track_path"]
 
 logger = logging.getLogger(__name__)
@@ -64,6 +64,16 @@ FROZEN_FILES = ("recording.json", "script.csv", "transcript.csv", "labels.csv")
 GENERATOR_VERSION = 2
 #: Source files whose content a frozen set depends on (besides the generator version).
 _DATA_INPUTS = ("data/text/utterances.csv", "data/text/closers.csv", "data/text/task_vocabulary.txt")
+
+
+#: The real-input sessions of training and evaluation (the arguments of
+#: :func:`helpcue_export.real_input.build_sessions` each set is rendered with).
+#: Sessions take the scenarios in turn (``helpcue_export.real_input.PLANS``, ten): the
+#: training set has 4 of each, the held-out set 3 of each per track (6 where both are).
+REAL_INPUT: dict[str, dict[str, Any]] = {
+    "train": {"split": "train", "tracks": ("pexels_woman",), "per_track": 40, "seed": 1},
+    "heldout": {"split": "heldout", "tracks": ("facsvatar_p0", "pexels_woman"), "per_track": 30, "seed": 2},
+}
 
 
 class StaleDataError(BundleError):
@@ -192,8 +202,6 @@ def freeze(params: Mapping[str, Any]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from helpcue_export.training_sets import REAL_INPUT
-
     ap = argparse.ArgumentParser(prog="python -m helpcue_export.real_input_data", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--refresh", nargs="*", choices=sorted(REAL_INPUT), metavar="SET",

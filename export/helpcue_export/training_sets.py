@@ -36,6 +36,9 @@ from helpcue.recordings.folder_audio import find_folder_audio
 from helpcue.recordings.folders import Recording, read_recording_dir
 from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
 
+from helpcue_export.real_input_data import REAL_INPUT as _REAL_INPUT
+from helpcue_export.real_input_data import frozen_sessions
+
 __all__ = ["REAL_INPUT", "TrainingSets", "heldout_sets", "read_training_recording", "real_input_sessions",
            "select_sets"]
 
@@ -43,22 +46,15 @@ logger = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
 
-#: The real-input sessions of training and evaluation (arguments of
-#: :func:`helpcue_export.real_input.cached_sessions`).
-#: Sessions take the scenarios in turn (``helpcue_export.real_input.PLANS``, ten): the
-#: training set has 4 of each, the held-out set 3 of each per track (6 where both are).
-REAL_INPUT: dict[str, dict[str, Any]] = {
-    "train": {"split": "train", "tracks": ("pexels_woman",), "per_track": 40, "seed": 1},
-    "heldout": {"split": "heldout", "tracks": ("facsvatar_p0", "pexels_woman"), "per_track": 30, "seed": 2},
-}
+#: The real-input sets (defined with their frozen data: :data:`helpcue_export.real_input_data.REAL_INPUT`).
+REAL_INPUT = _REAL_INPUT
 
 
 def real_input_sessions(which: str, tracks: Sequence[str] | None = None) -> list[Path]:
     """The cached real-input session folders of ``which`` (``train`` or ``heldout``), built
     on first use (espeak-ng and the speech recogniser: minutes), optionally of some tracks only."""
-    from helpcue_export.real_input import cached_sessions
 
-    folders = cached_sessions(REPO / ".cache" / "real_input", **REAL_INPUT[which])
+    folders = frozen_sessions(REPO / ".cache" / "real_input", REAL_INPUT[which])
     if tracks is None:
         return folders
     return [f for f in folders if any(f"-{t}-" in f.name for t in tracks)]

@@ -48,7 +48,7 @@ resumed session reports so that its client resends each stream from its own poin
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -395,7 +395,7 @@ class SessionDriver:
     def restore(
         cls,
         engine: NeedEngine,
-        data: bytes,
+        data: bytes | Mapping[str, Any],
         *,
         lateness_budget_s: float,
         audio_stall_s: float = DEFAULT_AUDIO_STALL_S,
@@ -406,14 +406,16 @@ class SessionDriver:
         max_pending_utterances: int | None = None,
     ) -> SessionDriver:
         """A driver continued from :meth:`snapshot` bytes of ``engine``'s bundle, with the
-        session's settings now (see :meth:`load_state`)."""
+        session's settings now (see :meth:`load_state`); the snapshot is decoded once."""
+        data = SessionState.read_snapshot(data)
         driver = cls(engine.restore_session(data, max_lead_s=max_lead_s), lateness_budget_s=lateness_budget_s,
                      audio_stall_s=audio_stall_s, max_input_gap_s=max_input_gap_s,
                      max_pending_gaze_samples=max_pending_gaze_samples, max_pending_utterances=max_pending_utterances)
         driver.load_state(data, max_lead_s=max_lead_s, arrival_s=arrival_s)
         return driver
 
-    def load_state(self, data: bytes, *, max_lead_s: float = MAX_SNAPSHOT_LEAD_S, arrival_s: float = 0.0) -> None:
+    def load_state(self, data: bytes | Mapping[str, Any], *, max_lead_s: float = MAX_SNAPSHOT_LEAD_S,
+                   arrival_s: float = 0.0) -> None:
         """Take the driver's state from :meth:`snapshot` bytes, those this driver's session
         was restored from (``engine.restore_session(data)``). Every value is checked first
         (InputError naming it, e.g. ``snapshot.extra.driver.watermark.audio_t``);

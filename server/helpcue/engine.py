@@ -18,7 +18,7 @@ estimates.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -97,10 +97,13 @@ class NeedEngine:
         )
         return Session(self, state)
 
-    def restore_session(self, data: bytes, *, max_lead_s: float = MAX_SNAPSHOT_LEAD_S) -> Session:
-        """A session continued from :meth:`Session.snapshot` bytes of this bundle; every
-        value is checked first (:meth:`SessionState.restore`)."""
-        extra = SessionState.read_snapshot(data).get("extra", {})
+    def restore_session(self, data: bytes | Mapping[str, Any], *,
+                        max_lead_s: float = MAX_SNAPSHOT_LEAD_S) -> Session:
+        """A session continued from :meth:`Session.snapshot` bytes of this bundle (or those
+        bytes decoded once by :meth:`SessionState.read_snapshot`); every value is checked
+        first (:meth:`SessionState.restore`)."""
+        data = SessionState.read_snapshot(data)
+        extra = data.get("extra", {})
         if not isinstance(extra, dict) or extra.get("bundle") != self.name \
                 or extra.get("bundle_version") != self.version:
             extra = extra if isinstance(extra, dict) else {}
@@ -206,7 +209,8 @@ class Session:
     def advance(self, until_s: float | None = None) -> list[NeedEstimate]:
         """Estimates for every tick up to ``until_s`` (default: the last gaze sample)."""
         if until_s is None:
-            until_s = self.state._last_gaze_t if self.state._last_gaze_t is not None else -1.0
+            last = self.state.last_gaze_s
+            until_s = last if last is not None else -1.0
         return self.engine.estimates([self.state.collect(until_s)])[0]
 
     def finish(self) -> list[NeedEstimate]:

@@ -50,6 +50,8 @@ class FusionModel:
     def __init__(self, session: Any, *, target: str, classes: Sequence[Any], layout: FeatureLayout,
                  calibration: tuple[float, float] | None = None):
         self._session = session
+        #: The onnxruntime session (its declared inputs and outputs are checked at load).
+        self.onnx_session = session
         #: Platt scaling (a, b) applied to the model's P(needs help), or None.
         self.calibration = calibration
         self.target = target

@@ -32,6 +32,7 @@ import bisect
 import json
 import math
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -367,17 +368,19 @@ class SessionState:
         return json.dumps(state, separators=(",", ":"), allow_nan=False).encode()
 
     @staticmethod
-    def read_snapshot(data: bytes) -> dict[str, Any]:
+    def read_snapshot(data: bytes | Mapping[str, Any]) -> dict[str, Any]:
         """The decoded JSON object of snapshot bytes, with its format checked (bounded:
-        :func:`helpcue.snapshots.decode_snapshot`)."""
-        state = decode_snapshot(data)
+        :func:`helpcue.snapshots.decode_snapshot`). An object this returned passes through
+        unchanged, so one resume decodes its snapshot once and hands the object on."""
+        state = dict(data) if isinstance(data, Mapping) else decode_snapshot(data)
         if state.get("format") != SNAPSHOT_FORMAT:
             raise InputError(f"expected snapshot format {SNAPSHOT_FORMAT}", field="snapshot.format")
         return state
 
     @classmethod
-    def restore(cls, params: EngineParams, data: bytes, *, max_lead_s: float = MAX_SNAPSHOT_LEAD_S) -> SessionState:
-        """A session continued from :meth:`snapshot` bytes.
+    def restore(cls, params: EngineParams, data: bytes | Mapping[str, Any], *,
+                max_lead_s: float = MAX_SNAPSHOT_LEAD_S) -> SessionState:
+        """A session continued from :meth:`snapshot` bytes (or their :meth:`read_snapshot` object).
 
         Every value is checked before use (InputError naming it, e.g.
         ``snapshot.lang[2].end_s``): types, the engine's limits on counts and text, and

@@ -135,6 +135,8 @@ class TextClassifier:
     ) -> None:
         self._kind = kind
         self._session = session
+        #: The onnxruntime session (its declared inputs and outputs are checked at load).
+        self.onnx_session = session
         self._neutral_p = neutral_p
         self._tokenizer = tokenizer
 

@@ -229,7 +229,7 @@ def _open_models(ref: BundleRef) -> NeedEngine:
 
 def _onnx(model: object) -> Any:
     """The onnxruntime session inside a text or fusion model (to read its declared I/O)."""
-    return model._session  # type: ignore[attr-defined]
+    return model.onnx_session  # type: ignore[attr-defined]
 
 
 def _io(session: Any) -> tuple[dict[str, Any], dict[str, Any]]:
