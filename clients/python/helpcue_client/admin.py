@@ -27,7 +27,7 @@ from types import TracebackType
 
 import grpc
 
-from helpcue_client.client import ConnectOptions, channel_args
+from helpcue_client.core import ConnectOptions, channel_args
 from helpcue_client.proto import model_admin_pb2 as apb
 from helpcue_client.proto import model_admin_pb2_grpc as apb_grpc
 

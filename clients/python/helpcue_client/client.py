@@ -12,100 +12,111 @@
 server sends. :meth:`Client.session_with_resume` does the same but, when the stream
 breaks (UNAVAILABLE, or the connection drops), reconnects with the session's resume
 token and resends the inputs after ``SessionStarted.resumed_after_time_s``.
+
+What to send and when, which messages to yield and whether to resume are
+:mod:`helpcue_client.core`'s, shared with :class:`~helpcue_client.AsyncClient`; this
+module only performs them with a blocking channel: grpc's request thread pulls the
+caller's inputs and waits on a :class:`threading.Event`.
 """
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
-from collections.abc import Generator, Iterable, Iterator, Sequence
-from dataclasses import dataclass
-from pathlib import Path
+from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from types import TracebackType
+from typing import Protocol
 
 import grpc
 
-from helpcue_client.messages import end
+from helpcue_client.core import (
+    AwaitStarted,
+    Cancel,
+    ClientCore,
+    ConnectOptions,
+    Metadata,
+    Pull,
+    Reply,
+    RequestSteps,
+    channel_args,
+    session_metadata,
+)
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
-from helpcue_client.resume import STARTED_TIMEOUT_S, ResendPoint, ResumeState, ResumeTimeoutError
-from helpcue_client.targets import SESSION_ID_HEADER, channel_target, parse_targets, with_session_id
+from helpcue_client.resume import STARTED_TIMEOUT_S
+
+#: Which server messages of a call go to the caller.
+Keep = Callable[[pb.ServerMessage], bool]
 
 __all__ = ["Client", "ConnectOptions", "channel_args", "session_metadata"]
 
-logger = logging.getLogger(__name__)
-
-@dataclass(frozen=True, kw_only=True)
-class ConnectOptions:
-    """How to reach the server: TLS files (PEM), bearer token, message size."""
-
-    token: str | None = None
-    tls: bool = False
-    ca_file: Path | None = None
-    client_cert_file: Path | None = None
-    client_key_file: Path | None = None
-    server_name: str | None = None
-    max_message_bytes: int = 4 * 1024 * 1024
-
-    def credentials(self) -> grpc.ChannelCredentials | None:
-        if not (self.tls or self.ca_file or self.client_cert_file):
-            return None
-        return grpc.ssl_channel_credentials(
-            root_certificates=self.ca_file.read_bytes() if self.ca_file else None,
-            private_key=self.client_key_file.read_bytes() if self.client_key_file else None,
-            certificate_chain=self.client_cert_file.read_bytes() if self.client_cert_file else None,
-        )
-
-    def metadata(self) -> tuple[tuple[str, str], ...]:
-        return (("authorization", f"Bearer {self.token}"),) if self.token else ()
 
 
-def channel_args(options: ConnectOptions) -> list[tuple[str, int | str]]:
-    args: list[tuple[str, int | str]] = [
-        ("grpc.max_receive_message_length", options.max_message_bytes),
-        ("grpc.max_send_message_length", options.max_message_bytes),
-    ]
-    if options.server_name:
-        args.append(("grpc.ssl_target_name_override", options.server_name))
-    return args
+class _Call(Protocol):
+    """A blocking ``Session`` call: its server messages, and ``cancel``."""
+
+    def __iter__(self) -> Iterator[pb.ServerMessage]: ...
+
+    def cancel(self) -> bool: ...
 
 
 class _Gate:
-    """Holds a resumed stream's inputs until ``SessionStarted`` says where to resend from."""
+    """Where a stream's request thread waits for its ``SessionStarted``, and how it cancels
+    the call (grpc starts the request thread before it returns the call: ``has_call``)."""
 
     def __init__(self) -> None:
         self.ready = threading.Event()
-        self.after: ResendPoint | None = None
-        #: The stream's call, which the request thread cancels when ``SessionStarted`` is late
-        #: (``has_call``: it is set; grpc starts the request thread before it returns the call).
-        self.call: grpc.Future[object] | None = None
+        self.call: _Call | None = None
         self.has_call = threading.Event()
-        self.timed_out = False
+
+    @contextmanager
+    def open(self, call: _Call) -> Iterator[_Call]:
+        """The call, cancelled at the end however it ends, and the waiting thread released."""
+        self.call = call
+        self.has_call.set()
+        try:
+            yield call
+        finally:
+            call.cancel()
+            self.ready.set()
+
+    def cancel(self) -> None:
+        self.has_call.wait()
+        assert self.call is not None
+        self.call.cancel()
 
 
-def session_metadata(options: ConnectOptions, config: pb.ClientMessage) -> tuple[tuple[str, str], ...]:
-    """A session call's metadata: the token, and the session id the ring hash is keyed by
-    (:mod:`helpcue_client.targets`)."""
-    sid = config.config.session_id
-    return options.metadata() + (((SESSION_ID_HEADER, sid),) if sid else ())
+def _requests(steps: RequestSteps, source: Iterator[pb.ClientMessage], lock: threading.Lock,
+              gate: _Gate) -> Iterator[pb.ClientMessage]:
+    """Performs a stream's request steps (:mod:`helpcue_client.core`) in grpc's request thread."""
+    reply: Reply = None
+    while True:
+        with lock:  # the request thread of a broken call may still be pulling
+            step = steps.next(reply)
+            while isinstance(step, Pull):
+                step = steps.next(next(source, None))
+        if step is None:
+            return
+        reply = None
+        if isinstance(step, AwaitStarted):
+            reply = gate.ready.wait(step.timeout_s)
+        elif isinstance(step, Cancel):
+            gate.cancel()
+        else:
+            yield step
 
 
-class Client:
+class Client(ClientCore):
     """A channel to one helpcue server, or to several with each session id kept on one of
     them (``target``: ``"HOST:PORT"``, ``"HOST:PORT,HOST:PORT,..."`` or a list;
     :mod:`helpcue_client.targets`)."""
 
     def __init__(self, target: str | Sequence[str], options: ConnectOptions | None = None) -> None:
-        self.targets = parse_targets(target)
-        self.target, lb_args = channel_target(self.targets)
-        #: Several servers: each session gets an id before its first call (the hash key).
-        self.sticky = len(self.targets) > 1
-        self.options = options or ConnectOptions()
-        creds = self.options.credentials()
-        args = channel_args(self.options) + lb_args
-        self.channel = (grpc.secure_channel(self.target, creds, options=args) if creds is not None
-                        else grpc.insecure_channel(self.target, options=args))
+        super().__init__(target, options)
+        self.channel = (grpc.secure_channel(self.target, self.credentials, options=self.channel_args)
+                        if self.credentials is not None
+                        else grpc.insecure_channel(self.target, options=self.channel_args))
         self.stub = pb_grpc.NeedServiceStub(self.channel)  # type: ignore[no-untyped-call]
 
     def __enter__(self) -> Client:
@@ -128,21 +139,8 @@ class Client:
         A call error raises :class:`grpc.RpcError` (``.code()``, ``.details()``). Closing the
         generator (``.close()``) before the end cancels the call.
         """
-
-        if self.sticky:
-            config = with_session_id(config)
-
-        def requests() -> Iterator[pb.ClientMessage]:
-            yield config
-            yield from inputs
-            if send_end:
-                yield end()
-
-        call = self.stub.Session(requests(), metadata=session_metadata(self.options, config))
-        try:
-            yield from call
-        finally:
-            call.cancel()
+        steps, metadata = self.session_call(config, send_end=send_end)
+        yield from self._call(steps, metadata, iter(inputs), threading.Lock(), _Gate())
 
     def session_with_resume(
         self, config: pb.ClientMessage, inputs: Iterable[pb.ClientMessage], *, max_attempts: int = 5,
@@ -156,86 +154,32 @@ class Client:
         the same for :class:`~helpcue_client.AsyncClient`. Estimates the server computed
         but could not deliver before a break are not sent again.
         """
-        resume = ResumeState(with_session_id(config) if self.sticky else config, max_attempts=max_attempts,
-                             backoff_s=backoff_s, started_timeout_s=started_timeout_s)
-        source = iter(inputs)
-        lock = threading.Lock()
-
-        def stream(gate: _Gate | None) -> Iterator[pb.ClientMessage]:
-            yield resume.first_message()
-            after = None
-            if gate is not None:  # a resume: wait for the server's resend point
-                if not gate.ready.wait(resume.started_timeout_s):
-                    gate.timed_out = True
-                    gate.has_call.wait()
-                    assert gate.call is not None
-                    gate.call.cancel()  # not a half-close: that would end the session
-                    return
-                if gate.after is None:  # the call ended before its SessionStarted
-                    return
-                after = gate.after
-            i = migrations = 0
-            while True:
-                with lock:  # the request thread of a broken call may still be pulling
-                    if i == len(resume.sent):
-                        got = next(source, None)
-                        if got is not None:
-                            resume.sent.append(got)
-                    msg = resume.sent[i] if i < len(resume.sent) else None
-                if msg is None:  # the caller's inputs are exhausted (End is yielded outside the lock)
-                    yield end()
-                    return
-                i += 1
-                migrations += msg.HasField("migrate")
-                again = resume.resend(msg, after, migrations)
-                if again is not None:
-                    yield again
-
-        gate: _Gate | None = None
+        flow = self.resume_flow(config, max_attempts, backoff_s, started_timeout_s)
+        source, lock = iter(inputs), threading.Lock()
         while True:
-            call = self.stub.Session(stream(gate), metadata=session_metadata(self.options, resume.config))
-            if gate is not None:
-                gate.call = call
-                gate.has_call.set()
+            stream = flow.open_stream(wake=(gate := _Gate()).ready.set)
             try:
-                try:
-                    for out in call:
-                        if out.HasField("started"):
-                            after = resume.on_started(out.started)
-                            if gate is not None:
-                                gate.after = after
-                                gate.ready.set()
-                        if resume.fresh(out):
-                            yield out
-                finally:
-                    call.cancel()
-                    if gate is not None:
-                        gate.ready.set()  # release a request thread still waiting
+                yield from self._call(stream.requests, flow.metadata, source, lock, gate, stream.received)
                 return
             except grpc.RpcError as exc:
-                if gate is not None and gate.timed_out:
-                    assert resume.started is not None
-                    raise ResumeTimeoutError(resume.started.session_id, resume.started_timeout_s) from exc
-                code, details = (exc.code(), exc.details()) if isinstance(exc, grpc.Call) else (None, None)
-                wait_s = resume.on_break(code, details)
-                if wait_s is None:
-                    raise
-                logger.warning("stream broke (%s); resuming session %s (attempt %d)", code,
-                               resume.started.session_id if resume.started else "", resume.attempt)
-                time.sleep(wait_s)
-                gate = _Gate()
+                time.sleep(stream.broke(exc))
+
+    def _call(self, steps: RequestSteps, metadata: Metadata, source: Iterator[pb.ClientMessage],
+              lock: threading.Lock, gate: _Gate, keep: Keep | None = None) -> Iterator[pb.ServerMessage]:
+        """One ``Session`` call: its requests performed from ``steps``, its server messages
+        (those ``keep`` keeps); the call is cancelled when it ends or is left."""
+        with gate.open(self.stub.Session(_requests(steps, source, lock, gate), metadata=metadata)) as call:
+            for out in call:
+                if keep is None or keep(out):
+                    yield out
 
     def score_utterance(self, text: str, *, bundle_name: str = "", bundle_version: int = 0) -> float:
         """P(help) of ``text`` under the server's (or the named) bundle."""
-        resp = self.stub.ScoreUtterance(
-            pb.ScoreUtteranceRequest(text=text, bundle_name=bundle_name, bundle_version=bundle_version),
-            metadata=self.options.metadata(),
-        )
+        resp = self.stub.ScoreUtterance(self.score_request(text, bundle_name, bundle_version),
+                                        metadata=self.metadata())
         return float(resp.p_help)
 
     def get_session_state(self, session_id: str, resume_token: str) -> pb.GetSessionStateResponse:
-        resp: pb.GetSessionStateResponse = self.stub.GetSessionState(
-            pb.GetSessionStateRequest(session_id=session_id, resume_token=resume_token),
-            metadata=self.options.metadata(),
-        )
+        resp: pb.GetSessionStateResponse = self.stub.GetSessionState(self.state_request(session_id, resume_token),
+                                                                     metadata=self.metadata())
         return resp
