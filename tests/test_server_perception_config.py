@@ -52,7 +52,8 @@ def test_a_server_started_with_another_recogniser_transcribes_with_it(engine: Ne
     stage = AudioStage(PerceptionOptions(), engine.vocabulary)
     whisper = [u.text for u in stage.feed(0.0, 16000, 1, speech) + stage.finish()]
     assert whisper and any(c in "".join(whisper) for c in ",.?!") and any(t != t.lower() for t in whisper)
-    with RunningServer(metrics_port=None, warm_up_perception=False, asr_backend="pocketsphinx") as server, \
+    with RunningServer(metrics_port=None, warm_up_perception=False,
+                       perception=PerceptionOptions(asr_backend="pocketsphinx")) as server, \
             server.client() as c:
         out = run_session(c, m.session_config(lateness_budget_s=0.5, backpressure=True),
                           [m.audio_chunk(0.0, speech), *[m.gaze_sample(i / 10, 0.0, 0.3) for i in range(61)]])

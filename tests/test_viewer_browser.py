@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import pytest
 from helpcue.viewer.layout import P_NEED_COLOR
+from helpcue.viewer.live import ViewerOptions
 from helpcue.viewer.rerun_app import free_port
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
@@ -99,7 +100,7 @@ def test_the_web_viewer_shows_a_live_session(default_bundle_dir: object, tmp_pat
 
     media = speech_media(tmp_path, [(2.0, "where does this piece go"), (9.0, "can you help me with this please")])
     inputs = list(merge(video_frames(media["clip"], fps=8.0), video_audio(media["clip"])))
-    with RunningServer(viewer=True, viewer_grpc_port=free_port(), viewer_web_port=free_port(),
+    with RunningServer(viewer=ViewerOptions(grpc_port=free_port(), web_port=free_port()),
                        idle_timeout_s=600) as server:
         assert server.server is not None and server.server.viewer is not None
         url = server.server.viewer.web_url

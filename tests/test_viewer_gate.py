@@ -20,6 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from helpcue.viewer.live import ViewerOptions
 from helpcue_client import messages as m
 from server_testing import RunningServer, estimates_of, run_session
 
@@ -48,8 +49,8 @@ print(len(got))
 
 @pytest.fixture(scope="module")
 def server(default_bundle_dir: object) -> Iterator[RunningServer]:
-    with RunningServer(metrics_port=None, warm_up_perception=False, viewer=True, viewer_grpc_port=0,
-                       viewer_web_port=0) as s:
+    with RunningServer(metrics_port=None, warm_up_perception=False,
+                       viewer=ViewerOptions(grpc_port=0, web_port=0)) as s:
         yield s
 
 

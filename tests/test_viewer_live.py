@@ -17,6 +17,7 @@ from helpcue.engine import NeedEngine
 from helpcue.fusion import LEVEL_NAMES, MODALITIES
 from helpcue.scoring import ScoreOptions, parse_input, score_input
 from helpcue.viewer import layout
+from helpcue.viewer.live import ViewerOptions
 from helpcue.viewer.rerun_app import free_port
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb
@@ -54,8 +55,8 @@ def live(default_bundle_dir: object, tmp_path_factory: pytest.TempPathFactory) -
     inputs = list(merge(video_frames(media["clip"], fps=FPS), video_audio(media["clip"]), [m.robot_speech(*ROBOT)]))
     config = m.session_config(session_id=SESSION, outputs=["estimate", "transcript"], backpressure=True,
                               center_offset_x_rad=CENTER[0], center_offset_y_rad=CENTER[1], record=True)
-    with RunningServer(viewer=True, viewer_grpc_port=free_port(), viewer_web_port=free_port(),
-                       viewer_rrd_dir=d / "rrd", viewer_max_fps=MAX_FPS, record_dir=d / "mcap") as server:
+    viewer = ViewerOptions(grpc_port=free_port(), web_port=free_port(), rrd_dir=d / "rrd", max_fps=MAX_FPS)
+    with RunningServer(viewer=viewer, record_dir=d / "mcap") as server:
         with server.client() as c:
             out = run_session(c, config, inputs)
         server.wait_inactive()

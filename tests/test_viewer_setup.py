@@ -141,24 +141,28 @@ def test_score_view_serves_the_web_viewer_until_interrupted(tmp_path: Path, defa
 
 def test_viewer_settings_are_checked() -> None:
     with pytest.raises(ParameterError) as exc:
-        ServerConfig(viewer=True, viewer_host="0.0.0.0")
-    assert exc.value.field == "viewer_host"
-    ServerConfig(viewer=True, viewer_host="0.0.0.0", insecure=True)  # said explicitly
+        ServerConfig(viewer=ViewerOptions(host="0.0.0.0"))
+    assert exc.value.field == "viewer.host"
+    ServerConfig(viewer=ViewerOptions(host="0.0.0.0"), insecure=True)  # said explicitly
     with pytest.raises(ParameterError) as exc:
-        ServerConfig(viewer=True, viewer_grpc_port=9000, viewer_web_port=9000)
-    assert exc.value.field == "viewer_web_port"
+        ServerConfig.from_sources(overrides={"viewer": "true", "viewer_host": "0.0.0.0"})
+    assert exc.value.field == "viewer_host"  # a source's error names the option as it spelled it
+    with pytest.raises(ParameterError) as exc:
+        ViewerOptions(grpc_port=9000, web_port=9000)
+    assert exc.value.field == "viewer.web_port"
     for name, bad in (("viewer_max_fps", "0"), ("viewer_memory_limit_mb", "1"), ("viewer_web_port", "70000")):
         with pytest.raises(ParameterError) as exc:
             ServerConfig.from_sources(overrides={name: bad})
         assert exc.value.field == name
     cfg = ServerConfig.from_sources(env={"HELPCUE_VIEWER": "1", "HELPCUE_VIEWER_SESSIONS": "robot-1, robot-2"})
-    assert cfg.viewer and cfg.viewer_sessions == ("robot-1", "robot-2")
+    assert cfg.viewer is not None and cfg.viewer.sessions == ("robot-1", "robot-2")
+    assert ServerConfig.from_sources(env={"HELPCUE_VIEWER_SESSIONS": "robot-1"}).viewer is None  # not switched on
 
 
 def test_only_the_named_sessions_are_shown(tmp_path: Path, default_bundle_dir: object) -> None:
     gaze = [m.gaze_sample(i / 30, 0.1 * np.sin(i / 10), 0.3) for i in range(90)]  # 3 s at 30 Hz
-    with RunningServer(viewer=True, viewer_grpc_port=free_port(), viewer_web_port=free_port(),
-                       viewer_rrd_dir=tmp_path, viewer_sessions=("watched",)) as server, server.client() as c:
+    viewer = ViewerOptions(grpc_port=free_port(), web_port=free_port(), rrd_dir=tmp_path, sessions=("watched",))
+    with RunningServer(viewer=viewer) as server, server.client() as c:
         shown = run_session(c, m.session_config(session_id="watched"), gaze)
         run_session(c, m.session_config(session_id="other"), gaze)
     assert [p.name for p in tmp_path.iterdir()] == ["watched.rrd"]
@@ -169,7 +173,7 @@ def test_only_the_named_sessions_are_shown(tmp_path: Path, default_bundle_dir: o
 
 
 def test_the_viewer_queue_drops_frames_rather_than_grow(engine: NeedEngine) -> None:
-    viewer = LiveViewer(ViewerOptions(max_fps=1000.0))  # not started: nothing drains the queue
+    viewer = LiveViewer(ViewerOptions(max_fps=120.0))  # not started: nothing drains it; 10 ms apart, all pass
     watch = viewer.watch(SessionInfo.of("s", engine))
     assert watch is not None
     image = np.zeros((4, 4, 3), np.uint8)

@@ -57,7 +57,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from helpcue.audio.asr import SAMPLE_RATE_HZ, AsrOptions, Recognizer, check_audio, check_vocabulary
+from helpcue.audio.asr import SAMPLE_RATE_HZ, AsrBackend, AsrOptions, Recognizer, check_audio, check_vocabulary
 from helpcue.bundle import file_sha256
 from helpcue.errors import BackendError
 
@@ -131,7 +131,7 @@ def looks_like_a_loop(text: str) -> bool:
 class FasterWhisperRecognizer(Recognizer):
     """Whisper (CTranslate2) on CPU, one utterance per call (module docstring)."""
 
-    name = "faster_whisper"
+    name = AsrBackend.FASTER_WHISPER.value
     #: The CTranslate2 model is read-only and queues concurrent calls; each call decodes
     #: with state of its own (the prompt cache holds a pure function of the vocabulary).
     shareable = True

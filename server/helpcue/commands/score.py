@@ -52,6 +52,11 @@ _SHOWN_WARNINGS = 5
 
 
 def add_parser(sub: Any) -> None:
+    from helpcue.perception import PerceptionOptions
+    from helpcue.scoring.options import FOLDER_SPEECH, ScoreOptions
+
+    # The defaults are the options classes' own (one default each: tests/test_config_tree.py).
+    score, perception = ScoreOptions(), PerceptionOptions()
     p: argparse.ArgumentParser = sub.add_parser(
         "score", help="score recordings: need timelines, plots, precision/recall/F1 against labels",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -75,17 +80,17 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--allow-other-bundle", action="store_true",
                    help="replay an MCAP recording with the bundle asked for even when it was recorded with "
                         "another version (or the recorded one is not in the models folder); estimates will differ")
-    p.add_argument("--max-fps", type=float, default=15.0,
+    p.add_argument("--max-fps", type=float, default=score.max_video_fps,
                    help="at most this many video frames per second through vision (0: every frame; "
                         "default: %(default)g)")
-    p.add_argument("--lateness-budget", type=float, default=0.5,
+    p.add_argument("--lateness-budget", type=float, default=score.lateness_budget_s,
                    help="the server's lateness budget (s) used for file inputs; MCAP uses its own "
                         "(default: %(default)g, the server's)")
-    p.add_argument("--vision-models-dir", type=Path, default=None,
+    p.add_argument("--vision-models-dir", type=Path, default=perception.vision_models_dir,
                    help="perception models folder (default: the repository's)")
-    p.add_argument("--asr-backend", choices=BACKENDS, default="faster_whisper",
+    p.add_argument("--asr-backend", choices=BACKENDS, default=perception.asr_backend,
                    help="speech recogniser (default: %(default)s)")
-    p.add_argument("--asr-model-dir", default=None,
+    p.add_argument("--asr-model-dir", default=perception.asr_model_dir,
                    help="ASR model folder (vosk: required; faster_whisper: default tiny.en)")
     for axis, default in (("fx", "frame width"), ("fy", "frame width"), ("cx", "frame centre"),
                           ("cy", "frame centre")):
@@ -99,7 +104,7 @@ def add_parser(sub: Any) -> None:
                         "at (n - 1) / fps")
     p.add_argument("--time-column", default=None, metavar="NAME",
                    help="column of OpenFace CSVs holding each row's time in seconds (instead of timestamp)")
-    p.add_argument("--folder-speech", choices=("audio", "transcript"), default="audio",
+    p.add_argument("--folder-speech", choices=FOLDER_SPEECH, default=score.folder_speech,
                    help="what a recording folder with both speech.wav and transcript.csv is scored from "
                         "(default: %(default)s, through speech recognition, as the server would hear it)")
     p.add_argument("--vocabulary", type=Path, default=None, metavar="FILE",
@@ -182,7 +187,7 @@ def _options(args: argparse.Namespace, bundle_source: str = "", bundle_given: bo
 
     Errors name the command-line flag (``--fx``, ``--asr-model-dir``, ...).
     """
-    from helpcue.audio.asr import AsrOptions
+    from helpcue.audio.asr import AsrOptions, model_dir_problem
     from helpcue.openface import FrameTiming
     from helpcue.perception import PerceptionOptions
     from helpcue.rosbag import BagOptions
@@ -199,8 +204,8 @@ def _options(args: argparse.Namespace, bundle_source: str = "", bundle_given: bo
                          ("--asr-model-dir", args.asr_model_dir)):
         if folder is not None and not Path(folder).is_dir():
             raise ParameterError(f"no such folder: {folder}", field=flag)
-    if args.asr_backend == "vosk" and args.asr_model_dir is None:
-        raise ParameterError("the vosk backend needs a model folder", field="--asr-model-dir")
+    if (problem := model_dir_problem(args.asr_backend, args.asr_model_dir)) is not None:
+        raise ParameterError(problem, field="--asr-model-dir")
     flags = {"camera.fx_px": "--fx", "camera.fy_px": "--fy", "camera.cx_px": "--cx", "camera.cy_px": "--cy",
              "asr.backend": "--asr-backend", "asr.model_dir": "--asr-model-dir",
              "score.max_video_fps": "--max-fps", "score.lateness_budget_s": "--lateness-budget",

@@ -10,21 +10,23 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import dataclasses
 import logging
 import os
 import sys
 from pathlib import Path
 from typing import Any
 
+from helpcue.audio.asr import BACKENDS
 from helpcue.server.config import ServerConfig
 from helpcue.server.logs import configure_logging
 
 __all__ = ["add_parser", "run"]
 
+#: Options whose default depends on the machine (its cores).
+_PER_MACHINE = frozenset({"perception_threads"})
 _HELP = {
-    "host": "address to bind (default 127.0.0.1; any other needs TLS + tokens, or --insecure)",
-    "workers": "server processes behind the one port (SO_REUSEPORT), or 'auto' (one per core); default 1 "
+    "host": "address to bind (default {default}; any other needs TLS + tokens, or --insecure)",
+    "workers": "server processes behind the one port (SO_REUSEPORT), or 'auto' (one per core); default {default} "
                "(docs/deploy.md)",
     "state_store": "redis://HOST:PORT[/DB]: write each session's sealed state there, so that it resumes on another "
                    "server when this one dies (needs --snapshot-keys-file shared by the servers; docs/deploy.md)",
@@ -34,10 +36,10 @@ _HELP = {
     "tokens_file": "bearer tokens: lines 'TOKEN SCOPES [NAME]', scopes robot,admin",
     "insecure": "allow a non-loopback bind without TLS and tokens",
     "warm_up_perception": "load and run the speech recogniser and vision models once before serving "
-                          "(default on; --no-warm-up-perception serves at once and loads them on first use)",
+                          "(default {default}; --no-warm-up-perception serves at once and loads them on first use)",
     "vision_models_dir": "folder of the converted face models (default: perception/ of the models folder)",
-    "asr_backend": "speech recogniser for sessions' audio: faster_whisper (default), vosk (needs --asr-model-dir) "
-                   "or pocketsphinx",
+    "asr_backend": "speech recogniser for sessions' audio: one of {choices} (default {default}; vosk needs "
+                   "--asr-model-dir)",
     "asr_model_dir": "the speech recogniser's model folder (default: the backend's own)",
     "state_file": "keep loaded versions, defaults, history and canaries in this file across restarts",
     "viewer": "stream sessions to a Rerun viewer: the web viewer at http://VIEWER_HOST:VIEWER_WEB_PORT, native "
@@ -63,21 +65,23 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--config", type=Path, help="TOML file with server options ([server] table)")
     p.add_argument("--port-file", type=Path,
                    help="write the bound gRPC, metrics and ops ports here once serving (one a line, 0: none)")
-    for f in dataclasses.fields(ServerConfig):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):  # --name / --no-name; unset: the file, the environment, the default
-            p.add_argument(flag, dest=f.name, action=_Switch, default=None,
-                           help=_HELP.get(f.name, f"see docs/server.md (default {f.default!r})"))
+    # Every flag's default is None (unset: the file, the environment, then the config's own
+    # default, which its help shows): the config classes hold the one default of each.
+    for name in ServerConfig.option_names():
+        flag = "--" + name.replace("_", "-")
+        default = "(per machine)" if name in _PER_MACHINE else repr(ServerConfig.option_default(name))
+        text = _HELP.get(name, "see docs/server.md (default {default})").format(
+            default=default, choices=", ".join(BACKENDS))
+        if ServerConfig.option_type(name) is bool:  # --name / --no-name
+            p.add_argument(flag, dest=name, action=_Switch, default=None, help=text)
         else:
-            default = f.default if f.default is not dataclasses.MISSING else "(per machine)"
-            p.add_argument(flag, dest=f.name, default=None, metavar=f.name.upper(),
-                           help=_HELP.get(f.name, f"see docs/server.md (default {default!r})"))
+            p.add_argument(flag, dest=name, default=None, metavar=name.upper(), help=text)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(ServerConfig)
-                 if getattr(args, f.name, None) is not None}
+    overrides = {name: getattr(args, name) for name in ServerConfig.option_names()
+                 if getattr(args, name, None) is not None}
     env = dict(os.environ)
     from helpcue.server.workers import resolve_workers
 
@@ -86,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     if env.get("HELPCUE_WORKERS", "").strip().lower() == "auto":
         env["HELPCUE_WORKERS"] = str(resolve_workers("auto"))
     config = ServerConfig.from_sources(file=args.config, env=env, overrides=overrides)
-    if config.viewer:  # before the models load: a missing viewer is one message, at once
+    if config.viewer is not None:  # before the models load: a missing viewer is one message, at once
         from helpcue.viewer.rerun_app import require_rerun
 
         require_rerun()

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from helpcue.audio.asr import BACKENDS, AsrOptions, create_recognizer
+from helpcue.audio.asr import BACKENDS, DEFAULT_ASR_BACKEND, AsrOptions, create_recognizer
 from helpcue.audio.transcriber import transcribe_file
 from helpcue.audio.vad import VadOptions
 from helpcue.vocabulary import MAX_SESSION_ENTRIES, Vocabulary, read_vocabulary_file
@@ -30,7 +30,7 @@ def add_parser(sub: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("path", help="wav, flac, mp4 (or any file ffmpeg reads)")
-    p.add_argument("--backend", choices=BACKENDS, default="faster_whisper", help="speech recogniser")
+    p.add_argument("--backend", choices=BACKENDS, default=DEFAULT_ASR_BACKEND, help="speech recogniser")
     p.add_argument("--model-dir", default=None, help="model folder (required for vosk)")
     p.add_argument("--vocabulary", type=Path, default=None, metavar="FILE",
                    help="task vocabulary: one word or phrase a line (docs/perception.md)")

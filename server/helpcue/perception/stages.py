@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
+from helpcue.audio.asr import DEFAULT_ASR_BACKEND, AsrOptions, model_dir_problem
 from helpcue.errors import BackendError, HelpcueError, InputError, ParameterError
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.observer import SessionWatch
@@ -41,20 +42,21 @@ class PerceptionOptions:
     and ``helpcue score`` (``ScoreOptions.perception``) each carry one."""
 
     vision_models_dir: Path | None = None
-    asr_backend: str = "faster_whisper"
+    #: One of :class:`~helpcue.audio.asr.AsrBackend`.
+    asr_backend: str = DEFAULT_ASR_BACKEND
+    #: The recogniser's model folder; None: the backend's own (faster_whisper: the pinned
+    #: tiny.en; vosk needs one).
     asr_model_dir: str | None = None
     #: Recognitions the shared recogniser runs at once (:attr:`~helpcue.audio.asr.AsrOptions.workers`;
     #: the server: its ASR threads, those kept for real-time sessions included).
     asr_workers: int = 1
 
     def __post_init__(self) -> None:
-        """The recogniser's own checks (fields ``asr.backend``, ``asr.model_dir``), and vosk
-        needs a model folder (no English vosk model ships with a package)."""
-        from helpcue.audio.asr import AsrOptions
-
+        """The recogniser's own checks (fields ``asr.backend``, ``asr.model_dir``), and the
+        backend's model folder rule (:func:`~helpcue.audio.asr.model_dir_problem`)."""
         AsrOptions(backend=self.asr_backend, model_dir=self.asr_model_dir, workers=self.asr_workers)
-        if self.asr_backend == "vosk" and self.asr_model_dir is None:
-            raise ParameterError("the vosk backend needs a model folder", field="asr.model_dir")
+        if (problem := model_dir_problem(self.asr_backend, self.asr_model_dir)) is not None:
+            raise ParameterError(problem, field="asr.model_dir")
 
 
 @dataclass(frozen=True, slots=True)

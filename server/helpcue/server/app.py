@@ -29,6 +29,7 @@ before the server reports SERVING and stopped after the last session closed.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import errno
 import gc
 import logging
@@ -209,18 +210,15 @@ class HelpcueServer:
                                       interval_s=config.checkpoint_interval_s, max_bytes=config.max_checkpoint_bytes,
                                       snapshot_ttl_s=config.snapshot_ttl_s, metrics=self.metrics)
         self.viewer: Any = None
-        if config.viewer:
-            from helpcue.viewer.live import LiveViewer, ViewerOptions, isolation_problem
+        if config.viewer is not None:
+            from helpcue.viewer.live import LiveViewer, isolation_problem
 
             isolate = not (config.insecure and isolation_problem() is not None)
             if not isolate:
                 logger.warning("viewer: no user namespaces here (--insecure): its gRPC port takes writes from any "
                                "local user")
-            self.viewer = LiveViewer(ViewerOptions(
-                host=config.viewer_host, grpc_port=config.viewer_grpc_port, web_port=config.viewer_web_port,
-                sessions=config.viewer_sessions, max_fps=config.viewer_max_fps,
-                max_gaze_hz=config.viewer_max_gaze_hz, server_memory_limit_mb=config.viewer_memory_limit_mb,
-                rrd_dir=config.viewer_rrd_dir, any_user=config.viewer_host not in LOOPBACK_HOSTS, isolate=isolate))
+            self.viewer = LiveViewer(dataclasses.replace(
+                config.viewer, any_user=config.viewer.host not in LOOPBACK_HOSTS, isolate=isolate))
         self.registry = SessionRegistry(
             config, models.engines, metrics=self.metrics, engine_pool=self.engine_pool,
             perception_pool=self.perception_pool, asr_pool=self.asr_pool, vad_pool=self.vad_pool,

@@ -1,10 +1,21 @@
-"""The server's configuration: one frozen, keyword-only dataclass, built once in ``main()``.
+"""The server's configuration: one frozen, keyword-only tree, built once in ``main()``.
 
-Sources, later ones win: the defaults below < a TOML file (``--config``, keys of the
-``[server]`` table or top level) < environment variables ``HELPCUE_<FIELD>`` (e.g.
-``HELPCUE_MAX_SESSIONS=64``) < command-line flags. Every limit is a field here with its
-unit in the name; ``docs/server.md`` lists them. A bad value is a
-:class:`~helpcue.errors.ParameterError` naming the field.
+:class:`ServerConfig` holds the server's own fields and two sections that are the very
+options their stages take, each default written once, on its class:
+``perception`` (:class:`~helpcue.perception.PerceptionOptions`, the same settings as
+``helpcue score``'s) and ``viewer`` (:class:`~helpcue.viewer.live.ViewerOptions`; None: no
+viewer). Every class checks itself on construction.
+
+Sources, later ones win: the defaults < a TOML file (``--config``, keys of the ``[server]``
+table or top level) < environment variables ``HELPCUE_<OPTION>`` (e.g.
+``HELPCUE_MAX_SESSIONS=64``) < command-line flags. Each source names an option by one
+flat name (:meth:`ServerConfig.option_names`): a field of the server's own, or a section's
+field by its flat name in :data:`SECTION_OPTIONS` (``asr_backend``, ``viewer_host``), with
+``viewer`` the switch that turns the viewer section on. A TOML file may also give a section
+as a table (``[server.perception]``, ``[server.viewer]``, which turns the viewer on) with
+the section's field names. Every limit is a field with its unit in the name;
+``docs/server.md`` lists them. A bad value is a :class:`~helpcue.errors.ParameterError`
+naming the option as the source spelled it.
 """
 
 from __future__ import annotations
@@ -26,9 +37,10 @@ from helpcue.perception import PerceptionOptions
 from helpcue.server.state_store import check_store_url
 from helpcue.session import MAX_PENDING_UTTERANCES, MAX_SNAPSHOT_PENDING_GAZE
 from helpcue.snapshots import MAX_SNAPSHOT_BYTES
+from helpcue.viewer.live import ViewerOptions
 
-__all__ = ["ENV_PREFIX", "LOOPBACK_HOSTS", "SNAPSHOT_BASE_BYTES", "SNAPSHOT_ENVELOPE_BYTES", "SNAPSHOT_GAZE_ROW_BYTES",
-           "SNAPSHOT_UTTERANCE_ROW_BYTES", "ServerConfig"]
+__all__ = ["ENV_PREFIX", "LOOPBACK_HOSTS", "SECTION_OPTIONS", "SNAPSHOT_BASE_BYTES", "SNAPSHOT_ENVELOPE_BYTES",
+           "SNAPSHOT_GAZE_ROW_BYTES", "SNAPSHOT_UTTERANCE_ROW_BYTES", "ServerConfig"]
 
 ENV_PREFIX = "HELPCUE_"
 _LOOPBACK = ("127.0.0.1", "::1", "localhost", "[::1]")
@@ -53,6 +65,35 @@ SNAPSHOT_ENVELOPE_BYTES = 4096
 
 def _default_threads() -> int:
     return max(1, min(4, os.cpu_count() or 1))
+
+
+#: The sections of :class:`ServerConfig`: field name → the options class it holds.
+_SECTIONS: dict[str, type[Any]] = {"perception": PerceptionOptions, "viewer": ViewerOptions}
+
+#: The flat names (flags ``--NAME``, ``HELPCUE_NAME``, keys of ``[server]``) of the sections'
+#: fields a user sets: flat name → (section, field). The others are the server's to set
+#: (``perception.asr_workers`` from the thread counts; ``viewer.isolate``, ``viewer.any_user``
+#: from the host and ``insecure``).
+SECTION_OPTIONS: Mapping[str, tuple[str, str]] = types.MappingProxyType({
+    "vision_models_dir": ("perception", "vision_models_dir"),
+    "asr_backend": ("perception", "asr_backend"),
+    "asr_model_dir": ("perception", "asr_model_dir"),
+    "viewer_host": ("viewer", "host"),
+    "viewer_grpc_port": ("viewer", "grpc_port"),
+    "viewer_web_port": ("viewer", "web_port"),
+    "viewer_sessions": ("viewer", "sessions"),
+    "viewer_max_fps": ("viewer", "max_fps"),
+    "viewer_max_gaze_hz": ("viewer", "max_gaze_hz"),
+    "viewer_memory_limit_mb": ("viewer", "server_memory_limit_mb"),
+    "viewer_rrd_dir": ("viewer", "rrd_dir"),
+})
+#: A section field's error names it as ``section.field`` (the recogniser's as ``asr.*``);
+#: a source's error names the flat option instead.
+_FLAT_OF = {f"{section}.{name}": flat for flat, (section, name) in SECTION_OPTIONS.items()} | {
+    "asr.backend": "asr_backend", "asr.model_dir": "asr_model_dir"}
+#: Flat options read as another type than their field's: a model folder is a path (``~``
+#: expanded), kept as a string by the recogniser's options.
+_FLAT_TYPES: dict[str, Any] = {"asr_model_dir": Path | None}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -155,14 +196,10 @@ class ServerConfig:
     batch_window_ms: float = 2.0
     #: Load the speech recogniser and vision models before reporting SERVING.
     warm_up_perception: bool = True
-    # -- perception (:attr:`perception`; the same settings as ``helpcue score``'s)
-    #: Folder of the converted face models; None: ``perception/`` of the models folder.
-    vision_models_dir: Path | None = None
-    #: Speech recogniser of sessions that send audio: faster_whisper, vosk (needs
-    #: asr_model_dir) or pocketsphinx (docs/perception.md).
-    asr_backend: str = "faster_whisper"
-    #: The recogniser's model folder; None: the backend's own (faster_whisper: the pinned tiny.en).
-    asr_model_dir: Path | None = None
+    # -- perception: the settings every session's frame and audio stages use, the same as
+    # ``helpcue score``'s (options vision_models_dir, asr_backend, asr_model_dir;
+    # docs/perception.md). Its asr_workers is set here: asr_threads + realtime_threads.
+    perception: PerceptionOptions = dataclasses.field(default_factory=PerceptionOptions)
     # -- threads
     perception_threads: int = dataclasses.field(default_factory=_default_threads)
     asr_threads: int = 1
@@ -205,25 +242,19 @@ class ServerConfig:
     # -- logs
     log_format: Literal["text", "json"] = "text"
     # -- viewer (docs/viewer.md; needs the viewer extra)
-    #: Stream sessions to a Rerun viewer: the web viewer and a gRPC port for native viewers.
-    viewer: bool = False
-    viewer_host: str = "127.0.0.1"
-    viewer_grpc_port: int = 9876
-    viewer_web_port: int = 9090
-    #: Session ids shown in the viewer; empty: every session.
-    viewer_sessions: tuple[str, ...] = ()
-    #: Frames per second (of originating time) of each session shown; gaze samples likewise.
-    viewer_max_fps: float = 5.0
-    viewer_max_gaze_hz: float = 10.0
-    #: Data the viewer keeps for viewers that connect late (oldest dropped first).
-    viewer_memory_limit_mb: int = 512
-    #: Also write each shown session to ``<dir>/<session_id>.rrd``.
-    viewer_rrd_dir: Path | None = None
+    #: Stream sessions to a Rerun viewer (the web viewer and a gRPC port for native
+    #: viewers), served and showing as these options say; None (the default): no viewer.
+    #: Options ``viewer`` (the switch) and ``viewer_*``.
+    viewer: ViewerOptions | None = None
 
     def __post_init__(self) -> None:
+        for name, cls in _SECTIONS.items():
+            value = getattr(self, name)
+            if not isinstance(value, cls) and not (name == "viewer" and value is None):
+                raise ParameterError(f"expected {cls.__name__}, got {type(value).__name__}", field=name)
         _int_range(self, "port", 0, 65535)
         _int_range(self, "workers", 1, 256)
-        if self.workers > 1 and self.viewer:
+        if self.workers > 1 and self.viewer is not None:
             raise ParameterError("the viewer runs in one server process: serve it with --workers 1", field="viewer")
         if self.metrics_port is not None:
             _int_range(self, "metrics_port", 0, 65535)
@@ -284,11 +315,6 @@ class ServerConfig:
         _float_range(self, "drain_grace_s", 0.0, 3600.0)
         _float_range(self, "batch_window_ms", 0.0, 100.0)
         _float_range(self, "max_input_gap_s", 1.0, 7 * 24 * 3600.0)
-        _int_range(self, "viewer_grpc_port", 0, 65535)
-        _int_range(self, "viewer_web_port", 0, 65535)
-        _int_range(self, "viewer_memory_limit_mb", 16, 1_000_000)
-        _float_range(self, "viewer_max_fps", 0.1, 120.0)
-        _float_range(self, "viewer_max_gaze_hz", 0.1, 1000.0)
         bound, room = self.snapshot_bound_bytes, self.snapshot_room_bytes
         if bound > room:
             raise ParameterError(
@@ -297,17 +323,13 @@ class ServerConfig:
                 f"but one must fit in {room} bytes (max_message_bytes={self.max_message_bytes} less "
                 f"{SNAPSHOT_ENVELOPE_BYTES} for the seal and the message, and at most {MAX_SNAPSHOT_BYTES}): lower "
                 "them or raise max_message_bytes", field="max_pending_gaze_samples")
-        if self.viewer and self.viewer_grpc_port and self.viewer_grpc_port == self.viewer_web_port:
-            raise ParameterError("the viewer's gRPC and web ports must differ", field="viewer_web_port")
-        if self.viewer and self.viewer_host not in _LOOPBACK and not self.insecure:
+        if self.viewer is not None and self.viewer.host not in _LOOPBACK and not self.insecure:
             raise ParameterError(
-                f"the viewer shows every session it streams to whoever reaches {self.viewer_host!r}, without "
-                "TLS or tokens: bind it to loopback, or say --insecure", field="viewer_host")
-        try:
-            self.perception  # noqa: B018 - built to check it
-        except HelpcueError as exc:
-            names = {"asr.backend": "asr_backend", "asr.model_dir": "asr_model_dir"}
-            raise ParameterError(exc.detail, field=names.get(exc.field, exc.field)) from None
+                f"the viewer shows every session it streams to whoever reaches {self.viewer.host!r}, without "
+                "TLS or tokens: bind it to loopback, or say --insecure", field="viewer.host")
+        asr_workers = self.asr_threads + self.realtime_threads
+        if self.perception.asr_workers != asr_workers:  # the server's to set (one shared recogniser)
+            object.__setattr__(self, "perception", dataclasses.replace(self.perception, asr_workers=asr_workers))
         if not self.bundles:
             raise ParameterError("expected at least one bundle", field="bundles")
         for spec in self.bundles:
@@ -340,13 +362,6 @@ class ServerConfig:
         return min(MAX_SNAPSHOT_BYTES, self.max_message_bytes) - SNAPSHOT_ENVELOPE_BYTES
 
     @property
-    def perception(self) -> PerceptionOptions:
-        """The perception settings every session's frame and audio stages use."""
-        return PerceptionOptions(vision_models_dir=self.vision_models_dir, asr_backend=self.asr_backend,
-                                 asr_model_dir=None if self.asr_model_dir is None else str(self.asr_model_dir),
-                                 asr_workers=self.asr_threads + self.realtime_threads)
-
-    @property
     def is_loopback(self) -> bool:
         return self.host in _LOOPBACK
 
@@ -371,8 +386,74 @@ class ServerConfig:
 
     # ------------------------------------------------------------ sources
     @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(cls))
+    def option_names(cls) -> tuple[str, ...]:
+        """Every option a source can set, by its flat name, in the fields' order: the
+        server's own fields, and in a section's place the section's options
+        (:data:`SECTION_OPTIONS`; the viewer's switch ``viewer`` first)."""
+        names: list[str] = []
+        for f in dataclasses.fields(cls):
+            if f.name in _SECTIONS:
+                names += ["viewer"] if f.name == "viewer" else []
+                names += [flat for flat, (section, _) in SECTION_OPTIONS.items() if section == f.name]
+            else:
+                names.append(f.name)
+        return tuple(names)
+
+    @classmethod
+    def option_default(cls, name: str) -> Any:
+        """The default of option ``name``, read from the class that holds it (a field whose
+        default depends on the machine: its value here)."""
+        if name == "viewer":
+            return False
+        owner: type[Any] = cls
+        field_name = name
+        if name in SECTION_OPTIONS:
+            section, field_name = SECTION_OPTIONS[name]
+            owner = _SECTIONS[section]
+        f = next((f for f in dataclasses.fields(owner) if f.name == field_name), None)
+        if f is None or (owner is cls and field_name in _SECTIONS):
+            raise ParameterError("unknown server option", field=name)
+        if f.default is not dataclasses.MISSING:
+            return f.default
+        if f.default_factory is not dataclasses.MISSING:
+            return f.default_factory()
+        raise ParameterError("option without a default", field=name)  # pragma: no cover - every field has one
+
+    @classmethod
+    def option_type(cls, name: str) -> Any:
+        """The type a source's value of option ``name`` is read as."""
+        if name == "viewer":
+            return bool
+        if name in _FLAT_TYPES:
+            return _FLAT_TYPES[name]
+        if name in SECTION_OPTIONS:
+            section, field_name = SECTION_OPTIONS[name]
+            return typing.get_type_hints(_SECTIONS[section])[field_name]
+        if name in _SECTIONS or name not in {f.name for f in dataclasses.fields(cls)}:
+            raise ParameterError("unknown server option", field=name)
+        return typing.get_type_hints(cls)[name]
+
+    @classmethod
+    def from_options(cls, values: Mapping[str, Any]) -> ServerConfig:
+        """The config of options by flat name, already read as their types; the rest keep
+        their defaults. An error names the option (``viewer_web_port``, not
+        ``viewer.web_port``)."""
+        own: dict[str, Any] = {}
+        sections: dict[str, dict[str, Any]] = {name: {} for name in _SECTIONS}
+        for name, value in values.items():
+            if name in SECTION_OPTIONS:
+                section, field_name = SECTION_OPTIONS[name]
+                sections[section][field_name] = str(value) if isinstance(value, Path) and name in _FLAT_TYPES \
+                    else value
+            elif name != "viewer":
+                own[name] = value
+        try:
+            own["perception"] = PerceptionOptions(**sections["perception"])
+            viewer = ViewerOptions(**sections["viewer"])
+            own["viewer"] = viewer if values.get("viewer") else None
+            return cls(**own)
+        except HelpcueError as exc:
+            raise ParameterError(exc.detail, field=_FLAT_OF.get(exc.field, exc.field)) from None
 
     @classmethod
     def from_sources(
@@ -382,24 +463,28 @@ class ServerConfig:
         env: Mapping[str, str] | None = None,
         overrides: Mapping[str, Any] | None = None,
     ) -> ServerConfig:
-        """Defaults < ``file`` (TOML) < ``env`` (``HELPCUE_*``) < ``overrides`` (parsed flags)."""
+        """Defaults < ``file`` (TOML) < ``env`` (``HELPCUE_*``) < ``overrides`` (parsed flags),
+        each by the options' flat names."""
         values: dict[str, Any] = {}
         if file is not None:
             values.update(read_toml(file))
+        names = cls.option_names()
         if env is not None:
-            for name in cls.field_names():
+            for name in names:
                 key = ENV_PREFIX + name.upper()
                 if key in env:
                     values[name] = _coerce(name, env[key], source=key)
         for name, value in (overrides or {}).items():
-            if name not in cls.field_names():
+            if name not in names:
                 raise ParameterError("unknown server option", field=name)
             values[name] = _coerce(name, value, source=f"--{name.replace('_', '-')}")
-        return cls(**values)
+        return cls.from_options(values)
 
 
 def read_toml(path: Path) -> dict[str, Any]:
-    """The ``[server]`` table (or the top level) of a TOML file, coerced field by field."""
+    """The options of a TOML file's ``[server]`` table (or its top level) by flat name,
+    coerced one by one; a section may be a table of its own (``[server.perception]``,
+    ``[server.viewer]``: the viewer on) keyed by the section's field names."""
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -410,8 +495,18 @@ def read_toml(path: Path) -> dict[str, Any]:
     if not isinstance(table, dict):
         raise ParameterError("expected a [server] table", field="config")
     out: dict[str, Any] = {}
-    known = ServerConfig.field_names()
+    known = ServerConfig.option_names()
     for name, value in table.items():
+        if name in _SECTIONS and isinstance(value, dict):
+            flats = {field_name: flat for flat, (section, field_name) in SECTION_OPTIONS.items() if section == name}
+            for key, item in value.items():
+                if key not in flats:
+                    raise ParameterError(f"unknown option in {path}; expected one of {sorted(flats)}",
+                                         field=f"{name}.{key}")
+                out[flats[key]] = _coerce(flats[key], item, source=f"{path} [{name}]")
+            if name == "viewer":
+                out["viewer"] = True
+            continue
         if name not in known:
             raise ParameterError(f"unknown option in {path}; expected one of {sorted(known)}", field=name)
         out[name] = _coerce(name, value, source=str(path))
@@ -419,8 +514,8 @@ def read_toml(path: Path) -> dict[str, Any]:
 
 
 def _coerce(name: str, value: Any, *, source: str) -> Any:
-    """``value`` (a string from env/flags, or a TOML value) as the field's type."""
-    tp = typing.get_type_hints(ServerConfig)[name]
+    """``value`` (a string from env/flags, or a TOML value) as option ``name``'s type."""
+    tp = ServerConfig.option_type(name)
     optional = False
     if typing.get_origin(tp) in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]

@@ -39,6 +39,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
+from helpcue.errors import ParameterError
 from helpcue.inputs import GazeSample, NeedEstimate, RobotSpeech, Utterance
 from helpcue.observer import SessionInfo
 from helpcue.viewer.gate import listen
@@ -75,8 +76,10 @@ def write_message(out: IO[bytes], items: Sequence[Item]) -> None:
 
 @dataclass(frozen=True, kw_only=True)
 class ViewerOptions:
-    """Where the viewer is served and what it shows: the ``viewer_*`` fields of
-    :class:`~helpcue.server.config.ServerConfig`, which validates them."""
+    """Where the viewer is served and what it shows: the ``viewer`` section of
+    :class:`~helpcue.server.config.ServerConfig` (flags, environment and TOML keys
+    ``viewer_<field>``, ``viewer_memory_limit_mb`` for :attr:`server_memory_limit_mb`).
+    Checked on construction; an error names ``viewer.<field>``."""
 
     host: str = "127.0.0.1"
     #: The viewer server's gRPC port (SDKs and native viewers); 0: a free one.
@@ -97,6 +100,19 @@ class ViewerOptions:
     #: Let every connection through the gate (``host`` off loopback, ``--insecure``: the
     #: far end's user is not known).
     any_user: bool = False
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("grpc_port", 0, 65535), ("web_port", 0, 65535),
+                             ("server_memory_limit_mb", 16, 1_000_000)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ParameterError(f"expected an integer in [{lo}, {hi}], got {v!r}", field=f"viewer.{name}")
+        for name, flo, fhi in (("max_fps", 0.1, 120.0), ("max_gaze_hz", 0.1, 1000.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not flo <= v <= fhi:
+                raise ParameterError(f"expected a number in [{flo}, {fhi}], got {v!r}", field=f"viewer.{name}")
+        if self.grpc_port and self.grpc_port == self.web_port:
+            raise ParameterError("the viewer's gRPC and web ports must differ", field="viewer.web_port")
 
 
 #: How the logger process is put in a user and network namespace of its own (util-linux).
