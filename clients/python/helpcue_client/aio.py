@@ -17,13 +17,14 @@ inputs and waits on an :class:`asyncio.Event`.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterable, AsyncIterator, Callable, Iterable, Iterator, Sequence
+from collections.abc import AsyncIterable, AsyncIterator, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from types import TracebackType
 
 import grpc
 
-from helpcue_client.core import AwaitStarted, Cancel, ClientCore, ConnectOptions, Metadata, Pull, Reply, RequestSteps
+from helpcue_client import core
+from helpcue_client.core import AwaitStarted, Cancel, ClientCore, ConnectOptions, Pull
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
 from helpcue_client.resume import STARTED_TIMEOUT_S
@@ -31,7 +32,6 @@ from helpcue_client.resume import STARTED_TIMEOUT_S
 __all__ = ["AsyncClient"]
 
 _Call = grpc.aio.StreamStreamCall[pb.ClientMessage, pb.ServerMessage]
-Keep = Callable[[pb.ServerMessage], bool]
 _Inputs = Iterable[pb.ClientMessage] | AsyncIterable[pb.ClientMessage]
 
 
@@ -74,10 +74,10 @@ class _Gate:
         self.call.cancel()
 
 
-async def _requests(steps: RequestSteps, source: AsyncIterator[pb.ClientMessage], lock: asyncio.Lock,
+async def _requests(steps: core.RequestSteps, source: AsyncIterator[pb.ClientMessage], lock: asyncio.Lock,
                     gate: _Gate) -> AsyncIterator[pb.ClientMessage]:
     """Performs a stream's request steps (:mod:`helpcue_client.core`) in grpc's request task."""
-    reply: Reply = None
+    reply: core.Reply = None
     while True:
         async with lock:  # a broken call's request task may still be pulling
             step = steps.next(reply)
@@ -147,8 +147,8 @@ class AsyncClient(ClientCore):
                     raise
                 await asyncio.sleep(stream.broke(exc))
 
-    async def _call(self, steps: RequestSteps, metadata: Metadata, source: AsyncIterator[pb.ClientMessage],
-                    lock: asyncio.Lock, gate: _Gate, keep: Keep | None = None) -> AsyncIterator[pb.ServerMessage]:
+    async def _call(self, steps: core.RequestSteps, metadata: core.Metadata, source: AsyncIterator[pb.ClientMessage],
+                    lock: asyncio.Lock, gate: _Gate, keep: core.Keep | None = None) -> AsyncIterator[pb.ServerMessage]:
         """One ``Session`` call, as :meth:`Client._call <helpcue_client.Client._call>`."""
         with gate.open(self.stub.Session(_requests(steps, source, lock, gate), metadata=metadata)) as call:
             async for out in call:

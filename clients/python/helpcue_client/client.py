@@ -23,34 +23,20 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
+from collections.abc import Generator, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from types import TracebackType
 from typing import Protocol
 
 import grpc
 
-from helpcue_client.core import (
-    AwaitStarted,
-    Cancel,
-    ClientCore,
-    ConnectOptions,
-    Metadata,
-    Pull,
-    Reply,
-    RequestSteps,
-    channel_args,
-    session_metadata,
-)
+from helpcue_client import core
+from helpcue_client.core import AwaitStarted, Cancel, ClientCore, ConnectOptions, Pull, channel_args, session_metadata
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
 from helpcue_client.resume import STARTED_TIMEOUT_S
 
-#: Which server messages of a call go to the caller.
-Keep = Callable[[pb.ServerMessage], bool]
-
 __all__ = ["Client", "ConnectOptions", "channel_args", "session_metadata"]
-
 
 
 class _Call(Protocol):
@@ -87,10 +73,10 @@ class _Gate:
         self.call.cancel()
 
 
-def _requests(steps: RequestSteps, source: Iterator[pb.ClientMessage], lock: threading.Lock,
+def _requests(steps: core.RequestSteps, source: Iterator[pb.ClientMessage], lock: threading.Lock,
               gate: _Gate) -> Iterator[pb.ClientMessage]:
     """Performs a stream's request steps (:mod:`helpcue_client.core`) in grpc's request thread."""
-    reply: Reply = None
+    reply: core.Reply = None
     while True:
         with lock:  # the request thread of a broken call may still be pulling
             step = steps.next(reply)
@@ -164,8 +150,8 @@ class Client(ClientCore):
             except grpc.RpcError as exc:
                 time.sleep(stream.broke(exc))
 
-    def _call(self, steps: RequestSteps, metadata: Metadata, source: Iterator[pb.ClientMessage],
-              lock: threading.Lock, gate: _Gate, keep: Keep | None = None) -> Iterator[pb.ServerMessage]:
+    def _call(self, steps: core.RequestSteps, metadata: core.Metadata, source: Iterator[pb.ClientMessage],
+              lock: threading.Lock, gate: _Gate, keep: core.Keep | None = None) -> Iterator[pb.ServerMessage]:
         """One ``Session`` call: its requests performed from ``steps``, its server messages
         (those ``keep`` keeps); the call is cancelled when it ends or is left."""
         with gate.open(self.stub.Session(_requests(steps, source, lock, gate), metadata=metadata)) as call:

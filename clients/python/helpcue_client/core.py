@@ -59,13 +59,15 @@ from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.resume import STARTED_TIMEOUT_S, ResendPoint, ResumeState, ResumeTimeoutError
 from helpcue_client.targets import SESSION_ID_HEADER, channel_target, parse_targets, with_session_id
 
-__all__ = ["CANCEL", "PULL", "AwaitStarted", "Cancel", "ClientCore", "ConnectOptions", "Metadata", "Pull", "Reply",
-           "RequestSteps", "ResumeFlow", "Step", "Stream", "channel_args", "session_metadata", "status_of"]
+__all__ = ["CANCEL", "PULL", "AwaitStarted", "Cancel", "ClientCore", "ConnectOptions", "Keep", "Metadata", "Pull",
+           "Reply", "RequestSteps", "ResumeFlow", "Step", "Stream", "channel_args", "session_metadata", "status_of"]
 
 logger = logging.getLogger(__name__)
 
 #: A call's metadata.
 Metadata = tuple[tuple[str, str], ...]
+#: Which of a call's server messages go to the caller (:meth:`Stream.received`).
+Keep = Callable[[pb.ServerMessage], bool]
 
 
 @dataclass(frozen=True, kw_only=True)
