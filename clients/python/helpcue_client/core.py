@@ -25,24 +25,16 @@ channel and the calls, pulls the caller's inputs, waits and sleeps in its own wa
   stream or what to raise (:meth:`Stream.broke`). The rules are
   :mod:`helpcue_client.resume`'s.
 
-A transport's whole resume loop (the blocking one; the asyncio one differs only in
-``async``/``await``)::
+A transport's resume loop (``session_with_resume`` of either client) is then, per
+stream: :meth:`ResumeFlow.open_stream` with a wake for its waiting request side; one call
+whose requests perform the stream's :attr:`Stream.requests` and whose server messages
+pass through :meth:`Stream.received`; on success, return; on failure, sleep for what
+:meth:`Stream.broke` returns (it raises when the session is not to be resumed) and go on.
 
-    flow = self.resume_flow(config, ...)
-    while True:
-        gate = _Gate()
-        stream = flow.open_stream(wake=gate.ready.set)
-        try:
-            with gate.open(self.stub.Session(_requests(stream.requests, ...), metadata=flow.metadata)) as call:
-                for out in call:
-                    if stream.received(out):
-                        yield out
-            return
-        except grpc.RpcError as exc:
-            time.sleep(stream.broke(exc))   # raises when the session is not to be resumed
-
-Nothing here opens a socket, starts a thread, sleeps or reads a clock: the core is
-tested by feeding it replies and server messages (tests/test_client_core.py).
+Nothing here opens a socket, starts a thread, waits or reads a clock (the one I/O left is
+:class:`ClientCore`'s, once, when a client is made: reading the TLS files and resolving
+the host names of several targets). The core is tested by feeding it replies and server
+messages (tests/test_client_core.py).
 """
 
 from __future__ import annotations
