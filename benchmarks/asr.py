@@ -51,8 +51,9 @@ for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ.setdefault(var, "1")
 
 import numpy as np  # noqa: E402
-from helpcue.audio.asr import AsrOptions, Recognizer, create_recognizer  # noqa: E402
+from helpcue.audio.asr import AsrOptions, Recognizer  # noqa: E402
 from helpcue.audio.pcm import decode_file, pcm16_to_float, resample  # noqa: E402
+from helpcue.audio.recognizers import create_recognizer  # noqa: E402
 from helpcue.audio.transcriber import StreamingTranscriber  # noqa: E402
 from helpcue.audio.vad import StreamingVad, VadOptions  # noqa: E402
 from helpcue.audio.word_error_rate import corpus_wer  # noqa: E402

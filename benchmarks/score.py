@@ -110,7 +110,7 @@ def _speech_clip(work: Path) -> Path:
 
 
 def video_audio(engine: NeedEngine, work: Path, repeats: int) -> dict[str, Any]:
-    from helpcue.audio.asr import create_recognizer
+    from helpcue.audio.recognizers import create_recognizer
     from helpcue.vision.pipeline import FaceGazePipeline
 
     clip = _speech_clip(work)

@@ -10,8 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpcue.audio.asr import BACKENDS, AsrOptions, Recognizer, create_recognizer, recognizer_class
+from helpcue.audio.asr import BACKENDS, AsrOptions, Recognizer
 from helpcue.audio.pcm import decode_file, pcm16_to_float, resample
+from helpcue.audio.recognizers import create_recognizer, recognizer_class
 from helpcue.audio.transcriber import StreamingTranscriber, transcribe_file
 from helpcue.audio.whisper import default_whisper_model_dir, verify_model_dir
 from helpcue.audio.word_error_rate import corpus_wer, normalize_transcript, word_error_rate

@@ -8,7 +8,8 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from helpcue.audio.asr import AsrOptions, Recognizer, create_recognizer
+from helpcue.audio.asr import AsrOptions, Recognizer
+from helpcue.audio.recognizers import create_recognizer
 from helpcue.audio.transcriber import StreamingTranscriber, transcribe_file
 from helpcue.audio.word_error_rate import normalize_transcript, word_error_rate
 from helpcue.cli import main

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from helpcue.audio.asr import create_recognizer
+from helpcue.audio.recognizers import create_recognizer
 from helpcue.audio.transcriber import StreamingTranscriber
 from helpcue.audio.word_error_rate import word_error_rate
 from helpcue.engine import NeedEngine

@@ -8,9 +8,11 @@ pieces and reports ``partial()`` text before ``finish()``.
 ``shareable`` says whether one recogniser may serve many streams of utterances at once
 (sessions, threads): True only when a call's text depends on its own audio and vocabulary
 alone and streams cannot end or disturb each other. A caller shares a shareable recogniser
-and builds one per stream of utterances otherwise (:func:`recognizer_class` tells which
-before building one). faster-whisper and vosk are shareable (their models are read-only;
-each call or stream decodes with state of its own); pocketsphinx is not.
+and builds one per stream of utterances otherwise
+(:func:`helpcue.audio.recognizers.recognizer_class` tells which before building one, and
+:func:`~helpcue.audio.recognizers.create_recognizer` builds one). faster-whisper and vosk
+are shareable (their models are read-only; each call or stream decodes with state of its
+own); pocketsphinx is not.
 
 ``vocabulary`` is the task vocabulary (:mod:`helpcue.vocabulary`: the session's words,
 then the bundle's), entries checked by :func:`check_vocabulary`. What each backend does
@@ -65,9 +67,7 @@ __all__ = [
     "Recognizer",
     "RecognizerStream",
     "check_vocabulary",
-    "create_recognizer",
     "model_dir_problem",
-    "recognizer_class",
 ]
 
 logger = logging.getLogger(__name__)
@@ -77,8 +77,8 @@ SAMPLE_RATE_HZ = 16000
 
 class AsrBackend(StrEnum):
     """The speech recognisers, by the name options, flags and files use (one registry:
-    :func:`recognizer_class` maps each to its class, :func:`model_dir_problem` says what
-    model folder each needs)."""
+    :func:`helpcue.audio.recognizers.recognizer_class` maps each to its class,
+    :func:`model_dir_problem` says what model folder each needs)."""
 
     FASTER_WHISPER = "faster_whisper"
     VOSK = "vosk"
@@ -387,31 +387,6 @@ class PocketsphinxRecognizer(Recognizer):
         s = self.stream(vocabulary=vocabulary)
         s.accept(audio_16k)
         return s.finish()
-
-
-def recognizer_class(backend: str) -> type[Recognizer]:
-    """The recogniser class of ``backend`` (one of :data:`BACKENDS`), for its class
-    attributes (``shareable``, ``supports_streaming``) before one is built. Imports no
-    backend package."""
-    from helpcue.audio.whisper import FasterWhisperRecognizer
-
-    classes: dict[str, type[Recognizer]] = {
-        AsrBackend.FASTER_WHISPER: FasterWhisperRecognizer,
-        AsrBackend.VOSK: VoskRecognizer,
-        AsrBackend.POCKETSPHINX: PocketsphinxRecognizer,
-    }
-    if backend not in classes:
-        raise ParameterError(f"unknown backend {backend!r}; expected one of {', '.join(BACKENDS)}",
-                             field="asr.backend")
-    return classes[backend]
-
-
-def create_recognizer(options: AsrOptions | None = None) -> Recognizer:
-    """Build the recognizer ``options`` describe (models are loaded once per process)."""
-    o = options or AsrOptions()
-    rec = recognizer_class(o.backend)(o)
-    logger.debug("recognizer %s ready", rec.name)
-    return rec
 
 
 def real_time_factor(seconds_compute: float, n_samples: int) -> float:

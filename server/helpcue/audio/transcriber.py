@@ -36,8 +36,9 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from helpcue.audio.asr import Recognizer, RecognizerStream, check_vocabulary, create_recognizer
+from helpcue.audio.asr import Recognizer, RecognizerStream, check_vocabulary
 from helpcue.audio.pcm import TARGET_RATE_HZ, PcmStream, decode_file
+from helpcue.audio.recognizers import create_recognizer
 from helpcue.audio.vad import SpeechSegment, StreamingVad, VadOptions
 from helpcue.errors import InputError, OrderError
 from helpcue.inputs import MAX_TEXT_CHARS, Utterance, check_time

@@ -16,7 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from helpcue.audio.asr import BACKENDS, DEFAULT_ASR_BACKEND, AsrOptions, create_recognizer
+from helpcue.audio.asr import BACKENDS, DEFAULT_ASR_BACKEND, AsrOptions
+from helpcue.audio.recognizers import create_recognizer
 from helpcue.audio.transcriber import transcribe_file
 from helpcue.audio.vad import VadOptions
 from helpcue.vocabulary import MAX_SESSION_ENTRIES, Vocabulary, read_vocabulary_file

@@ -238,7 +238,7 @@ class AudioStage:
     def _shareable(backend: str) -> bool:
         """Whether ``backend``'s recogniser may serve every session (its ``shareable``)."""
         try:
-            from helpcue.audio.asr import recognizer_class
+            from helpcue.audio.recognizers import recognizer_class
 
             return recognizer_class(backend).shareable
         except ImportError as exc:
@@ -247,7 +247,8 @@ class AudioStage:
     @staticmethod
     def _load(key: tuple[str, str | None, int]) -> Any:
         try:
-            from helpcue.audio.asr import AsrOptions, create_recognizer
+            from helpcue.audio.asr import AsrOptions
+            from helpcue.audio.recognizers import create_recognizer
 
             return create_recognizer(AsrOptions(backend=key[0], model_dir=key[1], workers=key[2]))
         except ImportError as exc:
