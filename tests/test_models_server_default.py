@@ -145,7 +145,7 @@ def test_a_format_1_state_file_still_starts(repo: Path, tmp_path: Path) -> None:
                                                                    "default": 1, "history": []}}}))
     reg = ModelRegistry.from_config(_config(repo, state))
     try:
-        assert reg.server_default() == ("default", 1) and (BUNDLE, 1) in reg.engines
+        assert reg.server.current() == ("default", 1) and (BUNDLE, 1) in reg.engines
         assert json.loads(state.read_text())["server"]["default_bundle"] == "default"  # rewritten as format 2
     finally:
         reg.close()

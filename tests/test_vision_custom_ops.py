@@ -199,19 +199,19 @@ def test_transform_tensor_bilinear_zeroes_samples_outside(tflite_bytes: bytes, t
             self.nodes: list[onnx.NodeProto] = []
             self.inits: list[onnx.TensorProto] = []
 
-        def _node(self, op: str, inputs: list[str], base: str, **attrs: Any) -> str:
+        def node(self, op: str, inputs: list[str], base: str, **attrs: Any) -> str:
             out = f"{base}_{len(self.nodes)}"
             self.nodes.append(helper.make_node(op, inputs, [out], **attrs))
             return out
 
-        def _init(self, arr: np.ndarray, base: str) -> str:
+        def initializer(self, arr: np.ndarray, base: str) -> str:
             name = f"{base}_c{len(self.inits)}"
             self.inits.append(numpy_helper.from_array(np.ascontiguousarray(arr), name))
             return name
 
     b = Builder()
     out = transform_tensor_bilinear(b, "x", "m", in_hw=(x.shape[1], x.shape[2]), out_hw=(16, 16))
-    nhwc = b._node("Transpose", [out], "nhwc", perm=[0, 2, 3, 1])
+    nhwc = b.node("Transpose", [out], "nhwc", perm=[0, 2, 3, 1])
     graph = helper.make_graph(
         b.nodes, "ttb", [helper.make_tensor_value_info("x", TensorProto.FLOAT, list(x.shape)),
                          helper.make_tensor_value_info("m", TensorProto.FLOAT, [1, 4, 4])],

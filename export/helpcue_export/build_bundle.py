@@ -17,6 +17,12 @@ too few recordings to train a fusion model keeps the base bundle's and re-choose
 the threshold. The bundle folder gets the ONNX files, DS1 and ``manifest.json`` (file
 hashes, every engine parameter, training data hashes, seeds, metrics). It is written to
 a temporary folder and renamed into place, so a half-built version never appears.
+
+Why this file is long: one build, read top to bottom: the spec and its checks, the digest
+of its inputs, the steps in their order (base fusion, fusion training, stage 2, the guard
+rails, the manifest) and the command line that fills the spec. The steps' own work already
+lives apart (training_sets, train_fusion, fusion_models, stage2, bundle_evidence,
+text_models); what is left is their order, which a split would spread over two files.
 """
 
 from __future__ import annotations

@@ -29,18 +29,18 @@ class FastLayoutMixin(ABC):
     """The rewrites, on the converter's graph under construction.
 
     The converter provides :attr:`producers` (ONNX value name → the node that makes it),
-    :attr:`arrays` (initializer name → its array), :meth:`_node` and :meth:`_init`.
+    :attr:`arrays` (initializer name → its array), :meth:`node` and :meth:`initializer`.
     """
 
     producers: dict[str, onnx.NodeProto]
     arrays: dict[str, np.ndarray]
 
     @abstractmethod
-    def _node(self, op: str, inputs: list[str], base: str, **attrs: Any) -> str:
+    def node(self, op: str, inputs: list[str], base: str, **attrs: Any) -> str:
         """Append a node ``op(inputs)`` and return the name of its one output."""
 
     @abstractmethod
-    def _init(self, arr: np.ndarray, base: str) -> str:
+    def initializer(self, arr: np.ndarray, base: str) -> str:
         """Add ``arr`` as an initializer and return its name."""
 
     def _blocked(self, name: str) -> bool:
@@ -88,10 +88,10 @@ class FastLayoutMixin(ABC):
         bias = self.arrays[conv.input[2]] if len(conv.input) > 2 else np.zeros(w.shape[0], np.float32)
         halves = []
         for part, sl in (("residual_conv", slice(0, c)), ("residual_conv_pad", slice(c, None))):
-            halves.append(self._node("Conv", [conv.input[0], self._init(w[sl], "w"), self._init(bias[sl], "b")],
-                                     part, **attrs))
-        summed = self._node("Add", [halves[0], pad.input[0]], "residual_add")
-        return self._node("Concat", [summed, halves[1]], "residual_concat", axis=1)
+            weights = [self.initializer(w[sl], "w"), self.initializer(bias[sl], "b")]
+            halves.append(self.node("Conv", [conv.input[0], *weights], part, **attrs))
+        summed = self.node("Add", [halves[0], pad.input[0]], "residual_add")
+        return self.node("Concat", [summed, halves[1]], "residual_concat", axis=1)
 
     def _prelu_as_conv(self, x: str, alpha: np.ndarray, channels: int) -> str:
         """PReLU on NCHW ``x`` from ``Relu``, per-channel 1x1 convolutions and ``Add``.
@@ -109,12 +109,12 @@ class FastLayoutMixin(ABC):
         """
         a = np.broadcast_to(alpha.reshape(-1), (channels,)).astype(np.float32)
         kw = {"kernel_shape": [1, 1], "group": channels}
-        one_minus = self._init((1.0 - a).reshape(channels, 1, 1, 1), "one_minus_slope")
+        one_minus = self.initializer((1.0 - a).reshape(channels, 1, 1, 1), "one_minus_slope")
         if self._blocked(x):
-            minus_one = self._init(np.full((channels, 1, 1, 1), -1.0, np.float32), "minus_one")
-            neg = self._node("Relu", [self._node("Conv", [x, minus_one], "prelu_neg", **kw)], "prelu_neg_relu")
-            return self._node("Add", [self._node("Conv", [neg, one_minus], "prelu_rest", **kw), x], "prelu")
-        relu = self._node("Relu", [x], "prelu_pos")
-        ax = self._node("Conv", [x, self._init(a.reshape(channels, 1, 1, 1), "slope")], "prelu_ax", **kw)
-        rest = self._node("Conv", [relu, one_minus], "prelu_rest", **kw)
-        return self._node("Add", [rest, ax], "prelu")
+            minus_one = self.initializer(np.full((channels, 1, 1, 1), -1.0, np.float32), "minus_one")
+            neg = self.node("Relu", [self.node("Conv", [x, minus_one], "prelu_neg", **kw)], "prelu_neg_relu")
+            return self.node("Add", [self.node("Conv", [neg, one_minus], "prelu_rest", **kw), x], "prelu")
+        relu = self.node("Relu", [x], "prelu_pos")
+        ax = self.node("Conv", [x, self.initializer(a.reshape(channels, 1, 1, 1), "slope")], "prelu_ax", **kw)
+        rest = self.node("Conv", [relu, one_minus], "prelu_rest", **kw)
+        return self.node("Add", [rest, ax], "prelu")

@@ -68,6 +68,10 @@ texts are new ones), and its group is the first such occurrence's.
 ``python -m helpcue_export.text_data`` rebuilds the CSV from the shared ``data/text``
 (:func:`helpcue_export.shared_data.shared_data_dir`)
 (or ``--source DIR``); the build is deterministic (sorted rows).
+
+Why this file is long: one short reader per source corpus (MSDC, IGLU, LEGO, TEACh,
+CookDial) beside the build they feed; they share the occurrence record and the split and
+kind rules, and each reader is read next to the rules it applies.
 """
 
 from __future__ import annotations

@@ -29,6 +29,11 @@ and iris models 2-3x slower on one core), and a residual ``Add`` of a channel-pa
 input becomes a split convolution and a ``Concat``.
 
 The batch dimension is symbolic (``batch``): both iris crops can run in one call.
+
+Why this file is long: one converter: each TFLite operator is a method that writes into
+the graph under construction (its nodes, initialisers and each value's layout). What
+stands alone already lives apart: MediaPipe's custom operators (tflite_custom_ops) and the
+fast-layout rewrites (onnx_fast_layout).
 """
 
 from __future__ import annotations
@@ -135,13 +140,15 @@ class _Converter(FastLayoutMixin):
         self.consts[idx] = arr
         return np.asarray(arr)
 
-    def _init(self, arr: np.ndarray, base: str) -> str:
+    def initializer(self, arr: np.ndarray, base: str) -> str:
+        """Add ``arr`` as an initializer and return its name."""
         name = self._fresh(base)
         self.arrays[name] = arr = np.ascontiguousarray(arr)
         self.inits.append(numpy_helper.from_array(arr, name))
         return name
 
-    def _node(self, op: str, inputs: list[str], base: str, **attrs: Any) -> str:
+    def node(self, op: str, inputs: list[str], base: str, **attrs: Any) -> str:
+        """Append a node ``op(inputs)`` and return the name of its one output."""
         out = self._fresh(base)
         node = helper.make_node(op, inputs, [out], name=out, **attrs)
         self.nodes.append(node)
@@ -154,17 +161,17 @@ class _Converter(FastLayoutMixin):
         if want_nchw is None or v.nchw == want_nchw:
             return v.name
         perm = _TO_NCHW if want_nchw else _TO_NHWC
-        return self._node("Transpose", [v.name], v.name + "_t", perm=perm)
+        return self.node("Transpose", [v.name], v.name + "_t", perm=perm)
 
     def _activation(self, name: str, fused: int) -> str:
         if fused == ActivationFunctionType.NONE:
             return name
         if fused == ActivationFunctionType.RELU:
-            return self._node("Relu", [name], name + "_relu")
+            return self.node("Relu", [name], name + "_relu")
         if fused == ActivationFunctionType.RELU6:
-            lo = self._init(np.array(0, np.float32), "zero")
-            hi = self._init(np.array(6, np.float32), "six")
-            return self._node("Clip", [name, lo, hi], name + "_relu6")
+            lo = self.initializer(np.array(0, np.float32), "zero")
+            hi = self.initializer(np.array(6, np.float32), "six")
+            return self.node("Clip", [name, lo, hi], name + "_relu6")
         raise UnsupportedModelError(f"{self.model_name}: fused activation {fused} not supported")
 
     def _same_pads(self, in_hw: list[int], k_hw: list[int], stride: list[int], dil: list[int]) -> list[int]:
@@ -212,13 +219,13 @@ class _Converter(FastLayoutMixin):
         dil = [opts.DilationHFactor() or 1, opts.DilationWFactor() or 1]
         k_hw = list(kernel.shape[2:])
         pads = self._same_pads(in_shape[1:3], k_hw, stride, dil) if opts.Padding() == Padding.SAME else [0, 0, 0, 0]
-        inputs = [self._input(ins[0], True), self._init(kernel, "w")]
+        inputs = [self._input(ins[0], True), self.initializer(kernel, "w")]
         if len(ins) > 2 and ins[2] >= 0:
             b = self._const(ins[2])
             if b is None:
                 raise UnsupportedModelError(f"{self.model_name}: convolution with non-constant bias")
-            inputs.append(self._init(b.astype(np.float32), "b"))
-        out = self._node("Conv", inputs, "conv", kernel_shape=k_hw, strides=stride, dilations=dil, pads=pads,
+            inputs.append(self.initializer(b.astype(np.float32), "b"))
+        out = self.node("Conv", inputs, "conv", kernel_shape=k_hw, strides=stride, dilations=dil, pads=pads,
                          group=group)
         self._set(op.Outputs(0), self._activation(out, opts.FusedActivationFunction()), True)
 
@@ -247,8 +254,8 @@ class _Converter(FastLayoutMixin):
                     c = c.transpose(_TO_NCHW)
                 elif nchw and c.ndim >= 1 and c.size > 1:
                     c = c.reshape(-1, 1, 1)
-                names.append(self._init(c, onnx_op.lower() + "c"))
-        out = self._node(onnx_op, names, onnx_op.lower())
+                names.append(self.initializer(c, onnx_op.lower() + "c"))
+        out = self.node(onnx_op, names, onnx_op.lower())
         self._set(op.Outputs(0), self._activation(out, opts.FusedActivationFunction()), nchw)
 
     def _prelu(self, op: Any) -> None:
@@ -263,7 +270,7 @@ class _Converter(FastLayoutMixin):
             return
         if x.nchw:
             alpha = alpha.reshape(-1, 1, 1) if alpha.size > 1 else alpha.reshape(1)
-        out = self._node("PRelu", [x.name, self._init(alpha, "slope")], "prelu")
+        out = self.node("PRelu", [x.name, self.initializer(alpha, "slope")], "prelu")
         self._set(op.Outputs(0), out, x.nchw)
 
     def _maxpool(self, op: Any) -> None:
@@ -276,7 +283,7 @@ class _Converter(FastLayoutMixin):
         pads = self._same_pads(in_shape[1:3], k, s, [1, 1]) if opts.Padding() == Padding.SAME else [0, 0, 0, 0]
         if any(pads):
             raise UnsupportedModelError(f"{self.model_name}: padded MAX_POOL_2D not supported")
-        out = self._node("MaxPool", [self._input(op.Inputs(0), True)], "maxpool", kernel_shape=k, strides=s)
+        out = self.node("MaxPool", [self._input(op.Inputs(0), True)], "maxpool", kernel_shape=k, strides=s)
         self._set(op.Outputs(0), self._activation(out, opts.FusedActivationFunction()), True)
 
     def _pad(self, op: Any) -> None:
@@ -288,15 +295,15 @@ class _Converter(FastLayoutMixin):
         if x.nchw:
             p = p[_TO_NCHW]
         pads = np.concatenate([p[:, 0], p[:, 1]]).astype(np.int64)
-        out = self._node("Pad", [x.name, self._init(pads, "pads")], "pad", mode="constant")
+        out = self.node("Pad", [x.name, self.initializer(pads, "pads")], "pad", mode="constant")
         self._set(op.Outputs(0), out, x.nchw)
 
     def _reshape(self, op: Any) -> None:
         new_shape = [int(s) for s in self._tensor(op.Outputs(0)).ShapeAsNumpy()]
         if new_shape and new_shape[0] == 1:
             new_shape[0] = 0  # keep the (symbolic) batch dimension
-        out = self._node("Reshape", [self._input(op.Inputs(0), False),
-                                     self._init(np.array(new_shape, np.int64), "shape")], "reshape")
+        out = self.node("Reshape", [self._input(op.Inputs(0), False),
+                                     self.initializer(np.array(new_shape, np.int64), "shape")], "reshape")
         self._set(op.Outputs(0), out, False)
 
     def _concat(self, op: Any) -> None:
@@ -309,7 +316,7 @@ class _Converter(FastLayoutMixin):
         axis = opts.Axis() % ndim
         if nchw:
             axis = _TO_NCHW.index(axis)  # NHWC axis -> NCHW axis
-        out = self._node("Concat", [self._input(i, nchw) for i in ins], "concat", axis=axis)
+        out = self.node("Concat", [self._input(i, nchw) for i in ins], "concat", axis=axis)
         self._set(op.Outputs(0), self._activation(out, opts.FusedActivationFunction()), nchw)
 
     def _strided_slice(self, op: Any) -> None:
@@ -333,10 +340,10 @@ class _Converter(FastLayoutMixin):
             return
         # Axis 0 (the symbolic batch) is always taken whole.
         axes = list(range(1, len(shape)))
-        ins = [self._input(op.Inputs(0), False), self._init(np.array(begin[1:], np.int64), "begin"),
-               self._init(np.array(end[1:], np.int64), "end"), self._init(np.array(axes, np.int64), "axes"),
-               self._init(np.array(steps[1:], np.int64), "steps")]
-        self._set(op.Outputs(0), self._node("Slice", ins, "slice"), False)
+        ins = [self._input(op.Inputs(0), False), self.initializer(np.array(begin[1:], np.int64), "begin"),
+               self.initializer(np.array(end[1:], np.int64), "end"), self.initializer(np.array(axes, np.int64), "axes"),
+               self.initializer(np.array(steps[1:], np.int64), "steps")]
+        self._set(op.Outputs(0), self.node("Slice", ins, "slice"), False)
 
     def _custom(self, op: Any, code: Any) -> None:
         """One of MediaPipe's custom operators (version 2), as an ONNX subgraph."""
@@ -389,7 +396,7 @@ class _Converter(FastLayoutMixin):
             "MUL": lambda o: self._add(o, "Mul"),
             "STRIDED_SLICE": self._strided_slice,
             "PRELU": self._prelu,
-            "RELU": lambda o: self._set(o.Outputs(0), self._node("Relu", [self.values[o.Inputs(0)].name], "relu"),
+            "RELU": lambda o: self._set(o.Outputs(0), self.node("Relu", [self.values[o.Inputs(0)].name], "relu"),
                                         self.values[o.Inputs(0)].nchw),
             "MAX_POOL_2D": self._maxpool,
             "PAD": self._pad,

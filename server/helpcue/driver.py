@@ -43,6 +43,10 @@ server continues as if it had not been. It also holds where each input stream st
 (:class:`ResumeMarks`: the newest gaze, the audio whose speech has all been given out, the
 newest client utterance and robot speech, the client's migrations applied), which a
 resumed session reports so that its client resends each stream from its own point.
+
+Why this file is long: one class, the op-stream driver: the rules of applying ops (room,
+stalls, backlog, migration, input gaps) and the snapshot and restore of its state, which
+set the driver's private state and so stay with it (tests/test_private_state.py).
 """
 
 from __future__ import annotations

@@ -26,6 +26,9 @@ coding ``wave`` (raw samples) or ``mp3`` (audio_capture's default; decoded with 
 **Frames.** ``Image`` encodings :data:`IMAGE_ENCODINGS`, rows with padding (``step``) or
 not; ``CompressedImage`` JPEG or PNG, checked as the server checks frames. Every problem
 is an :class:`~helpcue.errors.InputError` naming the bag, topic and field.
+
+Why this file is long: one reader for one format (the bag's topics, frames and audio); the
+functions below the class are the per-encoding decoders it calls.
 """
 
 from __future__ import annotations

@@ -24,6 +24,10 @@ How far a session is advanced while inputs keep coming is the watermark
 
 Before the window is full it is padded with neutral values (0 for the gaze models, the
 language neutral for language), so estimates start at the first tick.
+
+Why this file is long: SessionState's snapshot and restore set its private state, so they
+stay in its module (tests/test_private_state.py keeps each class's private state to its
+module); the rest is the pushes and the collect that share that state.
 """
 
 from __future__ import annotations

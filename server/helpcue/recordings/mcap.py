@@ -47,6 +47,11 @@ stops the recording: it is logged as a warning (the reason, no traceback), ``on_
 is told why, and at :meth:`SessionRecorder.close` the file is kept if it reads back
 (cut short, see :func:`read_session_recording`) and removed if it does not.
 :func:`read_session_recording` reads a file back for a replay (``helpcue score FILE.mcap``).
+
+Why this file is long: the writer and the reader of one format, with the topic names and
+schemas they share. The reader (RecordedSession, read_session_recording) is the seam to
+cut along; it stays here until scoring's replay, its reader in the package, is next
+changed.
 """
 
 from __future__ import annotations

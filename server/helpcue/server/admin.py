@@ -108,19 +108,19 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
             metrics=flat_metrics(engine.ref.manifest.get("metrics")), fusion_rate_hz=params.fusion.rate_hz,
             window_len=params.fusion.window_len, text_model_kind=engine.text.kind, threshold=params.fusion.threshold,
             load_time_s=loaded.load_time_s, warm_time_s=loaded.warm_time_s,
-            loaded_at_unix_s=loaded.loaded_at_unix_s, server_default=self.models.server_default() == key,
-            server_canary_percent=self.models.server_canary_percent(key),
+            loaded_at_unix_s=loaded.loaded_at_unix_s, server_default=self.models.server.current() == key,
+            server_canary_percent=self.models.server.canary_percent(key),
         )
 
     def server_default(self) -> apb.ServerDefault:
         """What new sessions that name no bundle get, the server canary and the history."""
-        name, version = self.models.server_default()
-        sc = self.models.server_canary
+        name, version = self.models.server.current()
+        sc = self.models.server.canary
         return apb.ServerDefault(
             bundle_name=name, bundle_version=version,
             canary=None if sc is None else apb.BundleVersion(bundle_name=sc.bundle, bundle_version=sc.version),
             canary_percent=0.0 if sc is None else sc.percent,
-            history=[apb.BundleVersion(bundle_name=b, bundle_version=v) for b, v in self.models.server_history])
+            history=[apb.BundleVersion(bundle_name=b, bundle_version=v) for b, v in self.models.server.history])
 
     async def List(self, request: apb.ListRequest, context: Context) -> apb.ListResponse:  # noqa: N802
         try:
@@ -161,7 +161,7 @@ class ModelAdminServicer(apb_grpc.ModelAdminServicer):
     ) -> apb.SetDefaultResponse:
         try:
             name = self._name(request.bundle_name)
-            before = self.models.server_default()
+            before = self.models.server.current()
             previous = self.models.set_default(name, request.bundle_version, server_default=request.server_default)
         except Exception as exc:
             await self._fail(context, exc)

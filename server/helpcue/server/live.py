@@ -42,6 +42,7 @@ __all__ = [
     "OUTPUT_BASE_BYTES",
     "REALTIME_UTTERANCES_PER_S",
     "REALTIME_UTTERANCE_BURST",
+    "LiveLimits",
     "LiveSession",
     "SessionOptions",
     "output_bytes",
@@ -115,6 +116,21 @@ class SessionOptions:
     principal: str = "anonymous"
 
 
+@dataclass(frozen=True, kw_only=True)
+class LiveLimits:
+    """The server's limits on one attached session (from :class:`~helpcue.server.config.ServerConfig`'s
+    fields of the same names), handed to it when it is made."""
+
+    #: Outputs unread by the client after which the session ends (RESOURCE_EXHAUSTED).
+    max_output_queue: int = 4096
+    #: Bytes of outputs unread (:func:`output_bytes`) after which it ends.
+    max_output_queue_bytes: int = 8 * 1024 * 1024
+    #: How far its audio may run ahead of real time and still be real-time work (s).
+    realtime_audio_burst_s: float = 2.0
+    #: Messages rejected in a row after which the session ends (0: never).
+    max_consecutive_rejections: int = 100
+
+
 @dataclass(eq=False)
 class LiveSession:
     """One attached stream's session (see module docstring)."""
@@ -129,6 +145,9 @@ class LiveSession:
     resumed_after_s: float
     #: The version the session was opened on (a resume: the one it ran on when detached).
     opened_engine: NeedEngine
+    #: The server's batcher, told when ops are queued (:mod:`helpcue.server.batcher`).
+    batcher: Batcher
+    limits: LiveLimits = field(default_factory=LiveLimits)
     #: The snapshot a resumed session continued from (unsealed; empty for a new one): a
     #: recording of the stream starts from it, so that it replays alone.
     resumed_from: bytes = b""
@@ -152,12 +171,7 @@ class LiveSession:
     newest_gaze_s: float | None = None
     _ops: list[Op] = field(default_factory=list)
     _ops_room: asyncio.Event = field(default_factory=asyncio.Event)
-    _batcher: Batcher | None = None
-    _max_out: int = 4096
-    _max_out_bytes: int = 8 * 1024 * 1024
     _out_bytes: int = 0
-    #: Messages rejected in a row after which the session ends (0: never; ServerConfig).
-    _max_rejections: int = 100
     _rejected_run: int = 0
     _last_rejected_index: int = -1
     #: The version the op stream will be on after the ops queued so far (a queued
@@ -172,8 +186,6 @@ class LiveSession:
     #: real-time budget of its speech work (:meth:`speech_class`).
     audio_received_s: float = 0.0
     audio_first_s: float | None = None
-    #: How far its audio may run ahead of real time and still be real-time work (ServerConfig).
-    _realtime_burst_s: float = 2.0
     #: Client utterances received, and when the first arrived (monotonic).
     utterances_received: int = 0
     utterances_first_s: float | None = None
@@ -200,7 +212,7 @@ class LiveSession:
         if self.audio_first_s is None:
             return REALTIME
         ahead = self.audio_received_s - (now_s - self.audio_first_s)
-        return REALTIME if ahead <= self._realtime_burst_s else BULK
+        return REALTIME if ahead <= self.limits.realtime_audio_burst_s else BULK
 
     def note_utterance(self, now_s: float) -> None:
         """A client utterance arrived at ``now_s``."""
@@ -243,6 +255,11 @@ class LiveSession:
     def scoring_engine(self) -> NeedEngine:
         return self._scoring_engine or self.core.engine
 
+    def mark_closed(self) -> None:
+        """The session is closed: :attr:`closed`, and an :meth:`add_op` waiting for room returns."""
+        self.closed = True
+        self._ops_room.set()
+
     def take_ops(self) -> list[Op]:
         ops, self._ops = self._ops, []
         self._ops_room.set()
@@ -257,8 +274,7 @@ class LiveSession:
         while len(self._ops) >= MAX_PENDING_OPS and not self.closed:
             self._ops_room.clear()
             await self._ops_room.wait()
-        assert self._batcher is not None
-        self._batcher.notify(self, urgent=self._append(op))
+        self.batcher.notify(self, urgent=self._append(op))
 
     def try_add_ops(self, ops: Sequence[Op]) -> bool:
         """Queue all of ``ops`` at once, without waiting, if there is room for them (else
@@ -268,8 +284,7 @@ class LiveSession:
         urgent = False
         for op in ops:
             urgent = self._append(op) or urgent
-        assert self._batcher is not None
-        self._batcher.notify(self, urgent=urgent)
+        self.batcher.notify(self, urgent=urgent)
         return True
 
     def _append(self, op: Op) -> bool:
@@ -293,14 +308,15 @@ class LiveSession:
         if self.closed:
             return
         size = output_bytes(event)
+        limits = self.limits
         if not isinstance(event, (FatalEvent, EndedEvent)):
-            if self.out.qsize() >= self._max_out:
-                self.fail(LimitError(f"more than {self._max_out} outputs unread: the client is not reading",
+            if self.out.qsize() >= limits.max_output_queue:
+                self.fail(LimitError(f"more than {limits.max_output_queue} outputs unread: the client is not reading",
                                      field="max_output_queue"))
                 return
-            if self._out_bytes + size > self._max_out_bytes:
-                self.fail(LimitError(f"more than {self._max_out_bytes} bytes of outputs unread: the client is not "
-                                     "reading", field="max_output_queue_bytes"))
+            if self._out_bytes + size > limits.max_output_queue_bytes:
+                self.fail(LimitError(f"more than {limits.max_output_queue_bytes} bytes of outputs unread: the client "
+                                     "is not reading", field="max_output_queue_bytes"))
                 return
         self._out_bytes += size
         self.out.put_nowait(event)
@@ -317,13 +333,14 @@ class LiveSession:
     def _count_rejection(self, event: RejectedEvent) -> None:
         """Messages rejected in a row (by message index: a message between two rejected
         ones that was not rejected breaks the run; several rejections of one message count
-        once); at ``_max_rejections`` the session ends with the last one's status."""
+        once); at ``limits.max_consecutive_rejections`` the session ends with the last one's status."""
         index = event.message_index
         if index == self._last_rejected_index:
             return
         self._rejected_run = self._rejected_run + 1 if index == self._last_rejected_index + 1 else 1
         self._last_rejected_index = index
-        if self._max_rejections and self._rejected_run >= self._max_rejections:
+        most = self.limits.max_consecutive_rejections
+        if most and self._rejected_run >= most:
             self.fail(rejection_run_error(self._rejected_run, event))
 
     def deliver(self, events: list[Event], leftover: Sequence[Op] = ()) -> None:

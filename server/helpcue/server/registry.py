@@ -26,6 +26,11 @@ were. Everything else here is bookkeeping on the event loop. With a state file
 written to disk and restored at the next start. Sessions are not the
 registry's business: they hold their engine object (pinned), and
 :mod:`helpcue.server.admin` asks the session registry who uses what.
+
+Why this file is long: the per-bundle tracks (defaults, histories, canaries) and the loads
+they follow work on the same maps of loaded versions. The server-wide track is an object
+of its own (helpcue.server.server_default) and the state file a module of its own
+(helpcue.server.serving_state).
 """
 
 from __future__ import annotations
@@ -44,7 +49,7 @@ from helpcue.errors import BundleError, InputError, ParameterError, ProtocolErro
 from helpcue.server import serving_state
 from helpcue.server.config import ServerConfig
 from helpcue.server.metrics import Metrics
-from helpcue.server.server_default import Canary, Key, ServerDefaultRules
+from helpcue.server.server_default import Canary, Key, ServerDefaultTrack
 from helpcue.server.serving_state import BundleState, ServerState, ServingState
 from helpcue.server.validation import LoadedVersion, load_version, source_folder
 
@@ -68,12 +73,11 @@ class VersionStats:
     estimates: int = 0
 
 
-class ModelRegistry(ServerDefaultRules):
+class ModelRegistry:
     """Loaded versions, defaults, history and canaries (see module docstring)."""
 
     def __init__(self, *, models_dir: Path | None, default_bundle: str, metrics: Metrics | None = None) -> None:
         self.models_dir = models_dir
-        self.default_bundle = default_bundle
         self.metrics = metrics
         self.engines: dict[Key, NeedEngine] = {}
         self.versions: dict[Key, LoadedVersion] = {}
@@ -81,13 +85,18 @@ class ModelRegistry(ServerDefaultRules):
         self.defaults: dict[str, int] = {}
         self.history: dict[str, list[int]] = defaultdict(list)
         self.canaries: dict[str, Canary] = {}
-        #: Earlier server defaults (bundle, version), oldest first.
-        self.server_history: list[Key] = []
-        self.server_canary: Canary | None = None
+        #: The server's default bundle, its history and the server canary; it reads and
+        #: changes the bundles' tracks through this registry's public methods.
+        self.server = ServerDefaultTrack(self, default_bundle, metrics)
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="helpcue-models")
         self._lock = asyncio.Lock()
         #: Where the serving state is kept across restarts (None: in memory only).
         self.state_file: Path | None = None
+
+    @property
+    def default_bundle(self) -> str:
+        """The server's default bundle (:attr:`server`'s)."""
+        return self.server.default_bundle
 
     @classmethod
     def from_config(cls, config: ServerConfig) -> ModelRegistry:
@@ -125,8 +134,8 @@ class ModelRegistry(ServerDefaultRules):
                 loaded=tuple((v, self.versions[(name, v)].path.resolve()) for v in self.versions_of(name)),
                 default=self.defaults[name], history=tuple(self.history.get(name, [])),
                 canary=None if canary is None else (canary.version, canary.percent))
-        sc = self.server_canary
-        return ServingState(bundles, ServerState(self.default_bundle, tuple(self.server_history),
+        sc = self.server.canary
+        return ServingState(bundles, ServerState(self.default_bundle, tuple(self.server.history),
                                                  None if sc is None else (sc.bundle, sc.version, sc.percent)))
 
     def restore(self, path: Path) -> None:
@@ -143,17 +152,25 @@ class ModelRegistry(ServerDefaultRules):
                     raise BundleError(f"serving state {path}: cannot restore {name!r} version {version} from "
                                       f"{folder}: {exc}; fix it, or remove the file to start from --bundles",
                                       field=serving_state.FIELD) from exc
-        for name, state in recorded.bundles.items():
-            self._set_default(name, state.default)
-            self.history[name] = list(state.history)
-            if state.canary is not None:
-                self.set_canary(name, state.canary[0], state.canary[1])
-        server = recorded.server
-        if server is not None:
-            self.default_bundle = server.default_bundle
-            self.server_history = list(server.history)
-            if server.canary is not None:
-                self.set_canary(server.canary[0], server.canary[1], server.canary[2], server_default=True)
+        self.set_tracks(recorded)
+
+    def set_tracks(self, state: ServingState) -> None:
+        """Set the defaults, histories and canaries (the bundles' and the server's) to those
+        ``state`` records; the versions it names are loaded. Canaries it does not record end."""
+        for name, b in state.bundles.items():
+            self._set_default(name, b.default)
+            self.history[name] = list(b.history)
+        if state.server is not None:
+            self.server.restore(state.server.default_bundle, list(state.server.history))
+        self.server.end_canary()
+        for name in list(self.canaries):
+            self.set_canary(name, 0, 0.0)
+        for name, b in state.bundles.items():
+            if b.canary is not None:
+                self.set_canary(name, b.canary[0], b.canary[1])
+        if state.server is not None and state.server.canary is not None:
+            sc = state.server.canary
+            self.set_canary(sc[0], sc[1], sc[2], server_default=True)
 
     def attach_metrics(self, metrics: Metrics) -> None:
         self.metrics = metrics
@@ -163,7 +180,7 @@ class ModelRegistry(ServerDefaultRules):
             metrics.default_version.labels(name).set(version)
         for name, canary in self.canaries.items():
             metrics.canary_percent.labels(name, str(canary.version)).set(canary.percent)
-        self._server_metrics()
+        self.server.attach_metrics(metrics)
 
     def close(self) -> None:
         self.pool.shutdown(wait=False, cancel_futures=True)
@@ -229,7 +246,7 @@ class ModelRegistry(ServerDefaultRules):
         ``canary`` (its bucket is under the canary share) or ``default``."""
         if version:
             return self.resolve(name, version, field), "explicit"
-        server = self.server_canary
+        server = self.server.canary
         if not name and server is not None and canary_bucket(session_id) < server.basis_points:
             return self.engines[(server.bundle, server.version)], "canary"
         engine = self.resolve(name, 0, field)
@@ -260,7 +277,8 @@ class ModelRegistry(ServerDefaultRules):
         return "canary" if canary is not None and canary.version == key[1] else "loaded"
 
     # ------------------------------------------------------------ changes
-    def _need_loaded(self, name: str, version: int) -> None:
+    def check_loaded(self, name: str, version: int) -> None:
+        """ProtocolError unless ``name`` ``version`` is loaded."""
         if (name, version) not in self.engines:
             raise ProtocolError(f"bundle {name!r} version {version} is not loaded (loaded: "
                                 f"{self.versions_of(name)}); load it first", field="bundle_version")
@@ -270,13 +288,26 @@ class ModelRegistry(ServerDefaultRules):
         if self.metrics is not None:
             self.metrics.default_version.labels(name).set(version)
 
+    def return_to(self, name: str, version: int) -> None:
+        """Make ``version`` the default of ``name`` again, as a rollback of the server's
+        default does: the bundle's history loses ``version`` when it was its last entry, else
+        gains the current default."""
+        if self.defaults[name] == version:
+            return
+        history = self.history[name]
+        if history and history[-1] == version:
+            history.pop()
+        else:
+            history.append(self.defaults[name])
+        self._set_default(name, version)
+
     def set_default(self, name: str, version: int, *, server_default: bool = False) -> int:
         """Make ``version`` the default of ``name`` (ends its canary); with ``server_default``
         also the server's default (the server history gets the previous one; any server
         canary ends). Returns the bundle's previous default version."""
         name = name or self.default_bundle
-        self._need_loaded(name, version)
-        before = self.server_default()
+        self.check_loaded(name, version)
+        before = self.server.current()
         previous = self.defaults[name]
         if previous != version:
             self.history[name].append(previous)
@@ -285,11 +316,8 @@ class ModelRegistry(ServerDefaultRules):
         if canary is not None and canary.version == version:
             self.set_canary(name, version, 0.0)
         if server_default:
-            self._set_server_canary(None)
-            if before != (name, version):
-                self.server_history.append(before)
-            self.default_bundle = name
-        self._end_server_canary_if_default()
+            self.server.promote(name, version, before)
+        self.server.end_canary_if_default()
         self.persist()
         logger.info("default version set", extra={"bundle": name, "bundle_version": version, "previous": previous,
                                                    "server_default": f"{self.default_bundle}:"
@@ -301,26 +329,26 @@ class ModelRegistry(ServerDefaultRules):
         ``server_default``, the server's previous default (bundle, version) becomes the
         server's default again (the server canary ends). Returns (from, to)."""
         if server_default:
-            return self._rollback_server()
+            return self.server.rollback()
         name = name or self.default_bundle
         if name not in self.defaults:
             raise ProtocolError(f"bundle {name!r} is not loaded", field="bundle_name")
         history = self.history[name]
         if not history:
             hint = ""
-            if name == self.default_bundle and self.server_history:
-                was = self.server_history[-1]
+            if name == self.default_bundle and self.server.history:
+                was = self.server.history[-1]
                 hint = (f" (the server's default was {was[0]!r} version {was[1]} before: roll back the server's "
                         "default with server_default, --server-default of helpcue models)")
             raise ProtocolError(f"bundle {name!r} has no earlier default to roll back to{hint}", field="bundle_name")
         to = history[-1]
-        self._need_loaded(name, to)
+        self.check_loaded(name, to)
         history.pop()
         current = self.defaults[name]
         self._set_default(name, to)
         if name in self.canaries:
             self.set_canary(name, 0, 0.0)
-        self._end_server_canary_if_default()
+        self.server.end_canary_if_default()
         self.persist()
         logger.info("rolled back", extra={"bundle": name, "from_version": current, "bundle_version": to})
         return (name, current), (name, to)
@@ -333,10 +361,10 @@ class ModelRegistry(ServerDefaultRules):
         if not (0.0 <= percent <= 100.0):
             raise InputError(f"expected a percentage in [0, 100], got {percent!r}", field="canary_percent")
         if server_default:
-            self._server_canary(name, version, percent)
+            self.server.set_canary(name, version, percent)
             return
-        if percent > 0.0 and name == self.default_bundle and self.server_canary is not None:
-            sc = self.server_canary
+        if percent > 0.0 and name == self.default_bundle and self.server.canary is not None:
+            sc = self.server.canary
             raise ProtocolError(f"a server-wide canary ({sc.bundle!r} version {sc.version}, {sc.percent:g} %) "
                                 f"reaches the sessions of the server's default bundle {name!r}: end it first",
                                 field="bundle_name")
@@ -346,13 +374,13 @@ class ModelRegistry(ServerDefaultRules):
         if percent == 0.0:
             self.persist()
             return
-        self._need_loaded(name, version)
+        self.check_loaded(name, version)
         if self.defaults.get(name) == version:
             if old is not None:
                 self.canaries[name] = old
             hint = ""
             if name != self.default_bundle:
-                db, dv = self.server_default()
+                db, dv = self.server.current()
                 hint = (f"; to canary it against the server's default ({db!r} version {dv}) for the sessions "
                         "that name no bundle, set server_default (--server-default of helpcue models)")
             raise ProtocolError(f"version {version} is the default of {name!r} already{hint}",
@@ -367,7 +395,7 @@ class ModelRegistry(ServerDefaultRules):
         """ProtocolError unless ``version`` may be unloaded (sessions aside): it is loaded,
         and it is not the default — except as the last version of a bundle other than the
         server's default bundle, which then goes away altogether."""
-        self._need_loaded(name, version)
+        self.check_loaded(name, version)
         last = self.versions_of(name) == [version] and name != self.default_bundle
         if self.defaults.get(name) == version and not last:
             raise ProtocolError(f"version {version} is the default of {name!r}: set another default (or roll "
@@ -380,13 +408,10 @@ class ModelRegistry(ServerDefaultRules):
         canary = self.canaries.get(name)
         if canary is not None and canary.version == version:
             self.set_canary(name, 0, 0.0)
-        sc = self.server_canary
-        if sc is not None and (sc.bundle, sc.version) == (name, version):
-            self._set_server_canary(None)
         # A rollback cannot go back to a version that is gone (nor a restart restore it).
+        self.server.forget((name, version))
         if name in self.history:
             self.history[name] = [v for v in self.history[name] if v != version]
-        self.server_history = [k for k in self.server_history if k != (name, version)]
         del self.engines[(name, version)]
         del self.versions[(name, version)]
         del self.stats[(name, version)]

@@ -16,22 +16,25 @@ version, history and canary, one track for the server as a whole:
   refused while the server's default bundle has a canary of its own, and the other way
   round; a promotion or rollback of the server's default ends it.
 
-This mixin holds the rules of that track; the registry holds the state and calls them.
-What the rules need of the registry they are mixed into is :class:`ServerDefaultHost`, the
-self-type of each rule (a protocol, checked by mypy where the registry calls them; nothing
-of it exists on the registry at run time).
+:class:`ServerDefaultTrack` holds that track, its state and its rules; the registry holds
+one (:attr:`ModelRegistry.server <helpcue.server.registry.ModelRegistry.server>`) and
+calls it. What the track needs of the registry's per-bundle tracks is
+:class:`BundleTracks`, handed to it when it is made: each bundle's default and canary,
+whether a version is loaded, the rollback's step on a bundle's own track, and writing the
+serving state.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
 from helpcue.errors import ProtocolError
 from helpcue.server.metrics import Metrics
 
-__all__ = ["Canary", "Key", "ServerDefaultHost", "ServerDefaultRules"]
+__all__ = ["BundleTracks", "Canary", "Key", "ServerDefaultTrack"]
 
 logger = logging.getLogger(__name__)
 
@@ -53,109 +56,132 @@ class Canary:
         return self.basis_points / 100.0
 
 
-class ServerDefaultHost(Protocol):
-    """What :class:`ServerDefaultRules` use of the registry they are mixed into (their
-    ``self``): its state, three of its methods, and the rules that the rules call."""
+class BundleTracks(Protocol):
+    """What :class:`ServerDefaultTrack` uses of the registry's per-bundle tracks."""
 
-    #: The server's default bundle; ``defaults[default_bundle]`` is its version.
-    default_bundle: str
-    #: Each bundle's default version.
-    defaults: dict[str, int]
-    #: Each bundle's earlier defaults, oldest first.
-    history: dict[str, list[int]]
-    #: Each bundle's own canary.
-    canaries: dict[str, Canary]
-    #: Earlier server defaults (bundle, version), oldest first.
-    server_history: list[Key]
-    server_canary: Canary | None
-    metrics: Metrics | None
+    @property
+    def defaults(self) -> Mapping[str, int]:
+        """Each bundle's default version."""
 
-    def _need_loaded(self, name: str, version: int) -> None:
+    @property
+    def canaries(self) -> Mapping[str, Canary]:
+        """Each bundle's own canary."""
+
+    def check_loaded(self, name: str, version: int) -> None:
         """Raise :class:`~helpcue.errors.ProtocolError` unless ``name`` ``version`` is loaded."""
 
-    def _set_default(self, name: str, version: int) -> None:
-        """Make ``version`` the default of ``name`` (the metrics follow)."""
+    def return_to(self, name: str, version: int) -> None:
+        """Make ``version`` the default of ``name`` again, as a rollback of the server's default does."""
 
     def persist(self) -> None:
         """Write the serving state, if it is kept."""
 
-    def server_default(self) -> Key: ...
 
-    def _set_server_canary(self, canary: Canary | None) -> None: ...
+class ServerDefaultTrack:
+    """The server's default bundle, its history and the server canary (module docstring)."""
 
-    def _server_metrics(self) -> None: ...
+    def __init__(self, bundles: BundleTracks, default_bundle: str, metrics: Metrics | None = None) -> None:
+        self._bundles = bundles
+        #: The server's default bundle; ``bundles.defaults[default_bundle]`` is its version.
+        self.default_bundle = default_bundle
+        #: Earlier server defaults (bundle, version), oldest first.
+        self.history: list[Key] = []
+        self.canary: Canary | None = None
+        self._metrics = metrics
 
-
-class ServerDefaultRules:
-    """The server-default rules of :class:`~helpcue.server.registry.ModelRegistry`
-    (``self`` is a :class:`ServerDefaultHost`)."""
-
-    def server_default(self: ServerDefaultHost) -> Key:
+    def current(self) -> Key:
         """What a new session that names no bundle gets (the server canary aside)."""
-        return self.default_bundle, self.defaults[self.default_bundle]
+        return self.default_bundle, self._bundles.defaults[self.default_bundle]
 
-    def server_canary_percent(self: ServerDefaultHost, key: Key) -> float:
+    def canary_percent(self, key: Key) -> float:
         """The share of sessions naming no bundle that ``key`` gets as the server canary (or 0)."""
-        sc = self.server_canary
+        sc = self.canary
         return sc.percent if sc is not None and (sc.bundle, sc.version) == key else 0.0
 
-    def _rollback_server(self: ServerDefaultHost) -> tuple[Key, Key]:
-        if not self.server_history:
+    def attach_metrics(self, metrics: Metrics) -> None:
+        self._metrics = metrics
+        self._update_metrics()
+
+    def restore(self, default_bundle: str, history: list[Key]) -> None:
+        """The default bundle and history of a serving state (the canary is set apart)."""
+        self.default_bundle = default_bundle
+        self.history = list(history)
+
+    def promote(self, name: str, version: int, before: Key) -> None:
+        """``name`` (at its default, ``version``) is the server's default bundle now, and
+        ``before`` was the server's default: the server canary ends, and ``before`` goes on
+        the history when it differs."""
+        self.end_canary()
+        if before != (name, version):
+            self.history.append(before)
+        self.default_bundle = name
+
+    def rollback(self) -> tuple[Key, Key]:
+        """The last of the history becomes the server's default again (that bundle's default
+        version included); the server canary ends. Returns (from, to)."""
+        if not self.history:
             raise ProtocolError("the server has no earlier default to roll back to", field="server_default")
-        to_name, to_version = self.server_history[-1]
-        self._need_loaded(to_name, to_version)
-        current = self.server_default()
-        self.server_history.pop()
-        self._set_server_canary(None)
-        if self.defaults[to_name] != to_version:
-            history = self.history[to_name]
-            if history and history[-1] == to_version:
-                history.pop()
-            else:
-                history.append(self.defaults[to_name])
-            self._set_default(to_name, to_version)
+        to_name, to_version = self.history[-1]
+        self._bundles.check_loaded(to_name, to_version)
+        current = self.current()
+        self.history.pop()
+        self.end_canary()
+        self._bundles.return_to(to_name, to_version)
         self.default_bundle = to_name
-        self._server_metrics()
-        self.persist()
+        self._update_metrics()
+        self._bundles.persist()
         logger.info("server default rolled back", extra={"from": f"{current[0]}:{current[1]}",
                                                          "bundle": to_name, "bundle_version": to_version})
         return current, (to_name, to_version)
 
-    def _server_canary(self: ServerDefaultHost, name: str, version: int, percent: float) -> None:
-        old = self.server_canary
+    def set_canary(self, name: str, version: int, percent: float) -> None:
+        """Route ``percent`` % of the new sessions that name no bundle to ``name`` at
+        ``version`` (0: end the server canary)."""
+        old = self.canary
         if percent == 0.0:
-            self._set_server_canary(None)
-            self.persist()
+            self.end_canary()
+            self._bundles.persist()
             return
-        self._need_loaded(name, version)
-        if (name, version) == self.server_default():
+        self._bundles.check_loaded(name, version)
+        if (name, version) == self.current():
             raise ProtocolError(f"bundle {name!r} version {version} is the server's default already",
                                 field="bundle_version")
-        own = self.canaries.get(self.default_bundle)
+        own = self._bundles.canaries.get(self.default_bundle)
         if own is not None:
             raise ProtocolError(f"the server's default bundle {self.default_bundle!r} has a canary of its own "
                                 f"(version {own.version}, {own.percent:g} %): end it first", field="server_default")
-        self._set_server_canary(Canary(version, round(percent * 100), name))
-        self.persist()
+        self._set_canary(Canary(version, round(percent * 100), name))
+        self._bundles.persist()
         logger.info("server canary set", extra={"bundle": name, "bundle_version": version, "percent": percent,
                                                 "replaces": None if old is None else f"{old.bundle}:{old.version}"})
 
-    def _end_server_canary_if_default(self: ServerDefaultHost) -> None:
+    def end_canary(self) -> None:
+        self._set_canary(None)
+
+    def end_canary_if_default(self) -> None:
         """After a bundle's default changed: a server canary that is now the server's
         default itself ends (and the metrics follow)."""
-        sc = self.server_canary
-        self._set_server_canary(None if sc is not None and (sc.bundle, sc.version) == self.server_default() else sc)
+        sc = self.canary
+        self._set_canary(None if sc is not None and (sc.bundle, sc.version) == self.current() else sc)
 
-    def _set_server_canary(self: ServerDefaultHost, canary: Canary | None) -> None:
-        self.server_canary = canary
-        self._server_metrics()
+    def forget(self, key: Key) -> None:
+        """``key`` is unloaded: a server canary of it ends, and the history loses it (a
+        rollback cannot go back to a version that is gone)."""
+        sc = self.canary
+        if sc is not None and (sc.bundle, sc.version) == key:
+            self.end_canary()
+        self.history = [k for k in self.history if k != key]
 
-    def _server_metrics(self: ServerDefaultHost) -> None:
-        if self.metrics is None:
+    def _set_canary(self, canary: Canary | None) -> None:
+        self.canary = canary
+        self._update_metrics()
+
+    def _update_metrics(self) -> None:
+        if self._metrics is None:
             return
-        self.metrics.server_default.clear()
-        self.metrics.server_default.labels(*map(str, self.server_default())).set(1)
-        self.metrics.server_canary_percent.clear()
-        if self.server_canary is not None:
-            sc = self.server_canary
-            self.metrics.server_canary_percent.labels(sc.bundle, str(sc.version)).set(sc.percent)
+        self._metrics.server_default.clear()
+        self._metrics.server_default.labels(*map(str, self.current())).set(1)
+        self._metrics.server_canary_percent.clear()
+        if self.canary is not None:
+            sc = self.canary
+            self._metrics.server_canary_percent.labels(sc.bundle, str(sc.version)).set(sc.percent)

@@ -38,6 +38,12 @@ Lifecycle and limits (all in :class:`~helpcue.server.config.ServerConfig`):
 Watching (:mod:`helpcue.observer`): with an observer, each session opened (or resumed) is
 offered to it; a session it watches passes its frames (from the perception pool), gaze,
 estimates and transcripts to the watch, which is closed when the session is.
+
+Why this file is long: the lifecycle of a session (open: new, from a resume token, a
+snapshot or the state store; close, the idle sweep, drain, state, submit) works on the
+registry's maps of attached and detached sessions, and each step reads the others' checks.
+What stands alone has its own module (live, resumable, checkpoints, batcher, processor,
+admission).
 """
 
 from __future__ import annotations
@@ -62,7 +68,7 @@ from helpcue.server.batcher import Batcher
 from helpcue.server.checkpoints import Checkpoints
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import WarningEvent
-from helpcue.server.live import LiveSession, SessionOptions
+from helpcue.server.live import LiveLimits, LiveSession, SessionOptions
 from helpcue.server.metrics import Metrics
 from helpcue.server.processor import SessionProcessor
 from helpcue.server.queues import InputQueue, Item
@@ -246,17 +252,16 @@ class SessionRegistry:
             resumed=resumed,
             resumed_after_s=after,
             opened_engine=engine,
+            batcher=self.batcher,
+            limits=LiveLimits(max_output_queue=cfg.max_output_queue, max_output_queue_bytes=cfg.max_output_queue_bytes,
+                              realtime_audio_burst_s=cfg.realtime_audio_burst_s,
+                              max_consecutive_rejections=cfg.max_consecutive_rejections),
             resumed_from=data,
             resumed_with=options.resume_token,
         )
         if resumed:  # where each stream stands: the client resends from there (SessionStarted.resume_point)
             live.resume_marks = (core.watermark.gaze_t, replace(core.marks))
             live.audio_skip_until_s = core.marks.audio_settled_s
-        live._batcher = self.batcher
-        live._max_out = cfg.max_output_queue
-        live._max_out_bytes = cfg.max_output_queue_bytes
-        live._realtime_burst_s = cfg.realtime_audio_burst_s
-        live._max_rejections = cfg.max_consecutive_rejections
         if self.observer is not None:
             live.watch = self.observer.watch(SessionInfo.of(sid, engine))
         self.active[live.key] = live
@@ -326,7 +331,7 @@ class SessionRegistry:
         """Free ``live`` now; keep its snapshot for a resume when ``resumable``."""
         if live.closed:
             return
-        live.closed = True
+        live.mark_closed()
         for task in live.tasks:
             task.cancel()
         if live.watch is not None:
@@ -335,7 +340,6 @@ class SessionRegistry:
         # which holds ``live``: without this the cycle (and whatever the frames hold) lives
         # until a full garbage collection, rare in a serving process (app.settle_gc).
         live.tasks.clear()
-        live._ops_room.set()
         for pool in (self.processor.vision, self.processor.vad, self.processor.asr, self.processor.text):
             pool.forget(live.pool_key)
         if self.active.get(live.key) is live:

@@ -121,7 +121,6 @@ class WorkerPeers:
             raise OSError(f"cannot listen on {path}")
         self._channels: dict[int, grpc.aio.Channel] = {}
         self._health_task: asyncio.Task[None] | None = None
-        self._lock = asyncio.Lock()
 
     # ------------------------------------------------------------ life cycle
     async def start(self, set_health: Callable[[bool], Awaitable[None]]) -> None:
@@ -248,21 +247,7 @@ async def apply_serving_state(models: ModelRegistry, sessions: SessionRegistry, 
                 loaded = await loop.run_in_executor(models.pool, functools.partial(load_version, folder, name=name,
                                                                                    version=version))
                 models.publish(loaded)
-    for name, b in state.bundles.items():
-        models._set_default(name, b.default)
-        models.history[name] = list(b.history)
-    if state.server is not None:
-        models.default_bundle = state.server.default_bundle
-        models.server_history = list(state.server.history)
-    models._set_server_canary(None)
-    for name in list(models.canaries):
-        models.set_canary(name, 0, 0.0)
-    for name, b in state.bundles.items():
-        if b.canary is not None:
-            models.set_canary(name, b.canary[0], b.canary[1])
-    if state.server is not None and state.server.canary is not None:
-        sc = state.server.canary
-        models.set_canary(sc[0], sc[1], sc[2], server_default=True)
+    models.set_tracks(state)
     for key in [k for k in models.versions if k not in wanted]:
         if sessions.sessions_on(models.engines[key]):
             raise ProtocolError(f"bundle {key[0]!r} version {key[1]} has sessions on this worker",
@@ -278,6 +263,8 @@ class WorkerAdmin(apb_grpc.ModelAdminServicer):
     def __init__(self, peers: WorkerPeers, local: ModelAdminServicer) -> None:
         self.peers = peers
         self.local = local
+        #: One change at a time from this worker (the host's lock file orders the workers).
+        self._lock = asyncio.Lock()
 
     def _stub(self, index: int) -> apb_grpc.ModelAdminStub:
         return apb_grpc.ModelAdminStub(self.peers.channel(index))  # type: ignore[no-untyped-call]
@@ -295,7 +282,7 @@ class WorkerAdmin(apb_grpc.ModelAdminServicer):
 
     async def _everywhere(self, method: str, request: Any, context: Context, timeout_s: float) -> Any:
         """``method`` on every worker, all or none (module docstring); this worker's answer."""
-        async with self.peers._lock:
+        async with self._lock:
             fd = await self._host_lock()
             try:
                 before = serving_state.document(self.local.models.serving_state())
