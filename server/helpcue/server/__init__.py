@@ -2,7 +2,8 @@
 
 One concept per module:
 
-- :mod:`~helpcue.server.config`: the frozen :class:`ServerConfig` (file, environment, flags);
+- :mod:`~helpcue.server.config`: the frozen :class:`ServerConfig` tree (file, environment,
+  flags), and :mod:`~helpcue.server.config_sources` reading its sources' values;
 - :mod:`~helpcue.server.app`: :func:`~helpcue.server.app.create_server`, :func:`~helpcue.server.app.serve`, drain;
 - :mod:`~helpcue.server.workers`: ``--workers N``: N server processes behind one port, one metrics endpoint;
 - :mod:`~helpcue.server.worker_peers`: inside a worker: the admin on every worker, health over all, hand-overs;

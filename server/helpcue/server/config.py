@@ -16,13 +16,16 @@ as a table (``[server.perception]``, ``[server.viewer]``, which turns the viewer
 the section's field names. Every limit is a field with its unit in the name;
 ``docs/server.md`` lists them. A bad value is a :class:`~helpcue.errors.ParameterError`
 naming the option as the source spelled it.
+
+Over 400 lines on purpose: every field of the server's own is here once, with its unit,
+default and bounds, so one file answers "what can ``helpcue serve`` be told"; reading a
+source's values is :mod:`helpcue.server.config_sources`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-import tomllib
 import types
 import typing
 from collections.abc import Mapping
@@ -34,6 +37,7 @@ from helpcue.bundle import check_bundle_name
 from helpcue.errors import HelpcueError, InputError, ParameterError
 from helpcue.inputs import MAX_TEXT_CHARS
 from helpcue.perception import PerceptionOptions
+from helpcue.server.config_sources import read_table, read_value
 from helpcue.server.state_store import check_store_url
 from helpcue.session import MAX_PENDING_UTTERANCES, MAX_SNAPSHOT_PENDING_GAZE
 from helpcue.snapshots import MAX_SNAPSHOT_BYTES
@@ -485,18 +489,9 @@ def read_toml(path: Path) -> dict[str, Any]:
     """The options of a TOML file's ``[server]`` table (or its top level) by flat name,
     coerced one by one; a section may be a table of its own (``[server.perception]``,
     ``[server.viewer]``: the viewer on) keyed by the section's field names."""
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ParameterError(f"config file not found: {path}", field="config") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: {exc}", field="config") from None
-    table = data.get("server", data)
-    if not isinstance(table, dict):
-        raise ParameterError("expected a [server] table", field="config")
     out: dict[str, Any] = {}
     known = ServerConfig.option_names()
-    for name, value in table.items():
+    for name, value in read_table(path, "server").items():
         if name in _SECTIONS and isinstance(value, dict):
             flats = {field_name: flat for flat, (section, field_name) in SECTION_OPTIONS.items() if section == name}
             for key, item in value.items():
@@ -515,42 +510,7 @@ def read_toml(path: Path) -> dict[str, Any]:
 
 def _coerce(name: str, value: Any, *, source: str) -> Any:
     """``value`` (a string from env/flags, or a TOML value) as option ``name``'s type."""
-    tp = ServerConfig.option_type(name)
-    optional = False
-    if typing.get_origin(tp) in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        optional, tp = True, args[0]
-    if value is None or (optional and isinstance(value, str) and value.lower() in ("", "none", "off")):
-        if optional:
-            return None
-        raise ParameterError(f"a value is required ({source})", field=name)
-    try:
-        if tp is bool:
-            if isinstance(value, bool):
-                return value
-            if str(value).lower() in ("1", "true", "yes", "on"):
-                return True
-            if str(value).lower() in ("0", "false", "no", "off"):
-                return False
-            raise ValueError(value)
-        if tp is int:
-            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
-                raise ValueError(value)
-            return int(value)
-        if tp is float:
-            if isinstance(value, bool):
-                raise ValueError(value)
-            return float(value)
-        if tp is Path:
-            return Path(os.path.expanduser(str(value)))
-        if typing.get_origin(tp) is tuple:
-            items = value.split(",") if isinstance(value, str) else list(value)
-            return tuple(str(v).strip() for v in items if str(v).strip())
-        if typing.get_origin(tp) is Literal or tp is str:
-            return str(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"cannot read {value!r} as {getattr(tp, '__name__', tp)} ({source})", field=name) from None
-    raise ParameterError(f"unsupported option type {tp!r}", field=name)  # pragma: no cover
+    return read_value(ServerConfig.option_type(name), value, field=name, source=source)
 
 
 def _int_range(cfg: ServerConfig, name: str, lo: int, hi: int) -> None:
