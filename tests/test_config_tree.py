@@ -8,6 +8,7 @@ tables by parsing the Markdown; nothing here repeats a default.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import inspect
 import re
 from pathlib import Path
@@ -20,6 +21,7 @@ from helpcue.errors import ParameterError
 from helpcue.perception import PerceptionOptions
 from helpcue.scoring.options import ScoreOptions
 from helpcue.server.config import SECTION_OPTIONS, ServerConfig
+from helpcue.server.live import SessionOptions
 from helpcue.viewer.live import ViewerOptions
 from helpcue_client import ConnectOptions, sources
 from helpcue_client import cli as client_cli
@@ -159,6 +161,9 @@ def test_score_and_serve_share_their_perception_and_lateness_defaults() -> None:
         if section == "perception":
             assert ServerConfig.option_default(flat) == getattr(ScoreOptions().perception, field)
     assert ScoreOptions().lateness_budget_s == ServerConfig().lateness_budget_s  # "the server's", says --help
+    # a session that asks for no budget gets the server's (issue 27: one default, on the config)
+    budget = next(f for f in dataclasses.fields(SessionOptions) if f.name == "lateness_budget_s")
+    assert budget.default == ServerConfig().lateness_budget_s
 
 
 def test_backend_names_are_one_enum() -> None:

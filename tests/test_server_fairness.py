@@ -30,6 +30,7 @@ from helpcue.engine import NeedEngine
 from helpcue.inputs import GazeSample
 from helpcue.ops import GazeOp, Op, Origin, UtteranceOp
 from helpcue.server.batcher import run_batch
+from helpcue.server.config import ServerConfig
 from helpcue.server.session_core import SessionCore
 from helpcue_client import Client
 from helpcue_client import messages as m
@@ -236,7 +237,7 @@ def test_a_batch_carries_over_what_exceeds_its_limits(engine: NeedEngine) -> Non
     samples = [GazeSample(0.0, 0.0, 0.3), GazeSample(599.0, 0.0, 0.3), GazeSample(1198.0, 0.02, 0.45),
                *[GazeSample(1198.0 + k / 30, 0.0, 0.0) for k in range(1, 60)]]
     core = SessionCore(engine.new_session(), lateness_budget_s=0.0, decimation=1, want_estimates=True,
-                       want_transcripts=False)
+                       want_transcripts=False, max_input_gap_s=ServerConfig().max_input_gap_s)
     estimates, applied, ticks = drain(core, ops_of(samples), BatchLimits(max_ops=8, max_ticks=100))
     assert max(ticks) == 100 and len(ticks) > 12  # 1199 ticks, never more than 100 at once
     assert max(applied) <= 8 and sum(applied) == len(samples)
@@ -254,7 +255,7 @@ def test_utterances_scored_before_a_migration_are_scored_again(engine: NeedEngin
     from helpcue.inputs import Utterance
 
     core = SessionCore(engine.new_session(), lateness_budget_s=0.0, decimation=1, want_estimates=True,
-                       want_transcripts=True)
+                       want_transcripts=True, max_input_gap_s=ServerConfig().max_input_gap_s)
     other = NeedEngine(engine.ref, engine.text, engine.fusion)  # same models, another engine object
     utt = Utterance(0.1, 0.5, "where does this piece go")
     ((events, _),) = run_batch([(core, [UtteranceOp(utt, "client", 0.123, other, Origin(0.0, 1, "utterance"))])])

@@ -49,7 +49,7 @@ class SessionCore(SessionDriver):
         decimation: int,
         want_estimates: bool,
         want_transcripts: bool,
-        max_input_gap_s: float = 600.0,
+        max_input_gap_s: float,
         audio_stall_s: float = DEFAULT_AUDIO_STALL_S,
         max_pending_gaze_samples: int | None = None,
         max_pending_utterances: int | None = None,

@@ -178,7 +178,7 @@ def gaze_item(g: pb.GazeSample, index: int, now: float) -> Item:
     return Item("gaze", gaze_op(g, index, now), now, index, size_bytes=GAZE_SAMPLE_BYTES)
 
 
-def input_item(msg: pb.ClientMessage, index: int, *, max_audio_chunk_s: float = 10.0) -> Item:
+def input_item(msg: pb.ClientMessage, index: int, *, max_audio_chunk_s: float) -> Item:
     """One input message as a queue item (engine types validate the values); an audio
     chunk longer than ``max_audio_chunk_s`` is a LimitError on ``audio_chunk.pcm16``."""
     kind = msg.WhichOneof("kind")
