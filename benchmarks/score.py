@@ -8,11 +8,13 @@
    component stage, the text model (one call per utterance), fusion (one call per
    recording). Reported without outputs, with the timeline/summary files, and with the
    PNG plot too.
-2. **Video + audio** (target >= 5x real time): the sample face video
-   (``tests/data/vision``, 19.6 s, 640x360, 24 fps) with three espeak-ng sentences as
-   its sound track; decode and vision on one thread pair, speech recognition
-   (faster-whisper tiny.en, one thread) on another. At ``--max-fps`` 15 (the default) and
-   at every frame. Model loading (once per process) is timed apart.
+2. **Video + audio** (targets >= 5x real time at 15 fps, >= 12x at every frame): the
+   sample face video (``tests/data/vision``, 19.6 s, 640x360, 24 fps) with three espeak-ng
+   sentences as its sound track; decode on one thread, vision on two
+   (``ScoreOptions.vision_threads``), speech recognition (faster-whisper tiny.en, one
+   thread) on another. At ``--max-fps`` 15 (the default) and at every frame, and at every
+   frame with vision on one thread too, the three in turns; ``every_frame_overlap_speedup``
+   is the ratio of the last two run by run. Model loading (once per process) is timed apart.
 
 3. **On Ray** (``--ray``): the recordings of part 1 scored by ``helpcue score`` as a user runs
    it (files and plots, model loading included), locally with ``-j 1`` and ``-j 2`` and with
@@ -31,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import tempfile
@@ -124,22 +127,39 @@ def video_audio(engine: NeedEngine, work: Path, repeats: int) -> dict[str, Any]:
                            "target_x": 5}
     spec = parse_input(str(clip))
     score_input(spec, engine, ScoreOptions())  # warm-up: the server stage caches the recogniser
-    for fps in (15.0, 0.0):
-        runs = []
-        for _ in range(repeats):
+    # (max fps, vision threads): the 15 fps cap, and every frame with vision on one thread
+    # (as before the overlap) and overlapped, in turns, so that each pair shares the machine's state
+    cases = {"max_fps_15": (15.0, 2), "every_frame_one_vision_thread": (0.0, 1), "every_frame": (0.0, 2)}
+    runs: dict[str, list[tuple[float, float, float, Any]]] = {k: [] for k in cases}
+    for _ in range(repeats):
+        for key, (fps, threads) in cases.items():
+            load = os.getloadavg()[0]
             t0, c0 = time.perf_counter(), time.process_time()
-            r = score_input(spec, engine, ScoreOptions(max_video_fps=fps))
-            runs.append((time.perf_counter() - t0, time.process_time() - c0, r))
-        wall, cpu, r = min(runs, key=lambda x: x[0])
-        out[f"max_fps_{fps:g}" if fps else "every_frame"] = {
+            r = score_input(spec, engine, ScoreOptions(max_video_fps=fps, vision_threads=threads))
+            runs[key].append((time.perf_counter() - t0, time.process_time() - c0, load, r))
+    for key, (fps, threads) in cases.items():
+        wall, cpu, _load, r = min(runs[key], key=lambda x: x[0])
+        out[key] = {
+            "max_video_fps": fps, "vision_threads": threads,
             "duration_s": round(r.duration_s, 2), "frames": r.counts["frames"], "wall_s": round(wall, 3),
             "x_real_time": round(r.duration_s / wall, 2), "cpu_s": round(cpu, 3),
             "reported_run": f"the fastest of {repeats} runs",
-            "x_real_time_every_run": [round(r.duration_s / w, 2) for w, _, _ in runs],
+            "x_real_time_every_run": [round(r.duration_s / w, 2) for w, _, _, _ in runs[key]],
+            "load_1min_before_each_run": [round(x, 2) for _, _, x, _ in runs[key]],
             # what two otherwise idle cores would give if the threads shared them perfectly
             "x_real_time_two_idle_cores_bound": round(2 * r.duration_s / cpu, 2), "split_s": _split([r]),
             "utterances": [u.text for u in r.utterances],
         }
+    one, two = runs["every_frame_one_vision_thread"], runs["every_frame"]
+    speedups = sorted(a[0] / b[0] for a, b in zip(one, two, strict=True))
+    out["every_frame_overlap_speedup"] = {
+        "what": "wall time of every frame with vision on one thread over the same with vision overlapped, "
+                "run by run in turns (a ratio within one machine state)",
+        "each_pair": [round(x, 3) for x in speedups], "median": round(speedups[len(speedups) // 2], 3),
+        "same_estimates": all([e.p_need for e in a[3].estimates] == [e.p_need for e in b[3].estimates]
+                              for a, b in zip(one, two, strict=True)),
+    }
+    out["target_x_every_frame"] = 12
     return out
 
 
@@ -194,8 +214,9 @@ def main() -> None:
         result: dict[str, Any] = {
             "machine": provenance(), "repeats": args.repeats,
             "bundle": f"{engine.name} v{engine.version}",
-            "openface_transcript": openface_transcript(engine, args.participants, work / "of"),
         }
+        if "openface" in parts or args.ray:
+            result["openface_transcript"] = openface_transcript(engine, args.participants, work / "of")
         if "video" in parts and shutil.which("espeak-ng") and shutil.which("ffmpeg"):
             result["video_audio"] = video_audio(engine, work / "video", args.repeats)
         if args.ray:

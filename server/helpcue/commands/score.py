@@ -83,6 +83,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--max-fps", type=float, default=score.max_video_fps,
                    help="at most this many video frames per second through vision (0: every frame; "
                         "default: %(default)g)")
+    p.add_argument("--vision-threads", type=int, choices=(1, 2), default=score.vision_threads,
+                   help="threads one recording's vision runs on: 2 overlaps its iris and gaze half with its "
+                        "tracking half, the same samples (default: %(default)s)")
     p.add_argument("--lateness-budget", type=float, default=score.lateness_budget_s,
                    help="the server's lateness budget (s) used for file inputs; MCAP uses its own "
                         "(default: %(default)g, the server's)")
@@ -209,6 +212,7 @@ def _options(args: argparse.Namespace, bundle_source: str = "", bundle_given: bo
     flags = {"camera.fx_px": "--fx", "camera.fy_px": "--fy", "camera.cx_px": "--cx", "camera.cy_px": "--cy",
              "asr.backend": "--asr-backend", "asr.model_dir": "--asr-model-dir",
              "score.max_video_fps": "--max-fps", "score.lateness_budget_s": "--lateness-budget",
+             "score.vision_threads": "--vision-threads",
              "fps": "--fps", "time_column": "--time-column", "image_topic": "--image-topic",
              "audio_topic": "--audio-topic", "audio_format": "--audio-format", "audio_rate_hz": "--audio-rate",
              "audio_channels": "--audio-channels", "score.folder_speech": "--folder-speech"}
@@ -222,6 +226,7 @@ def _options(args: argparse.Namespace, bundle_source: str = "", bundle_given: bo
         return ScoreOptions(
             frame_timing=timing, bag=bag, folder_speech=args.folder_speech, vocabulary=vocabulary,
             max_video_fps=args.max_fps, lateness_budget_s=args.lateness_budget,
+            vision_threads=args.vision_threads,
             perception=PerceptionOptions(vision_models_dir=args.vision_models_dir, asr_backend=args.asr_backend,
                                          asr_model_dir=args.asr_model_dir),
             camera_px=(args.fx, args.fy, args.cx, args.cy),

@@ -48,6 +48,7 @@ from helpcue.scoring.stages import (
     run_vision,
 )
 from helpcue.scoring.stream_ends import StreamEnds, continue_gaze, stream_end_warnings
+from helpcue.scoring.vision_runs import run_overlapped_vision
 from helpcue.vocabulary import MAX_SESSION_ENTRIES, VOCABULARY_FILE, Vocabulary, read_vocabulary_file
 
 __all__ = ["FileScore", "drive_files", "recording_vocabulary"]
@@ -121,13 +122,16 @@ def _vision(frames: Any, opts: ScoreOptions, timings: dict[str, float], warnings
     pipeline = FaceGazePipeline(vision_config(opts.camera_px, opts.perception.vision_models_dir))
     tick = progress("frames", 0) if progress else None
 
-    def see(frame: Any, t: float) -> Any:
-        fg = pipeline.process(frame, t)
+    def seen(frame: Any, fg: Any) -> Any:
         if watch is not None:
             watch.frame(frame, None, fg)
         return fg.to_sample()
 
-    results, bad = run_vision(frames, see, timings, tick=tick)
+    if opts.vision_threads == 2:
+        results, bad = run_overlapped_vision(frames, pipeline, seen, timings, tick=tick)
+    else:
+        results, bad = run_vision(frames, lambda frame, t: seen(frame, pipeline.process(frame, t)), timings,
+                                  tick=tick)
     warnings += [f"frame {i}: {err}" for i, err in bad[:20]]
     samples = [x for x in results if x is not None]
     counts["frames"] = len(samples)

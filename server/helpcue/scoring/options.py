@@ -24,6 +24,11 @@ class ScoreOptions:
 
     - ``max_video_fps``: at most this many frames per second go through vision (the
       client's subsampling rule); 0 = every frame. Video files and bag image topics.
+    - ``vision_threads``: threads one recording's vision runs on: 1, the face → gaze
+      pipeline frame after frame on the scoring thread; 2 (the default), its pure half
+      (iris model, gaze angles) on a second thread a few frames behind the first
+      (:func:`helpcue.scoring.vision_runs.run_overlapped_vision`). The samples are the
+      same bit for bit; 2 pays when the recording has the cores to itself.
     - ``audio_chunk_s``: audio files are fed in chunks of this length (the client's default).
     - ``lateness_budget_s``: the server's default budget, used for file inputs (an MCAP
       recording uses its session's own).
@@ -48,6 +53,7 @@ class ScoreOptions:
     """
 
     max_video_fps: float = 15.0
+    vision_threads: int = 2
     audio_chunk_s: float = 0.1
     lateness_budget_s: float = 0.5
     perception: PerceptionOptions = field(default_factory=PerceptionOptions)
@@ -67,6 +73,9 @@ class ScoreOptions:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and lo <= v <= hi):
                 raise ParameterError(f"expected a number in [{lo:g}, {hi:g}], got {v!r}", field=f"score.{name}")
+        v = self.vision_threads
+        if isinstance(v, bool) or v not in (1, 2):
+            raise ParameterError(f"expected 1 or 2, got {v!r}", field="score.vision_threads")
         if self.folder_speech not in FOLDER_SPEECH:
             raise ParameterError(f"expected one of {', '.join(FOLDER_SPEECH)}, got {self.folder_speech!r}",
                                  field="score.folder_speech")

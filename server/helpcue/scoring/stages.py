@@ -4,8 +4,9 @@ The stages are the server's own: frames go through the same
 :class:`~helpcue.vision.pipeline.FaceGazePipeline` (built as the server builds it, one
 thread), recorded frames through :class:`helpcue.perception.FrameStage`, audio
 chunks through :class:`helpcue.perception.AudioStage` (PCM → VAD → speech
-recognition). What differs is scheduling: a decode thread feeds the vision loop, and
-the speech stage runs on its own thread while vision runs, so the two cores are busy.
+recognition). What differs is scheduling: a decode thread feeds the vision loop
+(:mod:`helpcue.scoring.vision_runs`, which can also overlap the two halves of vision),
+and the speech stage runs on its own thread while vision runs, so the two cores are busy.
 
 Audio is cut into chunks the way ``helpcue_client.sources`` sends it (``wav_audio`` for
 16-bit PCM WAV files: native rate, ``chunk_s`` chunks; ``video_audio`` for anything else:
@@ -16,14 +17,13 @@ server give the same utterances.
 from __future__ import annotations
 
 import logging
-import queue
 import re
 import shutil
 import subprocess
 import threading
 import time
 import wave
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,9 +35,10 @@ from helpcue.errors import BackendError, HelpcueError, InputError
 from helpcue.inputs import GazeSample, Utterance
 from helpcue.perception import AudioStage, PerceptionOptions
 
-# video_frames and vision_config are read from here by the export step's real-input
-# sessions (helpcue_export.real_input, an input of the default bundle's build).
+# video_frames, vision_config and run_vision are read from here by the export step's
+# real-input sessions (helpcue_export.real_input, an input of the default bundle's build).
 from helpcue.perception.video import video_frames, vision_config
+from helpcue.scoring.vision_runs import run_vision
 from helpcue.vocabulary import NO_VOCABULARY, VOCABULARY_FILE, Vocabulary, read_vocabulary_file
 
 __all__ = ["AudioChunk", "FolderSpeech", "GazeArrays", "SpeechResult", "audio_chunks", "run_speech", "run_vision",
@@ -94,74 +95,6 @@ class SpeechResult:
     final: list[Utterance] = field(default_factory=list)
     rejected: list[tuple[int, str]] = field(default_factory=list)
     seconds: float = 0.0
-
-
-def run_vision(
-    frames: Iterable[tuple[float, Any]],
-    process: Callable[[Any, float], GazeSample],
-    timings: dict[str, float],
-    *,
-    tick: Callable[[int], None] | None = None,
-    max_queue: int = 32,
-) -> tuple[list[GazeSample | None], list[tuple[int, str]]]:
-    """``process(frame, t)`` over ``frames`` decoded on a separate thread.
-
-    Returns one sample per frame (``None`` where the stage rejected the frame) and
-    ``(frame index, error)`` of the rejected frames.
-    Adds ``decode`` and ``vision`` seconds to ``timings``.
-    """
-    q: queue.Queue[tuple[float, Any] | BaseException | None] = queue.Queue(max_queue)
-    decode_s = 0.0
-    stop = threading.Event()
-
-    def produce() -> None:
-        nonlocal decode_s
-        it = iter(frames)
-        try:
-            while not stop.is_set():
-                t0 = time.perf_counter()
-                item = next(it, None)
-                decode_s += time.perf_counter() - t0
-                q.put(item)
-                if item is None:
-                    return
-        except BaseException as exc:  # handed to the consumer, raised there
-            q.put(exc)
-
-    thread = threading.Thread(target=produce, name="helpcue-score-decode", daemon=True)
-    thread.start()
-    samples: list[GazeSample | None] = []
-    rejected: list[tuple[int, str]] = []
-    vision_s = 0.0
-    index = 0
-    try:
-        while True:
-            item = q.get()
-            if item is None:
-                break
-            if isinstance(item, BaseException):
-                raise item
-            t, frame = item
-            t0 = time.perf_counter()
-            try:
-                samples.append(process(frame, t))
-            except InputError as exc:
-                samples.append(None)
-                rejected.append((index, str(exc)))
-            vision_s += time.perf_counter() - t0
-            index += 1
-            if tick is not None:
-                tick(1)
-    finally:
-        stop.set()
-        while thread.is_alive():  # unblock a producer waiting on a full queue
-            try:
-                q.get_nowait()
-            except queue.Empty:
-                thread.join(0.01)
-    timings["decode"] = timings.get("decode", 0.0) + decode_s
-    timings["vision"] = timings.get("vision", 0.0) + vision_s
-    return samples, rejected
 
 
 def _wav_chunks(path: Path, chunk_s: float, notes: list[str], start_s: float) -> list[AudioChunk] | None:

@@ -20,7 +20,7 @@ from helpcue.errors import BundleError
 from helpcue.vision.roi import Roi, bgr_to_rgb_float, roi_from_points
 from helpcue.vision.runtime import BoundRun, perception_session
 
-__all__ = ["EYE_CORNERS", "EyeResult", "IrisModel", "eye_rois"]
+__all__ = ["EYE_CORNERS", "EyeResult", "IrisModel", "crop_eyes", "eye_rois"]
 
 INPUT_PX = 64
 #: The iris model's one output (as named in MediaPipe's TFLite file).
@@ -57,8 +57,9 @@ class IrisModel:
         if outputs != [OUTPUT]:
             raise BundleError(f"{model_path.name}: expected the single output {OUTPUT!r}, got {outputs}; "
                               "re-run the export step (scripts/setup)", field="vision.models_dir")
-        # Per-instance buffers for the two eyes, reused every frame.
-        self._crops = np.empty((len(_FLIP), INPUT_PX, INPUT_PX, 3), np.uint8)
+        # Per-instance buffers for the two eyes, reused every frame (crop_buffer: the eye crops
+        # of crop_eyes, for a caller that keeps none of its own).
+        self.crop_buffer = np.empty((len(_FLIP), INPUT_PX, INPUT_PX, 3), np.uint8)
         self._x = np.empty((len(_FLIP), INPUT_PX, INPUT_PX, 3), np.float32)
         self._bound = BoundRun(self._session, self._x, model_path.name)
 
@@ -76,10 +77,8 @@ class IrisModel:
         return np.asarray(iris.reshape(n, 5, 3), dtype=np.float64)
 
     def run(self, frame_bgr: np.ndarray, mesh_points: np.ndarray) -> list[EyeResult]:
-        rois = eye_rois(mesh_points)
-        for k, (roi, flip) in enumerate(zip(rois, _FLIP, strict=True)):
-            roi.crop(frame_bgr, INPUT_PX, flip=flip, out=self._crops[k])
-        iris = self.run_crops(self._crops)
+        rois = crop_eyes(frame_bgr, mesh_points, self.crop_buffer)
+        iris = self.run_crops(self.crop_buffer)
         out = []
         for k, (roi, flip) in enumerate(zip(rois, _FLIP, strict=True)):
             img = roi.crop_to_image(iris[k, :, :2], INPUT_PX, flip=flip)
@@ -87,3 +86,19 @@ class IrisModel:
             radius = float(np.sqrt((d * d).sum(axis=1)).mean())
             out.append(EyeResult(img[0], radius))
         return out
+
+    def centres(self, crops_bgr: np.ndarray, rois: list[Roi]) -> np.ndarray:
+        """Iris centres ``(2, 2)`` in image pixels from the crops and ROIs of
+        :func:`crop_eyes` (the centres :meth:`run` gives, without the radii)."""
+        iris = self.run_crops(crops_bgr)
+        return np.stack([roi.crop_to_image(iris[k, :, :2], INPUT_PX, flip=flip)[0]
+                         for k, (roi, flip) in enumerate(zip(rois, _FLIP, strict=True))])
+
+
+def crop_eyes(frame_bgr: np.ndarray, mesh_points: np.ndarray, out: np.ndarray) -> list[Roi]:
+    """The two eye crops of :func:`eye_rois` written into ``out`` ``(2, 64, 64, 3)`` uint8
+    (the second mirrored, as the model wants); returns the ROIs."""
+    rois = eye_rois(mesh_points)
+    for k, (roi, flip) in enumerate(zip(rois, _FLIP, strict=True)):
+        roi.crop(frame_bgr, INPUT_PX, flip=flip, out=out[k])
+    return rois

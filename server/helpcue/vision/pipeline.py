@@ -20,13 +20,14 @@ from helpcue.inputs import GazeSample, check_time
 from helpcue.vision.config import VisionConfig
 from helpcue.vision.detector import FaceDetector
 from helpcue.vision.gaze import EyeModel, eye_openness, gaze_angles
-from helpcue.vision.head_pose import HeadPoseSolver, load_canonical_face
-from helpcue.vision.iris import IrisModel
-from helpcue.vision.mesh import AttentionFaceMesh, FaceMesh
+from helpcue.vision.head_pose import HeadPose, HeadPoseSolver, load_canonical_face
+from helpcue.vision.iris import IrisModel, crop_eyes
+from helpcue.vision.mesh import AttentionFaceMesh, FaceMesh, MeshResult
+from helpcue.vision.roi import Roi
 from helpcue.vision.runtime import load_manifest
 from helpcue.vision.tracker import FaceTracker
 
-__all__ = ["FaceGazePipeline", "FrameGaze"]
+__all__ = ["FaceGazePipeline", "FrameGaze", "TrackedFace"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,6 +74,23 @@ class FrameGaze:
         )
 
 
+@dataclass(frozen=True, slots=True)
+class TrackedFace:
+    """A frame's face as :meth:`FaceGazePipeline.track` left it for
+    :meth:`~FaceGazePipeline.eye_gaze`: the mesh, whether the detector ran, the camera
+    matrix, the head pose, the mean eye openness, and (mesh + iris models) the two eye
+    crops with their ROIs."""
+
+    t_s: float
+    mesh: MeshResult
+    detected: bool
+    camera_matrix: np.ndarray
+    pose: HeadPose
+    eye_openness: float
+    eye_crops: np.ndarray | None = None
+    eye_rois: list[Roi] | None = None
+
+
 def _check_frame(frame: object) -> np.ndarray:
     if not isinstance(frame, np.ndarray):
         raise InputError(f"expected a numpy array, got {type(frame).__name__}", field="frame")
@@ -116,6 +134,24 @@ class FaceGazePipeline:
 
     def process(self, frame_bgr: np.ndarray, t_s: float) -> FrameGaze:
         """Gaze for one BGR (or gray) uint8 frame captured at ``t_s`` seconds."""
+        face = self.track(frame_bgr, t_s)
+        if isinstance(face, FrameGaze):
+            return face
+        return self.settle(face, self.eye_gaze(face))
+
+    # The frame path in two halves, so that a scorer can run the second on another
+    # thread while the first goes on to the next frame (helpcue.scoring.vision_overlap):
+    # track() holds all the state (the tracker, the last head pose); eye_gaze() is a pure
+    # function of what track() returned; settle() applies the one rule that feeds back,
+    # a non-finite gaze resetting the state. process() is the three in a row.
+
+    def track(self, frame_bgr: np.ndarray, t_s: float, *, eye_crops: np.ndarray | None = None
+              ) -> FrameGaze | TrackedFace:
+        """The stateful half: the face followed, its head pose, the eye crops for the iris
+        model. A frame without a usable face is finished here (a :class:`FrameGaze`);
+        otherwise :meth:`eye_gaze` and :meth:`settle` finish it. ``eye_crops``
+        (``(2, 64, 64, 3)`` uint8) receives the crops (default: a buffer of the pipeline's,
+        overwritten by the next call)."""
         t = check_time(t_s, "frame.t_s")
         frame = _check_frame(frame_bgr)
         tr = self.tracker.update(frame)
@@ -126,21 +162,42 @@ class FaceGazePipeline:
             return FrameGaze(t_s=t, face=False, confidence=conf, detected=tr.detected)
         h, w = frame.shape[:2]
         k = self.config.camera.matrix(w, h)
-        if mesh.iris is not None:
-            iris_px = mesh.iris[[0, 5], :2]
-        else:
-            assert self.iris is not None  # mesh + iris models
-            iris_px = np.stack([e.iris_centre for e in self.iris.run(frame, mesh.points)])
         try:
             pose = self.head_pose.solve(mesh.points, k)
         except cv2.error:  # the solver asserts on degenerate points (a face a few pixels wide)
             self.reset()
             return FrameGaze(t_s=t, face=False, confidence=0.0, detected=tr.detected)
-        g, ax, ay = gaze_angles(self.eyes.gaze_vectors(pose, iris_px, k))
-        o_a, o_b = eye_openness(mesh.points)
-        if not all(math.isfinite(v) for v in (ax, ay, pose.pitch_rad, pose.yaw_rad, pose.roll_rad)):
+        if not all(math.isfinite(v) for v in (pose.pitch_rad, pose.yaw_rad, pose.roll_rad)):
             self.reset()
             return FrameGaze(t_s=t, face=False, confidence=0.0, detected=tr.detected)
+        rois = None
+        if mesh.iris is None:
+            assert self.iris is not None  # mesh + iris models
+            eye_crops = self.iris.crop_buffer if eye_crops is None else eye_crops
+            rois = crop_eyes(frame, mesh.points, eye_crops)
+        o_a, o_b = eye_openness(mesh.points)
+        return TrackedFace(t, mesh, tr.detected, k, pose, (o_a + o_b) / 2.0, eye_crops, rois)
+
+    def eye_gaze(self, face: TrackedFace) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """The pure half: iris centres ``(2, 2)`` (px), the unit gaze vector and its angles
+        (rad) for a face :meth:`track` followed. Uses only the iris model's own buffers, so
+        it may run on another thread than :meth:`track`, one call at a time."""
+        if face.mesh.iris is not None:
+            iris_px = face.mesh.iris[[0, 5], :2]
+        else:
+            assert self.iris is not None and face.eye_crops is not None and face.eye_rois is not None
+            iris_px = self.iris.centres(face.eye_crops, face.eye_rois)
+        g, ax, ay = gaze_angles(self.eyes.gaze_vectors(face.pose, iris_px, face.camera_matrix))
+        return iris_px, g, ax, ay
+
+    def settle(self, face: TrackedFace, gaze: tuple[np.ndarray, np.ndarray, float, float]) -> FrameGaze:
+        """The frame's :class:`FrameGaze` from both halves. A gaze that is not finite gives
+        no face and resets the state, as a failed head pose does in :meth:`track`."""
+        iris_px, g, ax, ay = gaze
+        mesh, pose, t = face.mesh, face.pose, face.t_s
+        if not (math.isfinite(ax) and math.isfinite(ay)):
+            self.reset()
+            return FrameGaze(t_s=t, face=False, confidence=0.0, detected=face.detected)
         return FrameGaze(
             t_s=t,
             face=True,
@@ -152,9 +209,9 @@ class FaceGazePipeline:
             pose_ry=pose.yaw_rad,
             pose_rz=pose.roll_rad,
             pose_t_mm=(float(pose.translation_mm[0]), float(pose.translation_mm[1]), float(pose.translation_mm[2])),
-            eye_openness=(o_a + o_b) / 2.0,
+            eye_openness=face.eye_openness,
             landmarks_px=mesh.points,
             iris_px=iris_px,
-            detected=tr.detected,
+            detected=face.detected,
             iris_landmarks_px=mesh.iris,
         )
