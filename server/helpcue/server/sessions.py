@@ -258,12 +258,12 @@ class SessionRegistry:
                               max_consecutive_rejections=cfg.max_consecutive_rejections),
             resumed_from=data,
             resumed_with=options.resume_token,
+            # a resumed session: where each stream stands, the client resends from there
+            # (SessionStarted.resume_point), and the audio already heard before the break
+            resume_marks=(core.watermark.gaze_t, replace(core.marks)) if resumed else None,
+            audio_skip_until_s=core.marks.audio_settled_s if resumed else None,
+            watch=None if self.observer is None else self.observer.watch(SessionInfo.of(sid, engine)),
         )
-        if resumed:  # where each stream stands: the client resends from there (SessionStarted.resume_point)
-            live.resume_marks = (core.watermark.gaze_t, replace(core.marks))
-            live.audio_skip_until_s = core.marks.audio_settled_s
-        if self.observer is not None:
-            live.watch = self.observer.watch(SessionInfo.of(sid, engine))
         self.active[live.key] = live
         self.metrics.active_sessions.set(len(self.active))
         self.update_version_gauges()
