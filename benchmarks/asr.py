@@ -221,7 +221,7 @@ def main() -> int:
         rec = create_recognizer(options)
         row: dict[str, Any] = {"load_s": round(time.perf_counter() - w0, 2)}
         row.update(rtf(rec, segments, VOCABULARY))
-        if name == "vosk":
+        if name == AsrBackend.VOSK:
             row["wer_real"] = round(corpus_wer([(REFERENCES[n], chain_text(rec, x)) for n, x in clips.items()])[0], 4)
             row["note"] = "Korean model on English audio: speed only, WER meaningless"
         else:

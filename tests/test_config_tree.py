@@ -23,7 +23,7 @@ from helpcue.scoring.options import ScoreOptions
 from helpcue.server.config import SECTION_OPTIONS, ServerConfig
 from helpcue.server.live import SessionOptions
 from helpcue.viewer.live import ViewerOptions
-from helpcue_client import ConnectOptions, sources
+from helpcue_client import ConnectOptions, ModelAdminClient, sources
 from helpcue_client import cli as client_cli
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -250,6 +250,13 @@ def test_the_clients_defaults_are_the_servers() -> None:
         if "target" in actions:
             assert actions["target"].default == server.address, name
     assert ConnectOptions().max_message_bytes == server.max_message_bytes
+    admin_timeout = inspect.signature(ModelAdminClient).parameters["timeout_s"].default
+    actions = next(a for a in _subparser("models")._actions if isinstance(a, argparse._SubParsersAction))
+    assert actions.choices
+    for name, parser in actions.choices.items():  # helpcue models ACTION talks to helpcue serve
+        models = _options(parser)
+        assert models["target"].default == server.address, name
+        assert models["timeout_s"].default == admin_timeout, name
     for feed in (sources.wav_audio, sources.video_audio, sources.microphone_audio):
         assert inspect.signature(feed).parameters["chunk_s"].default == ScoreOptions().audio_chunk_s
     # "the server's default max_input_gap_s" (a recording starting this late is shifted)

@@ -33,6 +33,7 @@ from typing import Any
 
 from helpcue.bundle import check_bundle_name
 from helpcue.errors import BundleError, ParameterError
+from helpcue.server.config import ServerConfig
 
 __all__ = ["add_parser", "run"]
 
@@ -40,7 +41,8 @@ _VERSION_HELP = "bundle version (0 or omitted: the highest in the server's repos
 
 
 def _connect(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--target", default="127.0.0.1:50051", help="HOST:PORT of the server")
+    p.add_argument("--target", default=ServerConfig().address,
+                   help="HOST:PORT of the server (default: %(default)s, where helpcue serve listens by default)")
     p.add_argument("--token-file", type=Path, help="file whose first line is an admin token "
                    "(default: $HELPCUE_ADMIN_TOKEN)")
     p.add_argument("--tls", action="store_true", help="TLS with the system's CA certificates")
