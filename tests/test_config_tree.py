@@ -251,9 +251,9 @@ def test_the_clients_defaults_are_the_servers() -> None:
             assert actions["target"].default == server.address, name
     assert ConnectOptions().max_message_bytes == server.max_message_bytes
     admin_timeout = inspect.signature(ModelAdminClient).parameters["timeout_s"].default
-    actions = next(a for a in _subparser("models")._actions if isinstance(a, argparse._SubParsersAction))
-    assert actions.choices
-    for name, parser in actions.choices.items():  # helpcue models ACTION talks to helpcue serve
+    admin = next(a for a in _subparser("models")._actions if isinstance(a, argparse._SubParsersAction))
+    assert admin.choices
+    for name, parser in admin.choices.items():  # helpcue models ACTION talks to helpcue serve
         models = _options(parser)
         assert models["target"].default == server.address, name
         assert models["timeout_s"].default == admin_timeout, name
