@@ -79,23 +79,37 @@ def recording_vocabulary(spec: ScoreInput, opts: ScoreOptions) -> Vocabulary:
     return words
 
 
-def _audio_chunks(spec: ScoreInput, rec: Recording | None, bag: RosBag | None, opts: ScoreOptions,
-                  warnings: list[str]) -> tuple[list[AudioChunk] | None, tuple[Utterance, ...]]:
-    """The audio chunks to recognise (None: no audio) and the transcript utterances to use."""
+#: Decodes a recording's audio into chunks (None: no speech to score), appending what it
+#: notes (a file read only in part, ...) to the list it is given.
+AudioDecode = Callable[[list[str]], "list[AudioChunk] | None"]
+
+
+def _speech_source(spec: ScoreInput, rec: Recording | None, bag: RosBag | None, opts: ScoreOptions,
+                   warnings: list[str]) -> tuple[AudioDecode | None, tuple[Utterance, ...]]:
+    """How the audio to recognise is decoded (None: no audio), and the transcript
+    utterances to use. Warnings about the choice are appended to ``warnings`` here; those
+    of decoding by the decoder, which may run on another thread (a bag's audio, read from
+    the file its frames come from, is read here)."""
+    bag_topic = bag.audio_topic if bag is not None else None
     if spec.audio is not None:
-        try:
-            chunks = audio_chunks(spec.audio, opts.audio_chunk_s, warnings)
-        except InputError as exc:
-            if spec.audio != spec.video:  # an audio file named explicitly must be readable
-                raise
-            warnings.append(f"no speech scored: {exc.detail}")
-            return None, ()
-        if bag is not None and bag.audio_topic is not None:
-            warnings.append(f"{spec.audio.name} is scored, not the bag's audio topic {bag.audio_topic}")
-        return chunks, ()
+        path, video = spec.audio, spec.video
+
+        def decode(notes: list[str]) -> list[AudioChunk] | None:
+            try:
+                chunks = audio_chunks(path, opts.audio_chunk_s, notes)
+            except InputError as exc:
+                if path != video:  # an audio file named explicitly must be readable
+                    raise
+                notes.append(f"no speech scored: {exc.detail}")
+                return None
+            if bag_topic is not None:
+                notes.append(f"{path.name} is scored, not the bag's audio topic {bag_topic}")
+            return chunks
+
+        return decode, ()
     if spec.transcript is not None:
-        if bag is not None and bag.audio_topic is not None:
-            warnings.append(f"{spec.transcript.name} is scored, not the bag's audio topic {bag.audio_topic}")
+        if bag_topic is not None:
+            warnings.append(f"{spec.transcript.name} is scored, not the bag's audio topic {bag_topic}")
         return None, read_transcript_csv(spec.transcript)
     if rec is not None and spec.folder is not None:
         audio = find_folder_audio(spec.folder)
@@ -109,10 +123,34 @@ def _audio_chunks(spec: ScoreInput, rec: Recording | None, bag: RosBag | None, o
             warnings.append(f"transcript.csv is not scored: the folder's {audio.path.name} is, through speech "
                             "recognition, as the server would hear it (--folder-speech transcript scores the "
                             "transcript)")
-        return audio_chunks(audio.path, opts.audio_chunk_s, warnings, start_s=audio.start_s), ()
-    if bag is not None and bag.audio_topic is not None:
-        return [AudioChunk(*c) for c in bag.audio()], ()
+        return (lambda notes: audio_chunks(audio.path, opts.audio_chunk_s, notes, start_s=audio.start_s)), ()
+    if bag is not None and bag_topic is not None:
+        chunks = [AudioChunk(*c) for c in bag.audio()]
+        return (lambda _notes: chunks), ()
     return None, ()
+
+
+@dataclass
+class _Heard:
+    """A recording's audio: its chunks, what speech recognition made of them, and the
+    seconds its decoding took."""
+
+    chunks: list[AudioChunk]
+    speech: SpeechResult
+    decode_s: float
+
+
+def _hear(decode: AudioDecode, notes: list[str], spec: ScoreInput, opts: ScoreOptions, engine: NeedEngine,
+          progress: Progress) -> _Heard | None:
+    """Decode the audio and run the server's speech stage over it (None: no audio)."""
+    t0 = time.perf_counter()
+    chunks = decode(notes)
+    decode_s = time.perf_counter() - t0
+    if not chunks:
+        return None
+    tick = progress("speech", 0) if progress else None
+    stage = AudioStage(opts.perception, recording_vocabulary(spec, opts).merged(engine.vocabulary))
+    return _Heard(chunks, run_speech(chunks, stage, finish=True, tick=tick), decode_s)
 
 
 def _vision(frames: Any, opts: ScoreOptions, timings: dict[str, float], warnings: list[str],
@@ -184,15 +222,18 @@ def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timing
     rec = read_recording_dir(spec.folder, timing=opts.frame_timing) if spec.folder is not None else None
     bag = RosBag(spec.rosbag, opts.bag) if spec.rosbag is not None else None
     try:
-        t0 = time.perf_counter()
-        chunks, utterances = _audio_chunks(spec, rec, bag, opts, warnings)
+        decode, utterances = _speech_source(spec, rec, bag, opts, warnings)
+        at = len(warnings)  # where the audio's notes go: before those of the frames
+        notes: list[str] = []
         speech_job: Background | None = None
-        if chunks:
-            timings["decode_audio"] = time.perf_counter() - t0
-            tick = progress("speech", 0) if progress else None
-            stage = AudioStage(opts.perception, recording_vocabulary(spec, opts).merged(engine.vocabulary))
-            speech_job = Background(lambda: run_speech(chunks, stage, finish=True, tick=tick), "helpcue-score-asr")
-        gaze = _gaze(spec, rec, bag, opts, timings, warnings, counts, progress, watch)
+        if decode is not None:  # decoded and recognised while vision runs
+            speech_job = Background(lambda: _hear(decode, notes, spec, opts, engine, progress), "helpcue-score-asr")
+        try:
+            gaze = _gaze(spec, rec, bag, opts, timings, warnings, counts, progress, watch)
+        except BaseException:
+            if speech_job is not None:
+                speech_job.result()  # an audio error first, as when the audio was read before the frames
+            raise
     finally:
         if bag is not None:
             warnings += bag.notes
@@ -204,8 +245,11 @@ def drive_files(spec: ScoreInput, engine: NeedEngine, opts: ScoreOptions, timing
     events += [(r.end_s, 2, [RobotSpeechOp(r)]) for r in robot]
     final: list[Op] = []
     audio_end: float | None = None
-    if speech_job is not None and chunks:
-        speech: SpeechResult = speech_job.result()
+    heard: _Heard | None = speech_job.result() if speech_job is not None else None
+    warnings[at:at] = notes
+    if heard is not None:
+        chunks, speech = heard.chunks, heard.speech
+        timings["decode_audio"] = heard.decode_s
         timings["asr"] = speech.seconds
         events += _audio_events(chunks, speech)
         final = [UtteranceOp(u, "asr") for u in speech.final]
