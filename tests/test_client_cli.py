@@ -88,7 +88,8 @@ def test_a_clock_that_starts_late_is_followed(server: RunningServer, tmp_path: P
     zero = stream(server, "--openface", str(shifted), "--fast", "--start-s", "0", "--out", str(tmp_path / "z.jsonl"))
     assert zero.returncode == 1
     assert len(openface_gaze(shifted)) > 100
-    assert ("helpcue-client: INVALID_ARGUMENT: gaze_sample.capture_time_s: 100 input messages in a row were "
+    assert ("helpcue-client: the server refused the call: INVALID_ARGUMENT: gaze_sample.capture_time_s: "
+            "100 input messages in a row were "
             "rejected") in zero.stderr, zero.stderr
     assert estimates(tmp_path / "z.jsonl") == []
     # Fewer than that, all rejected: the session ends OK and the client says so (exit 1).

@@ -11,8 +11,8 @@ PUBLIC = {
     "helpcue": ["BackendError", "BundleError", "DrainingError", "GazeSample", "HelpcueError", "InputError",
                 "LimitError", "NeedEngine", "NeedEstimate", "OrderError", "ParameterError", "ProtocolError",
                 "RobotSpeech", "Utterance", "__version__"],
-    "helpcue_client": ["AsyncClient", "Client", "ConnectOptions", "ModelAdminClient", "ResumeTimeoutError", "messages",
-                       "pb"],
+    "helpcue_client": ["AsyncClient", "BrokenStreamError", "CallError", "Client", "ClientError", "ConnectOptions",
+                       "ModelAdminClient", "RefusedError", "ResumeTimeoutError", "ServerError", "messages", "pb"],
 }
 
 

@@ -11,7 +11,9 @@ breaks, like :meth:`helpcue_client.Client.session_with_resume`.
 What to send and when, which messages to yield and whether to resume are
 :mod:`helpcue_client.core`'s, shared with :class:`~helpcue_client.Client`; this module
 only performs them on a ``grpc.aio`` channel: grpc's request task pulls the caller's
-inputs and waits on an :class:`asyncio.Event`.
+inputs and waits on an :class:`asyncio.Event`. The calls go through an
+:class:`~helpcue_client.transport.AsyncSessionTransport` (the channel's stub, or
+:class:`~helpcue_client.mock.AsyncMockTransport`), inside :func:`~helpcue_client.errors.mapped_errors`.
 """
 
 from __future__ import annotations
@@ -20,18 +22,20 @@ import asyncio
 from collections.abc import AsyncIterable, AsyncIterator, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from types import TracebackType
+from typing import Any
 
 import grpc
 
 from helpcue_client import core
 from helpcue_client.core import AwaitStarted, Cancel, ClientCore, ConnectOptions, Pull
+from helpcue_client.errors import mapped_errors
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
 from helpcue_client.resume import STARTED_TIMEOUT_S
+from helpcue_client.transport import AsyncSessionCall, AsyncSessionTransport
 
 __all__ = ["AsyncClient"]
 
-_Call = grpc.aio.StreamStreamCall[pb.ClientMessage, pb.ServerMessage]
 _Inputs = Iterable[pb.ClientMessage] | AsyncIterable[pb.ClientMessage]
 
 
@@ -50,10 +54,10 @@ class _Gate:
 
     def __init__(self) -> None:
         self.ready = asyncio.Event()
-        self.call: _Call | None = None
+        self.call: AsyncSessionCall | None = None
 
     @contextmanager
-    def open(self, call: _Call) -> Iterator[_Call]:
+    def open(self, call: AsyncSessionCall) -> Iterator[AsyncSessionCall]:
         """The call, cancelled at the end however it ends, and the waiting task released."""
         self.call = call
         try:
@@ -101,14 +105,18 @@ def _caller_cancelled(exc: BaseException) -> bool:
 
 
 class AsyncClient(ClientCore):
-    """A ``grpc.aio`` channel to one helpcue server, or to several (as :class:`~helpcue_client.Client`)."""
+    """A ``grpc.aio`` channel to one helpcue server, or to several, or a ``transport``
+    (as :class:`~helpcue_client.Client`; :class:`~helpcue_client.mock.AsyncMockTransport`)."""
 
-    def __init__(self, target: str | Sequence[str], options: ConnectOptions | None = None) -> None:
+    def __init__(self, target: str | Sequence[str], options: ConnectOptions | None = None, *,
+                 transport: AsyncSessionTransport | None = None) -> None:
         super().__init__(target, options)
-        self.channel = (grpc.aio.secure_channel(self.target, self.credentials, options=self.channel_args)
-                        if self.credentials is not None
-                        else grpc.aio.insecure_channel(self.target, options=self.channel_args))
-        self.stub = pb_grpc.NeedServiceStub(self.channel)  # type: ignore[no-untyped-call]
+        self.channel: grpc.aio.Channel | None = None
+        self.stub: Any = None
+        if transport is None:
+            self.channel = self.open_channel(grpc.aio.secure_channel, grpc.aio.insecure_channel)
+            self.stub = transport = pb_grpc.NeedServiceStub(self.channel)  # type: ignore[no-untyped-call]
+        self.transport: AsyncSessionTransport = transport
 
     async def __aenter__(self) -> AsyncClient:
         return self
@@ -117,14 +125,17 @@ class AsyncClient(ClientCore):
         await self.close()
 
     async def close(self) -> None:
-        await self.channel.close()
+        if self.channel is not None:
+            await self.channel.close()
 
     async def wait_ready(self) -> None:
-        await self.channel.channel_ready()
+        if self.channel is not None:
+            await self.channel.channel_ready()
 
     async def session(self, config: pb.ClientMessage, inputs: _Inputs, *,
                       send_end: bool = True) -> AsyncIterator[pb.ServerMessage]:
-        """Run one session; yields server messages; a call error raises ``grpc.aio.AioRpcError``."""
+        """Run one session; yields server messages; a call error raises a
+        :class:`~helpcue_client.errors.CallError` (a ``grpc.RpcError``, not ``grpc.aio.AioRpcError``)."""
         steps, metadata = self.session_call(config, send_end=send_end)
         async for out in self._call(steps, metadata, _aiter(inputs), asyncio.Lock(), _Gate()):
             yield out
@@ -150,17 +161,19 @@ class AsyncClient(ClientCore):
     async def _call(self, steps: core.RequestSteps, metadata: core.Metadata, source: AsyncIterator[pb.ClientMessage],
                     lock: asyncio.Lock, gate: _Gate, keep: core.Keep | None = None) -> AsyncIterator[pb.ServerMessage]:
         """One ``Session`` call, as :meth:`Client._call <helpcue_client.Client._call>`."""
-        with gate.open(self.stub.Session(_requests(steps, source, lock, gate), metadata=metadata)) as call:
+        with mapped_errors(), gate.open(self.transport.Session(_requests(steps, source, lock, gate),
+                                                               metadata=metadata)) as call:
             async for out in call:
                 if keep is None or keep(out):
                     yield out
 
     async def score_utterance(self, text: str, *, bundle_name: str = "", bundle_version: int = 0) -> float:
-        resp = await self.stub.ScoreUtterance(self.score_request(text, bundle_name, bundle_version),
-                                              metadata=self.metadata())
+        with mapped_errors():
+            resp = await self.transport.ScoreUtterance(self.score_request(text, bundle_name, bundle_version),
+                                                       metadata=self.metadata())
         return float(resp.p_help)
 
     async def get_session_state(self, session_id: str, resume_token: str) -> pb.GetSessionStateResponse:
-        resp: pb.GetSessionStateResponse = await self.stub.GetSessionState(
-            self.state_request(session_id, resume_token), metadata=self.metadata())
-        return resp
+        with mapped_errors():
+            return await self.transport.GetSessionState(self.state_request(session_id, resume_token),
+                                                        metadata=self.metadata())

@@ -26,7 +26,13 @@ line). ``--record`` asks the server to record the session (it needs ``--record-d
 or phrase a line, ``#`` comments; the format of ``helpcue score --vocabulary`` and of a
 recording folder's ``vocabulary.txt``).
 
-Exit status: 0 done; 1 the server refused the call, or rejected every input; 2 a local
+A call that fails is reported on one line that says which error of
+:mod:`helpcue_client.errors` it is, its status and the server's details, which name the
+field and what was expected: ``helpcue-client: the server refused the call:
+INVALID_ARGUMENT: config.audio_stall_s: expected ...``.
+
+Exit status: 0 done; 1 the call failed (refused, the server failed, the stream broke and
+could not be resumed), or the server rejected every input; 2 a local
 problem (a file that cannot be read, a source that is not what it claims), reported as
 ``helpcue-client: error: ...`` before a session is opened whenever it can be found then.
 """
@@ -42,15 +48,14 @@ from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import TextIO
 
-import grpc
-
 from helpcue_client import messages as m
 from helpcue_client import sources
 from helpcue_client.client import Client, ConnectOptions
+from helpcue_client.errors import BrokenStreamError, CallError, RefusedError, ResumeTimeoutError, ServerError
 from helpcue_client.output import message_json
 from helpcue_client.proto import helpcue_pb2 as pb
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "describe", "main"]
 
 
 def _connect_args(p: argparse.ArgumentParser) -> None:
@@ -243,6 +248,23 @@ def _stream(args: argparse.Namespace) -> int:
     return 0
 
 
+#: What each error of the tree is called on the command line, most specific first.
+_FAILURES: tuple[tuple[type[CallError], str], ...] = (
+    (RefusedError, "the server refused the call"),
+    (ServerError, "the server failed (a bug in it: report it)"),
+    (ResumeTimeoutError, "the stream broke and its resume was not started in time"),
+    (BrokenStreamError, "the stream broke and was not resumed"),
+    (CallError, "the call ended"),
+)
+
+
+def describe(exc: CallError) -> str:
+    """The line ``helpcue-client`` prints for ``exc``: what failed, the status, the details
+    (``field: what was expected``)."""
+    what = next(text for kind, text in _FAILURES if isinstance(exc, kind))
+    return f"{what}: {exc.code().name}: {exc.details()}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -251,10 +273,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"{client.score_utterance(args.text, bundle_name=args.bundle):.6f}")
             return 0
         return _stream(args)
-    except grpc.RpcError as exc:
-        code = exc.code() if isinstance(exc, grpc.Call) else None
-        details = exc.details() if isinstance(exc, grpc.Call) else str(exc)
-        print(f"helpcue-client: {getattr(code, 'name', code)}: {details}", file=sys.stderr)
+    except CallError as exc:
+        print(f"helpcue-client: {describe(exc)}", file=sys.stderr)
         return 1
     except (OSError, ValueError, RuntimeError) as exc:
         print(f"helpcue-client: error: {exc}", file=sys.stderr)

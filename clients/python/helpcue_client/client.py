@@ -16,7 +16,9 @@ token and resends the inputs after ``SessionStarted.resumed_after_time_s``.
 What to send and when, which messages to yield and whether to resume are
 :mod:`helpcue_client.core`'s, shared with :class:`~helpcue_client.AsyncClient`; this
 module only performs them with a blocking channel: grpc's request thread pulls the
-caller's inputs and waits on a :class:`threading.Event`.
+caller's inputs and waits on a :class:`threading.Event`. The calls go through a
+:class:`~helpcue_client.transport.SessionTransport` (the channel's stub, or
+:class:`~helpcue_client.mock.MockTransport`), inside :func:`~helpcue_client.errors.mapped_errors`.
 """
 
 from __future__ import annotations
@@ -26,25 +28,19 @@ import time
 from collections.abc import Generator, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from types import TracebackType
-from typing import Protocol
+from typing import Any
 
 import grpc
 
 from helpcue_client import core
 from helpcue_client.core import AwaitStarted, Cancel, ClientCore, ConnectOptions, Pull, channel_args, session_metadata
+from helpcue_client.errors import mapped_errors
 from helpcue_client.proto import helpcue_pb2 as pb
 from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
 from helpcue_client.resume import STARTED_TIMEOUT_S
+from helpcue_client.transport import SessionCall, SessionTransport
 
 __all__ = ["Client", "ConnectOptions", "channel_args", "session_metadata"]
-
-
-class _Call(Protocol):
-    """A blocking ``Session`` call: its server messages, and ``cancel``."""
-
-    def __iter__(self) -> Iterator[pb.ServerMessage]: ...
-
-    def cancel(self) -> bool: ...
 
 
 class _Gate:
@@ -53,11 +49,11 @@ class _Gate:
 
     def __init__(self) -> None:
         self.ready = threading.Event()
-        self.call: _Call | None = None
+        self.call: SessionCall | None = None
         self.has_call = threading.Event()
 
     @contextmanager
-    def open(self, call: _Call) -> Iterator[_Call]:
+    def open(self, call: SessionCall) -> Iterator[SessionCall]:
         """The call, cancelled at the end however it ends, and the waiting thread released."""
         self.call = call
         self.has_call.set()
@@ -96,14 +92,19 @@ def _requests(steps: core.RequestSteps, source: Iterator[pb.ClientMessage], lock
 class Client(ClientCore):
     """A channel to one helpcue server, or to several with each session id kept on one of
     them (``target``: ``"HOST:PORT"``, ``"HOST:PORT,HOST:PORT,..."`` or a list;
-    :mod:`helpcue_client.targets`)."""
+    :mod:`helpcue_client.targets`). ``transport``: what the calls go through instead of a
+    channel's stub (:mod:`helpcue_client.mock`: in memory); then there is no channel."""
 
-    def __init__(self, target: str | Sequence[str], options: ConnectOptions | None = None) -> None:
+    def __init__(self, target: str | Sequence[str], options: ConnectOptions | None = None, *,
+                 transport: SessionTransport | None = None) -> None:
         super().__init__(target, options)
-        self.channel = (grpc.secure_channel(self.target, self.credentials, options=self.channel_args)
-                        if self.credentials is not None
-                        else grpc.insecure_channel(self.target, options=self.channel_args))
-        self.stub = pb_grpc.NeedServiceStub(self.channel)  # type: ignore[no-untyped-call]
+        self.channel: grpc.Channel | None = None
+        #: The channel's generated stub (None with a ``transport`` given).
+        self.stub: Any = None
+        if transport is None:
+            self.channel = self.open_channel(grpc.secure_channel, grpc.insecure_channel)
+            self.stub = transport = pb_grpc.NeedServiceStub(self.channel)  # type: ignore[no-untyped-call]
+        self.transport: SessionTransport = transport
 
     def __enter__(self) -> Client:
         return self
@@ -112,17 +113,20 @@ class Client(ClientCore):
         self.close()
 
     def close(self) -> None:
-        self.channel.close()
+        if self.channel is not None:
+            self.channel.close()
 
     def wait_ready(self, timeout_s: float = 10.0) -> None:
-        grpc.channel_ready_future(self.channel).result(timeout=timeout_s)
+        if self.channel is not None:
+            grpc.channel_ready_future(self.channel).result(timeout=timeout_s)
 
     def session(
         self, config: pb.ClientMessage, inputs: Iterable[pb.ClientMessage], *, send_end: bool = True
     ) -> Generator[pb.ServerMessage, None, None]:
         """Run one session: ``config``, then ``inputs`` (then ``End``); yields server messages.
 
-        A call error raises :class:`grpc.RpcError` (``.code()``, ``.details()``). Closing the
+        A call error raises a :class:`~helpcue_client.errors.CallError` (a
+        :class:`grpc.RpcError`: ``.code()``, ``.details()``, and ``.field``). Closing the
         generator (``.close()``) before the end cancels the call.
         """
         steps, metadata = self.session_call(config, send_end=send_end)
@@ -135,7 +139,8 @@ class Client(ClientCore):
         """Like :meth:`session`, reconnecting with the resume token when the stream breaks,
         at most ``max_attempts`` streams in all; a resumed stream whose ``SessionStarted``
         does not come within ``started_timeout_s`` raises
-        :class:`~helpcue_client.resume.ResumeTimeoutError`. The rules (what is resent,
+        :class:`~helpcue_client.errors.ResumeTimeoutError`, a stream that breaks and
+        cannot be resumed :class:`~helpcue_client.errors.BrokenStreamError`. The rules (what is resent,
         which errors are retried, when ``End`` goes) are :mod:`helpcue_client.resume`'s,
         the same for :class:`~helpcue_client.AsyncClient`. Estimates the server computed
         but could not deliver before a break are not sent again.
@@ -154,18 +159,20 @@ class Client(ClientCore):
               lock: threading.Lock, gate: _Gate, keep: core.Keep | None = None) -> Iterator[pb.ServerMessage]:
         """One ``Session`` call: its requests performed from ``steps``, its server messages
         (those ``keep`` keeps); the call is cancelled when it ends or is left."""
-        with gate.open(self.stub.Session(_requests(steps, source, lock, gate), metadata=metadata)) as call:
+        with mapped_errors(), gate.open(self.transport.Session(_requests(steps, source, lock, gate),
+                                                               metadata=metadata)) as call:
             for out in call:
                 if keep is None or keep(out):
                     yield out
 
     def score_utterance(self, text: str, *, bundle_name: str = "", bundle_version: int = 0) -> float:
         """P(help) of ``text`` under the server's (or the named) bundle."""
-        resp = self.stub.ScoreUtterance(self.score_request(text, bundle_name, bundle_version),
-                                        metadata=self.metadata())
+        with mapped_errors():
+            resp = self.transport.ScoreUtterance(self.score_request(text, bundle_name, bundle_version),
+                                                 metadata=self.metadata())
         return float(resp.p_help)
 
     def get_session_state(self, session_id: str, resume_token: str) -> pb.GetSessionStateResponse:
-        resp: pb.GetSessionStateResponse = self.stub.GetSessionState(self.state_request(session_id, resume_token),
-                                                                     metadata=self.metadata())
-        return resp
+        with mapped_errors():
+            return self.transport.GetSessionState(self.state_request(session_id, resume_token),
+                                                  metadata=self.metadata())

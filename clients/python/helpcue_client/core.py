@@ -43,18 +43,22 @@ import logging
 from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import grpc
 
+from helpcue_client.errors import ResumeTimeoutError, status_of
 from helpcue_client.messages import end
 from helpcue_client.proto import helpcue_pb2 as pb
-from helpcue_client.resume import STARTED_TIMEOUT_S, ResendPoint, ResumeState, ResumeTimeoutError
+from helpcue_client.resume import STARTED_TIMEOUT_S, ResendPoint, ResumeState
 from helpcue_client.targets import SESSION_ID_HEADER, channel_target, parse_targets, with_session_id
 
 __all__ = ["CANCEL", "PULL", "AwaitStarted", "Cancel", "ClientCore", "ConnectOptions", "Keep", "Metadata", "Pull",
            "Reply", "RequestSteps", "ResumeFlow", "Step", "Stream", "channel_args", "session_metadata", "status_of"]
 
 logger = logging.getLogger(__name__)
+
+_Channel = TypeVar("_Channel")
 
 #: A call's metadata.
 Metadata = tuple[tuple[str, str], ...]
@@ -102,14 +106,6 @@ def session_metadata(options: ConnectOptions, config: pb.ClientMessage) -> Metad
     (:mod:`helpcue_client.targets`)."""
     sid = config.config.session_id
     return options.metadata() + (((SESSION_ID_HEADER, sid),) if sid else ())
-
-
-def status_of(exc: BaseException) -> tuple[grpc.StatusCode | None, str | None]:
-    """The status code and details of a failed call, blocking or asyncio; (None, None) for
-    an error that is not a call's."""
-    if isinstance(exc, grpc.Call | grpc.aio.AioRpcError):
-        return exc.code(), exc.details()
-    return None, None
 
 
 @dataclass(frozen=True, slots=True)
@@ -274,6 +270,13 @@ class ClientCore:
         #: The channel's credentials (None: an insecure channel) and options.
         self.credentials = self.options.credentials()
         self.channel_args = channel_args(self.options) + lb_args
+
+    def open_channel(self, secure: Callable[..., _Channel], insecure: Callable[..., _Channel]) -> _Channel:
+        """The channel to the target, made by ``secure`` (``grpc.secure_channel`` or grpc.aio's)
+        with the credentials, or else by ``insecure``; it connects on its first call."""
+        if self.credentials is not None:
+            return secure(self.target, self.credentials, options=self.channel_args)
+        return insecure(self.target, options=self.channel_args)
 
     def _config(self, config: pb.ClientMessage) -> pb.ClientMessage:
         return with_session_id(config) if self.sticky else config

@@ -28,7 +28,8 @@ A stream that breaks is resumed when it broke (:func:`is_broken_stream`: UNAVAIL
 or grpc's own INTERNAL for a write on a dropped connection, never a server's refusal), a
 ``SessionStarted`` has been seen on some stream (a session to resume exists), and fewer
 than ``max_attempts`` streams have been opened; the ``n``-th retry waits ``n ×
-backoff_s`` before it reconnects.
+backoff_s`` before it reconnects. The errors, and which status is a broken stream, are
+:mod:`helpcue_client.errors`'s.
 """
 
 from __future__ import annotations
@@ -37,39 +38,15 @@ from dataclasses import dataclass
 
 import grpc
 
+from helpcue_client.errors import LOCAL_WRITE_FAILURE, RETRYABLE, ResumeTimeoutError, is_broken_stream
 from helpcue_client.messages import input_time
 from helpcue_client.proto import helpcue_pb2 as pb
 
 __all__ = ["LOCAL_WRITE_FAILURE", "RETRYABLE", "STARTED_TIMEOUT_S", "ResendPoint", "ResumeState",
            "ResumeTimeoutError", "is_broken_stream"]
 
-#: Status codes of a stream that broke (the server went away): worth resuming.
-RETRYABLE = (grpc.StatusCode.UNAVAILABLE,)
-
-#: The details of the INTERNAL status grpc gives a call when one of its writes fails
-#: because the stream is already closing (a dropped connection): the real status,
-#: UNAVAILABLE, is overwritten (grpc/grpc#36066). It is made on the client's side, never
-#: sent by a server.
-LOCAL_WRITE_FAILURE = "Internal error from Core"
-
 #: How long a resumed stream waits for its ``SessionStarted`` before it is cancelled (s).
 STARTED_TIMEOUT_S = 60.0
-
-
-class ResumeTimeoutError(TimeoutError):
-    """A resumed stream got no ``SessionStarted`` within its bound; it was cancelled (not
-    ended: no ``End`` was sent)."""
-
-    def __init__(self, session_id: str, timeout_s: float) -> None:
-        super().__init__(f"session {session_id!r}: no SessionStarted within {timeout_s:g} s of reconnecting; "
-                         "the stream was cancelled, not ended")
-        self.session_id = session_id
-
-
-def is_broken_stream(code: grpc.StatusCode | None, details: str | None) -> bool:
-    """Whether a call that ended with ``code`` / ``details`` broke (worth resuming), rather
-    than being refused by the server."""
-    return code in RETRYABLE or (code == grpc.StatusCode.INTERNAL and details == LOCAL_WRITE_FAILURE)
 
 
 @dataclass(frozen=True, slots=True)
