@@ -17,17 +17,20 @@
         admin.rollback(server_default=True)      # the server's previous default again
         print(admin.server_default())            # bundle, version, canary, history
 
-A refused call raises :class:`grpc.RpcError` (FAILED_PRECONDITION for a rejected bundle
-or a refused change, with the reason in ``.details()``).
+A refused call raises :class:`~helpcue_client.errors.RefusedError`, a ``grpc.RpcError``
+(FAILED_PRECONDITION for a rejected bundle or a refused change, with the reason in
+``.details()``); the other failures, the rest of :mod:`helpcue_client.errors`' tree.
 """
 
 from __future__ import annotations
 
 from types import TracebackType
+from typing import Any
 
 import grpc
 
 from helpcue_client.core import ConnectOptions, channel_args
+from helpcue_client.errors import mapped_errors
 from helpcue_client.proto import model_admin_pb2 as apb
 from helpcue_client.proto import model_admin_pb2_grpc as apb_grpc
 
@@ -61,52 +64,54 @@ class ModelAdminClient:
     def close(self) -> None:
         self.channel.close()
 
-    def _kw(self) -> dict[str, object]:
-        return {"metadata": self.options.metadata(), "timeout": self.timeout_s}
+    def _call(self, method: str, request: Any) -> Any:
+        """One call of the service; a failure raises :mod:`helpcue_client.errors`' tree."""
+        with mapped_errors():
+            return getattr(self.stub, method)(request, metadata=self.options.metadata(), timeout=self.timeout_s)
 
     @staticmethod
     def _source(bundle_name: str, bundle_version: int, path: str) -> apb.BundleSource:
         return apb.BundleSource(bundle_name=bundle_name, bundle_version=bundle_version, path=path)
 
     def list(self, bundle_name: str = "") -> list[apb.VersionInfo]:
-        resp: apb.ListResponse = self.stub.List(apb.ListRequest(bundle_name=bundle_name), **self._kw())
+        resp: apb.ListResponse = self._call("List", apb.ListRequest(bundle_name=bundle_name))
         return list(resp.versions)
 
     def server_default(self) -> apb.ServerDefault:
         """What new sessions that name no bundle get: bundle, version, canary, history."""
-        resp: apb.ListResponse = self.stub.List(apb.ListRequest(), **self._kw())
+        resp: apb.ListResponse = self._call("List", apb.ListRequest())
         return resp.server_default
 
     def load(self, bundle_name: str = "", bundle_version: int = 0, *, path: str = "") -> apb.LoadResponse:
         """Load a version from the server's repository (version 0: the highest there), or
         the bundle folder ``path`` on the server's machine."""
-        resp: apb.LoadResponse = self.stub.Load(
-            apb.LoadRequest(source=self._source(bundle_name, bundle_version, path)), **self._kw())
+        resp: apb.LoadResponse = self._call("Load",
+            apb.LoadRequest(source=self._source(bundle_name, bundle_version, path)))
         return resp
 
     def validate(self, bundle_name: str = "", bundle_version: int = 0, *, path: str = "") -> apb.ValidateResponse:
-        resp: apb.ValidateResponse = self.stub.Validate(
-            apb.ValidateRequest(source=self._source(bundle_name, bundle_version, path)), **self._kw())
+        resp: apb.ValidateResponse = self._call("Validate",
+            apb.ValidateRequest(source=self._source(bundle_name, bundle_version, path)))
         return resp
 
     def set_default(self, bundle_name: str, bundle_version: int, *,
                     server_default: bool = False) -> apb.SetDefaultResponse:
         """Make ``bundle_version`` the bundle's default; with ``server_default`` also what
         sessions that name no bundle get."""
-        resp: apb.SetDefaultResponse = self.stub.SetDefault(
+        resp: apb.SetDefaultResponse = self._call("SetDefault",
             apb.SetDefaultRequest(bundle_name=bundle_name, bundle_version=bundle_version,
-                                  server_default=server_default), **self._kw())
+                                  server_default=server_default))
         return resp
 
     def unload(self, bundle_name: str, bundle_version: int, *, force: bool = False) -> apb.UnloadResponse:
-        resp: apb.UnloadResponse = self.stub.Unload(
-            apb.UnloadRequest(bundle_name=bundle_name, bundle_version=bundle_version, force=force), **self._kw())
+        resp: apb.UnloadResponse = self._call("Unload",
+            apb.UnloadRequest(bundle_name=bundle_name, bundle_version=bundle_version, force=force))
         return resp
 
     def rollback(self, bundle_name: str = "", *, server_default: bool = False) -> apb.RollbackResponse:
         """The bundle's previous default again; with ``server_default``, the server's."""
-        resp: apb.RollbackResponse = self.stub.Rollback(
-            apb.RollbackRequest(bundle_name=bundle_name, server_default=server_default), **self._kw())
+        resp: apb.RollbackResponse = self._call("Rollback",
+            apb.RollbackRequest(bundle_name=bundle_name, server_default=server_default))
         return resp
 
     def set_canary(self, bundle_name: str, bundle_version: int, percent: float, *,
@@ -114,8 +119,7 @@ class ModelAdminClient:
         """Route ``percent`` % of new sessions asking for the default to ``bundle_version``
         (0 % ends the canary); with ``server_default``, ``percent`` % of the new sessions
         that name no bundle to this version of any bundle."""
-        resp: apb.SetCanaryResponse = self.stub.SetCanary(
+        resp: apb.SetCanaryResponse = self._call("SetCanary",
             apb.SetCanaryRequest(bundle_name=bundle_name, bundle_version=bundle_version, canary_percent=percent,
-                                 server_default=server_default),
-            **self._kw())
+                                 server_default=server_default))
         return resp
