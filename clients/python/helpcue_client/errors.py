@@ -64,7 +64,8 @@ _NOT_REFUSALS = (grpc.StatusCode.OK, grpc.StatusCode.CANCELLED, grpc.StatusCode.
 #: A field path as the server writes it: ``config.session_id``, ``gaze_samples.samples[2].capture_time_s``.
 _FIELD = re.compile(r"([A-Za-z_]\w*(?:\[\d+\])?(?:\.[A-Za-z_]\w*(?:\[\d+\])?)*): (.*)", re.DOTALL)
 
-Metadata = tuple[tuple[str, str | bytes], ...]
+#: A finished call's trailing metadata, as grpc gives it (values may be bytes).
+_Trailing = tuple[tuple[str, str | bytes], ...]
 
 
 def is_broken_stream(code: grpc.StatusCode | None, details: str | None) -> bool:
@@ -96,7 +97,7 @@ class CallError(ClientError, grpc.RpcError, grpc.Call):
     """A call ended with a gRPC status: ``.code()``, ``.details()`` (as on a grpc call),
     ``.field`` and ``.detail`` (the details split at the field the server names)."""
 
-    def __init__(self, code: grpc.StatusCode, details: str, *, trailing_metadata: Metadata = ()) -> None:
+    def __init__(self, code: grpc.StatusCode, details: str, *, trailing_metadata: _Trailing = ()) -> None:
         super().__init__(f"{code.name}: {details}")
         self._code = code
         self._details = details
@@ -111,10 +112,10 @@ class CallError(ClientError, grpc.RpcError, grpc.Call):
     def details(self) -> str:
         return self._details
 
-    def initial_metadata(self) -> Metadata:
+    def initial_metadata(self) -> _Trailing:
         return ()
 
-    def trailing_metadata(self) -> Metadata:  # type: ignore[override]  # grpc.RpcError's and grpc.Call's differ
+    def trailing_metadata(self) -> _Trailing:  # type: ignore[override]  # grpc.RpcError's and grpc.Call's differ
         return self._trailing
 
     def is_active(self) -> bool:

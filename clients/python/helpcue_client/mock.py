@@ -29,8 +29,8 @@ from typing import Any
 
 import grpc
 
+from helpcue_client.core import Metadata
 from helpcue_client.proto import helpcue_pb2 as pb
-from helpcue_client.transport import Metadata
 
 __all__ = ["AsyncMockTransport", "Handler", "MockCall", "MockTransport", "status"]
 

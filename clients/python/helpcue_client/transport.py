@@ -16,12 +16,10 @@ from __future__ import annotations
 from collections.abc import AsyncIterator, Awaitable, Iterator
 from typing import Protocol
 
+from helpcue_client.core import Metadata
 from helpcue_client.proto import helpcue_pb2 as pb
 
 __all__ = ["AsyncSessionCall", "AsyncSessionTransport", "SessionCall", "SessionTransport"]
-
-Metadata = tuple[tuple[str, str], ...]
-
 
 class SessionCall(Protocol):
     """A blocking ``Session`` call: its server messages (iterating raises the call's
