@@ -7,7 +7,7 @@ tests/test_client_stream.py."""
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Iterable, Sequence
+from collections.abc import AsyncIterator, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -210,3 +210,34 @@ def test_unary_calls_go_through_the_transport_and_their_errors_are_mapped() -> N
             return await client.score_utterance("where does this go")
 
     assert asyncio.run(aio()) == 0.75
+
+
+def test_a_caller_that_leaves_or_cancels_ends_the_call_and_opens_no_other() -> None:
+    transport = MockTransport(ScriptedServer())
+    with Client("127.0.0.1:1", transport=transport) as client:
+        run = client.session_with_resume(CONFIG, GAZE)
+        assert next(run).HasField("started")
+        run.close()  # the caller leaves the loop
+    assert len(transport.calls) == 1 and transport.calls[0].cancelled
+
+    atransport = AsyncMockTransport(ScriptedServer())
+
+    async def inputs() -> AsyncIterator[pb.ClientMessage]:
+        yield GAZE[0]
+        await asyncio.Event().wait()  # a source that has nothing more for now
+
+    async def consume() -> None:
+        async with AsyncClient("127.0.0.1:1", transport=atransport) as client:
+            async for _ in client.session_with_resume(CONFIG, inputs()):
+                pass
+
+    async def main() -> None:
+        task = asyncio.create_task(consume())
+        while not atransport.calls or len(atransport.calls[0].received) < 2:
+            await asyncio.sleep(0)
+        task.cancel()  # the caller's own task: not a broken stream
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    asyncio.run(main())
+    assert len(atransport.calls) == 1 and atransport.calls[0].cancelled
