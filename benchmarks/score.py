@@ -15,6 +15,11 @@
    thread) on another. At ``--max-fps`` 15 (the default) and at every frame, and at every
    frame with vision on one thread too, the three in turns; ``every_frame_overlap_speedup``
    is the ratio of the last two run by run. Model loading (once per process) is timed apart.
+   ``cpu_s_per_thread`` is each Python thread's CPU time (``scoring`` the scoring thread's);
+   native pools (CTranslate2, FFmpeg's decoder threads) count only in ``cpu_s``. On a busy
+   machine the wall-clock figures say little about two idle cores; the largest of half
+   ``cpu_s`` and the busiest thread's CPU bounds what they would give
+   (``x_real_time_two_idle_cores_critical_path_bound``).
 
 3. **On Ray** (``--ray``): the recordings of part 1 scored by ``helpcue score`` as a user runs
    it (files and plots, model loading included), locally with ``-j 1`` and ``-j 2`` and with
@@ -37,6 +42,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -112,6 +118,32 @@ def _speech_clip(work: Path) -> Path:
     return clip
 
 
+class ThreadCpu:
+    """CPU seconds of each Python thread that ends while it is installed, by thread name
+    (``threading.Thread.run`` wrapped to read ``time.thread_time()`` as the thread ends),
+    so that a run's critical path can be told from its total: native pools (CTranslate2's,
+    FFmpeg's decoder threads) show only in the process's CPU time."""
+
+    def __init__(self) -> None:
+        self.cpu_s: dict[str, float] = {}
+        self._run = threading.Thread.run
+
+    def __enter__(self) -> ThreadCpu:
+        run, cpu = self._run, self.cpu_s
+
+        def timed_run(thread: threading.Thread) -> None:
+            try:
+                run(thread)
+            finally:
+                cpu[thread.name] = cpu.get(thread.name, 0.0) + time.thread_time()
+
+        threading.Thread.run = timed_run  # type: ignore[method-assign,assignment]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        threading.Thread.run = self._run  # type: ignore[method-assign]
+
+
 def video_audio(engine: NeedEngine, work: Path, repeats: int) -> dict[str, Any]:
     from helpcue.audio.recognizers import create_recognizer
     from helpcue.vision.pipeline import FaceGazePipeline
@@ -131,14 +163,22 @@ def video_audio(engine: NeedEngine, work: Path, repeats: int) -> dict[str, Any]:
     # (as before the overlap) and overlapped, in turns, so that each pair shares the machine's state
     cases = {"max_fps_15": (15.0, 2), "every_frame_one_vision_thread": (0.0, 1), "every_frame": (0.0, 2)}
     runs: dict[str, list[tuple[float, float, float, Any]]] = {k: [] for k in cases}
+    thread_cpu: dict[str, list[dict[str, float]]] = {k: [] for k in cases}
     for _ in range(repeats):
         for key, (fps, threads) in cases.items():
             load = os.getloadavg()[0]
-            t0, c0 = time.perf_counter(), time.process_time()
-            r = score_input(spec, engine, ScoreOptions(max_video_fps=fps, vision_threads=threads))
-            runs[key].append((time.perf_counter() - t0, time.process_time() - c0, load, r))
+            with ThreadCpu() as threads_cpu:
+                t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
+                r = score_input(spec, engine, ScoreOptions(max_video_fps=fps, vision_threads=threads))
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                thread_cpu[key].append({"scoring": time.thread_time() - m0, **threads_cpu.cpu_s})
+            runs[key].append((wall, cpu, load, r))
     for key, (fps, threads) in cases.items():
-        wall, cpu, _load, r = min(runs[key], key=lambda x: x[0])
+        best = min(range(repeats), key=lambda i: runs[key][i][0])
+        wall, cpu, _load, r = runs[key][best]
+        per_thread = thread_cpu[key][best]
+        # on two idle cores no run is shorter than its busiest thread, nor than half its CPU
+        critical_s = max(cpu / 2, *per_thread.values())
         out[key] = {
             "max_video_fps": fps, "vision_threads": threads,
             "duration_s": round(r.duration_s, 2), "frames": r.counts["frames"], "wall_s": round(wall, 3),
@@ -148,6 +188,9 @@ def video_audio(engine: NeedEngine, work: Path, repeats: int) -> dict[str, Any]:
             "load_1min_before_each_run": [round(x, 2) for _, _, x, _ in runs[key]],
             # what two otherwise idle cores would give if the threads shared them perfectly
             "x_real_time_two_idle_cores_bound": round(2 * r.duration_s / cpu, 2), "split_s": _split([r]),
+            "cpu_s_per_thread": {k: round(v, 3) for k, v in per_thread.items()},
+            # that and the busiest thread's CPU: what two idle cores would give at best
+            "x_real_time_two_idle_cores_critical_path_bound": round(r.duration_s / critical_s, 2),
             "utterances": [u.text for u in r.utterances],
         }
     one, two = runs["every_frame_one_vision_thread"], runs["every_frame"]
