@@ -1,17 +1,24 @@
-"""One attached session: its validated options, its pending engine ops and its outputs.
+"""One attached session: its validated options, its inputs, its pending engine ops and its outputs.
 
 A :class:`LiveSession` is created by :class:`~helpcue.server.sessions.SessionRegistry`
-(which owns the lifecycle: limits, idle timeout, resume, drain) and read by the servicer,
-which writes its output queue to the client. A watched session (:mod:`helpcue.observer`)
+(which owns the lifecycle: limits, idle timeout, resume, drain). The servicer hands it
+each client message as :func:`helpcue.server.wire.decode` made it (:meth:`LiveSession.submit`:
+rejections sent, a migrate request resolved against the model registry, the input queued)
+and writes its output queue to the client. A watched session (:mod:`helpcue.observer`)
 tells its watch the gaze and robot speech it hands to the engine and the estimates and
 transcripts it delivers, with the Center calibration after each delivery.
+
+Why this file is long: a session's way in (submit, its queue and the engine ops) and its
+way out (the output queue, its byte limit and the run of rejections that ends it) share
+its counters and its closed state; each half reads the other's (a rejection is sent at
+once, a full output queue ends the intake).
 """
 
 from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -19,7 +26,8 @@ from helpcue.driver import ResumeMarks
 from helpcue.engine import NeedEngine
 from helpcue.errors import BackendError, HelpcueError, InputError, LimitError
 from helpcue.observer import SessionWatch
-from helpcue.ops import GazeOp, MigrateOp, Op, RobotSpeechOp, UtteranceOp
+from helpcue.ops import GazeOp, MigrateOp, Op, Origin, RobotSpeechOp, UtteranceOp
+from helpcue.perception import FrameInput
 from helpcue.server.batcher import LAZY_MAX_OPS, Batcher
 from helpcue.server.events import (
     EndedEvent,
@@ -32,8 +40,10 @@ from helpcue.server.events import (
     WarningEvent,
 )
 from helpcue.server.fair_pool import BULK, REALTIME
-from helpcue.server.queues import InputQueue
+from helpcue.server.metrics import Metrics
+from helpcue.server.queues import InputQueue, Item
 from helpcue.server.session_core import SessionCore
+from helpcue.server.status import code_number, status_for
 from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
 from helpcue.watermark import DEFAULT_AUDIO_STALL_S
 
@@ -44,6 +54,8 @@ __all__ = [
     "REALTIME_UTTERANCE_BURST",
     "LiveLimits",
     "LiveSession",
+    "MigrateRequest",
+    "Received",
     "SessionOptions",
     "output_bytes",
     "rejection_run_error",
@@ -56,6 +68,8 @@ MAX_PENDING_OPS = 256
 #: far fewer).
 REALTIME_UTTERANCES_PER_S = 2.0
 REALTIME_UTTERANCE_BURST = 10
+#: Inputs that go to the engine as they are (utterances are scored on the text threads first).
+_LIGHT = frozenset({"gaze", "gaze_samples", "robot_speech"})
 #: The error class of an in-band rejection's status code (3, 8, 12), for ending a session.
 _REJECTION_ERRORS: dict[int, type[HelpcueError]] = {3: InputError, 8: LimitError, 12: BackendError}
 
@@ -84,6 +98,35 @@ def rejection_run_error(run: int, last: RejectedEvent) -> HelpcueError:
     return cls(f"{run} input messages in a row were rejected (max_consecutive_rejections), the last "
                f"(message {last.message_index}, {last.input_kind}) with: {last.message}; the session ends",
                field=last.field)
+
+
+@dataclass(frozen=True, slots=True)
+class MigrateRequest:
+    """A ``migrate`` message: the version of the session's bundle it asks for (0: the
+    bundle's default). The session resolves it against the model registry
+    (:meth:`LiveSession.submit`)."""
+
+    bundle_version: int
+
+
+@dataclass(frozen=True, slots=True)
+class Received:
+    """One client message as :func:`helpcue.server.wire.decode` made it, for its session to
+    take in this order: the in-band rejections (sent at once), then ``fatal`` (the session
+    ends with its status) or ``item`` (queued for the processor; None: nothing to queue)."""
+
+    kind: str  # the ClientMessage field ("" for an empty message)
+    index: int  # position in the stream (1 = the first input after the config)
+    arrival_s: float  # time.monotonic() when the message was read
+    rejections: tuple[RejectedEvent, ...] = ()
+    item: Item | None = None
+    fatal: HelpcueError | None = None
+
+
+def _ops_of(item: Item) -> list[Op]:
+    """The ops of an input that needs no perception (its payload: the op, or the ops of a
+    ``gaze_samples`` message)."""
+    return list(item.payload) if item.kind == "gaze_samples" else [item.payload]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -147,6 +190,12 @@ class LiveSession:
     opened_engine: NeedEngine
     #: The server's batcher, told when ops are queued (:mod:`helpcue.server.batcher`).
     batcher: Batcher
+    #: The server's metrics (inputs counted as they are queued).
+    metrics: Metrics
+    #: The model registry's rule for a version a client names
+    #: (:meth:`~helpcue.server.registry.ModelRegistry.resolve`): ``(name, version, field)``
+    #: to a loaded engine, or InputError naming ``field``.
+    resolve_engine: Callable[[str, int, str], NeedEngine]
     limits: LiveLimits = field(default_factory=LiveLimits)
     #: The snapshot a resumed session continued from (unsealed; empty for a new one): a
     #: recording of the stream starts from it, so that it replays alone.
@@ -159,7 +208,7 @@ class LiveSession:
     rejected: int = 0
     #: Messages of the stream read so far after the config (1 = the first input).
     messages_read: int = 0
-    #: The newest of those queued for the engine (:meth:`~helpcue.server.sessions.SessionRegistry.submit` returned):
+    #: The newest of those queued for the engine (:meth:`submit` returned):
     #: an end the server makes comes after it (a drain cancels the reader, maybe while it
     #: waits for room to queue the next one).
     messages_handled: int = 0
@@ -196,6 +245,67 @@ class LiveSession:
     audio_skip_until_s: float | None = None
     #: The resume token this stream was opened with ("" for a new session).
     resumed_with: str = ""
+
+    async def submit(self, msg: Received) -> bool:
+        """Take one decoded client message (called by the servicer's reader, in stream
+        order): send its rejections, end the session on a fatal one, resolve a migrate
+        request, and queue its item. Whether to read on (False after ``end`` or a fatal)."""
+        self.messages_read = msg.index
+        self.last_input_s = msg.arrival_s  # a message rejected in-band is activity too
+        for rejection in msg.rejections:
+            self.emit(rejection)
+        if msg.fatal is not None:
+            self.fail(msg.fatal)
+            return False
+        item = msg.item
+        if item is None:
+            return True
+        if isinstance(item.payload, MigrateRequest):
+            try:
+                target = self.resolve_engine(self.core.engine.name, item.payload.bundle_version, "migrate.")
+            except InputError as exc:
+                self.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, msg.kind, msg.index))
+                return True
+            opts = self.options
+            item = Item("migrate", MigrateOp(target, "requested by the client", opts.center_offset_x_rad,
+                                             opts.center_offset_y_rad, Origin(item.arrival_s, item.index, "migrate")),
+                        item.arrival_s, item.index)
+        await self._queue(item)
+        return item.kind != "end"
+
+    async def _queue(self, item: Item) -> None:
+        """Queue one input: straight to the engine ops when nothing is ahead of it and it
+        needs no perception, else on the input queue (its policies: :mod:`helpcue.server.queues`)."""
+        now = time.monotonic()
+        self.last_input_s = now
+        if item.kind == "audio_chunk":
+            self.note_audio(item.audio_s, now)
+        elif item.kind == "utterance":
+            self.note_utterance(now)
+        # The ClientMessage field (a queue item "gaze" is one gaze_sample), per sample for gaze_samples.
+        label = "gaze_sample" if item.kind == "gaze" else item.kind
+        count = len(item.payload) if item.kind == "gaze_samples" else 1
+        # Nothing ahead of it, and room for all of its ops: straight to the engine ops (same
+        # order, less hand-off; a message's ops stay together).
+        if item.kind in _LIGHT and not self.busy and not len(self.queue) and self.try_add_ops(_ops_of(item)):
+            self.metrics.child("inputs", label).inc(count)
+            self.messages_handled = item.index
+            return
+        try:
+            dropped = await self.queue.put(item)
+        except LimitError as exc:
+            self.fail(exc)
+            return
+        self.messages_handled = item.index
+        self.metrics.child("inputs", label).inc(count)
+        if item.kind == "audio_chunk":
+            self.metrics.audio_queue_seconds.observe(self.queue.audio_queued_s)
+        if dropped:
+            self.frames_dropped += dropped
+            self.metrics.frames_dropped.inc(dropped)
+            self.emit(WarningEvent("frames_dropped", f"{dropped} queued frame(s) dropped: frames arrive faster "
+                                   "than they are processed (keep-newest policy)", item.payload.capture_time_s
+                                   if isinstance(item.payload, FrameInput) else 0.0, self.frames_dropped))
 
     def note_audio(self, seconds: float, now_s: float) -> None:
         """A chunk of ``seconds`` of audio arrived at ``now_s``."""

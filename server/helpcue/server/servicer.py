@@ -1,14 +1,17 @@
 """``helpcue.v1.NeedService``: the RPC handlers, between the protos and the engine.
 
-Every rule (ordering, watermark, queues, limits) lives in the engine or in
-:mod:`helpcue.server.sessions`; the message translation is :mod:`helpcue.server.wire`
-(proto messages to engine inputs, which :mod:`helpcue.inputs` types validate, and engine
-events to proto messages). This module reads a session's stream, writes its outputs,
-counts what it sends, and maps errors to statuses through :mod:`helpcue.server.status`. Which version a new
-session gets (default, canary, or the one it names) is the model registry's rule
-(:meth:`~helpcue.server.registry.ModelRegistry.assign`); a ``migrate`` message becomes an
-engine op (:mod:`helpcue.migration`); the room a call needs first (streams waiting
-for their config, unary calls per client) is :mod:`helpcue.server.admission`.
+Every rule (ordering, watermark, queues, limits) lives in the engine or in the session
+(:mod:`helpcue.server.live`, :mod:`helpcue.server.sessions`); the message translation is
+:mod:`helpcue.server.wire` (proto messages to engine inputs, which :mod:`helpcue.inputs`
+types validate, and engine events to proto messages). This module reads a session's
+stream in one direction (each message: read, ``wire.decode``, recorded,
+``LiveSession.submit``), writes its outputs, counts what it sends, and maps errors to
+statuses through :mod:`helpcue.server.status`. Which version a new session gets (default,
+canary, or the one it names) is the model registry's rule
+(:meth:`~helpcue.server.registry.ModelRegistry.assign`); a ``migrate`` message is resolved
+by its session against that registry and becomes an engine op (:mod:`helpcue.migration`);
+the room a call needs first (streams waiting for their config, unary calls per client) is
+:mod:`helpcue.server.admission`.
 
 Nothing a client sends ends a call UNKNOWN: a message that does not parse is
 INVALID_ARGUMENT at once (the first: ``config``; a later one: ``message``), a reader
@@ -30,7 +33,6 @@ from google.protobuf.message import DecodeError
 from helpcue.engine import NeedEngine
 from helpcue.errors import DrainingError, HelpcueError, InputError, ProtocolError
 from helpcue.inputs import Utterance
-from helpcue.ops import MigrateOp, Origin
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
 from helpcue.recordings.mcap import INPUT_KINDS, OUTPUT_KINDS, SessionRecorder
@@ -48,20 +50,19 @@ from helpcue.server.events import (
 from helpcue.server.fair_pool import OFFLINE
 from helpcue.server.live import LiveSession
 from helpcue.server.metrics import Metrics
-from helpcue.server.queues import Item
 from helpcue.server.record import open_session_recorder
 from helpcue.server.registry import ModelRegistry
 from helpcue.server.security import TokenTable, principal_of
 from helpcue.server.sessions import SessionRegistry
-from helpcue.server.status import abort, code_number, status_for
+from helpcue.server.status import abort, status_for
 from helpcue.server.wire import (
     END_REASONS,
+    WireLimits,
     client_field,
+    decode,
+    end_of_stream,
     estimate_message,
     event_message,
-    gaze_item,
-    gaze_op,
-    input_item,
     resume_point_message,
     session_options,
 )
@@ -99,6 +100,8 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         self.metrics = metrics
         self.models = models
         self.engines = models.engines
+        #: What :func:`~helpcue.server.wire.decode` checks on each message.
+        self.limits = WireLimits.of(config)
         self._config_waits = ConfigWaits(config.max_unconfigured_streams, config.first_message_timeout_s)
         self._unary = UnaryCalls(config.max_unary_calls, config.max_unary_calls_per_client)
 
@@ -166,76 +169,20 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         recorder: SessionRecorder | None,
     ) -> None:
         index = 0
-        reg = self.registry
-        ended = False
         async for msg in requests:
             index += 1
-            live.messages_read = index
-            live.last_input_s = time.monotonic()  # a message rejected in-band is activity too
-            kind = msg.WhichOneof("kind")
-            if recorder is not None and kind in INPUT_KINDS:
+            received = decode(msg, index, time.monotonic(), self.limits)
+            if recorder is not None and received.kind in INPUT_KINDS:
                 # Every input as sent, rejected ones too: a replay rejects them the same way.
-                recorder.input(kind, getattr(msg, kind), index=index)
-            if kind == "gaze_sample":  # the most frequent input first
-                g = msg.gaze_sample
-                try:
-                    item = gaze_item(g, index, time.monotonic())
-                except InputError as exc:
-                    live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind, index))
-                    continue
-                await reg.submit(live, item)
-                continue
-            if kind == "end":
-                ended = True
-                break
-            if kind == "config":
-                live.fail(ProtocolError("a session takes one SessionConfig, as its first message", field="config"))
-                return
-            if kind == "migrate":
-                try:
-                    target = self.engine(live.core.engine.name, msg.migrate.bundle_version, "migrate.")
-                except InputError as exc:
-                    live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, "migrate", index))
-                    continue
-                opts = live.options
-                now = time.monotonic()
-                payload = MigrateOp(target, "requested by the client", opts.center_offset_x_rad,
-                                    opts.center_offset_y_rad, Origin(now, index, "migrate"))
-                await reg.submit(live, Item("migrate", payload, now, index))
-                continue
-            if kind == "gaze_samples":
-                now = time.monotonic()
-                samples = msg.gaze_samples.samples
-                if len(samples) > self.config.max_gaze_samples_per_message:
-                    live.emit(RejectedEvent(
-                        8, "gaze_samples.samples", f"max_gaze_samples_per_message: {len(samples)} samples in one "
-                        f"message, at most {self.config.max_gaze_samples_per_message}; send them in several",
-                        kind, index))
-                    continue
-                ops = []
-                for k, g in enumerate(samples):
-                    try:
-                        ops.append(gaze_op(g, index, now, input_kind=kind, field=f"gaze_samples.samples[{k}]"))
-                    except InputError as exc:
-                        live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind, index))
-                if ops:  # one item: the message's samples stay together in the op stream
-                    await reg.submit(live, Item("gaze_samples", tuple(ops), now, index, weight=len(ops),
-                                                size_bytes=msg.ByteSize()))
-                continue
-            try:
-                item = input_item(msg, index, max_audio_chunk_s=self.config.max_audio_chunk_s)
-            except HelpcueError as exc:
-                live.emit(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind or "", index))
-                continue
-            item.size_bytes = msg.ByteSize()
-            await reg.submit(live, item)
-        if not ended:
-            # The request stream ended without End: a cancel (the session stays resumable)
-            # or a half-close, which counts as End.
-            await asyncio.sleep(_HALF_CLOSE_GRACE_S)
-            if context.cancelled() or context.done():
-                return
-        await reg.submit(live, Item("end", None, time.monotonic(), index))
+                recorder.input(received.kind, getattr(msg, received.kind), index=index)
+            if not await live.submit(received):
+                return  # its End (queued), or a config after the first message (fatal)
+        # The request stream ended without End: a cancel (the session stays resumable)
+        # or a half-close, which counts as End.
+        await asyncio.sleep(_HALF_CLOSE_GRACE_S)
+        if context.cancelled() or context.done():
+            return
+        await live.submit(end_of_stream(index, time.monotonic()))
 
     async def Session(  # noqa: N802 - gRPC method name
         self, request_iterator: AsyncIterable[pb.ClientMessage], context: Context
@@ -249,7 +196,7 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
             first = await self._first_message(requests, context)
             options = session_options(first.config, self.config, self.models,
                                       principal=principal_of(context, self.tokens))
-            live = await self.registry.open(options)
+            live = await self.registry.open(options, resolve_engine=self.models.resolve)
             recorder = None
             if first.config.record and self.config.record_dir is not None:
                 recorder = await open_session_recorder(self.registry, self.config.record_dir, live, options,

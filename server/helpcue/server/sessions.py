@@ -1,6 +1,7 @@
 """Live sessions: the registry, idle timeout, resume, drain.
 
-A :class:`~helpcue.server.live.LiveSession` is one attached stream. Its inputs go through an
+A :class:`~helpcue.server.live.LiveSession` is one attached stream; the servicer hands it
+each decoded message (:meth:`~helpcue.server.live.LiveSession.submit`). Its inputs go through an
 :class:`~helpcue.server.queues.InputQueue` (policies there) to the session's *processor*
 task (:mod:`helpcue.server.processor`), which runs perception (frames, audio) in the
 bounded pools, one input at a time in arrival order, and hands engine ops to the
@@ -40,7 +41,7 @@ offered to it; a session it watches passes its frames (from the perception pool)
 estimates and transcripts to the watch, which is closed when the session is.
 
 Why this file is long: the lifecycle of a session (open: new, from a resume token, a
-snapshot or the state store; close, the idle sweep, drain, state, submit) works on the
+snapshot or the state store; close, the idle sweep, drain, state) works on the
 registry's maps of attached and detached sessions, and each step reads the others' checks.
 What stands alone has its own module (live, resumable, checkpoints, batcher, processor,
 admission).
@@ -62,12 +63,11 @@ from helpcue.driver import BatchLimits
 from helpcue.engine import NeedEngine, Session
 from helpcue.errors import AccessError, DrainingError, InputError, LimitError, ProtocolError
 from helpcue.observer import SessionInfo, SessionObserver
-from helpcue.ops import MigrateOp, Op, Origin
-from helpcue.perception import FrameInput, PerceptionOptions
+from helpcue.ops import MigrateOp, Origin
+from helpcue.perception import PerceptionOptions
 from helpcue.server.batcher import Batcher
 from helpcue.server.checkpoints import Checkpoints
 from helpcue.server.config import ServerConfig
-from helpcue.server.events import WarningEvent
 from helpcue.server.live import LiveLimits, LiveSession, SessionOptions
 from helpcue.server.metrics import Metrics
 from helpcue.server.processor import SessionProcessor
@@ -82,16 +82,6 @@ from helpcue.watermark import MAX_AUDIO_STALL_S
 __all__ = ["SessionRegistry"]
 
 logger = logging.getLogger(__name__)
-
-#: Inputs that go to the engine as they are (utterances are scored on the text threads first).
-_LIGHT = frozenset({"gaze", "gaze_samples", "robot_speech"})
-
-
-def _ops_of(item: Item) -> list[Op]:
-    """The ops of an input that needs no perception (its payload: the op, or the ops of a
-    ``gaze_samples`` message)."""
-    return list(item.payload) if item.kind == "gaze_samples" else [item.payload]
-
 
 class SessionRegistry:
     """All live and resumable sessions of one server."""
@@ -178,8 +168,11 @@ class SessionRegistry:
             logger.info("resumable session forgotten", extra={"reason": reason})
 
     # ------------------------------------------------------------ open / close
-    async def open(self, options: SessionOptions) -> LiveSession:
-        """Attach a session (new, or resumed by token or snapshot) of ``options.principal``."""
+    async def open(self, options: SessionOptions, *,
+                   resolve_engine: Callable[[str, int, str], NeedEngine]) -> LiveSession:
+        """Attach a session (new, or resumed by token or snapshot) of ``options.principal``;
+        ``resolve_engine`` is the model registry's rule for the versions its client asks to
+        migrate to (:meth:`~helpcue.server.registry.ModelRegistry.resolve`)."""
         if self.draining:
             raise DrainingError("the server is shutting down; connect to another instance")
         principal = options.principal
@@ -253,6 +246,8 @@ class SessionRegistry:
             resumed_after_s=after,
             opened_engine=engine,
             batcher=self.batcher,
+            metrics=self.metrics,
+            resolve_engine=resolve_engine,
             limits=LiveLimits(max_output_queue=cfg.max_output_queue, max_output_queue_bytes=cfg.max_output_queue_bytes,
                               realtime_audio_burst_s=cfg.realtime_audio_burst_s,
                               max_consecutive_rejections=cfg.max_consecutive_rejections),
@@ -438,38 +433,6 @@ class SessionRegistry:
         return sealed
 
     # ------------------------------------------------------------ processing
-    async def submit(self, live: LiveSession, item: Item) -> None:
-        """Queue one input of an attached session (called by the servicer's reader)."""
-        live.last_input_s = time.monotonic()
-        if item.kind == "audio_chunk":
-            live.note_audio(item.audio_s, live.last_input_s)
-        elif item.kind == "utterance":
-            live.note_utterance(live.last_input_s)
-        # The ClientMessage field (a queue item "gaze" is one gaze_sample), per sample for gaze_samples.
-        label = "gaze_sample" if item.kind == "gaze" else item.kind
-        count = len(item.payload) if item.kind == "gaze_samples" else 1
-        # Nothing ahead of it, and room for all of its ops: straight to the engine ops (same
-        # order, less hand-off; a message's ops stay together).
-        if item.kind in _LIGHT and not live.busy and not len(live.queue) and live.try_add_ops(_ops_of(item)):
-            self.metrics.child("inputs", label).inc(count)
-            live.messages_handled = item.index
-            return
-        try:
-            dropped = await live.queue.put(item)
-        except LimitError as exc:
-            live.fail(exc)
-            return
-        live.messages_handled = item.index
-        self.metrics.child("inputs", label).inc(count)
-        if item.kind == "audio_chunk":
-            self.metrics.audio_queue_seconds.observe(live.queue.audio_queued_s)
-        if dropped:
-            live.frames_dropped += dropped
-            self.metrics.frames_dropped.inc(dropped)
-            live.emit(WarningEvent("frames_dropped", f"{dropped} queued frame(s) dropped: frames arrive faster "
-                                   "than they are processed (keep-newest policy)", item.payload.capture_time_s
-                                   if isinstance(item.payload, FrameInput) else 0.0, live.frames_dropped))
-
     async def drain(self, grace_s: float) -> None:
         """Stop accepting sessions; end each open one cleanly within ``grace_s``."""
         self.draining = True

@@ -1,9 +1,15 @@
 """The proto side of ``helpcue.v1.NeedService``: proto messages to engine inputs, engine
 events to proto messages, and engine field names to the proto fields a client sent.
 
+The wire format's one reader of a session's stream is :func:`decode`: a ``ClientMessage``
+becomes, once and validated, a :class:`~helpcue.server.live.Received` (its queue item, or
+its in-band rejections) that the servicer hands to the session
+(:meth:`~helpcue.server.live.LiveSession.submit`); :mod:`helpcue.proto_inputs` converts the
+proto values to the engine's types for it (and for MCAP replay).
+
 Pure translation: the servicer (:mod:`helpcue.server.servicer`) adds the metrics and
 counts, and every rule (ordering, watermark, queues, limits) stays in the engine and
-:mod:`helpcue.server.sessions`.
+the session (:mod:`helpcue.server.live`, :mod:`helpcue.server.sessions`).
 """
 
 from __future__ import annotations
@@ -11,11 +17,11 @@ from __future__ import annotations
 import math
 import re
 import secrets
-import time
+from dataclasses import dataclass
 
 from helpcue.audio.pcm import check_format
 from helpcue.driver import ResumeMarks
-from helpcue.errors import BackendError, InputError, LimitError, ProtocolError
+from helpcue.errors import BackendError, HelpcueError, InputError, LimitError, ProtocolError
 from helpcue.inputs import MAX_TIME_S, NeedEstimate
 from helpcue.ops import GazeOp, Origin, RobotSpeechOp
 from helpcue.perception import FrameGazeEvent, FrameInput
@@ -23,9 +29,10 @@ from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto_inputs import CALIBRATION_MODES, gaze_sample_of, robot_speech_of, utterance_of
 from helpcue.server.config import ServerConfig
 from helpcue.server.events import Event, MigratedEvent, RejectedEvent, TranscriptEvent, WarningEvent
-from helpcue.server.live import SessionOptions
+from helpcue.server.live import MigrateRequest, Received, SessionOptions
 from helpcue.server.queues import Item
 from helpcue.server.registry import ModelRegistry
+from helpcue.server.status import code_number, status_for
 from helpcue.vision.config import MAX_FOCAL_PX, MAX_PRINCIPAL_PX
 from helpcue.vocabulary import MAX_SESSION_ENTRIES, Vocabulary
 from helpcue.watermark import DEFAULT_AUDIO_STALL_S, MAX_AUDIO_STALL_S
@@ -33,12 +40,12 @@ from helpcue.watermark import DEFAULT_AUDIO_STALL_S, MAX_AUDIO_STALL_S
 __all__ = [
     "END_REASONS",
     "GAZE_SAMPLE_BYTES",
+    "WireLimits",
     "client_field",
+    "decode",
+    "end_of_stream",
     "estimate_message",
     "event_message",
-    "gaze_item",
-    "gaze_op",
-    "input_item",
     "resume_point_message",
     "session_options",
 ]
@@ -162,42 +169,89 @@ def session_options(c: pb.SessionConfig, config: ServerConfig, models: ModelRegi
     )
 
 
-def gaze_op(g: pb.GazeSample, index: int, now: float, *, input_kind: str = "gaze_sample",
-            field: str = "gaze_sample") -> GazeOp:
-    """One gaze sample as an engine op; errors name the proto fields under ``field`` (the
-    sample's path in its ClientMessage: ``gaze_sample`` or ``gaze_samples.samples[k]``)."""
+@dataclass(frozen=True, kw_only=True)
+class WireLimits:
+    """The limits :func:`decode` checks on one message (the :class:`ServerConfig` fields of
+    the same names)."""
+
+    max_gaze_samples_per_message: int
+    max_audio_chunk_s: float
+
+    @classmethod
+    def of(cls, config: ServerConfig) -> WireLimits:
+        return cls(max_gaze_samples_per_message=config.max_gaze_samples_per_message,
+                   max_audio_chunk_s=config.max_audio_chunk_s)
+
+
+def decode(msg: pb.ClientMessage, index: int, now: float, limits: WireLimits) -> Received:
+    """Message ``index`` of a session's stream (read at ``now``), decoded and validated
+    once: its queue item (engine types validate the values), or the in-band rejections
+    of what is wrong with it. A ``config`` after the first message is fatal
+    (FAILED_PRECONDITION on ``config``); ``end`` is the item that finishes the session."""
+    kind = msg.WhichOneof("kind") or ""
+    if kind == "end":
+        return end_of_stream(index, now)
+    if kind == "config":
+        return Received(kind, index, now, fatal=ProtocolError("a session takes one SessionConfig, as its first "
+                                                              "message", field="config"))
+    if kind == "migrate":
+        return Received(kind, index, now, item=Item("migrate", MigrateRequest(msg.migrate.bundle_version), now, index))
+    rejections: list[RejectedEvent] = []  # a gaze_samples message's bad samples (the others go on)
     try:
-        sample = gaze_sample_of(g)
-    except InputError as exc:
-        raise InputError(exc.detail, field=client_field(exc.field).replace("gaze_sample", field, 1)) from None
-    return GazeOp(sample, field, Origin(now, index, input_kind))
+        item = _input_item(msg, kind, index, now, limits, rejections)
+    except HelpcueError as exc:
+        item = None
+        rejections.append(RejectedEvent(code_number(status_for(exc)), exc.field, exc.detail, kind, index))
+    return Received(kind, index, now, tuple(rejections), item)
 
 
-def gaze_item(g: pb.GazeSample, index: int, now: float) -> Item:
-    """A ``gaze_sample`` message's sample as a queue item (:func:`gaze_op`)."""
-    return Item("gaze", gaze_op(g, index, now), now, index, size_bytes=GAZE_SAMPLE_BYTES)
+def end_of_stream(index: int, now: float) -> Received:
+    """The end of a session's inputs after message ``index`` (its ``End``, or a half-close)."""
+    return Received("end", index, now, item=Item("end", None, now, index))
 
 
-def input_item(msg: pb.ClientMessage, index: int, *, max_audio_chunk_s: float) -> Item:
-    """One input message as a queue item (engine types validate the values); an audio
-    chunk longer than ``max_audio_chunk_s`` is a LimitError on ``audio_chunk.pcm16``."""
-    kind = msg.WhichOneof("kind")
-    now = time.monotonic()
+def _input_item(msg: pb.ClientMessage, kind: str, index: int, now: float, limits: WireLimits,
+                rejections: list[RejectedEvent]) -> Item | None:
+    """An input message as a queue item, its values converted to the engine's types
+    (:mod:`helpcue.proto_inputs`, whose checks raise InputError; renamed here to the
+    proto's fields). A ``gaze_samples`` message's bad samples are added to ``rejections``
+    and its good ones make the item (None: none was good); too many samples, or an audio
+    chunk longer than ``max_audio_chunk_s``, is a LimitError.
+
+    One function for every kind, so that a message is converted in one pass: the
+    conversions of :mod:`helpcue.proto_inputs` are called from here only."""
     try:
-        if kind == "gaze_sample":
-            return gaze_item(msg.gaze_sample, index, now)
+        if kind == "gaze_sample":  # the most frequent input first
+            op = GazeOp(gaze_sample_of(msg.gaze_sample), kind, Origin(now, index, kind))
+            return Item("gaze", op, now, index, size_bytes=GAZE_SAMPLE_BYTES)
+        if kind == "gaze_samples":
+            samples = msg.gaze_samples.samples
+            most = limits.max_gaze_samples_per_message
+            if len(samples) > most:
+                raise LimitError(f"max_gaze_samples_per_message: {len(samples)} samples in one message, at most "
+                                 f"{most}; send them in several", field="gaze_samples.samples")
+            ops = []
+            for k, g in enumerate(samples):
+                path = f"gaze_samples.samples[{k}]"
+                try:
+                    ops.append(GazeOp(gaze_sample_of(g), path, Origin(now, index, kind)))
+                except InputError as exc:
+                    rejections.append(RejectedEvent(
+                        code_number(status_for(exc)), _FIELDS.get(exc.field, exc.field).replace("gaze_sample", path, 1),
+                        exc.detail, kind, index))
+            return Item(kind, tuple(ops), now, index, weight=len(ops), size_bytes=msg.ByteSize()) if ops else None
         if kind == "utterance":
-            return Item("utterance", utterance_of(msg.utterance), now, index)
+            return Item(kind, utterance_of(msg.utterance), now, index, size_bytes=msg.ByteSize())
         if kind == "robot_speech":
-            return Item("robot_speech", RobotSpeechOp(robot_speech_of(msg.robot_speech), Origin(now, index, kind)),
-                        now, index)
+            return Item(kind, RobotSpeechOp(robot_speech_of(msg.robot_speech), Origin(now, index, kind)), now, index,
+                        size_bytes=msg.ByteSize())
         if kind == "video_frame":
             f = msg.video_frame
             if not (math.isfinite(f.capture_time_s) and f.capture_time_s >= 0):
                 raise InputError(f"expected seconds >= 0, got {f.capture_time_s}",
                                  field="video_frame.capture_time_s")
             payload = FrameInput(f.capture_time_s, f.encoding, f.data, f.width_px, f.height_px)
-            return Item("video_frame", payload, now, index)
+            return Item(kind, payload, now, index, size_bytes=msg.ByteSize())
         if kind == "audio_chunk":
             a = msg.audio_chunk
             if not (math.isfinite(a.capture_time_s) and a.capture_time_s >= 0):
@@ -208,17 +262,15 @@ def input_item(msg: pb.ClientMessage, index: int, *, max_audio_chunk_s: float) -
             except InputError as exc:
                 raise InputError(exc.detail, field=f"audio_chunk.{exc.field}") from None
             seconds = len(a.pcm16) / (2.0 * a.channels * a.sample_rate_hz)
-            if seconds > max_audio_chunk_s:
+            if seconds > limits.max_audio_chunk_s:
                 raise LimitError(f"a chunk of {seconds:.2f} s of audio; at most max_audio_chunk_s="
-                                 f"{max_audio_chunk_s:g} s per chunk (send audio as it is captured, in short chunks)",
-                                 field="audio_chunk.pcm16")
+                                 f"{limits.max_audio_chunk_s:g} s per chunk (send audio as it is captured, in short "
+                                 "chunks)", field="audio_chunk.pcm16")
             payload4 = (a.capture_time_s, a.sample_rate_hz, a.channels, a.pcm16)
-            return Item("audio_chunk", payload4, now, index, audio_s=seconds)
+            return Item(kind, payload4, now, index, audio_s=seconds, size_bytes=msg.ByteSize())
     except InputError as exc:
-        raise InputError(exc.detail, field=client_field(exc.field)) from None
-    if kind is None:
-        raise InputError("empty message: set one field of the 'kind' oneof", field="kind")
-    raise ProtocolError(f"{kind} is only valid as the first message", field=kind)  # config
+        raise InputError(exc.detail, field=_FIELDS.get(exc.field, exc.field)) from None
+    raise InputError("empty message: set one field of the 'kind' oneof", field="kind")
 
 
 def estimate_message(e: NeedEstimate, server_latency_s: float) -> pb.ServerMessage:
