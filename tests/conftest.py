@@ -1,8 +1,10 @@
 """Shared fixtures: the default model bundle (shipped in models/default/1; scripts/setup
-assembles its text model, and so does this fixture when it is missing)."""
+assembles its text model, and so does this fixture when it is missing). And how many
+pytest-xdist workers ``-n auto`` (pyproject's addopts) starts."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -23,3 +25,26 @@ def default_bundle_dir() -> Path:
 @pytest.fixture(scope="session")
 def engine(default_bundle_dir: Path) -> NeedEngine:
     return NeedEngine.load(default_bundle_dir)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Files holding a test marked slow run first, each file's tests in their order: with
+    ``--dist loadfile`` the long files start together and the short ones fill in after,
+    instead of one long file left running alone at the end."""
+    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow_files)
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """Workers for ``-n auto``: one per core this process may run on, at most one per test
+    file named on the command line (``--dist loadfile`` keeps a file on one worker), and
+    none when that leaves one: ``pytest tests/test_x.py`` runs in this process, as without
+    xdist. ``PYTEST_XDIST_AUTO_NUM_WORKERS`` overrides it, as in xdist itself."""
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS", "").isdigit():
+        return int(os.environ["PYTEST_XDIST_AUTO_NUM_WORKERS"])
+    cores = len(os.sched_getaffinity(0))
+    paths = [Path(arg.split("::", 1)[0]) for arg in config.args]
+    files = cores if any(p.is_dir() for p in paths) else len(set(paths))
+    workers = min(cores, files)
+    return workers if workers > 1 else 0
+

@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from helpcue.server.config import ServerConfig
 from helpcue_export.training_sets import real_input_sessions
 from models_testing import session_ids, started, two_bundle_repository
@@ -29,6 +30,7 @@ def readme_loop() -> list[list[str]]:
     return [shlex.split(line.split("  #", 1)[0]) for line in block.strip().splitlines() if line.strip()]
 
 
+@pytest.mark.slow
 def test_the_readme_loop_for_a_bundle_named_lab(tmp_path: Path) -> None:
     commands = readme_loop()
     assert [" ".join(c[:3]) for c in commands] == [

@@ -215,6 +215,7 @@ def default_text_model(tmp_path_factory: pytest.TempPathFactory) -> TextClassifi
 _KNOWN_MISSES = {"I can see three of Jupiter's moons."}
 
 
+@pytest.mark.slow  # default_text_model trains the MiniLM head (~80 s)
 @pytest.mark.parametrize("text", [
     pytest.param(t, marks=pytest.mark.xfail(strict=True, reason="a known miss (docs/text_model.md)"))
     if t in _KNOWN_MISSES else t for t in UNSEEN_DOMAIN_STATEMENTS])
@@ -223,6 +224,7 @@ def test_a_calm_statement_of_an_unseen_domain_is_not_help(default_text_model: Te
     assert default_text_model.predict([text])[0] < 0.5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("text", UNSEEN_DOMAIN_REQUESTS)
 def test_a_request_of_an_unseen_domain_is_help(default_text_model: TextClassifier, text: str) -> None:
     assert normalize_text(text) not in {r.text for r in training_rows(TextModelSpec(kind="minilm"))}
