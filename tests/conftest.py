@@ -5,6 +5,9 @@ pytest-xdist workers ``-n auto`` (pyproject's addopts) starts."""
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
+import uuid
 from pathlib import Path
 
 import pytest
@@ -48,3 +51,20 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     workers = min(cores, files)
     return workers if workers > 1 else 0
 
+
+def pytest_configure(config: pytest.Config) -> None:
+    """The run's id, chosen here (not by xdist) so that :func:`pytest_unconfigure` knows
+    which folder the workers shared (``models_testing._built_once``)."""
+    if getattr(config.option, "numprocesses", None) and not config.option.testrunuid and not _is_worker(config):
+        config.option.testrunuid = uuid.uuid4().hex
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if getattr(config.option, "testrunuid", None) and not _is_worker(config):
+        from models_testing import SHARED_RUN_DIR
+
+        shutil.rmtree(Path(tempfile.gettempdir()) / SHARED_RUN_DIR.format(config.option.testrunuid), ignore_errors=True)
+
+
+def _is_worker(config: pytest.Config) -> bool:
+    return hasattr(config, "workerinput")

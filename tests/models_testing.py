@@ -1,24 +1,27 @@
 """Helpers of the model-repository tests: small real bundles, a server on them, streams.
 
-:func:`small_repository` trains (once per test process) a repository of small, fast
+:func:`small_repository` trains (once per test run, shared by the pytest-xdist workers) a repository of small, fast
 bundles with the real two-stage training (Naive Bayes text model, a 10-tree forest, six
 simulated participants): ``lab`` versions 1 and 2 (same engine parameters, different
 seeds: a migration between them restores the session state) and version 3 (another
 window length: a migration to it starts a fresh window). The fusion runs at 4 Hz so
 that a few seconds of streaming give many estimates. :func:`two_bundle_repository` has
 two bundles of the same kind: ``default`` version 1 (the server's default bundle) and
-``lab`` version 1, for moving the server's default across bundle names.
+``lab`` version 1, for moving the server's default across bundle names. Tests read
+these folders and copy a version before changing it.
 """
 
 from __future__ import annotations
 
 import atexit
+import fcntl
 import functools
 import json
+import os
 import shutil
 import tempfile
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -39,42 +42,72 @@ def _params(window_len: int) -> EngineParams:
                         fusion=FusionParams(rate_hz=RATE_HZ, window_len=window_len, threshold=0.5))
 
 
+#: The folder the xdist workers of one run share (``PYTEST_XDIST_TESTRUNUID``, which
+#: xdist sets in each worker); tests/conftest.py removes it when the run ends.
+SHARED_RUN_DIR = "helpcue-tests-{}"
+
+
+def _built_once(name: str, build: Callable[[Path], None]) -> Path:
+    """The folder ``build`` fills, built once per test run. Without xdist: a temporary
+    folder, removed at exit. Under xdist: the first worker to ask builds it while holding
+    a lock and the others wait for it, so a two-worker run trains it once, not twice."""
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if run is None:
+        root = Path(tempfile.mkdtemp(prefix="helpcue-models-"))
+        atexit.register(shutil.rmtree, root, True)
+        build(root)
+        return root
+    shared = Path(tempfile.gettempdir()) / SHARED_RUN_DIR.format(run)
+    shared.mkdir(exist_ok=True)
+    root, done = shared / name, shared / f"{name}.done"
+    with (shared / f"{name}.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not done.is_file():
+            shutil.rmtree(root, ignore_errors=True)  # a worker that failed half-way
+            root.mkdir()
+            build(root)
+            done.touch()
+    return root
+
+
 @functools.cache
 def small_repository() -> Path:
     """A models folder with ``lab`` versions 1, 2 (window 20) and 3 (window 12)."""
+    return _built_once("small_repository", _build_small_repository)
+
+
+def _build_small_repository(root: Path) -> None:
     from helpcue_export.build_bundle import BuildSpec, build_bundle
     from helpcue_export.fusion_models import FusionSpec
     from helpcue_export.text_models import TextModelSpec
     from helpcue_export.train_fusion import ForestSpec
 
-    root = Path(tempfile.mkdtemp(prefix="helpcue-models-"))
-    atexit.register(shutil.rmtree, root, True)
     for version, seed, window in ((1, 0, 20), (2, 1, 20), (3, 2, 12)):
         build_bundle(BuildSpec(name=BUNDLE, version=version, seed=seed, text=TextModelSpec(kind="naive_bayes"),
                                engine=_params(window), forest=ForestSpec(n_estimators=10, n_jobs=1),
                                n_train_participants=6, n_heldout_participants=3, cv_folds=3, text_report=False,
                                real_input=False, fusion=FusionSpec(max_iter=30), force=True),
                      root)
-    return root
 
 
 @functools.cache
 def two_bundle_repository() -> Path:
     """A models folder with ``default`` version 1 and ``lab`` version 1 (window 20, 4 Hz)."""
+    return _built_once("two_bundle_repository", _build_two_bundle_repository)
+
+
+def _build_two_bundle_repository(root: Path) -> None:
     from helpcue_export.build_bundle import BuildSpec, build_bundle
     from helpcue_export.fusion_models import FusionSpec
     from helpcue_export.text_models import TextModelSpec
     from helpcue_export.train_fusion import ForestSpec
 
-    root = Path(tempfile.mkdtemp(prefix="helpcue-models-"))
-    atexit.register(shutil.rmtree, root, True)
     for name, seed in (("default", 5), (BUNDLE, 0)):
         build_bundle(BuildSpec(name=name, version=1, seed=seed, text=TextModelSpec(kind="naive_bayes"),
                                engine=_params(20), forest=ForestSpec(n_estimators=10, n_jobs=1),
                                n_train_participants=6, n_heldout_participants=3, cv_folds=3, text_report=False,
                                real_input=False, fusion=FusionSpec(max_iter=30), force=True),
                      root)
-    return root
 
 
 def repository_config(repo: Path) -> ServerConfig:
