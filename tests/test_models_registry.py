@@ -15,6 +15,7 @@ from pathlib import Path
 import grpc
 import pytest
 from helpcue.commands.models import LIST_LEGEND
+from helpcue.server.admin import MAX_METRICS, flat_metrics
 from helpcue.server.config import ServerConfig
 from helpcue.server.validation import load_version
 from helpcue_client import ConnectOptions, ModelAdminClient
@@ -168,8 +169,9 @@ def test_load_validates_warms_and_lists(server: RunningServer, repo: Path) -> No
         assert set(versions) == {1, 2}
         assert versions[1].status == 2 and versions[2].status == 1  # DEFAULT, LOADED
         manifest = read_manifest_json(repo / BUNDLE / "2")
-        f1 = manifest["metrics"]["heldout"]["simulated"]["table"]["fusion"]["f1"]
-        assert versions[2].metrics["heldout.simulated.table.fusion.f1"] == pytest.approx(f1)
+        # The listed metrics are the manifest's, headline and scenarios first, up to the cap.
+        assert dict(versions[2].metrics) == pytest.approx(flat_metrics(manifest["metrics"]))
+        assert 0 < len(versions[2].metrics) <= MAX_METRICS
         assert versions[2].metrics["headline.fusion_f1"] == pytest.approx(manifest["metrics"]["headline"]["fusion_f1"])
         assert versions[2].text_model_kind == "naive_bayes" and versions[2].window_len == 20
         # Loaded but not the default: new sessions still get 1; asking for 2 gets 2.
@@ -229,7 +231,11 @@ def test_cli_against_a_live_server(server: RunningServer, repo: Path, tmp_path: 
     # lab being the server's only bundle, also what sessions that name no bundle get.
     assert rows["1"][2] == "bundle-default" and rows["1"][8] == "server-default"
     assert rows["2"][2] == "canary" and rows["2"][5] == "20.00" and rows["2"][8] == "-"
-    assert lines[4:] == list(LIST_LEGEND)
+    legend_end = 4 + len(LIST_LEGEND)
+    assert lines[4:legend_end] == list(LIST_LEGEND)
+    # Then each version's held-out figures per scenario kind, where its manifest has them.
+    headings = [line for line in lines[legend_end:] if "held-out figures per scenario kind" in line]
+    assert all(h.startswith(f"{BUNDLE} ") for h in headings)
     assert helpcue("set-default", BUNDLE, "2").returncode == 0
     run = helpcue("rollback", BUNDLE)
     assert run.returncode == 0 and "default version 2 -> 1" in run.stdout
