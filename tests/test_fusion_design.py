@@ -157,6 +157,22 @@ def test_guard_rails_judge_every_scenario_kind_and_its_false_alarms() -> None:
     assert not rails["passed"] and "over the 10 % budget" in rails["reasons"][0]
 
 
+def test_a_kind_held_out_in_too_few_participants_warns_instead_of_refusing() -> None:
+    """A lab's few held-out recordings: one participant's dense talk over the budget is a
+    warning naming the count; the same figures from three participants refuse; a whole set
+    is judged strictly whatever its size."""
+    over = _held(0.70, 0.60, (0.02, 0.15), false_alarms=0.103)
+    rails = stage2.guard_rails({"recordings/dense": {**over, "recordings": 1}}, budget=0.1)
+    assert rails["passed"] and not rails["reasons"], rails
+    assert rails["warnings"] == ["recordings/dense: the threshold flags 10.3 % of calm ticks, over the 10 % budget "
+                                 "(a warning: this kind is held out in 1 participant, fewer than 3)"]
+    rails = stage2.guard_rails({"recordings/dense": {**over, "recordings": stage2.MIN_KIND_PARTICIPANTS}},
+                               budget=0.1)
+    assert not rails["passed"]
+    rails = stage2.guard_rails({"recordings": {**over, "recordings": 1}}, budget=0.1)
+    assert not rails["passed"]
+
+
 def test_threshold_meets_the_budget_on_its_training_data() -> None:
     rng = np.random.default_rng(2)
     for budget in (0.05, 0.10, 0.25):

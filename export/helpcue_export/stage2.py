@@ -155,6 +155,10 @@ def level_names(levels: np.ndarray) -> list[str]:
     return [LEVELS[int(v)] for v in levels]
 
 
+#: Fewest held-out participants of a scenario kind whose figures can refuse a bundle.
+MIN_KIND_PARTICIPANTS = 3
+
+
 def guard_rails(heldout: dict[str, dict[str, Any]], *, budget: float, min_gain_over_always: float = 0.0
                 ) -> dict[str, Any]:
     """Whether a bundle may be written, from its held-out reports (:func:`ds1_report` or
@@ -166,31 +170,50 @@ def guard_rails(heldout: dict[str, dict[str, Any]], *, budget: float, min_gain_o
     an interval wholly below 0 refuses the bundle; a lower F1 whose interval reaches 0 (a
     difference the held-out participants cannot tell from chance) is a warning, recorded
     in the manifest. Without an interval any lower F1 refuses. A report with no tick that
-    needs help (a kind whose users never ask) is judged on its false alarms only."""
+    needs help (a kind whose users never ask) is judged on its false alarms only.
+
+    A scenario kind held out in fewer than :data:`MIN_KIND_PARTICIPANTS` participants (a
+    lab's own few recordings: one person's dense talk) cannot be told from that person; what
+    would refuse it is a warning instead, saying so. Whole sets are always judged strictly."""
     reasons: list[str] = []
     warnings: list[str] = []
     for name, rep in heldout.items():
-        f = rep["fusion"]["f1"]
-        lang = rep["language_alone"]["f1"]
-        always = rep["always_help"]["f1"]
-        fa = rep["fusion"]["false_alarm_rate"]
-        if fa is not None and fa > budget:
-            reasons.append(f"{name}: the threshold flags {100 * fa:.1f} % of calm ticks, over the "
-                           f"{100 * budget:.0f} % budget")
-        if not always:  # no tick needs help: nothing to find, only false alarms to avoid
-            continue
-        if f is None:
-            reasons.append(f"{name}: the fusion's F1 is undefined (it never says 'needs help', or no tick needs help)")
-            continue
-        if lang is not None and f < lang:
-            ci = rep.get("fusion_minus_language_f1_ci95")
-            if ci is None or ci[1] < 0:
-                where = "" if ci is None else f"; paired 95 % interval of the difference [{ci[0]:+.3f}, {ci[1]:+.3f}]"
-                reasons.append(f"{name}: fusion F1 {f:.3f} is worse than language alone ({lang:.3f}{where})")
-            else:
-                warnings.append(f"{name}: fusion F1 {f:.3f} is below language alone ({lang:.3f}), within chance over "
-                                f"{rep.get('recordings', '?')} held-out participants (paired 95 % interval of the "
-                                f"difference [{ci[0]:+.3f}, {ci[1]:+.3f}])")
-        if always is not None and f <= always + min_gain_over_always:
-            reasons.append(f"{name}: fusion F1 {f:.3f} is no better than always 'needs help' ({always:.3f})")
+        refuse, warn = _judge(name, rep, budget, min_gain_over_always)
+        n = rep.get("recordings")
+        if "/" in name and isinstance(n, int) and n < MIN_KIND_PARTICIPANTS:
+            warn += [f"{r} (a warning: this kind is held out in {n} participant{'s' if n != 1 else ''}, "
+                     f"fewer than {MIN_KIND_PARTICIPANTS})" for r in refuse]
+            refuse = []
+        reasons += refuse
+        warnings += warn
     return {"passed": not reasons, "reasons": reasons, "warnings": warnings, "budget": budget}
+
+
+def _judge(name: str, rep: dict[str, Any], budget: float, min_gain_over_always: float) -> tuple[list[str], list[str]]:
+    """What would refuse a bundle in one held-out report, and what only warns (see :func:`guard_rails`)."""
+    reasons: list[str] = []
+    warnings: list[str] = []
+    f = rep["fusion"]["f1"]
+    lang = rep["language_alone"]["f1"]
+    always = rep["always_help"]["f1"]
+    fa = rep["fusion"]["false_alarm_rate"]
+    if fa is not None and fa > budget:
+        reasons.append(f"{name}: the threshold flags {100 * fa:.1f} % of calm ticks, over the "
+                       f"{100 * budget:.0f} % budget")
+    if not always:  # no tick needs help: nothing to find, only false alarms to avoid
+        return reasons, warnings
+    if f is None:
+        reasons.append(f"{name}: the fusion's F1 is undefined (it never says 'needs help', or no tick needs help)")
+        return reasons, warnings
+    if lang is not None and f < lang:
+        ci = rep.get("fusion_minus_language_f1_ci95")
+        if ci is None or ci[1] < 0:
+            where = "" if ci is None else f"; paired 95 % interval of the difference [{ci[0]:+.3f}, {ci[1]:+.3f}]"
+            reasons.append(f"{name}: fusion F1 {f:.3f} is worse than language alone ({lang:.3f}{where})")
+        else:
+            warnings.append(f"{name}: fusion F1 {f:.3f} is below language alone ({lang:.3f}), within chance over "
+                            f"{rep.get('recordings', '?')} held-out participants (paired 95 % interval of the "
+                            f"difference [{ci[0]:+.3f}, {ci[1]:+.3f}])")
+    if always is not None and f <= always + min_gain_over_always:
+        reasons.append(f"{name}: fusion F1 {f:.3f} is no better than always 'needs help' ({always:.3f})")
+    return reasons, warnings
