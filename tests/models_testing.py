@@ -28,7 +28,7 @@ from typing import Any
 from helpcue.bundle import MANIFEST, file_sha256, write_digest_file
 from helpcue.params import EngineParams, FusionParams, LanguageParams
 from helpcue.server.config import ServerConfig
-from helpcue.server.registry import canary_bucket
+from helpcue.server.models.registry import canary_bucket
 from helpcue_client import Client
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb

@@ -8,7 +8,7 @@ from collections.abc import AsyncIterator
 
 import pytest
 from helpcue.errors import LimitError
-from helpcue.server.admission import ConfigWaits, UnaryCalls, peer_address
+from helpcue.server.transport.admission import ConfigWaits, UnaryCalls, peer_address
 
 
 async def stream(first_after_s: float | None, message: str = "config") -> AsyncIterator[str]:

@@ -21,7 +21,7 @@ from helpcue.errors import ParameterError
 from helpcue.perception import PerceptionOptions
 from helpcue.scoring.options import ScoreOptions
 from helpcue.server.config import SECTION_OPTIONS, ServerConfig
-from helpcue.server.live import SessionOptions
+from helpcue.server.sessions.live import SessionOptions
 from helpcue.viewer.live import ViewerOptions
 from helpcue_client import ConnectOptions, ModelAdminClient, sources
 from helpcue_client import cli as client_cli

@@ -9,7 +9,7 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
-from helpcue.server.fair_pool import BULK, OFFLINE, REALTIME, FairPool
+from helpcue.server.sessions.fair_pool import BULK, OFFLINE, REALTIME, FairPool
 
 
 def test_a_flooding_key_does_not_delay_another_behind_its_queue() -> None:

@@ -29,7 +29,7 @@ def _lint(root: Path) -> subprocess.CompletedProcess[str]:
 def test_the_package_keeps_its_layer_contracts() -> None:
     done = _lint(REPO)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "Contracts: 3 kept, 0 broken." in done.stdout, done.stdout
+    assert "Contracts: 4 kept, 0 broken." in done.stdout, done.stdout
 
 
 @pytest.mark.parametrize(("module", "line", "broken"), [
@@ -38,9 +38,14 @@ def test_the_package_keeps_its_layer_contracts() -> None:
     # the engine may not import perception
     ("session.py", "import helpcue.perception", "engine ← perception ← scoring / server ← commands"),
     # perception may not import the server
-    ("perception/video.py", "import helpcue.server.events", "engine ← perception ← scoring / server ← commands"),
+    ("perception/video.py", "import helpcue.server.sessions.events",
+     "engine ← perception ← scoring / server ← commands"),
     # two modules of one package may not import each other
-    ("server/status.py", "import helpcue.server.servicer", "no import cycles between the modules of one package"),
+    ("server/status.py", "import helpcue.server.transport.servicer",
+     "no import cycles between the modules of one package"),
+    # a session never reaches up into the gRPC surface, nor the model versions into sessions
+    ("server/sessions/live.py", "import helpcue.server.transport.wire", "server packages by role"),
+    ("server/models/registry.py", "import helpcue.server.sessions.live", "server packages by role"),
     # onnxruntime sessions are made in one place
     ("fusion.py", "import onnxruntime", "onnxruntime sessions are created in helpcue.onnx_runtime only"),
 ])

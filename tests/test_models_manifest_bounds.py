@@ -16,7 +16,7 @@ from typing import Any
 import grpc
 import pytest
 from helpcue.errors import HelpcueError
-from helpcue.server.validation import load_version
+from helpcue.server.models.validation import load_version
 from helpcue_client import ModelAdminClient
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st

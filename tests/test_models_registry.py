@@ -17,7 +17,7 @@ import pytest
 from helpcue.commands.models import LIST_LEGEND
 from helpcue.server.admin import MAX_METRICS, flat_metrics
 from helpcue.server.config import ServerConfig
-from helpcue.server.validation import load_version
+from helpcue.server.models.validation import load_version
 from helpcue_client import ConnectOptions, ModelAdminClient
 from helpcue_client import messages as m
 from models_testing import (

@@ -7,8 +7,8 @@ from pathlib import Path
 
 from helpcue.commands.models import scenario_table
 from helpcue.engine import NeedEngine
-from helpcue.server.admin import MAX_METRICS, flat_metrics
-from helpcue.server.validation import load_version
+from helpcue.server.models.validation import load_version
+from helpcue.server.transport.admin import MAX_METRICS, flat_metrics
 
 
 def test_list_shows_a_row_per_scenario_kind(engine: NeedEngine) -> None:

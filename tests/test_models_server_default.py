@@ -13,7 +13,7 @@ import grpc
 import pytest
 from helpcue.errors import ParameterError
 from helpcue.server.config import ServerConfig
-from helpcue.server.registry import ModelRegistry, canary_bucket
+from helpcue.server.models.registry import ModelRegistry, canary_bucket
 from helpcue_client import ModelAdminClient
 from models_testing import BUNDLE, copy_version, session_ids, started, two_bundle_repository
 from server_testing import RunningServer, status_of

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from helpcue.errors import BundleError, ParameterError
 from helpcue.server.config import ServerConfig
-from helpcue.server.registry import ModelRegistry, canary_bucket
+from helpcue.server.models.registry import ModelRegistry, canary_bucket
 from helpcue_client import ModelAdminClient
 from helpcue_client.proto import model_admin_pb2 as apb
 from models_testing import BUNDLE, Stream, copy_version, small_repository

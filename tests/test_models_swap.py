@@ -15,7 +15,7 @@ import grpc
 import pytest
 from helpcue.engine import NeedEngine, Session
 from helpcue.inputs import GazeSample
-from helpcue.server.registry import canary_bucket
+from helpcue.server.models.registry import canary_bucket
 from helpcue.session import SessionState
 from helpcue_client import ModelAdminClient
 from helpcue_client import messages as m

@@ -29,9 +29,9 @@ from helpcue.driver import BatchLimits
 from helpcue.engine import NeedEngine
 from helpcue.inputs import GazeSample
 from helpcue.ops import GazeOp, Op, Origin, UtteranceOp
-from helpcue.server.batcher import run_batch
 from helpcue.server.config import ServerConfig
-from helpcue.server.session_core import SessionCore
+from helpcue.server.sessions.batcher import run_batch
+from helpcue.server.sessions.session_core import SessionCore
 from helpcue_client import Client
 from helpcue_client import messages as m
 from helpcue_client.proto import helpcue_pb2 as pb

@@ -19,7 +19,7 @@ import grpc
 import pytest
 from grpc_health.v1 import health_pb2
 from helpcue.server.config import ServerConfig
-from helpcue.server.security import exposure_warnings
+from helpcue.server.transport.security import exposure_warnings
 from helpcue.vision.decode import MAX_FRAME_PIXELS
 from helpcue_client import ConnectOptions, ModelAdminClient
 from helpcue_client import messages as m

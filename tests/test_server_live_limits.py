@@ -22,7 +22,7 @@ from helpcue.engine import NeedEngine
 from helpcue.errors import ParameterError
 from helpcue.inputs import MAX_TEXT_CHARS, GazeSample, RobotSpeech, Utterance
 from helpcue.server.config import ServerConfig
-from helpcue.server.queues import InputQueue, Item
+from helpcue.server.sessions.queues import InputQueue, Item
 from helpcue.session import MAX_PENDING_UTTERANCES, MAX_ROBOT_SPEECH, MAX_SNAPSHOT_PENDING_GAZE
 from helpcue.snapshots import SnapshotKeys, unseal
 from helpcue_client import messages as m

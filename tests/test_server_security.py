@@ -13,7 +13,7 @@ import pytest
 from grpc_health.v1 import health_pb2
 from helpcue.errors import ParameterError
 from helpcue.server.config import ServerConfig
-from helpcue.server.security import load_tokens, required_scope
+from helpcue.server.transport.security import load_tokens, required_scope
 from helpcue_client import ConnectOptions
 from helpcue_client import messages as m
 from server_testing import RunningServer, estimates_of, health_stub, run_session, status_of

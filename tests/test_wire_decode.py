@@ -1,4 +1,4 @@
-"""``helpcue.server.wire.decode``: one ClientMessage to its queue item or its in-band
+"""``helpcue.server.transport.wire.decode``: one ClientMessage to its queue item or its in-band
 rejections, decoded and validated once (no server: the pure part of the message path)."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from helpcue.ops import GazeOp, RobotSpeechOp
 from helpcue.perception import FrameInput
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.server.config import ServerConfig
-from helpcue.server.live import MigrateRequest
-from helpcue.server.wire import GAZE_SAMPLE_BYTES, WireLimits, decode, end_of_stream
+from helpcue.server.sessions.live import MigrateRequest
+from helpcue.server.transport.wire import GAZE_SAMPLE_BYTES, WireLimits, decode, end_of_stream
 
 LIMITS = WireLimits.of(ServerConfig())
 

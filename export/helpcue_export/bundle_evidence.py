@@ -1,7 +1,7 @@
 """What a built bundle records of its own evidence: the held-out reports its guard rails
 judge (every set but the simulated one, whole and per scenario kind), the per-kind summary
 that ``helpcue models list`` and ``validate`` show, the headline, and the golden inputs and
-outputs a loader replays (``helpcue.server.validation``)."""
+outputs a loader replays (``helpcue.server.models.validation``)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The one op-stream driver: a session's ops applied in order by the originating-time rule.
 
-The live server (:class:`helpcue.server.session_core.SessionCore`, on its engine thread),
+The live server (:class:`helpcue.server.sessions.session_core.SessionCore`, on its engine thread),
 ``helpcue score`` (:mod:`helpcue.scoring.offline`), the replay of an MCAP recording and
 the tests all apply a session's :mod:`ops <helpcue.ops>` through
 :meth:`SessionDriver.apply`: the same inputs give the same ticks, however they are run.

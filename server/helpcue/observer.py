@@ -1,7 +1,7 @@
 """Watching a session from outside: what a live session or a scored recording tells an observer.
 
 A :class:`SessionObserver` is given to the server's session registry
-(:class:`helpcue.server.sessions.SessionRegistry`) or to the batch scorer
+(:class:`helpcue.server.sessions.registry.SessionRegistry`) or to the batch scorer
 (:func:`helpcue.scoring.runner.score_input`). For each session it is asked once for a
 :class:`SessionWatch` (``None``: not watched, and nothing more is done for that session);
 the watch then receives what the session's pipeline produced, as it produced it:

@@ -1,5 +1,5 @@
 """``helpcue.v1`` input messages as the engine's inputs, in one place: the server
-(:mod:`helpcue.server.wire`), MCAP replay (:mod:`helpcue.scoring.replay`) and the tests
+(:mod:`helpcue.server.transport.wire`), MCAP replay (:mod:`helpcue.scoring.replay`) and the tests
 turn a proto ``GazeSample``, ``Utterance`` or ``RobotSpeech`` into the engine's
 (:mod:`helpcue.inputs`) with these functions, and a ``CalibrationMode`` into the
 engine's calibration mode with :data:`CALIBRATION_MODES`."""

@@ -210,7 +210,7 @@ def heldout_summary(metrics: Any) -> str:
 
 def _validate_local(args: argparse.Namespace) -> int:
     from helpcue.bundle import resolve_bundle
-    from helpcue.server.validation import load_version
+    from helpcue.server.models.validation import load_version
 
     if args.path:
         folder = Path(args.path)

@@ -18,7 +18,7 @@ from typing import Any
 
 from helpcue.audio.asr import BACKENDS
 from helpcue.server.config import ServerConfig
-from helpcue.server.logs import configure_logging
+from helpcue.server.observability.logs import configure_logging
 
 __all__ = ["add_parser", "run"]
 

@@ -97,7 +97,7 @@ def _list(target: str, token: str | None, tls_ca: Path | None, timeout_s: float)
 
 
 def _digest(folder: Path) -> str | None:
-    from helpcue.server.validation import files_digest
+    from helpcue.server.models.validation import files_digest
 
     try:
         return files_digest(read_manifest(folder, verify=False).manifest)

@@ -1,11 +1,11 @@
 """Build, start, drain and stop the server.
 
 ``server, port = await create_server(config)`` loads, validates and warms up the
-bundles into the model registry (:mod:`helpcue.server.registry`; a
+bundles into the model registry (:mod:`helpcue.server.models.registry`; a
 :class:`~helpcue.errors.BundleError` fails the start), builds the ``grpc.aio`` server with
-the session servicer, the model admin service (:mod:`helpcue.server.admin`), the health
+the session servicer, the model admin service (:mod:`helpcue.server.transport.admin`), the health
 service (NOT_SERVING until :meth:`HelpcueServer.start` has warmed up perception) and
-reflection (``v1`` and ``v1alpha``, :mod:`helpcue.server.reflection`), and binds
+reflection (``v1`` and ``v1alpha``, :mod:`helpcue.server.transport.reflection`), and binds
 cannot be bound is an :class:`OSError` "cannot listen on HOST:PORT: address in use").
 ``await serve(config)`` runs it until SIGTERM/SIGINT, then drains.
 
@@ -13,7 +13,7 @@ Drain (:meth:`HelpcueServer.drain`): health goes NOT_SERVING, new calls get UNAV
 every open session is ended cleanly with its last estimates within ``drain_grace_s``,
 then the gRPC server stops.
 
-Connections (:func:`grpc_options`, :mod:`helpcue.server.connections`): gRPC closes a
+Connections (:func:`grpc_options`, :mod:`helpcue.server.transport.connections`): gRPC closes a
 connection beyond ``max_connections`` as it is accepted, one that does not finish its
 handshake, one idle or too old; the connection guard closes one that makes no call in
 time and a peer's excess; the file-descriptor limit is raised to what the limits need.
@@ -49,18 +49,18 @@ from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from helpcue.errors import ParameterError
 from helpcue.perception import warm_up_perception
 from helpcue.proto import helpcue_pb2, helpcue_pb2_grpc, model_admin_pb2, model_admin_pb2_grpc
-from helpcue.server.admin import ModelAdminServicer
-from helpcue.server.checkpoints import Checkpoints
 from helpcue.server.config import LOOPBACK_HOSTS, ServerConfig
-from helpcue.server.connections import CallInterceptor, ConnectionGuard
-from helpcue.server.metrics import Metrics
-from helpcue.server.reflection import enable_reflection
-from helpcue.server.registry import ModelRegistry
-from helpcue.server.security import AuthInterceptor, exposure_warnings, load_tokens, server_credentials
-from helpcue.server.servicer import NeedServicer
-from helpcue.server.sessions import SessionRegistry
-from helpcue.server.state_store import RedisStateStore
-from helpcue.server.worker_peers import WorkerAdmin, WorkerContext, WorkerPeers
+from helpcue.server.models.registry import ModelRegistry
+from helpcue.server.observability.metrics import Metrics
+from helpcue.server.sessions.checkpoints import Checkpoints
+from helpcue.server.sessions.registry import SessionRegistry
+from helpcue.server.state.state_store import RedisStateStore
+from helpcue.server.transport.admin import ModelAdminServicer
+from helpcue.server.transport.connections import CallInterceptor, ConnectionGuard
+from helpcue.server.transport.reflection import enable_reflection
+from helpcue.server.transport.security import AuthInterceptor, exposure_warnings, load_tokens, server_credentials
+from helpcue.server.transport.servicer import NeedServicer
+from helpcue.server.transport.worker_peers import WorkerAdmin, WorkerContext, WorkerPeers
 from helpcue.snapshots import SnapshotKeys
 
 __all__ = ["ADMIN_SERVICE_NAME", "OPS_MAX_CONNECTIONS", "SERVICE_NAME", "HelpcueServer", "bind_problem",

@@ -38,7 +38,7 @@ from helpcue.errors import HelpcueError, InputError, ParameterError
 from helpcue.inputs import MAX_TEXT_CHARS
 from helpcue.perception import PerceptionOptions
 from helpcue.server.config_sources import read_table, read_value
-from helpcue.server.state_store import check_store_url
+from helpcue.server.state.state_store import check_store_url
 from helpcue.session import MAX_PENDING_UTTERANCES, MAX_SNAPSHOT_PENDING_GAZE
 from helpcue.snapshots import MAX_SNAPSHOT_BYTES
 from helpcue.viewer.live import ViewerOptions

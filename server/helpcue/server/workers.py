@@ -14,7 +14,7 @@ share lives in a run folder of the parent's (mode 700, removed at exit):
 * ``serving-<i>.json``: each worker's serving state (worker 0 keeps the ``state_file`` given,
   if any, which every worker restores at start), so a worker that is restarted comes back
   with the versions and defaults it had;
-* ``worker-<i>.sock``: each worker's internal socket (:mod:`helpcue.server.worker_peers`:
+* ``worker-<i>.sock``: each worker's internal socket (:mod:`helpcue.server.transport.worker_peers`:
   the model admin on every worker, health over all, sessions handed over between them);
 * ``worker-<i>.ports``: its ports, once it serves.
 
@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from helpcue.server.config import ServerConfig
-from helpcue.server.worker_peers import WorkerContext
+from helpcue.server.transport.worker_peers import WorkerContext
 
 __all__ = ["merged_metrics", "resolve_workers", "serve_workers"]
 
@@ -91,7 +91,7 @@ def _worker_main(config: ServerConfig, context: WorkerContext, log_format: str, 
     import asyncio
 
     from helpcue.server.app import serve
-    from helpcue.server.logs import configure_logging
+    from helpcue.server.observability.logs import configure_logging
 
     _die_with_parent()
     configure_logging(level, log_format)

@@ -2,14 +2,14 @@
 events to proto messages, and engine field names to the proto fields a client sent.
 
 The wire format's one reader of a session's stream is :func:`decode`: a ``ClientMessage``
-becomes, once and validated, a :class:`~helpcue.server.live.Received` (its queue item, or
+becomes, once and validated, a :class:`~helpcue.server.sessions.live.Received` (its queue item, or
 its in-band rejections) that the servicer hands to the session
-(:meth:`~helpcue.server.live.LiveSession.submit`); :mod:`helpcue.proto_inputs` converts the
+(:meth:`~helpcue.server.sessions.live.LiveSession.submit`); :mod:`helpcue.proto_inputs` converts the
 proto values to the engine's types for it (and for MCAP replay).
 
-Pure translation: the servicer (:mod:`helpcue.server.servicer`) adds the metrics and
+Pure translation: the servicer (:mod:`helpcue.server.transport.servicer`) adds the metrics and
 counts, and every rule (ordering, watermark, queues, limits) stays in the engine and
-the session (:mod:`helpcue.server.live`, :mod:`helpcue.server.sessions`).
+the session (:mod:`helpcue.server.sessions.live`, :mod:`helpcue.server.sessions.registry`).
 """
 
 from __future__ import annotations
@@ -28,10 +28,10 @@ from helpcue.perception import FrameGazeEvent, FrameInput
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto_inputs import CALIBRATION_MODES, gaze_sample_of, robot_speech_of, utterance_of
 from helpcue.server.config import ServerConfig
-from helpcue.server.events import Event, MigratedEvent, RejectedEvent, TranscriptEvent, WarningEvent
-from helpcue.server.live import MigrateRequest, Received, SessionOptions
-from helpcue.server.queues import Item
-from helpcue.server.registry import ModelRegistry
+from helpcue.server.models.registry import ModelRegistry
+from helpcue.server.sessions.events import Event, MigratedEvent, RejectedEvent, TranscriptEvent, WarningEvent
+from helpcue.server.sessions.live import MigrateRequest, Received, SessionOptions
+from helpcue.server.sessions.queues import Item
 from helpcue.server.status import code_number, status_for
 from helpcue.vision.config import MAX_FOCAL_PX, MAX_PRINCIPAL_PX
 from helpcue.vocabulary import MAX_SESSION_ENTRIES, Vocabulary

@@ -1,25 +1,25 @@
 """Live sessions: the registry, idle timeout, resume, drain.
 
-A :class:`~helpcue.server.live.LiveSession` is one attached stream; the servicer hands it
-each decoded message (:meth:`~helpcue.server.live.LiveSession.submit`). Its inputs go through an
-:class:`~helpcue.server.queues.InputQueue` (policies there) to the session's *processor*
-task (:mod:`helpcue.server.processor`), which runs perception (frames, audio) in the
+A :class:`~helpcue.server.sessions.live.LiveSession` is one attached stream; the servicer hands it
+each decoded message (:meth:`~helpcue.server.sessions.live.LiveSession.submit`). Its inputs go through an
+:class:`~helpcue.server.sessions.queues.InputQueue` (policies there) to the session's *processor*
+task (:mod:`helpcue.server.sessions.processor`), which runs perception (frames, audio) in the
 bounded pools, one input at a time in arrival order, and hands engine ops to the
-:class:`~helpcue.server.batcher.Batcher`.
+:class:`~helpcue.server.sessions.batcher.Batcher`.
 Results come back as events on the session's output queue (at most
 ``max_output_queue``; a client that stops reading ends with RESOURCE_EXHAUSTED).
 
 Lifecycle and limits (all in :class:`~helpcue.server.config.ServerConfig`):
 
 * at most ``max_sessions`` attached sessions; one more is RESOURCE_EXHAUSTED;
-* session ids are the principal's own (:func:`~helpcue.server.security.principal_of`):
+* session ids are the principal's own (:func:`~helpcue.server.transport.security.principal_of`):
   sessions are kept by ``(principal, session_id)``, so another token's session of the same
   id is another session, and a resume token or snapshot works for its principal only;
 * a session id can be attached once; a second stream with it is FAILED_PRECONDITION;
 * no input for ``idle_timeout_s``: the session ends with RESOURCE_EXHAUSTED;
 * when a stream ends without ``End`` (cancel, disconnect, idle, error) the session is
   freed at once (it no longer counts as active) and its snapshot is kept for
-  ``idle_timeout_s`` (:mod:`helpcue.server.resumable`: at most
+  ``idle_timeout_s`` (:mod:`helpcue.server.state.resumable`: at most
   ``max_resumable_sessions_per_principal`` per principal, ``max_resumable_sessions`` in
   all): a ``SessionConfig`` with the same ``session_id`` and its ``resume_token`` continues it.
   Ops that had not reached the engine when the stream broke are lost;
@@ -28,7 +28,7 @@ Lifecycle and limits (all in :class:`~helpcue.server.config.ServerConfig`):
 * snapshots (``GetSessionState``) are sealed with their session id, principal, expiry
   (``snapshot_ttl_s``) and a nonce (:mod:`helpcue.snapshots`); one resumes that session,
   for that principal, once, before it expires and not after the session ended
-  (:mod:`helpcue.server.snapshot_ledger`);
+  (:mod:`helpcue.server.state.snapshot_ledger`);
 * drain: no new sessions (UNAVAILABLE); each open session processes what it has queued,
   gets its last estimates (``End`` semantics) and ``SessionEnded(SERVER_DRAINING)``;
 * versions: a session is pinned to the engine (bundle version) it was opened on, and a
@@ -65,16 +65,16 @@ from helpcue.errors import AccessError, DrainingError, InputError, LimitError, P
 from helpcue.observer import SessionInfo, SessionObserver
 from helpcue.ops import MigrateOp, Origin
 from helpcue.perception import PerceptionOptions
-from helpcue.server.batcher import Batcher
-from helpcue.server.checkpoints import Checkpoints
 from helpcue.server.config import ServerConfig
-from helpcue.server.live import LiveLimits, LiveSession, SessionOptions
-from helpcue.server.metrics import Metrics
-from helpcue.server.processor import SessionProcessor
-from helpcue.server.queues import InputQueue, Item
-from helpcue.server.resumable import Detached, ResumableStore, SessionKey, SessionsElsewhere
-from helpcue.server.session_core import SessionCore
-from helpcue.server.snapshot_ledger import SnapshotLedger
+from helpcue.server.observability.metrics import Metrics
+from helpcue.server.sessions.batcher import Batcher
+from helpcue.server.sessions.checkpoints import Checkpoints
+from helpcue.server.sessions.live import LiveLimits, LiveSession, SessionOptions
+from helpcue.server.sessions.processor import SessionProcessor
+from helpcue.server.sessions.queues import InputQueue, Item
+from helpcue.server.sessions.session_core import SessionCore
+from helpcue.server.state.resumable import Detached, ResumableStore, SessionKey, SessionsElsewhere
+from helpcue.server.state.snapshot_ledger import SnapshotLedger
 from helpcue.session import SessionState
 from helpcue.snapshots import SnapshotBinding, SnapshotKeys, seal, unseal
 from helpcue.watermark import MAX_AUDIO_STALL_S
@@ -107,7 +107,7 @@ class SessionRegistry:
         #: The sessions' checkpoints in the state store (None: no store; docs/deploy.md).
         self.checkpoints = checkpoints
         #: Where a session this server does not hold may be (the store, or this host's other
-        #: workers: set by helpcue.server.worker_peers); None: nowhere.
+        #: workers: set by helpcue.server.transport.worker_peers); None: nowhere.
         self.elsewhere: SessionsElsewhere | None = checkpoints
         #: Seal the snapshots handed out and open those given back (helpcue.snapshots).
         self.snapshot_keys = snapshot_keys if snapshot_keys is not None else SnapshotKeys.random()
@@ -172,7 +172,7 @@ class SessionRegistry:
                    resolve_engine: Callable[[str, int, str], NeedEngine]) -> LiveSession:
         """Attach a session (new, or resumed by token or snapshot) of ``options.principal``;
         ``resolve_engine`` is the model registry's rule for the versions its client asks to
-        migrate to (:meth:`~helpcue.server.registry.ModelRegistry.resolve`)."""
+        migrate to (:meth:`~helpcue.server.models.registry.ModelRegistry.resolve`)."""
         if self.draining:
             raise DrainingError("the server is shutting down; connect to another instance")
         principal = options.principal

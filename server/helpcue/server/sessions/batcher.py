@@ -2,7 +2,7 @@
 
 The :class:`Batcher` takes the pending ops of every session that has some, and in ONE
 call on the engine thread applies them session by session
-(:meth:`~helpcue.server.session_core.SessionCore.apply_batch`: the op-stream driver,
+(:meth:`~helpcue.server.sessions.session_core.SessionCore.apply_batch`: the op-stream driver,
 :mod:`helpcue.driver`), then
 fuses the ticks of all sessions of one loaded (bundle, version) in one fusion call
 (:meth:`NeedEngine.estimates`, the second half of :meth:`NeedEngine.advance_many`):
@@ -12,7 +12,7 @@ make an estimate due (so that sessions arriving together share one call); under 
 batch takes longer and the next one holds more sessions.
 
 Ops that cannot make an estimate due (a gaze sample before the time its session's next
-tick waits for: :attr:`~helpcue.server.session_core.SessionCore.due_gaze_s`) are *lazy*:
+tick waits for: :attr:`~helpcue.server.sessions.session_core.SessionCore.due_gaze_s`) are *lazy*:
 they wait up to :data:`LAZY_WINDOW_S` for such an op of any session (or for
 :data:`LAZY_MAX_OPS` of one session) and go in its batch. Most samples of a 30 Hz stream
 are lazy, so the engine thread is handed a few dozen batches a second instead of one per
@@ -38,9 +38,9 @@ from typing import Protocol
 from helpcue.driver import BatchLimits
 from helpcue.engine import NeedEngine
 from helpcue.ops import DueTick, Op
-from helpcue.server.events import EstimateEvent, Event, FatalEvent
-from helpcue.server.metrics import Metrics
-from helpcue.server.session_core import SessionCore
+from helpcue.server.observability.metrics import Metrics
+from helpcue.server.sessions.events import EstimateEvent, Event, FatalEvent
+from helpcue.server.sessions.session_core import SessionCore
 from helpcue.session import Tick
 
 __all__ = ["LAZY_MAX_OPS", "LAZY_WINDOW_S", "BatchedSession", "Batcher", "run_batch"]
@@ -101,7 +101,7 @@ def run_batch(work: Sequence[tuple[SessionCore, Sequence[Op]]],
 
 
 class BatchedSession(Protocol):
-    """What the batcher needs of a live session (:class:`~helpcue.server.live.LiveSession`)."""
+    """What the batcher needs of a live session (:class:`~helpcue.server.sessions.live.LiveSession`)."""
 
     @property
     def core(self) -> SessionCore: ...
@@ -143,7 +143,7 @@ class Batcher:
             self._task = None
 
     def notify(self, live: BatchedSession, *, urgent: bool = True) -> None:
-        """``live`` (a :class:`~helpcue.server.live.LiveSession`) has ops pending; ``urgent``:
+        """``live`` (a :class:`~helpcue.server.sessions.live.LiveSession`) has ops pending; ``urgent``:
         one of them may make an estimate due (else they are lazy: module docstring)."""
         self._due[id(live)] = live
         self._wake.set()

@@ -1,6 +1,6 @@
 """``helpcue.v1.ModelAdmin``: the model registry over gRPC (token scope ``admin``).
 
-Translation only: the rules live in :class:`~helpcue.server.registry.ModelRegistry`
+Translation only: the rules live in :class:`~helpcue.server.models.registry.ModelRegistry`
 (loading, defaults, history, canaries) and in the session registry (who runs what);
 errors map to statuses through :mod:`helpcue.server.status` (a rejected bundle is a
 :class:`~helpcue.errors.BundleError`, FAILED_PRECONDITION with the problem in the
@@ -25,12 +25,12 @@ from helpcue.errors import BundleError, ParameterError, ProtocolError
 from helpcue.ops import MigrateOp, Origin
 from helpcue.proto import model_admin_pb2 as apb
 from helpcue.proto import model_admin_pb2_grpc as apb_grpc
-from helpcue.server.metrics import Metrics
-from helpcue.server.queues import Item
-from helpcue.server.registry import ASSIGNMENT_RULE, ModelRegistry
-from helpcue.server.sessions import SessionRegistry
+from helpcue.server.models.registry import ASSIGNMENT_RULE, ModelRegistry
+from helpcue.server.models.validation import Check
+from helpcue.server.observability.metrics import Metrics
+from helpcue.server.sessions.queues import Item
+from helpcue.server.sessions.registry import SessionRegistry
 from helpcue.server.status import abort, status_for
-from helpcue.server.validation import Check
 
 __all__ = ["ModelAdminServicer", "flat_metrics"]
 

@@ -3,7 +3,7 @@
 Plain frozen dataclasses of engine values: the op-stream driver (:mod:`helpcue.ops`:
 transcripts, warnings, migrations), the batch scheduler (estimates, rejections with their
 status, on the engine thread) and the perception stage
-(:class:`~helpcue.perception.FrameGazeEvent`) make them; :mod:`helpcue.server.servicer`
+(:class:`~helpcue.perception.FrameGazeEvent`) make them; :mod:`helpcue.server.transport.servicer`
 translates them.
 """
 

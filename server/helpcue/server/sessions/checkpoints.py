@@ -1,7 +1,7 @@
 """Each attached session's checkpoints in the state store, and resumes from them.
 
 With ``ServerConfig.state_store`` every attached session writes its snapshot, sealed for
-its id and principal (:mod:`helpcue.server.state_store`), when it opens and at every
+its id and principal (:mod:`helpcue.server.state.state_store`), when it opens and at every
 window boundary: after each estimate it sends (or, with ``checkpoint_interval_s``, after
 the first estimate at least that far in session time past the last checkpoint). At most
 one write per session is in flight; estimates that come while it is are folded into one
@@ -31,10 +31,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 from helpcue.errors import InputError, ProtocolError
-from helpcue.server.events import WarningEvent
-from helpcue.server.live import LiveSession
-from helpcue.server.metrics import Metrics
-from helpcue.server.state_store import RedisStateStore, StoredSession, StoreUnavailableError
+from helpcue.server.observability.metrics import Metrics
+from helpcue.server.sessions.events import WarningEvent
+from helpcue.server.sessions.live import LiveSession
+from helpcue.server.state.state_store import RedisStateStore, StoredSession, StoreUnavailableError
 from helpcue.snapshots import SnapshotBinding, SnapshotKeys, seal
 
 __all__ = ["Checkpoints"]
@@ -106,7 +106,7 @@ class Checkpoints:
 
     async def use_snapshot(self, binding: SnapshotBinding) -> None:
         """The deployment's single-use and not-after-End rules for a ``GetSessionState``
-        snapshot (:mod:`helpcue.server.snapshot_ledger` keeps this server's): InputError
+        snapshot (:mod:`helpcue.server.state.snapshot_ledger` keeps this server's): InputError
         naming ``snapshot`` when another server has resumed it or its session ended there.
         With the store down only this server's record is checked (a warning in the log)."""
         try:

@@ -1,14 +1,14 @@
 """The engine side of one live session: the op-stream driver, as the server runs it.
 
 Each live session's inputs become :mod:`ops <helpcue.ops>` in arrival order; the
-:class:`~helpcue.server.batcher.Batcher` hands a session's pending ops to
+:class:`~helpcue.server.sessions.batcher.Batcher` hands a session's pending ops to
 :meth:`SessionCore.apply_batch` on the engine thread, in batches of all sessions that have some.
 :class:`SessionCore` *is* the one :class:`~helpcue.driver.SessionDriver` that
 ``helpcue score``, replay and the tests run (the originating-time rule, the input gap,
 migration, the fair share of a batch: see :mod:`helpcue.driver`); what it adds is the
 server's side of the outputs:
 
-* a refused input becomes a :class:`~helpcue.server.events.RejectedEvent` with the gRPC
+* a refused input becomes a :class:`~helpcue.server.sessions.events.RejectedEvent` with the gRPC
   status its error maps to;
 * transcripts are sent only when the session asked for them, and estimates only every
   ``decimation``-th tick (:meth:`SessionCore.keep`);
@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from helpcue.driver import BatchLimits, SessionDriver
 from helpcue.engine import NeedEngine, Session
 from helpcue.ops import DueTick, Op, RefusedInput, TranscriptEvent
-from helpcue.server.events import Event, RejectedEvent
+from helpcue.server.sessions.events import Event, RejectedEvent
 from helpcue.server.status import code_number, status_for
 from helpcue.session import Tick
 from helpcue.watermark import DEFAULT_AUDIO_STALL_S
@@ -65,7 +65,7 @@ class SessionCore(SessionDriver):
         self.pending_utterances = session.state.pending_utterances
         #: A gaze sample before this time cannot make an estimate due (its session's next
         #: tick plus the lateness budget, as of the last batch; -inf: any may). The event
-        #: loop reads it to let such samples wait for a batch (:mod:`helpcue.server.batcher`).
+        #: loop reads it to let such samples wait for a batch (:mod:`helpcue.server.sessions.batcher`).
         self.due_gaze_s = -math.inf
 
     def apply_batch(self, ops: Sequence[Op], limits: BatchLimits) -> tuple[list[Event | DueTick], int]:

@@ -1,6 +1,6 @@
 """The server's default: what a new session whose config names no bundle gets.
 
-:class:`~helpcue.server.registry.ModelRegistry` keeps, besides each bundle's default
+:class:`~helpcue.server.models.registry.ModelRegistry` keeps, besides each bundle's default
 version, history and canary, one track for the server as a whole:
 
 * the **server's default bundle** (``default_bundle``; at start the first of
@@ -17,7 +17,7 @@ version, history and canary, one track for the server as a whole:
   round; a promotion or rollback of the server's default ends it.
 
 :class:`ServerDefaultTrack` holds that track, its state and its rules; the registry holds
-one (:attr:`ModelRegistry.server <helpcue.server.registry.ModelRegistry.server>`) and
+one (:attr:`ModelRegistry.server <helpcue.server.models.registry.ModelRegistry.server>`) and
 calls it. What the track needs of the registry's per-bundle tracks is
 :class:`BundleTracks`, handed to it when it is made: each bundle's default and canary,
 whether a version is loaded, the rollback's step on a bundle's own track, and writing the
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from helpcue.errors import ProtocolError
-from helpcue.server.metrics import Metrics
+from helpcue.server.observability.metrics import Metrics
 
 __all__ = ["BundleTracks", "Canary", "Key", "ServerDefaultTrack"]
 

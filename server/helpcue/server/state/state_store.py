@@ -24,14 +24,14 @@ one step for every server at once:
   sets the new ones;
 * **drop** removes it when its session ends (only its owner may).
 
-Beside the records, the two rules of :mod:`helpcue.server.snapshot_ledger` become the
+Beside the records, the two rules of :mod:`helpcue.server.state.snapshot_ledger` become the
 deployment's: the nonces of snapshots resumed from (``SET NX`` until the snapshot's expiry)
 and the sessions ended with snapshots out.
 
 Redis down or unreachable: every call raises :class:`StoreUnavailableError` within
 ``timeout_s`` (the store then waits ``retry_s`` before it tries again, so sessions do not
 queue on a dead store), :attr:`RedisStateStore.up` is False, and the server goes on without
-checkpoints (:mod:`helpcue.server.checkpoints` says so to each session). Lives on the event
+checkpoints (:mod:`helpcue.server.sessions.checkpoints` says so to each session). Lives on the event
 loop (``redis.asyncio``).
 """
 

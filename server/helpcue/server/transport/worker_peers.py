@@ -7,7 +7,7 @@ server's own user reaches it), ``worker-<i>.sock``, with the plain local
 ``helpcue.v1.ModelAdmin`` and four internal calls (JSON bodies):
 
 * ``Status``: whether this worker serves (started, not draining), its pid;
-* ``State`` / ``Restore``: its registry's serving state (:mod:`helpcue.server.serving_state`
+* ``State`` / ``Restore``: its registry's serving state (:mod:`helpcue.server.models.serving_state`
   document), and setting it to a given one (versions loaded or unloaded, defaults,
   histories, canaries);
 * ``HandOver`` / ``Holds``: a detached session given up to the worker its client reached
@@ -48,13 +48,13 @@ import grpc
 from helpcue.errors import HelpcueError, ProtocolError
 from helpcue.proto import model_admin_pb2 as apb
 from helpcue.proto import model_admin_pb2_grpc as apb_grpc
-from helpcue.server import serving_state
-from helpcue.server.admin import ModelAdminServicer
-from helpcue.server.registry import ModelRegistry
-from helpcue.server.resumable import SessionKey
-from helpcue.server.sessions import SessionRegistry
-from helpcue.server.state_store import StoredSession
-from helpcue.server.validation import load_version
+from helpcue.server.models import serving_state
+from helpcue.server.models.registry import ModelRegistry
+from helpcue.server.models.validation import load_version
+from helpcue.server.sessions.registry import SessionRegistry
+from helpcue.server.state.resumable import SessionKey
+from helpcue.server.state.state_store import StoredSession
+from helpcue.server.transport.admin import ModelAdminServicer
 from helpcue.snapshots import SnapshotBinding, SnapshotKeys, seal
 
 __all__ = ["HEALTH_POLL_S", "INTERNAL_SERVICE", "WorkerAdmin", "WorkerContext", "WorkerPeers", "socket_path"]

@@ -1,17 +1,17 @@
 """``helpcue.v1.NeedService``: the RPC handlers, between the protos and the engine.
 
 Every rule (ordering, watermark, queues, limits) lives in the engine or in the session
-(:mod:`helpcue.server.live`, :mod:`helpcue.server.sessions`); the message translation is
-:mod:`helpcue.server.wire` (proto messages to engine inputs, which :mod:`helpcue.inputs`
+(:mod:`helpcue.server.sessions.live`, :mod:`helpcue.server.sessions.registry`); the message translation is
+:mod:`helpcue.server.transport.wire` (proto messages to engine inputs, which :mod:`helpcue.inputs`
 types validate, and engine events to proto messages). This module reads a session's
 stream in one direction (each message: read, ``wire.decode``, recorded,
 ``LiveSession.submit``), writes its outputs, counts what it sends, and maps errors to
 statuses through :mod:`helpcue.server.status`. Which version a new session gets (default,
 canary, or the one it names) is the model registry's rule
-(:meth:`~helpcue.server.registry.ModelRegistry.assign`); a ``migrate`` message is resolved
+(:meth:`~helpcue.server.models.registry.ModelRegistry.assign`); a ``migrate`` message is resolved
 by its session against that registry and becomes an engine op (:mod:`helpcue.migration`);
 the room a call needs first (streams waiting for their config, unary calls per client) is
-:mod:`helpcue.server.admission`.
+:mod:`helpcue.server.transport.admission`.
 
 Nothing a client sends ends a call UNKNOWN: a message that does not parse is
 INVALID_ARGUMENT at once (the first: ``config``; a later one: ``message``), a reader
@@ -36,9 +36,10 @@ from helpcue.inputs import Utterance
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.proto import helpcue_pb2_grpc as pb_grpc
 from helpcue.recordings.mcap import INPUT_KINDS, OUTPUT_KINDS, SessionRecorder
-from helpcue.server.admission import ConfigWaits, UnaryCalls
 from helpcue.server.config import ServerConfig
-from helpcue.server.events import (
+from helpcue.server.models.registry import ModelRegistry
+from helpcue.server.observability.metrics import Metrics
+from helpcue.server.sessions.events import (
     EndedEvent,
     EstimateEvent,
     Event,
@@ -47,15 +48,14 @@ from helpcue.server.events import (
     RejectedEvent,
     WarningEvent,
 )
-from helpcue.server.fair_pool import OFFLINE
-from helpcue.server.live import LiveSession
-from helpcue.server.metrics import Metrics
-from helpcue.server.record import open_session_recorder
-from helpcue.server.registry import ModelRegistry
-from helpcue.server.security import TokenTable, principal_of
-from helpcue.server.sessions import SessionRegistry
+from helpcue.server.sessions.fair_pool import OFFLINE
+from helpcue.server.sessions.live import LiveSession
+from helpcue.server.sessions.registry import SessionRegistry
 from helpcue.server.status import abort, status_for
-from helpcue.server.wire import (
+from helpcue.server.transport.admission import ConfigWaits, UnaryCalls
+from helpcue.server.transport.record import open_session_recorder
+from helpcue.server.transport.security import TokenTable, principal_of
+from helpcue.server.transport.wire import (
     END_REASONS,
     WireLimits,
     client_field,
@@ -94,13 +94,13 @@ class NeedServicer(pb_grpc.NeedServiceServicer):
         self.config = config
         #: Told the peer of every Session call (the connection guard: this connection made a call).
         self.on_call = on_call
-        #: The tokens that name the callers (:func:`~helpcue.server.security.principal_of`).
+        #: The tokens that name the callers (:func:`~helpcue.server.transport.security.principal_of`).
         self.tokens = tokens
         self.registry = registry
         self.metrics = metrics
         self.models = models
         self.engines = models.engines
-        #: What :func:`~helpcue.server.wire.decode` checks on each message.
+        #: What :func:`~helpcue.server.transport.wire.decode` checks on each message.
         self.limits = WireLimits.of(config)
         self._config_waits = ConfigWaits(config.max_unconfigured_streams, config.first_message_timeout_s)
         self._unary = UnaryCalls(config.max_unary_calls, config.max_unary_calls_per_client)

@@ -2,7 +2,7 @@
 pools, engine ops to the batcher.
 
 One :class:`SessionProcessor` per server holds the pools' threads, shared between
-sessions by used time (:class:`~helpcue.server.fair_pool.FairPool`: vision, speech
+sessions by used time (:class:`~helpcue.server.sessions.fair_pool.FairPool`: vision, speech
 finding, speech recognition, text scoring); :meth:`SessionProcessor.run` is each
 session's task. A frame goes through the session's
 :class:`~helpcue.perception.FrameStage`, audio through its
@@ -23,10 +23,10 @@ from helpcue.inputs import Utterance
 from helpcue.ops import AudioMarkOp, FinishOp, GazeOp, Origin, RejectedOp, UtteranceOp, UtteranceSource
 from helpcue.perception import AudioStage, FrameStage, PerceptionOptions, audio_slices
 from helpcue.server.config import ServerConfig
-from helpcue.server.fair_pool import FairPool
-from helpcue.server.live import LiveSession
-from helpcue.server.metrics import Metrics
-from helpcue.server.queues import Item
+from helpcue.server.observability.metrics import Metrics
+from helpcue.server.sessions.fair_pool import FairPool
+from helpcue.server.sessions.live import LiveSession
+from helpcue.server.sessions.queues import Item
 
 __all__ = ["SessionProcessor"]
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from helpcue.engine import NeedEngine
-from helpcue.server.state_store import StoredSession
+from helpcue.server.state.state_store import StoredSession
 from helpcue.snapshots import SnapshotBinding
 
 __all__ = ["Detached", "ResumableStore", "SessionKey", "SessionsElsewhere"]
@@ -37,8 +37,8 @@ SessionKey = tuple[str, str]
 
 class SessionsElsewhere(Protocol):
     """Where a session this server does not hold may be: the state store
-    (:class:`helpcue.server.checkpoints.Checkpoints`) or the other workers of this host
-    (:class:`helpcue.server.worker_peers.WorkerPeers`)."""
+    (:class:`helpcue.server.sessions.checkpoints.Checkpoints`) or the other workers of this host
+    (:class:`helpcue.server.transport.worker_peers.WorkerPeers`)."""
 
     async def claim(self, principal: str, session_id: str, token: str) -> StoredSession | None:
         """Its record, taken over with ``token`` (None: none with that token)."""

@@ -14,8 +14,8 @@ from pathlib import Path
 from helpcue.errors import BackendError
 from helpcue.proto import helpcue_pb2 as pb
 from helpcue.recordings.mcap import SessionRecorder
-from helpcue.server.live import LiveSession, SessionOptions
-from helpcue.server.sessions import SessionRegistry
+from helpcue.server.sessions.live import LiveSession, SessionOptions
+from helpcue.server.sessions.registry import SessionRegistry
 
 __all__ = ["open_recorder", "open_session_recorder", "recorded_config"]
 

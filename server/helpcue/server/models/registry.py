@@ -15,22 +15,22 @@ server has *loaded*, and per bundle:
 
 And for the server as a whole — what a new session whose config names no bundle gets —
 the server's default bundle (any loaded bundle, changed at run time), its history and a
-server canary across bundles: :mod:`helpcue.server.server_default`.
+server canary across bundles: :mod:`helpcue.server.models.server_default`.
 
-Loading (:meth:`ModelRegistry.load`) runs :func:`~helpcue.server.validation.load_version`
+Loading (:meth:`ModelRegistry.load`) runs :func:`~helpcue.server.models.validation.load_version`
 in the registry's own worker thread, one load at a time, never on the event loop and
 never on the engine thread; only a version that passed every check is published (one
 dict assignment on the event loop), so a failed load leaves the serving versions as they
 were. Everything else here is bookkeeping on the event loop. With a state file
-(``ServerConfig.state_file``, :mod:`helpcue.server.serving_state`) every change is
+(``ServerConfig.state_file``, :mod:`helpcue.server.models.serving_state`) every change is
 written to disk and restored at the next start. Sessions are not the
 registry's business: they hold their engine object (pinned), and
-:mod:`helpcue.server.admin` asks the session registry who uses what.
+:mod:`helpcue.server.transport.admin` asks the session registry who uses what.
 
 Why this file is long: the per-bundle tracks (defaults, histories, canaries) and the loads
 they follow work on the same maps of loaded versions. The server-wide track is an object
-of its own (helpcue.server.server_default) and the state file a module of its own
-(helpcue.server.serving_state).
+of its own (helpcue.server.models.server_default) and the state file a module of its own
+(helpcue.server.models.serving_state).
 """
 
 from __future__ import annotations
@@ -46,12 +46,12 @@ from pathlib import Path
 from helpcue.bundle import check_bundle_name, resolve_bundle
 from helpcue.engine import NeedEngine
 from helpcue.errors import BundleError, InputError, ParameterError, ProtocolError
-from helpcue.server import serving_state
 from helpcue.server.config import ServerConfig
-from helpcue.server.metrics import Metrics
-from helpcue.server.server_default import Canary, Key, ServerDefaultTrack
-from helpcue.server.serving_state import BundleState, ServerState, ServingState
-from helpcue.server.validation import LoadedVersion, load_version, source_folder
+from helpcue.server.models import serving_state
+from helpcue.server.models.server_default import Canary, Key, ServerDefaultTrack
+from helpcue.server.models.serving_state import BundleState, ServerState, ServingState
+from helpcue.server.models.validation import LoadedVersion, load_version, source_folder
+from helpcue.server.observability.metrics import Metrics
 
 __all__ = ["ASSIGNMENT_RULE", "Canary", "ModelRegistry", "VersionStats", "canary_bucket"]
 
@@ -126,7 +126,7 @@ class ModelRegistry:
             logger.error("serving state not written", extra={"path": str(self.state_file), "error": str(exc)})
 
     def serving_state(self) -> ServingState:
-        """What :attr:`state_file` keeps (:mod:`helpcue.server.serving_state`)."""
+        """What :attr:`state_file` keeps (:mod:`helpcue.server.models.serving_state`)."""
         bundles = {}
         for name in sorted({n for n, _ in self.versions}):
             canary = self.canaries.get(name)

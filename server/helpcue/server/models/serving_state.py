@@ -13,14 +13,14 @@ default, rollback, canary), one JSON document::
                 "history": [{"bundle": "default", "version": 1}],
                 "canary": null}}
 
-``server`` is the server's default (:mod:`helpcue.server.server_default`): its bundle,
+``server`` is the server's default (:mod:`helpcue.server.models.server_default`): its bundle,
 its history and the server canary (``{"bundle": ..., "version": ..., "percent": ...}``).
 A file of format 1 (no ``server`` part, written before the server's default could change)
 is read too: the server's default bundle is then the first of ``--bundles``.
 
 It is written to a temporary file and renamed into place, so a crash leaves the old or
 the new state, never half of one. At start the server loads ``--bundles`` as usual, then
-(:meth:`helpcue.server.registry.ModelRegistry.restore`) every version the file lists (from
+(:meth:`helpcue.server.models.registry.ModelRegistry.restore`) every version the file lists (from
 its recorded folder), then sets the recorded defaults, histories and canaries. A file that
 cannot be read, or a version that no longer loads, stops the start with an error naming the
 file and the version: the server does not quietly serve another version than the one

@@ -1,8 +1,8 @@
 """One attached session: its validated options, its inputs, its pending engine ops and its outputs.
 
-A :class:`LiveSession` is created by :class:`~helpcue.server.sessions.SessionRegistry`
+A :class:`LiveSession` is created by :class:`~helpcue.server.sessions.registry.SessionRegistry`
 (which owns the lifecycle: limits, idle timeout, resume, drain). The servicer hands it
-each client message as :func:`helpcue.server.wire.decode` made it (:meth:`LiveSession.submit`:
+each client message as :func:`helpcue.server.transport.wire.decode` made it (:meth:`LiveSession.submit`:
 rejections sent, a migrate request resolved against the model registry, the input queued)
 and writes its output queue to the client. A watched session (:mod:`helpcue.observer`)
 tells its watch the gaze and robot speech it hands to the engine and the estimates and
@@ -28,8 +28,9 @@ from helpcue.errors import BackendError, HelpcueError, InputError, LimitError
 from helpcue.observer import SessionWatch
 from helpcue.ops import GazeOp, MigrateOp, Op, Origin, RobotSpeechOp, UtteranceOp
 from helpcue.perception import FrameInput
-from helpcue.server.batcher import LAZY_MAX_OPS, Batcher
-from helpcue.server.events import (
+from helpcue.server.observability.metrics import Metrics
+from helpcue.server.sessions.batcher import LAZY_MAX_OPS, Batcher
+from helpcue.server.sessions.events import (
     EndedEvent,
     EstimateEvent,
     Event,
@@ -39,10 +40,9 @@ from helpcue.server.events import (
     TranscriptEvent,
     WarningEvent,
 )
-from helpcue.server.fair_pool import BULK, REALTIME
-from helpcue.server.metrics import Metrics
-from helpcue.server.queues import InputQueue, Item
-from helpcue.server.session_core import SessionCore
+from helpcue.server.sessions.fair_pool import BULK, REALTIME
+from helpcue.server.sessions.queues import InputQueue, Item
+from helpcue.server.sessions.session_core import SessionCore
 from helpcue.server.status import code_number, status_for
 from helpcue.vocabulary import NO_VOCABULARY, Vocabulary
 from helpcue.watermark import DEFAULT_AUDIO_STALL_S
@@ -111,7 +111,7 @@ class MigrateRequest:
 
 @dataclass(frozen=True, slots=True)
 class Received:
-    """One client message as :func:`helpcue.server.wire.decode` made it, for its session to
+    """One client message as :func:`helpcue.server.transport.wire.decode` made it, for its session to
     take in this order: the in-band rejections (sent at once), then ``fatal`` (the session
     ends with its status) or ``item`` (queued for the processor; None: nothing to queue)."""
 
@@ -155,7 +155,7 @@ class SessionOptions:
     explicit_version: bool = False
     #: How the version was chosen: "default", "canary" or "explicit".
     assignment: str = "default"
-    #: Who opened it (:func:`helpcue.server.security.principal_of`): its ids are this principal's own.
+    #: Who opened it (:func:`helpcue.server.transport.security.principal_of`): its ids are this principal's own.
     principal: str = "anonymous"
 
 
@@ -188,12 +188,12 @@ class LiveSession:
     resumed_after_s: float
     #: The version the session was opened on (a resume: the one it ran on when detached).
     opened_engine: NeedEngine
-    #: The server's batcher, told when ops are queued (:mod:`helpcue.server.batcher`).
+    #: The server's batcher, told when ops are queued (:mod:`helpcue.server.sessions.batcher`).
     batcher: Batcher
     #: The server's metrics (inputs counted as they are queued).
     metrics: Metrics
     #: The model registry's rule for a version a client names
-    #: (:meth:`~helpcue.server.registry.ModelRegistry.resolve`): ``(name, version, field)``
+    #: (:meth:`~helpcue.server.models.registry.ModelRegistry.resolve`): ``(name, version, field)``
     #: to a loaded engine, or InputError naming ``field``.
     resolve_engine: Callable[[str, int, str], NeedEngine]
     limits: LiveLimits = field(default_factory=LiveLimits)
@@ -275,7 +275,7 @@ class LiveSession:
 
     async def _queue(self, item: Item) -> None:
         """Queue one input: straight to the engine ops when nothing is ahead of it and it
-        needs no perception, else on the input queue (its policies: :mod:`helpcue.server.queues`)."""
+        needs no perception, else on the input queue (its policies: :mod:`helpcue.server.sessions.queues`)."""
         now = time.monotonic()
         self.last_input_s = now
         if item.kind == "audio_chunk":
@@ -314,7 +314,7 @@ class LiveSession:
         self.audio_received_s += seconds
 
     def speech_class(self, now_s: float) -> int:
-        """The class of its speech and text jobs (:mod:`helpcue.server.fair_pool`):
+        """The class of its speech and text jobs (:mod:`helpcue.server.sessions.fair_pool`):
         REALTIME for a LIVE session whose audio keeps within ``realtime_audio_burst_s`` of
         real time, BULK for a BACKPRESSURE session or one whose audio runs further ahead."""
         if self.options.lossless:
@@ -352,7 +352,7 @@ class LiveSession:
 
     @property
     def pool_key(self) -> str:
-        """Its key in the shared thread pools (:class:`~helpcue.server.fair_pool.FairPool`)."""
+        """Its key in the shared thread pools (:class:`~helpcue.server.sessions.fair_pool.FairPool`)."""
         return f"{self.principal}/{self.id}"
 
     @property
@@ -399,7 +399,7 @@ class LiveSession:
 
     def _append(self, op: Op) -> bool:
         """Queue ``op``; whether it may make an estimate due (else the batcher lets it wait
-        for others: :mod:`helpcue.server.batcher`)."""
+        for others: :mod:`helpcue.server.sessions.batcher`)."""
         self._ops.append(op)
         if isinstance(op, GazeOp):
             t = op.sample.t_s
