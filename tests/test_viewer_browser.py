@@ -1,11 +1,13 @@
 """The web viewer of ``helpcue serve --viewer`` in a real browser: Debian's Chromium, headless,
 rendering WebGL in software (SwiftShader), driven by Playwright, opens the viewer while a
 live session (the sample video with espeak-ng speech) is attached, and shows the session's
-recording: the P(need) line in its colour and the camera frame. The screenshot is saved as
-``docs/viewer.png``."""
+recording: the P(need) line in its colour and the camera frame. The screenshot is saved in
+the test's own folder, or as ``docs/viewer.png`` with ``HELPCUE_UPDATE_SCREENSHOT=1`` (how
+the docs' picture is made): a test run leaves the checkout as it found it."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 import threading
@@ -30,7 +32,7 @@ CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--headless",
                  "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync"]
-SCREENSHOT = REPO / "docs" / "viewer.png"
+DOCS_SCREENSHOT = REPO / "docs" / "viewer.png"
 SESSION = "robot-7"
 #: The wasm viewer takes about 20 s to start in software; it has this long to show the recording.
 RENDER_TIMEOUT_S = 180.0
@@ -131,10 +133,11 @@ def test_the_web_viewer_shows_a_live_session(default_bundle_dir: object, tmp_pat
             attached = server.active()
         finally:
             session.end()
-    SCREENSHOT.write_bytes(png)
+    screenshot = DOCS_SCREENSHOT if os.environ.get("HELPCUE_UPDATE_SCREENSHOT") == "1" else tmp_path / "viewer.png"
+    screenshot.write_bytes(png)
     assert not errors, errors
     assert "rerun" in title.lower()
-    assert p_need_pixels(png) >= 150, f"no P(need) line drawn ({seen} pixels); see {SCREENSHOT}"
-    assert colours(png) >= 2000, f"no camera frame drawn; see {SCREENSHOT}"
+    assert p_need_pixels(png) >= 150, f"no P(need) line drawn ({seen} pixels); see {screenshot}"
+    assert colours(png) >= 2000, f"no camera frame drawn; see {screenshot}"
     assert attached == 1  # the session was live all along
     assert any(o.HasField("ended") for o in session.outputs)
