@@ -15,7 +15,7 @@ from pathlib import Path
 import grpc
 import pytest
 from helpcue.commands.models import LIST_LEGEND
-from helpcue.server.admin import MAX_METRICS, flat_metrics
+from helpcue.server.transport.admin import MAX_METRICS, flat_metrics
 from helpcue.server.config import ServerConfig
 from helpcue.server.models.validation import load_version
 from helpcue_client import ConnectOptions, ModelAdminClient
