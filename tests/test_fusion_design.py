@@ -203,8 +203,9 @@ def _mostly_need(rec: Recording, share: float) -> Recording:
 def test_four_recordings_of_constant_need_are_refused(tmp_path: Path, default_bundle_dir: Path) -> None:
     """A lab's four recordings (3 train, 1 held out) whose labels say "needs help" almost
     throughout: too few to train a fusion (the default's is kept, only the threshold is
-    re-chosen), and on the held-out one the result is no better than always-help: refused,
-    with the reasons; --force writes it and the manifest says so."""
+    re-chosen), and on the held-out one the result is no better than always-help, or never
+    says "needs help" at all: refused, with the reasons; --force writes it and the manifest
+    says so."""
     folders = []
     for rec in simulate_participants(4, seed=5, split="train"):
         write_recording_dir(_mostly_need(rec, 0.9), tmp_path / "rec" / rec.name)
@@ -213,7 +214,8 @@ def test_four_recordings_of_constant_need_are_refused(tmp_path: Path, default_bu
                      base_bundle=str(default_bundle_dir), text_report=False)
     with pytest.raises(BuildRefusedError) as info:
         build_bundle(spec, tmp_path / "models")
-    assert "no better than always" in str(info.value) or "worse than language alone" in str(info.value)
+    assert any(reason in str(info.value) for reason in (
+        "no better than always", "worse than language alone", "the fusion's F1 is undefined"))
     assert not (tmp_path / "models" / "lab" / "1").exists()
     forced = build_bundle(dataclasses.replace(spec, force=True), tmp_path / "models")
     m = json.loads((forced / "manifest.json").read_text())

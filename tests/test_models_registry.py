@@ -15,9 +15,9 @@ from pathlib import Path
 import grpc
 import pytest
 from helpcue.commands.models import LIST_LEGEND
-from helpcue.server.transport.admin import MAX_METRICS, flat_metrics
 from helpcue.server.config import ServerConfig
 from helpcue.server.models.validation import load_version
+from helpcue.server.transport.admin import MAX_METRICS, flat_metrics
 from helpcue_client import ConnectOptions, ModelAdminClient
 from helpcue_client import messages as m
 from models_testing import (
