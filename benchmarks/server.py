@@ -427,6 +427,10 @@ def gaze_steps(pid: int, target: str, levels: list[int], duration: float, proces
     return {"steps": steps, "sessions_held_p99_le_50ms": held}
 
 
+#: Sessions the memory part opens at once (below the server's max_unconfigured_streams).
+OPEN_BATCH = 32
+
+
 def measure_memory(target: str, pid: int, n: int, base_rss: float) -> dict[str, float]:
     """RSS growth per open session: n sessions each with 10 s of gaze, held open."""
     from helpcue_client import messages as m
@@ -444,9 +448,18 @@ def measure_memory(target: str, pid: int, n: int, base_rss: float) -> dict[str, 
                     yield m.gaze_sample(i / GAZE_HZ, *_gaze(i, 0))
                 await stop.wait()
 
-            calls = [stub.Session(requests()) for _ in range(n)]
+            # Opened OPEN_BATCH at a time, each batch started before the next: the server lets
+            # at most max_unconfigured_streams (64) wait for their SessionConfig at once.
+            calls: list[Any] = []
             firsts: list[Any] = []
-            readers = [asyncio.ensure_future(_drain(c, firsts)) for c in calls]
+            readers: list[asyncio.Future[None]] = []
+            for k in range(0, n, OPEN_BATCH):
+                batch = [stub.Session(requests()) for _ in range(min(OPEN_BATCH, n - k))]
+                calls += batch
+                readers += [asyncio.ensure_future(_drain(c, firsts)) for c in batch]
+                deadline = time.monotonic() + 30.0
+                while len(firsts) < len(calls) and time.monotonic() < deadline:
+                    await asyncio.sleep(0.02)
             await asyncio.sleep(5.0)
             during = rss_mb(pid)
             from helpcue_client.proto import helpcue_pb2 as pb

@@ -67,7 +67,7 @@ NOT_MEASURED: list[tuple[str, str]] = [
     ("docs/perception.md", "640×480 JPEG frames"),
     ("docs/perception.md", "a 1×1 depthwise"),
     ("docs/perception.md", "within 0.2° of the converged fit"),  # test_vision_head_pose.py's bound
-    ("docs/perception.md", "The target is at most 1.5× MediaPipe refine"),
+    ("docs/perception.md", "The target is at most 1.0× MediaPipe refine"),
     ("docs/models.md", "(90 MB)"),  # the size of the shipped file, not a benchmark
     # the tests' hand-built tracks and the bounds they assert
     ("docs/calibration.md", "+0.35 rad (camera on the robot's face, 0.12 rad above it, 0.15 rad below it)"),

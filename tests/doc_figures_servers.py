@@ -105,7 +105,7 @@ def mb(x: float) -> str:
 
 _ROWS = (("none", "none", ""), ("late utterances of 128 tokens, as fast as taken", "late_utterances", ""),
          ("gaze jumps of 599 s to the one-week limit", "gaze_jumps", ""),
-         ("ScoreUtterance from 8 threads", "score_utterance", "**"),  # its p99 over the target: in bold
+         ("ScoreUtterance from 8 threads", "score_utterance", ""),
          ("10 s chunks of speech, without pause (BACKPRESSURE)", "audio_flood", ""),
          ("PNG frames of 8192 × 8192 pixels (71 KB) at 30 fps", "png_bombs", ""))
 for _label, _k, _bold in _ROWS:
@@ -127,8 +127,8 @@ _add("docs/server.md", _ATT, mb, "| 200 cancelled video sessions | {} MB | {} MB
 _add("docs/server.md", _ATT, mb, "| 50 failed loads | {} MB | {} MB |",
      f"{_BEFORE}#load_memory.grown_mb", "load_memory.grown_mb")
 _add("docs/server.md", _ATT, f2,
-     "a 2-core machine shared with other jobs, load\naverage {} at the start and {} at the\nend, so every part is "
-     "marked noisy)", "machine.load_average.0", "load_average_end.0")
+     "a 2-core machine, load\naverage {} at the start and {} at the\nend, quiet by the load guard; a part is marked "
+     "noisy where the load around it, its own flood included, passed 1.5)", "machine.load_average.0", "load_average_end.0")
 _add("docs/server.md", _ATT, f0, "floods it for {} s while four victim sessions stream gaze",
      lambda r: r["duration_s"] + 2)
 _add("docs/server.md", _ATT, f0, "over their {} estimates; p50 / p99 in\nms;", ("none.victim.estimates", f0))
@@ -150,13 +150,13 @@ def _before(path: str) -> str:
 
 
 _add_round2("| 2 M gaze samples 1e-7 s apart, then more as fast as taken | {} / {}, server memory {} → {} MB | {} / "
-            "**{}**, server memory {} → {} MB | {} |",
+            "{}, server memory {} → {} MB | {} |",
             _before("dense_gaze.victim.client_latency.p50_ms"), _before("dense_gaze.victim.client_latency.p99_ms"),
             _before("dense_gaze.server_rss_mb.0"), _before("dense_gaze.server_rss_mb.1"),
             "dense_gaze.victim.client_latency.p50_ms", "dense_gaze.victim.client_latency.p99_ms",
             "dense_gaze.server_rss_mb.0", "dense_gaze.server_rss_mb.1", "dense_gaze.victim.server_latency.p99_ms")
 _add_round2("| two 48 kHz stereo speech floods, two 4K JPEG streams at 30 fps and ScoreUtterance at once | {} / {} | "
-            "{} / **{}** | {} |",
+            "{} / {} | {} |",
             _before("mixed.victim.client_latency.p50_ms"), _before("mixed.victim.client_latency.p99_ms"),
             "mixed.victim.client_latency.p50_ms", "mixed.victim.client_latency.p99_ms",
             "mixed.victim.server_latency.p99_ms")
