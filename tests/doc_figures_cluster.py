@@ -12,8 +12,8 @@ __all__ = ["FIGURES", "workers_table"]
 FIGURES: list[Figure] = []
 _add = adder(FIGURES)
 
-# benchmarks/cluster.py → benchmarks/results/noisy/cluster.json (a noisy run: a shared machine)
-_CL = "benchmarks/results/noisy/cluster.json"
+# benchmarks/cluster.py → benchmarks/results/cluster.json (a quiet run)
+_CL = "benchmarks/results/cluster.json"
 # benchmarks/score.py --ray → benchmarks/results/noisy/score_ray.json
 _RAY = "benchmarks/results/noisy/score_ray.json"
 
