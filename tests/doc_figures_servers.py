@@ -128,7 +128,8 @@ _add("docs/server.md", _ATT, mb, "| 50 failed loads | {} MB | {} MB |",
      f"{_BEFORE}#load_memory.grown_mb", "load_memory.grown_mb")
 _add("docs/server.md", _ATT, f2,
      "a 2-core machine, load\naverage {} at the start and {} at the\nend, quiet by the load guard; a part is marked "
-     "noisy where the load around it, its own flood included, passed 1.5)", "machine.load_average.0", "load_average_end.0")
+     "noisy where the load around it, its own flood included, passed 1.5)",
+     "machine.load_average.0", "load_average_end.0")
 _add("docs/server.md", _ATT, f0, "floods it for {} s while four victim sessions stream gaze",
      lambda r: r["duration_s"] + 2)
 _add("docs/server.md", _ATT, f0, "over their {} estimates; p50 / p99 in\nms;", ("none.victim.estimates", f0))

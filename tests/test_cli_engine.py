@@ -53,6 +53,9 @@ def test_evaluate_prints_and_writes_the_paper_table(engine: NeedEngine, tmp_path
         assert real[key]["f1"] is not None and real[key]["false_alarm_rate"] is not None
     assert real["mean_p_need"]["separation"] is not None and real["delay"]["fusion"]["episodes"] > 0
     md = (tmp_path / "evaluation.md").read_text()
-    assert md.startswith("## Real-input sessions: real gaze, synthetic speech")
+    if report.get("warnings"):  # without the shared data folder: the set is incomplete, and it says so first
+        assert md.startswith("**Warning:** the real-input set is incomplete"), md[:200]
+        md = "\n".join(line for line in md.splitlines() if not line.startswith("**Warning:**")).lstrip("\n")
+    assert md.startswith("## Real-input sessions: real gaze, synthetic speech"), md[:200]
     assert "## Simulated sessions" in md
     assert '| Baseline: always "needs help" |' in md and md in out.stdout  # the console shows the same table
