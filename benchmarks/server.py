@@ -438,8 +438,12 @@ def measure_memory(target: str, pid: int, n: int, base_rss: float) -> dict[str, 
 
     async def run() -> dict[str, float]:
         stop = asyncio.Event()
-        async with grpc.aio.insecure_channel(target) as ch:
-            stub = pb_grpc.NeedServiceStub(ch)  # type: ignore[no-untyped-call]
+        # One channel (one connection) per OPEN_BATCH sessions: the server takes at most
+        # max_streams_per_connection (100) streams on one connection.
+        channels = [grpc.aio.insecure_channel(target) for _ in range(math.ceil(n / OPEN_BATCH))]
+        try:
+            stubs = [pb_grpc.NeedServiceStub(ch) for ch in channels]  # type: ignore[no-untyped-call]
+            stub = stubs[0]
             before = rss_mb(pid)
 
             async def requests() -> Any:
@@ -454,7 +458,7 @@ def measure_memory(target: str, pid: int, n: int, base_rss: float) -> dict[str, 
             firsts: list[Any] = []
             readers: list[asyncio.Future[None]] = []
             for k in range(0, n, OPEN_BATCH):
-                batch = [stub.Session(requests()) for _ in range(min(OPEN_BATCH, n - k))]
+                batch = [stubs[k // OPEN_BATCH].Session(requests()) for _ in range(min(OPEN_BATCH, n - k))]
                 calls += batch
                 readers += [asyncio.ensure_future(_drain(c, firsts)) for c in batch]
                 deadline = time.monotonic() + 30.0
@@ -471,6 +475,9 @@ def measure_memory(target: str, pid: int, n: int, base_rss: float) -> dict[str, 
             for c in calls:
                 c.cancel()
             await asyncio.gather(*readers, return_exceptions=True)
+        finally:
+            for ch in channels:
+                await ch.close()
         return {"sessions": n, "rss_mb_idle_server": base_rss, "rss_mb_before": before, "rss_mb_with_sessions": during,
                 "kb_per_session": 1024 * (during - before) / n, "snapshot_bytes_per_session": len(state.snapshot)}
 

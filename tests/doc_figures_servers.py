@@ -211,6 +211,10 @@ _add("docs/models.md", _SWAP, f2, "Load + warm-up: {} ms (p50) for a Naive Bayes
 # ---------------------------------------------------------------- docs/scoring.md
 # benchmarks/score.py → benchmarks/results/score.json
 _SCORE = "benchmarks/results/score.json"
+_add("docs/scoring.md", _SCORE, f2, "is {}× one thread's wall time in this run",
+     "video_audio.every_frame_overlap_speedup.median")
+_add("docs/scoring.md", _SCORE, f2, "the bound of two idle cores is itself {}×",
+     "video_audio.every_frame.x_real_time_two_idle_cores_bound")
 _OF, _V15, _VALL = "openface_transcript", "video_audio.max_fps_15", "video_audio.every_frame"
 
 
