@@ -28,8 +28,8 @@
 - :mod:`helpcue.server.observability`: ``metrics`` (Prometheus), ``logs``;
 - beside them, used by all: :mod:`~helpcue.server.config` (the frozen
   :class:`ServerConfig` tree) with :mod:`~helpcue.server.config_sources` (file,
-  environment, flags), and :mod:`~helpcue.server.status` (the one error → gRPC status
-  mapping).
+  environment, flags), :mod:`~helpcue.server.status` (the one error → gRPC status
+  mapping) and :mod:`~helpcue.server.tasks` (stopping a background task).
 
 The perception stages a session runs live in :mod:`helpcue.perception`, shared with
 ``helpcue score``.

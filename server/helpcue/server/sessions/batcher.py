@@ -41,6 +41,7 @@ from helpcue.ops import DueTick, Op
 from helpcue.server.observability.metrics import Metrics
 from helpcue.server.sessions.events import EstimateEvent, Event, FatalEvent
 from helpcue.server.sessions.session_core import SessionCore
+from helpcue.server.tasks import cancel_and_wait
 from helpcue.session import Tick
 
 __all__ = ["LAZY_MAX_OPS", "LAZY_WINDOW_S", "BatchedSession", "Batcher", "run_batch"]
@@ -136,11 +137,8 @@ class Batcher:
         self._task = asyncio.get_running_loop().create_task(self._run(), name="helpcue-batcher")
 
     async def stop(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await cancel_and_wait(self._task)
+        self._task = None
 
     def notify(self, live: BatchedSession, *, urgent: bool = True) -> None:
         """``live`` (a :class:`~helpcue.server.sessions.live.LiveSession`) has ops pending; ``urgent``:

@@ -50,7 +50,6 @@ admission).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import secrets
 import time
@@ -75,6 +74,7 @@ from helpcue.server.sessions.queues import InputQueue, Item
 from helpcue.server.sessions.session_core import SessionCore
 from helpcue.server.state.resumable import Detached, ResumableStore, SessionKey, SessionsElsewhere
 from helpcue.server.state.snapshot_ledger import SnapshotLedger
+from helpcue.server.tasks import cancel_and_wait
 from helpcue.session import SessionState
 from helpcue.snapshots import SnapshotBinding, SnapshotKeys, seal, unseal
 from helpcue.watermark import MAX_AUDIO_STALL_S
@@ -146,10 +146,7 @@ class SessionRegistry:
         self._sweeper = asyncio.get_running_loop().create_task(self._sweep(), name="helpcue-sweeper")
 
     async def stop(self) -> None:
-        if self._sweeper is not None:
-            self._sweeper.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._sweeper
+        await cancel_and_wait(self._sweeper)
         await self.batcher.stop()
 
     async def _sweep(self) -> None:

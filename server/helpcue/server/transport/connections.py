@@ -32,7 +32,6 @@ system without ``/proc/self/fd`` the guard does nothing (logged once).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import inspect
 import ipaddress
 import logging
@@ -45,6 +44,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import grpc
+
+from helpcue.server.tasks import cancel_and_wait
 
 __all__ = ["CallInterceptor", "ConnectionGuard", "peer_key"]
 
@@ -111,11 +112,8 @@ class ConnectionGuard:
         self._task = asyncio.get_running_loop().create_task(self._run(), name="helpcue-connection-guard")
 
     async def stop(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await cancel_and_wait(self._task)
+        self._task = None
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
