@@ -102,6 +102,18 @@ def rss_mb(pid: int) -> float:
 
 
 # ---------------------------------------------------------------- load workers
+#: Sessions a load process puts on one connection. grpc shares one connection between the
+#: channels of a process that have the same target and arguments, and the server takes at
+#: most max_streams_per_connection (100) streams on one: streams past that wait in the
+#: client, which the ladder would read as the server's latency.
+SESSIONS_PER_CONNECTION = 50
+
+
+def _channel(target: str, group: int) -> grpc.aio.Channel:
+    """A channel on the connection of ``group`` (an argument of its own keeps it apart)."""
+    return grpc.aio.insecure_channel(target, options=[("helpcue.benchmark_connection", group)])
+
+
 def _gaze(i: int, phase: int) -> tuple[float, float]:
     """A user who looks at the task, then at the robot, in turns of a few seconds."""
     return (0.01, 0.42) if ((i + phase) // 100) % 2 == 0 else (0.02, 0.01)
@@ -137,7 +149,7 @@ async def _gaze_session(target: str, batch: int, duration_s: float, start_at: fl
             pending = []
         yield m.end()
 
-    async with grpc.aio.insecure_channel(target) as ch:
+    async with _channel(target, k // SESSIONS_PER_CONNECTION) as ch:
         from helpcue_client.proto import helpcue_pb2_grpc as pb_grpc
 
         stub = pb_grpc.NeedServiceStub(ch)  # type: ignore[no-untyped-call]
@@ -201,7 +213,7 @@ async def _echo_session(target: str, n: int, start_at: float, k: int, out: dict[
                 await asyncio.sleep(delay)
             yield payload
 
-    async with grpc.aio.insecure_channel(target) as ch:
+    async with _channel(target, k // SESSIONS_PER_CONNECTION) as ch:
         call: Any = ch.stream_stream(ECHO_METHOD)(requests())
         async for _ in call:
             out["estimates"] += 1
@@ -438,9 +450,8 @@ def measure_memory(target: str, pid: int, n: int, base_rss: float) -> dict[str, 
 
     async def run() -> dict[str, float]:
         stop = asyncio.Event()
-        # One channel (one connection) per OPEN_BATCH sessions: the server takes at most
-        # max_streams_per_connection (100) streams on one connection.
-        channels = [grpc.aio.insecure_channel(target) for _ in range(math.ceil(n / OPEN_BATCH))]
+        # One connection per OPEN_BATCH sessions (see SESSIONS_PER_CONNECTION).
+        channels = [_channel(target, g) for g in range(math.ceil(n / OPEN_BATCH))]
         try:
             stubs = [pb_grpc.NeedServiceStub(ch) for ch in channels]  # type: ignore[no-untyped-call]
             stub = stubs[0]
